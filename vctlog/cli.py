@@ -1,0 +1,109 @@
+"""The ``vctlog`` command line (CONTRACT §4).
+
+Exit status: 0 all done; 1 some recordings failed (each named on stderr); 2 bad usage or
+configuration (argparse's own status for usage errors).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+from tqdm import tqdm
+
+from vctlog import __version__
+from vctlog.errors import UsageError, VctlogError
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+@contextmanager
+def progress_bar(total: int, desc: str, quiet: bool):
+    """A progress bar on a terminal; silent when stderr is not one or with ``--quiet``."""
+    bar = tqdm(total=total, desc=desc, unit="tick", disable=quiet or not sys.stderr.isatty(),
+               leave=False, dynamic_ncols=True)
+    try:
+        yield bar.update
+    finally:
+        bar.close()
+
+
+def _rpm(text: str) -> float | tuple[float, float]:
+    """``1500`` for a constant speed, ``1000:3000`` for a sweep."""
+    try:
+        if ":" in text:
+            a, b = text.split(":", 1)
+            return float(a), float(b)
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected RPM or START:END, got {text!r}") from None
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from vctlog.sim import SimConfig, simulate, write_simulation
+
+    stem = Path(args.out)
+    for suffix in (".mf4", ".parquet", ".csv"):
+        if stem.name.endswith(suffix):
+            stem = stem.with_name(stem.name[: -len(suffix)])
+    config = SimConfig(
+        scenario=args.scenario,
+        duration_s=args.duration,
+        seed=args.seed,
+        rpm=args.rpm,
+        plant=args.plant,
+        actuators=tuple(args.actuators.split(",")),
+        dropout_rate=args.dropout_rate,
+    )
+    if config.duration < 5.0:
+        raise UsageError(f"--duration must be at least 5 s, got {config.duration:g}")
+    n_ticks = int(round(config.duration / 0.01)) * len(config.actuators)
+    with progress_bar(n_ticks, f"simulate {stem.name}", args.quiet) as update:
+        sim = simulate(config, progress=update)
+    written = write_simulation(sim, stem, args.format)
+    if not args.quiet:
+        for path in written:
+            print(path)
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vctlog", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"vctlog {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("simulate", help="write a simulated bench recording and its truth")
+    p.add_argument("out", help="output stem, e.g. recordings/steps_001 (an extension is dropped)")
+    p.add_argument("--scenario", choices=("steps", "warmup"), default="steps")
+    p.add_argument("--duration", type=float, default=None,
+                   help="seconds (default: 100 for steps, 900 for warmup)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--format", choices=("mf4", "parquet", "csv"), default="mf4")
+    p.add_argument("--plant", choices=("physics", "simplified"), default="physics",
+                   help="the physical phaser (1)-(6) or the simplified model (7)-(9) exactly")
+    p.add_argument("--rpm", type=_rpm, default=1500.0, help="RPM, or START:END for a sweep")
+    p.add_argument("--actuators", default="inlet,exhaust", help="comma-separated: inlet,exhaust")
+    p.add_argument("--dropout-rate", type=float, default=0.0,
+                   help="fraction of crank events the logger loses")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_simulate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except UsageError as exc:
+        print(f"vctlog: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except VctlogError as exc:
+        print(f"vctlog: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

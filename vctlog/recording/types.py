@@ -1,0 +1,79 @@
+"""The one in-memory form of a bench recording (CONTRACT §1), whatever file it came from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import polars as pl
+
+from vctlog import ACTUATORS
+
+CRANK_COLUMNS = ("time_s", "crank_deg", "engine_speed_rpm")
+"""Crank-raster columns every recording has; ``ivo_deg``/``evo_deg`` per actuator present."""
+
+CTRL_COLUMNS = ("time_s", "map_kpa", "oil_temp_c")
+"""Ctrl-raster columns every recording has; ``*_ref_deg``/``*_duty`` per actuator present."""
+
+
+def actuator_columns(actuator: str) -> dict[str, tuple[str, ...]]:
+    """Columns an actuator contributes to each raster, e.g. inlet → ivo_deg; ivo_ref_deg, ivo_duty."""
+    p = ACTUATORS[actuator]
+    return {"crank": (f"{p}_deg",), "ctrl": (f"{p}_ref_deg", f"{p}_duty")}
+
+
+@dataclass(frozen=True)
+class RecordingMeta:
+    """Header of a recording: where it came from and which engine and bench made it."""
+
+    source: Path
+    """The file the recording was read from (the ``.mf4``, or the pair's ``.crank.*`` file)."""
+    sha256: str
+    """sha256 of the source file(s): one file's digest, or the digest of a pair's digests."""
+    engine_id: str | None = None
+    bench_id: str | None = None
+    started_at: datetime | None = None
+    """Wall-clock start of the recording (timezone-aware), when the file says."""
+
+    @property
+    def stem(self) -> str:
+        name = self.source.name
+        for suffix in (".crank.parquet", ".crank.csv", ".mf4", ".MF4"):
+            if name.endswith(suffix):
+                return name[: -len(suffix)]
+        return self.source.stem
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A bench recording: the crank raster, the ctrl raster and the header.
+
+    ``crank``: one row per 180° crank event — ``time_s`` (s since start, strictly increasing),
+    ``crank_deg`` (cumulative crank angle, deg), ``engine_speed_rpm``, and ``ivo_deg``/``evo_deg``
+    (measured cam timing, crank deg; null where a reading dropped out).
+
+    ``ctrl``: one row per 10 ms controller tick — ``time_s``, ``ivo_ref_deg``/``evo_ref_deg``
+    (deg), ``ivo_duty``/``evo_duty`` (fraction 0–1), ``map_kpa``, ``oil_temp_c``.
+
+    Both frames carry a boolean ``bridged`` column: true on rows where a short dropout
+    (< 100 ms) was bridged by the reader (values held from the last good row on the ctrl
+    raster; readings left null on the crank raster so the estimator skips them).
+    """
+
+    crank: pl.DataFrame
+    ctrl: pl.DataFrame
+    meta: RecordingMeta
+    notes: tuple[str, ...] = field(default=())
+    """Human-readable remarks from validation (bridged dropouts, converted units)."""
+
+    @property
+    def actuators(self) -> tuple[str, ...]:
+        """The actuators this recording holds, in CONTRACT order (inlet, exhaust)."""
+        return tuple(
+            a for a in ACTUATORS if all(c in self.crank.columns for c in actuator_columns(a)["crank"])
+        )
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.ctrl["time_s"][-1] - self.ctrl["time_s"][0])
