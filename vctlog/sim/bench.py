@@ -21,6 +21,9 @@ from vctlog.sim.truth import DT_TRUTH
 TICK_S = 0.01
 """The bench controller's task period (s)."""
 
+FINE_PER_TICK = 10
+"""Phase samples per tick kept for the truth (1 ms apart)."""
+
 
 @dataclass(frozen=True)
 class SensorSpec:
@@ -86,6 +89,10 @@ class Plant(Protocol):
         into ``out``."""
         ...
 
+    def truth(self) -> tuple[np.ndarray, np.ndarray]:
+        """True position (deg) and velocity (deg/s) at every tick run so far."""
+        ...
+
 
 class PhysicalPlant:
     """The phaser of :mod:`vctlog.sim.physics` at the engine's conditions."""
@@ -106,6 +113,9 @@ class PhysicalPlant:
         self._crank0 = profile.crank_deg.tolist()
         self._rate = profile.crank_rate_deg_s.tolist()
         self._s = initial_state(y0, params, conds[self._tick_coeff[0]])
+        self._y0 = y0
+        self._rpm = profile.rpm
+        self._fine = np.empty((len(profile.t_s), FINE_PER_TICK))
 
     def position(self) -> float:
         return float(self._s[0])
@@ -116,7 +126,27 @@ class PhysicalPlant:
     def advance(self, k, u_before, u_after, t_switch, event_t, out):
         t0 = self._t0[k]
         advance(self._s, t0, t0 + TICK_S, u_before, u_after, t_switch, self._crank0[k],
-                self._rate[k], self._pr, self._coeffs[self._tick_coeff[k]], DT_TRUTH, event_t, out)
+                self._rate[k], self._pr, self._coeffs[self._tick_coeff[k]], DT_TRUTH, event_t, out,
+                self._fine[k])
+
+    def truth(self):
+        """The mean motion at each tick: position and velocity averaged over one firing period
+        centred on the tick. The cam-torque pulsation shakes the vane at firing frequency; the
+        model (8) — and any velocity estimate from once-per-firing readings — is about the
+        motion underneath it, so that is what results are scored against."""
+        t_ticks = np.asarray(self._t0)
+        n = len(t_ticks)
+        t_fine = np.concatenate([[t_ticks[0]], (t_ticks[:, None] + TICK_S * np.arange(1, FINE_PER_TICK + 1)
+                                                / FINE_PER_TICK).ravel()])
+        y_fine = np.concatenate([[self._y0], self._fine.ravel()])
+        integral = np.concatenate([[0.0], np.cumsum(0.5 * (y_fine[1:] + y_fine[:-1]) * np.diff(t_fine))])
+        half = 0.5 * 180.0 / (6.0 * self._rpm[:n])
+        lo = np.clip(t_ticks - half, t_fine[0], t_fine[-1])
+        hi = np.clip(t_ticks + half, t_fine[0], t_fine[-1])
+        span = hi - lo
+        position = (np.interp(hi, t_fine, integral) - np.interp(lo, t_fine, integral)) / span
+        velocity = (np.interp(hi, t_fine, y_fine) - np.interp(lo, t_fine, y_fine)) / span
+        return position, velocity
 
 
 class SimplifiedPlant:
@@ -139,6 +169,8 @@ class SimplifiedPlant:
         self._t0 = profile.t_s
         self._y = y0
         self._v = 0.0
+        self._ys: list[float] = []
+        self._vs: list[float] = []
 
     def position(self) -> float:
         return self._y
@@ -146,7 +178,13 @@ class SimplifiedPlant:
     def velocity(self) -> float:
         return self._v
 
+    def truth(self):
+        """The model's own state at each tick: (9) exactly."""
+        return np.array(self._ys), np.array(self._vs)
+
     def advance(self, k, u_before, u_after, t_switch, event_t, out):
+        self._ys.append(self._y)
+        self._vs.append(self._v)
         v = self.model.step_velocity(self._v, u_after)
         y0 = self._y
         y1 = y0 + self.model.T * v
@@ -163,7 +201,8 @@ class LoopRecord:
 
     ``duty`` is the controller's output at each tick (what the bench logs); ``valve_duty``
     what the valve saw over the tick after the delay; ``position_deg``/``velocity_deg_s`` the
-    true state at each tick; ``reading_deg`` the sensor reading at each crank event.
+    true state at each tick (:meth:`Plant.truth`); ``event_true_deg`` the true phase at each crank
+    event and ``reading_deg`` the sensor's reading of it.
     """
 
     reference_deg: np.ndarray
@@ -200,8 +239,6 @@ def run_loop(
     frac = (delay_ticks - n_whole) * TICK_S
     duty = np.empty(n)
     valve = np.empty(n)
-    pos = np.empty(n)
-    vel = np.empty(n)
     ev_true = np.full(len(event_t), np.nan)
     bounds = np.searchsorted(event_t, profile.t_s, side="right")
     bounds = np.append(bounds, np.searchsorted(event_t, profile.t_s[-1] + TICK_S, side="right")).tolist()
@@ -217,8 +254,6 @@ def run_loop(
             latest = round((ev_true[j - 1] + noise_deg[j - 1]) / q) * q
         u = controller.update(refs[k], latest)
         duty[k] = u
-        pos[k] = plant.position()
-        vel[k] = plant.velocity()
         u_before = duty[k - n_whole - 1] if k - n_whole - 1 >= 0 else duty0
         u_after = duty[k - n_whole] if k - n_whole >= 0 else duty0
         valve[k] = u_after
@@ -228,6 +263,7 @@ def run_loop(
             progress(1000)
     if progress is not None:
         progress(n % 1000)
+    pos, vel = plant.truth()
     return LoopRecord(np.asarray(reference_deg, dtype=float), duty, valve, pos, vel, ev_true,
                       sensor.read(ev_true, noise))
 

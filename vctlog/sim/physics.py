@@ -80,7 +80,7 @@ class PhaserParams:
     """Vane-tip leakage conductance between the chambers at 90 °C (m³/s/Pa), scales with 1/μ."""
     friction_torque_hot: float = 0.012
     """Mean cam drag torque at 90 °C (J/deg), retarding; grows with viscosity."""
-    cam_torque_amp: float = 0.02
+    cam_torque_amp: float = 0.012
     """Cam-torque pulsation amplitude at firing frequency (J/deg)."""
     cam_torque_phase: float = 0.0
     """Phase of the pulsation against the crank events (rad)."""
@@ -121,7 +121,7 @@ EXHAUST = PhaserParams(
     flow_gain=2.0e-7,
     overlap=0.12,
     friction_torque_hot=0.009,
-    cam_torque_amp=0.03,
+    cam_torque_amp=0.015,
     cam_torque_phase=1.3,
     valve_centre_duty=0.47,
     valve_half_span=0.32,
@@ -273,14 +273,15 @@ def _clamp_stops(s, travel):
 
 @numba.njit(cache=True, fastmath=True)
 def advance(s, t0, t1, u_before, u_after, t_switch, crank0, crank_rate, pr, cond, dt,
-            sample_t, sample_out):
+            sample_t, sample_out, fine_out):
     """Integrate state ``s`` in place from ``t0`` to ``t1`` (s).
 
     The valve command is ``u_before`` until ``t_switch`` and ``u_after`` from then on (the
     transport delay puts a duty change mid-interval). The crank angle is
     ``crank0 + crank_rate·(t − t0)`` (deg). ``sample_t`` (sorted, inside [t0, t1]) are the crank
     events of the interval: the phase at each is written to ``sample_out`` (linear between RK4
-    steps, which are 0.1 ms apart).
+    steps). ``fine_out`` (length m, m dividing the step count) receives the phase at the m
+    equally spaced times ``t0 + (i+1)·(t1 − t0)/m``.
     """
     n = max(int(np.ceil((t1 - t0) / dt - 1e-9)), 1)
     h = (t1 - t0) / n
@@ -289,6 +290,8 @@ def advance(s, t0, t1, u_before, u_after, t_switch, crank0, crank_rate, pr, cond
     k3 = np.empty(5)
     k4 = np.empty(5)
     tmp = np.empty(5)
+    nf = fine_out.shape[0]
+    every = n // nf if nf > 0 else 1
     j = 0
     ns = sample_t.shape[0]
     while j < ns and sample_t[j] <= t0:
@@ -312,6 +315,8 @@ def advance(s, t0, t1, u_before, u_after, t_switch, crank0, crank_rate, pr, cond
         for m in range(5):
             s[m] += h / 6.0 * (k1[m] + 2.0 * k2[m] + 2.0 * k3[m] + k4[m])
         _clamp_stops(s, pr[I_TRAVEL])
+        if nf > 0 and (i + 1) % every == 0:
+            fine_out[(i + 1) // every - 1] = s[0]
         t_next = t + h
         while j < ns and sample_t[j] <= t_next:
             w = (sample_t[j] - t) / h

@@ -27,7 +27,7 @@ def _hold(p: PhaserParams, cond: Conditions, duty: float, y0: float, duration: f
     s[4] = min(max((duty * ca[2] - p.valve_centre_duty) / p.valve_half_span, -1.0), 1.0)
     times = np.arange(0.0, duration + 0.5 * step, step)
     out = np.empty_like(times)
-    advance(s, 0.0, duration, duty, duty, 0.0, 0.0, ca[0], pr, ca, DT_TRUTH, times, out)
+    advance(s, 0.0, duration, duty, duty, 0.0, 0.0, ca[0], pr, ca, DT_TRUTH, times, out, _NO_EVENTS)
     return times, out
 
 
@@ -94,7 +94,7 @@ def velocity_step_fit(p: PhaserParams, cond: Conditions, duty_step: float = 0.12
     ca = cond.as_array(p)
     s = initial_state(0.15 * p.travel_deg, p, cond)
     # Settle at the null first, so the step starts from rest.
-    advance(s, 0.0, 0.2, u0, u0, 0.0, 0.0, ca[0], pr, ca, DT_TRUTH, _NO_EVENTS, _NO_EVENTS)
+    advance(s, 0.0, 0.2, u0, u0, 0.0, 0.0, ca[0], pr, ca, DT_TRUTH, _NO_EVENTS, _NO_EVENTS, _NO_EVENTS)
     s[1] = 0.0
     dt = 0.0005
     n = int(0.25 / dt)
@@ -104,7 +104,7 @@ def velocity_step_fit(p: PhaserParams, cond: Conditions, duty_step: float = 0.12
         v[k] = s[1]
         t0 = k * dt
         u = u0 if t0 < p.transport_delay_s else u0 + duty_step
-        advance(s, t0, t0 + dt, u, u, 0.0, 0.0, ca[0], pr, ca, DT_TRUTH, _NO_EVENTS, _NO_EVENTS)
+        advance(s, t0, t0 + dt, u, u, 0.0, 0.0, ca[0], pr, ca, DT_TRUTH, _NO_EVENTS, _NO_EVENTS, _NO_EVENTS)
 
     def model(q):
         theta, tau, k = q

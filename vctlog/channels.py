@@ -1,0 +1,547 @@
+"""The channels file (CONTRACT §2): a recording's estimated states as an MCAP, written and read back.
+
+One MCAP holds, on the bench controller's 10 ms ticks, ``/vct/inlet`` and ``/vct/exhaust``
+(whichever actuators the recording has) and ``/engine``, plus ``/crank/events`` with one message
+per raw crank event, and a metadata record ``recording``. Messages are JSON (``json``) described
+by the JSON Schemas shipped in ``schemas/`` (``jsonschema``); chunks are zstd-compressed and
+CRC-checked, and a summary section (chunk and message indexes, statistics) lets readers seek.
+
+``log_time`` (and ``publish_time``) of every message is ``start_ns + round(t_s · 1e9)``: the
+recording's start in ns since the Unix epoch (0 when unknown) plus the message's own ``t_s``.
+
+Frames go in and come out with one column per message field, named as in the schema (the time
+column is ``t_s`` on every topic, the crank raster's ``time_s`` included). Numbers are Float64,
+flags Boolean, and JSON encoding round-trips every float exactly. A topic without messages is
+not in the file (the MCAP writer creates channels on their first message), so reading returns an
+empty ``/engine`` or ``/crank/events`` frame for it and leaves an actuator without ticks out.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import operator
+import struct
+import zlib
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from functools import cache
+from pathlib import Path
+from typing import Literal
+
+import foxglove
+import numpy as np
+import polars as pl
+import zstandard
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.reader import FOOTER_SIZE, make_reader
+from mcap.records import Chunk, Footer
+from mcap.stream_reader import MAGIC_SIZE, get_chunk_data_stream, read_magic
+from mcap.summary import Summary
+
+import vctlog
+from vctlog import ACTUATORS
+from vctlog.atomic import atomic_path
+from vctlog.errors import BadRecording
+from vctlog.recording.types import RecordingMeta
+from vctlog.resources import resource_dir
+
+TOPIC_INLET = "/vct/inlet"
+TOPIC_EXHAUST = "/vct/exhaust"
+TOPIC_ENGINE = "/engine"
+TOPIC_CRANK = "/crank/events"
+VCT_TOPICS = {"inlet": TOPIC_INLET, "exhaust": TOPIC_EXHAUST}
+"""Actuator name → its topic, in CONTRACT order."""
+
+SCHEMA_FILES = {
+    TOPIC_INLET: "vctlog.VctState.v1.json",
+    TOPIC_EXHAUST: "vctlog.VctState.v1.json",
+    TOPIC_ENGINE: "vctlog.Engine.v1.json",
+    TOPIC_CRANK: "vctlog.CrankEvent.v1.json",
+}
+"""Topic → the file in ``schemas/`` that describes its messages."""
+
+METADATA_NAME = "recording"
+METADATA_KEYS = ("source", "sha256", "engine_id", "bench_id", "started_at", "estimator_settings")
+"""Keys the caller gives the ``recording`` metadata record (see :func:`recording_metadata`).
+:func:`write_channels` adds ``vctlog_version`` and ``start_ns`` (the ``start_ns`` it was given)."""
+
+MESSAGE_ENCODING = "json"
+SCHEMA_ENCODING = "jsonschema"
+
+_WRITE_OPTIONS = {
+    "compression": MCAPCompression.Zstd,
+    # Level 1 measured faster than zstd's default (3) on these messages and no larger.
+    "compression_level": 1,
+    # Compress on the calling thread: the ingest budget is one core.
+    "compression_threads": 0,
+    "calculate_chunk_crcs": True,
+    "calculate_data_section_crc": True,
+    "calculate_summary_section_crc": True,
+}
+_SLAB = 1 << 16
+"""Messages turned into Python objects at a time while writing, to bound memory."""
+
+_MESSAGE_HEAD = 1 + 8 + 2 + 4 + 8 + 8
+"""Bytes before a Message record's data: opcode, length, channel id, sequence, two times."""
+_DATA_END_SIZE = 1 + 8 + 4
+
+
+@dataclass(frozen=True)
+class Field:
+    """One message field as its JSON Schema declares it."""
+
+    name: str
+    kind: Literal["number", "boolean"]
+    nullable: bool
+    required: bool
+    minimum: float | None = None
+    maximum: float | None = None
+
+    @property
+    def dtype(self) -> type[pl.DataType]:
+        return pl.Float64 if self.kind == "number" else pl.Boolean
+
+
+@dataclass(frozen=True)
+class MessageSchema:
+    """A message type: its MCAP schema name (the JSON Schema's title), ``$id``, bytes and fields."""
+
+    name: str
+    id: str
+    data: bytes
+    fields: tuple[Field, ...]
+    """In the schema's order, which is the order of the keys in every message."""
+
+    @property
+    def required(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.fields if f.required)
+
+    @property
+    def polars_schema(self) -> dict[str, type[pl.DataType]]:
+        return {f.name: f.dtype for f in self.fields}
+
+
+@dataclass(frozen=True)
+class Channels:
+    """A channels file read back: one polars frame per topic, columns named as the message fields."""
+
+    actuators: dict[str, pl.DataFrame]
+    """``inlet``/``exhaust`` → its ``/vct/*`` frame, for the actuators the file holds."""
+    engine: pl.DataFrame
+    crank: pl.DataFrame
+    metadata: dict[str, str]
+    """The ``recording`` metadata record."""
+    start_ns: int
+    """Recording start, ns since the Unix epoch (0 when unknown): ``log_time − t_s·1e9``."""
+
+
+@cache
+def message_schema(file_name: str) -> MessageSchema:
+    """The message type described by ``schemas/<file_name>``."""
+    data = (resource_dir("schemas") / file_name).read_bytes()
+    doc = json.loads(data)
+    required = set(doc["required"])
+    return MessageSchema(
+        name=doc["title"],
+        id=doc["$id"],
+        data=data,
+        fields=tuple(_field(name, spec, name in required) for name, spec in doc["properties"].items()),
+    )
+
+
+def _field(name: str, spec: Mapping[str, object], required: bool) -> Field:
+    types = spec["type"] if isinstance(spec["type"], list) else [spec["type"]]
+    kinds = [t for t in types if t != "null"]
+    if len(kinds) != 1 or kinds[0] not in ("number", "boolean"):
+        raise ValueError(f"schema field {name}: type {spec['type']!r} is not number/boolean (or null)")
+    return Field(
+        name=name,
+        kind=kinds[0],
+        nullable="null" in types,
+        required=required,
+        minimum=spec.get("minimum"),
+        maximum=spec.get("maximum"),
+    )
+
+
+def recording_start_ns(meta: RecordingMeta) -> int:
+    """The recording's start in whole ns since the Unix epoch, or 0 when the file does not say."""
+    if meta.started_at is None:
+        return 0
+    # Integer arithmetic: datetime.timestamp() is a float and loses sub-µs digits at epoch scale.
+    return (meta.started_at - datetime(1970, 1, 1, tzinfo=UTC)) // timedelta(microseconds=1) * 1000
+
+
+def recording_metadata(meta: RecordingMeta, estimator_settings: Mapping[str, object]) -> dict[str, str]:
+    """The ``recording`` metadata record for a recording and the estimator settings used on it.
+
+    Missing ids and start time are empty strings; the settings are JSON text (sorted keys).
+    """
+    return {
+        "source": meta.source.name,
+        "sha256": meta.sha256,
+        "engine_id": meta.engine_id or "",
+        "bench_id": meta.bench_id or "",
+        "started_at": meta.started_at.isoformat() if meta.started_at else "",
+        "estimator_settings": json.dumps(dict(estimator_settings), sort_keys=True),
+    }
+
+
+def write_channels(
+    path: Path,
+    *,
+    actuators: Mapping[str, pl.DataFrame],
+    engine: pl.DataFrame,
+    crank: pl.DataFrame,
+    metadata: Mapping[str, str],
+    start_ns: int = 0,
+) -> Path:
+    """Write a channels file at ``path`` and return it.
+
+    ``actuators``: ``inlet``/``exhaust`` (those present) → one row per 10 ms tick with the
+    ``vctlog.VctState`` fields (``t_s`` s, ``position_deg``, ``velocity_deg_s``,
+    ``velocity_std_deg_s``, ``measured_deg`` (null/NaN where there is none), ``reference_deg``,
+    ``duty``, ``valid``, optionally ``position_std_deg`` and ``at_stop``). ``engine``: one row per
+    tick with ``t_s``, ``engine_speed_rpm``, ``map_kpa``, ``oil_temp_c``. ``crank``: one row per
+    crank event with ``t_s`` (the recording's ``time_s``), ``crank_deg``, ``engine_speed_rpm``,
+    ``ivo_deg``, ``evo_deg``; the timing column of an actuator not in ``actuators`` may be left
+    out and is written null. Columns outside a topic's schema are refused; in nullable fields NaN
+    and inf are written as null. ``metadata`` holds :data:`METADATA_KEYS`. ``start_ns``: recording
+    start, ns since the Unix epoch (0 when unknown).
+
+    Raises ``ValueError`` for frames or metadata the schemas do not allow, before touching disk.
+    The file appears whole or not at all: it is written under a temporary name in the same
+    folder and renamed over ``path`` only once complete.
+    """
+    path = Path(path)
+    unknown = sorted(set(actuators) - set(VCT_TOPICS))
+    if unknown:
+        raise ValueError(f"unknown actuators {unknown}; expected some of {list(VCT_TOPICS)}")
+    if start_ns < 0:
+        raise ValueError(f"start_ns must be ≥ 0 (ns since the Unix epoch), got {start_ns}")
+    frames = {VCT_TOPICS[a]: actuators[a] for a in VCT_TOPICS if a in actuators}
+    frames[TOPIC_ENGINE] = engine
+    frames[TOPIC_CRANK] = _with_absent_timings(crank, actuators)
+    record = _recording_record(metadata, start_ns)
+    topics = list(frames)
+    messages = pl.concat(
+        [_encoded_messages(i, topic, frames[topic], start_ns) for i, topic in enumerate(topics)]
+    ).sort("log_time", maintain_order=True)  # time order across topics, as a recorder writes
+    with atomic_path(path) as tmp:
+        _write_mcap(tmp, topics, messages, record)
+    return path
+
+
+def _with_absent_timings(crank: pl.DataFrame, actuators: Mapping[str, object]) -> pl.DataFrame:
+    absent = [
+        f"{prefix}_deg"
+        for actuator, prefix in ACTUATORS.items()
+        if actuator not in actuators and f"{prefix}_deg" not in crank.columns
+    ]
+    return crank.with_columns(pl.lit(None, pl.Float64).alias(c) for c in absent)
+
+
+def _recording_record(metadata: Mapping[str, str], start_ns: int) -> dict[str, str]:
+    missing = [k for k in METADATA_KEYS if k not in metadata]
+    if missing:
+        raise ValueError(f"recording metadata lacks {missing}")
+    not_text = sorted(k for k, v in metadata.items() if not isinstance(k, str) or not isinstance(v, str))
+    if not_text:
+        raise ValueError(f"MCAP metadata values are strings; {not_text} are not")
+    return {**metadata, "vctlog_version": vctlog.__version__, "start_ns": str(start_ns)}
+
+
+def _encoded_messages(channel: int, topic: str, frame: pl.DataFrame, start_ns: int) -> pl.DataFrame:
+    """One row per message: ``channel`` (index into the topics), ``log_time`` (ns), ``data`` (JSON)."""
+    schema = message_schema(SCHEMA_FILES[topic])
+    fields = _conformed(topic, frame, schema)
+    if fields.height and not (
+        0 <= round(fields["t_s"].min() * 1e9) + start_ns
+        and round(fields["t_s"].max() * 1e9) + start_ns < 2**63
+    ):
+        raise ValueError(f"{topic}: start_ns + t_s·1e9 must lie in 0 … 2⁶³ ns (MCAP log times are unsigned)")
+    return fields.select(
+        pl.lit(channel, pl.UInt8).alias("channel"),
+        ((pl.col("t_s") * 1e9).round().cast(pl.Int64) + start_ns).alias("log_time"),
+        pl.struct(fields.columns).struct.json_encode().cast(pl.Binary).alias("data"),
+    )
+
+
+def _conformed(topic: str, frame: pl.DataFrame, schema: MessageSchema) -> pl.DataFrame:
+    """``frame`` as the schema's columns, in its order and dtypes, after checking what it allows."""
+    unknown = [c for c in frame.columns if c not in schema.polars_schema]
+    if unknown:
+        raise ValueError(f"{topic}: columns {unknown} are not fields of {schema.name}")
+    missing = [c for c in schema.required if c not in frame.columns]
+    if missing:
+        raise ValueError(f"{topic}: {schema.name} needs columns {missing}")
+    present = [f for f in schema.fields if f.name in frame.columns]
+    columns = []
+    for f in present:
+        dtype = frame.schema[f.name]
+        if f.kind == "boolean":
+            if dtype != pl.Boolean:
+                raise ValueError(f"{topic}: {f.name} must be Boolean, not {dtype}")
+            columns.append(pl.col(f.name))
+            continue
+        if not (dtype.is_numeric() or (f.nullable and dtype == pl.Null)):
+            raise ValueError(f"{topic}: {f.name} must be numeric, not {dtype}")
+        column = pl.col(f.name).cast(pl.Float64)
+        columns.append((pl.when(column.is_finite()).then(column) if f.nullable else column).alias(f.name))
+    conformed = frame.select(columns)
+    bad = conformed.select(_disallowed(f).sum().alias(f.name) for f in present).row(0, named=True)
+    for f in present:
+        if bad[f.name]:
+            raise ValueError(f"{topic}: {f.name} must be {_allowed(f)}; {bad[f.name]} rows are not")
+    return conformed
+
+
+def _disallowed(f: Field) -> pl.Expr:
+    column = pl.col(f.name)
+    bad = pl.lit(False) if f.nullable else column.is_null()
+    if f.kind == "number":
+        bad = bad | (column.is_not_null() & ~column.is_finite()).fill_null(False)
+        if f.minimum is not None:
+            bad = bad | (column < f.minimum).fill_null(False)
+        if f.maximum is not None:
+            bad = bad | (column > f.maximum).fill_null(False)
+    return bad
+
+
+def _allowed(f: Field) -> str:
+    text = "a finite number" if f.kind == "number" else "true or false"
+    if f.minimum is not None:
+        text += f" ≥ {f.minimum}"
+    if f.maximum is not None:
+        text += f" ≤ {f.maximum}"
+    return text + (" or null" if f.nullable else "")
+
+
+def _write_mcap(path: Path, topics: list[str], messages: pl.DataFrame, record: dict[str, str]) -> None:
+    """Write ``messages`` (from :func:`_encoded_messages`, in file order) with the Rust MCAP writer."""
+    # A context of our own: no other sink in the process sees these channels, nor ours theirs.
+    context = foxglove.Context()
+    options = MCAPWriteOptions(**_WRITE_OPTIONS)
+    with foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=options) as writer:
+        writer.write_metadata(METADATA_NAME, record)
+        channels = []
+        for topic in topics:
+            schema = message_schema(SCHEMA_FILES[topic])
+            channels.append(
+                foxglove.Channel(
+                    topic,
+                    schema=foxglove.Schema(name=schema.name, encoding=SCHEMA_ENCODING, data=schema.data),
+                    message_encoding=MESSAGE_ENCODING,
+                    context=context,
+                )
+            )
+        # The bare channel's log takes bytes as they are (the wrapper's type checks cost ~20 %),
+        # and map/deque run the per-message calls without a Python-level loop (~2x faster).
+        log = [c.base.log for c in channels]
+        for start in range(0, messages.height, _SLAB):
+            slab = messages.slice(start, _SLAB)
+            calls = map(log.__getitem__, slab["channel"].to_list())
+            deque(map(operator.call, calls, slab["data"].to_list(), slab["log_time"].to_list()), maxlen=0)
+    # Leaving the block closed the writer, which raises any I/O error that log() could only report.
+    for c in channels:
+        c.close()
+
+
+class _Unreadable(Exception):
+    """Why a channels file cannot be read (turned into BadRecording with its path)."""
+
+
+def read_channels(path: Path) -> Channels:
+    """Read a channels file written by :func:`write_channels`.
+
+    Every CRC is checked (chunks, data section, summary section): a corrupt, truncated or
+    foreign file raises :class:`~vctlog.errors.BadRecording` naming it.
+    """
+    path = Path(path)
+    try:
+        buf = path.read_bytes()
+    except OSError as e:
+        raise BadRecording(path, f"cannot read the channels file: {e.strerror or e}") from e
+    try:
+        return _decoded(buf)
+    except _Unreadable as e:
+        raise BadRecording(path, str(e)) from None
+    except (
+        McapError,
+        ValueError,
+        KeyError,
+        IndexError,
+        struct.error,
+        zstandard.ZstdError,
+        pl.exceptions.PolarsError,
+    ) as e:
+        raise BadRecording(path, f"corrupt channels file ({type(e).__name__}: {e})") from e
+
+
+def _decoded(buf: bytes) -> Channels:
+    _check_section_crcs(buf)
+    reader = make_reader(io.BytesIO(buf), validate_crcs=True)
+    summary = reader.get_summary()
+    if summary is None or summary.statistics is None:
+        raise _Unreadable("not a channels file: no summary section with statistics")
+    record = next((m.metadata for m in reader.iter_metadata() if m.name == METADATA_NAME), None)
+    if record is None:
+        raise _Unreadable(f"not a channels file: no {METADATA_NAME!r} metadata record")
+    if "start_ns" not in record:
+        raise _Unreadable(f"not a channels file: its {METADATA_NAME!r} metadata record has no start_ns")
+    topics = _known_channels(summary)
+    payloads = _message_payloads(buf, summary, set(topics))
+    frames: dict[str, pl.DataFrame] = {}
+    for channel_id, topic in topics.items():
+        frames[topic] = _frame(topic, payloads[channel_id])
+        expected = summary.statistics.channel_message_counts.get(channel_id, 0)
+        if frames[topic].height != expected:
+            raise _Unreadable(
+                f"corrupt channels file: {topic} has {frames[topic].height} messages,"
+                f" its summary says {expected}"
+            )
+    return Channels(
+        actuators={a: frames[t] for a, t in VCT_TOPICS.items() if t in frames},
+        engine=frames.get(TOPIC_ENGINE, _empty(TOPIC_ENGINE)),
+        crank=frames.get(TOPIC_CRANK, _empty(TOPIC_CRANK)),
+        metadata=dict(record),
+        start_ns=int(record["start_ns"]),
+    )
+
+
+def _check_section_crcs(buf: bytes) -> None:
+    """Check the footer, the summary CRC and the data section CRC.
+
+    The mcap reader that seeks (the only fast one) checks chunk CRCs but neither of these, and
+    the one that streams checks the data section at Python speed per message; yet only these two
+    cover the message indexes and chunk indexes that the fast read relies on.
+    """
+    truncated = _Unreadable("truncated or not an MCAP file (no footer at its end)")
+    if len(buf) < 2 * MAGIC_SIZE + FOOTER_SIZE:
+        raise truncated
+    tail = ReadDataStream(io.BytesIO(buf[-(FOOTER_SIZE + MAGIC_SIZE) :]))
+    if tail.read1() != Opcode.FOOTER:
+        raise truncated
+    tail.read8()
+    footer = Footer.read(tail)
+    read_magic(tail)
+    start = footer.summary_start
+    if start == 0 or start > len(buf) - FOOTER_SIZE - MAGIC_SIZE or start < _DATA_END_SIZE:
+        raise _Unreadable("not a channels file: no summary section")
+    view = memoryview(buf)
+    if footer.summary_crc and zlib.crc32(view[start : -(MAGIC_SIZE + 4)]) != footer.summary_crc:
+        raise _Unreadable("corrupt channels file: summary section CRC mismatch")
+    opcode, length, data_crc = struct.unpack_from("<BQI", buf, start - _DATA_END_SIZE)
+    if opcode != Opcode.DATA_END or length != 4:
+        raise _Unreadable("corrupt channels file: no data-end record before the summary section")
+    if data_crc and zlib.crc32(view[: start - _DATA_END_SIZE]) != data_crc:
+        raise _Unreadable("corrupt channels file: data section CRC mismatch")
+
+
+def _known_channels(summary: Summary) -> dict[int, str]:
+    """Channel id → topic for the channels of our topics, after checking their encodings."""
+    topics = {}
+    for channel_id, channel in summary.channels.items():
+        if channel.topic not in SCHEMA_FILES:
+            continue
+        expected = message_schema(SCHEMA_FILES[channel.topic])
+        schema = summary.schemas.get(channel.schema_id)
+        if (
+            channel.message_encoding != MESSAGE_ENCODING
+            or schema is None
+            or schema.encoding != SCHEMA_ENCODING
+            or schema.name != expected.name
+        ):
+            raise _Unreadable(
+                f"not a channels file: {channel.topic} does not carry {expected.name} JSON messages"
+            )
+        found = json.loads(schema.data).get("$id")
+        if found != expected.id:
+            raise _Unreadable(
+                f"unsupported channels file: {channel.topic} has schema {found};"
+                f" this vctlog reads {expected.id}"
+            )
+        if channel.topic in topics.values():
+            raise _Unreadable(f"not a channels file: {channel.topic} appears on two channels")
+        topics[channel_id] = channel.topic
+    return topics
+
+
+def _message_payloads(buf: bytes, summary: Summary, channel_ids: set[int]) -> dict[int, list[bytes]]:
+    """The data of every message on ``channel_ids``, in file order.
+
+    Messages are found through the message indexes and cut out of each decompressed chunk with
+    numpy: the mcap reader builds a Python object per record, ~10 µs a message.
+    """
+    payloads: dict[int, list[bytes]] = {c: [] for c in channel_ids}
+    stream = io.BytesIO(buf)
+    for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        offsets = {
+            c: _indexed_offsets(buf, at, c)
+            for c, at in index.message_index_offsets.items()
+            if c in channel_ids
+        }
+        if not offsets:
+            continue
+        stream.seek(index.chunk_start_offset)
+        records = ReadDataStream(stream)
+        if records.read1() != Opcode.CHUNK:
+            raise _Unreadable(f"corrupt channels file: no chunk at offset {index.chunk_start_offset}")
+        records.read8()
+        content, size = get_chunk_data_stream(Chunk.read(records), validate_crc=True)
+        raw = content.read(size)
+        for channel_id, at in offsets.items():
+            payloads[channel_id].extend(_message_data(raw, at, channel_id))
+    return payloads
+
+
+def _indexed_offsets(buf: bytes, at: int, channel_id: int) -> np.ndarray:
+    """Offsets into the decompressed chunk of the messages listed by the message index at ``at``."""
+    opcode, _, indexed_channel, size = struct.unpack_from("<BQHI", buf, at)
+    if opcode != Opcode.MESSAGE_INDEX or indexed_channel != channel_id:
+        raise _Unreadable(f"corrupt channels file: no message index of channel {channel_id} at offset {at}")
+    entries = np.frombuffer(buf, dtype="<u8", count=size // 8, offset=at + 15).reshape(-1, 2)
+    return np.sort(entries[:, 1]).astype(np.int64)
+
+
+def _message_data(raw: bytes, offsets: np.ndarray, channel_id: int) -> list[bytes]:
+    if offsets.size == 0:
+        return []
+    if offsets[0] < 0 or offsets[-1] + _MESSAGE_HEAD > len(raw):
+        raise _Unreadable("corrupt channels file: a message index points outside its chunk")
+    view = np.frombuffer(raw, np.uint8)
+    head = view[offsets[:, None] + np.arange(11)]
+    length = head[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
+    channel = head[:, 9:11].copy().view("<u2")[:, 0]
+    ends = offsets + 9 + length
+    if (
+        (head[:, 0] != Opcode.MESSAGE).any()
+        or (channel != channel_id).any()
+        or (length < _MESSAGE_HEAD - 9).any()
+        or ends.max() > len(raw)
+    ):
+        raise _Unreadable("corrupt channels file: a message index does not match its chunk's messages")
+    starts = offsets + _MESSAGE_HEAD
+    return [raw[s:e] for s, e in zip(starts.tolist(), ends.tolist(), strict=True)]
+
+
+def _frame(topic: str, payloads: list[bytes]) -> pl.DataFrame:
+    """The messages' fields as a frame, with the columns the writer wrote (its first message's keys)."""
+    schema = message_schema(SCHEMA_FILES[topic])
+    if not payloads:
+        return _empty(topic)
+    keys = list(json.loads(payloads[0]))
+    if any(k not in schema.polars_schema for k in keys) or any(k not in keys for k in schema.required):
+        raise _Unreadable(f"not a channels file: {topic} messages do not have the fields of {schema.name}")
+    return pl.read_ndjson(b"\n".join(payloads), schema=schema.polars_schema).select(keys)
+
+
+def _empty(topic: str) -> pl.DataFrame:
+    schema = message_schema(SCHEMA_FILES[topic])
+    return pl.DataFrame(schema={f.name: f.dtype for f in schema.fields if f.required})

@@ -1,0 +1,113 @@
+"""Ingest: a bench recording → the 10 ms channels of CONTRACT §2.
+
+:func:`channel_frames` is the pure middle (recording in, typed frames out: the Kalman
+estimate of each actuator on the ctrl raster's ticks, the engine channels, the raw crank
+events); :func:`ingest` puts the reader and the MCAP writer around it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from vctlog import ACTUATORS
+from vctlog.channels import recording_metadata, recording_start_ns, write_channels
+from vctlog.estimate import KalmanSettings, estimate_cam
+from vctlog.recording import Recording, read_recording
+
+CHANNELS_FILE = "channels.mcap"
+
+
+@dataclass(frozen=True)
+class ChannelFrames:
+    """What a channels file holds, as frames with the message fields as columns."""
+
+    actuators: dict[str, pl.DataFrame]
+    engine: pl.DataFrame
+    crank: pl.DataFrame
+    metadata: dict[str, str]
+    start_ns: int
+
+
+def _latest_at(tick_t: np.ndarray, event_t: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """The latest event value at or before each tick (NaN before the first event)."""
+    i = np.searchsorted(event_t, tick_t, side="right") - 1
+    out = np.where(i >= 0, values[np.maximum(i, 0)], np.nan)
+    return out
+
+
+def _filled(x: np.ndarray) -> np.ndarray:
+    """Estimates outside the readings' span carry the nearest one (flagged invalid anyway),
+    so that every tick has a number, as the schema wants."""
+    ok = np.isfinite(x)
+    if ok.all() or not ok.any():
+        return x
+    idx = np.where(ok, np.arange(len(x)), 0)
+    np.maximum.accumulate(idx, out=idx)
+    first = np.flatnonzero(ok)[0]
+    idx[:first] = first
+    return x[idx]
+
+
+def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> ChannelFrames:
+    """Estimate every actuator of ``rec`` on its 10 ms ticks and lay out the channels."""
+    settings = KalmanSettings() if settings is None else settings
+    ctrl, crank = rec.ctrl, rec.crank
+    tick_t = ctrl["time_s"].to_numpy()
+    event_t = crank["time_s"].to_numpy()
+    bridged = ctrl["bridged"].to_numpy()
+    actuators: dict[str, pl.DataFrame] = {}
+    used: dict[str, dict] = {}
+    for name in rec.actuators:
+        p = ACTUATORS[name]
+        reading = crank[f"{p}_deg"].to_numpy().astype(np.float64, copy=False)
+        reading = np.where(np.isfinite(reading), reading, np.nan)
+        est = estimate_cam(event_t, reading, tick_t, settings)
+        used[name] = {**asdict(est.settings), "mean_nis": est.innovations.mean_nis}
+        actuators[name] = pl.DataFrame(
+            {
+                "t_s": tick_t,
+                "position_deg": _filled(est.position_deg),
+                "velocity_deg_s": _filled(est.velocity_deg_s),
+                "velocity_std_deg_s": _filled(est.velocity_std_deg_s),
+                "position_std_deg": _filled(est.position_std_deg),
+                "measured_deg": _latest_at(tick_t, event_t, reading),
+                "reference_deg": ctrl[f"{p}_ref_deg"].to_numpy(),
+                "duty": ctrl[f"{p}_duty"].to_numpy(),
+                "valid": est.valid & ~bridged,
+                "at_stop": est.at_stop,
+            }
+        ).with_columns(pl.col("measured_deg").fill_nan(None))
+    engine = pl.DataFrame(
+        {
+            "t_s": tick_t,
+            "engine_speed_rpm": _latest_at(tick_t, event_t, crank["engine_speed_rpm"].to_numpy()),
+            "map_kpa": ctrl["map_kpa"].to_numpy(),
+            "oil_temp_c": ctrl["oil_temp_c"].to_numpy(),
+        }
+    ).with_columns(pl.col("engine_speed_rpm").fill_nan(None))
+    crank_out = crank.rename({"time_s": "t_s"}).drop("bridged")
+    return ChannelFrames(
+        actuators=actuators,
+        engine=engine,
+        crank=crank_out,
+        metadata=recording_metadata(rec.meta, used),
+        start_ns=recording_start_ns(rec.meta),
+    )
+
+
+def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | None = None) -> Path:
+    """Read the recording ``source`` and write ``out_dir/channels.mcap`` (atomically)."""
+    rec = read_recording(source)
+    frames = channel_frames(rec, settings)
+    return write_channels(
+        Path(out_dir) / CHANNELS_FILE,
+        actuators=frames.actuators,
+        engine=frames.engine,
+        crank=frames.crank,
+        metadata=frames.metadata,
+        start_ns=frames.start_ns,
+    )
