@@ -7,6 +7,7 @@ configuration (argparse's own status for usage errors).
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -69,6 +70,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_ingest(args: argparse.Namespace) -> int:
+    from vctlog.ingest import ingest
+
+    out = ingest(args.rec, args.out)
+    if not args.quiet:
+        print(out)
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vctlog", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"vctlog {__version__}")
@@ -89,10 +99,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fraction of crank events the logger loses")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("ingest", help="recording -> DIR/channels.mcap (Kalman position and velocity at 10 ms)")
+    p.add_argument("rec", help="a recording: .mf4, either file of a pair, or a pair's stem")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_ingest)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    # asammdf logs its own tracebacks on damaged files; vctlog reports one line per file instead.
+    logging.getLogger("asammdf").setLevel(logging.CRITICAL)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -14,6 +14,7 @@ import polars as pl
 
 from vctlog import ACTUATORS
 from vctlog.model import ActuatorModel, StaticMap
+from vctlog.recording.channels import CRANK_CHANNELS, CTRL_CHANNELS
 from vctlog.recording.types import Recording, RecordingMeta
 from vctlog.sim.bench import (
     TICK_S,
@@ -286,8 +287,10 @@ def simulate(config: SimConfig = SimConfig(), progress: Callable[[int], None] | 
     ctrl_cols["oil_temp_c"] = np.round(profile.oil_temp_c, 1)
 
     keep = rng_drop.random(len(event_t)) >= config.dropout_rate
-    crank = pl.DataFrame({k: v[keep] for k, v in crank_cols.items()}).with_columns(bridged=pl.lit(False))
-    ctrl = pl.DataFrame(ctrl_cols).with_columns(bridged=pl.lit(False))
+    # Columns in the order the readers return them, so a recording equals its read-back.
+    crank = pl.DataFrame({k: crank_cols[k][keep] for k in ("time_s", *CRANK_CHANNELS) if k in crank_cols})
+    ctrl = pl.DataFrame({k: ctrl_cols[k] for k in ("time_s", *CTRL_CHANNELS) if k in ctrl_cols})
+    crank, ctrl = (f.with_columns(bridged=pl.lit(False)) for f in (crank, ctrl))
     cfg = asdict(config)
     cfg["duration_s"] = duration
     meta = RecordingMeta(

@@ -1,0 +1,46 @@
+"""The channels of a bench recording (CONTRACT §1): names in output order, units, actuator prefixes."""
+
+from __future__ import annotations
+
+from vctlog import ACTUATORS
+from vctlog.recording.types import CRANK_COLUMNS, CTRL_COLUMNS, actuator_columns
+
+CRANK_CHANNELS: tuple[str, ...] = CRANK_COLUMNS[1:] + tuple(
+    c for a in ACTUATORS for c in actuator_columns(a)["crank"]
+)
+"""Crank-raster channels besides ``time_s``, in output column order."""
+
+REF_CHANNELS = tuple(f"{p}_ref_deg" for p in ACTUATORS.values())
+DUTY_CHANNELS = tuple(f"{p}_duty" for p in ACTUATORS.values())
+
+CTRL_CHANNELS: tuple[str, ...] = REF_CHANNELS + DUTY_CHANNELS + CTRL_COLUMNS[1:]
+"""Ctrl-raster channels besides ``time_s``, in output column order (the CONTRACT's order)."""
+
+ACTUATOR_CHANNELS = {
+    a: actuator_columns(a)["crank"] + actuator_columns(a)["ctrl"] for a in ACTUATORS
+}
+"""Every channel an actuator contributes, e.g. inlet → ivo_deg, ivo_ref_deg, ivo_duty."""
+
+UNITS = {
+    "time_s": "s",
+    "crank_deg": "deg",
+    "engine_speed_rpm": "rpm",
+    "map_kpa": "kPa",
+    "oil_temp_c": "degC",
+    **{c: "deg" for c in REF_CHANNELS},
+    **{c: "1" for c in DUTY_CHANNELS},
+    **{actuator_columns(a)["crank"][0]: "deg" for a in ACTUATORS},
+}
+"""The unit each channel is written with (duty as a fraction, unit ``1``)."""
+
+UNIT_SPELLINGS = {
+    "s": {"s", "sec"},
+    "deg": {"deg", "°", "°ca", "degca", "deg ca", "°kw", "degree", "degrees"},
+    "rpm": {"rpm", "1/min", "min-1", "min^-1", "u/min"},
+    "kPa": {"kpa"},
+    "degC": {"degc", "°c", "deg c", "c"},
+}
+"""Unit strings (lower-case) accepted as meaning each written unit; an empty unit is accepted too."""
+
+FRACTION_UNITS = {"1", "-", "fraction", "frac"}
+PERCENT_UNITS = {"%"}

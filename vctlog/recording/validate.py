@@ -1,0 +1,324 @@
+"""Validation of a bench recording (CONTRACT §1): structure, time, plausible ranges, dropouts.
+
+Uncompressed MDF4 has no checksum, so corrupt bytes read back silently: every value is
+range-checked, and the crank raster's event angles and times are checked against each other, so
+that corruption is refused rather than passed on.
+
+Dropouts (NaN/inf, or null in Parquet/CSV) shorter than ``max_dropout_s`` are bridged and flagged
+in the ``bridged`` column: on the crank raster the readings are left null (the estimator skips
+them); on the ctrl raster values are held from the last good row (the first good one for a
+leading dropout). A dropout's length is the time from its first bad row to the next good row,
+so n bad rows on a 10 ms raster last n·10 ms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from vctlog import ACTUATORS
+from vctlog.errors import BadRecording
+from vctlog.recording.channels import ACTUATOR_CHANNELS, CRANK_CHANNELS, CTRL_CHANNELS
+from vctlog.recording.raw import RawRecording
+from vctlog.recording.types import CRANK_COLUMNS, CTRL_COLUMNS, Recording, RecordingMeta
+
+_EPS_S = 1e-9
+"""Slack on time comparisons, so that 10 rows of 0.01 s count as 0.1 s despite rounding."""
+
+
+@dataclass(frozen=True)
+class ValidationSettings:
+    """Limits a recording must respect; values outside them are taken as corruption."""
+
+    max_dropout_s: float = 0.1
+    """Dropouts (and ctrl-raster gaps) this long or longer make a recording bad, s."""
+    crank_step_deg: float = 180.0
+    """Crank angle between consecutive crank events, deg."""
+    crank_step_tolerance_deg: float = 10.0
+    """Allowed deviation of a crank_deg step from a whole number of events, deg."""
+    event_timing_factor: float = 2.0
+    """How far an event interval may differ from what engine_speed_rpm implies (×/÷)."""
+    engine_speed_rpm: tuple[float, float] = (100.0, 10000.0)
+    cam_deg: tuple[float, float] = (-100.0, 200.0)
+    """Cam timing, measured and reference, crank deg."""
+    duty: tuple[float, float] = (0.0, 1.0)
+    map_kpa: tuple[float, float] = (0.0, 400.0)
+    oil_temp_c: tuple[float, float] = (-50.0, 200.0)
+
+    def range_of(self, channel: str) -> tuple[tuple[float, float], str] | None:
+        """(lo, hi) and unit text for a channel's plausible values; None for crank_deg."""
+        if channel == "engine_speed_rpm":
+            return self.engine_speed_rpm, " rpm"
+        if channel.endswith("_duty"):
+            return self.duty, " (duty is a fraction)"
+        if channel == "map_kpa":
+            return self.map_kpa, " kPa"
+        if channel == "oil_temp_c":
+            return self.oil_temp_c, " °C"
+        if channel.endswith("_deg") and channel != "crank_deg":
+            return self.cam_deg, "°"
+        return None
+
+
+def validated(raw: RawRecording, meta: RecordingMeta, settings: ValidationSettings) -> Recording:
+    """The Recording that ``raw`` holds, checked and with short dropouts bridged.
+
+    Raises BadRecording (naming the raster's file and one reason) for the first problem found.
+    """
+    actuators = _actuators_present(raw)
+    crank_names = CRANK_COLUMNS[1:] + tuple(c for c in CRANK_CHANNELS if _wanted(c, actuators))
+    ctrl_names = tuple(c for c in CTRL_CHANNELS if c in CTRL_COLUMNS or _wanted(c, actuators))
+    _require_channels(raw.crank, crank_names, "crank", raw.crank_file)
+    _require_channels(raw.ctrl, ctrl_names, "ctrl", raw.ctrl_file)
+
+    notes = list(raw.notes)
+    crank_t = _checked_time(raw.crank, "crank", raw.crank_file)
+    ctrl_t = _checked_time(raw.ctrl, "ctrl", raw.ctrl_file)
+    if crank_t[-1] < ctrl_t[0] or ctrl_t[-1] < crank_t[0]:
+        raise BadRecording(
+            raw.crank_file,
+            f"crank raster (t={crank_t[0]:.2f}…{crank_t[-1]:.2f} s) and ctrl raster "
+            f"(t={ctrl_t[0]:.2f}…{ctrl_t[-1]:.2f} s) do not overlap",
+        )
+    crank = _validated_crank(raw, crank_t, crank_names, settings, notes)
+    ctrl = _validated_ctrl(raw, ctrl_t, ctrl_names, settings, notes)
+    return Recording(crank=crank, ctrl=ctrl, meta=meta, notes=tuple(notes))
+
+
+def _wanted(channel: str, actuators: tuple[str, ...]) -> bool:
+    return any(channel in ACTUATOR_CHANNELS[a] for a in actuators)
+
+
+def _actuators_present(raw: RawRecording) -> tuple[str, ...]:
+    columns = set(raw.crank.columns) | set(raw.ctrl.columns)
+    present = tuple(a for a in ACTUATORS if columns & set(ACTUATOR_CHANNELS[a]))
+    if not present:
+        prefixes = " nor ".join(f"{p}_*" for p in ACTUATORS.values())
+        raise BadRecording(raw.crank_file, f"no actuator channels: neither {prefixes}")
+    return present
+
+
+def _require_channels(frame: pl.DataFrame, names: tuple[str, ...], raster: str, file: Path) -> None:
+    for name in ("time_s",) + names:
+        if name not in frame.columns:
+            raise BadRecording(file, f"required channel {name} missing from the {raster} raster")
+
+
+def _checked_time(frame: pl.DataFrame, raster: str, file: Path) -> np.ndarray:
+    """The raster's time_s (s), which must be finite and strictly increasing over ≥ 2 rows."""
+    if frame.height < 2:
+        raise BadRecording(
+            file, f"{raster} raster has {frame.height} row(s); at least 2 are needed"
+        )
+    t = frame["time_s"].to_numpy()
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        value = "NaN" if np.isnan(t[bad[0]]) else t[bad[0]]
+        raise BadRecording(file, f"{raster} raster: time_s is {value} at index {bad[0]}")
+    back = np.flatnonzero(np.diff(t) <= 0)
+    if back.size:
+        i = int(back[0]) + 1
+        raise BadRecording(
+            file,
+            f"{raster} raster: time_s is not strictly increasing at index {i} "
+            f"(t={t[i]:.6g} s after t={t[i - 1]:.6g} s)",
+        )
+    return t
+
+
+@dataclass(frozen=True)
+class _Dropouts:
+    """Runs of non-finite values in one channel: first row, row after the run, length in s."""
+
+    starts: np.ndarray
+    ends: np.ndarray
+    durations_s: np.ndarray
+
+    @property
+    def rows(self) -> int:
+        return int((self.ends - self.starts).sum())
+
+
+def _dropouts(bad: np.ndarray, t: np.ndarray) -> _Dropouts:
+    edges = np.diff(bad.view(np.int8), prepend=np.int8(0), append=np.int8(0))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1)
+    # A run reaching the end lasts until the row that would have come next.
+    t_after = np.append(t, t[-1] + (t[-1] - t[-2]))
+    return _Dropouts(starts, ends, t_after[ends] - t[starts])
+
+
+def _checked_values(
+    name: str, x: np.ndarray, t: np.ndarray, settings: ValidationSettings, file: Path
+) -> tuple[np.ndarray, _Dropouts]:
+    """The channel's non-finite mask and its dropouts, refusing long dropouts and implausible values."""
+    bad = ~np.isfinite(x)
+    drops = _dropouts(bad, t)
+    if bad.all():
+        raise BadRecording(file, f"{name} has no finite value")
+    long = np.flatnonzero(drops.durations_s >= settings.max_dropout_s - _EPS_S)
+    if long.size:
+        i = long[0]
+        start = drops.starts[i]
+        kind = "NaN" if np.isnan(x[start]) else f"{x[start]}"
+        raise BadRecording(
+            file,
+            f"{name} is {kind} for {drops.durations_s[i]:.2f} s from t={t[start]:.2f} s "
+            f"(only dropouts shorter than {settings.max_dropout_s:g} s are bridged)",
+        )
+    limits = settings.range_of(name)
+    if limits is not None:
+        (lo, hi), unit = limits
+        with np.errstate(invalid="ignore"):
+            outside = np.flatnonzero(((x < lo) | (x > hi)) & ~bad)
+        if outside.size:
+            i = outside[0]
+            raise BadRecording(
+                file, f"{name} = {x[i]:.6g} at t={t[i]:.2f} s is outside {lo:g}…{hi:g}{unit}"
+            )
+    return bad, drops
+
+
+def _dropout_note(name: str, drops: _Dropouts, t: np.ndarray, how: str) -> str:
+    n = drops.starts.size
+    return (
+        f"{name}: {n} short dropout{'s' if n > 1 else ''} bridged ({drops.rows} rows, longest "
+        f"{drops.durations_s.max():.3f} s, first at t={t[drops.starts[0]]:.2f} s); {how}"
+    )
+
+
+def _validated_crank(
+    raw: RawRecording,
+    t: np.ndarray,
+    names: tuple[str, ...],
+    settings: ValidationSettings,
+    notes: list[str],
+) -> pl.DataFrame:
+    file = raw.crank_file
+    columns = {name: raw.crank[name].to_numpy() for name in names}
+
+    # An event whose angle is unknown is a missing event: its row goes, as if never logged.
+    no_angle, drops = _checked_values("crank_deg", columns["crank_deg"], t, settings, file)
+    if no_angle.any():
+        keep = ~no_angle
+        t = t[keep]
+        columns = {name: x[keep] for name, x in columns.items()}
+        notes.append(
+            _dropout_note("crank_deg", drops, raw.crank["time_s"].to_numpy(), "rows dropped")
+        )
+        if t.size < 2:
+            raise BadRecording(file, "crank raster has fewer than 2 events with a crank angle")
+
+    bridged = np.zeros(t.size, dtype=bool)
+    for name in names[1:]:
+        bad, drops = _checked_values(name, columns[name], t, settings, file)
+        if bad.any():
+            bridged |= bad
+            columns[name] = np.where(bad, np.nan, columns[name])  # inf too becomes null below
+            notes.append(_dropout_note(name, drops, t, "readings left null"))
+
+    events = _checked_events(columns["crank_deg"], t, columns["engine_speed_rpm"], settings, file)
+    missing = events - 1
+    if missing.any():
+        gaps = np.flatnonzero(missing)
+        worst = gaps[np.argmax(missing[gaps])]
+        notes.append(
+            f"crank raster: {int(missing.sum())} missing crank events in {gaps.size} "
+            f"gap{'s' if gaps.size > 1 else ''} (longest {int(missing[worst])} events "
+            f"before t={t[worst + 1]:.2f} s)"
+        )
+
+    frame = {"time_s": pl.Series("time_s", t, dtype=pl.Float64)}
+    for name in names:
+        frame[name] = pl.Series(name, columns[name], dtype=pl.Float64, nan_to_null=True)
+    frame["bridged"] = pl.Series("bridged", bridged, dtype=pl.Boolean)
+    return pl.DataFrame(frame)
+
+
+def _checked_events(
+    deg: np.ndarray, t: np.ndarray, rpm: np.ndarray, settings: ValidationSettings, file: Path
+) -> np.ndarray:
+    """Crank events per row step (1, or more where events are missing), checked against time."""
+    step = np.diff(deg)
+    events = np.rint(step / settings.crank_step_deg)
+    off = np.abs(step - events * settings.crank_step_deg)
+    wrong = np.flatnonzero((events < 1) | (off > settings.crank_step_tolerance_deg))
+    if wrong.size:
+        i = wrong[0]
+        raise BadRecording(
+            file,
+            f"crank_deg steps by {step[i]:.6g}° at t={t[i + 1]:.3f} s (index {i + 1}); "
+            f"expected a whole number of {settings.crank_step_deg:g}° crank events",
+        )
+    # Either neighbouring speed reading may describe the interval, depending on the bench.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fastest = np.fmax(rpm[:-1], rpm[1:])
+        slowest = np.fmin(rpm[:-1], rpm[1:])
+        seconds_per_event = 60.0 * settings.crank_step_deg / 360.0
+        dt = np.diff(t)
+        f = settings.event_timing_factor
+        too_short = dt < events * seconds_per_event / fastest / f
+        too_long = dt > events * seconds_per_event / slowest * f
+    wrong = np.flatnonzero(too_short | too_long)
+    if wrong.size:
+        i = wrong[0]
+        implied = events[i] * seconds_per_event / (fastest[i] if too_short[i] else slowest[i])
+        raise BadRecording(
+            file,
+            f"crank event at t={t[i + 1]:.6g} s comes {dt[i] * 1e3:.4g} ms after the previous "
+            f"one, but {int(events[i])}×{settings.crank_step_deg:g}° at engine_speed_rpm "
+            f"{rpm[i]:.6g}/{rpm[i + 1]:.6g} takes about {implied * 1e3:.4g} ms",
+        )
+    return events.astype(np.int64)
+
+
+def _validated_ctrl(
+    raw: RawRecording,
+    t: np.ndarray,
+    names: tuple[str, ...],
+    settings: ValidationSettings,
+    notes: list[str],
+) -> pl.DataFrame:
+    file = raw.ctrl_file
+    dt = np.diff(t)
+    tick = float(np.median(dt))
+    skipped = dt - tick
+    long = np.flatnonzero(skipped >= settings.max_dropout_s - _EPS_S)
+    if long.size:
+        i = long[0]
+        raise BadRecording(
+            file,
+            f"ctrl raster has no rows for {dt[i]:.2f} s after t={t[i]:.2f} s "
+            f"(its tick is {tick * 1e3:.3g} ms; gaps of {settings.max_dropout_s:g} s or more "
+            "are not bridged)",
+        )
+    gaps = np.flatnonzero(dt > 1.5 * tick)
+    if gaps.size:
+        notes.append(
+            f"ctrl raster: {gaps.size} gap{'s' if gaps.size > 1 else ''} of missing ticks "
+            f"(longest {dt[gaps].max():.3f} s, first after t={t[gaps[0]]:.2f} s)"
+        )
+
+    bridged = np.zeros(t.size, dtype=bool)
+    frame = {"time_s": pl.Series("time_s", t, dtype=pl.Float64)}
+    for name in names:
+        x = raw.ctrl[name].to_numpy()
+        bad, drops = _checked_values(name, x, t, settings, file)
+        if bad.any():
+            bridged |= bad
+            x = _held(x, ~bad)
+            notes.append(_dropout_note(name, drops, t, "values held from the last good row"))
+        frame[name] = pl.Series(name, x, dtype=pl.Float64)
+    frame["bridged"] = pl.Series("bridged", bridged, dtype=pl.Boolean)
+    return pl.DataFrame(frame)
+
+
+def _held(x: np.ndarray, good: np.ndarray) -> np.ndarray:
+    """``x`` with each bad value replaced by the last good one before it (first good one if none)."""
+    source = np.where(good, np.arange(x.size), -1)
+    np.maximum.accumulate(source, out=source)
+    source[source < 0] = np.argmax(good)
+    return x[source]
