@@ -1,0 +1,307 @@
+"""Cam position and velocity at the controller's 10 ms ticks, from crank-event readings.
+
+The readings arrive once per 180° of crank (irregular in time when the speed changes);
+identification wants velocity on the controller's uniform clock. :func:`estimate_cam`
+runs the Kalman filter of :mod:`vctlog.estimate.kalman` over one time-ordered sequence
+holding both the readings (measurement updates at their true times) and the ticks
+(prediction-only nodes), then the RTS smoother over the same sequence. The ticks are
+states of the sequence rather than values interpolated afterwards, so each tick gets the
+exact smoothed (or, with ``smoother=False``, the causal filtered) estimate at its own time,
+with its own covariance; a reading and a tick at the same instant are taken in that order.
+
+Noise settings left ``None`` come from the data by the rule in :mod:`vctlog.estimate.noise`;
+end stops are handled as in :mod:`vctlog.estimate.stops`.
+
+Validity: a tick is valid when it lies between the first and the last reading and not
+inside a gap longer than ``gap_s`` between consecutive readings (NaN readings are skipped
+and so widen gaps). Inside a long gap the estimate is still there, with the uncertainty
+the model grows across it, but flagged invalid — never silently bridged. Outside the span
+of the readings the arrays hold NaN. ``at_stop`` is a separate flag, set from the last
+reading before the actuator reached a stop to the last reading at it: the samples carry
+no information for model fits, and the ticks between the last free reading and the
+impact are extrapolations of the free motion.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import polars as pl
+from scipy.stats import chi2
+
+from vctlog.estimate.kalman import STATE_DIM, Model, initial_state, run_nodes
+from vctlog.estimate.noise import (
+    adaptive_process_noise,
+    measurement_variance,
+    process_noise_ml,
+    quantisation_step,
+    sensor_noise_std,
+)
+from vctlog.estimate.stops import detect_end_stops
+
+PRIOR_DERIVATIVE_STD = (500.0, 1.0e4)
+"""Prior std of velocity (deg/s) and acceleration (deg/s²) at the first reading: wider than
+the fastest stop-to-stop motion (~300 deg/s, reached within a few tens of ms)."""
+
+KICK_STD = (0.0, 500.0, 1.0e4)
+"""Std (deg, deg/s, deg/s²) of the state kick on the step into an end-stop impact. The
+position is continuous through an impact; the velocity (and acceleration) drop to zero
+within one event, so they get the prior's width and decouple across the impact."""
+
+MEAS_STD_FLOOR_DEG = 0.01
+"""Lower bound of sqrt(R) (deg): readings that never change (a parked actuator behind a
+coarse, non-dithering sensor) show no noise at all, and the filter needs some."""
+
+STOP_TOL_SIGMAS = 4.0
+"""End-stop tolerance in standard deviations of the reading noise (sqrt R)."""
+
+NIS_CONFIDENCE = 0.95
+
+
+@dataclass(frozen=True)
+class KalmanSettings:
+    """Configuration of :func:`estimate_cam`; ``None`` fields are estimated from the data.
+
+    ``model``: ``"cv"`` (position, velocity; white acceleration) or ``"ca"`` (adds
+    acceleration; white jerk). ``smoother``: RTS-smoothed estimates (batch logs can look
+    ahead) or the causal forward filter. ``sensor_std_deg``: white noise of the sensor
+    before quantisation (deg). ``quant_deg``: quantisation step of the readings (deg; 0 for
+    none). ``process_noise``: spectral density of the driving noise (deg²/s³ for cv, deg²/s⁵
+    for ca); None → maximum likelihood. ``adaptive_noise``: with ``process_noise`` None,
+    scale the process noise step by step to the motion (heavy-tailed model, rule step 5 in
+    :mod:`vctlog.estimate.noise`); a given ``process_noise`` is always constant. ``gap_s``: a
+    stretch without readings longer than this makes the ticks inside it invalid (s).
+    ``end_stops``: detect end stops and kick the state at impacts. ``end_stop_levels_deg``:
+    (low, high) travel limits (deg) when known; None → from the readings.
+    ``stop_min_events``: readings in a row at a level that make a stop. Settings taken from
+    the data come from the whole recording, for the filter as for the smoother.
+    """
+
+    model: Model = "cv"
+    smoother: bool = True
+    sensor_std_deg: float | None = None
+    quant_deg: float | None = None
+    process_noise: float | None = None
+    adaptive_noise: bool = True
+    gap_s: float = 0.1
+    end_stops: bool = True
+    end_stop_levels_deg: tuple[float, float] | None = None
+    stop_min_events: int = 5
+
+    def __post_init__(self):
+        if self.model not in STATE_DIM:
+            raise ValueError(f"model must be one of {sorted(STATE_DIM)}, got {self.model!r}")
+        for name in ("sensor_std_deg", "quant_deg"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and ≥ 0, got {value}")
+        if self.process_noise is not None and not (math.isfinite(self.process_noise) and self.process_noise > 0):
+            raise ValueError(f"process_noise must be finite and > 0, got {self.process_noise}")
+        if not self.gap_s > 0:
+            raise ValueError(f"gap_s must be > 0, got {self.gap_s}")
+        if self.stop_min_events < 2:
+            raise ValueError(f"stop_min_events must be ≥ 2, got {self.stop_min_events}")
+        if self.end_stop_levels_deg is not None:
+            lo, hi = self.end_stop_levels_deg
+            if not lo < hi:
+                raise ValueError(f"end_stop_levels_deg must be (low, high), got {self.end_stop_levels_deg}")
+
+    @property
+    def meas_var_deg2(self) -> float:
+        """Reading variance R = max(σ_sensor² + q_step²/12, MEAS_STD_FLOOR_DEG²) (deg²);
+        needs both set."""
+        if self.sensor_std_deg is None or self.quant_deg is None:
+            raise ValueError("sensor_std_deg and quant_deg must be set (see estimate_cam)")
+        return max(measurement_variance(self.sensor_std_deg, self.quant_deg), MEAS_STD_FLOOR_DEG**2)
+
+    @property
+    def meas_std_deg(self) -> float:
+        """Reading std sqrt(R) (deg)."""
+        return math.sqrt(self.meas_var_deg2)
+
+
+@dataclass(frozen=True)
+class InnovationStats:
+    """Forward-filter innovation statistics of the readings.
+
+    ``nis`` (per input event): normalised innovation squared ν²/S, NaN at events without an
+    update (NaN readings, the first reading, which is the prior, and end-stop impacts,
+    whose innovation is set by the kick). ``mean_nis``: mean over the ``count`` updates;
+    ``band``: its two-sided 95 % interval for a consistent filter, χ²(count)/count.
+    ``log_likelihood``: innovations log-likelihood of those updates.
+    """
+
+    nis: np.ndarray
+    count: int
+    mean_nis: float
+    band: tuple[float, float]
+    log_likelihood: float
+
+    @property
+    def consistent(self) -> bool:
+        """Mean NIS inside its 95 % band."""
+        return self.band[0] <= self.mean_nis <= self.band[1]
+
+
+@dataclass(frozen=True)
+class CamEstimate:
+    """Estimated cam position and velocity at each tick.
+
+    Arrays (one value per tick): ``t_s`` (s), ``position_deg``, ``velocity_deg_s``,
+    ``position_std_deg``, ``velocity_std_deg_s`` (one standard deviation), ``valid``
+    (estimate backed by readings around it), ``at_stop`` (actuator at an end stop),
+    ``noise_factor`` (process noise of the step into the tick over ``settings.process_noise``:
+    1 for a constant q, large where the actuator manoeuvres). ``settings``: the settings
+    used, every estimated field filled in (``end_stop_levels_deg`` holds the levels used,
+    None if no stop was found or detection was off).
+    """
+
+    t_s: np.ndarray
+    position_deg: np.ndarray
+    velocity_deg_s: np.ndarray
+    position_std_deg: np.ndarray
+    velocity_std_deg_s: np.ndarray
+    valid: np.ndarray
+    at_stop: np.ndarray
+    noise_factor: np.ndarray
+    settings: KalmanSettings
+    innovations: InnovationStats = field(repr=False)
+
+    def to_frame(self) -> pl.DataFrame:
+        """The per-tick arrays as a polars DataFrame (NaN estimates become null)."""
+        return pl.DataFrame(
+            {
+                "t_s": self.t_s,
+                "position_deg": self.position_deg,
+                "velocity_deg_s": self.velocity_deg_s,
+                "position_std_deg": self.position_std_deg,
+                "velocity_std_deg_s": self.velocity_std_deg_s,
+                "valid": self.valid,
+                "at_stop": self.at_stop,
+                "noise_factor": self.noise_factor,
+            }
+        ).with_columns(pl.col(pl.Float64).fill_nan(None))
+
+
+def _check_inputs(event_t: np.ndarray, event_deg: np.ndarray, tick_t: np.ndarray) -> None:
+    if event_t.ndim != 1 or event_t.shape != event_deg.shape:
+        raise ValueError(f"event_t and event_deg must be 1-D and alike, got {event_t.shape}, {event_deg.shape}")
+    if tick_t.ndim != 1:
+        raise ValueError(f"tick_t must be 1-D, got shape {tick_t.shape}")
+    for name, t in (("event_t", event_t), ("tick_t", tick_t)):
+        if not np.all(np.isfinite(t)):
+            raise ValueError(f"{name} must be finite")
+        if np.any(np.diff(t) <= 0):
+            raise ValueError(f"{name} must be strictly increasing")
+    if np.any(np.isinf(event_deg)):
+        raise ValueError("event_deg must not hold ±inf (NaN marks a missing reading)")
+
+
+def _innovation_stats(n_events: int, event_index, nu, s, skip) -> InnovationStats:
+    """Statistics of the innovations ``nu`` (variance ``s``) of the valid readings at
+    ``event_index`` of the input events; ``skip`` marks readings left out (impacts)."""
+    nis = np.full(n_events, np.nan)
+    used = np.isfinite(s) & ~skip
+    nis[event_index[used]] = nu[used] ** 2 / s[used]
+    count = int(used.sum())
+    ll = float(-0.5 * np.sum(np.log(2.0 * math.pi * s[used]) + nu[used] ** 2 / s[used]))
+    tail = (1.0 - NIS_CONFIDENCE) / 2.0
+    band = (float(chi2.ppf(tail, count) / count), float(chi2.ppf(1.0 - tail, count) / count))
+    return InnovationStats(nis, count, float(np.nanmean(nis)), band, ll)
+
+
+def estimate_cam(
+    event_t: np.ndarray,
+    event_deg: np.ndarray,
+    tick_t: np.ndarray,
+    settings: KalmanSettings | None = None,
+) -> CamEstimate:
+    """Cam position and velocity at the ticks ``tick_t`` (s, increasing) from the readings
+    ``event_deg`` (deg; NaN = missing, skipped) taken at the crank-event times ``event_t``
+    (s, increasing). ``settings`` None → ``KalmanSettings()``: every noise setting from the
+    data (rule in :mod:`vctlog.estimate.noise`). Needs at least 5 valid readings.
+    """
+    settings = KalmanSettings() if settings is None else settings
+    event_t = np.asarray(event_t, dtype=np.float64)
+    event_deg = np.asarray(event_deg, dtype=np.float64)
+    tick_t = np.asarray(tick_t, dtype=np.float64)
+    _check_inputs(event_t, event_deg, tick_t)
+    event_index = np.flatnonzero(np.isfinite(event_deg))
+    if event_index.size < 5:
+        raise ValueError(f"need at least 5 valid readings, got {event_index.size}")
+    ev_t, ev_z = event_t[event_index], event_deg[event_index]
+
+    quant = quantisation_step(ev_z) if settings.quant_deg is None else settings.quant_deg
+    sensor = sensor_noise_std(ev_t, ev_z, quant) if settings.sensor_std_deg is None else settings.sensor_std_deg
+    used = replace(settings, sensor_std_deg=sensor, quant_deg=quant)
+    R = used.meas_var_deg2
+
+    if settings.end_stops:
+        stops = detect_end_stops(
+            ev_z, STOP_TOL_SIGMAS * math.sqrt(R), settings.stop_min_events, settings.end_stop_levels_deg
+        )
+        at_stop_ev, impact, levels = stops.at_stop, stops.impact, stops.levels_deg
+    else:
+        at_stop_ev = impact = np.zeros(ev_z.size, dtype=bool)
+        levels = None
+
+    model = settings.model
+    d = STATE_DIM[model]
+    kick_var = np.square(KICK_STD[:d])
+    x0, P0 = initial_state(model, ev_z[0], R, PRIOR_DERIVATIVE_STD)
+    q = settings.process_noise
+    factors = np.ones(ev_t.size)
+    if q is None and settings.adaptive_noise:
+        q, factors = adaptive_process_noise(model, ev_t, ev_z, impact, x0, P0, R, kick_var)
+    elif q is None:
+        q = process_noise_ml(model, ev_t, ev_z, impact, x0, P0, R, kick_var)
+    used = replace(used, process_noise=q, end_stop_levels_deg=levels)
+
+    inside = (tick_t >= ev_t[0]) & (tick_t <= ev_t[-1])
+    tick_in = tick_t[inside]
+    # the reading at or after each tick closes the interval (previous reading, that reading]
+    # the tick lies in: its step's process noise, its gap and its stop flag are that interval's
+    nxt = np.searchsorted(ev_t, tick_in, side="left")
+    node_t = np.concatenate([ev_t, tick_in])
+    order = np.argsort(node_t, kind="stable")
+    node_z = np.concatenate([ev_z, np.full(tick_in.size, np.nan)])[order]
+    node_kick = np.concatenate([impact, np.zeros(tick_in.size, dtype=bool)])[order]
+    node_q = q * np.concatenate([factors, factors[nxt]])[order]
+    nodes = run_nodes(model, node_t[order], node_z, node_kick, x0, P0, node_q, R, kick_var, settings.smoother)
+
+    where = np.empty(order.size, dtype=np.int64)
+    where[order] = np.arange(order.size)
+    ev_node, tick_node = where[: ev_t.size], where[ev_t.size :]
+
+    n_tick = tick_t.size
+    est = np.full((n_tick, d), np.nan)
+    var = np.full((n_tick, d), np.nan)
+    est[inside] = nodes.x[tick_node]
+    var[inside] = np.diagonal(nodes.P[tick_node], axis1=1, axis2=2)
+
+    prev = np.maximum(nxt - 1, 0)
+    in_gap = (ev_t[nxt] - ev_t[prev] > settings.gap_s) & (tick_in < ev_t[nxt])
+    valid = np.zeros(n_tick, dtype=bool)
+    valid[inside] = ~in_gap
+    at_stop = np.zeros(n_tick, dtype=bool)
+    at_stop[inside] = at_stop_ev[nxt]
+    noise_factor = np.full(n_tick, np.nan)
+    noise_factor[inside] = factors[nxt]
+
+    innovations = _innovation_stats(
+        event_t.size, event_index, nodes.innovation[ev_node], nodes.innovation_var[ev_node], impact
+    )
+    return CamEstimate(
+        t_s=tick_t,
+        position_deg=est[:, 0],
+        velocity_deg_s=est[:, 1],
+        position_std_deg=np.sqrt(var[:, 0]),
+        velocity_std_deg_s=np.sqrt(var[:, 1]),
+        valid=valid,
+        at_stop=at_stop,
+        noise_factor=noise_factor,
+        settings=used,
+        innovations=innovations,
+    )

@@ -1,0 +1,450 @@
+"""Kalman filter and RTS smoother for a position measured at irregular times.
+
+The state is the position and its first ``d - 1`` time derivatives: ``d = 2`` is the
+constant-velocity model driven by white acceleration (``"cv"``), ``d = 3`` the
+constant-acceleration model driven by white jerk (``"ca"``). Both use the exact
+discretisation of the continuous model over any step ``dt`` (the "continuous white-noise"
+models, as ``filterpy.common.Q_continuous_white_noise`` builds them)::
+
+    cv: F = [[1, dt], [0, 1]]            Q = q·[[dt³/3, dt²/2], [dt²/2, dt]]
+    ca: F = [[1, dt, dt²/2], [0, 1, dt], [0, 0, 1]]
+        Q = q·[[dt⁵/20, dt⁴/8, dt³/6], [dt⁴/8, dt³/3, dt²/2], [dt³/6, dt²/2, dt]]
+
+with ``q`` the spectral density of the driving noise (deg²/s³ for cv, deg²/s⁵ for ca).
+The measurement is the position alone, ``H = [1, 0(, 0)]``, with variance ``R`` (deg²).
+
+The state sequence is a list of *nodes* in time order: measurement nodes (a reading to
+absorb) and prediction-only nodes (``z = NaN``, e.g. the 10 ms ticks at which an estimate
+is wanted). Because prediction-only nodes are ordinary members of the sequence, the RTS
+recursion passes through them and delivers the exact smoothed marginal at their times
+(the same as conditioning the Gaussian bridge between the neighbouring measurement nodes).
+A node flagged ``kick`` adds ``diag(kick_var)`` to the process noise of the step into it:
+large variances on the derivatives (none on the position) decouple the motion on either
+side while the position stays continuous — used at end-stop impacts, where the velocity
+drops to zero faster than any smooth model allows.
+
+The smoother solves with the predicted covariance by a Cholesky factorisation of its
+correlation matrix (its diagonal spans many decades), which keeps the smoothed covariances
+accurate to ~1e-12 of their range against a long-double reference. The loops are compiled
+with numba and written out in scalars (2×2 and 3×3 symmetric covariances): a step costs
+tens of nanoseconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numba
+import numpy as np
+
+Model = Literal["cv", "ca"]
+STATE_DIM: dict[str, int] = {"cv": 2, "ca": 3}
+"""State dimension per model: position + velocity (cv), + acceleration (ca)."""
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+# --- constant velocity: state (a, b) = (position, velocity), P = [[p00, p01], [p01, p11]] ---
+
+
+@numba.njit(cache=True, inline="always")
+def _cv_predict(a, b, p00, p01, p11, dt, q, kick, kv0, kv1):
+    a = a + dt * b
+    p00 = p00 + dt * (2.0 * p01 + dt * p11) + q * dt * dt * dt / 3.0
+    p01 = p01 + dt * p11 + q * dt * dt / 2.0
+    p11 = p11 + q * dt
+    if kick:
+        p00 += kv0
+        p11 += kv1
+    return a, b, p00, p01, p11
+
+
+@numba.njit(cache=True, inline="always")
+def _cv_update(a, b, p00, p01, p11, z, R):
+    nu = z - a
+    s = p00 + R
+    k0 = p00 / s
+    k1 = p01 / s
+    return (a + k0 * nu, b + k1 * nu, p00 - k0 * k0 * s, p01 - k0 * k1 * s, p11 - k1 * k1 * s, nu, s)
+
+
+@numba.njit(cache=True)
+def _cv_forward(t, z, kick, x0, P0, q, R, kv, xf, Pf, nu_out, s_out):
+    a, b = x0[0], x0[1]
+    p00, p01, p11 = P0[0, 0], P0[0, 1], P0[1, 1]
+    xf[0, 0], xf[0, 1] = a, b
+    Pf[0, 0, 0], Pf[0, 0, 1], Pf[0, 1, 0], Pf[0, 1, 1] = p00, p01, p01, p11
+    nu_out[0] = np.nan
+    s_out[0] = np.nan
+    for k in range(1, t.shape[0]):
+        a, b, p00, p01, p11 = _cv_predict(a, b, p00, p01, p11, t[k] - t[k - 1], q[k], kick[k], kv[0], kv[1])
+        if math.isnan(z[k]):
+            nu_out[k] = np.nan
+            s_out[k] = np.nan
+        else:
+            a, b, p00, p01, p11, nu_out[k], s_out[k] = _cv_update(a, b, p00, p01, p11, z[k], R)
+        xf[k, 0], xf[k, 1] = a, b
+        Pf[k, 0, 0], Pf[k, 0, 1], Pf[k, 1, 0], Pf[k, 1, 1] = p00, p01, p01, p11
+
+
+@numba.njit(cache=True)
+def _cv_log_likelihood(t, z, kick, x0, P0, q, R, kv):
+    a, b = x0[0], x0[1]
+    p00, p01, p11 = P0[0, 0], P0[0, 1], P0[1, 1]
+    ll = 0.0
+    for k in range(1, t.shape[0]):
+        a, b, p00, p01, p11 = _cv_predict(a, b, p00, p01, p11, t[k] - t[k - 1], q[k], kick[k], kv[0], kv[1])
+        a, b, p00, p01, p11, nu, s = _cv_update(a, b, p00, p01, p11, z[k], R)
+        if not kick[k]:
+            ll -= 0.5 * (_LOG_2PI + math.log(s) + nu * nu / s)
+    return ll
+
+
+@numba.njit(cache=True, inline="always")
+def _gain2(q00, q01, q11, c00, c01, c10, c11):
+    """C Pp⁻¹ for Pp = [[q00, q01], [q01, q11]], by a Cholesky solve of the correlation-scaled
+    system (Pp's diagonal spans decades: deg² against (deg/s)²)."""
+    s0, s1 = 1.0 / math.sqrt(q00), 1.0 / math.sqrt(q11)
+    r = q01 * s0 * s1
+    il = 1.0 / math.sqrt(1.0 - r * r)
+    y0, y1 = c00 * s0, (c01 * s1 - r * c00 * s0) * il
+    g01 = y1 * il * s1
+    g00 = (y0 - r * y1 * il) * s0
+    y0, y1 = c10 * s0, (c11 * s1 - r * c10 * s0) * il
+    g11 = y1 * il * s1
+    g10 = (y0 - r * y1 * il) * s0
+    return g00, g01, g10, g11
+
+
+@numba.njit(cache=True)
+def _cv_rts(t, kick, q, kv, xf, Pf, xs, Ps, energy):
+    n = t.shape[0]
+    xs[n - 1] = xf[n - 1]
+    Ps[n - 1] = Pf[n - 1]
+    energy[0] = np.nan
+    for k in range(n - 2, -1, -1):
+        dt = t[k + 1] - t[k]
+        p00, p01, p11 = Pf[k, 0, 0], Pf[k, 0, 1], Pf[k, 1, 1]
+        pa, pb, q00, q01, q11 = _cv_predict(xf[k, 0], xf[k, 1], p00, p01, p11, dt, q[k + 1], kick[k + 1], kv[0], kv[1])
+        # G = P Fᵀ Pp⁻¹
+        c00, c01 = p00 + dt * p01, p01
+        c10, c11 = p01 + dt * p11, p11
+        g00, g01, g10, g11 = _gain2(q00, q01, q11, c00, c01, c10, c11)
+        da, db = xs[k + 1, 0] - pa, xs[k + 1, 1] - pb
+        xs[k, 0] = xf[k, 0] + g00 * da + g01 * db
+        xs[k, 1] = xf[k, 1] + g10 * da + g11 * db
+        # Ps = P + G (Ps[k+1] - Pp) Gᵀ
+        d00 = Ps[k + 1, 0, 0] - q00
+        d01 = Ps[k + 1, 0, 1] - q01
+        d11 = Ps[k + 1, 1, 1] - q11
+        m00, m01 = g00 * d00 + g01 * d01, g00 * d01 + g01 * d11
+        m10, m11 = g10 * d00 + g11 * d01, g10 * d01 + g11 * d11
+        s00 = p00 + m00 * g00 + m01 * g01
+        s01 = p01 + m00 * g10 + m01 * g11
+        s11 = p11 + m10 * g10 + m11 * g11
+        Ps[k, 0, 0], Ps[k, 0, 1], Ps[k, 1, 0], Ps[k, 1, 1] = s00, s01, s01, s11
+        if kick[k + 1] or dt <= 0.0:
+            energy[k + 1] = np.nan
+            continue
+        # E[w wᵀ] of the step's process noise w = x[k+1] - F x[k] under the smoothed
+        # posterior (cross-covariance Cov(x[k], x[k+1]) = G Ps[k+1]), then tr(Q₁⁻¹ E[w wᵀ])
+        # with Q₁ the unit-density process noise of the step
+        r00, r01, r11 = Ps[k + 1, 0, 0], Ps[k + 1, 0, 1], Ps[k + 1, 1, 1]
+        c00, c01 = g00 * r00 + g01 * r01, g00 * r01 + g01 * r11
+        c10, c11 = g10 * r00 + g11 * r01, g10 * r01 + g11 * r11
+        f00, f01, f10, f11 = c00 + dt * c10, c01 + dt * c11, c10, c11
+        m0 = xs[k + 1, 0] - xs[k, 0] - dt * xs[k, 1]
+        m1 = xs[k + 1, 1] - xs[k, 1]
+        e00 = m0 * m0 + r00 - 2.0 * f00 + s00 + dt * (2.0 * s01 + dt * s11)
+        e01 = m0 * m1 + r01 - f01 - f10 + s01 + dt * s11
+        e11 = m1 * m1 + r11 - 2.0 * f11 + s11
+        i1 = 1.0 / dt
+        energy[k + 1] = i1 * (4.0 * e11 + i1 * (12.0 * i1 * e00 - 12.0 * e01))
+
+
+# --- constant acceleration: state (a, b, c), P symmetric with p00 p01 p02 p11 p12 p22 ---
+
+
+@numba.njit(cache=True, inline="always")
+def _ca_predict(a, b, c, p00, p01, p02, p11, p12, p22, dt, q, kick, kv0, kv1, kv2):
+    h = 0.5 * dt * dt
+    a = a + dt * b + h * c
+    b = b + dt * c
+    # A = F P (rows), then F P Fᵀ = A Fᵀ
+    a00, a01, a02 = p00 + dt * p01 + h * p02, p01 + dt * p11 + h * p12, p02 + dt * p12 + h * p22
+    a11, a12 = p11 + dt * p12, p12 + dt * p22
+    d2, d3 = dt * dt, dt * dt * dt
+    d4, d5 = d2 * d2, d2 * d3
+    n00 = a00 + dt * a01 + h * a02 + q * d5 / 20.0
+    n01 = a01 + dt * a02 + q * d4 / 8.0
+    n02 = a02 + q * d3 / 6.0
+    n11 = a11 + dt * a12 + q * d3 / 3.0
+    n12 = a12 + q * d2 / 2.0
+    n22 = p22 + q * dt
+    if kick:
+        n00 += kv0
+        n11 += kv1
+        n22 += kv2
+    return a, b, c, n00, n01, n02, n11, n12, n22
+
+
+@numba.njit(cache=True, inline="always")
+def _ca_update(a, b, c, p00, p01, p02, p11, p12, p22, z, R):
+    nu = z - a
+    s = p00 + R
+    k0, k1, k2 = p00 / s, p01 / s, p02 / s
+    return (
+        a + k0 * nu, b + k1 * nu, c + k2 * nu,
+        p00 - k0 * k0 * s, p01 - k0 * k1 * s, p02 - k0 * k2 * s,
+        p11 - k1 * k1 * s, p12 - k1 * k2 * s, p22 - k2 * k2 * s,
+        nu, s,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _store3(x, P, k, a, b, c, p00, p01, p02, p11, p12, p22):
+    x[k, 0], x[k, 1], x[k, 2] = a, b, c
+    P[k, 0, 0], P[k, 0, 1], P[k, 0, 2] = p00, p01, p02
+    P[k, 1, 0], P[k, 1, 1], P[k, 1, 2] = p01, p11, p12
+    P[k, 2, 0], P[k, 2, 1], P[k, 2, 2] = p02, p12, p22
+
+
+@numba.njit(cache=True)
+def _ca_forward(t, z, kick, x0, P0, q, R, kv, xf, Pf, nu_out, s_out):
+    a, b, c = x0[0], x0[1], x0[2]
+    p00, p01, p02, p11, p12, p22 = P0[0, 0], P0[0, 1], P0[0, 2], P0[1, 1], P0[1, 2], P0[2, 2]
+    _store3(xf, Pf, 0, a, b, c, p00, p01, p02, p11, p12, p22)
+    nu_out[0] = np.nan
+    s_out[0] = np.nan
+    for k in range(1, t.shape[0]):
+        a, b, c, p00, p01, p02, p11, p12, p22 = _ca_predict(
+            a, b, c, p00, p01, p02, p11, p12, p22, t[k] - t[k - 1], q[k], kick[k], kv[0], kv[1], kv[2]
+        )
+        if math.isnan(z[k]):
+            nu_out[k] = np.nan
+            s_out[k] = np.nan
+        else:
+            a, b, c, p00, p01, p02, p11, p12, p22, nu_out[k], s_out[k] = _ca_update(
+                a, b, c, p00, p01, p02, p11, p12, p22, z[k], R
+            )
+        _store3(xf, Pf, k, a, b, c, p00, p01, p02, p11, p12, p22)
+
+
+@numba.njit(cache=True)
+def _ca_log_likelihood(t, z, kick, x0, P0, q, R, kv):
+    a, b, c = x0[0], x0[1], x0[2]
+    p00, p01, p02, p11, p12, p22 = P0[0, 0], P0[0, 1], P0[0, 2], P0[1, 1], P0[1, 2], P0[2, 2]
+    ll = 0.0
+    for k in range(1, t.shape[0]):
+        a, b, c, p00, p01, p02, p11, p12, p22 = _ca_predict(
+            a, b, c, p00, p01, p02, p11, p12, p22, t[k] - t[k - 1], q[k], kick[k], kv[0], kv[1], kv[2]
+        )
+        a, b, c, p00, p01, p02, p11, p12, p22, nu, s = _ca_update(a, b, c, p00, p01, p02, p11, p12, p22, z[k], R)
+        if not kick[k]:
+            ll -= 0.5 * (_LOG_2PI + math.log(s) + nu * nu / s)
+    return ll
+
+
+@numba.njit(cache=True, inline="always")
+def _mm(A, B, out):
+    """out = A B (3×3)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@numba.njit(cache=True, inline="always")
+def _mmt(A, B, out):
+    """out = A Bᵀ (3×3)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[j, 0] + A[i, 1] * B[j, 1] + A[i, 2] * B[j, 2]
+
+
+@numba.njit(cache=True, inline="always")
+def _gain3(Pp, C, G):
+    """G = C Pp⁻¹ for symmetric positive-definite Pp (3×3), by a Cholesky solve of
+    Pp Gᵀ = Cᵀ on the correlation-scaled system: the diagonal of Pp spans many decades
+    (deg², (deg/s)², (deg/s²)²)."""
+    s0, s1, s2 = 1.0 / math.sqrt(Pp[0, 0]), 1.0 / math.sqrt(Pp[1, 1]), 1.0 / math.sqrt(Pp[2, 2])
+    r01, r02, r12 = Pp[0, 1] * s0 * s1, Pp[0, 2] * s0 * s2, Pp[1, 2] * s1 * s2
+    l10 = r01
+    l11 = math.sqrt(1.0 - l10 * l10)
+    l20 = r02
+    l21 = (r12 - l20 * l10) / l11
+    l22 = math.sqrt(1.0 - l20 * l20 - l21 * l21)
+    for i in range(3):
+        # row i of G solves (S Pp S) (S⁻¹ gᵢᵀ) = S cᵢᵀ, S = diag(s)
+        b0, b1, b2 = C[i, 0] * s0, C[i, 1] * s1, C[i, 2] * s2
+        y0 = b0
+        y1 = (b1 - l10 * y0) / l11
+        y2 = (b2 - l20 * y0 - l21 * y1) / l22
+        u2 = y2 / l22
+        u1 = (y1 - l21 * u2) / l11
+        u0 = y0 - l10 * u1 - l20 * u2
+        G[i, 0], G[i, 1], G[i, 2] = u0 * s0, u1 * s1, u2 * s2
+
+
+@numba.njit(cache=True)
+def _ca_rts(t, kick, q, kv, xf, Pf, xs, Ps, energy):
+    n = t.shape[0]
+    xs[n - 1] = xf[n - 1]
+    Ps[n - 1] = Pf[n - 1]
+    energy[0] = np.nan
+    F = np.zeros((3, 3))
+    Pp = np.empty((3, 3))
+    C = np.empty((3, 3))
+    G = np.empty((3, 3))
+    D = np.empty((3, 3))
+    A = np.empty((3, 3))
+    B = np.empty((3, 3))
+    dx = np.empty(3)
+    for k in range(n - 2, -1, -1):
+        dt = t[k + 1] - t[k]
+        F[0, 0], F[0, 1], F[0, 2], F[1, 1], F[1, 2], F[2, 2] = 1.0, dt, 0.5 * dt * dt, 1.0, dt, 1.0
+        P = Pf[k]
+        pa, pb, pc, n00, n01, n02, n11, n12, n22 = _ca_predict(
+            xf[k, 0], xf[k, 1], xf[k, 2], P[0, 0], P[0, 1], P[0, 2], P[1, 1], P[1, 2], P[2, 2],
+            dt, q[k + 1], kick[k + 1], kv[0], kv[1], kv[2],
+        )  # fmt: skip
+        Pp[0, 0], Pp[0, 1], Pp[0, 2], Pp[1, 1], Pp[1, 2], Pp[2, 2] = n00, n01, n02, n11, n12, n22
+        Pp[1, 0], Pp[2, 0], Pp[2, 1] = n01, n02, n12
+        _mmt(P, F, C)  # P Fᵀ
+        _gain3(Pp, C, G)  # G = P Fᵀ Pp⁻¹
+        dx[0], dx[1], dx[2] = xs[k + 1, 0] - pa, xs[k + 1, 1] - pb, xs[k + 1, 2] - pc
+        for i in range(3):
+            xs[k, i] = xf[k, i] + G[i, 0] * dx[0] + G[i, 1] * dx[1] + G[i, 2] * dx[2]
+            for j in range(3):
+                D[i, j] = Ps[k + 1, i, j] - Pp[i, j]
+        _mm(G, D, A)
+        _mmt(A, G, B)  # G (Ps[k+1] - Pp) Gᵀ
+        for i in range(3):
+            for j in range(3):
+                Ps[k, i, j] = P[i, j] + 0.5 * (B[i, j] + B[j, i])
+        if kick[k + 1] or dt <= 0.0:
+            energy[k + 1] = np.nan
+            continue
+        # as in _cv_rts: tr(Q₁⁻¹ E[w wᵀ]), E[w wᵀ] = m mᵀ + Ps[k+1] − F C₁ − (F C₁)ᵀ + F Ps[k] Fᵀ
+        # with m = xs[k+1] − F xs[k] and C₁ = G Ps[k+1]
+        _mm(G, Ps[k + 1], A)
+        _mm(F, A, B)  # F C₁
+        _mm(F, Ps[k], A)
+        _mmt(A, F, C)  # F Ps[k] Fᵀ
+        for i in range(3):
+            dx[i] = xs[k + 1, i] - (F[i, 0] * xs[k, 0] + F[i, 1] * xs[k, 1] + F[i, 2] * xs[k, 2])
+        for i in range(3):
+            for j in range(3):
+                D[i, j] = dx[i] * dx[j] + Ps[k + 1, i, j] - B[i, j] - B[j, i] + C[i, j]
+        i1 = 1.0 / dt
+        i2 = i1 * i1
+        i3 = i2 * i1
+        e = 720.0 * i2 * i3 * D[0, 0] + 192.0 * i3 * D[1, 1] + 9.0 * i1 * D[2, 2]
+        e += 2.0 * (-360.0 * i2 * i2 * D[0, 1] + 60.0 * i3 * D[0, 2] - 36.0 * i2 * D[1, 2])
+        energy[k + 1] = e
+
+
+_KERNELS = {
+    "cv": (_cv_forward, _cv_rts, _cv_log_likelihood),
+    "ca": (_ca_forward, _ca_rts, _ca_log_likelihood),
+}
+
+
+@dataclass(frozen=True)
+class NodeEstimates:
+    """Estimates at every node of a state sequence.
+
+    ``x`` (n, d): state means (deg, deg/s, deg/s²); ``P`` (n, d, d): their covariances;
+    ``innovation`` (n,): reading minus predicted position (deg), NaN at nodes without a
+    reading; ``innovation_var`` (n,): its predicted variance (deg²), NaN likewise.
+    ``x``/``P`` are the filtered (causal) or the smoothed estimates, as asked.
+    ``step_energy`` (n,), smoothed runs only: for the step into each node, the expected
+    process-noise energy ``tr(Q₁⁻¹ E[w wᵀ])`` under the smoothed posterior, with ``Q₁`` the
+    step's process noise at unit spectral density (so its prior mean is ``d·q``); NaN at node
+    0, at kicked steps and at zero-length steps.
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    innovation: np.ndarray
+    innovation_var: np.ndarray
+    step_energy: np.ndarray | None
+
+
+def initial_state(model: Model, z0: float, R: float, derivative_std: tuple[float, ...]):
+    """Prior at the first reading ``z0`` (deg): position = the reading (variance ``R``, deg²),
+    derivatives zero with standard deviations ``derivative_std`` (deg/s, deg/s²)."""
+    d = STATE_DIM[model]
+    x0 = np.zeros(d)
+    x0[0] = z0
+    P0 = np.diag([R, *(s * s for s in derivative_std[: d - 1])])
+    return x0, P0
+
+
+def _arrays(t, z, kick, x0, P0, kick_var, q):
+    return (
+        np.ascontiguousarray(t, dtype=np.float64),
+        np.ascontiguousarray(z, dtype=np.float64),
+        np.ascontiguousarray(kick, dtype=np.bool_),
+        np.ascontiguousarray(x0, dtype=np.float64),
+        np.ascontiguousarray(P0, dtype=np.float64),
+        np.ascontiguousarray(kick_var, dtype=np.float64),
+        np.ascontiguousarray(np.broadcast_to(np.asarray(q, dtype=np.float64), np.shape(t))),
+    )
+
+
+def run_nodes(
+    model: Model,
+    t: np.ndarray,
+    z: np.ndarray,
+    kick: np.ndarray,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    q: float | np.ndarray,
+    R: float,
+    kick_var: np.ndarray,
+    smooth: bool,
+) -> NodeEstimates:
+    """Filter (and, if ``smooth``, RTS-smooth) the node sequence.
+
+    ``t`` (s, non-decreasing), ``z`` (deg, NaN = prediction-only node), ``kick`` (bool: the
+    step into the node gets ``diag(kick_var)`` added to its process noise); node 0 holds the prior ``x0``/``P0``
+    and is not updated. ``q``: process-noise spectral density, one for all steps or one per
+    node (for the step into it); ``R``: reading variance (deg²).
+    """
+    forward, rts, _ = _KERNELS[model]
+    t, z, kick, x0, P0, kv, q = _arrays(t, z, kick, x0, P0, kick_var, q)
+    n, d = t.shape[0], x0.shape[0]
+    xf = np.empty((n, d))
+    Pf = np.empty((n, d, d))
+    nu = np.empty(n)
+    s = np.empty(n)
+    forward(t, z, kick, x0, P0, q, float(R), kv, xf, Pf, nu, s)
+    if not smooth:
+        return NodeEstimates(xf, Pf, nu, s, None)
+    xs = np.empty_like(xf)
+    Ps = np.empty_like(Pf)
+    energy = np.empty(n)
+    rts(t, kick, q, kv, xf, Pf, xs, Ps, energy)
+    return NodeEstimates(xs, Ps, nu, s, energy)
+
+
+def log_likelihood(
+    model: Model,
+    t: np.ndarray,
+    z: np.ndarray,
+    kick: np.ndarray,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    q: float | np.ndarray,
+    R: float,
+    kick_var: np.ndarray,
+) -> float:
+    """Innovations log-likelihood of the readings ``z`` (deg, none NaN) at times ``t`` (s).
+
+    The first reading is the prior; the steps into kicked readings are left out, since their
+    innovation variance is set by the kick rather than by ``q``.
+    """
+    t, z, kick, x0, P0, kv, q = _arrays(t, z, kick, x0, P0, kick_var, q)
+    return float(_KERNELS[model][2](t, z, kick, x0, P0, q, float(R), kv))

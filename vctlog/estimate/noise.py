@@ -1,0 +1,249 @@
+"""Noise settings of the cam-position Kalman filter, taken from the recording itself.
+
+The rule (applied by :func:`vctlog.estimate.estimate_cam` to every setting left ``None``):
+
+1. **Quantisation step** ``q_step`` (deg): the smallest spacing between distinct readings,
+   kept only if (nearly) every reading sits on that lattice; otherwise the sensor is taken
+   as unquantised (``q_step = 0``). See :func:`quantisation_step`.
+2. **Sensor noise** ``σ_sensor`` (deg), by a robust difference estimator. Each reading is
+   compared with the cubic through its two neighbours on either side (exact for irregular
+   event times); normalised by ``sqrt(1 + Σw²)`` (``w`` the interpolation weights) the
+   residuals have the std ``σ_total`` of the reading noise. ``σ_total`` is their RMS trimmed
+   at ±3σ_total (iterated from the median absolute residual, corrected for the trimming of a
+   Gaussian): the trimming drops the few events at the fastest transients, which a cubic
+   over ±2 events cannot follow, and unlike a median it is not locked to the lattice of
+   values that quantised readings at a constant speed produce. A difference estimator is
+   blind to slowly varying offsets such as cam-torque ripple, which the 180° crank sampling
+   aliases to near DC: that ripple belongs to the position, not to the noise.
+   ``σ_total²`` includes the rounding error, so ``σ_sensor² = max(σ_total² − q_step²/12, 0)``.
+   See :func:`sensor_noise_std`.
+3. **Measurement variance** ``R = σ_sensor² + q_step²/12`` (deg²): the sensor floor plus the
+   variance of a uniform rounding error. When the sensor noise is far below one step and the
+   readings stop dithering, the floor ``q_step²/12`` still applies (and readings that never
+   change at all get ``vctlog.estimate.cam.MEAS_STD_FLOOR_DEG``).
+4. **Process noise**, spectral density ``q`` of the white acceleration (cv, deg²/s³) or white
+   jerk (ca, deg²/s⁵): the maximiser of the innovations log-likelihood of the readings, by a
+   scan of log q over 12 decades around the natural scale ``R / dt^(2d-1)`` and a bounded
+   Brent search (``scipy.optimize.minimize_scalar``) around the best point. See
+   :func:`process_noise_ml`.
+5. **Adaptive process noise** (on by default): an actuator sits still most of the time and
+   moves in short, sharp transients, so one constant ``q`` is too large in the holds and too
+   small at the steps. The process noise of each step between readings is ``q·f_k``, the
+   factors ``f_k`` following a heavy-tailed (Student-t) model: the step's precision factor
+   ``1/f_k`` has a Gamma prior with ``ν = 0.5`` degrees of freedom and mean 1. Variational
+   Bayes alternates (6 rounds) an RTS smoothing pass, the factor update
+   ``f_k = (ν + e_k) / (ν + n_k)`` — ``e_k`` the expected process-noise energy of the step
+   in units of ``q`` (:class:`vctlog.estimate.kalman.NodeEstimates`) pooled with its two
+   neighbours, ``n_k`` the degrees of freedom pooled the same way (a step carries ``d``; the
+   neighbours weigh 1 for cv and 1/2 for ca, so ``n_k = 6`` in both) — and the
+   maximum-likelihood ``q`` for the new factors (step 4, one Newton step in log q per round,
+   converging along with the factors). A factor rests on a few steps only, so it can follow
+   a transient of a few crank events; the shared ``q`` keeps the overall level right. On a
+   process that really is homogeneous the factors scatter around 1 (6 degrees of freedom
+   each) and cost a little consistency; ``adaptive_noise=False`` keeps one constant ``q``.
+   See :func:`adaptive_process_noise`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+from scipy.stats import norm
+
+from vctlog.estimate.kalman import STATE_DIM, Model, log_likelihood, run_nodes
+
+_GAUSS_MAD = 1.482602218505602
+"""σ / median(|x|) for a Gaussian x."""
+
+_TRIM = 3.0
+_TRIM_ITERATIONS = 20
+_TRIM_VAR = 1.0 - 2.0 * _TRIM * norm.pdf(_TRIM) / (2.0 * norm.cdf(_TRIM) - 1.0)
+"""E[x² | |x| < 3] for a standard Gaussian x: the variance left after trimming at ±3σ."""
+
+_ON_LATTICE_FRACTION = 0.99
+"""Share of readings that must lie on the candidate lattice for it to count as quantisation."""
+
+STUDENT_DOF = 0.5
+"""ν of the heavy-tailed process noise (rule step 5)."""
+POOLED_DOF = 6.0
+"""Degrees of freedom behind each adaptive factor (rule step 5)."""
+VB_ROUNDS = 6
+"""Variational-Bayes rounds of the adaptive process noise (rule step 5). The velocity error of
+the cv model stops improving after about 6 (later rounds start fitting noise into the
+factors); each round costs one smoothing pass and three likelihood passes."""
+_LOG_Q_TOL = 0.03
+"""Tolerance of the likelihood search in log q (3 % in q: the likelihood is flat at that scale)."""
+_NEWTON_SPAN = 0.3
+_NEWTON_REACH = 1.0
+"""Half-span of the three-point parabola and the longest step of one Newton step in log q."""
+
+
+def quantisation_step(readings_deg: np.ndarray) -> float:
+    """Quantisation step of the readings (deg), 0.0 when they are not quantised.
+
+    The candidate is the smallest spacing between distinct readings (float noise below
+    1e-9 deg rounded away); it counts only if ≥ 99 % of the readings are whole multiples of
+    it from the lowest reading — an unquantised sensor also has some very close pairs.
+    """
+    z = np.asarray(readings_deg, dtype=np.float64)
+    z = z[np.isfinite(z)]
+    levels = np.unique(np.round(z, 9))
+    if levels.size < 2:
+        return 0.0
+    step = round(float(np.diff(levels).min()), 9)
+    offset = (z - levels[0]) / step
+    on_lattice = np.abs(offset - np.round(offset)) < 1e-3
+    return step if on_lattice.mean() >= _ON_LATTICE_FRACTION else 0.0
+
+
+def _cubic_weights(t: np.ndarray) -> np.ndarray:
+    """Lagrange weights (n-4, 4) that predict t[i] from t[i-2], t[i-1], t[i+1], t[i+2]."""
+    nodes = np.stack([t[:-4], t[1:-3], t[3:-1], t[4:]], axis=1)
+    at = t[2:-2]
+    w = np.ones_like(nodes)
+    for j in range(4):
+        for m in range(4):
+            if m != j:
+                w[:, j] *= (at - nodes[:, m]) / (nodes[:, j] - nodes[:, m])
+    return w
+
+
+def total_noise_std(event_t_s: np.ndarray, readings_deg: np.ndarray) -> float:
+    """Robust std (deg) of the readings' noise, rounding error included (rule step 2).
+
+    NaN readings are dropped first; needs at least 5 readings.
+    """
+    t = np.asarray(event_t_s, dtype=np.float64)
+    z = np.asarray(readings_deg, dtype=np.float64)
+    keep = np.isfinite(z)
+    t, z = t[keep], z[keep]
+    if z.size < 5:
+        raise ValueError(f"need at least 5 readings to estimate the sensor noise, got {z.size}")
+    w = _cubic_weights(t)
+    neighbours = np.stack([z[:-4], z[1:-3], z[3:-1], z[4:]], axis=1)
+    r = (z[2:-2] - np.sum(w * neighbours, axis=1)) / np.sqrt(1.0 + np.sum(w * w, axis=1))
+    sigma = _GAUSS_MAD * float(np.median(np.abs(r)))
+    for _ in range(_TRIM_ITERATIONS):
+        if sigma == 0.0:
+            break
+        sigma = math.sqrt(float(np.mean(r[np.abs(r) < _TRIM * sigma] ** 2)) / _TRIM_VAR)
+    return sigma
+
+
+def sensor_noise_std(event_t_s: np.ndarray, readings_deg: np.ndarray, quant_deg: float) -> float:
+    """σ_sensor (deg): the readings' noise with the rounding share removed (rule step 2)."""
+    total = total_noise_std(event_t_s, readings_deg)
+    return math.sqrt(max(total * total - quant_deg * quant_deg / 12.0, 0.0))
+
+
+def measurement_variance(sensor_std_deg: float, quant_deg: float) -> float:
+    """R = σ_sensor² + q_step²/12 (deg²) (rule step 3)."""
+    return sensor_std_deg * sensor_std_deg + quant_deg * quant_deg / 12.0
+
+
+def _negative_log_likelihood(model, event_t_s, readings_deg, kick, x0, P0, R, kick_var, factors):
+    """−log-likelihood as a function of log q, for steps scaled by ``factors``."""
+
+    def cost(log_q: float) -> float:
+        q = math.exp(log_q) * factors
+        return -log_likelihood(model, event_t_s, readings_deg, kick, x0, P0, q, R, kick_var)
+
+    return cost
+
+
+def process_noise_ml(
+    model: Model,
+    event_t_s: np.ndarray,
+    readings_deg: np.ndarray,
+    kick: np.ndarray,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    R: float,
+    kick_var: np.ndarray,
+    factors: np.ndarray | float = 1.0,
+) -> float:
+    """Spectral density q maximising the innovations log-likelihood (rule step 4): a scan
+    of log q, then a bounded Brent search around the best point.
+
+    The step into reading k gets ``q·factors[k]``. ``readings_deg`` must hold no NaN (drop
+    skipped events first); ``kick`` marks readings whose incoming step is kicked (see
+    :mod:`vctlog.estimate.kalman`); ``x0``/``P0``: the prior at the first reading.
+    """
+    cost = _negative_log_likelihood(model, event_t_s, readings_deg, kick, x0, P0, R, kick_var, factors)
+    d = STATE_DIM[model]
+    dt = float(np.median(np.diff(event_t_s)))
+    step = 1.5 * math.log(10.0)
+    grid = math.log(R / dt ** (2 * d - 1)) + step * np.arange(-4.0, 5.0)
+    costs = np.array([cost(g) for g in grid])
+    best = int(np.argmin(costs))
+    bounds = (grid[best] - step, grid[best] + step)
+    found = minimize_scalar(cost, bounds=bounds, method="bounded", options={"xatol": _LOG_Q_TOL})
+    return math.exp(found.x)
+
+
+def process_noise_newton_step(
+    model: Model,
+    event_t_s: np.ndarray,
+    readings_deg: np.ndarray,
+    kick: np.ndarray,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    R: float,
+    kick_var: np.ndarray,
+    factors: np.ndarray,
+    q: float,
+) -> float:
+    """One Newton step from ``q`` toward the maximum-likelihood q (rule steps 4–5): the
+    vertex of the parabola through the log-likelihood at log q and log q ± 0.3, moved at most
+    ±1 in log q (downhill by 1 where the parabola is not yet convex). Arguments as for
+    :func:`process_noise_ml`."""
+    cost = _negative_log_likelihood(model, event_t_s, readings_deg, kick, x0, P0, R, kick_var, factors)
+    c, h = math.log(q), _NEWTON_SPAN
+    lo, mid, hi = cost(c - h), cost(c), cost(c + h)
+    curvature = lo - 2.0 * mid + hi
+    if curvature > 0.0:
+        shift = 0.5 * h * (lo - hi) / curvature
+    else:
+        shift = _NEWTON_REACH if hi < lo else -_NEWTON_REACH
+    return math.exp(c + min(max(shift, -_NEWTON_REACH), _NEWTON_REACH))
+
+
+def _pooled(values: np.ndarray, weight: float) -> np.ndarray:
+    """values[k] + weight·(values[k-1] + values[k+1]), ends padded with 0."""
+    out = values.copy()
+    out[1:] += weight * values[:-1]
+    out[:-1] += weight * values[1:]
+    return out
+
+
+def adaptive_process_noise(
+    model: Model,
+    event_t_s: np.ndarray,
+    readings_deg: np.ndarray,
+    kick: np.ndarray,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    R: float,
+    kick_var: np.ndarray,
+) -> tuple[float, np.ndarray]:
+    """Base density q and per-reading factors f (step into reading k: q·f[k]) by rule step 5.
+
+    Starts from the constant maximum-likelihood q (:func:`process_noise_ml`); arguments as
+    there. Factors of steps without an energy of their own (the first reading, kicked steps)
+    come from their neighbours.
+    """
+    d = STATE_DIM[model]
+    neighbour_weight = (POOLED_DOF / d - 1.0) / 2.0
+    factors = np.ones(event_t_s.size)
+    q = process_noise_ml(model, event_t_s, readings_deg, kick, x0, P0, R, kick_var)
+    for _ in range(VB_ROUNDS):
+        nodes = run_nodes(model, event_t_s, readings_deg, kick, x0, P0, q * factors, R, kick_var, smooth=True)
+        energy = nodes.step_energy / q
+        known = np.isfinite(energy)
+        pooled_energy = _pooled(np.where(known, energy, 0.0), neighbour_weight)
+        pooled_dof = d * _pooled(known.astype(np.float64), neighbour_weight)
+        factors = (STUDENT_DOF + pooled_energy) / (STUDENT_DOF + pooled_dof)
+        q = process_noise_newton_step(model, event_t_s, readings_deg, kick, x0, P0, R, kick_var, factors, q)
+    return q, factors
