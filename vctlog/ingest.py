@@ -1,35 +1,24 @@
 """Ingest: a bench recording → the 10 ms channels of CONTRACT §2.
 
-:func:`channel_frames` is the pure middle (recording in, typed frames out: the Kalman
+:func:`channel_frames` is the pure middle (recording in, the :class:`Channels` frames out: the Kalman
 estimate of each actuator on the ctrl raster's ticks, the engine channels, the raw crank
 events); :func:`ingest` puts the reader and the MCAP writer around it.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import polars as pl
 
 from vctlog import ACTUATORS
-from vctlog.channels import recording_metadata, recording_start_ns, write_channels
+from vctlog.channels import Channels, recording_metadata, recording_start_ns, write_channels
 from vctlog.estimate import KalmanSettings, estimate_cam
 from vctlog.recording import Recording, read_recording
 
 CHANNELS_FILE = "channels.mcap"
-
-
-@dataclass(frozen=True)
-class ChannelFrames:
-    """What a channels file holds, as frames with the message fields as columns."""
-
-    actuators: dict[str, pl.DataFrame]
-    engine: pl.DataFrame
-    crank: pl.DataFrame
-    metadata: dict[str, str]
-    start_ns: int
 
 
 def _latest_at(tick_t: np.ndarray, event_t: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -52,7 +41,7 @@ def _filled(x: np.ndarray) -> np.ndarray:
     return x[idx]
 
 
-def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> ChannelFrames:
+def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> Channels:
     """Estimate every actuator of ``rec`` on its 10 ms ticks and lay out the channels."""
     settings = KalmanSettings() if settings is None else settings
     ctrl, crank = rec.ctrl, rec.crank
@@ -90,7 +79,7 @@ def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> Ch
         }
     ).with_columns(pl.col("engine_speed_rpm").fill_nan(None))
     crank_out = crank.rename({"time_s": "t_s"}).drop("bridged")
-    return ChannelFrames(
+    return Channels(
         actuators=actuators,
         engine=engine,
         crank=crank_out,
