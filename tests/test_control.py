@@ -1,0 +1,363 @@
+"""Controller design and replays (issue: Controller design and replays, 'Tested')."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import control
+import numpy as np
+import polars as pl
+import pytest
+from scipy.signal import lfilter
+
+from vctlog.control.inversion import NLIPID
+from vctlog.control.margins import inverted_plant, loop_margins
+from vctlog.control.pid import PID, DiscretePID, PIDGains
+from vctlog.control.replay import (
+    REPLAY_SCHEMA,
+    ModelPlant,
+    PhysicsPlant,
+    ReplaySettings,
+    closed_loop_fit,
+    cross_replays,
+    fitted_windows,
+    replay_steps,
+    replay_windows,
+)
+from vctlog.control.stepinfo import step_metrics
+from vctlog.control.truth_model import physics_model
+from vctlog.control.tuning import TuningSettings, analyse, tune
+from vctlog.model import ActuatorModel, LinearisedPlant, StaticMap
+from vctlog.sim import PHASERS, SIMPLIFIED, SimConfig, simulate
+from vctlog.sim.physics import INLET
+
+T = 0.01
+
+# The paper's two controllers with its sign reversed (vctlog's plant gain is positive).
+PAPER_PID = PIDGains(0.0161, 0.0385, 4.47e-4, 93.49, 4.5)
+PAPER_NLI = PIDGains(0.06, 0.015, 0.002, 30.0, 0.2)
+# Plants with the paper's delay (5 samples) whose gain K and time constant M make the paper's
+# crossover and phase margin come out with the Padé delay: 18.067 rad/s and 34.9° for the PID,
+# 8.25 rad/s and 49° for the NLI-PID (M is not in the paper; the gain margins then come out at
+# 4.59 dB and 9.35 dB where the paper prints 3.35 dB and 8 dB).
+PAPER_PID_PLANT = LinearisedPlant(1072.0190429647828, 0.02498089375360249, 0.05)
+PAPER_NLI_PLANT = LinearisedPlant(144.55485793886905, 0.06880976328271407, 0.05)
+
+
+def _pc_pid(g: PIDGains):
+    s = control.tf("s")
+    return g.kp + g.ki / s + g.kd * s / (s / g.tau + 1)
+
+
+def _pc_plant(p: LinearisedPlant, pade_order: int):
+    s = control.tf("s")
+    num, den = control.pade(p.td_s, pade_order)
+    return p.gain / (s * (p.M * s + 1)) * control.tf(num, den)
+
+
+def _pc_sampled(g: PIDGains, p: LinearisedPlant):
+    z = control.tf([1, 0], [1], T)
+    tt = g.tau * T
+    c = g.kp + g.ki * T * z / (z - 1) + 2 * g.kd * g.tau * (z - 1) / ((2 + tt) * z - (2 - tt))
+    a = p.M / (p.M + T)
+    td = round(p.td_s / T)
+    return c * p.gain * (1 - a) * T * z**2 / ((z - a) * (z - 1) * z**td)
+
+
+def _assert_margins_equal(ours, theirs, tol=1e-3):
+    gm, pm, _, wpc, wgc, _ = theirs
+    assert ours.gm_db == pytest.approx(20 * np.log10(gm), abs=tol)
+    assert ours.pm_deg == pytest.approx(pm, abs=tol)
+    assert ours.wgc_rad_s == pytest.approx(wgc, abs=tol)
+    assert ours.wpc_rad_s == pytest.approx(wpc, abs=tol)
+
+
+# -- PID law ------------------------------------------------------------------------------------
+
+def test_discrete_pid_is_its_stated_transfer_function():
+    """Backward-Euler integral + Tustin derivative filter, checked against lfilter of C(z)."""
+    g = PAPER_PID
+    e = np.random.default_rng(1).standard_normal(300)
+    law = DiscretePID(g, T)
+    law.reset(0.0)
+    law.output(0.0)  # a zero error first, so the derivative's history starts at 0 as lfilter's does
+    out = np.array([law.output(x) for x in e])
+    tt = g.tau * T
+    integral = lfilter([g.ki * T], [1, -1], e)
+    deriv = lfilter([2 * g.kd * g.tau / (2 + tt), -2 * g.kd * g.tau / (2 + tt)], [1, -(2 - tt) / (2 + tt)], e)
+    np.testing.assert_allclose(out, g.kp * e + integral + deriv, rtol=1e-12, atol=1e-12)
+    # and the discrete response the sampled margins use is that same law
+    w = np.array([1.0, 18.0, 100.0])
+    z = np.exp(1j * w * T)
+    expect = g.kp + g.ki * T * z / (z - 1) + 2 * g.kd * g.tau * (z - 1) / ((2 + tt) * z - (2 - tt))
+    np.testing.assert_allclose(g.discrete_response(w, T), expect)
+    # close to the continuous (11) at the paper's crossover
+    assert abs(g.discrete_response(18.067, T) / g.response(1j * 18.067) - 1) < 0.05
+
+
+def test_pid_saturates_the_duty_and_back_calculates():
+    g = PIDGains(kp=0.1, ki=0.5, kd=0.0, tau=100.0, aw_gain=4.0)
+    pid = PID(g)
+    pid.reset(0.5)
+    duty = pid.update(reference_deg=20.0, measured_deg=0.0)  # raw 0.5 + 2 + 0.1 = 2.6
+    assert duty == 1.0
+    assert pid.integral == pytest.approx(0.5 + T * 0.5 * 20 + T * 4.0 * (1.0 - 2.6))
+    p2 = PID(g)
+    p2.reset(0.5)
+    assert p2.update(-50.0, 0.0) == 0.0
+
+
+# -- inversion ----------------------------------------------------------------------------------
+
+def test_nli_sends_the_inverse_of_the_map_and_full_duty_beyond_its_reach():
+    f = SIMPLIFIED["inlet"].f
+    g = PIDGains(kp=2.0, ki=0.0, kd=0.0, tau=100.0, aw_gain=3.0)
+    c = NLIPID(g, f)
+    for err, expect_v in [(10.0, 20.0), (-10.0, -20.0), (0.5, 1.0), (-0.05, -0.1)]:
+        c.reset(f.u0)
+        u = c.update(err, 0.0)
+        assert f(u) == pytest.approx(expect_v, rel=1e-9)  # f(f^-1(v)) = v: the plant sees v
+        assert c.integral == pytest.approx(0.0, abs=1e-9)  # inside the reach: no back-calculation
+    c.reset(f.u0)
+    assert c.update(200.0, 0.0) == 1.0  # beyond f(u_hi): the valve's full duty
+    assert c.integral == pytest.approx(T * 3.0 * (f(f.u_hi) - 400.0))  # back-calculated on f(u_hi)
+    c.reset(f.u0)
+    assert c.update(-200.0, 0.0) == 0.0
+
+
+def test_nli_inverts_a_map_flat_at_its_null():
+    flat = StaticMap(u0=0.5, a1=0.0, a2=2000.0, b1=0.0, b2=-1500.0, u_lo=0.2, u_hi=0.8)
+    c = NLIPID(PIDGains(1.0, 0.0, 0.0, 100.0, 1.0), flat)
+    c.reset(0.5)
+    u = c.update(0.5, 0.0)  # 0.5 deg/s: d = sqrt(0.5/2000)
+    assert u == pytest.approx(0.5 + np.sqrt(0.5 / 2000.0), rel=1e-9)
+    c.reset(0.5)
+    assert c.update(0.0, 0.0) == pytest.approx(0.5)
+
+
+# -- margins ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("gains, plant", [(PAPER_PID, PAPER_PID_PLANT), (PAPER_NLI, PAPER_NLI_PLANT)])
+def test_margins_agree_with_python_control(gains, plant):
+    pade = loop_margins(gains, plant, "pade")
+    _assert_margins_equal(pade, control.stability_margins(_pc_pid(gains) * _pc_plant(plant, 1)))
+    # the exact delay against a high-order Padé (indistinguishable from e^{-sT} up to ~100 rad/s)
+    exact = loop_margins(gains, plant, "exact")
+    _assert_margins_equal(exact, control.stability_margins(_pc_pid(gains) * _pc_plant(plant, 8)))
+    sampled = loop_margins(gains, plant, "sampled")
+    _assert_margins_equal(sampled, control.stability_margins(_pc_sampled(gains, plant), method="poly"))
+    # the stated plant reproduces the paper's crossover and phase margin
+    assert pade.wgc_rad_s == pytest.approx(18.067 if gains is PAPER_PID else 8.25, abs=1e-3)
+    assert pade.pm_deg == pytest.approx(34.9 if gains is PAPER_PID else 49.0, abs=1e-3)
+    # Padé overstates the gain margin (less phase lag than the delay above 1/td)
+    assert exact.gm_db < pade.gm_db - 0.5
+
+
+def test_worst_margins_catch_a_crossover_beyond_a_phase_crossing():
+    """An aggressive gain puts |L| > 1 at the first phase crossing: the worst GM is negative even
+    though python-control's 'closest to 0 dB' choice may pick a later, harmless crossing."""
+    g = dataclasses.replace(PAPER_PID, kp=PAPER_PID.kp * 4, ki=PAPER_PID.ki * 4, kd=PAPER_PID.kd * 4)
+    m = loop_margins(g, PAPER_PID_PLANT, "exact")
+    assert m.gm_worst_db < 0.0
+    assert not m.meets(3.0, 35.0)
+
+
+# -- tuning -------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def physics_hot() -> ActuatorModel:
+    return physics_model(INLET, 90.0)
+
+
+@pytest.mark.parametrize("which", ["inlet", "exhaust", "physics"])
+def test_tuned_controllers_meet_their_margins_and_sit_on_them(which, physics_hot):
+    model = physics_hot if which == "physics" else SIMPLIFIED[which]
+    s = TuningSettings()
+    for kind, gm, pm in (("pid", s.pid_gm_min_db, s.pid_pm_min_deg), ("nli_pid", s.nli_gm_min_db, s.nli_pm_min_deg)):
+        d = tune(kind, model, s)
+        assert d.margins.meets(gm, pm), (kind, d.margins)
+        # as fast as possible: 2 % more gain breaks a constraint
+        g = d.gains
+        hotter = dataclasses.replace(g, kp=g.kp * 1.02, ki=g.ki * 1.02, kd=g.kd * 1.02)
+        assert not loop_margins(hotter, d.plant, "exact").meets(gm, pm)
+        # the structure: integral corner a fifth of the crossover, tracking time half of T_i
+        assert g.ki / g.kp == pytest.approx(d.margins.wgc_rad_s / s.integral_ratio, rel=0.01)
+        assert g.aw_gain == pytest.approx(2.0 * g.ki / g.kp)
+        assert 0.0 < g.tau <= s.tau_max_rad_s
+    nli = tune("nli_pid", model, s)
+    assert nli.plant == inverted_plant(model)
+
+
+def test_linear_pid_is_linearised_off_the_flat_null():
+    model = SIMPLIFIED["inlet"]
+    d = tune("pid", model)
+    f = model.f
+    assert abs(f(d.u_op)) == pytest.approx(0.1 * min(f(f.u_hi), -f(f.u_lo)), rel=1e-6)
+    assert d.plant.gain == pytest.approx(f.slope(d.u_op))
+    assert d.plant.gain > 2.0 * max(f.a1, f.b1)
+    fixed = analyse("pid", model, PAPER_PID, TuningSettings(u_op=0.7))
+    assert fixed.u_op == 0.7 and fixed.gains == PAPER_PID
+    assert fixed.margins == loop_margins(PAPER_PID, model.linearise(0.7), "exact")
+
+
+# -- step metrics --------------------------------------------------------------------------------
+
+def test_step_metrics_on_a_hand_made_upward_response_from_a_non_zero_start():
+    t = np.arange(0, 2.0, 0.01)
+    # from 20 to 30 deg: linear ramp to 32 at 0.4 s (20 % overshoot), back to 30 at 0.6 s
+    y = np.interp(t, [0.0, 0.4, 0.6, 2.0], [20.0, 32.0, 30.0, 30.0])
+    m = step_metrics(t, y, y_start=20.0, step_deg=10.0)
+    assert m.overshoot_pct == pytest.approx(20.0)
+    assert m.rise_s == pytest.approx(0.4 * 0.8 / 1.2)  # 10 % → 90 % of 10° on a 30 deg/s ramp
+    assert m.settling_s == pytest.approx(0.4 + 0.2 * (2.0 - 0.2) / 2.0)  # |e| ≤ 0.2° from then on
+    assert m.settling_1deg_s == pytest.approx(0.5)
+
+
+def test_step_metrics_on_a_downward_step_read_overshoot_in_its_direction():
+    t = np.arange(0, 2.0, 0.01)
+    y = np.interp(t, [0.0, 0.3, 0.5, 2.0], [50.0, 8.0, 10.0, 10.0])  # 50 → 10, 2° past it
+    m = step_metrics(t, y, y_start=50.0, step_deg=-40.0)
+    assert m.overshoot_pct == pytest.approx(5.0)
+    assert m.rise_s == pytest.approx(0.3 * 32.0 / 42.0)
+    assert m.settling_1deg_s == pytest.approx(0.4)
+    # an undershooting approach has no overshoot at all
+    slow = np.interp(t, [0.0, 1.0, 2.0], [50.0, 10.5, 10.0])
+    assert step_metrics(t, slow, y_start=50.0, step_deg=-40.0).overshoot_pct == 0.0
+
+
+def test_step_metrics_report_never_settling_responses_as_inf():
+    t = np.arange(0, 1.0, 0.01)
+    ringing = 30.0 + 3.0 * np.cos(2 * np.pi * 5 * t)  # oscillates around the target, outside at the end
+    m = step_metrics(t, ringing, y_start=20.0, step_deg=10.0)
+    assert m.settling_s == np.inf and m.settling_1deg_s == np.inf
+    stuck = np.full_like(t, 25.0)  # halfway, never further
+    m = step_metrics(t, stuck, y_start=20.0, step_deg=10.0)
+    assert m.rise_s == np.inf and m.settling_s == np.inf and m.overshoot_pct == 0.0
+    assert np.isnan(step_metrics(t, np.full_like(t, np.nan), y_start=20.0, step_deg=10.0).settling_s)
+    with pytest.raises(ValueError):
+        step_metrics(t, stuck, y_start=20.0, step_deg=0.0)
+
+
+# -- replays: the paper's comparison -------------------------------------------------------------
+
+def _by_step(responses):
+    return {r.step_deg: r.metrics for r in responses}
+
+
+def _replays(model, plant):
+    return {kind: _by_step(replay_steps(tune(kind, model).build, plant, duty0=model.f.u0))
+            for kind in ("pid", "nli_pid")}
+
+
+def _mean(metrics, size, attr):
+    return 0.5 * (getattr(metrics[size], attr) + getattr(metrics[-size], attr))
+
+
+@pytest.fixture(scope="module")
+def simplified_replays():
+    model = SIMPLIFIED["inlet"]
+    return _replays(model, ModelPlant(model))
+
+
+@pytest.fixture(scope="module")
+def physics_replays(physics_hot):
+    return _replays(physics_hot, PhysicsPlant(PHASERS["inlet"], 90.0))
+
+
+def test_nli_settles_40pct_faster_on_40deg_steps_on_the_simplified_truth(simplified_replays):
+    lin, nli = simplified_replays["pid"], simplified_replays["nli_pid"]
+    assert _mean(nli, 40.0, "settling_s") <= 0.6 * _mean(lin, 40.0, "settling_s")
+
+
+def test_nli_overshoots_less_on_10deg_steps_on_the_simplified_truth(simplified_replays):
+    lin, nli = simplified_replays["pid"], simplified_replays["nli_pid"]
+    assert _mean(nli, 10.0, "overshoot_pct") < _mean(lin, 10.0, "overshoot_pct")
+
+
+def test_nli_settles_40pct_faster_on_40deg_steps_on_the_hot_physics(physics_replays):
+    lin, nli = physics_replays["pid"], physics_replays["nli_pid"]
+    assert _mean(nli, 40.0, "settling_s") <= 0.6 * _mean(lin, 40.0, "settling_s")
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "On the physics the NLI-PID overshoots 10° steps more (~25 %) than the linear PID (~10–15 %): "
+    "inverted, its loop is the linear design itself (PM 49° nominal, ~40° once the crank-angle "
+    "sampling's delay is counted), whose step overshoot this is; the linear PID's 10° transient "
+    "saturates the valve and settles through the low-gain null, which damps it. The paper's 10° "
+    "steps barely saturated (its loops were half as fast)."))
+def test_nli_overshoots_less_on_10deg_steps_on_the_hot_physics(physics_replays):
+    lin, nli = physics_replays["pid"], physics_replays["nli_pid"]
+    assert _mean(nli, 10.0, "overshoot_pct") < _mean(lin, 10.0, "overshoot_pct")
+
+
+@pytest.mark.parametrize("kind", ["pid", "nli_pid"])
+def test_anti_windup_bounds_the_overshoot_of_a_40deg_step(kind):
+    model = SIMPLIFIED["inlet"]
+    plant = ModelPlant(model)
+    settings = ReplaySettings(steps_deg=(40.0,), applications=1)
+    design = tune(kind, model)
+    none = analyse(kind, model, dataclasses.replace(design.gains, aw_gain=0.0))
+    with_aw = _by_step(replay_steps(design.build, plant, duty0=model.f.u0, settings=settings))
+    wound = _by_step(replay_steps(none.build, plant, duty0=model.f.u0, settings=settings))
+    for step in (40.0, -40.0):
+        assert with_aw[step].overshoot_pct < 15.0
+        assert wound[step].overshoot_pct > with_aw[step].overshoot_pct + 8.0
+
+
+# -- closed-loop validation and the replay table -------------------------------------------------
+
+@pytest.fixture(scope="module")
+def simplified_recording():
+    sim = simulate(SimConfig(plant="simplified", duration_s=40.0, seed=1, actuators=("inlet",)))
+    ctrl, truth = sim.recording.ctrl, sim.truth.frame
+    return pl.DataFrame({
+        "t_s": ctrl["time_s"], "position_deg": truth["inlet_position_deg"],
+        "velocity_deg_s": truth["inlet_velocity_deg_s"], "measured_deg": truth["inlet_position_deg"],
+        "reference_deg": ctrl["ivo_ref_deg"], "duty": ctrl["ivo_duty"], "valid": True,
+    })
+
+
+def test_closed_loop_validation_scores_the_true_model_high_and_a_wrong_one_lower(simplified_recording):
+    true = SIMPLIFIED["inlet"]
+    f = true.f
+    wrong = dataclasses.replace(true, f=dataclasses.replace(f, a1=f.a1 / 2, a2=f.a2 / 2, b1=f.b1 / 2, b2=f.b2 / 2))
+    good = closed_loop_fit(true, simplified_recording)
+    bad = closed_loop_fit(wrong, simplified_recording)
+    assert good.fit_pct > 90.0
+    assert bad.fit_pct < good.fit_pct - 10.0
+
+
+def _fits_row(model: ActuatorModel, t0: float, t1: float, status: str = "ok") -> dict:
+    f = model.f
+    return {"recording": "rec", "engine_id": "E1", "actuator": "inlet", "t_start_s": t0, "t_end_s": t1,
+            "oil_temp_c": 90.0, "u0": f.u0, "a1": f.a1, "a2": f.a2, "b1": f.b1, "b2": f.b2, "u_lo": f.u_lo,
+            "u_hi": f.u_hi, "M": model.M, "b": 1.0, "td_s": model.td_s, "status": status}
+
+
+def test_replay_windows_builds_the_replay_table(simplified_recording):
+    true = SIMPLIFIED["inlet"]
+    fits = pl.DataFrame([_fits_row(true, 0.0, 20.0), _fits_row(true, 20.0, 40.0, "unidentifiable")])
+    settings = ReplaySettings(applications=1, hold_s=1.5)
+    table = replay_windows(fits, {"inlet": simplified_recording}, settings=settings)
+    assert table.schema == pl.Schema(REPLAY_SCHEMA)
+    assert table.height == 2 * 4 + 1  # one window: 2 controllers × ±10°/±40°, and the bench PI
+    steps = table.filter(pl.col("controller") != "bench_pi")
+    assert sorted(steps["step_deg"].unique().to_list()) == [-40.0, -10.0, 10.0, 40.0]
+    assert steps["fit_closed_loop_pct"].is_null().all()
+    assert (steps["plant"] == "model").all()
+    assert steps.filter(pl.col("controller") == "nli_pid")["gm_db"].min() >= 8.0
+    bench = table.filter(pl.col("controller") == "bench_pi").row(0, named=True)
+    assert bench["step_deg"] is None and bench["fit_closed_loop_pct"] > 90.0
+    assert bench["kp"] == 0.02 and bench["t_end_s"] == 20.0
+
+
+def test_cross_replays_run_each_design_on_the_other_windows_model():
+    true = SIMPLIFIED["inlet"]
+    warm = dataclasses.replace(true, f=dataclasses.replace(true.f, u0=true.f.u0 + 0.02))
+    fits = pl.DataFrame([_fits_row(true, 0.0, 20.0), _fits_row(warm, 20.0, 40.0)])
+    windows = fitted_windows(fits)
+    table = cross_replays(windows, settings=ReplaySettings(applications=1, hold_s=1.5, steps_deg=(40.0,)))
+    assert table.height == 2 * 2 * 2  # 2 ordered pairs × 2 controllers × ±40°
+    assert (table["t_start_s"] != table["tuned_on_t_start_s"]).all()
+    # the mistuned inversion still brings the actuator to the target
+    assert table["settling_1deg_s"].is_finite().all()

@@ -1,0 +1,464 @@
+"""Replays: the tuned controllers on the identified models and on the physical simulator.
+
+A replay runs a controller in the bench's own loop (:func:`vctlog.sim.bench.run_loop`): every
+10 ms it reads the latest crank-event reading (one per 180° of crank at the replay's engine
+speed, with the bench's sensor noise and quantisation unless the settings turn them off) and
+its duty reaches the valve after the plant's transport delay. The plant is either an identified
+model with end stops at 0 and the travel (:class:`ModelPlant`, the simplified model (7)–(9)
+exactly) or the physical phaser (1)–(6) at constant conditions (:class:`PhysicsPlant`).
+
+Steps (paper §4): for each size, the reference alternates between ``centre ∓ size/2`` every
+``hold_s``, ``applications`` times up and as many down, after a lead-in at the lower level. The
+true positions after the up steps are averaged, and those after the down steps, and each
+average is scored (:func:`vctlog.control.stepinfo.step_metrics`) against the commanded step:
+one :class:`StepResponse` per signed step.
+
+Closed-loop validation: the bench's PI replayed on a window's model with the window's recorded
+reference, the model's own position fed back every tick (no sensor: the replay is
+deterministic), scored by the NRMSE fit of the replayed position to the recorded position
+estimate (``position_deg``) over the window's valid ticks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import polars as pl
+
+from vctlog.control.margins import Margins
+from vctlog.control.pid import PIDGains
+from vctlog.control.stepinfo import StepMetrics, step_metrics
+from vctlog.control.tuning import (
+    CONTROLLERS,
+    TunedController,
+    TuningSettings,
+    analyse,
+    tune,
+)
+from vctlog.errors import UsageError
+from vctlog.identify.scores import nrmse_fit_pct
+from vctlog.model import ActuatorModel, StaticMap
+from vctlog.sim.bench import (
+    TICK_S,
+    BenchPI,
+    Controller,
+    LoopRecord,
+    PhysicalPlant,
+    Plant,
+    SensorSpec,
+    SimplifiedPlant,
+    run_loop,
+)
+from vctlog.sim.engine import EngineProfile, engine_profile
+from vctlog.sim.physics import PhaserParams
+from vctlog.sim.scenario import PHASERS
+
+WINDOW_KEYS = ("recording", "engine_id", "actuator", "t_start_s", "t_end_s")
+"""The fits table's keys of a window (CONTRACT §3), carried into every replay row."""
+
+MODEL_COLUMNS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
+
+
+class PlantSpec(Protocol):
+    """What a replay runs against: built fresh for each run on its engine profile."""
+
+    kind: str
+    """``model`` or ``physics`` (the replay table's ``plant``)."""
+    travel_deg: float
+    oil_temp_c: float
+
+    def build(self, profile: EngineProfile, y0: float) -> Plant: ...
+
+
+@dataclass(frozen=True)
+class ModelPlant:
+    """An identified model with end stops at 0 and ``travel_deg`` (deg)."""
+
+    model: ActuatorModel
+    travel_deg: float = 60.0
+    oil_temp_c: float = 90.0
+    """Only sets the engine profile's oil temperature; the model does not depend on it."""
+    kind: str = "model"
+
+    def build(self, profile: EngineProfile, y0: float) -> SimplifiedPlant:
+        return SimplifiedPlant(self.model, self.travel_deg, profile, y0)
+
+
+@dataclass(frozen=True)
+class PhysicsPlant:
+    """The physical phaser ``params`` at a constant oil temperature (°C; ±0.5 °C soak wander)."""
+
+    params: PhaserParams
+    oil_temp_c: float = 90.0
+    kind: str = "physics"
+
+    @property
+    def travel_deg(self) -> float:
+        return self.params.travel_deg
+
+    def build(self, profile: EngineProfile, y0: float) -> PhysicalPlant:
+        return PhysicalPlant(self.params, profile, y0)
+
+
+@dataclass(frozen=True)
+class ReplaySettings:
+    """How replays run. Angles in deg, times in s, speed in rpm."""
+
+    steps_deg: tuple[float, ...] = (10.0, 40.0)
+    applications: int = 4
+    """Steps of each size in each direction, averaged per direction (the paper's 4)."""
+    hold_s: float = 2.0
+    lead_s: float = 1.0
+    """Settling time at the lower level before the first step."""
+    centre_deg: float | None = None
+    """Mid position the steps alternate around; None: the middle of the travel."""
+    travel_deg: float = 60.0
+    """End stop of the identified models' replays (the fits table does not carry it)."""
+    rpm: float = 1500.0
+    sensor: SensorSpec = field(default_factory=SensorSpec)
+    seed: int = 0
+    tuning: TuningSettings = field(default_factory=TuningSettings)
+    physics: bool = False
+    """Also replay on the physical simulator (the window's actuator at its mean oil temperature)."""
+    bench_kp: float = BenchPI.kp
+    bench_ki: float = BenchPI.ki
+    bench_aw: float = BenchPI.k_aw
+    """The bench PI replayed by the closed-loop validation (duty/deg, duty/(deg·s), 1/s)."""
+
+    def __post_init__(self) -> None:
+        if not self.steps_deg or any(not s > 0.0 for s in self.steps_deg):
+            raise UsageError("replay steps_deg must be positive sizes in degrees")
+        if self.applications < 1 or not self.hold_s > 0.0 or self.lead_s < 0.0:
+            raise UsageError("replay needs applications >= 1, hold_s > 0 and lead_s >= 0")
+
+    def centre(self, travel_deg: float) -> float:
+        return 0.5 * travel_deg if self.centre_deg is None else self.centre_deg
+
+
+@dataclass(frozen=True)
+class StepResponse:
+    """The averaged response to one signed step: times (s) from the step, position (deg)."""
+
+    step_deg: float
+    start_deg: float
+    t_s: np.ndarray
+    position_deg: np.ndarray
+    metrics: StepMetrics
+
+
+@dataclass(frozen=True)
+class StepSchedule:
+    """A step test's reference (deg, one value per tick) and where its steps are."""
+
+    reference_deg: np.ndarray
+    step_ticks: np.ndarray
+    step_deg: np.ndarray
+    hold_ticks: int
+
+
+def step_schedule(size_deg: float, centre_deg: float, settings: ReplaySettings) -> StepSchedule:
+    """Alternating steps of ``size_deg`` around ``centre_deg``: lead-in low, then up, down, …"""
+    hold = round(settings.hold_s / TICK_S)
+    lead = round(settings.lead_s / TICK_S)
+    lo, hi = centre_deg - 0.5 * size_deg, centre_deg + 0.5 * size_deg
+    n_steps = 2 * settings.applications
+    levels = np.where(np.arange(n_steps) % 2 == 0, hi, lo)
+    ref = np.concatenate((np.full(lead, lo), np.repeat(levels, hold)))
+    ticks = lead + hold * np.arange(n_steps)
+    steps = np.where(np.arange(n_steps) % 2 == 0, size_deg, -size_deg)
+    return StepSchedule(ref, ticks, steps, hold)
+
+
+def run_replay(plant: PlantSpec, controller: Controller, reference_deg: np.ndarray, *, duty0: float,
+               settings: ReplaySettings) -> LoopRecord:
+    """Run ``controller`` (reset to ``duty0``) on a fresh ``plant`` resting at the first
+    reference, against ``reference_deg`` (one value per tick), crank-sampled at
+    ``settings.rpm`` with the settings' sensor."""
+    n = len(reference_deg)
+    rng = np.random.default_rng(settings.seed)
+    profile = engine_profile(n * TICK_S, dt=TICK_S, rng=rng, rpm=settings.rpm, oil_temp_c=plant.oil_temp_c)
+    events, _ = profile.crank_events()
+    return run_loop(plant.build(profile, float(reference_deg[0])), controller, reference_deg, profile, events,
+                    settings.sensor, rng.standard_normal(len(events)), duty0=duty0)
+
+
+def replay_steps(make_controller: Callable[[], Controller], plant: PlantSpec, *, duty0: float,
+                 settings: ReplaySettings = ReplaySettings()) -> tuple[StepResponse, ...]:
+    """The averaged step responses (+size and −size for each of the settings' sizes) of a
+    fresh controller from ``make_controller`` on ``plant``, resting at ``duty0`` at the start."""
+    out: list[StepResponse] = []
+    centre = settings.centre(plant.travel_deg)
+    for size in settings.steps_deg:
+        sched = step_schedule(size, centre, settings)
+        rec = run_replay(plant, make_controller(), sched.reference_deg, duty0=duty0, settings=settings)
+        t = np.arange(sched.hold_ticks) * TICK_S
+        for sign in (1.0, -1.0):
+            starts = sched.step_ticks[np.sign(sched.step_deg) == sign]
+            y = np.mean([rec.position_deg[k:k + sched.hold_ticks] for k in starts], axis=0)
+            y_start = float(sched.reference_deg[starts[0] - 1])
+            step = sign * size
+            out.append(StepResponse(step, y_start, t, y,
+                                    step_metrics(t, y, y_start=y_start, step_deg=step)))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class ClosedLoopFit:
+    """The bench PI replayed on a model against a window's record: ``fit_pct`` (NRMSE, %) of
+    ``replayed_deg`` to ``measured_deg`` over ``valid`` ticks."""
+
+    fit_pct: float
+    t_s: np.ndarray
+    measured_deg: np.ndarray
+    replayed_deg: np.ndarray
+    valid: np.ndarray
+
+
+def closed_loop_fit(model: ActuatorModel, frame: pl.DataFrame, *,
+                    settings: ReplaySettings = ReplaySettings()) -> ClosedLoopFit:
+    """Closed-loop validation of ``model`` on one window of an actuator's 10 ms channels
+    (columns ``t_s``, ``position_deg``, ``reference_deg``, ``duty``, ``valid``): the bench PI
+    with the settings' gains, the recorded reference, the model's own position fed back. The
+    model starts at rest at the first valid position, the valve having held the first logged
+    duty, the PI's integrator at that duty less its proportional part."""
+    if frame.height < 2:
+        raise ValueError("closed-loop validation needs a window of at least two ticks")
+    t = frame["t_s"].cast(pl.Float64).to_numpy()
+    ref = frame["reference_deg"].cast(pl.Float64).fill_nan(None).forward_fill().backward_fill().to_numpy()
+    meas = frame["position_deg"].cast(pl.Float64).fill_null(np.nan).to_numpy()
+    duty = frame["duty"].cast(pl.Float64).fill_nan(None).forward_fill().backward_fill().to_numpy()
+    valid = frame["valid"].fill_null(False).to_numpy() & np.isfinite(meas)
+    if not valid.any() or not np.all(np.isfinite(ref)) or not np.all(np.isfinite(duty)):
+        raise ValueError("closed-loop validation needs a reference, a duty and valid positions")
+    y0 = float(meas[np.flatnonzero(valid)[0]])
+    profile = EngineProfile(t_s=t - t[0], rpm=np.zeros_like(t), crank_deg=np.zeros_like(t),
+                            oil_temp_c=np.zeros_like(t), coil_temp_c=np.zeros_like(t),
+                            map_kpa=np.zeros_like(t))
+    plant = SimplifiedPlant(model, settings.travel_deg, profile, y0)
+    # A reading at every tick after the first: the PI sees the model's position of its tick.
+    events = profile.t_s[1:]
+    pi = _Resumed(BenchPI(kp=settings.bench_kp, ki=settings.bench_ki, k_aw=settings.bench_aw, T=TICK_S),
+                  float(duty[0]) - settings.bench_kp * (float(ref[0]) - y0))
+    rec = run_loop(plant, pi, ref, profile, events, SensorSpec(noise_deg=0.0, quant_deg=1e-9),
+                   np.zeros(len(events)), duty0=float(duty[0]))
+    fit = nrmse_fit_pct(meas[valid], rec.position_deg[valid])
+    return ClosedLoopFit(fit, t, meas, rec.position_deg, valid)
+
+
+class _Resumed:
+    """A controller picked up mid-record: whatever duty the loop rests at before the window,
+    it resets to ``state0`` (for the bench PI the integrator that, with the first tick's error,
+    gives the first tick's logged duty)."""
+
+    def __init__(self, controller: Controller, state0: float):
+        self.controller = controller
+        self.state0 = state0
+
+    def reset(self, duty0: float) -> None:
+        self.controller.reset(self.state0)
+
+    def update(self, reference_deg: float, measured_deg: float) -> float:
+        return self.controller.update(reference_deg, measured_deg)
+
+
+# -- the replay table ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FittedWindow:
+    """One ``ok`` row of the fits table: its keys, mean oil temperature and model."""
+
+    keys: tuple
+    oil_temp_c: float
+    model: ActuatorModel
+
+    @property
+    def actuator(self) -> str:
+        return self.keys[WINDOW_KEYS.index("actuator")]
+
+    @property
+    def t_start_s(self) -> float:
+        return self.keys[WINDOW_KEYS.index("t_start_s")]
+
+    @property
+    def t_end_s(self) -> float:
+        return self.keys[WINDOW_KEYS.index("t_end_s")]
+
+
+def fitted_windows(fits: pl.DataFrame, T: float = TICK_S) -> list[FittedWindow]:
+    """The windows of a fits table (CONTRACT §3) whose status is ``ok``, with their models."""
+    missing = [c for c in (*WINDOW_KEYS, *MODEL_COLUMNS, "status") if c not in fits.columns]
+    if missing:
+        raise UsageError(f"fits table lacks column(s) {', '.join(missing)}")
+    out = []
+    for row in fits.filter(pl.col("status") == "ok").iter_rows(named=True):
+        f = StaticMap(row["u0"], row["a1"], row["a2"], row["b1"], row["b2"], row["u_lo"], row["u_hi"])
+        model = ActuatorModel(f, M=row["M"], td_steps=round(row["td_s"] / T), T=T)
+        oil = row.get("oil_temp_c")
+        out.append(FittedWindow(tuple(row[k] for k in WINDOW_KEYS),
+                                float("nan") if oil is None else float(oil), model))
+    return out
+
+
+def _margin_columns(m: Margins, suffix: str = "") -> dict:
+    return {
+        f"gm{suffix}_db": m.gm_db, f"pm{suffix}_deg": m.pm_deg,
+        f"wc{suffix}_rad_s": m.wgc_rad_s, f"wpc{suffix}_rad_s": m.wpc_rad_s,
+    }
+
+
+def _design_columns(design: TunedController) -> dict:
+    g = design.gains
+    return {
+        "kp": g.kp, "ki": g.ki, "kd": g.kd, "tau": g.tau, "aw_gain": g.aw_gain,
+        "u_op": design.u_op, "plant_gain": design.plant.gain,
+        **_margin_columns(design.margins), **_margin_columns(design.margins_pade, "_pade"),
+        **_margin_columns(design.margins_sampled, "_sampled"),
+    }
+
+
+def _step_columns(r: StepResponse | None) -> dict:
+    m = r.metrics if r is not None else None
+    return {
+        "step_deg": None if m is None else m.step_deg,
+        "overshoot_pct": None if m is None else m.overshoot_pct,
+        "settling_s": None if m is None else m.settling_s,
+        "settling_1deg_s": None if m is None else m.settling_1deg_s,
+        "rise_s": None if m is None else m.rise_s,
+    }
+
+
+def _tuned_on(window: FittedWindow) -> dict:
+    return {"tuned_on_recording": window.keys[WINDOW_KEYS.index("recording")],
+            "tuned_on_t_start_s": window.t_start_s, "tuned_on_t_end_s": window.t_end_s}
+
+
+def design_rows(window: FittedWindow, design: TunedController, plant: PlantSpec,
+                settings: ReplaySettings, tuned_on: FittedWindow | None = None) -> list[dict]:
+    """Replay-table rows of ``design``'s step replays on ``plant``, keyed by ``window`` (the
+    plant's window) and ``tuned_on`` (the design's window; the same when None)."""
+    src = tuned_on or window
+    base = {
+        **dict(zip(WINDOW_KEYS, window.keys)), "controller": design.controller, "plant": plant.kind,
+        **_design_columns(design), "fit_closed_loop_pct": None,
+        **_tuned_on(src),
+    }
+    responses = replay_steps(design.build, plant, duty0=design.model.f.u0, settings=settings)
+    return [{**base, **_step_columns(r)} for r in responses]
+
+
+def bench_row(window: FittedWindow, frame: pl.DataFrame, settings: ReplaySettings) -> dict:
+    """The closed-loop validation row (``bench_pi``) of a window, from its slice of channels,
+    with the bench PI's margins on the window's model linearised as for the linear PID (no
+    derivative: ``kd`` 0, ``tau`` null)."""
+    gains = PIDGains(settings.bench_kp, settings.bench_ki, 0.0, 1.0 / TICK_S, settings.bench_aw)
+    design = analyse("pid", window.model, gains, settings.tuning)
+    fit = closed_loop_fit(window.model, frame, settings=settings)
+    return {
+        **dict(zip(WINDOW_KEYS, window.keys)), "controller": "bench_pi", "plant": "model",
+        **_design_columns(design), "tau": None, "fit_closed_loop_pct": fit.fit_pct,
+        **_tuned_on(window), **_step_columns(None),
+    }
+
+
+def tune_window(window: FittedWindow, settings: ReplaySettings,
+                fixed: Mapping[str, PIDGains] | None = None) -> list[TunedController]:
+    """Both designs on a window's model: tuned, or analysed with the ``fixed`` gains given
+    per controller (``pid``/``nli_pid``). A model that admits no design for a controller (no
+    slope at the operating duty, no margins reachable) leaves that controller out."""
+    fixed = fixed or {}
+    designs = []
+    for c in CONTROLLERS:
+        try:
+            designs.append(analyse(c, window.model, fixed[c], settings.tuning) if c in fixed
+                           else tune(c, window.model, settings.tuning))
+        except ValueError:
+            continue
+    return designs
+
+
+def window_plants(window: FittedWindow, settings: ReplaySettings) -> list[PlantSpec]:
+    """The plants a window's designs replay on: its model, and the simulator when asked."""
+    plants: list[PlantSpec] = [ModelPlant(window.model, settings.travel_deg)]
+    if settings.physics:
+        oil = window.oil_temp_c if np.isfinite(window.oil_temp_c) else 90.0
+        plants.append(PhysicsPlant(PHASERS[window.actuator], oil))
+    return plants
+
+
+def replay_windows(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
+                   settings: ReplaySettings = ReplaySettings(),
+                   fixed: Mapping[str, PIDGains] | None = None) -> pl.DataFrame:
+    """The replay table (CONTRACT §3) of one recording's fits.
+
+    ``fits``: the fits table (rows with a status other than ``ok`` are skipped); ``channels``:
+    the recording's 10 ms channels per actuator name (``t_s``, ``position_deg``,
+    ``reference_deg``, ``duty``, ``valid``), sliced to each window for the closed-loop
+    validation. Per window: the PID and the NLI-PID tuned on its model (or ``fixed`` gains)
+    replayed on the model (and on the simulator with ``settings.physics``), and the bench PI's
+    closed-loop validation when the actuator's channels are given. What a window's model cannot
+    support yields no rows: a design it admits none for, replays on a model without a sample of
+    delay (the sampled plant needs one), a validation without valid ticks.
+    """
+    rows: list[dict] = []
+    for w in fitted_windows(fits):
+        for design in tune_window(w, settings, fixed):
+            for plant in window_plants(w, settings):
+                try:
+                    rows.extend(design_rows(w, design, plant, settings))
+                except ValueError:
+                    continue
+        frame = channels.get(w.actuator)
+        if frame is not None:
+            part = frame.filter((pl.col("t_s") >= w.t_start_s) & (pl.col("t_s") < w.t_end_s))
+            try:
+                rows.append(bench_row(w, part, settings))
+            except ValueError:
+                continue
+    return replay_frame(rows)
+
+
+def cross_replays(windows: Sequence[FittedWindow], *, settings: ReplaySettings = ReplaySettings(),
+                  designs: Sequence[Sequence[TunedController]] | None = None) -> pl.DataFrame:
+    """Robustness: every window's designs replayed on every other window's model (a cross
+    matrix; the diagonal is left to :func:`replay_windows`). Rows are keyed by the plant's
+    window, with the design's window in ``tuned_on_recording``/``tuned_on_t_start_s``/
+    ``tuned_on_t_end_s``; windows of different actuators are not crossed.
+    ``designs`` (per window, as :func:`tune_window` returns them) saves re-tuning."""
+    if designs is None:
+        designs = [tune_window(w, settings) for w in windows]
+    rows: list[dict] = []
+    for i, src in enumerate(windows):
+        for j, dst in enumerate(windows):
+            if i == j or src.actuator != dst.actuator:
+                continue
+            for design in designs[i]:
+                rows.extend(design_rows(dst, design, ModelPlant(dst.model, settings.travel_deg),
+                                        settings, tuned_on=src))
+    return replay_frame(rows)
+
+
+REPLAY_SCHEMA: dict[str, pl.DataType] = {
+    "recording": pl.String, "engine_id": pl.String, "actuator": pl.String,
+    "t_start_s": pl.Float64, "t_end_s": pl.Float64, "controller": pl.String, "plant": pl.String,
+    "step_deg": pl.Float64, "kp": pl.Float64, "ki": pl.Float64, "kd": pl.Float64, "tau": pl.Float64,
+    "aw_gain": pl.Float64, "gm_db": pl.Float64, "pm_deg": pl.Float64, "wc_rad_s": pl.Float64,
+    "overshoot_pct": pl.Float64, "settling_s": pl.Float64, "settling_1deg_s": pl.Float64,
+    "rise_s": pl.Float64, "fit_closed_loop_pct": pl.Float64,
+    "wpc_rad_s": pl.Float64, "gm_pade_db": pl.Float64, "pm_pade_deg": pl.Float64,
+    "wc_pade_rad_s": pl.Float64, "wpc_pade_rad_s": pl.Float64, "gm_sampled_db": pl.Float64,
+    "pm_sampled_deg": pl.Float64, "wc_sampled_rad_s": pl.Float64, "wpc_sampled_rad_s": pl.Float64,
+    "u_op": pl.Float64, "plant_gain": pl.Float64,
+    "tuned_on_recording": pl.String, "tuned_on_t_start_s": pl.Float64, "tuned_on_t_end_s": pl.Float64,
+}
+"""Columns of the replay table, CONTRACT §3's first, then the extras: ``wpc_rad_s`` (phase
+crossover), the Padé and sampled-loop margins, the linearisation duty ``u_op`` and plant gain,
+and the window a design was tuned on (the row's own window but in cross replays)."""
+
+
+def replay_frame(rows: Iterable[dict]) -> pl.DataFrame:
+    """Rows as the replay table, in :data:`REPLAY_SCHEMA`'s columns and types."""
+    rows = list(rows)
+    return pl.DataFrame([{k: r.get(k) for k in REPLAY_SCHEMA} for r in rows], schema=REPLAY_SCHEMA)

@@ -1,0 +1,212 @@
+"""The paper's simplified actuator model, equations (7)–(9): the one place they live.
+
+Velocity ``ẏ`` (deg/s) follows ``M·dẏ/dt = −b·ẏ + f(u(t − td))`` and position (deg) is its
+integral. ``M``, ``b`` and the scale of ``f`` are not separately identifiable (multiplying all
+three by a constant changes nothing observable), so vctlog declares the normalisation
+**b = 1**: ``f(u)`` is then the steady-state velocity in deg/s at duty ``u`` and ``M`` is the
+velocity time constant in seconds. (The paper's (8) prints ``−b·y``; it means the velocity, as
+its discretisation (9) in ``ỹ = ẏ`` shows.)
+
+``f`` is (7) with the input saturation read as clipping of the duty to ``[u_lo, u_hi]``, a
+quadratic on each side of the null duty ``u0``. It is monotonic increasing over the clipping
+range: duty above the null advances the actuator (positive velocity).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+T_CTRL = 0.01
+"""Sampling period of the controller task and of the model (s)."""
+
+
+@dataclass(frozen=True)
+class StaticMap:
+    """Steady-state velocity map ``f``: duty (fraction 0–1) → velocity (deg/s), equation (7).
+
+    ``f(u) = a1·d + a2·d²`` for ``d = clip(u, u_lo, u_hi) − u0 ≥ 0`` and ``b1·d + b2·d²`` below,
+    so ``f(u0) = 0`` and ``f`` is flat outside ``[u_lo, u_hi]``. Coefficients are in deg/s per
+    unit duty (``a1``, ``b1``) and per unit duty squared (``a2``, ``b2``).
+    """
+
+    u0: float
+    a1: float
+    a2: float
+    b1: float
+    b2: float
+    u_lo: float
+    u_hi: float
+
+    def __post_init__(self) -> None:
+        if not (self.u_lo <= self.u0 <= self.u_hi and self.u_lo < self.u_hi):
+            raise ValueError(
+                f"StaticMap needs u_lo <= u0 <= u_hi and u_lo < u_hi, got "
+                f"u_lo={self.u_lo}, u0={self.u0}, u_hi={self.u_hi}"
+            )
+
+    @classmethod
+    def from_edge_slopes(
+        cls,
+        u0: float,
+        slope_hi_null: float,
+        slope_hi_limit: float,
+        slope_lo_null: float,
+        slope_lo_limit: float,
+        u_lo: float,
+        u_hi: float,
+    ) -> StaticMap:
+        """The map whose branches have the given slopes (deg/s per duty) at ``u0`` and at their limit.
+
+        A quadratic's slope is linear in ``u``, so a branch is monotonic exactly when both its
+        edge slopes are ≥ 0: this is the parametrisation the identifier constrains.
+        """
+        d_hi = u_hi - u0
+        d_lo = u0 - u_lo
+        a2 = (slope_hi_limit - slope_hi_null) / (2.0 * d_hi) if d_hi > 0 else 0.0
+        b2 = (slope_lo_null - slope_lo_limit) / (2.0 * d_lo) if d_lo > 0 else 0.0
+        return cls(u0, slope_hi_null, a2, slope_lo_null, b2, u_lo, u_hi)
+
+    @property
+    def edge_slopes(self) -> tuple[float, float, float, float]:
+        """Slopes (deg/s per duty) at ``u0⁺``, at ``u_hi``, at ``u0⁻`` and at ``u_lo``."""
+        return (
+            self.a1,
+            self.a1 + 2.0 * self.a2 * (self.u_hi - self.u0),
+            self.b1,
+            self.b1 + 2.0 * self.b2 * (self.u_lo - self.u0),
+        )
+
+    def __call__(self, u: np.ndarray | float) -> np.ndarray | float:
+        """Steady-state velocity (deg/s) at duty ``u`` (vectorised)."""
+        d = np.clip(u, self.u_lo, self.u_hi) - self.u0
+        out = np.where(d >= 0.0, (self.a1 + self.a2 * d) * d, (self.b1 + self.b2 * d) * d)
+        return out if np.ndim(out) else float(out)
+
+    def slope(self, u: np.ndarray | float) -> np.ndarray | float:
+        """df/du (deg/s per unit duty): the branch slope on ``[u_lo, u_hi]``, 0 outside.
+
+        At ``u0`` itself the upper branch's slope ``a1`` is returned (right derivative).
+        """
+        u = np.asarray(u, dtype=float)
+        d = u - self.u0
+        inside = (u >= self.u_lo) & (u <= self.u_hi)
+        s = np.where(d >= 0.0, self.a1 + 2.0 * self.a2 * d, self.b1 + 2.0 * self.b2 * d)
+        out = np.where(inside, s, 0.0)
+        return out if out.ndim else float(out)
+
+    def inverse(self, v: np.ndarray | float) -> np.ndarray | float:
+        """The duty in ``[u_lo, u_hi]`` at which ``f`` gives velocity ``v`` (deg/s), vectorised.
+
+        Velocities at or beyond ``f(u_lo)``/``f(u_hi)`` give the limits, zero gives ``u0``
+        (also where a branch is flat). Each branch is solved with
+        the cancellation-free root ``d = 2w / (s0 + sqrt(s0² + 4·c·w))``, which stays finite
+        where the slope at ``u0`` vanishes (the flat overlap band) and needs the map to be
+        monotonic (see :meth:`is_monotonic`).
+        """
+        v_lo, v_hi = self(self.u_lo), self(self.u_hi)
+        v = np.clip(np.asarray(v, dtype=float), v_lo, v_hi)
+        w = np.abs(v)
+        # Above u0: a1·d + a2·d² = w. Below, with e = u0 − u: b1·e − b2·e² = w.
+        s0 = np.where(v >= 0.0, self.a1, self.b1)
+        c = np.where(v >= 0.0, self.a2, -self.b2)
+        disc = np.maximum(s0 * s0 + 4.0 * c * w, 0.0)
+        den = s0 + np.sqrt(disc)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mag = np.where(den > 0.0, 2.0 * w / den, 0.0)
+        u = np.clip(self.u0 + np.sign(v) * mag, self.u_lo, self.u_hi)
+        u = np.where(v >= v_hi, self.u_hi, np.where(v <= v_lo, self.u_lo, u))
+        u = np.where(v == 0.0, self.u0, u)
+        return u if u.ndim else float(u)
+
+    def is_monotonic(self) -> bool:
+        """True when ``f`` never decreases over ``[u_lo, u_hi]`` (all four edge slopes ≥ 0)."""
+        return all(s >= 0.0 for s in self.edge_slopes)
+
+
+@dataclass(frozen=True)
+class LinearisedPlant:
+    """Small-signal position plant at an operating duty: ``K·e^{−s·td} / (s·(M·s + 1))``.
+
+    ``gain`` K in deg/s per unit duty, ``M`` and ``td_s`` in seconds; duty in, position (deg) out.
+    """
+
+    gain: float
+    M: float
+    td_s: float
+
+    def frequency_response(self, omega: np.ndarray | float) -> np.ndarray:
+        """Complex response at angular frequencies ``omega`` (rad/s, > 0)."""
+        s = 1j * np.asarray(omega, dtype=float)
+        return self.gain * np.exp(-s * self.td_s) / (s * (self.M * s + 1.0))
+
+
+@dataclass(frozen=True)
+class ActuatorModel:
+    """The simplified actuator: map ``f``, time constant ``M`` (s), delay ``td_steps`` samples of ``T``."""
+
+    f: StaticMap
+    M: float
+    td_steps: int
+    T: float = T_CTRL
+
+    def __post_init__(self) -> None:
+        if not self.M > 0.0 or self.td_steps < 0 or not self.T > 0.0:
+            raise ValueError(f"ActuatorModel needs M > 0, td_steps >= 0, T > 0 (got {self})")
+
+    @property
+    def b(self) -> float:
+        """Damping, fixed to 1 by the normalisation that makes ``f`` a velocity (module docstring)."""
+        return 1.0
+
+    @property
+    def td_s(self) -> float:
+        """Transport delay (s)."""
+        return self.td_steps * self.T
+
+    @property
+    def pole(self) -> float:
+        """Discrete velocity pole ``M/(M + b·T)`` of (9)."""
+        return self.M / (self.M + self.b * self.T)
+
+    def delayed(self, u: np.ndarray) -> np.ndarray:
+        """Duty as the valve sees it: ``u[k − td]``, with ``u`` before the start held at ``u[0]``."""
+        u = np.asarray(u, dtype=float)
+        if self.td_steps == 0 or u.size == 0:
+            return u
+        return np.concatenate((np.full(min(self.td_steps, u.size), u[0]), u[: -self.td_steps]))
+
+    def step_velocity(self, v_prev: float, u_delayed: float) -> float:
+        """One step of (9): velocity (deg/s) from the previous one and the duty ``u(k − td)``."""
+        a = self.pole
+        return a * v_prev + (1.0 - a) * float(self.f(u_delayed))
+
+    def simulate_velocity(self, u: np.ndarray, v0: float = 0.0) -> np.ndarray:
+        """Velocity (deg/s) at each sample of the duty sequence ``u``, equation (9) exactly.
+
+        ``v[k] = M/(M+bT)·v[k−1] + T/(M+bT)·f(u[k−td])`` with ``v[−1] = v0``; duty before
+        the start is the first value ``u[0]`` (the loop was resting there).
+        """
+        a = self.pole
+        x = self.f(self.delayed(u))
+        out, _ = lfilter([1.0 - a], [1.0, -a], np.atleast_1d(x), zi=[a * v0])
+        return out
+
+    def simulate_position(self, u: np.ndarray, y0: float = 0.0, v0: float = 0.0) -> np.ndarray:
+        """Position (deg) at each sample: ``y[0] = y0`` and ``y[k] = y[k−1] + T·v[k]``.
+
+        The backward-Euler integral that matches (9); ``v`` from :meth:`simulate_velocity`
+        with ``v0``. No end stops: this is the free-running model.
+        """
+        v = self.simulate_velocity(u, v0)
+        y = np.empty_like(v)
+        if v.size:
+            y[0] = y0
+            y[1:] = y0 + self.T * np.cumsum(v[1:])
+        return y
+
+    def linearise(self, u_op: float) -> LinearisedPlant:
+        """Small-signal plant at duty ``u_op``: gain ``K = f'(u_op)`` (deg/s per unit duty)."""
+        return LinearisedPlant(gain=float(self.f.slope(u_op)), M=self.M, td_s=self.td_s)
