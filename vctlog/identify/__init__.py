@@ -1,0 +1,33 @@
+"""Closed-loop identification of the simplified actuator model (paper §3) and its drift.
+
+- :class:`ActuatorIdentifier` (+ :class:`IdentifySettings`): one window → :class:`FitResult`.
+- :func:`identify_windows`: sliding windows over a recording → the fits table (CONTRACT §3).
+- :func:`detect_drift` (+ :class:`DriftSettings`): the EWMA drift chart over a fits table.
+"""
+
+from vctlog.identify.channels import ActuatorChannels
+from vctlog.identify.drift import DriftSettings, detect_drift
+from vctlog.identify.estimator import (
+    FAILED,
+    OK,
+    UNIDENTIFIABLE,
+    ActuatorIdentifier,
+    FitResult,
+)
+from vctlog.identify.settings import METHODS, IdentifySettings
+from vctlog.identify.windows import FITS_SCHEMA, identify_windows
+
+__all__ = [
+    "FAILED",
+    "FITS_SCHEMA",
+    "METHODS",
+    "OK",
+    "UNIDENTIFIABLE",
+    "ActuatorChannels",
+    "ActuatorIdentifier",
+    "DriftSettings",
+    "FitResult",
+    "IdentifySettings",
+    "detect_drift",
+    "identify_windows",
+]

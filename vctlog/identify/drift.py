@@ -1,0 +1,200 @@
+"""Drift of identified parameters: an EWMA control chart per actuator and parameter.
+
+Each window's estimate ``θ`` is compared with a reference ``θ_ref`` — the median of the first
+ok windows of the actuator, or of a reference table the caller passes (earlier nights of the
+same engine) — as the standardised change ``z = (θ − θ_ref)/√(σ² + σ_ref²)``. An EWMA
+``E_k = λ·z_k + (1 − λ)·E_{k−1}`` (``E = 0`` before the first window) is charted against
+``±h·σ_E`` and a parameter drifts at window k when ``|E_k|`` lies beyond it.
+
+Calibration, because windows are neither independent nor as precise as their Jacobian says:
+
+- ``σ`` per window is the largest of its Jacobian σ, the scatter of the reference windows
+  around ``θ_ref`` (1.4826·MAD: model mismatch makes estimates wander with the excitation
+  more than noise does) and a floor per parameter (:class:`DriftSettings`).
+- ``σ_ref`` is that σ over √n_eff, with ``n_eff`` the number of non-overlapping reference
+  windows (overlapping windows share data: they do not count separately).
+- Overlapping windows' z are correlated (``corr(m) = max(0, 1 − m·hop/window)`` for windows
+  m apart, the share of common data), which inflates an EWMA's variance; ``σ_E`` is computed
+  for exactly that correlation, not for independent z.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import polars as pl
+
+CHARTED = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M")
+
+
+@dataclass(frozen=True)
+class DriftSettings:
+    """EWMA chart settings.
+
+    ``parameters``: the charted parameters. ``baseline_windows``: ok windows that form the
+    reference when the caller passes none. ``ewma_lambda`` (0–1) and ``limit`` (``h``, in σ_E).
+    ``absolute_floor``: per-parameter σ floors in the parameter's unit (duty for ``u0`` and
+    the limits); ``relative_floor``: σ floor of gains and ``M`` as a fraction of the reference
+    value (for ``a2``/``b2``: of the branch's slope scale ``|a2| + |a1|/(u_hi − u0)``).
+
+    Calibrated on simplified-model recordings (tests): over six stationary 15-minute
+    recordings no chart came closer than 0.86 of its limit (a1; u0 within 0.5), while a
+    warm-up moving the null by 0.02 and the gains by −15 % over 15 minutes was flagged (on u0)
+    in all six, from 8–11 minutes on.
+    """
+
+    parameters: tuple[str, ...] = CHARTED
+    baseline_windows: int = 5
+    ewma_lambda: float = 0.25
+    limit: float = 4.0
+    absolute_floor: tuple[tuple[str, float], ...] = (("u0", 0.003), ("u_lo", 0.01), ("u_hi", 0.01),
+                                                     ("M", 0.002))
+    relative_floor: float = 0.08
+
+    def floor(self, name: str, ref: dict[str, float]) -> float:
+        """σ floor of parameter ``name`` given the reference values ``ref``."""
+        absolute = dict(self.absolute_floor).get(name, 0.0)
+        if name in ("a1", "b1", "M"):
+            return max(absolute, self.relative_floor * abs(ref[name]))
+        if name in ("a2", "b2"):
+            if name == "a2":
+                lin, span = "a1", ref["u_hi"] - ref["u0"]
+            else:
+                lin, span = "b1", ref["u0"] - ref["u_lo"]
+            scale = abs(ref[name]) + abs(ref[lin]) / max(span, 1e-3)
+            return max(absolute, self.relative_floor * scale)
+        return absolute
+
+
+def ewma_sigma(lam: float, overlap: float, terms: int = 400) -> float:
+    """Stationary σ of an EWMA of unit-variance z whose correlation at m windows apart is
+    ``max(0, 1 − m·(1 − overlap))`` (overlap: the share of data two neighbours have in common)."""
+    step = 1.0 - overlap
+    m = np.arange(terms)
+    corr = np.clip(1.0 - m * step, 0.0, None) if step > 0 else np.ones(terms)
+    w = lam * (1.0 - lam) ** m
+    # Var = Σ_i Σ_j w_i w_j corr(|i − j|)
+    var = float(w @ w) + 2.0 * sum(float(w[:-k] @ w[k:]) * corr[k]
+                                   for k in range(1, terms) if corr[k] > 0)
+    return float(np.sqrt(var))
+
+
+def _n_effective(frame: pl.DataFrame) -> float:
+    """Independent windows in ``frame``: per recording, 1 + (n − 1)·hop/window (capped at n)."""
+    total = 0.0
+    for _, g in frame.group_by("recording", maintain_order=True):
+        n = g.height
+        if n == 0:
+            continue
+        length = float(np.median(g["t_end_s"].to_numpy() - g["t_start_s"].to_numpy()))
+        starts = np.sort(g["t_start_s"].to_numpy())
+        hop = float(np.median(np.diff(starts))) if n > 1 else length
+        total += 1.0 + (n - 1) * min(1.0, hop / max(length, 1e-9))
+    return max(total, 1.0)
+
+
+def _overlap(frame: pl.DataFrame) -> float:
+    """Share of data consecutive windows have in common (0 when they do not overlap)."""
+    if frame.height < 2:
+        return 0.0
+    length = float(np.median(frame["t_end_s"].to_numpy() - frame["t_start_s"].to_numpy()))
+    hop = float(np.median(np.abs(np.diff(frame["t_start_s"].to_numpy()))))
+    return float(np.clip(1.0 - hop / max(length, 1e-9), 0.0, 1.0))
+
+
+def _ok(frame: pl.DataFrame) -> pl.DataFrame:
+    return frame.filter(pl.col("status") == "ok")
+
+
+@dataclass(frozen=True)
+class _Reference:
+    """One parameter's reference: value, window-to-window spread and σ of the value."""
+
+    value: float
+    spread: float
+    sigma: float
+
+
+def _references(ref_frame: pl.DataFrame, settings: DriftSettings) -> dict[str, _Reference]:
+    """Per charted parameter: median, 1.4826·MAD scatter and σ_ref over the reference windows
+    where it was estimated (a pinned limit has no σ and is no reference)."""
+    medians = {p: float(np.nanmedian(ref_frame[p].cast(pl.Float64).to_numpy())) for p in CHARTED}
+    n_eff = _n_effective(ref_frame)
+    out = {}
+    for p in settings.parameters:
+        vals = ref_frame[p].cast(pl.Float64).to_numpy()
+        stds = ref_frame[f"{p}_std"].cast(pl.Float64).to_numpy()
+        keep = np.isfinite(vals) & np.isfinite(stds)
+        if not keep.any():
+            continue
+        value = float(np.median(vals[keep]))
+        spread = 1.4826 * float(np.median(np.abs(vals[keep] - value))) if keep.sum() >= 3 else 0.0
+        floor = settings.floor(p, {**medians, p: value})
+        floor = floor if np.isfinite(floor) else 0.0
+        sigma = max(float(np.median(stds[keep])), spread, floor) / np.sqrt(n_eff)
+        out[p] = _Reference(value, max(spread, floor), sigma)
+    return out
+
+
+def detect_drift(fits: pl.DataFrame, reference: pl.DataFrame | None = None,
+                 settings: DriftSettings = DriftSettings()) -> pl.DataFrame:
+    """``fits`` with ``drift_alarm`` (bool), ``drift_params`` (comma-separated names, "" when
+    none) and ``drift_score`` (largest ``|E|/(h·σ_E)`` over the charted parameters) set.
+
+    Charts run per ``actuator`` (and ``engine_id``) in the rows' order; windows that are not
+    ``ok`` carry the chart over and never alarm; nor do the baseline windows themselves. A
+    reference table needs the fits-table columns; its ok rows of the same actuator (and
+    engine, when it has rows of it) form ``θ_ref``.
+    """
+    n = fits.height
+    alarm = np.zeros(n, dtype=bool)
+    names = np.full(n, "", dtype=object)
+    score = np.full(n, np.nan)
+    keys = [k for k in ("engine_id", "actuator") if k in fits.columns]
+    for _, group in fits.with_row_index("_row").group_by(keys, maintain_order=True):
+        ok = (group["status"] == "ok").to_numpy()
+        ref_frame, baseline = _reference_rows(group, reference, settings)
+        if not ok.any() or ref_frame.height == 0:
+            continue
+        refs = _references(ref_frame, settings)
+        lim = settings.limit * ewma_sigma(settings.ewma_lambda, _overlap(_ok(group)))
+        values = {p: group[p].cast(pl.Float64).fill_null(np.nan).to_numpy() for p in refs}
+        stds = {p: group[f"{p}_std"].cast(pl.Float64).fill_null(np.nan).to_numpy() for p in refs}
+        ewma = dict.fromkeys(refs, 0.0)
+        rows = group["_row"].to_numpy()
+        for i in np.flatnonzero(ok):
+            flagged, worst = [], 0.0
+            for p, ref in refs.items():
+                theta, std = values[p][i], stds[p][i]
+                if not (np.isfinite(theta) and np.isfinite(std)):
+                    continue  # not estimated in this window (e.g. a pinned saturation limit)
+                z = (theta - ref.value) / np.hypot(max(std, ref.spread), ref.sigma)
+                ewma[p] = settings.ewma_lambda * z + (1.0 - settings.ewma_lambda) * ewma[p]
+                worst = max(worst, abs(ewma[p]) / lim)
+                if abs(ewma[p]) > lim and not baseline[i]:
+                    flagged.append(p)
+            score[rows[i]] = worst
+            alarm[rows[i]] = bool(flagged)
+            names[rows[i]] = ",".join(flagged)
+    return fits.with_columns(
+        pl.Series("drift_alarm", alarm, dtype=pl.Boolean),
+        pl.Series("drift_params", names.tolist(), dtype=pl.Utf8),
+        pl.Series("drift_score", score, dtype=pl.Float64),
+    )
+
+
+def _reference_rows(group: pl.DataFrame, reference: pl.DataFrame | None,
+                    settings: DriftSettings) -> tuple[pl.DataFrame, np.ndarray]:
+    """The reference windows of one actuator and which of ``group``'s rows are its baseline."""
+    baseline = np.zeros(group.height, dtype=bool)
+    if reference is not None and reference.height:
+        ref = _ok(reference).filter(pl.col("actuator") == group["actuator"][0])
+        if "engine_id" in ref.columns and "engine_id" in group.columns:
+            same = ref.filter(pl.col("engine_id") == group["engine_id"][0])
+            ref = same if same.height else ref
+        if ref.height:
+            return ref, baseline
+    ok_rows = np.flatnonzero((group["status"] == "ok").to_numpy())[: settings.baseline_windows]
+    baseline[ok_rows] = True
+    return group[ok_rows.tolist()], baseline

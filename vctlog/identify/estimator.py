@@ -1,0 +1,367 @@
+"""Identification of one window: the simplified model (7)–(9) from closed-loop bench data.
+
+:class:`ActuatorIdentifier` is configured once (:class:`IdentifySettings`) and ``fit`` turns
+one window of channels into a :class:`FitResult`:
+
+1. usable samples: valid, off the end stops, past the first ``max_delay`` samples (whose
+   delayed duty lies before the window); the first ``train_fraction`` identifies, the rest
+   validates;
+2. excitation checks (:mod:`vctlog.identify.excitation`): no fit on data without information;
+3. the input: the applied duty (``direct``) or its projection on the reference
+   (``projection``, :mod:`vctlog.identify.closed_loop`);
+4. the delay's initial value from the impulse response reference → velocity
+   (:mod:`vctlog.identify.delay`), or the warm start's; the integer delay is then searched
+   around it, each candidate fitted by variable projection (:mod:`vctlog.identify.separable`);
+   a cold start first scans a coarse grid of ``(u0, M)`` and of the limits;
+5. saturation limits the duty never clearly reached are pinned to the observed duty range
+   and reported without σ;
+6. one-σ of every estimated parameter (:mod:`vctlog.identify.uncertainty`), of the delay from
+   its cost profile;
+7. the linear model ``K·(u − u0)`` of the same structure fitted to the same data, and the NRMSE
+   fits of both on velocity — always simulated from the applied duty, whatever the method, so
+   that the figures compare.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import polars as pl
+
+from vctlog.identify.channels import ActuatorChannels, end_stop_mask
+from vctlog.identify.closed_loop import project_duty
+from vctlog.identify.delay import estimate_delay
+from vctlog.identify.excitation import (
+    ExcitationReport,
+    check_excitation,
+    limit_evidence,
+)
+from vctlog.identify.scores import nrmse_fit_pct
+from vctlog.identify.separable import (
+    LINEAR,
+    MIN_BRANCH,
+    QUADRATIC,
+    OEData,
+    OEFit,
+    OEProblem,
+    simulate_oe,
+)
+from vctlog.identify.settings import DEFAULT_SETTINGS, IdentifySettings
+from vctlog.identify.uncertainty import (
+    ParameterCovariance,
+    long_run_factor,
+    parameter_covariance,
+)
+from vctlog.model import ActuatorModel
+
+OK, UNIDENTIFIABLE, FAILED = "ok", "unidentifiable", "failed"
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """One window's identification.
+
+    ``model``/``linear_model`` are None unless ``status`` is ``ok``. ``parameters`` holds the
+    estimated parameters' values and covariance (``u_lo``/``u_hi`` only when identified).
+    ``duty_range``: the range of the fitted input (the applied duty, or its projection) over
+    the usable identification samples, where limits that were not identified are pinned; for a
+    window that is not ``ok``, the applied duty's range. Fits in %,
+    ``position_drift_deg``: how far the free-run model's position drifts from the measured one
+    over the validation part (the integral of the velocity error over its usable samples,
+    signed: positive when the model runs ahead). ``cost``: the identification SSR (10)
+    (deg²/s²) with the method's input.
+    """
+
+    status: str
+    method: str
+    note: str
+    model: ActuatorModel | None = None
+    linear_model: ActuatorModel | None = None
+    parameters: ParameterCovariance | None = None
+    td_std_s: float = float("nan")
+    fit_train_pct: float = float("nan")
+    fit_valid_pct: float = float("nan")
+    fit_train_linear_pct: float = float("nan")
+    fit_valid_linear_pct: float = float("nan")
+    position_drift_deg: float = float("nan")
+    cost: float = float("nan")
+    n_train: int = 0
+    n_valid: int = 0
+    duty_range: tuple[float, float] = (float("nan"), float("nan"))
+    limits_identified: tuple[bool, bool] = (False, False)
+    excitation: ExcitationReport | None = None
+
+    def std(self, name: str) -> float:
+        """One-σ of parameter ``name`` (``td_s`` included); NaN when not estimated."""
+        if name == "td_s":
+            return self.td_std_s
+        return self.parameters.std_of(name) if self.parameters is not None else float("nan")
+
+
+@dataclass(frozen=True)
+class _Window:
+    """The arrays of one window, prepared once."""
+
+    data: OEData  # the applied duty; fit = usable identification rows
+    valid_rows: np.ndarray
+    at_stop: np.ndarray
+    usable: np.ndarray
+    n_train: int
+
+
+class ActuatorIdentifier:
+    """Estimator of the simplified model from one window of closed-loop channels."""
+
+    def __init__(self, settings: IdentifySettings = DEFAULT_SETTINGS):
+        self.settings = settings
+
+    # -- public -------------------------------------------------------------------------------
+    def fit(self, channels: ActuatorChannels | pl.DataFrame,
+            warm_start: ActuatorModel | None = None) -> FitResult:
+        """Identify the model on ``channels`` (the whole window: identification + validation).
+
+        ``warm_start``: a previous window's model (its delay, null, time constant and limits
+        start the search: no grid scan, narrower delay search).
+        """
+        s = self.settings
+        ch = channels if isinstance(channels, ActuatorChannels) else ActuatorChannels.from_frame(channels)
+        w = self._window(ch)
+        train = slice(0, w.n_train)
+        report = check_excitation(
+            ch.velocity_deg_s[train], ch.velocity_std_deg_s[train], ch.reference_deg[train],
+            ch.duty[train], w.usable[train], w.at_stop[train],
+            min_usable_fraction=s.min_usable_fraction, min_reference_span_deg=s.min_reference_span_deg,
+            min_velocity_snr=s.min_velocity_snr, min_branch_fraction=s.min_branch_fraction,
+        )
+        if not report.identifiable:
+            return FitResult(UNIDENTIFIABLE, s.method, report.note, duty_range=report.duty_range,
+                             n_train=int(w.data.fit.sum()), n_valid=int(w.valid_rows.sum()),
+                             excitation=report)
+        try:
+            return self._identify(ch, w, report, warm_start)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError, ZeroDivisionError) as exc:
+            return FitResult(FAILED, s.method, f"numerical failure: {exc}", duty_range=report.duty_range,
+                             n_train=int(w.data.fit.sum()), n_valid=int(w.valid_rows.sum()),
+                             excitation=report)
+
+    # -- steps --------------------------------------------------------------------------------
+    def _window(self, ch: ActuatorChannels) -> _Window:
+        s = self.settings
+        T = ch.sample_period_s
+        n = len(ch)
+        v = ch.velocity_deg_s
+        stop = end_stop_mask(ch, s.stop_tolerance_deg, round(s.stop_release_s / T))
+        usable = ch.valid & ~stop & np.isfinite(v) & np.isfinite(ch.duty)
+        usable[: min(s.max_delay_steps + 1, n)] = False
+        n_train = round(s.train_fraction * n)
+        k = np.arange(n)
+        fit = usable & (k < n_train)
+        valid_rows = usable & (k >= n_train)
+        reset = usable & ~np.concatenate(([False], usable[:-1]))
+        v_prev = np.concatenate(([np.nan], v[:-1]))
+        v_init = np.where(reset, np.where(np.isfinite(v_prev), v_prev, v), 0.0)
+        v_init = np.where(np.isfinite(v_init), v_init, 0.0)
+        duty = np.where(np.isfinite(ch.duty), ch.duty, np.nanmedian(ch.duty))
+        data = OEData(duty, np.where(np.isfinite(v), v, 0.0), fit, reset, v_init, T)
+        return _Window(data, valid_rows, stop, usable, n_train)
+
+    def _identify(self, ch: ActuatorChannels, w: _Window, report: ExcitationReport,
+                  warm: ActuatorModel | None) -> FitResult:
+        s = self.settings
+        applied = w.data
+        data = applied
+        if s.method == "projection":
+            T = applied.T
+            u_hat = project_duty(ch.reference_deg, applied.duty, applied.fit,
+                                 lags_before=round(s.projection_lags_s[0] / T),
+                                 lags_after=round(s.projection_lags_s[1] / T),
+                                 order=s.projection_order)
+            data = replace(applied, duty=u_hat)
+        notes: list[str] = []
+
+        # delay candidates
+        if warm is not None:
+            td0, width = warm.td_steps, 1
+        else:
+            est = estimate_delay(ch.reference_deg, ch.velocity_deg_s, w.usable,
+                                 max_lag=s.max_delay_steps)
+            if est.steps is None:
+                # a reference that does not drive the duty (open loop, feedforward): the duty's
+                # own impulse response still shows where the velocity starts to respond
+                est = estimate_delay(ch.duty, ch.velocity_deg_s, w.usable, increments=False,
+                                     max_lag=s.max_delay_steps)
+            if est.steps is None:
+                return FitResult(UNIDENTIFIABLE, s.method,
+                                 "no velocity response to the reference or the duty above the noise "
+                                 "(impulse-response estimate)",
+                                 duty_range=report.duty_range, n_train=int(applied.fit.sum()),
+                                 n_valid=int(w.valid_rows.sum()), excitation=report)
+            td0, width = est.steps, s.delay_search
+        td0 = int(np.clip(td0, 0, s.max_delay_steps))
+
+        # ranges of the searched parameters
+        u_fit = data.duty[data.fit]
+        dmin, dmax = float(u_fit.min()), float(u_fit.max())
+        rest = report.rest_duty
+        u0_rng = (max(rest - s.null_halfwidth, dmin + MIN_BRANCH),
+                  min(rest + s.null_halfwidth, dmax - MIN_BRANCH))
+        if not u0_rng[0] < u0_rng[1]:
+            return FitResult(UNIDENTIFIABLE, s.method, "duty range too narrow around its rest value",
+                             duty_range=report.duty_range, n_train=int(applied.fit.sum()),
+                             n_valid=int(w.valid_rows.sum()), excitation=report)
+        lo_rng = (dmin, u0_rng[0] - MIN_BRANCH)
+        hi_rng = (u0_rng[1] + MIN_BRANCH, dmax)
+        fixed_lo = None if lo_rng[0] < lo_rng[1] else dmin
+        fixed_hi = None if hi_rng[0] < hi_rng[1] else dmax
+        ranges = (u0_rng, lo_rng, hi_rng)
+
+        # nonlinear model: delay search, each delay by variable projection
+        x_start = self._start(data, td0, warm, ranges, fixed_lo, fixed_hi, u_fit)
+        best, profile = self._delay_search(data, QUADRATIC, td0, width, x_start, ranges, fixed_lo, fixed_hi)
+
+        # saturation limits: identified only with clear evidence
+        resid = data.velocity[data.fit] - simulate_oe(best.model, data)[data.fit]
+        lag = max(1, round(s.hac_lag_s / data.T))
+        noise_var = float(resid @ resid) / max(best.n - 8, 1) * long_run_factor(resid, lag)
+        problem = OEProblem(data, best.td, QUADRATIC, fixed_lo=fixed_lo, fixed_hi=fixed_hi)
+        pin_lo, pin_hi = fixed_lo, fixed_hi
+        for which, observed in (("u_lo", dmin), ("u_hi", dmax)):
+            if (which == "u_lo" and fixed_lo is not None) or (which == "u_hi" and fixed_hi is not None):
+                continue
+            limit = getattr(best.model.f, which)
+            ud = problem.ud[data.fit]
+            beyond = int(np.sum(ud < limit)) if which == "u_lo" else int(np.sum(ud > limit))
+            ev = limit_evidence(problem, best, which, observed, noise_var) if beyond >= 3 else 0.0
+            if ev < s.limit_evidence:
+                if which == "u_lo":
+                    pin_lo = dmin
+                else:
+                    pin_hi = dmax
+        if (pin_lo, pin_hi) != (fixed_lo, fixed_hi):
+            problem = OEProblem(data, best.td, QUADRATIC, fixed_lo=pin_lo, fixed_hi=pin_hi)
+            f = best.model.f
+            lb, ub = problem.bounds(*ranges)
+            best = problem.optimise(problem.pack(f.u0, best.model.M, f.u_lo, f.u_hi), lb, ub)
+        lo_id, hi_id = pin_lo is None, pin_hi is None
+        for ident, which in ((lo_id, "lower"), (hi_id, "upper")):
+            if not ident:
+                notes.append(f"{which} saturation limit not reached by the duty: set to the observed duty "
+                             f"range, no σ")
+        model = best.model
+        # an edge slope held at 0 by the monotonicity bound fixes one coefficient (a1 or b1 at
+        # the null, a2 or b2 given the rest at a limit): it is no longer estimated, has no σ
+        edge = ("slope at u0+", "slope at u_hi", "slope at u0-", "slope at u_lo")
+        bound_fixed = ("a1", "a2", "b1", "b2")
+        held = [i for i, v in enumerate(model.f.edge_slopes) if v <= 0.0]
+        if held:
+            notes.append(f"monotonicity bound active: {', '.join(edge[i] for i in held)} = 0, no σ for "
+                         f"{', '.join(bound_fixed[i] for i in held)}")
+
+        # uncertainty
+        names = tuple(n for i, n in enumerate(bound_fixed) if i not in held)
+        names = ("u0", *names, *(("u_lo",) if lo_id else ()), *(("u_hi",) if hi_id else ()), "M")
+        cov = parameter_covariance(model, data, names, lag)
+        td_std = _delay_std(profile, best.td, noise_var) * data.T
+
+        # linear model of the same structure
+        lin_start = OEProblem(data, best.td, LINEAR, fixed_lo=pin_lo, fixed_hi=pin_hi).pack(
+            model.f.u0, model.M, model.f.u_lo, model.f.u_hi)
+        lin, _ = self._delay_search(data, LINEAR, best.td, 1, lin_start, ranges, pin_lo, pin_hi)
+
+        # scores, always from the applied duty
+        v = applied.velocity
+        v_hat = simulate_oe(model, applied)
+        v_lin = simulate_oe(lin.model, applied)
+        tr, va = applied.fit, w.valid_rows
+        return FitResult(
+            OK, s.method, "; ".join(notes), model, lin.model, cov, td_std,
+            nrmse_fit_pct(v[tr], v_hat[tr]), nrmse_fit_pct(v[va], v_hat[va]),
+            nrmse_fit_pct(v[tr], v_lin[tr]), nrmse_fit_pct(v[va], v_lin[va]),
+            float(applied.T * np.sum(v_hat[va] - v[va])), best.ssr, int(tr.sum()), int(va.sum()),
+            (dmin, dmax), (lo_id, hi_id), report,
+        )
+
+    def _start(self, data: OEData, td: int, warm: ActuatorModel | None, ranges, fixed_lo, fixed_hi,
+               u_fit: np.ndarray) -> np.ndarray:
+        """Outer start: the warm start's values, else a coarse grid over ``(u0, M)``.
+
+        Saturation limits start from a small grid of upper/lower duty quantiles (a limit
+        started at the data's extreme sees no gradient: nothing is clipped there) — or from
+        the warm start's limit when it lies inside this window's duty range.
+        """
+        u0_rng, lo_rng, hi_rng = ranges
+        problem = OEProblem(data, td, QUADRATIC, fixed_lo=fixed_lo, fixed_hi=fixed_hi)
+
+        def candidates(rng, fixed, warm_value, qs):
+            if fixed is not None:
+                return np.array([fixed])
+            if warm_value is not None and rng[0] < warm_value < rng[1]:
+                return np.array([warm_value])
+            return np.unique(np.clip(np.quantile(u_fit, qs), *rng))
+
+        lo_c = candidates(lo_rng, fixed_lo, None if warm is None else warm.f.u_lo, [0.0, 0.005, 0.02, 0.05])
+        hi_c = candidates(hi_rng, fixed_hi, None if warm is None else warm.f.u_hi, [1.0, 0.995, 0.98, 0.95])
+        if warm is not None:
+            u0, M = float(np.clip(warm.f.u0, *u0_rng)), warm.M
+        else:
+            lo0, hi0 = lo_c[len(lo_c) // 2], hi_c[len(hi_c) // 2]
+            mid = 0.5 * (u0_rng[0] + u0_rng[1])
+            u0_grid = np.clip(mid + np.array([-0.02, -0.01, 0.0, 0.01, 0.02]), *u0_rng)
+            M_grid = np.geomspace(0.005, 0.3, 8)
+            _, u0, M = min((problem.cost(problem.pack(a, m, lo0, hi0)), a, m)
+                           for a in u0_grid for m in M_grid)
+        if len(lo_c) * len(hi_c) == 1:
+            return problem.pack(u0, M, float(lo_c[0]), float(hi_c[0]))
+        _, lo, hi = min((problem.cost(problem.pack(u0, M, lo, hi)), lo, hi) for lo in lo_c for hi in hi_c)
+        return problem.pack(u0, M, lo, hi)
+
+    def _delay_search(self, data: OEData, kind: str, td0: int, width: int, x0: np.ndarray, ranges,
+                      fixed_lo, fixed_hi) -> tuple[OEFit, dict[int, float]]:
+        """Best fit over integer delays ``td0 ± width`` (extended while the best lies at an edge).
+
+        Each delay is fitted from the best outer parameters found so far. Returns the best fit
+        and the cost profile ``{td: SSR}``.
+        """
+        s = self.settings
+        fits: dict[int, OEFit] = {}
+        x_best = x0
+
+        def run(td: int) -> None:
+            nonlocal x_best
+            problem = OEProblem(data, td, kind, fixed_lo=fixed_lo, fixed_hi=fixed_hi)
+            lb, ub = problem.bounds(*ranges)
+            fits[td] = problem.optimise(x_best, lb, ub)
+            if fits[td].ssr <= min(f.ssr for f in fits.values()):
+                x_best = fits[td].outer
+
+        run(td0)
+        for d in range(1, width + 1):
+            for td in (td0 - d, td0 + d):
+                if 0 <= td <= s.max_delay_steps:
+                    run(td)
+        while True:
+            best_td = min(fits, key=lambda t: fits[t].ssr)
+            nxt = [t for t in (best_td - 1, best_td + 1) if 0 <= t <= s.max_delay_steps and t not in fits]
+            if not nxt:
+                break
+            for t in nxt:
+                run(t)
+        best_td = min(fits, key=lambda t: fits[t].ssr)
+        return fits[best_td], {t: f.ssr for t, f in fits.items()}
+
+
+def _delay_std(profile: dict[int, float], td: int, noise_var: float) -> float:
+    """One-σ of the delay (samples) from the curvature of its cost profile.
+
+    The delay is an integer, so this is only a measure of how sharply the data pin it:
+    ``σ² = 2/D₂`` with ``D₂`` the second difference of SSR/σ²_long-run around the optimum
+    (one-sided when only one neighbour was fitted); inf when the profile does not rise.
+    """
+    up, dn = profile.get(td + 1), profile.get(td - 1)
+    here = profile[td]
+    rises = [(c - here) / noise_var for c in (up, dn) if c is not None]
+    if not rises:
+        return float("nan")
+    d2 = sum(rises) * (2.0 / len(rises))
+    return float(np.sqrt(2.0 / d2)) if d2 > 0 else float("inf")

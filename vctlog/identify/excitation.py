@@ -1,0 +1,113 @@
+"""Honest failure: whether a window can identify the model, and which saturation limits it shows.
+
+A fit on data without information returns numbers that look like a fit. These checks run
+before (is there excitation at all?) and after (did the duty ever reach a saturation limit?)
+the fit, and say why in a note.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vctlog.identify.separable import OEFit, OEProblem
+
+
+@dataclass(frozen=True)
+class ExcitationReport:
+    """Pre-fit verdict on one window.
+
+    ``usable_fraction``: share of the identification part that is valid and off the stops;
+    ``stop_fraction``: share at an end stop; ``reference_span_deg``: 1st–99th percentile span
+    of the reference; ``velocity_snr``: 99th percentile of |velocity| over the noise level;
+    ``duty_range``: min and max applied duty on usable samples; ``rest_duty``: median duty
+    where the actuator rests (the null duty's initial value).
+    """
+
+    identifiable: bool
+    note: str
+    usable_fraction: float
+    stop_fraction: float
+    reference_span_deg: float
+    velocity_snr: float
+    duty_range: tuple[float, float]
+    rest_duty: float
+
+
+def velocity_noise_level(velocity: np.ndarray, velocity_std: np.ndarray) -> float:
+    """Noise level of the velocity estimate (deg/s): the estimator's median σ when it reports
+    one, else the robust (MAD) scatter of successive differences / √2."""
+    s = velocity_std[np.isfinite(velocity_std)]
+    if s.size:
+        return float(np.median(s))
+    dv = np.diff(velocity[np.isfinite(velocity)])
+    if dv.size == 0:
+        return float("nan")
+    return float(1.4826 * np.median(np.abs(dv - np.median(dv))) / np.sqrt(2.0))
+
+
+def check_excitation(
+    velocity: np.ndarray,
+    velocity_std: np.ndarray,
+    reference: np.ndarray,
+    duty: np.ndarray,
+    usable: np.ndarray,
+    at_stop: np.ndarray,
+    *,
+    min_usable_fraction: float,
+    min_reference_span_deg: float,
+    min_velocity_snr: float,
+    min_branch_fraction: float,
+    branch_offset: float = 0.03,
+) -> ExcitationReport:
+    """Verdict on the identification part of a window (all arrays over that part).
+
+    Unidentifiable when: too little of it is usable (invalid or at an end stop); the reference
+    hardly moves; the velocity never rises clearly above its noise; or the duty stays on one
+    side of the rest duty (one branch of the map never seen).
+    """
+    n = len(velocity)
+    usable_fraction = float(usable.mean()) if n else 0.0
+    stop_fraction = float(at_stop.mean()) if n else 0.0
+    ref = reference[np.isfinite(reference)]
+    span = float(np.subtract(*np.quantile(ref, [0.99, 0.01]))) if ref.size else 0.0
+    v = velocity[usable]
+    u = duty[usable]
+    noise = velocity_noise_level(velocity[usable], velocity_std[usable])
+    snr = float(np.quantile(np.abs(v), 0.99) / noise) if v.size and noise > 0 else 0.0
+    duty_range = (float(u.min()), float(u.max())) if u.size else (float("nan"), float("nan"))
+    calm = np.abs(v) < max(2.0 * noise, 1e-9) if np.isfinite(noise) else np.zeros(len(v), bool)
+    rest = float(np.median(u[calm])) if calm.sum() > 10 else (float(np.median(u)) if u.size else float("nan"))
+
+    reasons = []
+    if usable_fraction < min_usable_fraction:
+        why = (f"stuck at an end stop {100 * stop_fraction:.0f}% of the time" if stop_fraction > 0.5
+               else "too few valid samples off the end stops")
+        reasons.append(f"{why} (usable {100 * usable_fraction:.0f}% < {100 * min_usable_fraction:.0f}%)")
+    if span < min_reference_span_deg:
+        reasons.append(f"no excitation: reference spans {span:.2f} deg < {min_reference_span_deg} deg")
+    if snr < min_velocity_snr:
+        reasons.append(f"no excitation: velocity peaks at {snr:.1f}× its noise < {min_velocity_snr}×")
+    if u.size and np.isfinite(rest):
+        above = float(np.mean(u > rest + branch_offset))
+        below = float(np.mean(u < rest - branch_offset))
+        if min(above, below) < min_branch_fraction:
+            side = "above" if above < below else "below"
+            reasons.append(f"duty hardly ever {side} its rest value {rest:.3f}: one branch of the map unseen")
+    return ExcitationReport(not reasons, "; ".join(reasons), usable_fraction, stop_fraction, span, snr,
+                            duty_range, rest)
+
+
+def limit_evidence(problem: OEProblem, fit: OEFit, which: str, observed: float,
+                   noise_variance: float) -> float:
+    """Evidence (Δχ², in units of the long-run residual variance) that saturation limit
+    ``which`` (``u_lo``/``u_hi``) lies inside the observed duty range.
+
+    The cost rise when the limit is moved out to the observed extreme ``observed`` (all
+    inner coefficients re-solved, other outer parameters held): close to zero when clipping
+    the map explains nothing the quadratic does not.
+    """
+    u0, M, lo, hi = problem.unpack(fit.outer)
+    x = problem.pack(u0, M, observed if which == "u_lo" else lo, observed if which == "u_hi" else hi)
+    return (problem.cost(x) - fit.ssr) / noise_variance

@@ -1,0 +1,63 @@
+"""Configuration of the identifier (frozen: one value per run, recorded with the results)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from vctlog.errors import UsageError
+from vctlog.identify.drift import DriftSettings
+
+METHODS = ("direct", "projection")
+"""``direct``: the paper's output-error fit with the applied duty. ``projection``: Forssell &
+Ljung's projection method (stage 1: non-causal FIR reference → duty; stage 2: the fit with the
+projected, noise-free duty)."""
+
+
+@dataclass(frozen=True)
+class IdentifySettings:
+    """How windows are cut and fitted. Times in seconds, duty as a fraction, angles in deg."""
+
+    window_s: float = 100.0
+    hop_s: float = 20.0
+    train_fraction: float = 0.8
+    """First part of each window fits the model, the rest validates it (paper: 80 s / 20 s)."""
+    method: str = "direct"
+    delay_search: int = 2
+    """Delays tried: ± this many samples around the impulse-response estimate (± 1 around a
+    warm start's delay)."""
+    max_delay_steps: int = 30
+    null_halfwidth: float = 0.1
+    """The null duty is searched within ± this of the duty where the loop rests; the saturation
+    limits lie beyond that band."""
+    stop_tolerance_deg: float = 0.5
+    stop_release_s: float = 0.05
+    """Left out after a stop stretch, while the piston breaks away."""
+    min_usable_fraction: float = 0.3
+    min_reference_span_deg: float = 2.0
+    min_velocity_snr: float = 4.0
+    min_branch_fraction: float = 0.01
+    limit_evidence: float = 25.0
+    """Δχ² (long-run variance units) a saturation limit needs to count as identified; below it
+    the limit is pinned to the observed duty range and reported without σ."""
+    hac_lag_s: float = 0.5
+    """Last lag of the Newey–West window for the parameter covariance."""
+    projection_lags_s: tuple[float, float] = (0.3, 1.5)
+    """Non-causal and causal FIR length of the projection method's stage 1."""
+    projection_order: int = 3
+    drift: DriftSettings = field(default_factory=DriftSettings)
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise UsageError(f"identify method must be one of {', '.join(METHODS)}, not {self.method!r}")
+        if not (self.window_s > 0 and self.hop_s > 0):
+            raise UsageError("identify window and hop must be positive seconds")
+        if not 0.0 < self.train_fraction < 1.0:
+            raise UsageError("identify train_fraction must lie strictly between 0 and 1")
+        if self.delay_search < 0 or self.max_delay_steps < 1:
+            raise UsageError("identify delay_search must be >= 0 and max_delay_steps >= 1")
+        if self.projection_order not in (1, 2, 3, 4, 5):
+            raise UsageError("identify projection_order must be 1…5")
+
+
+DEFAULT_SETTINGS = IdentifySettings()
+"""The settings used when a caller gives none."""

@@ -1,0 +1,143 @@
+"""One-σ uncertainty of the identified parameters from the Jacobian at the optimum.
+
+``cov = s²·(JᵀJ)⁻¹`` with ``s² = SSR/(N − p)`` is exact for white residuals. Output-error
+residuals of a velocity *estimate* are coloured (a Kalman filter's error is correlated over
+tens of samples), and then that formula is optimistic by roughly the residual's correlation
+length. vctlog uses the heteroscedasticity-and-autocorrelation-consistent sandwich
+``(JᵀJ)⁻¹·S·(JᵀJ)⁻¹·N/(N − p)`` with the Newey–West (Bartlett) estimate ``S`` of the score's
+long-run covariance; for white residuals it reduces to the textbook formula. (The fit rows
+are taken in sequence across excluded stretches; those are short against the window.)
+
+Measured calibration on closed-loop data of the simplified model with Kalman-like coloured
+noise (tests, 40 windows): the standardised errors ``(θ − θ₀)/σ`` have an RMS of 1.0–1.1 for
+u0, b1, b2, 1.3 for a1, M and u_lo and 1.5 for a2 — the linearisation of the saturation kinks
+and curvatures is optimistic by up to that factor; |z| > 3 occurred in ≤ 5 % of the windows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vctlog.identify.linalg import cross
+from vctlog.identify.separable import (
+    OEData,
+    branch_design_columns,
+    pole_sensitivity,
+    simulate_oe,
+)
+from vctlog.model import ActuatorModel
+
+PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M")
+"""All continuous parameters of the model, in covariance order (``b`` is fixed, ``td`` discrete)."""
+
+
+@dataclass(frozen=True)
+class ParameterCovariance:
+    """Covariance of the estimated parameters ``names`` (a subset of :data:`PARAMETERS`).
+
+    ``residual_variance`` is ``SSR/(N − p)`` (deg²/s²); ``long_run_factor`` the ratio of the
+    sandwich to the white-noise variance of the score (≈ the residual's correlation length in
+    samples; 1 for white residuals).
+    """
+
+    names: tuple[str, ...]
+    values: np.ndarray
+    covariance: np.ndarray
+    residual_variance: float
+    long_run_factor: float
+    dof: int
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+    def std_of(self, name: str) -> float:
+        """One-σ of parameter ``name``; NaN when it was not estimated."""
+        return float(self.std[self.names.index(name)]) if name in self.names else float("nan")
+
+
+def _bartlett_long_run(g: np.ndarray, max_lag: int) -> np.ndarray:
+    """Newey–West long-run sum ``Σ_{|l|≤L} (1 − |l|/(L+1))·Γ_l`` of the rows of ``g`` (n × p).
+
+    Computed as the cross product of moving sums over ``L + 1`` rows divided by ``L + 1`` — the
+    same Bartlett weights up to edge terms, in one pass instead of one per lag.
+    """
+    n, p = g.shape
+    L = int(min(max_lag, n - 2))
+    csum = np.vstack((np.zeros((1, p)), np.cumsum(g, axis=0)))
+    blocks = csum[L + 1:] - csum[: n - L]
+    return cross(blocks) / (L + 1) * (n / blocks.shape[0])
+
+
+def long_run_factor(r: np.ndarray, max_lag: int) -> float:
+    """Long-run over white variance of a residual series (≈ its correlation length, ≥ 1)."""
+    r = np.asarray(r, dtype=float) - np.mean(r)
+    white = float(r @ r)
+    if white <= 0.0 or len(r) < 3:
+        return 1.0
+    return max(float(_bartlett_long_run(r[:, None], max_lag)[0, 0]) / white, 1.0)
+
+
+def model_jacobian(model: ActuatorModel, data: OEData, names: tuple[str, ...]) -> np.ndarray:
+    """d(model velocity)/d(parameter) on the fit rows (one column per name), analytically.
+
+    With ``d = clip(u) − u0`` and ``f = a1·d⁺ + a2·d⁺² + b1·d⁻ + b2·d⁻²``: the map's
+    derivatives — the monomials for the coefficients, ``−f'(u)`` for ``u0``, ``f'(limit)``
+    where the duty is clipped for each limit — filtered through (9); ``M`` through the pole,
+    ``∂v[k]/∂a = v[k−1] + a·∂v[k−1]/∂a − f[k]`` and ``da/dM = T/(M + T)²``.
+    """
+    f = model.f
+    u = model.delayed(data.duty)
+    d = np.clip(u, f.u_lo, f.u_hi) - f.u0
+    dp, dm = np.maximum(d, 0.0), np.minimum(d, 0.0)
+    up = d >= 0.0
+    slope = np.where(up, f.a1 + 2.0 * f.a2 * dp, f.b1 + 2.0 * f.b2 * dm)
+    columns = {
+        "u0": -slope, "a1": dp, "a2": dp * dp, "b1": dm, "b2": dm * dm,
+        "u_lo": np.where(u < f.u_lo, slope, 0.0), "u_hi": np.where(u > f.u_hi, slope, 0.0),
+    }
+    X = np.column_stack([columns[n] for n in names if n != "M"])
+    Y = branch_design_columns(X, model.pole, data.reset)
+    out, j = [], 0
+    for name in names:
+        if name == "M":
+            fv = np.asarray(f(u), dtype=float)
+            da_dM = model.T / (model.M + model.T) ** 2
+            out.append(pole_sensitivity(fv, model.pole, data.reset, data.v_init) * da_dM)
+        else:
+            out.append(Y[:, j])
+            j += 1
+    return np.column_stack(out)[data.fit]
+
+
+def parameter_covariance(model: ActuatorModel, data: OEData, names: tuple[str, ...],
+                         max_lag: int) -> ParameterCovariance:
+    """Sandwich covariance of ``names`` at ``model`` (the optimum of the fit on ``data``).
+
+    ``max_lag`` is the Bartlett window's last lag (samples). Raises ``numpy.linalg.LinAlgError``
+    when the Jacobian is rank-deficient (a parameter the data do not determine).
+    """
+    rows = data.fit
+    r = data.velocity[rows] - simulate_oe(model, data)[rows]
+    J = model_jacobian(model, data, names)
+    n, p = J.shape
+    scale = np.linalg.norm(J, axis=0)
+    scale[scale == 0.0] = 1.0
+    Js = J / scale
+    info = cross(Js)
+    if not np.all(np.isfinite(info)) or np.linalg.cond(info) > 1e14:
+        raise np.linalg.LinAlgError("Jacobian rank-deficient")
+    bread = np.linalg.inv(info)
+    g = Js * r[:, None]
+    white = np.einsum("ij,ij->j", g, g)
+    meat = _bartlett_long_run(g, max_lag)
+    dof = n - p
+    cov_s = bread @ meat @ bread * (n / dof)
+    cov = cov_s / np.outer(scale, scale)
+    s2 = float(r @ r) / dof
+    # factor: long-run / white variance of the score, averaged over parameters
+    factor = float(np.mean(np.diag(meat) / np.maximum(white, 1e-300)))
+    values = np.array([model.M if k == "M" else getattr(model.f, k) for k in names])
+    return ParameterCovariance(tuple(names), values, cov, s2, factor, dof)

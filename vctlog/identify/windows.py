@@ -1,0 +1,129 @@
+"""Sliding windows over a recording's channels → the fits table (CONTRACT §3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+
+from vctlog.identify.channels import ActuatorChannels
+from vctlog.identify.drift import detect_drift
+from vctlog.identify.estimator import OK, ActuatorIdentifier, FitResult
+from vctlog.identify.settings import DEFAULT_SETTINGS, IdentifySettings
+from vctlog.model import ActuatorModel
+
+PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
+"""Estimated parameters, each with a ``<name>_std`` column (``b`` is the normalisation, 1)."""
+
+FITS_SCHEMA: dict[str, pl.DataType] = {
+    "recording": pl.Utf8, "engine_id": pl.Utf8, "actuator": pl.Utf8,
+    "t_start_s": pl.Float64, "t_end_s": pl.Float64, "oil_temp_c": pl.Float64,
+    "u0": pl.Float64, "a1": pl.Float64, "a2": pl.Float64, "b1": pl.Float64, "b2": pl.Float64,
+    "u_lo": pl.Float64, "u_hi": pl.Float64, "M": pl.Float64, "b": pl.Float64, "td_s": pl.Float64,
+    **{f"{p}_std": pl.Float64 for p in PARAMETERS},
+    "fit_train_pct": pl.Float64, "fit_valid_pct": pl.Float64,
+    "fit_train_linear_pct": pl.Float64, "fit_valid_linear_pct": pl.Float64,
+    "position_drift_deg": pl.Float64,
+    "status": pl.Utf8, "method": pl.Utf8, "note": pl.Utf8,
+    "n_samples": pl.Int64, "n_valid_samples": pl.Int64,
+    "drift_alarm": pl.Boolean, "drift_params": pl.Utf8, "drift_score": pl.Float64,
+}
+"""Columns of the fits table, in order. Units: duty fractions (u0, limits), deg/s per duty
+(a1, b1) and per duty² (a2, b2), s (M, td_s), °C, %, deg. ``n_samples``: usable identification
+samples; ``n_valid_samples``: usable validation samples. Extra columns beyond CONTRACT §3:
+the linear model's fits, the validation position drift, the note and the drift score."""
+
+
+def _nan_to_none(x: float) -> float | None:
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def fit_row(result: FitResult, *, recording: str, engine_id: str | None, actuator: str,
+            t_start_s: float, t_end_s: float, oil_temp_c: float | None) -> dict:
+    """One fits-table row (drift columns still unset) from a window's result."""
+    row = {"recording": recording, "engine_id": engine_id, "actuator": actuator,
+           "t_start_s": t_start_s, "t_end_s": t_end_s, "oil_temp_c": oil_temp_c,
+           "b": 1.0, "status": result.status, "method": result.method, "note": result.note,
+           "n_samples": result.n_train, "n_valid_samples": result.n_valid}
+    m = result.model
+    if result.status == OK and m is not None:
+        f = m.f
+        values = {"u0": f.u0, "a1": f.a1, "a2": f.a2, "b1": f.b1, "b2": f.b2, "u_lo": f.u_lo,
+                  "u_hi": f.u_hi, "M": m.M, "td_s": m.td_s}
+        row.update({k: float(v) for k, v in values.items()})
+        row.update({f"{k}_std": _nan_to_none(result.std(k)) for k in PARAMETERS})
+        row.update({
+            "fit_train_pct": _nan_to_none(result.fit_train_pct),
+            "fit_valid_pct": _nan_to_none(result.fit_valid_pct),
+            "fit_train_linear_pct": _nan_to_none(result.fit_train_linear_pct),
+            "fit_valid_linear_pct": _nan_to_none(result.fit_valid_linear_pct),
+            "position_drift_deg": _nan_to_none(result.position_drift_deg),
+        })
+    else:
+        lo, hi = result.duty_range
+        row.update({"u_lo": _nan_to_none(lo), "u_hi": _nan_to_none(hi)})
+    return row
+
+
+def window_starts(n: int, window: int, hop: int) -> list[int]:
+    """First sample of each window: every ``hop`` samples while a whole window fits; a
+    recording shorter than one window is a single window."""
+    if n <= window:
+        return [0]
+    return list(range(0, n - window + 1, hop))
+
+
+def identify_windows(
+    actuator_frame: pl.DataFrame | ActuatorChannels,
+    engine_frame: pl.DataFrame | None,
+    *,
+    recording: str,
+    engine_id: str | None,
+    actuator: str,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+    reference: pl.DataFrame | None = None,
+    progress=None,
+) -> pl.DataFrame:
+    """The fits table of one actuator of one recording (schema :data:`FITS_SCHEMA`).
+
+    ``actuator_frame``: the actuator's 10 ms channels (CONTRACT §2 fields, optionally
+    ``at_stop``); ``engine_frame``: the ``/engine`` channels (for the window's mean oil
+    temperature; None leaves it null). Windows of ``settings.window_s`` every
+    ``settings.hop_s``, each warm-started from the last identified window. Drift
+    (:func:`vctlog.identify.drift.detect_drift`) is charted against ``reference`` (earlier fits
+    of this engine) or, without one, against the recording's first windows. ``progress``, when
+    given, is called with the number of windows done after each window.
+    """
+    ch = (actuator_frame if isinstance(actuator_frame, ActuatorChannels)
+          else ActuatorChannels.from_frame(actuator_frame))
+    identifier = ActuatorIdentifier(settings)
+    rows = []
+    n = len(ch)
+    if n >= 2:
+        T = ch.sample_period_s
+        window = round(settings.window_s / T)
+        hop = max(1, round(settings.hop_s / T))
+        if engine_frame is not None and "oil_temp_c" in engine_frame.columns and engine_frame.height:
+            et = engine_frame["t_s"].cast(pl.Float64).to_numpy()
+            oil = engine_frame["oil_temp_c"].cast(pl.Float64).fill_null(np.nan).to_numpy()
+        else:
+            et = oil = None
+        warm: ActuatorModel | None = None
+        for i0 in window_starts(n, window, hop):
+            i1 = min(i0 + window, n)
+            t0, t1 = float(ch.t_s[i0]), float(ch.t_s[i1 - 1] + T)
+            result = identifier.fit(ch.slice(i0, i1), warm_start=warm)
+            if result.status == OK:
+                warm = result.model
+            temp = None
+            if et is not None:
+                sel = (et >= t0) & (et < t1) & np.isfinite(oil)
+                temp = float(oil[sel].mean()) if sel.any() else None
+            rows.append(fit_row(result, recording=recording, engine_id=engine_id, actuator=actuator,
+                                t_start_s=t0, t_end_s=t1, oil_temp_c=temp))
+            if progress is not None:
+                progress(1)
+    schema_wo_drift = {k: v for k, v in FITS_SCHEMA.items()
+                       if k not in ("drift_alarm", "drift_params", "drift_score")}
+    table = pl.DataFrame(rows, schema=schema_wo_drift) if rows else pl.DataFrame(schema=schema_wo_drift)
+    table = detect_drift(table, reference, settings.drift)
+    return table.select(list(FITS_SCHEMA))
