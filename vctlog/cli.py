@@ -79,6 +79,59 @@ def cmd_ingest(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _channels_in(folder: Path):
+    from vctlog.channels import read_channels
+    from vctlog.ingest import CHANNELS_FILE
+
+    path = folder / CHANNELS_FILE
+    if not path.is_file():
+        raise UsageError(f"{folder}: no {CHANNELS_FILE} here (run `vctlog ingest REC --out {folder}` first)")
+    return read_channels(path)
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from vctlog.atomic import atomic_path
+    from vctlog.identify import IdentifySettings
+    from vctlog.workflow import fits_table, window_count
+
+    folder = Path(args.dir)
+    channels = _channels_in(folder)
+    settings = IdentifySettings()
+    settings = replace(settings, window_s=args.window or settings.window_s, hop_s=args.hop or settings.hop_s,
+                       method=args.method or settings.method)
+    with progress_bar(window_count(channels, settings), "identify", args.quiet) as update:
+        fits = fits_table(channels, settings, progress=update)
+    out = folder / "fits.parquet"
+    with atomic_path(out) as tmp:
+        fits.write_parquet(tmp)
+    if not args.quiet:
+        ok = int((fits["status"] == "ok").sum())
+        print(f"{out}: {fits.height} windows, {ok} ok, {int(fits['drift_alarm'].sum())} drift alarms")
+    return EXIT_OK
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    import polars as pl
+
+    from vctlog.atomic import atomic_path
+    from vctlog.control.replay import ReplaySettings, replay_windows
+
+    folder = Path(args.dir)
+    channels = _channels_in(folder)
+    fits_path = folder / "fits.parquet"
+    if not fits_path.is_file():
+        raise UsageError(f"{folder}: no fits.parquet here (run `vctlog identify {folder}` first)")
+    replay = replay_windows(pl.read_parquet(fits_path), channels.actuators, settings=ReplaySettings())
+    out = folder / "replay.parquet"
+    with atomic_path(out) as tmp:
+        replay.write_parquet(tmp)
+    if not args.quiet:
+        print(f"{out}: {replay.height} replays")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vctlog", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"vctlog {__version__}")
@@ -105,6 +158,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_ingest)
+
+    p = sub.add_parser("identify", help="DIR/channels.mcap -> DIR/fits.parquet (model (7)-(9) per window)")
+    p.add_argument("dir", help="a folder written by `vctlog ingest`")
+    p.add_argument("--window", type=float, default=None, help="window length, s (default 100)")
+    p.add_argument("--hop", type=float, default=None, help="hop between windows, s (default 20)")
+    p.add_argument("--method", choices=("direct", "projection"), default=None,
+                   help="closed-loop method (default: the paper's direct output error)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser("replay", help="DIR/fits.parquet -> DIR/replay.parquet (PID and NLI-PID replays)")
+    p.add_argument("dir", help="a folder written by `vctlog identify`")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_replay)
     return parser
 
 

@@ -23,6 +23,14 @@ def actuator_columns(actuator: str) -> dict[str, tuple[str, ...]]:
     return {"crank": (f"{p}_deg",), "ctrl": (f"{p}_ref_deg", f"{p}_duty")}
 
 
+def recording_stem(file_name: str) -> str:
+    """A recording's name without its form: ``steps_001.mf4`` and ``steps_001.crank.csv`` → ``steps_001``."""
+    for suffix in (".crank.parquet", ".crank.csv", ".ctrl.parquet", ".ctrl.csv", ".mf4", ".MF4"):
+        if file_name.endswith(suffix):
+            return file_name[: -len(suffix)]
+    return Path(file_name).stem
+
+
 @dataclass(frozen=True)
 class RecordingMeta:
     """Header of a recording: where it came from and which engine and bench made it."""
@@ -38,11 +46,7 @@ class RecordingMeta:
 
     @property
     def stem(self) -> str:
-        name = self.source.name
-        for suffix in (".crank.parquet", ".crank.csv", ".mf4", ".MF4"):
-            if name.endswith(suffix):
-                return name[: -len(suffix)]
-        return self.source.stem
+        return recording_stem(self.source.name)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,68 @@
+"""The command line end to end on a fixture: ingest → identify → replay (CONTRACT §3–4)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+
+from vctlog.cli import main
+from vctlog.sim import Truth
+
+FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
+
+FIT_COLUMNS = ["recording", "engine_id", "actuator", "t_start_s", "t_end_s", "oil_temp_c", "u0", "a1",
+               "a2", "b1", "b2", "u_lo", "u_hi", "M", "b", "td_s", "fit_train_pct", "fit_valid_pct",
+               "status", "method", "drift_alarm", "drift_params"]
+REPLAY_COLUMNS = ["recording", "engine_id", "actuator", "t_start_s", "t_end_s", "controller", "plant",
+                  "step_deg", "kp", "ki", "kd", "tau", "aw_gain", "gm_db", "pm_deg", "wc_rad_s",
+                  "overshoot_pct", "settling_s", "settling_1deg_s", "rise_s", "fit_closed_loop_pct"]
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    assert main(["ingest", str(FIXTURES / "steps_hot_a.mf4"), "--out", str(d), "--quiet"]) == 0
+    assert main(["identify", str(d), "--quiet"]) == 0
+    assert main(["replay", str(d), "--quiet"]) == 0
+    return d
+
+
+def test_identify_writes_the_contract_fits_table(workdir):
+    fits = pl.read_parquet(workdir / "fits.parquet")
+    assert all(c in fits.columns for c in FIT_COLUMNS)
+    for p in ("u0", "a1", "a2", "b1", "b2", "M", "td_s"):
+        assert f"{p}_std" in fits.columns
+    assert set(fits["actuator"]) == {"inlet", "exhaust"}
+    assert (fits["status"] == "ok").all() and (fits["b"] == 1.0).all()
+    assert set(fits["recording"]) == {"steps_hot_a"}
+    truth = Truth.read(FIXTURES / "steps_hot_a")
+    for row in fits.iter_rows(named=True):
+        t = truth.actuators[row["actuator"]]
+        null = float(np.interp(0.5 * (row["t_start_s"] + row["t_end_s"]), t.null_t_s, t.null_duty))
+        assert abs(row["u0"] - null) <= 0.01, (row["actuator"], row["u0"], null)
+        assert abs(row["td_s"] - t.effective_delay_s) <= 0.0101
+        assert row["fit_valid_pct"] > row["fit_valid_linear_pct"]  # the paper's claim
+
+
+def test_replay_writes_the_contract_replay_table(workdir):
+    replay = pl.read_parquet(workdir / "replay.parquet")
+    assert all(c in replay.columns for c in REPLAY_COLUMNS)
+    steps = replay.filter(pl.col("controller") != "bench_pi")
+    assert set(steps["controller"]) == {"pid", "nli_pid"}
+    assert sorted(set(steps["step_deg"])) == [-40.0, -10.0, 10.0, 40.0]
+    assert (steps.filter(pl.col("controller") == "pid")["gm_db"] >= 3.0 - 1e-6).all()
+    assert (steps.filter(pl.col("controller") == "nli_pid")["pm_deg"] >= 49.0 - 1e-6).all()
+    bench = replay.filter(pl.col("controller") == "bench_pi")
+    assert bench["step_deg"].is_null().all()
+    assert (bench["fit_closed_loop_pct"] > 85.0).all()  # the model reproduces the bench's loop
+
+
+def test_usage_errors_exit_2(tmp_path, capsys):
+    assert main(["identify", str(tmp_path)]) == 2
+    assert "channels.mcap" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate"])
+    assert exc.value.code == 2
