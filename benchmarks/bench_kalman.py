@@ -143,7 +143,8 @@ def main() -> None:
             s, est = best_of(1, estimate_cam, event_t, reading, tick_t, settings)
             print(
                 f"  estimate_cam end to end, {label}: {s:.2f} s "
-                f"(q = {est.settings.process_noise:.3g}, σ_sensor = {est.settings.sensor_std_deg:.3f} deg)"
+                f"(q = {est.settings.process_noise:.3g}, σ_sensor = {est.settings.sensor_std_deg:.3f} deg, "
+                f"mean NIS {est.innovations.mean_nis:.3f})"
             )
 
 

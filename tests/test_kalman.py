@@ -6,7 +6,9 @@ The truth is generated here: a hydraulic actuator under position control followi
 with a first-order lag of 40 ms, end stops at 0 and 60° where the vane stops dead —
 integrated at 0.1 ms. Crank events every 180° from an engine-speed profile (constant
 1500 rpm, or a 1000→3000→1000 rpm sweep); readings are the true position at each event
-plus N(0, 0.2²) deg, quantised to 0.1°; ticks every 10 ms on their own clock.
+plus N(0, 0.2²) deg, quantised to 0.1°; ticks every 10 ms on their own clock. The
+requirements are checked once more on realistic truth, the physical simulator
+(:mod:`vctlog.sim`).
 """
 
 from __future__ import annotations
@@ -20,9 +22,13 @@ import pytest
 from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter, rts_smoother
 
+from vctlog import ACTUATORS
 from vctlog.estimate import CamEstimate, KalmanSettings, estimate_cam
-from vctlog.estimate.cam import PRIOR_DERIVATIVE_STD
-from vctlog.estimate.noise import quantisation_step
+from vctlog.estimate.cam import KICK_STD, PRIOR_DERIVATIVE_STD, STOP_TOL_SIGMAS
+from vctlog.estimate.kalman import initial_state, mean_nis
+from vctlog.estimate.noise import adaptive_process_noise, process_noise_moment_matched, quantisation_step
+from vctlog.estimate.stops import detect_end_stops
+from vctlog.sim import SimConfig, simulate
 
 FINE_DT = 1e-4
 SENSOR_STD = 0.2
@@ -53,10 +59,12 @@ def _actuator(ref, dt, gain, lag_s, slew, lo, hi):
 
 @dataclass(frozen=True)
 class Bench:
-    """A synthetic recording with its truth: readings at crank events, truth at the ticks."""
+    """A synthetic recording with its truth: readings at crank events, truth at the events
+    (before the sensor) and at the ticks."""
 
     event_t: np.ndarray
     reading: np.ndarray
+    true_event_pos: np.ndarray
     tick_t: np.ndarray
     true_pos: np.ndarray
     true_vel: np.ndarray
@@ -79,9 +87,21 @@ def actuator_bench(profile: str, seed: int, duration: float = DURATION) -> Bench
     else:
         rpm = 2000.0 - 1000.0 * np.cos(2.0 * np.pi * t / 40.0)
     event_t = crank_event_times(t, rpm, rng.uniform(0.0, 180.0))
-    noisy = np.interp(event_t, t, y) + rng.normal(0.0, SENSOR_STD, event_t.size)
+    at_events = np.interp(event_t, t, y)
     tick_t = np.arange(0.003, duration, 0.01)
-    return Bench(event_t, np.round(noisy / QUANT) * QUANT, tick_t, np.interp(tick_t, t, y), np.interp(tick_t, t, v))
+    return Bench(
+        event_t,
+        sensor_reading(at_events, rng),
+        at_events,
+        tick_t,
+        np.interp(tick_t, t, y),
+        np.interp(tick_t, t, v),
+    )
+
+
+def sensor_reading(true_deg: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The sensor: + N(0, SENSOR_STD²), quantised to QUANT."""
+    return np.round((true_deg + rng.normal(0.0, SENSOR_STD, true_deg.size)) / QUANT) * QUANT
 
 
 def finite_difference_velocity(event_t: np.ndarray, reading: np.ndarray, tick_t: np.ndarray) -> np.ndarray:
@@ -144,14 +164,59 @@ def test_velocity_std_is_honest_where_the_actuator_moves(bench, estimate):
     assert 0.5 < rms(z) < 2.0
 
 
-def test_mean_nis_is_near_one_on_the_actuator(estimate):
-    # The white-noise models are only an approximation of sharp transients, so the mean NIS of
-    # the actuator truth sits a few per cent below 1 (reported, not a chi-square band); a
-    # wrong R or a broken innovation sequence moves it far further.
+def test_innovations_are_consistent_on_the_actuator(estimate):
+    # The level of the adaptive process noise is set so that this holds (noise rule step 6):
+    # what it checks is that the rescale converged on the actuator; the tests below check
+    # the noise model against data it was not fitted to.
     inn = estimate.innovations
-    assert 0.85 < inn.mean_nis < 1.15
+    assert inn.consistent, (inn.mean_nis, inn.band)
     # every reading is an update except the first (the prior) and the end-stop impacts
     assert inn.count == np.isfinite(inn.nis).sum() > 0.99 * inn.nis.size
+
+
+def test_fitted_noise_model_predicts_a_second_noise_draw(bench, estimate):
+    # The same motion read again with fresh sensor noise, filtered with the noise model (R, q
+    # and the per-step factors) fitted to the first draw: its mean NIS is no longer pinned.
+    # It sits a few per cent above 1 — the share of the first draw's noise the factors
+    # absorbed (0–9 % on the physical simulator) — and a profile that fitted the noise rather
+    # than the motion, or an R far off, would move it out of this window.
+    used = estimate.settings
+    R = used.meas_var_deg2
+    first = bench.reading
+    stops = detect_end_stops(first, STOP_TOL_SIGMAS * np.sqrt(R), used.stop_min_events)
+    kick_var = np.square(KICK_STD[:2])
+    x0, P0 = initial_state("cv", first[0], R, PRIOR_DERIVATIVE_STD)
+    q, factors = adaptive_process_noise("cv", bench.event_t, first, stops.impact, x0, P0, R, kick_var)
+    assert q == pytest.approx(used.process_noise)
+    second = sensor_reading(bench.true_event_pos, np.random.default_rng(99))
+    x0_second, _ = initial_state("cv", second[0], R, PRIOR_DERIVATIVE_STD)
+    fresh = mean_nis("cv", bench.event_t, second, stops.impact, x0_second, P0, q * factors, R, kick_var)
+    assert 0.97 < fresh < 1.08, fresh
+
+
+@pytest.fixture(scope="module", params=[1500.0, (1000.0, 3000.0)], ids=["1500rpm", "sweep"])
+def physical(request):
+    """60 s of the physical simulator's bench test (both phasers under the bench's PI loop)."""
+    return simulate(SimConfig(seed=22, duration_s=60.0, rpm=request.param))
+
+
+@pytest.mark.parametrize("name", list(ACTUATORS))
+def test_requirements_hold_on_the_physical_simulator(physical, name):
+    # Realistic truth: the simulator's mean motion under cam-torque ripple, valve lag and end
+    # stops. Velocity at most half the error of central differences, position within the
+    # sensor noise, and the innovations in their band (by the noise rule's construction,
+    # step 6; the rule before it left the mean NIS at 0.89–0.96 here).
+    crank, truth = physical.recording.crank, physical.truth.frame
+    event_t, reading = crank["time_s"].to_numpy(), crank[f"{ACTUATORS[name]}_deg"].to_numpy()
+    ticks = truth["t_s"].to_numpy()
+    est = estimate_cam(event_t, reading, ticks)
+    use = usable(est) & (ticks > ticks[0] + 0.1) & (ticks < ticks[-1] - 0.1)
+    true_vel = truth[f"{name}_velocity_deg_s"].to_numpy()
+    fd = finite_difference_velocity(event_t, reading, ticks)
+    assert rms(est.velocity_deg_s[use] - true_vel[use]) <= 0.5 * rms(fd[use] - true_vel[use])
+    assert rms(est.position_deg[use] - truth[f"{name}_position_deg"].to_numpy()[use]) <= SENSOR_STD
+    assert est.innovations.consistent, (est.innovations.mean_nis, est.innovations.band)
+    assert est.settings.sensor_std_deg == pytest.approx(SENSOR_STD, rel=0.05)
 
 
 @numba.njit(cache=True)
@@ -195,16 +260,35 @@ def test_forward_filter_is_consistent_where_the_model_is_true(model, density):
     t = np.arange(0.0, DURATION, 1e-3)
     event_t = crank_event_times(t, 2000.0 - 1000.0 * np.cos(2.0 * np.pi * t / 40.0), 30.0)
     pos = _integrated_white_noise(event_t, density, 1 if model == "cv" else 2, 11)
-    reading = np.round((pos + rng.normal(0.0, SENSOR_STD, event_t.size)) / QUANT) * QUANT
-    ticks = np.arange(0.0, DURATION, 0.01)
-    est = estimate_cam(event_t, reading, ticks, KalmanSettings(model=model, end_stops=False, adaptive_noise=False))
+    reading = sensor_reading(pos, rng)
+    # estimates at the events themselves, where the truth is known
+    constant = KalmanSettings(model=model, end_stops=False, adaptive_noise=False)
+    est = estimate_cam(event_t, reading, event_t, constant)
     inn = est.innovations
     assert inn.band[0] <= inn.mean_nis <= inn.band[1], (inn.mean_nis, inn.band)
     assert est.settings.process_noise == pytest.approx(density, rel=0.1)
-    # the adaptive factors scatter around 1 on a homogeneous process (6 degrees of freedom
-    # each), which costs a little consistency but must not break it
-    adaptive = estimate_cam(event_t, reading, ticks, KalmanSettings(model=model, end_stops=False))
-    assert 0.95 < adaptive.innovations.mean_nis < 1.05
+    # on a homogeneous process the adaptive factors only scatter around 1: that costs a
+    # little accuracy against the constant q the model calls for, no more
+    adaptive = estimate_cam(event_t, reading, event_t, KalmanSettings(model=model, end_stops=False))
+    assert rms(adaptive.position_deg - pos) <= 1.1 * rms(est.position_deg - pos)
+
+
+@pytest.mark.parametrize("model, density", [("cv", 2.0e3), ("ca", 2.0e6)])
+def test_moment_matched_level_recovers_the_density_where_the_model_is_true(model, density):
+    # Rule step 6 on its own, every factor 1: where the model is true the moment condition
+    # estimates the same q as the likelihood (less efficiently), from any starting level.
+    rng = np.random.default_rng(7)
+    t = np.arange(0.0, DURATION, 1e-3)
+    event_t = crank_event_times(t, 2000.0 - 1000.0 * np.cos(2.0 * np.pi * t / 40.0), 30.0)
+    reading = sensor_reading(_integrated_white_noise(event_t, density, 1 if model == "cv" else 2, 11), rng)
+    R = SENSOR_STD**2 + QUANT**2 / 12
+    x0, P0 = initial_state(model, reading[0], R, PRIOR_DERIVATIVE_STD)
+    common = (model, event_t, reading, np.zeros(event_t.size, dtype=bool), x0, P0)
+    kick_var = np.square(KICK_STD[: 2 if model == "cv" else 3])
+    for start in (density / 30.0, density, density * 30.0):
+        q = process_noise_moment_matched(*common, R, kick_var, np.ones(event_t.size), start)
+        assert q == pytest.approx(density, rel=0.15), (start, q)
+        assert mean_nis(*common, q, R, kick_var) == pytest.approx(1.0, abs=0.01)
 
 
 def test_nan_readings_are_skipped():

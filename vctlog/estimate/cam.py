@@ -69,9 +69,12 @@ class KalmanSettings:
     ahead) or the causal forward filter. ``sensor_std_deg``: white noise of the sensor
     before quantisation (deg). ``quant_deg``: quantisation step of the readings (deg; 0 for
     none). ``process_noise``: spectral density of the driving noise (deg²/s³ for cv, deg²/s⁵
-    for ca); None → maximum likelihood. ``adaptive_noise``: with ``process_noise`` None,
-    scale the process noise step by step to the motion (heavy-tailed model, rule step 5 in
-    :mod:`vctlog.estimate.noise`); a given ``process_noise`` is always constant. ``gap_s``: a
+    for ca); None → from the data: maximum likelihood for a constant q, or, with
+    ``adaptive_noise``, the base level of the adaptive profile (rule steps 5–6 in
+    :mod:`vctlog.estimate.noise`: a heavy-tailed per-step factor, the level set so that the
+    forward filter's mean NIS is 1). ``adaptive_noise``: with ``process_noise`` None, scale
+    the process noise step by step to the motion; a given ``process_noise`` is always
+    constant. ``gap_s``: a
     stretch without readings longer than this makes the ticks inside it invalid (s).
     ``end_stops``: detect end stops and kick the state at impacts. ``end_stop_levels_deg``:
     (low, high) travel limits (deg) when known; None → from the readings.
@@ -130,7 +133,9 @@ class InnovationStats:
     update (NaN readings, the first reading, which is the prior, and end-stop impacts,
     whose innovation is set by the kick). ``mean_nis``: mean over the ``count`` updates;
     ``band``: its two-sided 95 % interval for a consistent filter, χ²(count)/count.
-    ``log_likelihood``: innovations log-likelihood of those updates.
+    ``log_likelihood``: innovations log-likelihood of those updates. With the adaptive
+    process noise estimated from the data, ``mean_nis`` is 1 by construction (rule step 6 in
+    :mod:`vctlog.estimate.noise`); it is a test of the filter for a given or constant q.
     """
 
     nis: np.ndarray

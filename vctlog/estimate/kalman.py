@@ -90,16 +90,18 @@ def _cv_forward(t, z, kick, x0, P0, q, R, kv, xf, Pf, nu_out, s_out):
 
 
 @numba.njit(cache=True)
-def _cv_log_likelihood(t, z, kick, x0, P0, q, R, kv):
+def _cv_innovation_sums(t, z, kick, x0, P0, q, R, kv):
     a, b = x0[0], x0[1]
     p00, p01, p11 = P0[0, 0], P0[0, 1], P0[1, 1]
     ll = 0.0
+    nis = 0.0
     for k in range(1, t.shape[0]):
         a, b, p00, p01, p11 = _cv_predict(a, b, p00, p01, p11, t[k] - t[k - 1], q[k], kick[k], kv[0], kv[1])
         a, b, p00, p01, p11, nu, s = _cv_update(a, b, p00, p01, p11, z[k], R)
         if not kick[k]:
             ll -= 0.5 * (_LOG_2PI + math.log(s) + nu * nu / s)
-    return ll
+            nis += nu * nu / s
+    return ll, nis
 
 
 @numba.njit(cache=True, inline="always")
@@ -119,11 +121,12 @@ def _gain2(q00, q01, q11, c00, c01, c10, c11):
 
 
 @numba.njit(cache=True)
-def _cv_rts(t, kick, q, kv, xf, Pf, xs, Ps, energy):
+def _cv_rts(t, kick, q, kv, xf, Pf, xs, Ps, energy, mean_energy):
     n = t.shape[0]
     xs[n - 1] = xf[n - 1]
     Ps[n - 1] = Pf[n - 1]
     energy[0] = np.nan
+    mean_energy[0] = np.nan
     for k in range(n - 2, -1, -1):
         dt = t[k + 1] - t[k]
         p00, p01, p11 = Pf[k, 0, 0], Pf[k, 0, 1], Pf[k, 1, 1]
@@ -147,6 +150,7 @@ def _cv_rts(t, kick, q, kv, xf, Pf, xs, Ps, energy):
         Ps[k, 0, 0], Ps[k, 0, 1], Ps[k, 1, 0], Ps[k, 1, 1] = s00, s01, s01, s11
         if kick[k + 1] or dt <= 0.0:
             energy[k + 1] = np.nan
+            mean_energy[k + 1] = np.nan
             continue
         # E[w wᵀ] of the step's process noise w = x[k+1] - F x[k] under the smoothed
         # posterior (cross-covariance Cov(x[k], x[k+1]) = G Ps[k+1]), then tr(Q₁⁻¹ E[w wᵀ])
@@ -162,6 +166,7 @@ def _cv_rts(t, kick, q, kv, xf, Pf, xs, Ps, energy):
         e11 = m1 * m1 + r11 - 2.0 * f11 + s11
         i1 = 1.0 / dt
         energy[k + 1] = i1 * (4.0 * e11 + i1 * (12.0 * i1 * e00 - 12.0 * e01))
+        mean_energy[k + 1] = i1 * (4.0 * m1 * m1 + i1 * (12.0 * i1 * m0 * m0 - 12.0 * m0 * m1))
 
 
 # --- constant acceleration: state (a, b, c), P symmetric with p00 p01 p02 p11 p12 p22 ---
@@ -233,10 +238,11 @@ def _ca_forward(t, z, kick, x0, P0, q, R, kv, xf, Pf, nu_out, s_out):
 
 
 @numba.njit(cache=True)
-def _ca_log_likelihood(t, z, kick, x0, P0, q, R, kv):
+def _ca_innovation_sums(t, z, kick, x0, P0, q, R, kv):
     a, b, c = x0[0], x0[1], x0[2]
     p00, p01, p02, p11, p12, p22 = P0[0, 0], P0[0, 1], P0[0, 2], P0[1, 1], P0[1, 2], P0[2, 2]
     ll = 0.0
+    nis = 0.0
     for k in range(1, t.shape[0]):
         a, b, c, p00, p01, p02, p11, p12, p22 = _ca_predict(
             a, b, c, p00, p01, p02, p11, p12, p22, t[k] - t[k - 1], q[k], kick[k], kv[0], kv[1], kv[2]
@@ -244,7 +250,8 @@ def _ca_log_likelihood(t, z, kick, x0, P0, q, R, kv):
         a, b, c, p00, p01, p02, p11, p12, p22, nu, s = _ca_update(a, b, c, p00, p01, p02, p11, p12, p22, z[k], R)
         if not kick[k]:
             ll -= 0.5 * (_LOG_2PI + math.log(s) + nu * nu / s)
-    return ll
+            nis += nu * nu / s
+    return ll, nis
 
 
 @numba.njit(cache=True, inline="always")
@@ -287,12 +294,23 @@ def _gain3(Pp, C, G):
         G[i, 0], G[i, 1], G[i, 2] = u0 * s0, u1 * s1, u2 * s2
 
 
+@numba.njit(cache=True, inline="always")
+def _ca_unit_energy(M, dt):
+    """tr(Q₁⁻¹ M) for symmetric M (3×3), Q₁ the ca process noise of a step dt at unit density."""
+    i1 = 1.0 / dt
+    i2 = i1 * i1
+    i3 = i2 * i1
+    e = 720.0 * i2 * i3 * M[0, 0] + 192.0 * i3 * M[1, 1] + 9.0 * i1 * M[2, 2]
+    return e + 2.0 * (-360.0 * i2 * i2 * M[0, 1] + 60.0 * i3 * M[0, 2] - 36.0 * i2 * M[1, 2])
+
+
 @numba.njit(cache=True)
-def _ca_rts(t, kick, q, kv, xf, Pf, xs, Ps, energy):
+def _ca_rts(t, kick, q, kv, xf, Pf, xs, Ps, energy, mean_energy):
     n = t.shape[0]
     xs[n - 1] = xf[n - 1]
     Ps[n - 1] = Pf[n - 1]
     energy[0] = np.nan
+    mean_energy[0] = np.nan
     F = np.zeros((3, 3))
     Pp = np.empty((3, 3))
     C = np.empty((3, 3))
@@ -325,6 +343,7 @@ def _ca_rts(t, kick, q, kv, xf, Pf, xs, Ps, energy):
                 Ps[k, i, j] = P[i, j] + 0.5 * (B[i, j] + B[j, i])
         if kick[k + 1] or dt <= 0.0:
             energy[k + 1] = np.nan
+            mean_energy[k + 1] = np.nan
             continue
         # as in _cv_rts: tr(Q₁⁻¹ E[w wᵀ]), E[w wᵀ] = m mᵀ + Ps[k+1] − F C₁ − (F C₁)ᵀ + F Ps[k] Fᵀ
         # with m = xs[k+1] − F xs[k] and C₁ = G Ps[k+1]
@@ -337,17 +356,16 @@ def _ca_rts(t, kick, q, kv, xf, Pf, xs, Ps, energy):
         for i in range(3):
             for j in range(3):
                 D[i, j] = dx[i] * dx[j] + Ps[k + 1, i, j] - B[i, j] - B[j, i] + C[i, j]
-        i1 = 1.0 / dt
-        i2 = i1 * i1
-        i3 = i2 * i1
-        e = 720.0 * i2 * i3 * D[0, 0] + 192.0 * i3 * D[1, 1] + 9.0 * i1 * D[2, 2]
-        e += 2.0 * (-360.0 * i2 * i2 * D[0, 1] + 60.0 * i3 * D[0, 2] - 36.0 * i2 * D[1, 2])
-        energy[k + 1] = e
+        energy[k + 1] = _ca_unit_energy(D, dt)
+        for i in range(3):
+            for j in range(3):
+                D[i, j] = dx[i] * dx[j]
+        mean_energy[k + 1] = _ca_unit_energy(D, dt)
 
 
 _KERNELS = {
-    "cv": (_cv_forward, _cv_rts, _cv_log_likelihood),
-    "ca": (_ca_forward, _ca_rts, _ca_log_likelihood),
+    "cv": (_cv_forward, _cv_rts, _cv_innovation_sums),
+    "ca": (_ca_forward, _ca_rts, _ca_innovation_sums),
 }
 
 
@@ -362,7 +380,9 @@ class NodeEstimates:
     ``step_energy`` (n,), smoothed runs only: for the step into each node, the expected
     process-noise energy ``tr(Q₁⁻¹ E[w wᵀ])`` under the smoothed posterior, with ``Q₁`` the
     step's process noise at unit spectral density (so its prior mean is ``d·q``); NaN at node
-    0, at kicked steps and at zero-length steps.
+    0, at kicked steps and at zero-length steps. ``step_mean_energy`` (n,), likewise: the part
+    of that energy carried by the smoothed mean alone, ``mᵀ Q₁⁻¹ m`` with ``m = x̂[k+1] − F x̂[k]``;
+    the rest, ``step_energy − step_mean_energy``, is the posterior covariance's share.
     """
 
     x: np.ndarray
@@ -370,6 +390,7 @@ class NodeEstimates:
     innovation: np.ndarray
     innovation_var: np.ndarray
     step_energy: np.ndarray | None
+    step_mean_energy: np.ndarray | None
 
 
 def initial_state(model: Model, z0: float, R: float, derivative_std: tuple[float, ...]):
@@ -422,12 +443,13 @@ def run_nodes(
     s = np.empty(n)
     forward(t, z, kick, x0, P0, q, float(R), kv, xf, Pf, nu, s)
     if not smooth:
-        return NodeEstimates(xf, Pf, nu, s, None)
+        return NodeEstimates(xf, Pf, nu, s, None, None)
     xs = np.empty_like(xf)
     Ps = np.empty_like(Pf)
     energy = np.empty(n)
-    rts(t, kick, q, kv, xf, Pf, xs, Ps, energy)
-    return NodeEstimates(xs, Ps, nu, s, energy)
+    mean_energy = np.empty(n)
+    rts(t, kick, q, kv, xf, Pf, xs, Ps, energy, mean_energy)
+    return NodeEstimates(xs, Ps, nu, s, energy, mean_energy)
 
 
 def log_likelihood(
@@ -447,4 +469,23 @@ def log_likelihood(
     innovation variance is set by the kick rather than by ``q``.
     """
     t, z, kick, x0, P0, kv, q = _arrays(t, z, kick, x0, P0, kick_var, q)
-    return float(_KERNELS[model][2](t, z, kick, x0, P0, q, float(R), kv))
+    return float(_KERNELS[model][2](t, z, kick, x0, P0, q, float(R), kv)[0])
+
+
+def mean_nis(
+    model: Model,
+    t: np.ndarray,
+    z: np.ndarray,
+    kick: np.ndarray,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    q: float | np.ndarray,
+    R: float,
+    kick_var: np.ndarray,
+) -> float:
+    """Mean normalised innovation squared ν²/S of the forward filter over the readings ``z``
+    (deg, none NaN) at times ``t`` (s): the same readings as :func:`log_likelihood` (all but
+    the first and the kicked ones), arguments as there."""
+    t, z, kick, x0, P0, kv, q = _arrays(t, z, kick, x0, P0, kick_var, q)
+    count = t.shape[0] - 1 - int(np.count_nonzero(kick[1:]))
+    return float(_KERNELS[model][2](t, z, kick, x0, P0, q, float(R), kv)[1]) / max(count, 1)

@@ -31,17 +31,49 @@ The rule (applied by :func:`vctlog.estimate.estimate_cam` to every setting left 
    small at the steps. The process noise of each step between readings is ``q·f_k``, the
    factors ``f_k`` following a heavy-tailed (Student-t) model: the step's precision factor
    ``1/f_k`` has a Gamma prior with ``ν = 0.5`` degrees of freedom and mean 1. Variational
-   Bayes alternates (6 rounds) an RTS smoothing pass, the factor update
-   ``f_k = (ν + e_k) / (ν + n_k)`` — ``e_k`` the expected process-noise energy of the step
-   in units of ``q`` (:class:`vctlog.estimate.kalman.NodeEstimates`) pooled with its two
-   neighbours, ``n_k`` the degrees of freedom pooled the same way (a step carries ``d``; the
-   neighbours weigh 1 for cv and 1/2 for ca, so ``n_k = 6`` in both) — and the
+   Bayes alternates (6 rounds) an RTS smoothing pass, the factor update, and the
    maximum-likelihood ``q`` for the new factors (step 4, one Newton step in log q per round,
-   converging along with the factors). A factor rests on a few steps only, so it can follow
-   a transient of a few crank events; the shared ``q`` keeps the overall level right. On a
-   process that really is homogeneous the factors scatter around 1 (6 degrees of freedom
-   each) and cost a little consistency; ``adaptive_noise=False`` keeps one constant ``q``.
-   See :func:`adaptive_process_noise`.
+   converging along with the factors). The factor update is
+   ``f_k = (ν + m_k) / (ν + γ_k)``: ``m_k`` the process-noise energy of the smoothed mean
+   over the step, in units of ``q`` (:class:`vctlog.estimate.kalman.NodeEstimates`), and
+   ``γ_k`` the degrees of freedom of the step that the readings determine — its ``d`` less
+   the posterior covariance's share of the energy in units of the step's prior ``q·f_k`` —
+   each pooled with the two neighbouring steps (weights 1 for cv, 1/2 for ca: 6 nominal
+   degrees of freedom behind a factor in both). This is MacKay's effective-degrees-of-freedom
+   form of the update ``f_k = (ν + e_k) / (ν + n_k)`` (``e_k`` the total expected energy,
+   ``n_k`` the nominal degrees of freedom, both pooled): the same fixed points, but where the
+   readings hardly inform a step (a hold: ``γ ≈ 0.08`` of a step's 2) the plain form returns
+   nearly the old factor every round and the rounds end long before the holds reach their
+   level. Measured on the physical simulator (100 s at 1500 rpm): the hold process noise
+   ``q·f`` falls from 2.2e4 deg²/s³ (the constant ML q) to 252 after 6 rounds of the plain
+   form, to 55 after 6 rounds of this one. A factor rests on a few steps only, so it can
+   follow a transient of a few crank events. On a process that really is homogeneous the
+   factors scatter around 1 (the velocity error is then ~4 % above that of the constant
+   maximum-likelihood q); ``adaptive_noise=False`` keeps one constant ``q``. See
+   :func:`adaptive_process_noise`.
+6. **Level of the adaptive process noise**, by moment matching: after the rounds, ``q`` is
+   rescaled (the factors kept) so that the forward filter's mean normalised innovation
+   squared over the readings is 1 (:func:`process_noise_moment_matched`). The profile
+   ``f`` is an estimate, off in opposite directions in the holds (still above what the
+   readings there support: a hold factor falls back on its prior, the shared level) and at
+   the transients (a one-step burst is spread over three pooled factors), and the ML ``q``
+   for a fixed profile balances the two by the likelihood's own weights: a reading counts by
+   how much ``q`` moves its prediction, ``∂ln S/∂ln q`` ≈ 0.1 in a hold (there the
+   innovation variance ``S`` is mostly ``R``) against 0.2–0.25 in motion. At that ``q`` the
+   physical simulator's still readings have a mean NIS of 0.82–0.93 and the moving ones
+   1.16–1.25, and the mean over the recording — three quarters of it still — 0.90–0.99,
+   outside its band; the error of ``R`` (step 2: a standard deviation of about 3.5 % of
+   ``R`` at 3000 readings relative to the recording's realised noise, and on the inlet some
+   motion the cubic cannot follow, +4 % on average) and the part of the noise the fitted
+   factors absorb add to it. With a correct model both estimators of ``q`` agree; with an
+   estimated profile the moment condition is the one that makes the predicted innovation
+   variance — and with it the stated uncertainties — right on average over the recording.
+   Measured: the rescale is 0.64–0.93 and the velocity error falls by a further 3 %. The
+   consequence: the mean NIS of a default estimate is 1 by construction, so it no longer
+   tests ``R`` (an error of ``R`` moves the rescale instead; ``R`` stays from step 2,
+   independent of the fit). What still tests the noise model is a second noise draw on the
+   same motion: the fitted model predicts its innovations with a mean NIS 0–9 % above 1 on
+   the physical simulator (the part of the first draw's noise the factors absorbed).
 """
 
 from __future__ import annotations
@@ -49,10 +81,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import minimize_scalar
+from scipy.optimize import brentq, minimize_scalar
 from scipy.stats import norm
 
-from vctlog.estimate.kalman import STATE_DIM, Model, log_likelihood, run_nodes
+from vctlog.estimate.kalman import STATE_DIM, Model, log_likelihood, mean_nis, run_nodes
 
 _GAUSS_MAD = 1.482602218505602
 """σ / median(|x|) for a Gaussian x."""
@@ -71,8 +103,11 @@ POOLED_DOF = 6.0
 """Degrees of freedom behind each adaptive factor (rule step 5)."""
 VB_ROUNDS = 6
 """Variational-Bayes rounds of the adaptive process noise (rule step 5). The velocity error of
-the cv model stops improving after about 6 (later rounds start fitting noise into the
-factors); each round costs one smoothing pass and three likelihood passes."""
+the cv model stops improving after about 5–6 on the physical simulator (later rounds start
+fitting noise into the factors); each round costs one smoothing pass and three likelihood
+passes."""
+MOMENT_REACH_DECADES = 3
+"""Farthest the moment-matching rescale of rule step 6 moves q from its likelihood value."""
 _LOG_Q_TOL = 0.03
 """Tolerance of the likelihood search in log q (3 % in q: the likelihood is flat at that scale)."""
 _NEWTON_SPAN = 0.3
@@ -228,7 +263,8 @@ def adaptive_process_noise(
     R: float,
     kick_var: np.ndarray,
 ) -> tuple[float, np.ndarray]:
-    """Base density q and per-reading factors f (step into reading k: q·f[k]) by rule step 5.
+    """Base density q and per-reading factors f (step into reading k: q·f[k]) by rule steps
+    5 and 6.
 
     Starts from the constant maximum-likelihood q (:func:`process_noise_ml`); arguments as
     there. Factors of steps without an energy of their own (the first reading, kicked steps)
@@ -240,10 +276,54 @@ def adaptive_process_noise(
     q = process_noise_ml(model, event_t_s, readings_deg, kick, x0, P0, R, kick_var)
     for _ in range(VB_ROUNDS):
         nodes = run_nodes(model, event_t_s, readings_deg, kick, x0, P0, q * factors, R, kick_var, smooth=True)
-        energy = nodes.step_energy / q
-        known = np.isfinite(energy)
-        pooled_energy = _pooled(np.where(known, energy, 0.0), neighbour_weight)
-        pooled_dof = d * _pooled(known.astype(np.float64), neighbour_weight)
-        factors = (STUDENT_DOF + pooled_energy) / (STUDENT_DOF + pooled_dof)
+        known = np.isfinite(nodes.step_energy)
+        mean_energy = np.where(known, nodes.step_mean_energy, 0.0) / q
+        # the posterior covariance's share of the energy, in units of the step's own prior
+        # (q·f), is the part of the step's d degrees of freedom the readings leave undetermined
+        undetermined = np.where(known, nodes.step_energy - nodes.step_mean_energy, 0.0) / (q * factors)
+        determined = np.where(known, np.clip(d - undetermined, 0.0, d), 0.0)
+        factors = (STUDENT_DOF + _pooled(mean_energy, neighbour_weight)) / (
+            STUDENT_DOF + _pooled(determined, neighbour_weight)
+        )
         q = process_noise_newton_step(model, event_t_s, readings_deg, kick, x0, P0, R, kick_var, factors, q)
+    q = process_noise_moment_matched(model, event_t_s, readings_deg, kick, x0, P0, R, kick_var, factors, q)
     return q, factors
+
+
+def process_noise_moment_matched(
+    model: Model,
+    event_t_s: np.ndarray,
+    readings_deg: np.ndarray,
+    kick: np.ndarray,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    R: float,
+    kick_var: np.ndarray,
+    factors: np.ndarray,
+    q: float,
+) -> float:
+    """The rescaled density c·q at which the forward filter's mean NIS over the readings is 1
+    (rule step 6), the steps keeping their ``factors``; arguments as for
+    :func:`process_noise_ml`.
+
+    The mean NIS falls as q grows; the root is bracketed by doublings (or halvings) from
+    ``q`` — the rescale is usually within a factor 2 — at most ``MOMENT_REACH_DECADES`` out
+    (with no root inside, the bound is kept), and found by ``scipy.optimize.brentq``.
+    """
+
+    def excess(log_c: float) -> float:
+        scaled = q * math.exp(log_c) * factors
+        return mean_nis(model, event_t_s, readings_deg, kick, x0, P0, scaled, R, kick_var) - 1.0
+
+    a, fa = 0.0, excess(0.0)
+    if fa == 0.0:
+        return q
+    step = -math.log(2.0) if fa < 0.0 else math.log(2.0)
+    while abs(a) < MOMENT_REACH_DECADES * math.log(10.0):
+        b = a + step
+        fb = excess(b)
+        if (fb < 0.0) != (fa < 0.0):
+            lo, hi = min(a, b), max(a, b)
+            return q * math.exp(brentq(excess, lo, hi, xtol=_LOG_Q_TOL))
+        a, fa = b, fb
+    return q * math.exp(a)
