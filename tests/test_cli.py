@@ -66,3 +66,19 @@ def test_usage_errors_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["simulate"])
     assert exc.value.code == 2
+
+
+def test_replay_on_the_physics_and_across_windows(workdir, tmp_path):
+    d = tmp_path / "w"
+    d.mkdir()
+    (d / "channels.mcap").write_bytes((workdir / "channels.mcap").read_bytes())
+    assert main(["identify", str(d), "--window", "50", "--hop", "50", "--quiet"]) == 0
+    assert main(["replay", str(d), "--physics", "--cross", "--quiet"]) == 0
+    replay = pl.read_parquet(d / "replay.parquet")
+    assert set(replay["plant"]) == {"model", "physics"}
+    crossed = replay.filter(pl.col("tuned_on_t_start_s").is_not_null()
+                            & (pl.col("tuned_on_t_start_s") != pl.col("t_start_s")))
+    assert crossed.height > 0 and set(crossed["plant"]) == {"model"}
+    physics = replay.filter(pl.col("plant") == "physics")
+    assert set(physics["controller"]) == {"pid", "nli_pid"}
+    assert physics["settling_s"].is_finite().any()

@@ -73,7 +73,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_ingest(args: argparse.Namespace) -> int:
     from vctlog.ingest import ingest
 
-    out = ingest(args.rec, args.out)
+    with progress_bar(4, "ingest", args.quiet) as update:
+        out = ingest(args.rec, args.out, progress=update)
     if not args.quiet:
         print(out)
     return EXIT_OK
@@ -116,14 +117,22 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import polars as pl
 
     from vctlog.atomic import atomic_path
-    from vctlog.control.replay import ReplaySettings, replay_windows
+    from vctlog.control.replay import ReplaySettings, cross_replays, fitted_windows, replay_windows
 
     folder = Path(args.dir)
     channels = _channels_in(folder)
     fits_path = folder / "fits.parquet"
     if not fits_path.is_file():
         raise UsageError(f"{folder}: no fits.parquet here (run `vctlog identify {folder}` first)")
-    replay = replay_windows(pl.read_parquet(fits_path), channels.actuators, settings=ReplaySettings())
+    fits = pl.read_parquet(fits_path)
+    settings = ReplaySettings(physics=args.physics)
+    windows = fitted_windows(fits)
+    with progress_bar(len(windows) * (2 if args.cross else 1), "replay", args.quiet) as update:
+        replay = replay_windows(fits, channels.actuators, settings=settings)
+        update(len(windows))
+        if args.cross:
+            replay = pl.concat([replay, cross_replays(windows, settings=settings)])
+            update(len(windows))
     out = folder / "replay.parquet"
     with atomic_path(out) as tmp:
         replay.write_parquet(tmp)
@@ -170,6 +179,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("replay", help="DIR/fits.parquet -> DIR/replay.parquet (PID and NLI-PID replays)")
     p.add_argument("dir", help="a folder written by `vctlog identify`")
+    p.add_argument("--physics", action="store_true",
+                   help="also replay on the physical simulator (for simulated recordings)")
+    p.add_argument("--cross", action="store_true",
+                   help="also replay every window's controllers on every other window's model")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_replay)
     return parser

@@ -88,11 +88,17 @@ def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> Ch
     )
 
 
-def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | None = None) -> Path:
-    """Read the recording ``source`` and write ``out_dir/channels.mcap`` (atomically)."""
+def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | None = None,
+           progress=None) -> Path:
+    """Read the recording ``source`` and write ``out_dir/channels.mcap`` (atomically).
+    ``progress``, when given, is called with the work done: 1 after reading, 2 after the
+    estimates, 1 after writing (4 in all)."""
+    tick = progress or (lambda n: None)
     rec = read_recording(source)
+    tick(1)
     frames = channel_frames(rec, settings)
-    return write_channels(
+    tick(2)
+    path = write_channels(
         Path(out_dir) / CHANNELS_FILE,
         actuators=frames.actuators,
         engine=frames.engine,
@@ -100,3 +106,5 @@ def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | N
         metadata=frames.metadata,
         start_ns=frames.start_ns,
     )
+    tick(1)
+    return path
