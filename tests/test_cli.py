@@ -9,7 +9,9 @@ import polars as pl
 import pytest
 
 from vctlog.cli import main
+from vctlog.model import ActuatorModel, StaticMap
 from vctlog.sim import Truth
+from vctlog.sim.truth import model_step_fit
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 
@@ -19,6 +21,11 @@ FIT_COLUMNS = ["recording", "engine_id", "actuator", "t_start_s", "t_end_s", "oi
 REPLAY_COLUMNS = ["recording", "engine_id", "actuator", "t_start_s", "t_end_s", "controller", "plant",
                   "step_deg", "kp", "ki", "kd", "tau", "aw_gain", "gm_db", "pm_deg", "wc_rad_s",
                   "overshoot_pct", "settling_s", "settling_1deg_s", "rise_s", "fit_closed_loop_pct"]
+
+
+def model_of(row: dict) -> ActuatorModel:
+    f = StaticMap(*(row[k] for k in ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi")))
+    return ActuatorModel(f, M=row["M"], td_steps=int(round(row["td_s"] / 0.01)))
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +50,7 @@ def test_identify_writes_the_contract_fits_table(workdir):
         t = truth.actuators[row["actuator"]]
         null = float(np.interp(0.5 * (row["t_start_s"] + row["t_end_s"]), t.null_t_s, t.null_duty))
         assert abs(row["u0"] - null) <= 0.01, (row["actuator"], row["u0"], null)
-        assert abs(row["td_s"] - t.effective_delay_s) <= 0.0101
+        assert abs(model_step_fit(model_of(row)).delay_s - t.effective_delay_s) <= 0.01
         assert row["fit_valid_pct"] > row["fit_valid_linear_pct"]  # the paper's claim
 
 

@@ -30,7 +30,7 @@ def fits_table(
     engine_id = channels.metadata.get("engine_id") or None
     parts = [
         identify_windows(frame, channels.engine, recording=name, engine_id=engine_id,
-                         actuator=actuator, settings=settings, progress=progress)
+                         actuator=actuator, settings=settings, crank=channels.crank, progress=progress)
         for actuator, frame in channels.actuators.items()
     ]
     return pl.concat(parts) if parts else pl.DataFrame(schema=FITS_SCHEMA)

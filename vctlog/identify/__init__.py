@@ -1,7 +1,9 @@
 """Closed-loop identification of the simplified actuator model (paper §3) and its drift.
 
-- :class:`ActuatorIdentifier` (+ :class:`IdentifySettings`): one window → :class:`FitResult`.
-- :func:`identify_windows`: sliding windows over a recording → the fits table (CONTRACT §3).
+- :class:`ActuatorIdentifier` (+ :class:`IdentifySettings`): one window → :class:`FitResult`,
+  refined on the crank-event readings (:class:`CrankReadings`) when given.
+- :func:`identify_windows`: sliding windows over a recording → the fits table (CONTRACT §3);
+  pass the ``/crank/events`` frame as ``crank`` for the fits on the readings.
 - :func:`detect_drift` (+ :class:`DriftSettings`): the EWMA drift chart over a fits table.
 """
 
@@ -14,6 +16,7 @@ from vctlog.identify.estimator import (
     ActuatorIdentifier,
     FitResult,
 )
+from vctlog.identify.readings import CrankReadings
 from vctlog.identify.settings import METHODS, IdentifySettings
 from vctlog.identify.windows import FITS_SCHEMA, identify_windows
 
@@ -25,6 +28,7 @@ __all__ = [
     "UNIDENTIFIABLE",
     "ActuatorChannels",
     "ActuatorIdentifier",
+    "CrankReadings",
     "DriftSettings",
     "FitResult",
     "IdentifySettings",

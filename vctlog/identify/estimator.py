@@ -13,13 +13,18 @@ one window of channels into a :class:`FitResult`:
    (:mod:`vctlog.identify.delay`), or the warm start's; the integer delay is then searched
    around it, each candidate fitted by variable projection (:mod:`vctlog.identify.separable`);
    a cold start first scans a coarse grid of ``(u0, M)`` and of the limits;
-5. saturation limits the duty never clearly reached are pinned to the observed duty range
+5. with the actuator's crank-event readings (``readings``): the fit is refined on them
+   (:mod:`vctlog.identify.readings`) — the delay searched again around the velocity fit's,
+   each candidate started from its optimum; a warm start goes to the readings directly. The
+   Kalman velocity's smoothing otherwise leaves the delay a sample short and ``M`` long.
+   Steps 6–8 then work on the readings;
+6. saturation limits the duty never clearly reached are pinned to the observed duty range
    and reported without σ;
-6. one-σ of every estimated parameter (:mod:`vctlog.identify.uncertainty`), of the delay from
+7. one-σ of every estimated parameter (:mod:`vctlog.identify.uncertainty`), of the delay from
    its cost profile;
-7. the linear model ``K·(u − u0)`` of the same structure fitted to the same data, and the NRMSE
-   fits of both on velocity — always simulated from the applied duty, whatever the method, so
-   that the figures compare.
+8. the linear model ``K·(u − u0)`` of the same structure fitted to the same data (on the
+   readings at the nonlinear model's delay), and the NRMSE fits of both on velocity — always
+   simulated from the applied duty, whatever the method, so that the figures compare.
 """
 
 from __future__ import annotations
@@ -36,6 +41,14 @@ from vctlog.identify.excitation import (
     ExcitationReport,
     check_excitation,
     limit_evidence,
+)
+from vctlog.identify.readings import (
+    CrankReadings,
+    ReadingData,
+    ReadingProblem,
+    reading_covariance,
+    reading_data,
+    reading_residual,
 )
 from vctlog.identify.scores import nrmse_fit_pct
 from vctlog.identify.separable import (
@@ -69,8 +82,9 @@ class FitResult:
     window that is not ``ok``, the applied duty's range. Fits in %,
     ``position_drift_deg``: how far the free-run model's position drifts from the measured one
     over the validation part (the integral of the velocity error over its usable samples,
-    signed: positive when the model runs ahead). ``cost``: the identification SSR (10)
-    (deg²/s²) with the method's input.
+    signed: positive when the model runs ahead). ``cost``: the identification SSR (10) with
+    the method's input — of the velocity (deg²/s²), or of the readings (deg²) when the fit was
+    made on them; ``n_readings``: the crank-event readings it was made on (0: on the velocity).
     """
 
     status: str
@@ -91,6 +105,7 @@ class FitResult:
     duty_range: tuple[float, float] = (float("nan"), float("nan"))
     limits_identified: tuple[bool, bool] = (False, False)
     excitation: ExcitationReport | None = None
+    n_readings: int = 0
 
     def std(self, name: str) -> float:
         """One-σ of parameter ``name`` (``td_s`` included); NaN when not estimated."""
@@ -110,6 +125,51 @@ class _Window:
     n_train: int
 
 
+@dataclass(frozen=True)
+class _VelocityProblems:
+    """The fits on the velocity estimate of one window (:mod:`vctlog.identify.separable`)."""
+
+    data: OEData
+
+    def problem(self, td: int, kind: str, fixed_lo, fixed_hi) -> OEProblem:
+        return OEProblem(self.data, td, kind, fixed_lo=fixed_lo, fixed_hi=fixed_hi)
+
+    def residual(self, model: ActuatorModel) -> np.ndarray:
+        """Velocity residual (deg/s) on the fit rows."""
+        d = self.data
+        return d.velocity[d.fit] - simulate_oe(model, d)[d.fit]
+
+    def hac_lag(self, seconds: float) -> int:
+        return max(1, round(seconds / self.data.T))
+
+    def covariance(self, model: ActuatorModel, names: tuple[str, ...], lag: int) -> ParameterCovariance:
+        return parameter_covariance(model, self.data, names, lag)
+
+
+@dataclass(frozen=True)
+class _ReadingProblems:
+    """The fits on the crank-event readings of one window (:mod:`vctlog.identify.readings`)."""
+
+    data: ReadingData
+    reading_period_s: float
+
+    def problem(self, td: int, kind: str, fixed_lo, fixed_hi) -> ReadingProblem:
+        return ReadingProblem(self.data, td, kind, fixed_lo=fixed_lo, fixed_hi=fixed_hi)
+
+    def residual(self, model: ActuatorModel) -> np.ndarray:
+        """Position residual (deg) at the fitted readings, segment nuisances removed."""
+        return reading_residual(model, self.data)
+
+    def hac_lag(self, seconds: float) -> int:
+        return max(1, round(seconds / self.reading_period_s))
+
+    def covariance(self, model: ActuatorModel, names: tuple[str, ...], lag: int) -> ParameterCovariance:
+        return reading_covariance(model, self.data, names, lag)
+
+
+_Problems = _VelocityProblems | _ReadingProblems
+
+
 class ActuatorIdentifier:
     """Estimator of the simplified model from one window of closed-loop channels."""
 
@@ -118,11 +178,14 @@ class ActuatorIdentifier:
 
     # -- public -------------------------------------------------------------------------------
     def fit(self, channels: ActuatorChannels | pl.DataFrame,
-            warm_start: ActuatorModel | None = None) -> FitResult:
+            warm_start: ActuatorModel | None = None,
+            readings: CrankReadings | None = None) -> FitResult:
         """Identify the model on ``channels`` (the whole window: identification + validation).
 
         ``warm_start``: a previous window's model (its delay, null, time constant and limits
-        start the search: no grid scan, narrower delay search).
+        start the search: no grid scan, narrower delay search). ``readings``: the actuator's
+        crank-event readings over the window; with them the fit is refined on the readings
+        (:mod:`vctlog.identify.readings`), which removes the velocity estimate's delay bias.
         """
         s = self.settings
         ch = channels if isinstance(channels, ActuatorChannels) else ActuatorChannels.from_frame(channels)
@@ -139,7 +202,7 @@ class ActuatorIdentifier:
                              n_train=int(w.data.fit.sum()), n_valid=int(w.valid_rows.sum()),
                              excitation=report)
         try:
-            return self._identify(ch, w, report, warm_start)
+            return self._identify(ch, w, report, warm_start, readings)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError, ZeroDivisionError) as exc:
             return FitResult(FAILED, s.method, f"numerical failure: {exc}", duty_range=report.duty_range,
                              n_train=int(w.data.fit.sum()), n_valid=int(w.valid_rows.sum()),
@@ -167,7 +230,7 @@ class ActuatorIdentifier:
         return _Window(data, valid_rows, stop, usable, n_train)
 
     def _identify(self, ch: ActuatorChannels, w: _Window, report: ExcitationReport,
-                  warm: ActuatorModel | None) -> FitResult:
+                  warm: ActuatorModel | None, readings: CrankReadings | None) -> FitResult:
         s = self.settings
         applied = w.data
         data = applied
@@ -216,15 +279,36 @@ class ActuatorIdentifier:
         fixed_hi = None if hi_rng[0] < hi_rng[1] else dmax
         ranges = (u0_rng, lo_rng, hi_rng)
 
-        # nonlinear model: delay search, each delay by variable projection
-        x_start = self._start(data, td0, warm, ranges, fixed_lo, fixed_hi, u_fit)
-        best, profile = self._delay_search(data, QUADRATIC, td0, width, x_start, ranges, fixed_lo, fixed_hi)
+        # nonlinear model: delay search, each delay by variable projection — on the velocity
+        # estimate, then (when there are readings) on the readings from its optimum
+        on_velocity = _VelocityProblems(data)
+        on_readings = None
+        if readings is not None and s.fit_readings:
+            rd = reading_data(data, w.usable, ch.t_s, ch.velocity_deg_s, readings, s.reading_segment_s)
+            if rd.n_fit >= s.min_fitted_readings:
+                on_readings = _ReadingProblems(rd, float(np.median(np.diff(readings.t_s))))
+            else:
+                notes.append(f"only {rd.n_fit} crank-event readings to fit on: fitted on the velocity "
+                             f"estimate")
+        if warm is not None and on_readings is not None:
+            # the warm start is a readings fit (its delay theirs): no need to pass by the velocity
+            x_start = self._start(on_readings, td0, warm, ranges, fixed_lo, fixed_hi, u_fit)
+            best, profile = self._delay_search(on_readings, QUADRATIC, td0, width, x_start, ranges,
+                                               fixed_lo, fixed_hi)
+        else:
+            x_start = self._start(on_velocity, td0, warm, ranges, fixed_lo, fixed_hi, u_fit)
+            best, profile = self._delay_search(on_velocity, QUADRATIC, td0, width, x_start, ranges,
+                                               fixed_lo, fixed_hi)
+            if on_readings is not None:
+                best, profile = self._delay_search(on_readings, QUADRATIC, best.td, 1, best.outer,
+                                                   ranges, fixed_lo, fixed_hi)
+        final = on_velocity if on_readings is None else on_readings
 
         # saturation limits: identified only with clear evidence
-        resid = data.velocity[data.fit] - simulate_oe(best.model, data)[data.fit]
-        lag = max(1, round(s.hac_lag_s / data.T))
+        resid = final.residual(best.model)
+        lag = final.hac_lag(s.hac_lag_s)
         noise_var = float(resid @ resid) / max(best.n - 8, 1) * long_run_factor(resid, lag)
-        problem = OEProblem(data, best.td, QUADRATIC, fixed_lo=fixed_lo, fixed_hi=fixed_hi)
+        problem = final.problem(best.td, QUADRATIC, fixed_lo, fixed_hi)
         pin_lo, pin_hi = fixed_lo, fixed_hi
         for which, observed in (("u_lo", dmin), ("u_hi", dmax)):
             if (which == "u_lo" and fixed_lo is not None) or (which == "u_hi" and fixed_hi is not None):
@@ -239,7 +323,7 @@ class ActuatorIdentifier:
                 else:
                     pin_hi = dmax
         if (pin_lo, pin_hi) != (fixed_lo, fixed_hi):
-            problem = OEProblem(data, best.td, QUADRATIC, fixed_lo=pin_lo, fixed_hi=pin_hi)
+            problem = final.problem(best.td, QUADRATIC, pin_lo, pin_hi)
             f = best.model.f
             lb, ub = problem.bounds(*ranges)
             best = problem.optimise(problem.pack(f.u0, best.model.M, f.u_lo, f.u_hi), lb, ub)
@@ -261,13 +345,19 @@ class ActuatorIdentifier:
         # uncertainty
         names = tuple(n for i, n in enumerate(bound_fixed) if i not in held)
         names = ("u0", *names, *(("u_lo",) if lo_id else ()), *(("u_hi",) if hi_id else ()), "M")
-        cov = parameter_covariance(model, data, names, lag)
+        cov = final.covariance(model, names, lag)
         td_std = _delay_std(profile, best.td, noise_var) * data.T
 
-        # linear model of the same structure
-        lin_start = OEProblem(data, best.td, LINEAR, fixed_lo=pin_lo, fixed_hi=pin_hi).pack(
-            model.f.u0, model.M, model.f.u_lo, model.f.u_hi)
-        lin, _ = self._delay_search(data, LINEAR, best.td, 1, lin_start, ranges, pin_lo, pin_hi)
+        # linear model of the same structure, fitted the same way; on the readings at the
+        # nonlinear model's delay only (a yardstick for the map, and the delay the readings
+        # pin is the one the better model finds: it keeps the readings fit within the
+        # velocity fit's time)
+        lin_problem = final.problem(best.td, LINEAR, pin_lo, pin_hi)
+        lin_start = lin_problem.pack(model.f.u0, model.M, model.f.u_lo, model.f.u_hi)
+        if on_readings is None:
+            lin, _ = self._delay_search(final, LINEAR, best.td, 1, lin_start, ranges, pin_lo, pin_hi)
+        else:
+            lin = lin_problem.optimise(lin_start, *lin_problem.bounds(*ranges))
 
         # scores, always from the applied duty
         v = applied.velocity
@@ -280,10 +370,11 @@ class ActuatorIdentifier:
             nrmse_fit_pct(v[tr], v_lin[tr]), nrmse_fit_pct(v[va], v_lin[va]),
             float(applied.T * np.sum(v_hat[va] - v[va])), best.ssr, int(tr.sum()), int(va.sum()),
             (dmin, dmax), (lo_id, hi_id), report,
+            0 if on_readings is None else on_readings.data.n_fit,
         )
 
-    def _start(self, data: OEData, td: int, warm: ActuatorModel | None, ranges, fixed_lo, fixed_hi,
-               u_fit: np.ndarray) -> np.ndarray:
+    def _start(self, problems: _Problems, td: int, warm: ActuatorModel | None, ranges, fixed_lo,
+               fixed_hi, u_fit: np.ndarray) -> np.ndarray:
         """Outer start: the warm start's values, else a coarse grid over ``(u0, M)``.
 
         Saturation limits start from a small grid of upper/lower duty quantiles (a limit
@@ -291,7 +382,7 @@ class ActuatorIdentifier:
         the warm start's limit when it lies inside this window's duty range.
         """
         u0_rng, lo_rng, hi_rng = ranges
-        problem = OEProblem(data, td, QUADRATIC, fixed_lo=fixed_lo, fixed_hi=fixed_hi)
+        problem = problems.problem(td, QUADRATIC, fixed_lo, fixed_hi)
 
         def candidates(rng, fixed, warm_value, qs):
             if fixed is not None:
@@ -316,8 +407,8 @@ class ActuatorIdentifier:
         _, lo, hi = min((problem.cost(problem.pack(u0, M, lo, hi)), lo, hi) for lo in lo_c for hi in hi_c)
         return problem.pack(u0, M, lo, hi)
 
-    def _delay_search(self, data: OEData, kind: str, td0: int, width: int, x0: np.ndarray, ranges,
-                      fixed_lo, fixed_hi) -> tuple[OEFit, dict[int, float]]:
+    def _delay_search(self, problems: _Problems, kind: str, td0: int, width: int, x0: np.ndarray,
+                      ranges, fixed_lo, fixed_hi) -> tuple[OEFit, dict[int, float]]:
         """Best fit over integer delays ``td0 ± width`` (extended while the best lies at an edge).
 
         Each delay is fitted from the best outer parameters found so far. Returns the best fit
@@ -329,7 +420,7 @@ class ActuatorIdentifier:
 
         def run(td: int) -> None:
             nonlocal x_best
-            problem = OEProblem(data, td, kind, fixed_lo=fixed_lo, fixed_hi=fixed_hi)
+            problem = problems.problem(td, kind, fixed_lo, fixed_hi)
             lb, ub = problem.bounds(*ranges)
             fits[td] = problem.optimise(x_best, lb, ub)
             if fits[td].ssr <= min(f.ssr for f in fits.values()):

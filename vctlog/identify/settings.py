@@ -39,6 +39,15 @@ class IdentifySettings:
     limit_evidence: float = 25.0
     """Δχ² (long-run variance units) a saturation limit needs to count as identified; below it
     the limit is pinned to the observed duty range and reported without σ."""
+    fit_readings: bool = True
+    """Refine each fit on the crank-event readings when the caller passes them (the velocity
+    estimate's smoothing biases a fit on it: :mod:`vctlog.identify.readings`)."""
+    reading_segment_s: float = 10.0
+    """Length of the segments over which model and readings are compared (s): each has its own
+    position offset and initial velocity, so the model's drift never builds up for longer;
+    shorter segments bias the fit (:mod:`vctlog.identify.readings`)."""
+    min_fitted_readings: int = 200
+    """Fewer readings than this in a window's fit: it stays on the velocity estimate."""
     hac_lag_s: float = 0.5
     """Last lag of the Newey–West window for the parameter covariance."""
     projection_lags_s: tuple[float, float] = (0.3, 1.5)
@@ -55,6 +64,8 @@ class IdentifySettings:
             raise UsageError("identify train_fraction must lie strictly between 0 and 1")
         if self.delay_search < 0 or self.max_delay_steps < 1:
             raise UsageError("identify delay_search must be >= 0 and max_delay_steps >= 1")
+        if not self.reading_segment_s > 0:
+            raise UsageError("identify reading_segment_s must be positive seconds")
         if self.projection_order not in (1, 2, 3, 4, 5):
             raise UsageError("identify projection_order must be 1…5")
 

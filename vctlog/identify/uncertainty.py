@@ -80,8 +80,8 @@ def long_run_factor(r: np.ndarray, max_lag: int) -> float:
     return max(float(_bartlett_long_run(r[:, None], max_lag)[0, 0]) / white, 1.0)
 
 
-def model_jacobian(model: ActuatorModel, data: OEData, names: tuple[str, ...]) -> np.ndarray:
-    """d(model velocity)/d(parameter) on the fit rows (one column per name), analytically.
+def velocity_sensitivities(model: ActuatorModel, data: OEData, names: tuple[str, ...]) -> np.ndarray:
+    """d(model velocity)/d(parameter) on every row of ``data`` (one column per name), analytically.
 
     With ``d = clip(u) − u0`` and ``f = a1·d⁺ + a2·d⁺² + b1·d⁻ + b2·d⁻²``: the map's
     derivatives — the monomials for the coefficients, ``−f'(u)`` for ``u0``, ``f'(limit)``
@@ -109,7 +109,17 @@ def model_jacobian(model: ActuatorModel, data: OEData, names: tuple[str, ...]) -
         else:
             out.append(Y[:, j])
             j += 1
-    return np.column_stack(out)[data.fit]
+    return np.column_stack(out)
+
+
+def model_jacobian(model: ActuatorModel, data: OEData, names: tuple[str, ...]) -> np.ndarray:
+    """d(model velocity)/d(parameter) on the fit rows (:func:`velocity_sensitivities`)."""
+    return velocity_sensitivities(model, data, names)[data.fit]
+
+
+def parameter_values(model: ActuatorModel, names: tuple[str, ...]) -> np.ndarray:
+    """The values of parameters ``names`` (of :data:`PARAMETERS`) in ``model``."""
+    return np.array([model.M if k == "M" else getattr(model.f, k) for k in names])
 
 
 def parameter_covariance(model: ActuatorModel, data: OEData, names: tuple[str, ...],
@@ -121,7 +131,15 @@ def parameter_covariance(model: ActuatorModel, data: OEData, names: tuple[str, .
     """
     rows = data.fit
     r = data.velocity[rows] - simulate_oe(model, data)[rows]
-    J = model_jacobian(model, data, names)
+    return sandwich_covariance(model_jacobian(model, data, names), r, names,
+                               parameter_values(model, names), max_lag)
+
+
+def sandwich_covariance(J: np.ndarray, r: np.ndarray, names: tuple[str, ...], values: np.ndarray,
+                        max_lag: int) -> ParameterCovariance:
+    """HAC sandwich covariance from the Jacobian ``J`` (n × p, columns ``names``) and the
+    residuals ``r`` (n) at the optimum ``values``; ``max_lag`` the Bartlett window's last lag
+    (rows). Raises ``numpy.linalg.LinAlgError`` when ``J`` is rank-deficient."""
     n, p = J.shape
     scale = np.linalg.norm(J, axis=0)
     scale[scale == 0.0] = 1.0
@@ -139,5 +157,4 @@ def parameter_covariance(model: ActuatorModel, data: OEData, names: tuple[str, .
     s2 = float(r @ r) / dof
     # factor: long-run / white variance of the score, averaged over parameters
     factor = float(np.mean(np.diag(meat) / np.maximum(white, 1e-300)))
-    values = np.array([model.M if k == "M" else getattr(model.f, k) for k in names])
-    return ParameterCovariance(tuple(names), values, cov, s2, factor, dof)
+    return ParameterCovariance(tuple(names), np.asarray(values, dtype=float), cov, s2, factor, dof)

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 
+from vctlog import ACTUATORS
 from vctlog.identify.channels import ActuatorChannels
 from vctlog.identify.drift import detect_drift
 from vctlog.identify.estimator import OK, ActuatorIdentifier, FitResult
+from vctlog.identify.readings import CrankReadings
 from vctlog.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from vctlog.model import ActuatorModel
 
@@ -64,6 +66,18 @@ def fit_row(result: FitResult, *, recording: str, engine_id: str | None, actuato
     return row
 
 
+def crank_readings(crank: pl.DataFrame | None, actuator: str) -> CrankReadings | None:
+    """The actuator's readings from the ``/crank/events`` channels, None when there are none."""
+    column = f"{ACTUATORS.get(actuator, actuator)}_deg"
+    if crank is None or column not in crank.columns or "t_s" not in crank.columns or crank.height < 2:
+        return None
+    t = crank["t_s"].cast(pl.Float64).to_numpy()
+    deg = crank[column].cast(pl.Float64).fill_null(np.nan).to_numpy()
+    if not np.isfinite(deg).any():
+        return None
+    return CrankReadings(t, deg)
+
+
 def window_starts(n: int, window: int, hop: int) -> list[int]:
     """First sample of each window: every ``hop`` samples while a whole window fits; a
     recording shorter than one window is a single window."""
@@ -81,6 +95,7 @@ def identify_windows(
     actuator: str,
     settings: IdentifySettings = DEFAULT_SETTINGS,
     reference: pl.DataFrame | None = None,
+    crank: pl.DataFrame | None = None,
     progress=None,
 ) -> pl.DataFrame:
     """The fits table of one actuator of one recording (schema :data:`FITS_SCHEMA`).
@@ -90,12 +105,16 @@ def identify_windows(
     temperature; None leaves it null). Windows of ``settings.window_s`` every
     ``settings.hop_s``, each warm-started from the last identified window. Drift
     (:func:`vctlog.identify.drift.detect_drift`) is charted against ``reference`` (earlier fits
-    of this engine) or, without one, against the recording's first windows. ``progress``, when
-    given, is called with the number of windows done after each window.
+    of this engine) or, without one, against the recording's first windows. ``crank``: the
+    ``/crank/events`` channels (``t_s`` and the actuator's ``ivo_deg``/``evo_deg``); with them
+    every window's fit is refined on the raw readings (:mod:`vctlog.identify.readings`), without
+    them it stays on the velocity estimate. ``progress``, when given, is called with the number
+    of windows done after each window.
     """
     ch = (actuator_frame if isinstance(actuator_frame, ActuatorChannels)
           else ActuatorChannels.from_frame(actuator_frame))
     identifier = ActuatorIdentifier(settings)
+    readings = crank_readings(crank, actuator)
     rows = []
     n = len(ch)
     if n >= 2:
@@ -111,7 +130,8 @@ def identify_windows(
         for i0 in window_starts(n, window, hop):
             i1 = min(i0 + window, n)
             t0, t1 = float(ch.t_s[i0]), float(ch.t_s[i1 - 1] + T)
-            result = identifier.fit(ch.slice(i0, i1), warm_start=warm)
+            window_readings = None if readings is None else readings.between(t0 - T, t1 - T)
+            result = identifier.fit(ch.slice(i0, i1), warm_start=warm, readings=window_readings)
             if result.status == OK:
                 warm = result.model
             temp = None

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq, least_squares
 
+from vctlog.model import ActuatorModel
 from vctlog.sim.physics import Conditions, PhaserParams, advance, initial_state
 
 DT_TRUTH = 2.5e-4
@@ -85,6 +86,38 @@ class StepResponseFit:
     gain_deg_s: float
 
 
+def _fopdt(t: np.ndarray, v: np.ndarray, x0: list[float]) -> StepResponseFit:
+    """Fit ``K·(1 − exp(−(t − θ)/τ))`` after ``θ`` to a step response ``v(t)``."""
+
+    def model(q):
+        theta, tau, k = q
+        return np.where(t > theta, k * (1.0 - np.exp(-(t - theta) / tau)), 0.0)
+
+    sol = least_squares(lambda q: model(q) - v, x0=x0, bounds=([0.0, 1e-3, -1e4], [0.2, 0.5, 1e4]))
+    theta, tau, k = sol.x
+    return StepResponseFit(delay_s=float(theta), tau_s=float(tau), gain_deg_s=float(k))
+
+
+STEP_DT = 0.0005
+STEP_SMOOTHING = 40
+"""The step responses are sampled every 0.5 ms and averaged over 20 ms (one firing period at
+1500 rpm) before the fit, for the physics and for a model alike."""
+
+
+def model_step_fit(model: ActuatorModel) -> StepResponseFit:
+    """The same first-order-plus-dead-time fit as :func:`velocity_step_fit`, of an identified
+    model's own velocity step response (the duty stepped at a logging tick), so that an
+    identified delay can be compared with the physics' effective delay like for like: (9)'s
+    ``td`` counts the samples until the velocity of the interval ending at a tick responds,
+    which is about one sample more than the dead time of the response."""
+    t = np.arange(int(0.25 / STEP_DT)) * STEP_DT
+    j = np.ceil(t / model.T - 1e-9).astype(int)
+    a = model.pole
+    v = np.where(j >= model.td_steps, 1.0 - a ** np.maximum(j - model.td_steps + 1, 0), 0.0)
+    v = np.convolve(v, np.ones(STEP_SMOOTHING) / STEP_SMOOTHING, mode="same")
+    return _fopdt(t, v, [model.td_s, max(model.M, 0.005), 1.0])
+
+
 def velocity_step_fit(p: PhaserParams, cond: Conditions, duty_step: float = 0.12) -> StepResponseFit:
     """Effective dead time and time constant of the velocity response to a duty step from the
     null, the transport delay included: what the simplified model (8) sees of the valve lag
@@ -96,7 +129,7 @@ def velocity_step_fit(p: PhaserParams, cond: Conditions, duty_step: float = 0.12
     # Settle at the null first, so the step starts from rest.
     advance(s, 0.0, 0.2, u0, u0, 0.0, 0.0, ca[0], pr, ca, DT_TRUTH, _NO_EVENTS, _NO_EVENTS, _NO_EVENTS)
     s[1] = 0.0
-    dt = 0.0005
+    dt = STEP_DT
     n = int(0.25 / dt)
     t = np.arange(n) * dt
     v = np.empty(n)
@@ -105,18 +138,6 @@ def velocity_step_fit(p: PhaserParams, cond: Conditions, duty_step: float = 0.12
         t0 = k * dt
         u = u0 if t0 < p.transport_delay_s else u0 + duty_step
         advance(s, t0, t0 + dt, u, u, 0.0, 0.0, ca[0], pr, ca, DT_TRUTH, _NO_EVENTS, _NO_EVENTS, _NO_EVENTS)
-
-    def model(q):
-        theta, tau, k = q
-        return np.where(t > theta, k * (1.0 - np.exp(-(t - theta) / tau)), 0.0)
-
     # Average the cam-torque ripple out of the target before fitting.
-    kernel = np.ones(40) / 40
-    v_smooth = np.convolve(v, kernel, mode="same")
-    sol = least_squares(
-        lambda q: model(q) - v_smooth,
-        x0=[p.transport_delay_s + 0.01, 0.02, v[-50:].mean()],
-        bounds=([0.0, 1e-3, 1.0], [0.2, 0.5, 1e4]),
-    )
-    theta, tau, k = sol.x
-    return StepResponseFit(delay_s=float(theta), tau_s=float(tau), gain_deg_s=float(k))
+    v_smooth = np.convolve(v, np.ones(STEP_SMOOTHING) / STEP_SMOOTHING, mode="same")
+    return _fopdt(t, v_smooth, [p.transport_delay_s + 0.01, 0.02, v[-50:].mean()])

@@ -1,0 +1,444 @@
+"""Output-error fit of (9) on the crank-event position readings themselves.
+
+The velocity the identifier fits first is a Kalman estimate from readings taken once per 180°
+of crank (every 20 ms at 1500 rpm). The RTS smoother behind it spreads every change of velocity
+over several readings, both ways in time, so a velocity fit sees the response begin early and
+rise slowly: measured on simulated recordings of the simplified model, the delay came out one
+sample short and ``M`` about 24 % long (``td·T + M`` roughly kept). Comparing like with like
+removes that bias: the model's own position — (9) integrated by backward Euler, as
+:meth:`vctlog.model.ActuatorModel.simulate_position` does, linear between the 10 ms ticks — is
+interpolated to the event times and fitted to the raw readings, whose noise is white (sensor
+noise and quantisation).
+
+A free-running integrator drifts (any map error integrates), and the paper fits velocity so as
+not to weigh steady-state accuracy; so the position is compared over segments. The window's
+usable stretches are cut at every restart after an excluded stretch and once in every
+``segment_s`` seconds, at the calmest tick (smallest estimated speed) of the block's middle half.
+Segments cost something too: their nuisance parameters (below) are estimated from the
+segment's own readings, and short segments bias the fit, falling off with their length (as
+fixed effects do in a dynamic panel model, whose regressors — here the duty, through the
+closed loop — depend on earlier noise). Measured on the simplified plant (40 windows), the
+mean standardised error of ``a2`` was −1.5 with 1 s segments, −0.3 with 8 s and none
+unsegmented; on the physical phaser the results did not depend on the length from 1 s to
+unsegmented — hence 10 s by default.
+In each segment the model starts from rest in its own forced response, and the segment's position
+offset and initial velocity are free nuisance parameters — the readings alone determine them,
+so no smeared velocity estimate enters the fit. They are eliminated exactly: every column of the
+problem is projected, segment by segment, off the span of the constant and of the position the
+initial velocity alone produces, ``g[k] = T·Σ a^{i+1}`` (Frisch–Waugh), which leaves the
+variable-projection problem of :mod:`vctlog.identify.separable` — inner edge slopes ≥ 0, outer
+``(u0, log M, u_lo, u_hi)`` by Levenberg–Marquardt with Kaufman's Jacobian from accumulated
+cross products — in the position domain.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numba
+import numpy as np
+
+from vctlog.identify.separable import (
+    OEData,
+    OEProblem,
+    _gauss_newton_terms,
+    _inner_solve,
+    _phi,
+    simulate_oe,
+)
+from vctlog.identify.uncertainty import (
+    ParameterCovariance,
+    parameter_values,
+    sandwich_covariance,
+    velocity_sensitivities,
+)
+from vctlog.model import ActuatorModel
+
+
+@dataclass(frozen=True)
+class CrankReadings:
+    """One actuator's readings at the crank events: times ``t_s`` (s, increasing) and the
+    measured timing ``deg`` (crank deg; NaN where a reading is missing)."""
+
+    t_s: np.ndarray
+    deg: np.ndarray
+
+    def __post_init__(self) -> None:
+        if len(self.t_s) != len(self.deg):
+            raise ValueError("CrankReadings t_s and deg must have the same length")
+
+    def between(self, t0: float, t1: float) -> CrankReadings:
+        """The readings with ``t0 < t_s <= t1`` (views)."""
+        i0, i1 = np.searchsorted(self.t_s, [t0, t1], side="right")
+        return CrankReadings(self.t_s[i0:i1], self.deg[i0:i1])
+
+
+@dataclass(frozen=True)
+class ReadingData:
+    """What one fit on the readings sees.
+
+    ``ticks``: the window's 10 ms data (duty, fit rows) with ``reset`` marking every segment
+    start (the model's forced response restarts from rest there; ``v_init`` is 0). Readings,
+    sorted in time: ``tick`` — the tick ``k`` closing the interval ``(t_{k−1}, t_k]`` the
+    reading lies in, ``weight`` — its place in that interval (0–1], ``deg`` — the reading,
+    ``fit`` — in the cost (both ticks of its interval fitted, in one segment), ``segment`` —
+    its segment's number (segments count from 0 at the window's first tick).
+    ``segment_first_tick``: per tick, the first tick of its segment.
+    """
+
+    ticks: OEData
+    tick: np.ndarray
+    weight: np.ndarray
+    deg: np.ndarray
+    fit: np.ndarray
+    segment: np.ndarray
+    segment_first_tick: np.ndarray
+
+    @property
+    def n_fit(self) -> int:
+        return int(self.fit.sum())
+
+
+def segment_starts(usable: np.ndarray, speed: np.ndarray, segment_ticks: int) -> np.ndarray:
+    """Segment starts: the first tick of every usable stretch, and a break in every block of
+    ``segment_ticks`` ticks at the calmest usable tick (smallest ``|speed|``, deg/s) of the
+    block's middle half — so that breaks lie at least half a block apart, and few of them cut
+    through a transient (whose start the segment's initial velocity would then absorb).
+    """
+    n = len(usable)
+    first = usable & ~np.concatenate(([False], usable[:-1]))
+    if segment_ticks < 4 or n < segment_ticks:
+        return first
+    calm = np.where(usable & ~first & np.isfinite(speed), np.abs(speed), np.inf)
+    q = segment_ticks // 4
+    blocks = n // segment_ticks
+    middle = calm[: blocks * segment_ticks].reshape(blocks, segment_ticks)[:, q: segment_ticks - q]
+    at = np.argmin(middle, axis=1)
+    found = np.isfinite(middle[np.arange(blocks), at])
+    starts = first.copy()
+    starts[(np.arange(blocks) * segment_ticks + q + at)[found]] = True
+    return starts
+
+
+def reading_data(window: OEData, usable: np.ndarray, t_s: np.ndarray, speed: np.ndarray,
+                 readings: CrankReadings, segment_s: float) -> ReadingData:
+    """The fit on ``readings`` over one window: ``window`` its 10 ms data (fit rows, duty),
+    ``usable`` its usable ticks, ``t_s`` their times (s, uniform), ``speed`` the velocity
+    estimate (deg/s) that places the segment breaks."""
+    T = window.T
+    n = len(t_s)
+    starts = segment_starts(usable, speed, round(segment_s / T)) | window.reset
+    starts[0] = True
+    ticks = OEData(window.duty, window.velocity, window.fit, starts, np.zeros(n), T)
+    ok = np.isfinite(readings.deg)
+    et, ez = readings.t_s[ok], readings.deg[ok]
+    k = np.searchsorted(t_s, et, side="left")
+    inside = (k >= 1) & (k < n)
+    et, ez, k = et[inside], ez[inside], k[inside]
+    w = (et - t_s[k - 1]) / T
+    fit = window.fit[k] & window.fit[k - 1] & ~starts[k]
+    segment = np.cumsum(starts)[k] - 1
+    first_tick = np.maximum.accumulate(np.where(starts, np.arange(n), 0))
+    return ReadingData(ticks, k.astype(np.int64), w, ez, fit, segment.astype(np.int64), first_tick)
+
+
+SINGULAR = 1e-9
+"""A segment whose readings see no rise of ``g`` (relative spread below this) keeps only its
+offset: its initial velocity is then indistinguishable from the offset."""
+
+N_STATS = 13
+"""Per-segment sums kept by the cost pass: count, Σg, Σg², Σ and Σ·g of the 5 columns."""
+
+
+@numba.njit(cache=True)
+def _tick_positions(ud, reset, a, u0, lo, hi, T, slopes, v0, sens, P):
+    """Position columns at every tick, from 0 at each segment start → ``P`` (n × 5 or n × 9).
+
+    Column 0: ``g``, the position a unit initial velocity gives; 1–4: the edge-slope
+    regressors filtered through (9) and integrated; with ``sens`` 5–8: the sensitivities to
+    ``(u0, log M, u_lo, u_hi)`` at edge slopes ``slopes``, the pole's with each segment's
+    initial velocity ``v0[segment]`` (its free response depends on the pole too). The
+    recursions are those of :func:`vctlog.identify.separable._sensitivity_products`.
+    """
+    n = ud.shape[0]
+    b = 1.0 - a
+    ab = a * b
+    ih = 0.5 / (hi - u0)
+    il = 0.5 / (u0 - lo)
+    s0, s1, r0, r1 = slopes[0], slopes[1], slopes[2], slopes[3]
+    dh = hi - u0
+    dl = u0 - lo
+    kap = (s1 - s0) / (2.0 * dh)
+    mu = (r0 - r1) / (2.0 * dl)
+    idh = 1.0 / dh
+    idl = 1.0 / dl
+    gv = y0 = y1 = y2 = y3 = e0 = e2 = e3 = v = ga = 0.0
+    p = np.zeros(9)
+    seg = -1
+    for k in range(n):
+        u = ud[k]
+        x0, x1, x2, x3 = _phi(u, u0, lo, hi, ih, il)
+        start = reset[k] or k == 0
+        if start:
+            seg += 1
+            gv = 1.0
+            y0 = y1 = y2 = y3 = e0 = e2 = e3 = ga = 0.0
+            v = v0[seg] if sens else 0.0
+        gv *= a
+        y0 = a * y0 + b * x0
+        y1 = a * y1 + b * x1
+        y2 = a * y2 + b * x2
+        y3 = a * y3 + b * x3
+        if start:
+            p[:] = 0.0
+        else:
+            p[0] += T * gv
+            p[1] += T * y0
+            p[2] += T * y1
+            p[3] += T * y2
+            p[4] += T * y3
+        P[k, 0], P[k, 1], P[k, 2], P[k, 3], P[k, 4] = p[0], p[1], p[2], p[3], p[4]
+        if sens:
+            d = min(max(u, lo), hi) - u0
+            dp = max(d, 0.0)
+            dm = min(d, 0.0)
+            up = 1.0 if d >= 0.0 else 0.0
+            f = (s0 + kap * dp) * dp + (r0 + mu * dm) * dm
+            qh = kap * dp * dp * idh
+            ql = mu * dm * dm * idl
+            fu = -(up * s0 + (1.0 - up) * r0) - 2.0 * kap * dp + qh - 2.0 * mu * dm - ql
+            fl = (r0 + 2.0 * mu * dm if u < lo else 0.0) + ql
+            fh = (s0 + 2.0 * kap * dp if u > hi else 0.0) - qh
+            ga = v + a * ga - f
+            v = a * v + b * f
+            e0 = a * e0 + b * fu
+            e2 = a * e2 + b * fl
+            e3 = a * e3 + b * fh
+            if not start:
+                p[5] += T * e0
+                p[6] += T * ga * ab
+                p[7] += T * e2
+                p[8] += T * e3
+            P[k, 5], P[k, 6], P[k, 7], P[k, 8] = p[5], p[6], p[7], p[8]
+
+
+@numba.njit(cache=True, fastmath=True)
+def _dot(x, y, start, stop):
+    """``Σ x[r]·y[r]`` for ``start ≤ r < stop``. (fastmath lets the reduction vectorise — a
+    sum's order is free — and unsigned indices spare the negative-index fix-up that would
+    stop it.)"""
+    acc = 0.0
+    for r in range(np.uint64(start), np.uint64(stop)):
+        acc += x[r] * y[r]
+    return acc
+
+
+@numba.njit(cache=True)
+def _reading_products(P, ev_k, ev_w, ev_z, ev_seg, ev_fit, first, out, stats):
+    """Cross products of the reading columns, each segment's projected off ``[1, g]``, summed
+    over segments → ``out`` (m × m, zeroed by the caller, filled symmetric); with ``first``
+    > 0 only the rows (and columns) from ``first`` on — the sensitivity pass needs no more.
+    The per-segment sums (count, Σg, Σg², Σ and Σ·g of columns 0–4) → ``stats`` (n_seg × 13,
+    or no rows).
+
+    The columns at a fitted reading: the reading ``z``, then columns 1… of the tick positions
+    ``P`` (:func:`_tick_positions`) interpolated to its time; ``g`` (column 0 of ``P``) spans
+    the nuisance with the constant. The columns are laid out contiguously first, so that each
+    segment's products are dot products over its readings.
+    """
+    m = out.shape[0]
+    rows = np.flatnonzero(ev_fit)
+    n = rows.shape[0]
+    E = np.empty((m, n))
+    g = np.empty(n)
+    ones = np.ones(n)
+    for r in range(n):
+        e = rows[r]
+        k = ev_k[e]
+        w = ev_w[e]
+        g[r] = P[k - 1, 0] + w * (P[k, 0] - P[k - 1, 0])
+        E[0, r] = ev_z[e]
+        for i in range(1, m):
+            E[i, r] = P[k - 1, i] + w * (P[k, i] - P[k - 1, i])
+    S = np.empty(m)
+    Sg = np.empty(m)
+    r0 = 0
+    while r0 < n:
+        seg = ev_seg[rows[r0]]
+        r1 = r0
+        while r1 < n and ev_seg[rows[r1]] == seg:
+            r1 += 1
+        cnt = r1 - r0
+        sg = _dot(g, ones, r0, r1)
+        sgg = _dot(g, g, r0, r1)
+        for i in range(m):
+            S[i] = _dot(E[i], ones, r0, r1)
+            Sg[i] = _dot(E[i], g, r0, r1)
+        det = cnt * sgg - sg * sg
+        both = cnt > 1 and det > SINGULAR * cnt * sgg
+        for i in range(first, m):
+            for j in range(0 if first else i, m):
+                if both:
+                    # [S_i, Sg_i]·(NᵀN)⁻¹·[S_j, Sg_j]ᵀ with NᵀN = [[cnt, sg], [sg, sgg]]
+                    proj = (sgg * S[i] * S[j] - sg * (S[i] * Sg[j] + Sg[i] * S[j]) + cnt * Sg[i] * Sg[j]) / det
+                else:
+                    proj = S[i] * S[j] / cnt
+                out[i, j] += _dot(E[i], E[j], r0, r1) - proj
+        if seg < stats.shape[0]:
+            stats[seg, 0] = cnt
+            stats[seg, 1] = sg
+            stats[seg, 2] = sgg
+            for i in range(5):
+                stats[seg, 3 + i] = S[i]
+                stats[seg, 8 + i] = Sg[i]
+        r0 = r1
+    for i in range(first, m):
+        for j in range(0 if first else i + 1, m):
+            out[j, i] = out[i, j]
+
+
+def _initial_velocities(stats: np.ndarray, slopes: np.ndarray) -> np.ndarray:
+    """Each segment's least-squares initial velocity (deg/s) at edge slopes ``slopes``, from
+    the cost pass's sums (0 where the segment keeps only its offset)."""
+    cnt, sg, sgg = stats[:, 0], stats[:, 1], stats[:, 2]
+    rz = stats[:, 3] - stats[:, 4:8] @ slopes
+    rg = stats[:, 8] - stats[:, 9:13] @ slopes
+    det = cnt * sgg - sg * sg
+    both = (cnt > 1) & (det > SINGULAR * cnt * sgg)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(both, (cnt * rg - sg * rz) / det, 0.0)
+
+
+class ReadingProblem(OEProblem):
+    """The projected output-error problem on the readings of one window at one delay.
+
+    The same outer vector, bounds, inner problem and optimiser as :class:`OEProblem`; the cost
+    is the SSR of the readings (deg²) with each segment's offset and initial velocity
+    eliminated, and ``n_fit`` the number of fitted readings.
+    """
+
+    def __init__(self, data: ReadingData, td: int, kind: str, *,
+                 fixed_lo: float | None = None, fixed_hi: float | None = None):
+        super().__init__(data.ticks, td, kind, fixed_lo=fixed_lo, fixed_hi=fixed_hi)
+        self.readings = data
+        self.n_fit = data.n_fit
+        rows = np.flatnonzero(data.fit)
+        end = int(data.tick[rows[-1]]) + 1 if rows.size else 0
+        ne = int(rows[-1]) + 1 if rows.size else 0
+        reset = data.ticks.reset[:end]
+        # readings past the last fitted one, and ticks past its interval, cannot change the cost
+        self._r = (self.ud[:end], reset, data.tick[:ne], data.weight[:ne], data.deg[:ne],
+                   data.segment[:ne], data.fit[:ne])
+        self._n_seg = int(reset.sum())  # reading_data starts a segment at tick 0
+
+    def _products(self, x: np.ndarray, slopes: np.ndarray, v0: np.ndarray | None):
+        u0, M, lo, hi = self.unpack(x)
+        sens = v0 is not None
+        m = 9 if sens else 5
+        ud, reset, ek, ew, ez, es, ef = self._r
+        P = np.empty((len(ud), m))
+        _tick_positions(ud, reset, self._pole(M), u0, lo, hi, self.data.T, slopes,
+                        v0 if sens else np.zeros(0), sens, P)
+        out = np.zeros((m, m))
+        stats = np.zeros((0 if sens else self._n_seg, N_STATS))
+        _reading_products(P, ek, ew, ez, es, ef, 5 if sens else 0, out, stats)
+        return out, stats
+
+    def _evaluate(self, x: np.ndarray):
+        if self._cache is not None and (self._cache[0] == x).all():
+            return self._cache[1:]
+        self.nfev += 1
+        P, stats = self._products(x, np.zeros(4), None)
+        G, c = np.ascontiguousarray(P[1:, 1:]), np.ascontiguousarray(P[1:, 0])
+        cost, slopes, free = _inner_solve(G, c, P[0, 0], self._tie, self._nonneg)
+        self._cache = (x.copy(), cost, slopes, free, G, c, stats)
+        return self._cache[1:]
+
+    def gauss_newton(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(JᵀJ, Jᵀr)`` of the projected reading residual at ``x`` (Kaufman's ``J``)."""
+        _, slopes, free, G, c, stats = self._evaluate(x)
+        P, _ = self._products(x, slopes, _initial_velocities(stats, slopes))
+        DD = np.ascontiguousarray(P[5:, 5:])
+        DY = np.ascontiguousarray(P[5:, 1:5])
+        Dz = np.ascontiguousarray(P[5:, 0])
+        tf = np.ascontiguousarray(self._tie[:, free])
+        return _gauss_newton_terms(G, c, slopes, tf, DD, DY, Dz, self._cols)
+
+
+def _segment_positions(values: np.ndarray, data: ReadingData) -> np.ndarray:
+    """Per-tick velocities (rows; columns allowed) → their position at every fitted reading,
+    from 0 at each segment start, linear between the ticks."""
+    c = np.cumsum(values, axis=0)
+    p = data.ticks.T * (c - c[data.segment_first_tick])
+    k = data.tick[data.fit]
+    w = data.weight[data.fit]
+    return p[k - 1] + (w if values.ndim == 1 else w[:, None]) * (p[k] - p[k - 1])
+
+
+def _free_position(model: ActuatorModel, data: ReadingData) -> np.ndarray:
+    """``g``: the position (deg per deg/s) a unit initial velocity alone gives at every fitted
+    reading, ``T·a²·(1 − a^j)/(1 − a)`` after ``j`` ticks of its segment."""
+    a = model.pole
+    k = data.tick[data.fit]
+    j = k - data.segment_first_tick[k]
+    scale = model.T * a * a / (1.0 - a)
+    g1 = scale * (1.0 - np.exp(j * np.log(a)))
+    g0 = scale * (1.0 - np.exp((j - 1) * np.log(a)))
+    return g0 + data.weight[data.fit] * (g1 - g0)
+
+
+def _projected(x: np.ndarray, g: np.ndarray, data: ReadingData) -> tuple[np.ndarray, np.ndarray]:
+    """Columns of ``x`` (the fitted readings, in time order) less their least-squares fit on
+    ``[1, g]`` within each segment (offset only where ``g`` does not rise), and the
+    coefficients of ``g`` (one row per segment with fitted readings, one column per column)."""
+    seg = data.segment[data.fit]
+    edges = np.flatnonzero(np.concatenate(([True], seg[1:] != seg[:-1])))
+    counts = np.diff(np.append(edges, len(seg)))
+    X = x[:, None] if x.ndim == 1 else x
+    n = counts[:, None].astype(float)
+    sg, sgg = np.add.reduceat(g, edges)[:, None], np.add.reduceat(g * g, edges)[:, None]
+    sx, sxg = np.add.reduceat(X, edges, axis=0), np.add.reduceat(X * g[:, None], edges, axis=0)
+    det = n * sgg - sg * sg
+    both = (n > 1) & (det > SINGULAR * n * sgg)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = np.where(both, (n * sxg - sg * sx) / det, 0.0)
+    offset = (sx - slope * sg) / n
+    out = X - np.repeat(offset, counts, axis=0) - np.repeat(slope, counts, axis=0) * g[:, None]
+    return (out[:, 0] if x.ndim == 1 else out), slope
+
+
+def _fitted_nuisance(model: ActuatorModel, data: ReadingData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(g, residual, v0)`` at ``model``: ``g`` and the residual (deg) at the fitted readings —
+    reading − model position, each segment's offset and initial velocity the least-squares
+    ones — and those initial velocities (deg/s, on the segment-start ticks, 0 elsewhere)."""
+    g = _free_position(model, data)
+    r = data.deg[data.fit] - _segment_positions(simulate_oe(model, data.ticks), data)
+    resid, slope = _projected(r, g, data)
+    seg = data.segment[data.fit]
+    first = np.flatnonzero(np.concatenate(([True], seg[1:] != seg[:-1])))
+    v0 = np.zeros(len(data.ticks.reset))
+    v0[np.flatnonzero(data.ticks.reset)[seg[first]]] = slope[:, 0]
+    return g, resid, v0
+
+
+def reading_residual(model: ActuatorModel, data: ReadingData) -> np.ndarray:
+    """Residual (deg) at the fitted readings: reading − model position, each segment's offset
+    and initial velocity the least-squares ones."""
+    return _fitted_nuisance(model, data)[1]
+
+
+def reading_covariance(model: ActuatorModel, data: ReadingData, names: tuple[str, ...],
+                       max_lag: int) -> ParameterCovariance:
+    """Sandwich covariance of ``names`` at ``model`` (the optimum of the fit on the readings
+    ``data``); ``max_lag`` in readings. Raises ``numpy.linalg.LinAlgError`` when the Jacobian
+    is rank-deficient.
+
+    The Jacobian is that of the model position at the fitted readings, projected off each
+    segment's offset and initial velocity (Frisch–Waugh: the nuisances profiled out): the
+    velocity sensitivities of :func:`vctlog.identify.uncertainty.velocity_sensitivities` —
+    the pole's with each segment's fitted initial velocity — integrated per segment.
+    """
+    g, resid, v0 = _fitted_nuisance(model, data)
+    sens = velocity_sensitivities(model, replace(data.ticks, v_init=v0), names)
+    J = _projected(_segment_positions(sens, data), g, data)[0]
+    return sandwich_covariance(J, resid, names, parameter_values(model, names), max_lag)
