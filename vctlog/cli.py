@@ -141,6 +141,21 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_nightly(args: argparse.Namespace) -> int:
+    from vctlog.pipeline import run_nightly
+
+    if args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    return run_nightly(Path(args.inbox), Path(args.out), workers=args.workers, scheduler=args.scheduler,
+                       pipeline=Path(args.pipeline) if args.pipeline else None, quiet=args.quiet)
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from vctlog.viz import view
+
+    return view(Path(args.path), serve=args.serve)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vctlog", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"vctlog {__version__}")
@@ -185,6 +200,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also replay every window's controllers on every other window's model")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("nightly", help="every recording in INBOX through pipelines/nightly.toml")
+    p.add_argument("inbox", help="folder of recordings")
+    p.add_argument("--out", required=True, help="output folder (kept across nights)")
+    p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    p.add_argument("--scheduler", default=None, help="a Dask scheduler, tcp://HOST:PORT")
+    p.add_argument("--pipeline", default=None, help="another pipeline file")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_nightly)
+
+    p = sub.add_parser("view", help="open a recording's .rrd in the Rerun viewer")
+    p.add_argument("path", help="an .rrd file")
+    p.add_argument("--serve", action="store_true", help="serve the web viewer on 127.0.0.1 instead")
+    p.set_defaults(func=cmd_view)
     return parser
 
 

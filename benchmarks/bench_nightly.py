@@ -1,0 +1,102 @@
+"""Nightly pipeline throughput: the real-time factor of one long recording, and worker scaling.
+
+1. A 1 h two-actuator recording (physical simulator, steps scenario) through the shipped
+   ``pipelines/nightly.toml`` on one worker: real-time factor = recording seconds per
+   processing second (floor 300×, goal 1000×), with each stage's share.
+2. 20 recordings (one 60 s recording under 20 names: equal work each) on 2 workers vs 1:
+   speedup (target ≥ 1.7× on a 2-core machine).
+
+A warm-up run on a short recording first loads every module and the JIT caches, so that the
+figures are those of a nightly run, not of a first start. ``--hours H`` shortens or lengthens
+part 1 (e.g. ``--hours 0.1`` for a quick look).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+from vctlog.pipeline import load_pipeline, run_pipeline
+from vctlog.pipeline.executors import make_executor
+from vctlog.sim import SimConfig, simulate, write_simulation
+
+FLOOR, GOAL = 300.0, 1000.0
+SPEEDUP_TARGET = 1.7
+
+
+def recording(folder: Path, stem: str, duration_s: float, seed: int) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    return write_simulation(simulate(SimConfig(duration_s=duration_s, seed=seed)), folder / stem, "mf4")[0]
+
+
+def timed_run(inbox: Path, out: Path, workers: int):
+    spec = load_pipeline()
+    start = time.perf_counter()
+    summary = run_pipeline(spec, inbox, out, make_executor(workers))
+    elapsed = time.perf_counter() - start
+    failed = [r.error_line for r in summary.recordings if not r.ok]
+    if failed:
+        raise SystemExit("benchmark run failed:\n" + "\n".join(failed))
+    return elapsed, summary
+
+
+def stage_seconds(summary) -> dict[str, float]:
+    seconds: dict[str, float] = defaultdict(float)
+    for r in summary.recordings:
+        for stage, s in r.seconds.items():
+            seconds[stage] += s
+    for b in summary.batch:
+        seconds[b.stage] += b.seconds
+    return dict(seconds)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--hours", type=float, default=1.0)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench_nightly.") as tmp:
+        root = Path(tmp)
+        print("simulating the inputs (not timed) ...", flush=True)
+        warm = root / "warm"
+        recording(warm, "warm", 120.0, seed=1)
+        long_inbox = root / "long"
+        duration = 3600.0 * args.hours
+        recording(long_inbox, "long", duration, seed=2)
+        many = root / "many"
+        source = recording(root / "one", "one", 60.0, seed=3)
+        many.mkdir()
+        for i in range(20):
+            shutil.copy2(source, many / f"rec_{i:02d}.mf4")
+
+        timed_run(warm, root / "out_warm", 1)
+
+        elapsed, summary = timed_run(long_inbox, root / "out_long", 1)
+        rtf = duration / elapsed
+        verdict = "meets the goal" if rtf >= GOAL else ("meets the floor" if rtf >= FLOOR else "BELOW THE FLOOR")
+        print(f"\nload average before the runs: {_load()} (2 cores; other work on the machine slows both parts)")
+        print(f"\n1. {duration / 3600:g} h two-actuator recording, 1 worker: {elapsed:.1f} s "
+              f"→ real-time factor {rtf:.0f}× (floor {FLOOR:.0f}×, goal {GOAL:.0f}×: {verdict})")
+        for stage, s in stage_seconds(summary).items():
+            print(f"   {stage:9s} {s:7.2f} s  {100 * s / elapsed:5.1f} %  ({duration / s:8.0f}× alone)")
+
+        t1, _ = timed_run(many, root / "out_1", 1)
+        t2, _ = timed_run(many, root / "out_2", 2)
+        speedup = t1 / t2
+        print(f"\n2. 20 × 60 s recordings: 1 worker {t1:.1f} s, 2 workers {t2:.1f} s "
+              f"→ speedup {speedup:.2f}× (target ≥ {SPEEDUP_TARGET}×: "
+              f"{'met' if speedup >= SPEEDUP_TARGET else 'NOT met'})")
+        print(f"   throughput: {20 * 60 / t1:.0f}× real time on 1 worker, {20 * 60 / t2:.0f}× on 2")
+        print(f"\nload average after the runs: {_load()}")
+
+
+def _load() -> str:
+    return " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+if __name__ == "__main__":
+    main()

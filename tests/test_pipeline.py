@@ -1,0 +1,592 @@
+"""The nightly pipeline: caching by content, atomic outputs, failures, SIGKILL, the lock, new
+recordings, the drift history across nights, and local / process / Dask executors agreeing.
+
+Inputs are short simulated recordings (simplified plant, 20 s, 10 s windows) shared by the
+module; one uninterrupted run of them is the baseline that the other runs must reproduce.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from datetime import UTC, date, datetime
+from pathlib import Path
+
+import polars as pl
+import pytest
+
+from vctlog.channels import read_channels
+from vctlog.errors import UsageError
+from vctlog.pipeline import load_pipeline, run_nightly, run_pipeline
+from vctlog.pipeline import stages as stage_registry
+from vctlog.pipeline.cache import Manifest, ManifestStore, content_key
+from vctlog.pipeline.executors import DaskExecutor, ProcessExecutor
+from vctlog.pipeline.history import HISTORY_KEY, night_of
+from vctlog.pipeline.lock import OutputLock
+from vctlog.pipeline.spec import default_pipeline, parse_pipeline
+from vctlog.resources import resource_dir
+from vctlog.sim import SimConfig, simulate, write_simulation
+
+PIPELINE = """
+[pipeline]
+name = "test"
+stages = ["ingest", "identify", "drift", "replay", "rerun", "report"]
+[stages.identify]
+window_s = 10.0
+hop_s = 10.0
+[stages.replay]
+steps_deg = [10.0]
+applications = 1
+hold_s = 1.0
+lead_s = 0.5
+"""
+RECORDINGS = {
+    # stem: (seed, engine, actuators, form); seeds are hours after the simulator's epoch, so
+    # a and b are one night of engine E1 and "late" a later night of it.
+    "a": (2, "E1", ("inlet", "exhaust"), "mf4"),
+    "b": (3, "E1", ("inlet", "exhaust"), "csv"),
+    "c": (4, "E2", ("inlet",), "parquet"),
+    "late": (60, "E1", ("inlet", "exhaust"), "mf4"),
+}
+INBOX = ("a", "b", "c")
+PER_RECORDING = ("ingest", "identify", "replay", "rerun")
+
+
+def _simulate(folder: Path, stem: str) -> list[Path]:
+    seed, engine, actuators, form = RECORDINGS[stem]
+    config = SimConfig(duration_s=20.0, seed=seed, plant="simplified", engine_id=engine,
+                       actuators=actuators)
+    return write_simulation(simulate(config), folder / stem, form)
+
+
+@pytest.fixture(scope="module")
+def sources(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("sources")
+    for stem in RECORDINGS:
+        _simulate(folder, stem)
+    return folder
+
+
+def _inbox(sources: Path, folder: Path, stems=INBOX) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    for stem in stems:
+        for path in sources.glob(f"{stem}.*"):
+            shutil.copy2(path, folder / path.name)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def pipeline_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("pipeline") / "test.toml"
+    path.write_text(PIPELINE)
+    return path
+
+
+@pytest.fixture(scope="module")
+def inbox(sources, tmp_path_factory) -> Path:
+    return _inbox(sources, tmp_path_factory.mktemp("inbox"))
+
+
+@pytest.fixture(scope="module")
+def baseline(inbox, pipeline_file, tmp_path_factory):
+    """One uninterrupted run: (OUT, summary)."""
+    out = tmp_path_factory.mktemp("baseline") / "out"
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0, [r.error_line for r in summary.recordings if not r.ok]
+    return out, summary
+
+
+@pytest.fixture
+def counted(monkeypatch) -> Counter:
+    """Count the calls of every stage's ``run`` (in this process)."""
+    calls: Counter = Counter()
+    for name, stage in list(stage_registry.STAGES.items()):
+        def run(ctx, _run=stage.run, _name=name):
+            calls[_name] += 1
+            return _run(ctx)
+        monkeypatch.setitem(stage_registry.STAGES, name, dataclasses.replace(stage, run=run))
+    return calls
+
+
+def _outputs(out: Path) -> dict[str, bytes]:
+    """Every output file's bytes (outside the bookkeeping), ``.rrd`` by name only: Rerun gives
+    each recording stream a random id, so an ``.rrd`` is never byte-identical twice."""
+    files = {}
+    for path in sorted(out.rglob("*")):
+        rel = path.relative_to(out)
+        if path.is_file() and rel.parts[0] != ".vctlog":
+            files[str(rel)] = b"" if path.suffix == ".rrd" else path.read_bytes()
+    return files
+
+
+def _mtimes(out: Path) -> dict[str, int]:
+    return {str(p.relative_to(out)): p.stat().st_mtime_ns for p in out.rglob("*")
+            if p.is_file() and p.relative_to(out).parts[0] != ".vctlog"}
+
+
+def _copy(out: Path, to: Path) -> Path:
+    shutil.copytree(out, to, copy_function=shutil.copy2)
+    return to
+
+
+def _pipeline(tmp_path: Path, extra: str) -> Path:
+    path = tmp_path / "changed.toml"
+    path.write_text(PIPELINE + extra)
+    return path
+
+
+def _drift(out: Path) -> pl.DataFrame:
+    return pl.read_parquet(out / "drift.parquet")
+
+
+# -- the pipeline file -------------------------------------------------------------------------
+
+def test_shipped_pipeline_is_found_and_parses():
+    path = default_pipeline()
+    assert path == resource_dir("pipelines") / "nightly.toml" and path.is_file()
+    spec = load_pipeline()
+    assert spec.stages == ("ingest", "identify", "drift", "replay", "rerun", "report")
+    assert spec.section("identify").window_s == 100.0
+    assert spec.section("velocity").model == "cv"
+    assert spec.section("drift").reference == ()
+
+
+@pytest.mark.parametrize("text, message", [
+    ('[pipeline]\nstages = ["ingest", "identfy"]', "unknown stage 'identfy'"),
+    ('[pipeline]\nstages = ["ingest", "velocity"]', "'velocity' is not a stage but the settings of stage 'ingest'"),
+    ('[pipeline]\nstages = ["identify", "ingest"]', "'identify' needs ingest listed before it"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nwindow = 10', "unknown setting(s) window"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nwindow_s = "long"', "window_s: expected a number"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nhop_s = -1.0', "window and hop must be positive"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.velocity]\nmodel = "xy"', "model: must be one of 'cv', 'ca'"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.drift.reference]\nE1 = "yesterday"', "is not a night"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.kalman]\n', "unknown settings section(s) stages.kalman"),
+    ('[pipeline]\nstages = []', "non-empty list"),
+    ("[pipeline\n", "not valid TOML"),
+])
+def test_bad_pipeline_file_is_a_usage_error_naming_the_file(tmp_path, inbox, capsys, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(UsageError) as err:
+        load_pipeline(path)
+    assert str(path) in str(err.value) and message in str(err.value)
+    assert run_nightly(inbox, tmp_path / "out", pipeline=path) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_settings_are_typed_from_toml():
+    doc = {"pipeline": {"stages": ["ingest", "identify", "drift"]},
+           "stages": {"velocity": {"end_stop_levels_deg": [0, 60], "process_noise": 100},
+                      "drift": {"limit": 3, "absolute_floor": {"u0": 0.01},
+                                "reference": {"E1": "2026-01-05", "E2": ["a", "b"]}}}}
+    spec = parse_pipeline(doc, Path("x.toml"))
+    assert spec.section("velocity").end_stop_levels_deg == (0.0, 60.0)
+    assert spec.section("velocity").process_noise == 100.0
+    drift = spec.section("drift")
+    assert drift.chart.limit == 3.0 and drift.chart.absolute_floor == (("u0", 0.01),)
+    assert drift.pin("E1") == "2026-01-05" and drift.pin("E2") == ("a", "b") and drift.pin("E3") is None
+
+
+def test_content_key_changes_with_each_of_its_parts():
+    base = content_key("identify", {"identify": {"window_s": 10.0}}, {"ingest": "k1"})
+    assert base == content_key("identify", {"identify": {"window_s": 10.0}}, {"ingest": "k1"})
+    assert base != content_key("identify", {"identify": {"window_s": 20.0}}, {"ingest": "k1"})
+    assert base != content_key("identify", {"identify": {"window_s": 10.0}}, {"ingest": "k2"})
+    assert base != content_key("replay", {"identify": {"window_s": 10.0}}, {"ingest": "k1"})
+
+
+# -- caching ------------------------------------------------------------------------------------
+
+def test_first_run_writes_the_contract_layout(baseline):
+    out, summary = baseline
+    for stem in INBOX:
+        assert sorted(p.name for p in (out / stem).iterdir()) == sorted(
+            ["channels.mcap", "fits.parquet", "replay.parquet", f"{stem}.rrd"])
+    assert (out / "drift.parquet").is_file() and (out / "report.html").is_file()
+    assert summary.ran == {**{s: len(INBOX) for s in PER_RECORDING}, "drift": 1, "report": 1}
+    assert not any((out / ".vctlog" / "tmp").iterdir())
+    # the manifest records the key and sizes of what is in place
+    manifest = ManifestStore(out).load("identify", "a")
+    assert manifest.outputs == {"a/fits.parquet": (out / "a" / "fits.parquet").stat().st_size}
+
+
+def test_second_run_redoes_nothing(baseline, inbox, pipeline_file, tmp_path, counted):
+    out = _copy(baseline[0], tmp_path / "out")
+    before = _mtimes(out)
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    assert summary.ran == {} and sum(counted.values()) == 0
+    assert _mtimes(out) == before
+
+
+@pytest.mark.parametrize("extra, reruns", [
+    ("[stages.report]\ntitle = 'another title'\n", {"report": 1}),
+    ("[stages.rerun]\nmap_points = 51\n", {"rerun": 3, "report": 1}),
+    ("[stages.replay.tuning]\npid_pm_min_deg = 40.0\n", {"replay": 3, "rerun": 3, "report": 1}),
+    ("[stages.drift]\nlimit = 3.0\n", {"drift": 1, "report": 1}),
+])
+def test_changing_one_setting_reruns_only_the_stages_that_depend_on_it(
+        baseline, inbox, tmp_path, counted, extra, reruns):
+    out = _copy(baseline[0], tmp_path / "out")
+    summary = run_pipeline(load_pipeline(_pipeline(tmp_path, extra)), inbox, out)
+    assert summary.exit_status == 0
+    assert dict(counted) == reruns == summary.ran
+    unchanged = {"ingest": "channels.mcap", "identify": "fits.parquet", "replay": "replay.parquet"}
+    base = _outputs(baseline[0])
+    now = _outputs(out)
+    for stage, name in unchanged.items():
+        if stage not in reruns:
+            assert all(now[f"{s}/{name}"] == base[f"{s}/{name}"] for s in INBOX)
+
+
+def test_identify_setting_reruns_identify_and_everything_after_it(baseline, inbox, tmp_path, counted):
+    out = _copy(baseline[0], tmp_path / "out")
+    text = PIPELINE.replace("hop_s = 10.0", "hop_s = 5.0")
+    path = tmp_path / "hop.toml"
+    path.write_text(text)
+    summary = run_pipeline(load_pipeline(path), inbox, out)
+    assert summary.exit_status == 0
+    assert dict(counted) == {"identify": 3, "replay": 3, "rerun": 3, "drift": 1, "report": 1}
+    # the history holds tonight's new windows, not the old ones beside them
+    drift = _drift(out)
+    assert drift.filter(pl.col("recording") == "a").height == pl.read_parquet(out / "a" / "fits.parquet").height
+    assert drift.select(HISTORY_KEY).is_unique().all()
+
+
+def test_lost_output_is_redone(baseline, inbox, pipeline_file, tmp_path, counted):
+    out = _copy(baseline[0], tmp_path / "out")
+    (out / "b" / "fits.parquet").unlink()
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    # b's fits are redone with the same key, so nothing after them changes
+    assert dict(counted) == {"identify": 1}
+    assert _outputs(out) == _outputs(baseline[0])
+
+
+class _Killed(BaseException):
+    """Stands for SIGKILL: nothing in the runner catches it."""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stage, stem", [("ingest", "b"), ("identify", "a"), ("drift", None), ("report", None)])
+def test_killed_between_installing_outputs_and_their_manifest(baseline, inbox, pipeline_file, tmp_path,
+                                                              monkeypatch, stage, stem):
+    """The narrowest window: a stage's outputs are in place, its manifest is not written."""
+    save = ManifestStore.save
+
+    def save_or_die(self, manifest: Manifest, manifest_stem):
+        if manifest.stage == stage and manifest_stem == stem:
+            raise _Killed
+        save(self, manifest, manifest_stem)
+
+    out = tmp_path / "out"
+    monkeypatch.setattr(ManifestStore, "save", save_or_die)
+    with pytest.raises(_Killed):
+        run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert ManifestStore(out).load(stage, stem) is None
+    monkeypatch.setattr(ManifestStore, "save", save)
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    if stem is None:
+        assert summary.ran[stage] == 1
+    else:  # the recording redoes that stage on, not the stages recorded before it
+        killed = next(r for r in summary.recordings if r.stem == stem)
+        assert killed.ran == PER_RECORDING[PER_RECORDING.index(stage):]
+    assert _outputs(out) == _outputs(baseline[0])
+    assert _drift(out).select(HISTORY_KEY).is_unique().all()
+
+
+# -- failures -----------------------------------------------------------------------------------
+
+def test_bad_recordings_fail_alone_with_one_line_each(sources, pipeline_file, tmp_path, capsys):
+    inbox = _inbox(sources, tmp_path / "inbox", ("a",))
+    data = (sources / "c.crank.parquet").read_bytes()
+    (inbox / "cut.mf4").write_bytes((sources / "a.mf4").read_bytes()[:5000])
+    shutil.copy2(sources / "b.crank.csv", inbox / "half.crank.csv")
+    (inbox / "junk.ctrl.parquet").write_bytes(data[: len(data) // 2])
+    shutil.copy2(sources / "c.crank.parquet", inbox / "junk.crank.parquet")
+    out = tmp_path / "out"
+    status = run_nightly(inbox, out, pipeline=pipeline_file, quiet=True)
+    err = capsys.readouterr().err.splitlines()
+    assert status == 1
+    assert len(err) == 3, err
+    assert any(str(inbox / "cut.mf4") in line for line in err)
+    assert any(str(inbox / "half.crank.csv") in line and "half.ctrl.csv not found" in line for line in err)
+    assert any(str(inbox / "junk.ctrl.parquet") in line for line in err)
+    # the good recording is complete; the bad ones left nothing behind
+    assert (out / "a" / "a.rrd").is_file() and (out / "report.html").is_file()
+    assert not any((out / stem).exists() for stem in ("cut", "half", "junk"))
+    assert set(_drift(out)["recording"]) == {"a"}
+    report = (out / "report.html").read_text()
+    for name in ("cut.mf4", "half.crank.csv", "junk.crank.parquet"):
+        assert name in report
+    assert report.count('class="failed"') == 3 and "half.ctrl.csv not found" in report
+    # a second run tries the bad ones again (they are not done) and still exits 1
+    assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 1
+
+
+def test_a_stage_that_raises_leaves_no_partial_output(baseline, inbox, pipeline_file, tmp_path,
+                                                      monkeypatch, capsys):
+    stage = stage_registry.STAGES["replay"]
+
+    def half_written(ctx):
+        ctx.output("replay.parquet").write_bytes(b"PAR1 half")
+        raise RuntimeError("solver diverged")
+
+    monkeypatch.setitem(stage_registry.STAGES, "replay", dataclasses.replace(stage, run=half_written))
+    out = tmp_path / "out"
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 1
+    failed = {r.stem: r for r in summary.recordings if not r.ok}
+    assert set(failed) == set(INBOX)
+    assert failed["a"].reason == "replay failed: RuntimeError: solver diverged"
+    assert all(not (out / s / "replay.parquet").exists() for s in INBOX)
+    assert all(ManifestStore(out).load("replay", s) is None for s in INBOX)
+    assert not any((out / ".vctlog" / "tmp").iterdir())
+    assert "solver diverged" in (out / ".vctlog" / "logs" / "a.log").read_text()
+    # the stages before it are complete and cached: the next run does only what is missing
+    monkeypatch.setitem(stage_registry.STAGES, "replay", stage)
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    assert summary.ran == {"replay": 3, "rerun": 3, "report": 1}
+    assert _outputs(out) == _outputs(baseline[0])
+
+
+def test_two_recordings_with_one_stem_both_fail(sources, pipeline_file, tmp_path, capsys):
+    inbox = _inbox(sources, tmp_path / "inbox", ("a", "c"))
+    shutil.copy2(sources / "c.crank.parquet", inbox / "a.crank.parquet")
+    shutil.copy2(sources / "c.ctrl.parquet", inbox / "a.ctrl.parquet")
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, tmp_path / "out")
+    assert summary.exit_status == 1
+    assert [(r.stem, r.ok) for r in summary.recordings] == [("a", False), ("a", False), ("c", True)]
+    assert "more than one recording has the stem 'a'" in summary.recordings[0].reason
+
+
+# -- the lock -----------------------------------------------------------------------------------
+
+def test_a_held_output_is_refused_with_a_clear_message(baseline, inbox, pipeline_file, tmp_path, capsys):
+    out = _copy(baseline[0], tmp_path / "out")
+    before = _mtimes(out)
+    with OutputLock(out):
+        assert run_nightly(inbox, out, pipeline=pipeline_file) == 2
+    err = capsys.readouterr().err
+    assert f"{out} is in use by another vctlog nightly run (pid {os.getpid()} on " in err
+    assert "wait for it to finish or use another --out" in err
+    assert _mtimes(out) == before
+    assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0  # released
+
+
+# -- new recordings and the history ---------------------------------------------------------------
+
+def test_new_recordings_are_picked_up_and_the_history_grows_without_duplicates(
+        baseline, sources, pipeline_file, tmp_path, counted):
+    inbox = _inbox(sources, tmp_path / "inbox")
+    out = _copy(baseline[0], tmp_path / "out")
+    _inbox(sources, inbox, ("late",))
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    assert dict(counted) == {**{s: 1 for s in PER_RECORDING}, "drift": 1, "report": 1}
+    drift = _drift(out)
+    assert drift.select(HISTORY_KEY).is_unique().all()
+    assert set(drift["recording"]) == {"a", "b", "c", "late"}
+    # E1's reference is its first night (a and b), the later night is charted against it
+    e1 = drift.filter(pl.col("engine_id") == "E1")
+    assert set(e1.filter(pl.col("drift_reference"))["recording"]) == {"a", "b"}
+    assert e1.filter(pl.col("recording") == "late")["night"].min() > e1.filter(
+        pl.col("recording") == "a")["night"].max()
+    # a recording that has left the inbox stays in the history, once
+    for path in inbox.glob("a.*"):
+        path.unlink()
+    counted.clear()
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0 and dict(counted) == {"report": 1}
+    again = _drift(out)
+    assert again.equals(drift)
+    report = (out / "report.html").read_text()
+    assert "late.rrd" in report and "<td>a</td>" not in report
+
+
+def test_pinned_reference(baseline, inbox, tmp_path):
+    out = _copy(baseline[0], tmp_path / "out")
+    path = _pipeline(tmp_path, '[stages.drift.reference]\nE1 = ["b"]\n')
+    assert run_pipeline(load_pipeline(path), inbox, out).exit_status == 0
+    drift = _drift(out)
+    assert set(drift.filter(pl.col("drift_reference") & (pl.col("engine_id") == "E1"))["recording"]) == {"b"}
+    facts = ManifestStore(out).load("drift", None).facts
+    e2_night = drift.filter(pl.col("engine_id") == "E2")["night"].min()
+    assert facts["references"] == {"E1": "recordings b (pinned)", "E2": f"first night {e2_night}"}
+
+
+def test_night_of_a_recording(tmp_path):
+    assert night_of("2026-03-01T23:30:00-02:00", tmp_path) == date(2026, 3, 2)  # its UTC date
+    path = tmp_path / "x.mf4"
+    path.write_bytes(b"")
+    os.utime(path, (0, datetime(2025, 7, 4, 12, tzinfo=UTC).timestamp()))
+    assert night_of(None, path) == date(2025, 7, 4)  # no start time: the file's date
+
+
+# -- executors ------------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_two_worker_processes_give_identical_outputs(baseline, inbox, pipeline_file, tmp_path):
+    out = tmp_path / "out"
+    assert run_nightly(inbox, out, workers=2, pipeline=pipeline_file, quiet=True) == 0
+    assert _outputs(out) == _outputs(baseline[0])
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_gives_identical_outputs(baseline, inbox, pipeline_file, tmp_path):
+    from distributed import LocalCluster
+
+    out = tmp_path / "out"
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        status = run_nightly(inbox, out, scheduler=cluster.scheduler_address, pipeline=pipeline_file,
+                             quiet=True)
+    assert status == 0
+    assert _outputs(out) == _outputs(baseline[0])
+
+
+def _double_or_die(item):
+    if item == "die":
+        os._exit(3)
+    return 2 * item
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_fails_its_item_alone():
+    with ProcessExecutor(2) as executor:
+        done = {c.item: c for c in executor.map_unordered(_double_or_die, [1, 2, "die", 3, 4])}
+    assert done["die"].result is None and "it killed its worker process" in done["die"].crash
+    assert {i: (done[i].result, done[i].crash) for i in (1, 2, 3, 4)} == {
+        1: (2, None), 2: (4, None), 3: (6, None), 4: (8, None)}
+
+
+def test_unreachable_scheduler_is_a_usage_error():
+    executor = DaskExecutor("tcp://127.0.0.1:9", timeout_s=1.0)
+    with pytest.raises(UsageError, match="cannot connect to the Dask scheduler at tcp://127.0.0.1:9"):
+        executor.__enter__()
+
+
+def test_bad_usage_is_exit_status_2(inbox, pipeline_file, tmp_path, capsys):
+    assert run_nightly(inbox, tmp_path / "out", workers=0, pipeline=pipeline_file) == 2
+    assert "--workers must be at least 1" in capsys.readouterr().err
+    assert run_nightly(tmp_path / "nowhere", tmp_path / "out", pipeline=pipeline_file) == 2
+    assert f"{tmp_path / 'nowhere'}: not a folder" in capsys.readouterr().err
+    (tmp_path / "file").write_text("")
+    assert run_nightly(inbox, tmp_path / "file", pipeline=pipeline_file) == 2
+    assert "--out must be a folder" in capsys.readouterr().err
+    assert run_nightly(inbox, tmp_path / "out", pipeline=tmp_path / "none.toml") == 2
+    assert "pipeline file not found" in capsys.readouterr().err
+
+
+# -- SIGKILL and concurrent runs (subprocesses) ---------------------------------------------------
+
+_RUN = ("import sys; from vctlog.pipeline import run_nightly; "
+        "sys.exit(run_nightly(sys.argv[1], sys.argv[2], pipeline=sys.argv[3], quiet=True))")
+
+
+def _spawn(inbox: Path, out: Path, pipeline: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", _RUN, str(inbox), str(out), str(pipeline)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _wait_for(proc: subprocess.Popen, condition, timeout_s: float = 300.0) -> bool:
+    """Poll ``condition`` until it holds (True) or the process ends first (False)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.002)
+    raise TimeoutError("condition never held")
+
+
+def _staging_busy(out: Path) -> bool:
+    tmp = out / ".vctlog" / "tmp"
+    return tmp.is_dir() and any(p.is_file() for p in tmp.rglob("*"))
+
+
+def _assert_complete(out: Path) -> None:
+    """Every output in place is whole: readable, and no temporary file beside it."""
+    for path in out.rglob("*"):
+        rel = path.relative_to(out)
+        if not path.is_file() or rel.parts[0] == ".vctlog":
+            continue
+        assert not path.name.startswith("."), f"temporary file {rel} left among the outputs"
+        if path.suffix == ".mcap":
+            read_channels(path)
+        elif path.suffix == ".parquet":
+            pl.read_parquet(path)
+        elif path.suffix == ".html":
+            assert path.read_text().endswith("</html>\n")
+        elif path.suffix == ".rrd":
+            assert path.stat().st_size > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("point", ["writing the first output", "identify done", "drift written"])
+def test_sigkill_anywhere_then_rerun_gives_the_uninterrupted_outputs(
+        baseline, sources, pipeline_file, tmp_path, point):
+    inbox = _inbox(sources, tmp_path / "inbox")
+    out = tmp_path / "out"
+    condition = {
+        "writing the first output": lambda: _staging_busy(out),
+        "identify done": lambda: (out / "a" / "fits.parquet").exists(),
+        "drift written": lambda: (out / "drift.parquet").exists(),
+    }[point]
+    proc = _spawn(inbox, out, pipeline_file)
+    reached = _wait_for(proc, condition)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert reached, f"the run ended before {point}: {proc.stderr.read().decode()}"
+    _assert_complete(out)
+    assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
+    assert _outputs(out) == _outputs(baseline[0])
+    assert _drift(out).select(HISTORY_KEY).is_unique().all()
+
+
+@pytest.mark.slow
+def test_sigkill_while_adding_a_night_never_duplicates_history_rows(baseline, sources, pipeline_file,
+                                                                     tmp_path):
+    inbox = _inbox(sources, tmp_path / "inbox", (*INBOX, "late"))
+    expected = tmp_path / "expected"
+    assert run_nightly(inbox, _copy(baseline[0], expected), pipeline=pipeline_file, quiet=True) == 0
+    out = _copy(baseline[0], tmp_path / "out")
+    drift_before = (out / "drift.parquet").stat().st_mtime_ns
+    proc = _spawn(inbox, out, pipeline_file)
+    reached = _wait_for(proc, lambda: (out / "drift.parquet").stat().st_mtime_ns != drift_before)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert reached
+    assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
+    assert _drift(out).select(HISTORY_KEY).is_unique().all()
+    assert _outputs(out) == _outputs(expected)
+
+
+@pytest.mark.slow
+def test_concurrent_run_on_one_out_is_refused_and_does_not_corrupt_it(baseline, inbox, pipeline_file,
+                                                                       tmp_path, capsys):
+    out = tmp_path / "out"
+    proc = _spawn(inbox, out, pipeline_file)
+    lock = out / ".vctlog" / "lock"
+
+    def held() -> bool:
+        try:
+            return json.loads(lock.read_text() or "{}").get("pid") == proc.pid
+        except (OSError, ValueError):
+            return False
+
+    assert _wait_for(proc, held)
+    assert run_nightly(inbox, out, pipeline=pipeline_file) == 2
+    assert f"is in use by another vctlog nightly run (pid {proc.pid} on " in capsys.readouterr().err
+    assert proc.wait() == 0, proc.stderr.read().decode()
+    assert _outputs(out) == _outputs(baseline[0])

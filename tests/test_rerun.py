@@ -1,0 +1,707 @@
+"""The Rerun output (vctlog.viz): what an .rrd holds, read back with rerun.chunk.RrdReader.
+
+A synthetic 240 s recording of two actuators goes through log_recording with its fits (100 s
+windows every 20 s, one unidentifiable, drift from the sixth on), replay table and replay
+traces; the file is read back and every entity is compared with the numbers it came from.
+"""
+
+from __future__ import annotations
+
+import io
+import socket
+import subprocess
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+
+from vctlog.channels import Channels
+from vctlog.errors import UsageError
+from vctlog.model import ActuatorModel, StaticMap
+from vctlog.viz import (
+    LiveViewer,
+    LogSettings,
+    RrdFile,
+    find_rrd,
+    log_recording,
+    serve_web,
+    view,
+)
+from vctlog.viz import paths as P
+from vctlog.viz import viewer as view_module
+from vctlog.viz.canvas import Canvas, nice_ticks, thinned
+from vctlog.viz.viewer import rerun_executable, web_command
+from vctlog.viz.windows import temperature_colors
+
+TICK = 0.01
+DURATION = 240.0
+WINDOW, HOP = 100.0, 20.0
+START_NS = 1_767_225_600_123_000_000
+TRUE = {"u0": 0.5, "a1": 900.0, "a2": -400.0, "b1": 800.0, "b2": 300.0, "u_lo": 0.2, "u_hi": 0.8,
+        "M": 0.05, "td_s": 0.03}
+MAP = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi")
+BAD_WINDOW = 2
+
+
+# -- the synthetic recording ----------------------------------------------------------------
+
+def plant(u0: float = TRUE["u0"]) -> ActuatorModel:
+    return ActuatorModel(StaticMap(u0, *(TRUE[k] for k in MAP[1:])), TRUE["M"], round(TRUE["td_s"] / TICK))
+
+
+def actuator_frame(t: np.ndarray, rng: np.random.Generator, offset: float) -> pl.DataFrame:
+    duty = TRUE["u0"] + 0.03 * np.sign(np.sin(2 * np.pi * t / 8.0 + offset)) + rng.normal(0, 0.002, t.size)
+    return pl.DataFrame({
+        "t_s": t,
+        "position_deg": plant().simulate_position(duty) + offset + rng.normal(0, 0.05, t.size),
+        "position_std_deg": 0.1 + 0.05 * rng.random(t.size),
+        "velocity_deg_s": plant().simulate_velocity(duty) + rng.normal(0, 2.0, t.size),
+        "velocity_std_deg_s": 2.0 + rng.random(t.size),
+        "measured_deg": np.full(t.size, np.nan),
+        "reference_deg": np.round(offset + 10 * np.sign(np.sin(2 * np.pi * t / 8.0)), 1),
+        "duty": duty,
+        "valid": np.ones(t.size, dtype=bool),
+    }).with_columns(pl.col("measured_deg").fill_nan(None))
+
+
+def make_channels(actuators=("inlet", "exhaust"), start_ns: int = START_NS, seed: int = 0) -> Channels:
+    rng = np.random.default_rng(seed)
+    t = np.arange(round(DURATION / TICK)) * TICK
+    frames = {a: actuator_frame(t, rng, 20.0 if a == "inlet" else -20.0) for a in actuators}
+    tc = np.arange(round(DURATION / 0.02)) * 0.02 + 0.003
+    readings = {a: np.interp(tc, t, f["position_deg"].to_numpy()) for a, f in frames.items()}
+    ivo = readings.get("inlet", np.full(tc.size, np.nan))
+    ivo[::37] = np.nan  # dropped crank events
+    crank = pl.DataFrame({"t_s": tc, "crank_deg": np.arange(tc.size) * 180.0,
+                          "engine_speed_rpm": np.full(tc.size, 1500.0), "ivo_deg": ivo,
+                          "evo_deg": readings.get("exhaust", np.full(tc.size, np.nan))}).fill_nan(None)
+    engine = pl.DataFrame({"t_s": t, "engine_speed_rpm": 1500.0 + 100.0 * np.sin(t / 30.0),
+                           "map_kpa": 60.0 + rng.normal(0, 0.5, t.size), "oil_temp_c": np.linspace(30.0, 90.0, t.size)})
+    metadata = {"source": "steps_007.mf4", "sha256": "ab" * 32, "engine_id": "E7", "bench_id": "B2",
+                "started_at": "2026-01-01T00:00:00.123+00:00", "estimator_settings": "{}",
+                "vctlog_version": "0.1.0", "start_ns": str(start_ns)}
+    return Channels(frames, engine, crank, metadata, start_ns)
+
+
+def make_fits(channels: Channels) -> pl.DataFrame:
+    starts = np.arange(0.0, DURATION - WINDOW + 1e-9, HOP)
+    rows = []
+    for a in channels.actuators:
+        for i, s in enumerate(starts):
+            ok = i != BAD_WINDOW
+            p = {k: (v + (0.001 * i if k == "u0" else 0.0) if ok else None) for k, v in TRUE.items()}
+            std = {f"{k}_std": (0.01 * abs(v) * (1 + i) if ok else None) for k, v in TRUE.items()}
+            rows.append({"recording": "steps_007", "engine_id": "E7", "actuator": a, "t_start_s": float(s),
+                         "t_end_s": float(s + WINDOW), "oil_temp_c": 30.0 + 10.0 * i, **p, "b": 1.0, **std,
+                         "fit_train_pct": 90.0 + i if ok else None, "fit_valid_pct": 80.0 + i if ok else None,
+                         "status": "ok" if ok else "unidentifiable", "method": "direct",
+                         "drift_alarm": ok and i >= 5, "drift_params": "u0,M" if ok and i >= 5 else ""})
+    # rows out of window order: the writer orders them by t_start_s
+    return pl.DataFrame(rows).sample(fraction=1.0, shuffle=True, seed=3)
+
+
+STEPS = (20.0, -20.0)
+CONTROLLERS = ("pid", "nli_pid")
+
+
+def make_replays(channels: Channels, fits: pl.DataFrame) -> tuple[pl.DataFrame, pl.DataFrame]:
+    traces, metrics = [], []
+    ts = np.arange(120) * TICK
+    for row in fits.sort("actuator", "t_start_s").iter_rows(named=True):
+        if row["status"] != "ok":
+            continue
+        a, s = row["actuator"], row["t_start_s"]
+        for ci, c in enumerate(CONTROLLERS):
+            for step in STEPS:
+                y = step * (1 - np.exp(-ts / (0.1 + 0.05 * ci))) + 0.001 * s
+                traces.append(pl.DataFrame({"actuator": a, "t_start_s": s, "controller": c, "plant": "model",
+                                            "step_deg": step, "t_s": ts, "reference_deg": np.full(ts.size, step),
+                                            "position_deg": y, "duty": 0.5 + 0.01 * np.sign(step) * np.exp(-ts)}))
+                metrics.append({"recording": "steps_007", "actuator": a, "t_start_s": s, "controller": c,
+                                "plant": "model", "step_deg": step, "overshoot_pct": 1.0 + ci + s / 1000,
+                                "settling_s": 0.4 + s / 1000, "settling_1deg_s": 0.3, "rise_s": 0.2,
+                                "gm_db": 9.0 + ci, "pm_deg": 55.0 + ci, "fit_closed_loop_pct": None})
+        w = channels.actuators[a].filter((pl.col("t_s") >= s) & (pl.col("t_s") < row["t_end_s"]))
+        traces.append(w.select(pl.lit(a).alias("actuator"), pl.lit(s).alias("t_start_s"),
+                               pl.lit("bench_pi").alias("controller"), pl.lit("model").alias("plant"),
+                               pl.lit(None, pl.Float64).alias("step_deg"), (pl.col("t_s") - s).alias("t_s"),
+                               "reference_deg", (pl.col("position_deg") + 0.5).alias("position_deg"), "duty"))
+        metrics.append({"recording": "steps_007", "actuator": a, "t_start_s": s, "controller": "bench_pi",
+                        "plant": "model", "step_deg": None, "overshoot_pct": None, "settling_s": None,
+                        "settling_1deg_s": None, "rise_s": None, "gm_db": None, "pm_deg": None,
+                        "fit_closed_loop_pct": 95.0 - s / 100})
+    return pl.DataFrame(metrics), pl.concat(traces, how="vertical_relaxed")
+
+
+# -- reading an .rrd back ---------------------------------------------------------------------
+
+class Rrd:
+    """One .rrd read back: per entity, its static components and its temporal rows."""
+
+    def __init__(self, path: Path):
+        reader = RrdReader(path)
+        self.recordings = reader.recordings()
+        self.blueprints = reader.blueprints()
+        self.static: dict[str, dict[str, list]] = {}
+        temporal: dict[str, list[pa.RecordBatch]] = {}
+        for chunk in reader.stream():
+            batch = chunk.to_record_batch()
+            if chunk.is_static:
+                data = [f.name for f in batch.schema if (f.metadata or {}).get(b"rerun:kind") == b"data"]
+                self.static.setdefault(chunk.entity_path, {}).update(
+                    {n: batch.column(n).to_pylist()[-1] for n in data})
+            else:
+                temporal.setdefault(chunk.entity_path, []).append(batch)
+        self.rows = {}
+        for path_, batches in temporal.items():
+            table = pa.Table.from_batches(batches) if len(batches) == 1 else pa.concat_tables(
+                [pa.Table.from_batches([b]) for b in batches], promote_options="permissive")
+            order = "window" if "window" in table.column_names else P.RECORDING_TIME
+            self.rows[path_] = table.sort_by(order)
+        self.blueprint_batches = [c.to_record_batch() for b in self.blueprints for c in reader.stream(store=b)]
+
+    def entities(self) -> set[str]:
+        return set(self.rows) | set(self.static)
+
+    def times_ns(self, entity: str, timeline: str = P.RECORDING_TIME) -> np.ndarray:
+        return self.rows[entity].column(timeline).cast(pa.int64()).to_numpy()
+
+    def windows(self, entity: str) -> np.ndarray:
+        return self.rows[entity].column("window").to_numpy()
+
+    def scalars(self, entity: str, component: str = "Scalars:scalars") -> np.ndarray:
+        """One value per row (every row of these entities holds exactly one)."""
+        col = self.rows[entity].column(component).combine_chunks()
+        assert np.all(np.diff(col.offsets.to_numpy()) == 1), f"{entity}: a row without exactly one value"
+        return col.flatten().to_numpy()
+
+    def strips(self, entity: str) -> list[list[np.ndarray]]:
+        """Per row, its line strips as (n, 2) arrays."""
+        col = self.rows[entity].column("LineStrips2D:strips").combine_chunks()
+        out = []
+        for r in range(len(col)):
+            row = col[r].values
+            out.append([np.asarray(row[k].values.flatten()).reshape(-1, 2) for k in range(len(row))])
+        return out
+
+
+@pytest.fixture(scope="module")
+def data():
+    channels = make_channels()
+    fits = make_fits(channels)
+    replay, traces = make_replays(channels, fits)
+    return channels, fits, replay, traces
+
+
+@pytest.fixture(scope="module")
+def full(data, tmp_path_factory) -> tuple[Path, Rrd]:
+    """Written with every tick in the window plots."""
+    path = tmp_path_factory.mktemp("rrd") / "full" / "steps_007.rrd"
+    log_recording(RrdFile(path), *data, settings=LogSettings(window_plot_points=None))
+    return path, Rrd(path)
+
+
+@pytest.fixture(scope="module")
+def thin(data, tmp_path_factory) -> tuple[Path, Rrd]:
+    """Written with the default settings (window plots thinned)."""
+    path = tmp_path_factory.mktemp("rrd") / "steps_007.rrd"
+    log_recording(RrdFile(path), *data)
+    return path, Rrd(path)
+
+
+def ns(t_s: np.ndarray) -> np.ndarray:
+    return np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+
+
+def ordered_windows(fits: pl.DataFrame, a: str) -> pl.DataFrame:
+    return fits.filter(pl.col("actuator") == a).sort("t_start_s")
+
+
+# -- the file -------------------------------------------------------------------------------
+
+def test_rerun_rrd_verify_accepts_the_file(thin):
+    path, _ = thin
+    exe = rerun_executable()
+    result = subprocess.run([str(exe), "rrd", "verify", str(path)], check=False, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert not list(path.parent.glob(".*.tmp")), "a temporary file was left behind"
+
+
+def test_one_recording_with_its_blueprint_and_properties(thin, data):
+    _, rrd = thin
+    channels = data[0]
+    assert len(rrd.recordings) == 1 and rrd.recordings[0].application_id == "vctlog"
+    assert len(rrd.blueprints) == 1 and rrd.blueprints[0].application_id == "vctlog"
+    props = rrd.static["/__properties/vctlog"]
+    assert props["engine_id"] == ["E7"] and props["sha256"] == [channels.metadata["sha256"]]
+    assert rrd.static["/__properties"]["RecordingInfo:start_time"] == [START_NS]
+    assert rrd.static["/__properties"]["RecordingInfo:name"] == ["steps_007"]
+
+
+# -- channels -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("a", ["inlet", "exhaust"])
+def test_channels_equal_the_frames_on_both_timelines(thin, data, a):
+    _, rrd = thin
+    frame = data[0].actuators[a]
+    t = ns(frame["t_s"].to_numpy())
+    for entity in (P.position(a, "kalman"), P.position(a, "reference"), P.velocity(a), P.duty(a)):
+        assert np.array_equal(rrd.times_ns(entity), t), entity
+        assert np.array_equal(rrd.times_ns(entity, P.WALL_CLOCK), t + START_NS), entity
+    kalman = P.position(a, "kalman")
+    assert np.array_equal(rrd.scalars(kalman, "Measurements:values"), frame["position_deg"].to_numpy())
+    assert np.allclose(rrd.scalars(kalman, "Measurements:variances"), (2 * frame["position_std_deg"].to_numpy()) ** 2,
+                       rtol=1e-12, atol=0)
+    assert np.array_equal(rrd.scalars(P.velocity(a), "Measurements:values"), frame["velocity_deg_s"].to_numpy())
+    assert np.allclose(rrd.scalars(P.velocity(a), "Measurements:variances"),
+                       (2 * frame["velocity_std_deg_s"].to_numpy()) ** 2, rtol=1e-12, atol=0)
+    assert np.array_equal(rrd.scalars(P.position(a, "reference")), frame["reference_deg"].to_numpy())
+    assert np.array_equal(rrd.scalars(P.duty(a)), frame["duty"].to_numpy())
+    assert rrd.static[kalman]["Measurements:names"] == ["Kalman ±2σ"]
+
+
+def test_crank_readings_are_the_raw_events_without_dropouts(thin, data):
+    _, rrd = thin
+    crank = data[0].crank.select("t_s", "ivo_deg").drop_nulls()
+    entity = P.position("inlet", "measured")
+    assert len(crank) < data[0].crank.height  # the fixture has dropouts
+    assert np.array_equal(rrd.times_ns(entity), ns(crank["t_s"].to_numpy()))
+    assert np.array_equal(rrd.scalars(entity), crank["ivo_deg"].to_numpy())
+
+
+def test_engine_channels(thin, data):
+    _, rrd = thin
+    engine = data[0].engine
+    for column, name in P.ENGINE_SERIES.items():
+        entity = P.engine(name)
+        assert np.array_equal(rrd.scalars(entity), engine[column].to_numpy())
+        assert np.array_equal(rrd.times_ns(entity), ns(engine["t_s"].to_numpy()))
+
+
+def test_unknown_start_time_gives_no_wall_clock(tmp_path):
+    path = tmp_path / "r.rrd"
+    log_recording(RrdFile(path), make_channels(("exhaust",), start_ns=0))
+    rrd = Rrd(path)
+    assert P.WALL_CLOCK not in rrd.rows[P.duty("exhaust")].column_names
+    assert not any(e.startswith("/inlet") for e in rrd.entities())
+
+
+# -- per-window values ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("a", ["inlet", "exhaust"])
+def test_parameter_trajectories_with_bands_at_the_window_ends(thin, data, a):
+    _, rrd = thin
+    windows = ordered_windows(data[1], a)
+    ok = np.flatnonzero((windows["status"] == "ok").to_numpy())
+    for p in P.PARAMETERS:
+        entity = P.param(a, p)
+        assert np.array_equal(rrd.windows(entity), ok), p  # the unidentifiable window has no row
+        assert np.array_equal(rrd.times_ns(entity), ns(windows["t_end_s"].to_numpy()[ok]))
+        assert np.array_equal(rrd.times_ns(entity, P.WALL_CLOCK), ns(windows["t_end_s"].to_numpy()[ok]) + START_NS)
+        assert np.array_equal(rrd.scalars(entity, "Measurements:values"), windows[p].to_numpy()[ok])
+        assert np.allclose(rrd.scalars(entity, "Measurements:variances"),
+                           (2 * windows[f"{p}_std"].to_numpy()[ok]) ** 2, rtol=1e-12, atol=0)
+    drift = np.flatnonzero(windows["drift_alarm"].to_numpy())
+    for p in ("u0", "M"):
+        assert np.array_equal(rrd.windows(P.param_drift(a, p)), drift)
+        assert np.array_equal(rrd.scalars(P.param_drift(a, p)), windows[p].to_numpy()[drift])
+    assert P.param_drift(a, "a1") not in rrd.entities()
+    assert np.array_equal(rrd.scalars(P.fit(a, "valid_pct")), windows["fit_valid_pct"].to_numpy()[ok])
+    assert np.array_equal(rrd.scalars(P.drift_alarm(a)), windows["drift_alarm"].to_numpy().astype(float))
+
+
+def test_text_log_names_the_unidentifiable_window_and_the_alarms(thin, data):
+    _, rrd = thin
+    log = rrd.rows[P.text_log("inlet")]
+    texts = [t[0] for t in log.column("TextLog:text").to_pylist()]
+    assert texts[0] == "window 2 (40–140 s): unidentifiable"
+    assert texts[1:] == [f"window {i} ({20 * i:g}–{20 * i + 100:g} s): drift alarm on M, u0" for i in (5, 6, 7)]
+    assert log.column("window").to_pylist() == [2, 5, 6, 7]
+
+
+# -- window plots ----------------------------------------------------------------------------
+
+def expected_window(frame: pl.DataFrame, row: dict, train_fraction: float = 0.8):
+    """The window's ticks, Kalman curves and model response, computed here from the model."""
+    w = frame.filter((pl.col("t_s") >= row["t_start_s"]) & (pl.col("t_s") < row["t_end_s"]))
+    t = w["t_s"].to_numpy() - row["t_start_s"]
+    v, y, u = (w[c].to_numpy() for c in ("velocity_deg_s", "position_deg", "duty"))
+    n_train = round(train_fraction * len(t))
+    if row["status"] != "ok":
+        return t, v, y, None, None, n_train
+    model = ActuatorModel(StaticMap(*(row[k] for k in MAP)), row["M"], round(row["td_s"] / TICK))
+    return t, v, y, model.simulate_velocity(u, v[0]), model.simulate_position(u, y[0], v[0]), n_train
+
+
+def test_window_plots_show_kalman_and_model_over_each_window(full, data):
+    _, rrd = full
+    a = "inlet"
+    windows = ordered_windows(data[1], a)
+    frame = data[0].actuators[a]
+    velocity = {s: rrd.strips(P.model_series(a, "velocity", s)) for s in ("kalman", "train", "valid")}
+    position = {s: rrd.strips(P.model_series(a, "position", s)) for s in ("kalman", "train", "valid")}
+    residual = {s: rrd.strips(P.model_series(a, "residual", s)) for s in ("train", "valid")}
+    assert np.array_equal(rrd.windows(P.model_series(a, "velocity", "train")), np.arange(windows.height))
+    for i, row in enumerate(windows.iter_rows(named=True)):
+        t, v, y, mv, my, k = expected_window(frame, row)
+        assert np.allclose(velocity["kalman"][i][0], np.column_stack((t, v)).astype(np.float32))
+        assert np.allclose(position["kalman"][i][0], np.column_stack((t, y)).astype(np.float32))
+        if row["status"] != "ok":
+            # an empty row: the previous window's model is not left on screen
+            assert velocity["train"][i] == [] and position["valid"][i] == [] and residual["train"][i] == []
+            continue
+        assert len(t) == 10_000 and k == 8_000
+        f32 = np.float32
+        assert np.allclose(velocity["train"][i][0], np.column_stack((t[:k], mv[:k])).astype(f32), rtol=1e-6)
+        assert np.allclose(velocity["valid"][i][0], np.column_stack((t[k - 1:], mv[k - 1:])).astype(f32), rtol=1e-6)
+        assert np.allclose(position["train"][i][0], np.column_stack((t[:k], my[:k])).astype(f32), rtol=1e-6)
+        # the validation part restarts from the Kalman position at its first tick
+        anchored = my[k - 1:] - my[k - 1] + y[k - 1]
+        assert np.allclose(position["valid"][i][0], np.column_stack((t[k - 1:], anchored)).astype(f32), rtol=1e-6)
+        assert np.allclose(residual["train"][i][0][:, 1], (v - mv)[:k], atol=1e-4)
+        assert np.allclose(residual["valid"][i][0][:, 1], (v - mv)[k - 1:], atol=1e-4)
+
+
+def test_thinned_window_plots_keep_exact_samples(thin, full):
+    _, t_rrd = thin
+    _, f_rrd = full
+    entity = P.model_series("exhaust", "velocity", "train")
+    points = LogSettings().window_plot_points
+    for thinned_row, full_row in zip(t_rrd.strips(entity), f_rrd.strips(entity), strict=True):
+        if not full_row:
+            assert thinned_row == []
+            continue
+        small, whole = thinned_row[0], full_row[0]
+        assert len(small) <= points < len(whole)
+        step = -(-(len(whole) - 1) // (points - 1))
+        assert np.array_equal(small[:-1], whole[::step][: len(small) - 1])
+        assert np.array_equal(small[-1], whole[-1])  # the curve still ends where it ends
+
+
+def test_train_fraction_moves_the_split(data, tmp_path):
+    path = tmp_path / "r.rrd"
+    log_recording(RrdFile(path), *data, settings=LogSettings(train_fraction=0.5, window_plot_points=None))
+    rrd = Rrd(path)
+    train = rrd.strips(P.model_series("inlet", "velocity", "train"))
+    assert len(train[0][0]) == 5_000
+
+
+# -- maps ------------------------------------------------------------------------------------
+
+def test_static_maps_one_strip_per_model_coloured_by_oil_temperature(thin, data):
+    _, rrd = thin
+    windows = ordered_windows(data[1], "exhaust")
+    ok = np.flatnonzero((windows["status"] == "ok").to_numpy())
+    static = rrd.static[P.map_windows("exhaust")]
+    assert static["window_index"] == list(ok)
+    strips = [np.asarray(s, dtype=float) for s in static["LineStrips2D:strips"]]
+    assert len(strips) == len(ok)
+    grid = strips[0][:, 0]
+    assert np.allclose(grid, np.linspace(TRUE["u_lo"], TRUE["u_hi"], LogSettings().map_points), atol=1e-6)
+    for strip, i in zip(strips, ok, strict=True):
+        row = windows.row(int(i), named=True)
+        f = StaticMap(*(row[k] for k in MAP))
+        assert np.allclose(strip[:, 1], f(grid.astype(np.float32)), rtol=1e-5, atol=1e-3)
+    rgba = np.array(static["LineStrips2D:colors"], dtype=np.uint32)
+    rgb = np.column_stack(((rgba >> 24) & 0xFF, (rgba >> 16) & 0xFF, (rgba >> 8) & 0xFF))
+    temps = windows["oil_temp_c"].to_numpy()[ok]
+    assert np.array_equal(rgb, temperature_colors(temps, temps.min(), temps.max()))
+    assert tuple(rgb[0]) == (59, 76, 192) and tuple(rgb[-1]) == (180, 4, 38)  # coldest blue, hottest red
+    current = rrd.strips(P.map_current("exhaust"))
+    assert current[BAD_WINDOW] == [] and len(current) == windows.height
+
+
+def test_temperature_colors_run_from_blue_to_red():
+    c = temperature_colors(np.array([10.0, 50.0, 90.0, np.nan, 200.0]), 10.0, 90.0)
+    assert tuple(c[0]) == (59, 76, 192) and tuple(c[2]) == (180, 4, 38) and tuple(c[1]) == (221, 221, 221)
+    assert tuple(c[3]) == (221, 221, 221) and tuple(c[4]) == tuple(c[2])
+
+
+# -- replays ---------------------------------------------------------------------------------
+
+def test_step_replay_traces_per_window(thin, data):
+    _, rrd = thin
+    traces = data[3]
+    windows = ordered_windows(data[1], "inlet")
+    entity = P.replay_trace("inlet", "position", "nli_pid", "model", "retard_20")
+    rows = rrd.strips(entity)
+    assert len(rows) == windows.height and rows[BAD_WINDOW] == []
+    for i, row in enumerate(windows.iter_rows(named=True)):
+        if row["status"] != "ok":
+            continue
+        tr = traces.filter((pl.col("actuator") == "inlet") & (pl.col("t_start_s") == row["t_start_s"])
+                           & (pl.col("controller") == "nli_pid") & (pl.col("step_deg") == -20.0))
+        reference, position = rows[i]
+        assert np.allclose(reference, tr.select("t_s", "reference_deg").to_numpy().astype(np.float32))
+        assert np.allclose(position, tr.select("t_s", "position_deg").to_numpy().astype(np.float32))
+    duty = rrd.strips(P.replay_trace("inlet", "duty", "pid", "model", "advance_20"))
+    assert len(duty[0]) == 1 and len(duty[0][0]) == 120
+
+
+def test_closed_loop_replay_joins_the_window_position_plot(full, data):
+    _, rrd = full
+    traces = data[3]
+    rows = rrd.strips(P.model_series("exhaust", "position", "closed_loop_model"))
+    first = traces.filter((pl.col("actuator") == "exhaust") & (pl.col("controller") == "bench_pi")
+                          & (pl.col("t_start_s") == 0.0))
+    assert np.allclose(rows[0][0], first.select("t_s", "position_deg").to_numpy().astype(np.float32))
+
+
+def test_replay_metrics_per_window(thin, data):
+    _, rrd = thin
+    replay = data[2]
+    expected = replay.filter((pl.col("actuator") == "inlet") & (pl.col("controller") == "pid")
+                             & (pl.col("step_deg") == 20.0)).sort("t_start_s")
+    entity = P.replay_metric("inlet", "overshoot_pct", "pid", "model", "advance_20")
+    assert np.array_equal(rrd.scalars(entity), expected["overshoot_pct"].to_numpy())
+    assert list(rrd.windows(entity)) == [0, 1, 3, 4, 5, 6, 7]
+    fit = P.replay_metric("inlet", "fit_closed_loop_pct", "bench_pi", "model", None)
+    assert np.allclose(rrd.scalars(fit), 95.0 - np.array([0, 20, 60, 80, 100, 120, 140]) / 100)
+    margins = P.replay_metric("inlet", "gm_db", "nli_pid", "model", None)
+    assert np.array_equal(rrd.scalars(margins), np.full(7, 10.0))
+
+
+# -- the blueprint ---------------------------------------------------------------------------
+
+def test_blueprint_lays_out_every_part(thin):
+    _, rrd = thin
+    views, names, timeline = set(), set(), None
+    contents = set()
+    for batch in rrd.blueprint_batches:
+        cols = batch.schema.names
+        if "ViewBlueprint:class_identifier" in cols:
+            for cls, origin in zip(batch.column("ViewBlueprint:class_identifier").to_pylist(),
+                                   batch.column("ViewBlueprint:space_origin").to_pylist(), strict=True):
+                views.add((cls[0], origin[0]))
+        if "ContainerBlueprint:display_name" in cols:
+            names |= {n[0] for n in batch.column("ContainerBlueprint:display_name").to_pylist() if n}
+        if "ViewContents:query" in cols:
+            contents |= {q for qs in batch.column("ViewContents:query").to_pylist() if qs for q in qs}
+        if "TimePanelBlueprint:timeline" in cols:
+            timeline = batch.column("TimePanelBlueprint:timeline").to_pylist()[0][0]
+    assert timeline == P.RECORDING_TIME
+    for a in ("inlet", "exhaust"):
+        assert {f"{a} · signals & window fit", f"{a} · model & drift", f"{a} · replays"} <= names
+        assert {("TimeSeries", f"/{a}/position"), ("TimeSeries", f"/{a}/velocity"), ("TimeSeries", f"/{a}/duty"),
+                ("TimeSeries", f"/{a}/params/u0"), ("TimeSeries", f"/{a}/fit"), ("TextLog", f"/{a}/log"),
+                ("2D", f"/{a}/model"), ("2D", f"/{a}"), ("2D", f"/{a}/replay"),
+                ("TimeSeries", f"/{a}/replay/metrics/overshoot_pct")} <= views
+        assert {f"/{a}/model/velocity/**", f"/{a}/model/position/**", f"/{a}/model/residual/**",
+                f"/{a}/map/**", f"/{a}/replay/position/**"} <= contents
+    assert ("TimeSeries", "/engine/oil_temp_c") in views
+
+
+def test_every_entity_in_the_file_is_in_a_view(thin):
+    _, rrd = thin
+    contents = set()
+    origins = set()
+    for batch in rrd.blueprint_batches:
+        if "ViewContents:query" in batch.schema.names:
+            contents |= {q for qs in batch.column("ViewContents:query").to_pylist() if qs for q in qs}
+        if "ViewBlueprint:space_origin" in batch.schema.names:
+            origins |= {o[0] for o in batch.column("ViewBlueprint:space_origin").to_pylist()}
+    prefixes = {q.removesuffix("/**").replace("$origin", "") for q in contents}
+    prefixes |= origins  # "$origin/**" views show their origin's subtree
+    shown = [e for e in rrd.entities() if not e.startswith("/__properties")]
+    missing = [e for e in shown if not any(e == p or e.startswith(p.rstrip("/") + "/") for p in prefixes if p)]
+    assert not missing
+
+
+# -- several recordings, sinks, failures ------------------------------------------------------
+
+def test_several_recordings_in_one_process_stay_apart(tmp_path):
+    a, b = make_channels(("inlet",), seed=1), make_channels(("exhaust",), seed=2)
+    log_recording(RrdFile(tmp_path / "a.rrd"), a, make_fits(a))
+    log_recording(RrdFile(tmp_path / "b.rrd"), b)
+    ra, rb = Rrd(tmp_path / "a.rrd"), Rrd(tmp_path / "b.rrd")
+    assert ra.recordings[0].recording_id != rb.recordings[0].recording_id
+    assert P.duty("inlet") in ra.entities() and P.duty("exhaust") not in ra.entities()
+    assert P.duty("exhaust") in rb.entities() and not any("/params/" in e for e in rb.entities())
+    assert np.array_equal(rb.scalars(P.duty("exhaust")), b.actuators["exhaust"]["duty"].to_numpy())
+
+
+def test_a_failure_while_writing_leaves_nothing_behind(data, tmp_path):
+    channels, fits, replay, traces = data
+    stray = traces.with_columns(pl.when(pl.col("controller") == "bench_pi").then(pl.col("t_start_s") + 1.0)
+                                .otherwise(pl.col("t_start_s")).alias("t_start_s"))
+    target = tmp_path / "out" / "r.rrd"
+    with pytest.raises(ValueError, match="no row in the fits table"):
+        log_recording(RrdFile(target), channels, fits, replay, stray)
+    assert list((tmp_path / "out").iterdir()) == []
+
+
+def test_bad_tables_are_refused_before_writing(data, tmp_path):
+    channels, fits, replay, traces = data
+    with pytest.raises(ValueError, match="fits table lacks column"):
+        log_recording(RrdFile(tmp_path / "r.rrd"), channels, fits.drop("u_hi"))
+    with pytest.raises(ValueError, match="consecutive"):
+        log_recording(RrdFile(tmp_path / "r.rrd"), channels, fits, replay, traces.sort("t_s"))
+    with pytest.raises(ValueError, match="several recordings"):
+        log_recording(RrdFile(tmp_path / "r.rrd"), channels,
+                      pl.concat([fits, fits.with_columns(pl.lit("other").alias("recording"))]))
+    assert not (tmp_path / "r.rrd").exists()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_streaming_to_a_running_viewer(tmp_path):
+    port = free_port()
+    received = tmp_path / "received.rrd"
+    server = subprocess.Popen([str(rerun_executable()), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
+                               "--save", str(received)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        for _ in range(100):
+            if view_module._listening(port):
+                break
+            server.poll()
+            assert server.returncode is None, "the test server exited"
+            time.sleep(0.1)
+        channels = make_channels(("inlet",))
+        log_recording(LiveViewer(f"rerun+http://127.0.0.1:{port}/proxy"), channels)
+        # the server writes what it received on its own time: wait until the file stops growing
+        size, still = -1, 0
+        for _ in range(200):
+            now = received.stat().st_size if received.exists() else 0
+            still = still + 1 if now == size and now > 0 else 0
+            if still >= 10:
+                break
+            size = now
+            time.sleep(0.05)
+    finally:
+        view_module._stop(server)
+    reader = RrdReader(received)
+    assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+    duty = [c for c in reader.stream() if c.entity_path == P.duty("inlet") and not c.is_static]
+    values = np.concatenate([c.to_record_batch().column("Scalars:scalars").flatten().to_numpy() for c in duty])
+    assert np.array_equal(values, channels.actuators["inlet"]["duty"].to_numpy())
+
+
+# -- the viewer -------------------------------------------------------------------------------
+
+def test_view_without_a_display_points_to_serve(thin, monkeypatch):
+    path, _ = thin
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(view_module.sys, "platform", "linux")
+
+    def no_viewer(*args, **kwargs):
+        raise AssertionError("a viewer was started")
+
+    monkeypatch.setattr(view_module.subprocess, "Popen", no_viewer)
+    err = io.StringIO()
+    assert view(path, err=err) == 2
+    assert "--serve" in err.getvalue() and "no display" in err.getvalue()
+
+
+def test_view_runs_the_desktop_viewer_in_the_foreground(thin, monkeypatch):
+    path, _ = thin
+    monkeypatch.setenv("DISPLAY", ":0")
+    started = []
+
+    class Viewer:
+        def __init__(self, command, **kwargs):
+            started.append(command)
+
+        def wait(self, timeout=None):
+            return 0
+
+    monkeypatch.setattr(view_module.subprocess, "Popen", Viewer)
+    assert view(path.parent) == 0
+    assert started == [[str(rerun_executable()), "--bind", "127.0.0.1", str(path)]]
+
+
+def test_view_of_a_path_without_an_rrd(tmp_path):
+    err = io.StringIO()
+    assert view(tmp_path, err=err) == 2 and "no .rrd file" in err.getvalue()
+    (tmp_path / "x.txt").write_text("x")
+    assert view(tmp_path / "x.txt", err=err) == 2
+    with pytest.raises(UsageError, match="no such file"):
+        find_rrd(tmp_path / "missing.rrd")
+
+
+def test_find_rrd_in_a_nightly_output_folder(thin, tmp_path):
+    path, _ = thin
+    assert find_rrd(path.parent) == path
+    assert find_rrd(path) == path
+    (tmp_path / "a.rrd").touch()
+    (tmp_path / "b.rrd").touch()
+    with pytest.raises(UsageError, match="2 .rrd files"):
+        find_rrd(tmp_path)
+
+
+def listening_addresses(port: int) -> set[str]:
+    """Local addresses listening on TCP ``port`` (Linux /proc/net/tcp*), as hex."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local, state = line.split()[1], line.split()[3]
+            address, hex_port = local.rsplit(":", 1)
+            if state == "0A" and int(hex_port, 16) == port:
+                found.add(address)
+    return found
+
+
+def test_serve_listens_on_localhost_only_and_gives_the_url(thin):
+    path, _ = thin
+    web, grpc = free_port(), free_port()
+    assert web_command(path, web, grpc)[1:5] == ["--serve-web", "--bind", "127.0.0.1", "--port"]
+    with serve_web(path, web, grpc) as viewer:
+        assert viewer.url == (f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy")
+        with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as page:
+            assert page.status == 200 and b"rerun" in page.read().lower()
+        if Path("/proc/net/tcp").exists():
+            assert listening_addresses(web) == {"0100007F"} and listening_addresses(grpc) == {"0100007F"}
+        process = viewer.process
+    assert process.poll() is not None  # stopped on leaving the block
+
+
+def test_serve_reports_a_port_in_use(thin):
+    path, _ = thin
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        busy = taken.getsockname()[1]
+        out, err = io.StringIO(), io.StringIO()
+        # the gRPC port is taken: the executable exits and says why
+        assert view(path, serve=True, web_port=free_port(), grpc_port=busy, out=out, err=err) == 1
+    assert "exited with status" in err.getvalue()
+
+
+# -- plot helpers ----------------------------------------------------------------------------
+
+def test_canvas_maps_the_data_box_onto_the_screen_box_with_y_up():
+    c = Canvas((0.2, 0.8), (-300.0, 300.0), "duty", "f")
+    tr = c.transform()
+    (sx, sy, _), (tx, ty, _) = tr.scale.as_arrow_array().to_pylist()[0], tr.translation.as_arrow_array().to_pylist()[0]
+    corner = lambda x, y: (sx * x + tx, sy * y + ty)
+    # the transform is float32: a few thousandths of a screen unit
+    assert np.allclose(corner(0.2, 300.0), (0.0, 0.0), atol=1e-3)
+    assert np.allclose(corner(0.8, -300.0), (1000.0, 600.0), atol=1e-3)
+
+
+def test_nice_ticks_and_thinning():
+    assert list(nice_ticks(0.0, 100.0)) == [0, 20, 40, 60, 80, 100]
+    assert list(nice_ticks(-0.93, 0.93)) == pytest.approx([-0.8, -0.6, -0.4, -0.2, 0.0, 0.2, 0.4, 0.6, 0.8])
+    assert list(nice_ticks(-300.0, 300.0)) == [-300, -200, -100, 0, 100, 200, 300]
+    assert list(nice_ticks(-25.0, 25.0)) == [-20, -10, 0, 10, 20]
+    x = np.arange(10.0)
+    xs, ys = thinned(x, 2 * x, 4)
+    assert list(xs) == [0, 3, 6, 9] and list(ys) == [0, 6, 12, 18]
+    xs, _ = thinned(np.arange(11.0), np.arange(11.0), 4)
+    assert list(xs) == [0, 4, 8, 10]
+    assert thinned(x, x, None)[0] is x

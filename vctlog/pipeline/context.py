@@ -1,0 +1,98 @@
+"""What a stage sees when it runs: its recording or batch, settings, inputs and temporary outputs.
+
+The runner builds a context for every stage it runs; the stage reads through it (each input
+loaded once per task) and writes every declared output to the temporary path it gives.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import polars as pl
+
+from vctlog.channels import Channels, read_channels
+
+if TYPE_CHECKING:
+    from vctlog.pipeline.cache import Manifest
+    from vctlog.pipeline.runner import RecordingOutcome
+    from vctlog.pipeline.spec import PipelineSpec
+
+CHANNELS = "channels.mcap"
+FITS = "fits.parquet"
+REPLAY = "replay.parquet"
+DRIFT = "drift.parquet"
+REPORT = "report.html"
+
+
+def rrd_name(stem: str) -> str:
+    return f"{stem}.rrd"
+
+
+@dataclass(frozen=True)
+class RecordingContext:
+    """What a per-recording stage sees: its recording, settings, inputs and temporary outputs."""
+
+    stem: str
+    source: Path
+    source_sha256: str
+    """Digest of the source as planned: the one in ``ingest``'s key."""
+    spec: PipelineSpec
+    out_dir: Path
+    """``OUT/<stem>``: where the completed outputs of this recording's stages are."""
+    staged: Mapping[str, Path]
+    """This stage's output name → the temporary path to write it to."""
+    facts: Mapping[str, Mapping[str, Any]]
+    """Facts of the stages already done for this recording (stage name → facts)."""
+    memo: dict[str, Any] = field(default_factory=dict)
+    """Inputs already loaded by an earlier stage of the same task (shared between contexts)."""
+
+    def settings(self, section: str) -> Any:
+        return self.spec.section(section)
+
+    def output(self, name: str) -> Path:
+        return self.staged[name]
+
+    def input(self, name: str) -> Path:
+        return self.out_dir / name
+
+    def channels(self) -> Channels:
+        """The recording's channels file, read once per task."""
+        if CHANNELS not in self.memo:
+            self.memo[CHANNELS] = read_channels(self.input(CHANNELS))
+        return self.memo[CHANNELS]
+
+    def table(self, name: str) -> pl.DataFrame:
+        """A Parquet output of an earlier stage, read once per task."""
+        if name not in self.memo:
+            self.memo[name] = pl.read_parquet(self.input(name))
+        return self.memo[name]
+
+
+@dataclass(frozen=True)
+class BatchContext:
+    """What a batch stage sees: every recording's outcome, the previous manifest, its outputs."""
+
+    out: Path
+    spec: PipelineSpec
+    recordings: tuple[RecordingOutcome, ...]
+    previous: Manifest | None
+    """This stage's manifest from the last run that completed it (None on the first)."""
+    staged: Mapping[str, Path]
+    upstream: Mapping[str, str]
+    """Content keys of the batch stages done in this pass (stage name → key)."""
+    upstream_facts: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    problems: tuple[str, ...] = ()
+    """Why earlier batch stages of this pass failed."""
+
+    def settings(self, section: str) -> Any:
+        return self.spec.section(section)
+
+    def output(self, name: str) -> Path:
+        return self.staged[name]
+
+    def facts_of(self, stage: str) -> Mapping[str, Any]:
+        """Facts of a batch stage done in this pass (empty when it is not)."""
+        return self.upstream_facts.get(stage, {})

@@ -1,0 +1,188 @@
+"""Where the per-recording tasks run: one interface, three places.
+
+:class:`InlineExecutor` runs them in the calling process (one worker), :class:`ProcessExecutor` in
+a pool of local worker processes, :class:`DaskExecutor` on a Dask distributed cluster. Each is a
+context manager whose :meth:`~Executor.map_unordered` yields one :class:`Completed` per item as
+items finish. A task's own errors are the task's business (the runner's task function catches
+them); what an executor reports in :attr:`Completed.crash` is the death of the worker that ran it.
+
+A Dask cluster's scheduler and workers must be able to import vctlog (the same version), and the
+workers must see INBOX and OUT under the same paths (a shared file system), as the task carries
+paths, not data.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import multiprocessing.forkserver
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any, Generic, Protocol, Self, TypeVar
+
+import vctlog
+from vctlog.errors import UsageError
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class Completed(Generic[T]):
+    """One finished item: the task's result, or why its worker died (``result`` None then)."""
+
+    item: T
+    result: Any = None
+    crash: str | None = None
+
+
+class Executor(Protocol):
+    def __enter__(self) -> Self: ...
+
+    def __exit__(self, *exc) -> None: ...
+
+    def map_unordered(self, fn: Callable[[T], Any], items: Sequence[T]) -> Iterator[Completed[T]]:
+        """Run ``fn`` on every item; yield each as it completes (in no particular order)."""
+        ...
+
+
+class InlineExecutor:
+    """Run every item in this process, in order (``--workers 1``)."""
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def map_unordered(self, fn, items):
+        for item in items:
+            yield Completed(item, fn(item))
+
+
+class ProcessExecutor:
+    """A pool of ``workers`` local processes.
+
+    Workers are forked from a fresh forkserver process rather than from this one: forking a
+    process whose thread pools (polars, numba) are running can deadlock the child. The
+    forkserver imports the stages once, so that every worker starts with them loaded. As with
+    any forkserver or spawn pool, a script that starts one needs the ``if __name__ ==
+    "__main__":`` guard (the workers import the main module).
+
+    A worker that dies (killed for memory, a crash in native code) breaks the whole pool and
+    every item in flight with it, so which item killed it is unknown: the items not finished
+    then run one at a time, each on a fresh worker after a death, and only an item that kills
+    its worker while running alone is reported (the others complete).
+    """
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _new_pool(self, workers: int) -> ProcessPoolExecutor:
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["vctlog.pipeline.runner"])  # and through it every stage
+        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+
+    def _replace_pool(self, workers: int) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool = self._new_pool(workers)
+
+    def __enter__(self) -> Self:
+        self._pool = self._new_pool(self.workers)
+        # Start the forkserver now: it imports the stages while the caller plans the batch.
+        multiprocessing.forkserver.ensure_running()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def map_unordered(self, fn, items):
+        futures = {self._pool.submit(fn, item): i for i, item in enumerate(items)}
+        unfinished: list[int] = []
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                i = futures[fut]
+                try:
+                    yield Completed(items[i], fut.result())
+                except BrokenProcessPool:
+                    unfinished.append(i)
+                except Exception as exc:  # the result did not come back (e.g. unpicklable)
+                    yield Completed(items[i], crash=f"its result was lost ({exc!r})")
+        if not unfinished:
+            return
+        self._replace_pool(1)
+        for i in sorted(unfinished):
+            try:
+                yield Completed(items[i], self._pool.submit(fn, items[i]).result())
+            except BrokenProcessPool as exc:
+                yield Completed(items[i], crash=f"it killed its worker process ({exc})")
+                self._replace_pool(1)
+            except Exception as exc:
+                yield Completed(items[i], crash=f"its result was lost ({exc!r})")
+
+
+class DaskExecutor:
+    """The tasks on the Dask distributed scheduler at ``address`` (e.g. ``tcp://host:8786``)."""
+
+    def __init__(self, address: str, timeout_s: float = 10.0):
+        self.address = address
+        self.timeout_s = timeout_s
+        self._client = None
+
+    def __enter__(self) -> Self:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise UsageError("--scheduler needs the 'distributed' package (pip install distributed)") from None
+        try:
+            self._client = Client(self.address, timeout=self.timeout_s, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise UsageError(f"cannot connect to the Dask scheduler at {self.address}: {exc}") from None
+        try:
+            versions = self._client.run(_vctlog_version)
+        except Exception as exc:  # a worker that cannot unpickle the probe cannot import vctlog
+            self.__exit__()
+            raise UsageError(f"the Dask workers at {self.address} cannot run vctlog: {exc}") from None
+        wrong = {w: v for w, v in versions.items() if v != vctlog.__version__}
+        if wrong:
+            self.__exit__()
+            raise UsageError(f"Dask workers run another vctlog than this one ({vctlog.__version__}): "
+                             + ", ".join(f"{w}: {v}" for w, v in sorted(wrong.items())))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+    def map_unordered(self, fn, items):
+        from distributed import as_completed
+
+        futures = {self._client.submit(fn, item, pure=False): item for item in items}
+        for fut in as_completed(list(futures), loop=self._client.loop):
+            item = futures[fut]
+            if fut.status == "error":
+                # Task errors are caught inside fn, so this is the cluster giving up on the
+                # task (e.g. KilledWorker after its workers died).
+                yield Completed(item, crash=f"the Dask cluster could not run it ({fut.exception()!r})")
+            else:
+                yield Completed(item, fut.result())
+            fut.release()
+
+
+def _vctlog_version() -> str:
+    return vctlog.__version__
+
+
+def make_executor(workers: int = 1, scheduler: str | None = None) -> Executor:
+    """The executor for ``--workers N`` / ``--scheduler ADDRESS`` (the scheduler wins)."""
+    if scheduler:
+        return DaskExecutor(scheduler)
+    if workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}")
+    return InlineExecutor() if workers == 1 else ProcessExecutor(workers)

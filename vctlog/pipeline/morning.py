@@ -1,0 +1,110 @@
+"""The report stage's adapter: gathers a run's outcomes and outputs into :class:`ReportData`.
+
+The report's key covers what it shows: every recording's status, reason and stage keys, and the
+drift stage's key. Links and commands in the page are relative to the report's folder, so that a
+report does not depend on where OUT is.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+from vctlog.control.replay import ModelPlant, fitted_windows, replay_steps, tune_window
+from vctlog.pipeline.context import DRIFT, FITS, REPLAY, BatchContext, rrd_name
+from vctlog.report import RecordingRow, ReportData, StepCurve, write_report
+
+
+def report_inputs(ctx: BatchContext) -> dict[str, Any]:
+    return {
+        "recordings": [
+            {"stem": o.stem, "source": o.source.name, "status": o.status, "stage": o.failed_stage,
+             "reason": o.reason, "keys": dict(o.keys)}
+            for o in ctx.recordings
+        ],
+        "batch": dict(ctx.upstream),
+    }
+
+
+def recording_rows(ctx: BatchContext) -> tuple[RecordingRow, ...]:
+    rows = []
+    for o in ctx.recordings:
+        ingest: Mapping[str, Any] = o.facts.get("ingest", {})
+        reason = ""
+        if not o.ok:
+            named = o.failed_stage is None or o.reason.startswith(o.failed_stage)
+            reason = o.reason if named else f"{o.failed_stage}: {o.reason}"
+        if not o.ok and o.error_path is not None and o.error_path.name != o.source.name:
+            reason = f"{reason} ({o.error_path.name})"
+        rows.append(RecordingRow(
+            stem=o.stem, source=o.source.name, status=o.status, reason=reason,
+            engine_id=ingest.get("engine_id"), started_at=ingest.get("started_at"),
+            duration_s=ingest.get("duration_s"), notes=tuple(ingest.get("notes", ())),
+            rrd=f"{o.stem}/{rrd_name(o.stem)}" if "rerun" in o.keys else None,
+        ))
+    return tuple(rows)
+
+
+def history_frame(ctx: BatchContext) -> pl.DataFrame:
+    """The drift history when the drift stage ran, else tonight's fits."""
+    if "drift" in ctx.upstream:
+        return pl.read_parquet(ctx.out / DRIFT)
+    frames = [pl.read_parquet(ctx.out / o.stem / FITS).with_columns(pl.lit(o.stem).alias("recording"))
+              for o in ctx.recordings if "identify" in o.keys]
+    return pl.concat(frames, how="diagonal_relaxed") if frames else pl.DataFrame()
+
+
+def replay_frame(ctx: BatchContext, history: pl.DataFrame) -> pl.DataFrame:
+    """Tonight's replay tables, with each recording's start time (for plotting against time)."""
+    frames = [pl.read_parquet(ctx.out / o.stem / REPLAY) for o in ctx.recordings if "replay" in o.keys]
+    frames = [f for f in frames if f.height]
+    if not frames:
+        return pl.DataFrame()
+    replays = pl.concat(frames, how="diagonal_relaxed")
+    if history.height and "started_at" in history.columns:
+        starts = history.select("recording", "started_at", "night").unique("recording", keep="first")
+        replays = replays.join(starts, on="recording", how="left")
+    return replays
+
+
+def step_curves(ctx: BatchContext, history: pl.DataFrame) -> tuple[StepCurve, ...]:
+    """Per engine and actuator, the designs of tonight's latest recording's best-fitting window
+    replayed for steps (:func:`vctlog.control.replay.replay_steps` on its model)."""
+    settings = ctx.settings("replay")
+    tonight = [o.stem for o in ctx.recordings if "replay" in o.keys]
+    if not tonight or not history.height:
+        return ()
+    ok = history.filter(pl.col("recording").is_in(tonight) & (pl.col("status") == "ok"))
+    curves: list[StepCurve] = []
+    for (engine, actuator), rows in ok.group_by(["engine_id", "actuator"], maintain_order=True):
+        order = [c for c in ("night", "started_at") if c in rows.columns]
+        latest = rows.sort([*order, "recording"], nulls_last=True)["recording"][-1]
+        best = (rows.filter(pl.col("recording") == latest)
+                .sort(["fit_valid_pct", "t_start_s"], descending=[True, False], nulls_last=True).head(1))
+        window = fitted_windows(best)[0]
+        for design in tune_window(window, settings):
+            plant = ModelPlant(window.model, settings.travel_deg)
+            for r in replay_steps(design.build, plant, duty0=design.model.f.u0, settings=settings):
+                curves.append(StepCurve(engine, actuator, latest, window.t_start_s, design.controller,
+                                        r.step_deg, r.start_deg, r.t_s, r.position_deg))
+    return tuple(sorted(curves, key=lambda c: (str(c.engine_id), c.actuator, c.controller, c.step_deg)))
+
+
+def write_morning_report(ctx: BatchContext, target: Path) -> dict[str, Any]:
+    settings = ctx.settings("report")
+    history = history_frame(ctx)
+    drift = ctx.facts_of("drift")
+    steps = step_curves(ctx, history) if settings.step_responses and ctx.spec.has("replay") else ()
+    data = ReportData(
+        recordings=recording_rows(ctx),
+        history=history,
+        replays=replay_frame(ctx, history),
+        steps=steps,
+        references=drift.get("references", {}),
+        problems=tuple(ctx.problems),
+    )
+    write_report(target, data, settings)
+    return {"recordings": len(data.recordings), "failed": sum(r.status != "ok" for r in data.recordings)}

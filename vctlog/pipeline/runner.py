@@ -1,0 +1,399 @@
+"""The runner: every recording of an inbox through a pipeline's stages, once, safely.
+
+It owns, for all stages alike:
+
+- **caching** — each stage's content key (:mod:`vctlog.pipeline.cache`) is compared with the
+  key in its manifest; a stage whose outputs are in place with the same key is skipped, so a
+  second run redoes nothing and a changed setting redoes only the stages downstream of it;
+- **atomic writes** — a stage writes into a fresh temporary folder under ``OUT/.vctlog/tmp/``;
+  the runner fsyncs each output and renames it into place, and writes the manifest last. A run
+  killed at any point (SIGKILL included) leaves every file either complete or absent, and a
+  manifest only behind complete outputs: the next run redoes exactly what was not recorded;
+- **parallelism** — recordings run as independent tasks on an executor
+  (:mod:`vctlog.pipeline.executors`), each task running the recording's stages in order; the
+  batch stages (drift, report) then run once in this process;
+- **progress** — a bar over the recordings on a terminal, nothing when not one or when quiet;
+- **errors** — a recording whose stage raises is failed with one line naming the file and the
+  reason (on stderr as it happens, and in the report); the other recordings go on. The full
+  traceback of an unexpected error goes to ``OUT/.vctlog/logs/<stem>.log``.
+
+Only one run at a time may write an OUT (:mod:`vctlog.pipeline.lock`).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import tempfile
+import time
+import traceback
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, TextIO
+
+from tqdm import tqdm
+
+from vctlog.errors import BadRecording, UsageError
+from vctlog.pipeline.cache import STATE_DIR, Manifest, ManifestStore, content_key
+from vctlog.pipeline.context import BatchContext, RecordingContext
+from vctlog.pipeline.executors import Completed, Executor, InlineExecutor
+from vctlog.pipeline.lock import OutputLock
+from vctlog.pipeline.spec import PipelineSpec
+from vctlog.pipeline.stages import (
+    BATCH_ORDER,
+    RECORDING_ORDER,
+    STAGES,
+    BatchStage,
+    RecordingStage,
+)
+from vctlog.recording import find_recordings, recording_sha256
+from vctlog.recording.types import RecordingMeta
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+OK, FAILED = "ok", "failed"
+
+
+@dataclass(frozen=True)
+class RecordingTask:
+    """One recording to take through the pipeline's per-recording stages."""
+
+    source: Path
+    stem: str
+    sha256: str
+    out: Path
+    spec: PipelineSpec
+
+
+@dataclass(frozen=True)
+class RecordingOutcome:
+    """Where one recording stands after a run.
+
+    ``keys``/``facts``: the content key and facts of every stage whose outputs are in place for
+    it (done now or before). ``ran``: the stages run in this pass. For a failed recording,
+    ``failed_stage`` and ``reason`` say where and why, ``error_path`` the file to blame.
+    """
+
+    stem: str
+    source: Path
+    status: str
+    keys: Mapping[str, str] = field(default_factory=dict)
+    facts: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    ran: tuple[str, ...] = ()
+    seconds: Mapping[str, float] = field(default_factory=dict)
+    failed_stage: str | None = None
+    reason: str = ""
+    error_path: Path | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == OK
+
+    @property
+    def error_line(self) -> str:
+        return f"{self.error_path or self.source}: {self.reason}"
+
+
+@dataclass(frozen=True)
+class BatchOutcome:
+    """A batch stage's result: its key (done now or before), whether it ran, its failure."""
+
+    stage: str
+    key: str | None
+    ran: bool
+    reason: str = ""
+    seconds: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not self.reason
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What a run did: the recordings' outcomes (sorted by stem) and the batch stages'."""
+
+    out: Path
+    recordings: tuple[RecordingOutcome, ...]
+    batch: tuple[BatchOutcome, ...]
+
+    @property
+    def exit_status(self) -> int:
+        ok = all(r.ok for r in self.recordings) and all(b.ok for b in self.batch)
+        return EXIT_OK if ok else EXIT_FAILED
+
+    @property
+    def ran(self) -> dict[str, int]:
+        """Stage name → how many times it ran in this pass."""
+        counts: dict[str, int] = {}
+        for r in self.recordings:
+            for s in r.ran:
+                counts[s] = counts.get(s, 0) + 1
+        for b in self.batch:
+            if b.ran:
+                counts[b.stage] = counts.get(b.stage, 0) + 1
+        return counts
+
+
+# -- keys -------------------------------------------------------------------------------------
+
+def stage_settings(stage: RecordingStage | BatchStage, spec: PipelineSpec) -> dict[str, Any]:
+    return {section: spec.section(section) for section in stage.sections}
+
+
+def recording_key(stage: RecordingStage, spec: PipelineSpec, sha256: str, keys: Mapping[str, str]) -> str:
+    """Content key of ``stage`` for a recording with source digest ``sha256`` and upstream
+    ``keys`` (which must hold every ``needs`` and every ``uses`` the pipeline runs)."""
+    if not stage.needs:
+        inputs: dict[str, Any] = {"source_sha256": sha256}
+    else:
+        inputs = {n: keys[n] for n in (*stage.needs, *stage.uses) if spec.has(n)}
+    return content_key(stage.name, stage_settings(stage, spec), inputs)
+
+
+def recording_stages(spec: PipelineSpec) -> list[RecordingStage]:
+    return [STAGES[n] for n in RECORDING_ORDER if spec.has(n)]
+
+
+# -- one recording (runs on a worker) -----------------------------------------------------------
+
+def run_recording(task: RecordingTask) -> RecordingOutcome:
+    """Take one recording through the per-recording stages not yet done; never raises for the
+    recording's own problems (they make a failed outcome)."""
+    store = ManifestStore(task.out)
+    keys: dict[str, str] = {}
+    facts: dict[str, Mapping[str, Any]] = {}
+    ran: list[str] = []
+    seconds: dict[str, float] = {}
+    memo: dict[str, Any] = {}
+    for stage in recording_stages(task.spec):
+        key = recording_key(stage, task.spec, task.sha256, keys)
+        done = store.done(stage.name, task.stem, key)
+        if done is None:
+            start = time.perf_counter()
+            try:
+                facts[stage.name] = _run_recording_stage(stage, task, key, facts, memo, store)
+            except BadRecording as exc:
+                return _failed(task, stage.name, exc.reason, keys, facts, ran, seconds, exc.path)
+            except Exception as exc:  # a stage's bug must not take the batch down
+                _log_traceback(task, stage.name)
+                reason = f"{stage.name} failed: {type(exc).__name__}: {exc}"
+                return _failed(task, stage.name, reason, keys, facts, ran, seconds, None)
+            seconds[stage.name] = time.perf_counter() - start
+            ran.append(stage.name)
+        else:
+            facts[stage.name] = done.facts
+        keys[stage.name] = key
+    return RecordingOutcome(task.stem, task.source, OK, keys, facts, tuple(ran), seconds)
+
+
+def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
+                         facts: Mapping[str, Mapping[str, Any]], memo: dict[str, Any],
+                         store: ManifestStore) -> Mapping[str, Any]:
+    out_dir = task.out / task.stem
+    names = stage.outputs(task.stem)
+    with _staging(task.out, f"{task.stem}.{stage.name}") as tmp:
+        ctx = RecordingContext(
+            stem=task.stem, source=task.source, source_sha256=task.sha256, spec=task.spec,
+            out_dir=out_dir, staged={n: tmp / n for n in names}, facts=dict(facts), memo=memo,
+        )
+        result = dict(stage.run(ctx))
+        sizes = _install(ctx.staged, out_dir, task.out)
+    for n in names:
+        memo.pop(n, None)
+    store.save(Manifest(stage.name, key, sizes, result), task.stem)
+    return result
+
+
+def _failed(task, stage, reason, keys, facts, ran, seconds, path) -> RecordingOutcome:
+    return RecordingOutcome(task.stem, task.source, FAILED, dict(keys), dict(facts), tuple(ran),
+                            dict(seconds), stage, reason, path)
+
+
+def _log_traceback(task: RecordingTask, stage: str) -> None:
+    log = task.out / STATE_DIR / "logs" / f"{task.stem}.log"
+    try:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "a", encoding="utf-8") as fh:
+            fh.write(f"--- {task.source} · stage {stage}\n{traceback.format_exc()}\n")
+    except OSError:
+        pass  # the error line still reaches stderr and the report
+
+
+# -- staging and installing outputs -------------------------------------------------------------
+
+@contextmanager
+def _staging(out: Path, label: str) -> Iterator[Path]:
+    """A fresh temporary folder under ``OUT/.vctlog/tmp/`` (same file system as the outputs,
+    so that installing is a rename), removed on exit."""
+    root = out / STATE_DIR / "tmp"
+    root.mkdir(parents=True, exist_ok=True)
+    path = Path(tempfile.mkdtemp(prefix=f"{label}.", dir=root))
+    try:
+        yield path
+    finally:
+        shutil.rmtree(path, ignore_errors=True)
+
+
+def _install(staged: Mapping[str, Path], target_dir: Path, out: Path) -> dict[str, int]:
+    """Move every staged output into ``target_dir`` (fsync, then rename); returns the outputs'
+    sizes keyed by their path relative to ``out``."""
+    missing = [n for n, p in staged.items() if not p.is_file()]
+    if missing:
+        raise RuntimeError(f"the stage did not write {', '.join(missing)}")
+    target_dir.mkdir(parents=True, exist_ok=True)
+    sizes: dict[str, int] = {}
+    for name, tmp in staged.items():
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        sizes[str((target_dir / name).relative_to(out))] = tmp.stat().st_size
+    for name, tmp in staged.items():
+        os.replace(tmp, target_dir / name)
+    dir_fd = os.open(target_dir, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+    return sizes
+
+
+# -- the whole run ------------------------------------------------------------------------------
+
+def run_pipeline(spec: PipelineSpec, inbox: Path, out: Path, executor: Executor | None = None, *,
+                 progress: bool = False, err: TextIO | None = None) -> RunSummary:
+    """Run ``spec`` on every recording in ``inbox`` into ``out``.
+
+    Failures are written to ``err`` (stderr by default) as they happen, one line each. Raises
+    UsageError when the inbox is not a folder or another run holds ``out``.
+    """
+    err = sys.stderr if err is None else err
+    executor = InlineExecutor() if executor is None else executor
+    inbox, out = Path(inbox), Path(out)
+    sources = find_recordings(inbox)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{out}: --out must be a folder, and this is a file")
+    out.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out), executor:
+        shutil.rmtree(out / STATE_DIR / "tmp", ignore_errors=True)  # a killed run's leftovers
+        store = ManifestStore(out)
+        planned = list(_plan(spec, sources, out, store))
+        tasks = [p for p in planned if isinstance(p, RecordingTask)]
+        outcomes = [p for p in planned if isinstance(p, RecordingOutcome)]
+        for o in outcomes:
+            if not o.ok:
+                print(f"vctlog: {o.error_line}", file=err)
+        bar = tqdm(total=len(tasks), desc="nightly", unit="rec", disable=not progress, leave=False,
+                   dynamic_ncols=True, file=sys.stderr)
+        with bar:
+            for done in executor.map_unordered(run_recording, tasks):
+                outcome = _outcome(done)
+                outcomes.append(outcome)
+                bar.update(1)
+                bar.set_postfix_str(outcome.stem, refresh=False)
+                if not outcome.ok:
+                    bar.write(f"vctlog: {outcome.error_line}", file=err)
+        recordings = tuple(sorted(outcomes, key=lambda o: (o.stem, str(o.source))))
+        batch = _run_batch(spec, out, recordings, store, err)
+    return RunSummary(out, recordings, batch)
+
+
+def _outcome(done: Completed[RecordingTask]) -> RecordingOutcome:
+    if done.crash is None:
+        return done.result
+    t = done.item
+    return RecordingOutcome(t.stem, t.source, FAILED, failed_stage="worker", reason=done.crash)
+
+
+def _plan(spec: PipelineSpec, sources: list[Path], out: Path, store: ManifestStore):
+    """Per recording: a task when some stage is not done, else its outcome from the manifests
+    (and a failed outcome for a recording that cannot even be located or digested)."""
+    by_stem: dict[str, list[Path]] = {}
+    for source in sources:
+        by_stem.setdefault(RecordingMeta(source=source, sha256="").stem, []).append(source)
+    for stem, group in sorted(by_stem.items()):
+        if len(group) > 1:
+            names = ", ".join(p.name for p in group)
+            for source in group:
+                yield RecordingOutcome(stem, source, FAILED, failed_stage="ingest",
+                                       reason=f"more than one recording has the stem {stem!r} "
+                                              f"({names}); rename all but one")
+            continue
+        source = group[0]
+        try:
+            sha = recording_sha256(source)
+        except BadRecording as exc:
+            yield RecordingOutcome(stem, source, FAILED, failed_stage="ingest", reason=exc.reason,
+                                   error_path=exc.path)
+            continue
+        except OSError as exc:
+            yield RecordingOutcome(stem, source, FAILED, failed_stage="ingest",
+                                   reason=f"cannot read the file ({exc.strerror or exc})")
+            continue
+        keys: dict[str, str] = {}
+        facts: dict[str, Mapping[str, Any]] = {}
+        for stage in recording_stages(spec):
+            key = recording_key(stage, spec, sha, keys)
+            done = store.done(stage.name, stem, key)
+            if done is None:
+                yield RecordingTask(source, stem, sha, out, spec)
+                break
+            keys[stage.name], facts[stage.name] = key, done.facts
+        else:
+            yield RecordingOutcome(stem, source, OK, keys, facts)
+
+
+def _run_batch(spec: PipelineSpec, out: Path, recordings: tuple[RecordingOutcome, ...],
+               store: ManifestStore, err: TextIO) -> tuple[BatchOutcome, ...]:
+    results: list[BatchOutcome] = []
+    keys: dict[str, str] = {}
+    facts: dict[str, Mapping[str, Any]] = {}
+    problems: list[str] = []
+    for name in BATCH_ORDER:
+        if not spec.has(name):
+            continue
+        stage: BatchStage = STAGES[name]
+        lost = [n for n in stage.needs if n in BATCH_ORDER and n not in keys]
+        if lost:
+            results.append(BatchOutcome(name, None, False, f"{name} not run: {', '.join(lost)} failed"))
+            continue
+        start = time.perf_counter()
+        previous = store.load(name, None)
+        if previous is not None and not previous.outputs_intact(out):
+            previous = None
+        ctx = BatchContext(out, spec, recordings, previous, {}, dict(keys), dict(facts), tuple(problems))
+        try:
+            key = content_key(name, stage_settings(stage, spec), stage.key_inputs(ctx))
+            if previous is not None and previous.key == key:
+                ran, facts[name] = False, previous.facts
+            else:
+                ran, facts[name] = True, _run_batch_stage(stage, ctx, key, store)
+        except Exception as exc:  # a batch stage's bug: reported, the run goes on without it
+            with open(_batch_log(out), "a", encoding="utf-8") as fh:
+                fh.write(f"--- stage {name}\n{traceback.format_exc()}\n")
+            reason = f"{name} failed: {type(exc).__name__}: {exc}"
+            print(f"vctlog: {out}: {reason}", file=err)
+            problems.append(reason)
+            results.append(BatchOutcome(name, None, False, reason, time.perf_counter() - start))
+            continue
+        keys[name] = key
+        results.append(BatchOutcome(name, key, ran, "", time.perf_counter() - start))
+    return tuple(results)
+
+
+def _batch_log(out: Path) -> Path:
+    path = out / STATE_DIR / "logs" / "batch.log"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _run_batch_stage(stage: BatchStage, probe: BatchContext, key: str,
+                     store: ManifestStore) -> Mapping[str, Any]:
+    out = probe.out
+    with _staging(out, stage.name) as tmp:
+        ctx = replace(probe, staged={n: tmp / n for n in stage.outputs})
+        result = dict(stage.run(ctx))
+        sizes = _install(ctx.staged, out, out)
+    store.save(Manifest(stage.name, key, sizes, result), None)
+    return result

@@ -1,0 +1,171 @@
+"""The stage registry: what each pipeline stage reads, writes and which settings key it.
+
+Stages are thin adapters over the product's functions; the runner (:mod:`vctlog.pipeline.runner`)
+owns everything around them: content keys, skipping, temporary outputs and their atomic
+installation, parallelism, progress and errors. A stage's ``run`` reads its inputs through the
+context, writes each declared output to the temporary path the context gives it, and returns its
+"facts" (small JSON-able data kept in its manifest for later stages and the report).
+
+Per-recording stages (``ingest`` → ``identify`` → ``replay`` → ``rerun``) write into
+``OUT/<stem>/``; batch stages (``drift``, ``report``) run once after them and write into ``OUT/``.
+The Kalman velocity estimate is computed by ``ingest`` as it writes the channels, so its settings
+(``[stages.velocity]``) are part of ingest's key rather than a stage of their own.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+from vctlog.channels import write_channels
+from vctlog.control.replay import ReplaySettings, replay_windows
+from vctlog.errors import BadRecording
+from vctlog.estimate import KalmanSettings
+from vctlog.identify import IdentifySettings
+from vctlog.ingest import channel_frames
+from vctlog.pipeline.context import (
+    CHANNELS,
+    DRIFT,
+    FITS,
+    REPLAY,
+    REPORT,
+    BatchContext,
+    RecordingContext,
+    rrd_name,
+)
+from vctlog.pipeline.history import HistorySettings, history_entries, update_history
+from vctlog.pipeline.morning import report_inputs, write_morning_report
+from vctlog.recording import ValidationSettings, read_recording
+from vctlog.report import ReportSettings
+from vctlog.viz.rerun_log import LogSettings, RrdFile, log_recording
+from vctlog.workflow import fits_table
+
+SECTIONS: Mapping[str, type] = {
+    "ingest": ValidationSettings,
+    "velocity": KalmanSettings,
+    "identify": IdentifySettings,
+    "drift": HistorySettings,
+    "replay": ReplaySettings,
+    "rerun": LogSettings,
+    "report": ReportSettings,
+}
+"""Settings section (``[stages.<name>]``) → the frozen dataclass that holds it."""
+
+
+@dataclass(frozen=True)
+class RecordingStage:
+    """A stage run once per recording, into ``OUT/<stem>/``.
+
+    Its key's inputs are the source digest (``needs`` empty) or the keys of ``needs`` and of
+    whichever ``uses`` the pipeline runs.
+    """
+
+    name: str
+    needs: tuple[str, ...]
+    uses: tuple[str, ...]
+    sections: tuple[str, ...]
+    outputs: Callable[[str], tuple[str, ...]]
+    """Output file names in ``OUT/<stem>/``, given the stem."""
+    run: Callable[[RecordingContext], Mapping[str, Any]]
+
+
+@dataclass(frozen=True)
+class BatchStage:
+    """A stage run once per batch, into ``OUT/``; its key's inputs come from ``key_inputs``."""
+
+    name: str
+    needs: tuple[str, ...]
+    uses: tuple[str, ...]
+    sections: tuple[str, ...]
+    outputs: tuple[str, ...]
+    key_inputs: Callable[[BatchContext], Mapping[str, Any]]
+    run: Callable[[BatchContext], Mapping[str, Any]]
+
+
+# -- per-recording adapters -------------------------------------------------------------------
+
+def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
+    """Recording → ``channels.mcap`` (with the Kalman velocity estimate)."""
+    rec = read_recording(ctx.source, ctx.settings("ingest"))
+    if rec.meta.sha256 != ctx.source_sha256:
+        raise BadRecording(ctx.source, "the file changed while it was being read (still being "
+                                       "copied?); it is retried on the next run")
+    frames = channel_frames(rec, ctx.settings("velocity"))
+    write_channels(ctx.output(CHANNELS), actuators=frames.actuators, engine=frames.engine,
+                   crank=frames.crank, metadata=frames.metadata, start_ns=frames.start_ns)
+    meta = rec.meta
+    return {
+        "source": meta.source.name,
+        "sha256": meta.sha256,
+        "engine_id": meta.engine_id,
+        "bench_id": meta.bench_id,
+        "started_at": meta.started_at.isoformat() if meta.started_at else None,
+        "duration_s": rec.duration_s,
+        "actuators": list(rec.actuators),
+        "notes": list(rec.notes),
+    }
+
+
+def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
+    """Channels → ``fits.parquet`` (CONTRACT §3 fits table), every actuator's windows."""
+    fits = fits_table(ctx.channels(), ctx.settings("identify"), recording=ctx.stem)
+    fits.write_parquet(ctx.output(FITS))
+    return {"windows": fits.height, "ok": int((fits["status"] == "ok").sum())}
+
+
+def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
+    """Fits + channels → ``replay.parquet`` (CONTRACT §3 replay table)."""
+    replay = replay_windows(ctx.table(FITS), ctx.channels().actuators, settings=ctx.settings("replay"))
+    replay.write_parquet(ctx.output(REPLAY))
+    return {"rows": replay.height}
+
+
+def run_rerun(ctx: RecordingContext) -> Mapping[str, Any]:
+    """Channels (+ fits and replays when the pipeline has them) → ``<stem>.rrd``."""
+    settings = ctx.settings("rerun")
+    if ctx.spec.has("identify"):
+        # The split of each window into identification and validation is the identifier's.
+        settings = replace(settings, train_fraction=ctx.settings("identify").train_fraction)
+    fits = ctx.table(FITS) if ctx.spec.has("identify") else None
+    replay = ctx.table(REPLAY) if ctx.spec.has("replay") else None
+    log_recording(RrdFile(ctx.output(rrd_name(ctx.stem))), ctx.channels(), fits, replay,
+                  name=ctx.stem, settings=settings)
+    return {}
+
+
+# -- batch adapters -----------------------------------------------------------------------------
+
+def drift_key_inputs(ctx: BatchContext) -> Mapping[str, Any]:
+    """What the new history is made of: every recording's fits key and night (see history)."""
+    return {"history": history_entries(ctx)}
+
+
+def run_drift(ctx: BatchContext) -> Mapping[str, Any]:
+    """Tonight's fits merged into ``drift.parquet``, charted per engine against its reference."""
+    return update_history(ctx, ctx.output(DRIFT))
+
+
+def run_report(ctx: BatchContext) -> Mapping[str, Any]:
+    """Everything → the self-contained ``report.html``."""
+    return write_morning_report(ctx, ctx.output(REPORT))
+
+
+STAGES: Mapping[str, RecordingStage | BatchStage] = {
+    s.name: s
+    for s in (
+        RecordingStage("ingest", (), (), ("ingest", "velocity"), lambda stem: (CHANNELS,), run_ingest),
+        RecordingStage("identify", ("ingest",), (), ("identify",), lambda stem: (FITS,), run_identify),
+        RecordingStage("replay", ("identify",), ("ingest",), ("replay",), lambda stem: (REPLAY,),
+                       run_replay),
+        RecordingStage("rerun", ("ingest",), ("identify", "replay"), ("rerun",),
+                       lambda stem: (rrd_name(stem),), run_rerun),
+        BatchStage("drift", ("identify",), (), ("drift",), (DRIFT,), drift_key_inputs, run_drift),
+        BatchStage("report", ("ingest",), ("identify", "drift", "replay", "rerun"), ("report",),
+                   (REPORT,), report_inputs, run_report),
+    )
+}
+"""Every stage a pipeline file may name."""
+
+RECORDING_ORDER = ("ingest", "identify", "replay", "rerun")
+BATCH_ORDER = ("drift", "report")

@@ -1,0 +1,643 @@
+"""The morning report: one self-contained HTML page of a nightly run.
+
+Alarms first, then the recordings (ok, or failed with the reason), then per engine and actuator
+the identified parameters against time and against oil temperature (each window's estimate with
+its ±kσ bar, the engine's reference as a shaded ±kσ band, drifting windows in red), the static
+maps ``f(u)`` of tonight's windows coloured by oil temperature, the replayed step responses of
+the designs on a representative window, and the designs' margins. Plots are inline SVG written
+here (no script, no external file, nothing fetched), so the page opens anywhere, offline, and a
+report of hundreds of windows renders in milliseconds — a plotting library's per-axes layout cost
+would take seconds for the same page.
+
+:func:`render_report` is pure (data in, HTML text out) and deterministic: the same data give the
+same bytes (no dates, no random ids).
+"""
+
+from __future__ import annotations
+
+import html
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from vctlog import ACTUATORS
+from vctlog.atomic import atomic_path
+from vctlog.model import StaticMap
+
+PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
+UNITS = {"u0": "duty", "a1": "deg/s", "a2": "deg/s", "b1": "deg/s", "b2": "deg/s", "u_lo": "duty",
+         "u_hi": "duty", "M": "s", "td_s": "s"}
+MAP_PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi")
+CONTROLLER_NAMES = {"pid": "PID", "nli_pid": "NLI-PID", "bench_pi": "bench PI"}
+CONTROLLER_COLOURS = {"pid": "#1f77b4", "nli_pid": "#ff7f0e"}
+OK_COLOUR, REF_COLOUR, ALARM_COLOUR = "#1f77b4", "#8c8c8c", "#d62728"
+STEP_PANEL_WIDTH = 258.0
+"""Four step panels (±small, ±large) side by side fit the page's 1060 px."""
+
+
+@dataclass(frozen=True)
+class ReportSettings:
+    """``[stages.report]``.
+
+    ``band_sigma``: half-width of the bars and bands, in standard deviations. ``parameters``:
+    those plotted against time and oil temperature. ``step_responses``: replay the designs of
+    one window per engine and actuator for the step-response plots.
+    """
+
+    title: str = "vctlog nightly report"
+    band_sigma: float = 2.0
+    parameters: tuple[str, ...] = PARAMETERS
+    step_responses: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.band_sigma > 0:
+            raise ValueError("band_sigma must be positive")
+        unknown = set(self.parameters) - set(PARAMETERS)
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {', '.join(sorted(unknown))} "
+                             f"(known: {', '.join(PARAMETERS)})")
+
+
+@dataclass(frozen=True)
+class RecordingRow:
+    """One recording of the run as the report lists it."""
+
+    stem: str
+    source: str
+    """The source file's name."""
+    status: str
+    """``ok`` or ``failed``."""
+    reason: str = ""
+    """Why it failed (with the stage); empty when ok."""
+    engine_id: str | None = None
+    started_at: str | None = None
+    duration_s: float | None = None
+    notes: tuple[str, ...] = ()
+    rrd: str | None = None
+    """Path of its ``.rrd`` relative to the report, when written."""
+
+
+@dataclass(frozen=True)
+class StepCurve:
+    """A replayed step response: one design on one window's model, one signed step (deg)."""
+
+    engine_id: str | None
+    actuator: str
+    recording: str
+    t_start_s: float
+    controller: str
+    step_deg: float
+    start_deg: float
+    t_s: np.ndarray
+    position_deg: np.ndarray
+
+
+@dataclass(frozen=True)
+class ReportData:
+    """Everything the report shows.
+
+    ``history``: the drift history (``drift.parquet``; or tonight's fits when the pipeline has no
+    drift stage): fits-table columns, with ``night``/``started_at``/``drift_reference`` when
+    known. ``replays``: tonight's replay tables. ``references``: engine → how its reference was
+    chosen. ``problems``: run-level failures (a batch stage that failed).
+    """
+
+    recordings: tuple[RecordingRow, ...]
+    history: pl.DataFrame
+    replays: pl.DataFrame
+    steps: tuple[StepCurve, ...] = ()
+    references: Mapping[str, str] = field(default_factory=dict)
+    problems: tuple[str, ...] = ()
+
+
+def write_report(path: Path, data: ReportData, settings: ReportSettings = ReportSettings()) -> Path:
+    """Render the report and write it to ``path`` atomically."""
+    text = render_report(data, settings)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)
+
+
+def render_report(data: ReportData, settings: ReportSettings = ReportSettings()) -> str:
+    """The report's HTML text."""
+    tonight = [r.stem for r in data.recordings]
+    history = data.history
+    current = history.filter(pl.col("recording").is_in(tonight)) if history.height else history
+    body = [
+        _header(data, settings),
+        _alarms(data, current),
+        _recordings(data, current),
+        *_actuator_sections(data, history, current, settings),
+        _viewing(data),
+    ]
+    return _PAGE.format(title=_e(settings.title), style=_CSS, body="\n".join(b for b in body if b))
+
+
+# -- sections -----------------------------------------------------------------------------------
+
+def _header(data: ReportData, settings: ReportSettings) -> str:
+    n_ok = sum(r.status == "ok" for r in data.recordings)
+    n_failed = len(data.recordings) - n_ok
+    nights = ""
+    if data.history.height and "night" in data.history.columns:
+        first, last = data.history["night"].min(), data.history["night"].max()
+        nights = f" · drift history {first} → {last}" if first != last else f" · drift history {first}"
+    failed = f' · <span class="bad">{n_failed} failed</span>' if n_failed else ""
+    return (f"<h1>{_e(settings.title)}</h1>\n<p class=\"summary\">{len(data.recordings)} recording(s): "
+            f"{n_ok} ok{failed}{nights}</p>")
+
+
+def _alarms(data: ReportData, current: pl.DataFrame) -> str:
+    items = [f'<li class="bad">{_e(p)}</li>' for p in data.problems]
+    failed = [r for r in data.recordings if r.status != "ok"]
+    if failed:
+        items.append(f'<li class="bad">{len(failed)} recording(s) failed: '
+                     + "; ".join(f"<b>{_e(r.source)}</b> — {_e(r.reason)}" for r in failed) + "</li>")
+    rows = []
+    if current.height and "drift_alarm" in current.columns:
+        flagged = current.filter(pl.col("drift_alarm").fill_null(False))
+        for (engine, rec, act), g in flagged.group_by(["engine_id", "recording", "actuator"],
+                                                      maintain_order=True):
+            total = current.filter((pl.col("recording") == rec) & (pl.col("actuator") == act)).height
+            params = sorted({p for s in g["drift_params"].to_list() if s for p in s.split(",")})
+            score = g["drift_score"].max() if "drift_score" in g.columns else None
+            rows.append((score or 0.0, engine, rec, act, g.height, total, params,
+                         float(g["t_start_s"].min())))
+    rows.sort(key=lambda r: (-r[0], str(r[1]), r[2], r[3]))
+    table = ""
+    if rows:
+        items.insert(0, f'<li class="bad">drift alarms on {len(rows)} actuator(s) of tonight\'s recordings</li>')
+        lines = "".join(
+            f"<tr><td>{_e(engine or '–')}</td><td>{_e(rec)}</td><td>{_e(act)}</td><td>{n}/{total}</td>"
+            f"<td>{_e(', '.join(params))}</td><td>{t0:.0f} s</td><td>{score:.2f}</td></tr>"
+            for score, engine, rec, act, n, total, params, t0 in rows)
+        table = ("<table class=\"alarms\"><tr><th>engine</th><th>recording</th><th>actuator</th>"
+                 "<th>windows alarmed</th><th>drifting parameters</th><th>first alarm at</th>"
+                 f"<th>score</th></tr>{lines}</table>")
+    if not items:
+        items.append('<li class="good">no drift alarms; every recording processed</li>')
+    return f'<section id="alarms"><h2>Alarms</h2><ul>{"".join(items)}</ul>{table}</section>'
+
+
+def _recordings(data: ReportData, current: pl.DataFrame) -> str:
+    lines = []
+    for r in data.recordings:
+        mine = current.filter(pl.col("recording") == r.stem) if current.height else current
+        windows = f"{int((mine['status'] == 'ok').sum())}/{mine.height}" if mine.height else "–"
+        alarms = (int(mine["drift_alarm"].fill_null(False).sum())
+                  if mine.height and "drift_alarm" in mine.columns else 0)
+        status = ('<span class="good">ok</span>' if r.status == "ok"
+                  else f'<span class="bad">failed</span> — {_e(r.reason)}')
+        rrd = (f'<a href="{_e(r.rrd)}">{_e(Path(r.rrd).name)}</a><br><code>vctlog view {_e(r.rrd)}</code>'
+               if r.rrd else "–")
+        notes = "<br>".join(_e(n) for n in r.notes)
+        lines.append(
+            f'<tr class="{_e(r.status)}"><td>{_e(r.stem)}</td><td>{status}</td><td>{_e(r.source)}</td>'
+            f"<td>{_e(r.engine_id or '–')}</td><td>{_e(r.started_at or '–')}</td>"
+            f"<td>{_duration(r.duration_s)}</td><td>{windows}</td><td>{alarms}</td><td>{rrd}</td>"
+            f'<td class="notes">{notes}</td></tr>')
+    return ('<section id="recordings"><h2>Recordings</h2><table><tr><th>recording</th><th>status</th>'
+            "<th>source</th><th>engine</th><th>started</th><th>duration</th><th>windows ok</th>"
+            f"<th>alarmed windows</th><th>Rerun</th><th>notes</th></tr>{''.join(lines)}</table></section>")
+
+
+def _actuator_sections(data: ReportData, history: pl.DataFrame, current: pl.DataFrame,
+                       settings: ReportSettings) -> list[str]:
+    if not history.height:
+        return []
+    out = []
+    for actuator in ACTUATORS:
+        mine = history.filter(pl.col("actuator") == actuator)
+        for engine in sorted(mine["engine_id"].unique().to_list(), key=lambda e: (e is None, e or "")):
+            rows = mine.filter(_is(pl.col("engine_id"), engine))
+            now = current.filter((pl.col("actuator") == actuator) & _is(pl.col("engine_id"), engine))
+            replays = data.replays
+            if replays.height:
+                replays = replays.filter((pl.col("actuator") == actuator) & _is(pl.col("engine_id"), engine))
+            steps = [s for s in data.steps if s.actuator == actuator and s.engine_id == engine]
+            out.append(_actuator_section(actuator, engine, rows, now, replays, steps,
+                                         data.references.get(str(engine), ""), settings))
+    return out
+
+
+def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now: pl.DataFrame,
+                      replays: pl.DataFrame, steps: list[StepCurve], reference: str,
+                      settings: ReportSettings) -> str:
+    ok = rows.filter(pl.col("status") == "ok")
+    k = settings.band_sigma
+    parts = [f'<section class="actuator"><h2>{_e(actuator)} · engine {_e(engine or "unknown")}</h2>',
+             f"<p>{ok.height} ok window(s) of {rows.height} in the history"
+             + (f"; reference: {_e(reference)}" if reference else "") + "</p>"]
+    if ok.height:
+        legend = (f"dots: windows, bars ±{k:g}σ; grey band: the reference ±{k:g}σ; "
+                  "grey dots: reference windows; red: drifting")
+        parts.append(f"<h3>Parameters against time</h3><p class=\"legend\">{legend}</p>")
+        parts.append(_parameter_grid(ok, "time", settings))
+        parts.append(f"<h3>Parameters against oil temperature</h3><p class=\"legend\">{legend}</p>")
+        parts.append(_parameter_grid(ok, "oil", settings))
+    now_ok = now.filter(pl.col("status") == "ok")
+    if now_ok.height:
+        parts.append("<h3>Static maps of tonight's windows</h3>")
+        parts.append(_static_map_plot(now_ok, ok))
+    if steps:
+        s = steps[0]
+        parts.append(f"<h3>Replayed step responses</h3><p class=\"legend\">designs tuned on "
+                     f"{_e(s.recording)}, window from {s.t_start_s:.0f} s, replayed on its model; "
+                     f"dashed: the step</p>")
+        parts.append(_step_plots(steps))
+    if replays.height:
+        parts.append("<h3>Designs and margins</h3>")
+        parts.append(_margin_table(replays))
+        designs = replays.filter(pl.col("controller").is_in(["pid", "nli_pid"]))
+        if designs.height:
+            parts.append(_margin_plots(designs))
+    parts.append("</section>")
+    return "\n".join(parts)
+
+
+def _viewing(data: ReportData) -> str:
+    if not any(r.rrd for r in data.recordings):
+        return ""
+    return ('<section id="viewing"><h2>Opening a recording in Rerun</h2><p>Each recording\'s '
+            "<code>.rrd</code> holds its channels, fits and replays. From the folder of this report, "
+            "<code>vctlog view STEM/STEM.rrd</code> opens it in the Rerun viewer, "
+            "<code>vctlog view --serve STEM/STEM.rrd</code> in the web viewer on localhost.</p></section>")
+
+
+def _margin_table(replays: pl.DataFrame) -> str:
+    cols = [("kp", "{:.4g}"), ("ki", "{:.4g}"), ("kd", "{:.4g}"), ("gm_db", "{:.1f}"),
+            ("pm_deg", "{:.1f}"), ("wc_rad_s", "{:.2f}"), ("overshoot_pct", "{:.1f}"),
+            ("settling_s", "{:.2f}"), ("rise_s", "{:.2f}"), ("fit_closed_loop_pct", "{:.1f}")]
+    present = [(c, f) for c, f in cols if c in replays.columns]
+    head = "".join(f"<th>{_e(c)}</th>" for c, _ in present)
+    lines = []
+    for controller in ("pid", "nli_pid", "bench_pi"):
+        d = replays.filter(pl.col("controller") == controller)
+        if not d.height:
+            continue
+        cells = []
+        for c, fmt in present:
+            v = d[c].cast(pl.Float64).drop_nulls()
+            v = v.filter(v.is_finite())
+            cells.append(f"<td>{fmt.format(v.median())}</td>" if v.len() else "<td>–</td>")
+        n = d.unique(["recording", "t_start_s"]).height
+        lines.append(f"<tr><td>{CONTROLLER_NAMES[controller]}</td><td>{n}</td>{''.join(cells)}</tr>")
+    return ("<p class=\"legend\">medians over tonight's windows (and steps)</p><table><tr><th>controller</th>"
+            f"<th>windows</th>{head}</tr>{''.join(lines)}</table>")
+
+
+# -- plots --------------------------------------------------------------------------------------
+
+def _parameter_grid(ok: pl.DataFrame, against: str, settings: ReportSettings) -> str:
+    k = settings.band_sigma
+    if against == "time":
+        x = _window_times(ok)
+        x_axis = _time_axis(x)
+    else:
+        x = ok["oil_temp_c"].cast(pl.Float64).fill_null(np.nan).to_numpy()
+        x_axis = _axis(x, "oil temperature (°C)")
+    ref = (ok["drift_reference"].fill_null(False).to_numpy() if "drift_reference" in ok.columns
+           else np.zeros(ok.height, dtype=bool))
+    flagged = ok["drift_params"].fill_null("").to_list() if "drift_params" in ok.columns else [""] * ok.height
+    panels = []
+    for p in (p for p in settings.parameters if p in ok.columns):
+        y = ok[p].cast(pl.Float64).fill_null(np.nan).to_numpy()
+        std = (ok[f"{p}_std"].cast(pl.Float64).fill_null(np.nan).to_numpy() if f"{p}_std" in ok.columns
+               else np.full(ok.height, np.nan))
+        bar = np.where(np.isfinite(std), k * std, 0.0)
+        centre, spread = _reference_band(y[ref], std[ref]) if ref.any() else (math.nan, math.nan)
+        band = (centre - k * spread, centre + k * spread) if math.isfinite(centre) else None
+        y_axis = _axis(np.concatenate((y, band or ())), "")
+        alarm = np.array([p in f.split(",") for f in flagged], dtype=bool)
+        panel = Panel(x_axis, y_axis, f"{p} ({UNITS[p]})")
+        if band is not None:
+            panel.band(*band, REF_COLOUR)
+            panel.hline(centre, REF_COLOUR)
+        panel.bars(x, y - bar, y + bar, OK_COLOUR)
+        panel.dots(x[~alarm & ~ref], y[~alarm & ~ref], OK_COLOUR)
+        panel.dots(x[ref & ~alarm], y[ref & ~alarm], REF_COLOUR)
+        panel.dots(x[alarm], y[alarm], ALARM_COLOUR, radius=3.2)
+        panels.append(panel)
+    return _grid(panels)
+
+
+def _reference_band(values: np.ndarray, stds: np.ndarray) -> tuple[float, float]:
+    """Median of the reference windows and the σ of one window about it: the larger of their
+    typical σ and their scatter (1.4826·MAD), as the drift chart takes it."""
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return math.nan, math.nan
+    centre = float(np.median(values))
+    scatter = 1.4826 * float(np.median(np.abs(values - centre))) if values.size >= 3 else 0.0
+    stds = stds[np.isfinite(stds)]
+    return centre, max(float(np.median(stds)) if stds.size else 0.0, scatter)
+
+
+def _window_times(frame: pl.DataFrame) -> np.ndarray:
+    """Each window's mid time, s since the Unix epoch: the recording's start (or its night's
+    midnight, UTC, when unknown) plus the window's middle."""
+    mids = ((frame["t_start_s"] + frame["t_end_s"]) / 2).to_numpy()
+    starts = frame["started_at"].to_list() if "started_at" in frame.columns else [None] * frame.height
+    nights = frame["night"].to_list() if "night" in frame.columns else [None] * frame.height
+    base = []
+    for start, night in zip(starts, nights):
+        if start is None and night is not None:
+            start = datetime(night.year, night.month, night.day, tzinfo=UTC)
+        base.append(start.timestamp() if start is not None else 0.0)
+    return np.asarray(base) + mids
+
+
+def _static_map_plot(now: pl.DataFrame, ok: pl.DataFrame) -> str:
+    maps = [(m, t) for m, t in ((_static_map(r), r.get("oil_temp_c")) for r in now.iter_rows(named=True)) if m]
+    if not maps:
+        return ""
+    lo = min(m.u_lo for m, _ in maps) - 0.03
+    hi = max(m.u_hi for m, _ in maps) + 0.03
+    u = np.linspace(lo, hi, 120)
+    curves = [m(u) for m, _ in maps]
+    reference = None
+    if "drift_reference" in ok.columns:
+        ref = ok.filter(pl.col("drift_reference").fill_null(False))
+        if ref.height:
+            reference = _static_map({p: ref[p].cast(pl.Float64).median() for p in MAP_PARAMETERS})
+    temps = np.array([np.nan if t is None else float(t) for _, t in maps])
+    t_lo, t_hi = (float(np.nanmin(temps)), float(np.nanmax(temps))) if np.isfinite(temps).any() else (0.0, 0.0)
+    all_y = np.concatenate([*curves, reference(u) if reference else []])
+    panel = Panel(_axis(u, "duty u"), _axis(all_y, "f(u) (deg/s)"), "steady-state velocity f(u)",
+                  width=560, height=300)
+    for curve, t in zip(curves, temps):
+        panel.line(u, curve, _viridis((t - t_lo) / (t_hi - t_lo) if t_hi > t_lo else 0.5), width=1.1)
+    if reference is not None:
+        panel.line(u, reference(u), "#000000", width=1.6, dash=True)
+    key = (f"colour: window oil temperature, {_swatch(0.0)} {t_lo:.0f} °C → {_swatch(1.0)} {t_hi:.0f} °C"
+           if t_hi > t_lo else f"oil temperature {t_lo:.0f} °C")
+    ref_key = "; dashed: the reference's median map" if reference is not None else ""
+    return f'<p class="legend">{key}{ref_key}</p>{_grid([panel], columns=1)}'
+
+
+def _static_map(row: Mapping) -> StaticMap | None:
+    try:
+        return StaticMap(*(float(row[p]) for p in MAP_PARAMETERS))
+    except (TypeError, ValueError, KeyError):
+        return None
+
+
+def _step_plots(steps: Sequence[StepCurve]) -> str:
+    sizes = sorted({s.step_deg for s in steps}, key=lambda v: (abs(v), -v))
+    panels = []
+    for size in sizes:
+        mine = [s for s in steps if s.step_deg == size]
+        t = np.concatenate([s.t_s for s in mine])
+        y = np.concatenate([s.position_deg - s.start_deg for s in mine] + [np.array([0.0, size])])
+        panel = Panel(_axis(t, "time from the step (s)", pad=0.0), _axis(y, "position change (deg)"),
+                      f"step {size:+g}°", width=STEP_PANEL_WIDTH)
+        panel.hline(size, "#000000", dash=True)
+        for s in mine:
+            panel.line(s.t_s, s.position_deg - s.start_deg, CONTROLLER_COLOURS.get(s.controller, "#000"))
+        panels.append(panel)
+    names = sorted({s.controller for s in steps})
+    key = ", ".join(f"{_swatch_colour(CONTROLLER_COLOURS.get(c, '#000'))} {CONTROLLER_NAMES.get(c, c)}"
+                    for c in names)
+    return f'<p class="legend">{key}</p>{_grid(panels, columns=4)}'
+
+
+def _margin_plots(designs: pl.DataFrame) -> str:
+    per_design = designs.unique(["recording", "t_start_s", "controller", "plant"], keep="first",
+                                maintain_order=True)
+    x = _window_times(per_design)
+    x_axis = _time_axis(x)
+    panels = []
+    for column, title in (("gm_db", "gain margin (dB)"), ("pm_deg", "phase margin (deg)")):
+        y = per_design[column].cast(pl.Float64).fill_null(np.nan).to_numpy()
+        panel = Panel(x_axis, _axis(y[np.isfinite(y)], ""), title)
+        for controller, colour in CONTROLLER_COLOURS.items():
+            sel = (per_design["controller"] == controller).to_numpy()
+            panel.dots(x[sel], y[sel], colour)
+        panels.append(panel)
+    key = ", ".join(f"{_swatch_colour(c)} {CONTROLLER_NAMES[n]}" for n, c in CONTROLLER_COLOURS.items())
+    return f'<p class="legend">{key}</p>{_grid(panels, columns=2)}'
+
+
+# -- a small SVG plotter --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Axis:
+    """A plot axis: its data range, tick positions and labels, and title."""
+
+    lo: float
+    hi: float
+    ticks: tuple[float, ...]
+    labels: tuple[str, ...]
+    title: str
+
+
+def _axis(values: np.ndarray, title: str, pad: float = 0.06) -> Axis:
+    """A numeric axis holding every finite value, with round ticks (1, 2 or 5 × 10ⁿ apart)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    lo, hi = (float(v.min()), float(v.max())) if v.size else (0.0, 1.0)
+    if hi - lo <= 1e-12 * max(1.0, abs(lo), abs(hi)):
+        half = max(abs(lo) * 0.05, 1e-3)
+        lo, hi = lo - half, hi + half
+    span = hi - lo
+    lo, hi = lo - pad * span, hi + pad * span
+    raw = (hi - lo) / 5
+    mag = 10.0 ** math.floor(math.log10(raw))
+    step = mag * next(m for m in (1.0, 2.0, 5.0, 10.0) if m * mag >= raw * (1 - 1e-9))
+    first = math.ceil(lo / step - 1e-9) * step
+    ticks = [first + i * step for i in range(int((hi - first) / step + 1e-9) + 1)]
+    decimals = max(0, -math.floor(math.log10(step) + 1e-9))
+    labels = tuple(f"{0.0 if abs(t) < 1e-9 * step else t:.{decimals}f}" for t in ticks)
+    return Axis(lo, hi, tuple(ticks), labels, title)
+
+
+_TIME_STEPS_S = (60, 300, 900, 1800, 3600, 3 * 3600, 6 * 3600, 12 * 3600, 86400, 2 * 86400,
+                 7 * 86400, 14 * 86400, 28 * 86400, 91 * 86400, 182 * 86400, 364 * 86400)
+
+
+def _time_axis(t: np.ndarray) -> Axis:
+    """A time axis over ``t`` (s since the epoch, UTC) with a few ticks at round clock times or
+    dates (few: a date and time label is wide)."""
+    v = np.asarray(t, dtype=float)
+    v = v[np.isfinite(v)]
+    lo, hi = (float(v.min()), float(v.max())) if v.size else (0.0, 3600.0)
+    if hi - lo < 60.0:
+        lo, hi = lo - 30.0, hi + 30.0
+    span = hi - lo
+    lo, hi = lo - 0.04 * span, hi + 0.04 * span
+    step = next((s for s in _TIME_STEPS_S if s >= (hi - lo) / 4), _TIME_STEPS_S[-1])
+    first = math.ceil(lo / step) * step
+    ticks = [first + i * step for i in range(int((hi - first) // step) + 1)]
+    start, end = (datetime.fromtimestamp(x, UTC) for x in (lo, hi))
+    if step >= 86400:
+        fmt, title = "%m-%d", f"date (UTC, {start:%Y})"
+    elif start.date() == end.date():
+        fmt, title = "%H:%M", f"time (UTC, {start:%Y-%m-%d})"
+    else:
+        fmt, title = "%m-%d %H:%M", f"time (UTC, {start:%Y})"
+    labels = tuple(datetime.fromtimestamp(x, UTC).strftime(fmt) for x in ticks)
+    return Axis(lo, hi, tuple(ticks), labels, title)
+
+
+class Panel:
+    """One plot box drawn into SVG elements: dots, bars, lines, bands in data coordinates.
+
+    Everything is clamped to the box, so a wild value or a huge σ bar stays inside its panel.
+    """
+
+    LEFT, RIGHT, TOP, BOTTOM = 56.0, 10.0, 20.0, 36.0
+
+    def __init__(self, x: Axis, y: Axis, title: str, width: float = 330.0, height: float = 200.0):
+        self.x, self.y, self.title = x, y, title
+        self.width, self.height = width, height
+        self._items: list[str] = []
+
+    @property
+    def _box(self) -> tuple[float, float, float, float]:
+        return self.LEFT, self.TOP, self.width - self.RIGHT, self.height - self.BOTTOM
+
+    def px(self, v: np.ndarray) -> np.ndarray:
+        x0, _, x1, _ = self._box
+        return np.clip(x0 + (np.asarray(v, float) - self.x.lo) / (self.x.hi - self.x.lo) * (x1 - x0), x0, x1)
+
+    def py(self, v: np.ndarray) -> np.ndarray:
+        _, y0, _, y1 = self._box
+        return np.clip(y1 - (np.asarray(v, float) - self.y.lo) / (self.y.hi - self.y.lo) * (y1 - y0), y0, y1)
+
+    def dots(self, x: np.ndarray, y: np.ndarray, colour: str, radius: float = 2.4) -> None:
+        ok = np.isfinite(x) & np.isfinite(y)
+        if ok.any():
+            # Zero-length segments with round caps: one element for any number of dots.
+            d = "".join(f"M{a:.1f} {b:.1f}h0" for a, b in zip(self.px(x[ok]), self.py(y[ok])))
+            self._items.append(f'<path class="dots" d="{d}" stroke="{colour}" '
+                               f'stroke-width="{2 * radius:g}" stroke-linecap="round"/>')
+
+    def bars(self, x: np.ndarray, y0: np.ndarray, y1: np.ndarray, colour: str) -> None:
+        ok = np.isfinite(x) & np.isfinite(y0) & np.isfinite(y1) & (y1 > y0)
+        if ok.any():
+            d = "".join(f"M{a:.1f} {b:.1f}V{c:.1f}"
+                        for a, b, c in zip(self.px(x[ok]), self.py(y0[ok]), self.py(y1[ok])))
+            self._items.append(f'<path d="{d}" stroke="{colour}" stroke-opacity="0.4" stroke-width="1.2"/>')
+
+    def line(self, x: np.ndarray, y: np.ndarray, colour: str, width: float = 1.3, dash: bool = False) -> None:
+        ok = np.isfinite(x) & np.isfinite(y)
+        d, pen = [], "M"
+        for a, b, good in zip(self.px(np.where(ok, x, 0)), self.py(np.where(ok, y, 0)), ok):
+            if good:
+                d.append(f"{pen}{a:.1f} {b:.1f}")
+                pen = "L"
+            else:
+                pen = "M"
+        if d:
+            style = ' stroke-dasharray="5 3"' if dash else ""
+            self._items.append(f'<path class="line" d="{"".join(d)}" fill="none" stroke="{colour}" '
+                               f'stroke-width="{width:g}"{style}/>')
+
+    def band(self, y0: float, y1: float, colour: str) -> None:
+        x0, _, x1, _ = self._box
+        top, bottom = float(self.py(y1)), float(self.py(y0))
+        self._items.append(f'<rect x="{x0:.1f}" y="{top:.1f}" width="{x1 - x0:.1f}" '
+                           f'height="{max(bottom - top, 0.5):.1f}" fill="{colour}" fill-opacity="0.2"/>')
+
+    def hline(self, y: float, colour: str, dash: bool = False) -> None:
+        x0, _, x1, _ = self._box
+        v = float(self.py(y))
+        style = ' stroke-dasharray="5 3"' if dash else ""
+        self._items.append(f'<path d="M{x0:.1f} {v:.1f}H{x1:.1f}" stroke="{colour}" stroke-width="1"{style}/>')
+
+    def svg(self) -> str:
+        x0, y0, x1, y1 = self._box
+        out = [(f'<svg class="plot" xmlns="http://www.w3.org/2000/svg" width="{self.width:g}" '
+                f'height="{self.height:g}" viewBox="0 0 {self.width:g} {self.height:g}">'),
+               f'<rect x="{x0}" y="{y0}" width="{x1 - x0:.1f}" height="{y1 - y0:.1f}" fill="#fff" stroke="#999"/>']
+        for t, label in zip(self.x.ticks, self.x.labels):
+            v = float(self.px(t))
+            out.append(f'<path d="M{v:.1f} {y0}V{y1}" stroke="#e6e6e6"/>'
+                       f'<text x="{v:.1f}" y="{y1 + 12:.1f}" text-anchor="middle">{_e(label)}</text>')
+        for t, label in zip(self.y.ticks, self.y.labels):
+            v = float(self.py(t))
+            out.append(f'<path d="M{x0} {v:.1f}H{x1}" stroke="#e6e6e6"/>'
+                       f'<text x="{x0 - 4}" y="{v + 3:.1f}" text-anchor="end">{_e(label)}</text>')
+        out.extend(self._items)
+        out.append(f'<text x="{(x0 + x1) / 2:.1f}" y="{self.height - 6:.1f}" text-anchor="middle">{_e(self.x.title)}</text>')
+        if self.y.title:
+            out.append(f'<text transform="translate(12 {(y0 + y1) / 2:.1f}) rotate(-90)" '
+                       f'text-anchor="middle">{_e(self.y.title)}</text>')
+        out.append(f'<text class="title" x="{x0}" y="{y0 - 6}">{_e(self.title)}</text></svg>')
+        return "".join(out)
+
+
+def _grid(panels: Sequence[Panel], columns: int = 3) -> str:
+    cells = "".join(p.svg() for p in panels)
+    return f'<div class="grid" style="--columns:{columns}">{cells}</div>'
+
+
+_VIRIDIS = ((0.0, (68, 1, 84)), (0.25, (59, 82, 139)), (0.5, (33, 145, 140)), (0.75, (94, 201, 98)),
+            (1.0, (253, 231, 37)))
+
+
+def _viridis(f: float) -> str:
+    """Colour at ``f`` ∈ [0, 1] on (a five-stop approximation of) the viridis scale."""
+    f = min(max(f if math.isfinite(f) else 0.5, 0.0), 1.0)
+    for (f0, c0), (f1, c1) in itertools.pairwise(_VIRIDIS):
+        if f <= f1:
+            w = (f - f0) / (f1 - f0)
+            return "#" + "".join(f"{round(a + w * (b - a)):02x}" for a, b in zip(c0, c1))
+    return "#fde725"
+
+
+def _swatch(f: float) -> str:
+    return _swatch_colour(_viridis(f))
+
+
+def _swatch_colour(colour: str) -> str:
+    return f'<span class="swatch" style="background:{colour}"></span>'
+
+
+# -- helpers ------------------------------------------------------------------------------------
+
+def _is(col: pl.Expr, value) -> pl.Expr:
+    return col.is_null() if value is None else col == value
+
+
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "–"
+    return f"{seconds / 60:.1f} min" if seconds >= 120 else f"{seconds:.0f} s"
+
+
+def _e(value) -> str:
+    return html.escape(str(value), quote=True)
+
+
+_CSS = """
+body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1060px; color: #222; }
+h1 { font-size: 1.5em; margin-bottom: 0.2em; } h2 { border-bottom: 1px solid #ccc; margin-top: 1.6em; }
+h3 { font-size: 1em; margin: 1.2em 0 0.3em; }
+table { border-collapse: collapse; font-size: 0.85em; margin: 0.5em 0; }
+td, th { border: 1px solid #ddd; padding: 3px 6px; text-align: left; vertical-align: top; }
+th { background: #f4f4f4; } .bad { color: #b00; font-weight: 600; } .good { color: #070; }
+.notes, .legend { font-size: 0.85em; color: #555; } code { background: #f4f4f4; padding: 0 3px; }
+.grid { display: grid; grid-template-columns: repeat(var(--columns), max-content); gap: 4px; }
+svg.plot { font-size: 10px; } svg.plot text.title { font-weight: 600; font-size: 11px; }
+.swatch { display: inline-block; width: 0.9em; height: 0.9em; vertical-align: middle; }
+"""
+
+_PAGE = """<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<title>{title}</title>
+<style>{style}</style>
+</head>
+<body>
+{body}
+</body>
+</html>
+"""

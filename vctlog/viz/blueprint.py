@@ -1,0 +1,108 @@
+"""The default blueprint of a vctlog ``.rrd``: the viewer's layout, saved in the file.
+
+One set of tabs per actuator, then the engine:
+
+- ``<a> · signals & window fit``: on the left, time series over the recording — position
+  (crank-event readings, Kalman ±2σ, reference), velocity (Kalman ±2σ), duty; on the right, the current window (the latest one ending at or before the time
+  cursor): Kalman vs model velocity and position over the window, identification part and
+  validation part in two colours (with the closed-loop replay on the position), and the
+  velocity residual.
+- ``<a> · model & drift``: the static maps of all windows over duty, coloured by oil
+  temperature, the current one highlighted; a grid of parameter trajectories (±2σ, drift
+  markers), the fits and the drift alarm; the log of status notes and alarms.
+- ``<a> · replays`` (with replays): the current window's step responses and duties, and a grid
+  of replay metrics per window.
+- ``engine``: speed, manifold pressure, oil temperature.
+
+The time panel opens on ``recording_time`` with the cursor at the end (the last window shown);
+scrub it, or switch to ``window`` to step through the windows. Time series open on all the
+data. Side panels start collapsed.
+"""
+
+from __future__ import annotations
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from vctlog.viz import paths
+from vctlog.viz.canvas import view_bounds
+from vctlog.viz.layout import ActuatorLayout, Layout
+
+FULL = rrb.TimeAxis(view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                                            end=rrb.TimeRangeBoundary.infinite()))
+"""Time axes open on all the data, on whichever timeline is active (the viewer's default is a
+minute around the cursor; axes linked across views would get that default back)."""
+
+
+def default_blueprint(layout: Layout) -> rrb.Blueprint:
+    """The layout above for what ``layout`` says the file holds."""
+    tabs: list[rrb.Container] = []
+    for a in layout.actuators:
+        tabs.extend(_actuator_tabs(a))
+    if layout.engine:
+        tabs.append(rrb.Vertical(
+            *(rrb.TimeSeriesView(origin=paths.engine(paths.ENGINE_SERIES[c]), name=c, axis_x=FULL)
+              for c in layout.engine),
+            name="engine",
+        ))
+    return rrb.Blueprint(
+        rrb.Tabs(*tabs, name="vctlog"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="expanded", timeline=paths.RECORDING_TIME, play_state="following"),
+        auto_layout=False,
+        auto_views=False,
+    )
+
+
+def _plot(canvas: str, name: str) -> rrb.Spatial2DView:
+    """A 2D plot of the canvas entity ``canvas`` (its series, axes and transform)."""
+    parent = canvas.rsplit("/", 1)[0] or "/"
+    return rrb.Spatial2DView(origin=parent, contents=f"{canvas}/**", name=name, visual_bounds=view_bounds())
+
+
+def _actuator_tabs(a: ActuatorLayout) -> list[rrb.Container]:
+    n = a.name
+    signals = rrb.Vertical(
+        rrb.TimeSeriesView(origin=f"/{n}/position", name=f"{n} position (deg)", axis_x=FULL),
+        rrb.TimeSeriesView(origin=f"/{n}/velocity", name=f"{n} velocity (deg/s)", axis_x=FULL),
+        rrb.TimeSeriesView(origin=paths.duty(n), name=f"{n} duty", axis_x=FULL),
+        row_shares=[2.0, 2.0, 1.0],
+    )
+    if not a.windows:
+        return [rrb.Horizontal(signals, name=f"{n} · signals")]
+    window = rrb.Vertical(
+        _plot(paths.model_canvas(n, "velocity"), "window: velocity, Kalman vs model"),
+        _plot(paths.model_canvas(n, "position"), "window: position, Kalman vs model"),
+        _plot(paths.model_canvas(n, "residual"), "window: velocity residual"),
+    )
+    tabs: list[rrb.Container] = [rrb.Horizontal(signals, window, column_shares=[3.0, 2.0],
+                                                name=f"{n} · signals & window fit")]
+    trends = [rrb.TimeSeriesView(origin=paths.param(n, p), name=p, axis_x=FULL) for p in a.parameters]
+    trends += [
+        rrb.TimeSeriesView(origin=f"/{n}/fit", name="fit (%)", axis_x=FULL),
+        rrb.TimeSeriesView(origin=f"/{n}/drift", name="drift alarm", axis_x=FULL),
+    ]
+    log = rrb.TextLogView(origin=paths.text_log(n), name="status & drift log")
+    tabs.append(rrb.Horizontal(
+        rrb.Vertical(_plot(paths.map_canvas(n), "static maps f(u) by oil temperature"), log, row_shares=[3.0, 1.0])
+        if a.models else log,
+        rrb.Grid(*trends, grid_columns=3),
+        column_shares=[2.0, 3.0],
+        name=f"{n} · model & drift",
+    ))
+    if a.traces or a.metrics:
+        replays: list[rrb.View | rrb.Container] = []
+        if a.traces:
+            replays.append(rrb.Vertical(
+                _plot(paths.replay_canvas(n, "position"), "window: step replays, position"),
+                _plot(paths.replay_canvas(n, "duty"), "window: step replays, duty"),
+            ))
+        if a.metrics:
+            replays.append(rrb.Grid(
+                *(rrb.TimeSeriesView(origin=f"/{n}/replay/metrics/{metric}", name=metric, axis_x=FULL)
+                  for metric in a.metrics),
+                grid_columns=2,
+            ))
+        tabs.append(rrb.Horizontal(*replays, name=f"{n} · replays"))
+    return tabs

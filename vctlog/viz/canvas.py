@@ -1,0 +1,135 @@
+"""2D plots in Rerun's spatial 2D view: a data → screen transform and labelled axes.
+
+Rerun plots scalars only against a timeline; curves over duty (static maps) or over the time
+within a window or a step (fits, replays) are line strips in a 2D view instead. That view has
+its y axis pointing down and one scale for both axes, so a :class:`Canvas` maps the data box
+``x_range × y_range`` onto a ``width × height`` screen box with y up: the series keep their
+data coordinates (in the file and in the viewer's hover) under a canvas entity that carries
+the transform, and the canvas draws its own axes, grid and tick labels in data coordinates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from vctlog.viz import paths
+
+AXIS_COLOR = (170, 170, 170)
+GRID_COLOR = (60, 60, 60)
+WIDTH, HEIGHT = 1000.0, 600.0
+"""Screen box every canvas is drawn in (2D view units; y down)."""
+
+
+@dataclass(frozen=True)
+class Canvas:
+    """A plot box: data ranges and axis titles, drawn in the :data:`WIDTH` × :data:`HEIGHT` box."""
+
+    x_range: tuple[float, float]
+    y_range: tuple[float, float]
+    x_title: str
+    y_title: str
+
+    def __post_init__(self) -> None:
+        (x0, x1), (y0, y1) = self.x_range, self.y_range
+        if not (np.isfinite([x0, x1, y0, y1]).all() and x0 < x1 and y0 < y1):
+            raise ValueError(f"Canvas needs finite increasing ranges, got x {self.x_range}, y {self.y_range}")
+
+    def transform(self) -> rr.Transform3D:
+        """Data → screen: ``x0 ↦ 0``, ``x1 ↦ WIDTH``, ``y1 ↦ 0`` (top), ``y0 ↦ HEIGHT``."""
+        (x0, x1), (y0, y1) = self.x_range, self.y_range
+        sx = WIDTH / (x1 - x0)
+        sy = HEIGHT / (y1 - y0)
+        return rr.Transform3D(translation=[-x0 * sx, y1 * sy, 0.0], scale=[sx, -sy, 1.0])
+
+    @property
+    def header(self) -> tuple[float, float]:
+        """Data point of the caption line above the box, right of the y title."""
+        (x0, x1), (_, y1) = self.x_range, self.y_range
+        return x0 + 0.7 * (x1 - x0), y1 + 0.07 * (y1 - self.y_range[0])
+
+    def axes(self) -> tuple[rr.LineStrips2D, rr.Points2D]:
+        """Axis lines, grid and zero line (strips), tick and axis labels (points), in data units."""
+        (x0, x1), (y0, y1) = self.x_range, self.y_range
+        xt, yt = nice_ticks(x0, x1), nice_ticks(y0, y1)
+        dx, dy = 0.012 * (x1 - x0), 0.02 * (y1 - y0)
+        strips = [[(x0, y0), (x1, y0)], [(x0, y0), (x0, y1)]]
+        colors = [AXIS_COLOR, AXIS_COLOR]
+        strips += [[(x, y0 - dy), (x, y0)] for x in xt] + [[(x0 - dx, y), (x0, y)] for y in yt]
+        colors += [AXIS_COLOR] * (len(xt) + len(yt))
+        strips += [[(x, y0), (x, y1)] for x in xt] + [[(x0, y), (x1, y)] for y in yt]
+        colors += [GRID_COLOR] * (len(xt) + len(yt))
+        if y0 < 0.0 < y1:
+            strips.append([(x0, 0.0), (x1, 0.0)])
+            colors.append(AXIS_COLOR)
+        lines = rr.LineStrips2D(strips, colors=colors, radii=rr.Radius.ui_points(0.5), draw_order=0.0)
+        points = [(x, y0 - 2.5 * dy) for x in xt] + [(x0 - 4 * dx, y) for y in yt]
+        labels = [tick_label(x, xt) for x in xt] + [tick_label(y, yt) for y in yt]
+        points += [(0.5 * (x0 + x1), y0 - 7.0 * dy), (x0 + 0.15 * (x1 - x0), self.header[1])]
+        labels += [self.x_title, self.y_title]
+        marks = rr.Points2D(points, labels=labels, show_labels=True, colors=[AXIS_COLOR],
+                            radii=rr.Radius.ui_points(0.1), draw_order=0.0)
+        return lines, marks
+
+    def log(self, stream: rr.RecordingStream, canvas_path: str) -> None:
+        """Log the transform and the axes of this canvas at ``canvas_path`` (static)."""
+        lines, marks = self.axes()
+        stream.log(canvas_path, self.transform(), static=True)
+        stream.log(paths.axes(canvas_path), lines, marks, static=True)
+
+
+def view_bounds() -> rrb.VisualBounds2D:
+    """What a 2D view of a canvas shows: the box and its labels, whatever the data does outside."""
+    return rrb.VisualBounds2D(x_range=(-0.1 * WIDTH, 1.04 * WIDTH), y_range=(-0.12 * HEIGHT, 1.25 * HEIGHT))
+
+
+def padded_range(values: np.ndarray, margin: float = 0.05) -> tuple[float, float]:
+    """``[min, max]`` of the finite ``values`` widened by ``margin`` of the span on each side.
+
+    A constant (or empty) series gets ±1 around its value (around 0), so the range is never empty.
+    """
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return -1.0, 1.0
+    lo, hi = float(v.min()), float(v.max())
+    if hi - lo <= 1e-12 * max(1.0, abs(lo), abs(hi)):
+        return lo - 1.0, hi + 1.0
+    pad = margin * (hi - lo)
+    return lo - pad, hi + pad
+
+
+def nice_ticks(lo: float, hi: float, target: int = 6) -> np.ndarray:
+    """Round tick values (1, 2 or 5 × 10ⁿ apart) inside ``[lo, hi]``: the widest such spacing
+    up to 1.5× ``(hi − lo)/target``, so between about ``target``/1.5 and 1.5·``target`` ticks."""
+    raw = (hi - lo) / max(target, 1)
+    mag = 10.0 ** np.floor(np.log10(raw))
+    step = mag * max(m for m in (1.0, 2.0, 5.0, 10.0) if m * mag <= 1.5 * raw)
+    first = np.ceil(lo / step) * step
+    ticks = first + step * np.arange(int(np.floor((hi - first) / step + 1e-9)) + 1)
+    # exact zeros print as "0", not "-0" or "1e-17"
+    return np.where(np.abs(ticks) < 1e-9 * step, 0.0, ticks)
+
+
+def tick_label(value: float, ticks: np.ndarray) -> str:
+    """``value`` with as many decimals as the tick spacing needs."""
+    step = float(np.min(np.diff(ticks))) if len(ticks) > 1 else 1.0
+    decimals = max(0, int(-np.floor(np.log10(step) + 1e-9)))
+    return f"{value:.{decimals}f}"
+
+
+def thinned(x: np.ndarray, y: np.ndarray, points: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """At most ``points`` samples of the curve ``(x, y)``: every k-th one from the first, with
+    the smallest such k, and the last (so the curve spans the same x). ``points`` None, or a
+    curve that short: as is. Samples kept are unchanged data points."""
+    n = len(y)
+    if points is None or n <= points:
+        return x, y
+    k = -(-(n - 1) // (points - 1))
+    keep = np.arange(0, n, k)
+    if keep[-1] != n - 1:
+        keep = np.append(keep[: points - 1], n - 1)
+    return x[keep], y[keep]

@@ -1,0 +1,103 @@
+"""Columns for ``send_columns``: the time indexes of a vctlog ``.rrd`` and the series on them.
+
+Everything is sent as whole columns (one ``send_columns`` call per entity): per-sample
+``log`` calls are two orders of magnitude slower on hour-long channels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+
+from vctlog.viz.paths import RECORDING_TIME, WALL_CLOCK, WINDOW
+
+
+def time_ns(t_s: np.ndarray) -> np.ndarray:
+    """Seconds → whole nanoseconds, rounded (a plain float → int cast truncates 0.29 s to 289999999 ns)."""
+    return np.round(np.asarray(t_s, dtype=np.float64) * 1e9).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class Times:
+    """Where rows go: ``recording_time`` at ``t_s`` (s); ``wall_clock`` at ``start_ns + t_s``
+    when the start is known (``start_ns`` ≠ 0: it is then the channels' MCAP ``log_time``);
+    ``window`` at ``window`` (per-window rows, else None)."""
+
+    t_s: np.ndarray
+    start_ns: int
+    window: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def indexes(self, keep: np.ndarray | None = None) -> list[rr.TimeColumn]:
+        """The time columns of the rows ``keep`` (a boolean mask or indices; None: all)."""
+        return self._all if keep is None else self._columns(keep)
+
+    @cached_property
+    def _all(self) -> list[rr.TimeColumn]:
+        # the series of one actuator share their ticks: their index columns are built once
+        return self._columns(None)
+
+    def _columns(self, keep: np.ndarray | None) -> list[rr.TimeColumn]:
+        ns = time_ns(self.t_s if keep is None else np.asarray(self.t_s)[keep])
+        out = []
+        if self.window is not None:
+            w = np.asarray(self.window if keep is None else np.asarray(self.window)[keep], dtype=np.int64)
+            out.append(rr.TimeColumn(WINDOW, sequence=w))
+        out.append(rr.TimeColumn(RECORDING_TIME, duration=ns.view("timedelta64[ns]")))
+        if self.start_ns:
+            out.append(rr.TimeColumn(WALL_CLOCK, timestamp=(ns + self.start_ns).view("datetime64[ns]")))
+        return out
+
+
+def send_scalars(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray) -> None:
+    """One scalar per row; rows with a non-finite value are left out (the line joins their
+    neighbours: the viewer would draw a gap but also stretch its y axis to 0 for it)."""
+    values = np.asarray(values, dtype=np.float64)
+    keep = np.isfinite(values)
+    if keep.any():
+        stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep),
+                            columns=rr.Scalars.columns(scalars=values[keep]))
+
+
+def send_measurements(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray,
+                      sigma: np.ndarray | None, band_sigmas: float) -> None:
+    """Values with a band of ±``band_sigmas``·σ. Rerun draws ±√variance, so the variance
+    logged is ``(band_sigmas·σ)²``; a non-finite σ logs 0 (no band there), ``sigma`` None no
+    variance at all. Rows with a non-finite value are left out, as in :func:`send_scalars`."""
+    values = np.asarray(values, dtype=np.float64)
+    keep = np.isfinite(values)
+    if not keep.any():
+        return
+    kwargs = {}
+    if sigma is not None:
+        half = band_sigmas * np.asarray(sigma, dtype=np.float64)
+        kwargs["variances"] = np.where(np.isfinite(half), half * half, 0.0)[keep]
+    stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep),
+                        columns=rr.Measurements.columns(values=values[keep], **kwargs))
+
+
+_STRIPS_TYPE = rr.components.LineStrip2DBatch([[(0.0, 0.0)]]).as_arrow_array().type
+
+
+def line_strips(per_row: list[list[tuple[np.ndarray, np.ndarray]]]) -> rr.ComponentColumn:
+    """The ``LineStrips2D`` strips column whose row i holds the strips ``per_row[i]``, each an
+    ``(x, y)`` pair of equal-length arrays (a row without strips clears the entity there).
+
+    Built as one Arrow array of float32 points: the SDK's own conversion goes strip by strip.
+    """
+    strips = [s for row in per_row for s in row]
+    points = np.empty((sum(len(x) for x, _ in strips), 2), dtype=np.float32)
+    if strips:
+        points[:, 0] = np.concatenate([x for x, _ in strips])
+        points[:, 1] = np.concatenate([y for _, y in strips])
+    offsets = np.concatenate(([0], np.cumsum([len(x) for x, _ in strips], dtype=np.int64))).astype(np.int32)
+    array = pa.ListArray.from_arrays(pa.array(offsets), pa.FixedSizeListArray.from_arrays(pa.array(points.ravel()), 2))
+    return rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(),
+                              rr.components.LineStrip2DBatch(array.cast(_STRIPS_TYPE)),
+                              lengths=[len(row) for row in per_row])

@@ -1,0 +1,103 @@
+"""The tables a recording's ``.rrd`` is made from, checked before anything is logged.
+
+- channels: :class:`vctlog.channels.Channels` (CONTRACT §2), as read back from ``channels.mcap``;
+- fits: the fits table (CONTRACT §3), one row per (actuator, window) of this recording;
+- replay: the replay table (CONTRACT §3), one row per (actuator, window, controller, plant, step);
+- replay traces: the time series behind the replay table, one row per sample (below).
+
+**Replay traces** (a polars frame; extra columns are ignored):
+
+============== ======= ==========================================================================
+column         dtype   meaning
+============== ======= ==========================================================================
+actuator       Utf8    ``inlet`` / ``exhaust``
+t_start_s      Float64 the window's ``t_start_s``, exactly as in the fits table (s)
+controller     Utf8    ``pid``, ``nli_pid`` or ``bench_pi``
+plant          Utf8    ``model`` or ``physics``
+step_deg       Float64 signed step (deg, +40 = 40° advance); null for ``bench_pi``
+t_s            Float64 s since the step (controllers) or since the window start (``bench_pi``)
+reference_deg  Float64 reference the loop follows (deg)
+position_deg   Float64 replayed position (deg)
+duty           Float64 replayed duty (fraction 0–1)
+============== ======= ==========================================================================
+
+The samples of one trace (one actuator, window, controller, plant, step) are consecutive rows,
+in increasing ``t_s``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import polars as pl
+
+REPLAY_TRACE_SCHEMA: dict[str, type[pl.DataType]] = {
+    "actuator": pl.Utf8,
+    "t_start_s": pl.Float64,
+    "controller": pl.Utf8,
+    "plant": pl.Utf8,
+    "step_deg": pl.Float64,
+    "t_s": pl.Float64,
+    "reference_deg": pl.Float64,
+    "position_deg": pl.Float64,
+    "duty": pl.Float64,
+}
+TRACE_KEYS = ("actuator", "t_start_s", "controller", "plant", "step_deg")
+"""Columns that name one trace — and one row of the replay table."""
+
+FITS_COLUMNS = ("actuator", "t_start_s", "t_end_s", "oil_temp_c", "u0", "a1", "a2", "b1", "b2",
+                "u_lo", "u_hi", "M", "td_s", "fit_train_pct", "fit_valid_pct", "status",
+                "drift_alarm", "drift_params")
+"""Fits-table columns the ``.rrd`` draws from (the ``<name>_std`` columns are used when present)."""
+
+def checked_fits(fits: pl.DataFrame) -> pl.DataFrame:
+    """``fits`` after checking it has the columns drawn and holds one recording."""
+    _require(fits, FITS_COLUMNS, "fits table")
+    _one_recording(fits, "fits table")
+    return fits
+
+
+def checked_replay(replay: pl.DataFrame) -> pl.DataFrame:
+    """``replay`` after checking its key columns and that it holds one recording."""
+    _require(replay, TRACE_KEYS, "replay table")
+    _one_recording(replay, "replay table")
+    return replay
+
+
+def checked_traces(traces: pl.DataFrame) -> pl.DataFrame:
+    """The replay traces with :data:`REPLAY_TRACE_SCHEMA`'s columns, cast to its dtypes."""
+    _require(traces, tuple(REPLAY_TRACE_SCHEMA), "replay traces")
+    return traces.select(pl.col(name).cast(dtype) for name, dtype in REPLAY_TRACE_SCHEMA.items())
+
+
+def _require(frame: pl.DataFrame, columns: tuple[str, ...], what: str) -> None:
+    missing = [c for c in columns if c not in frame.columns]
+    if missing:
+        raise ValueError(f"{what} lacks column(s) {', '.join(missing)}")
+
+
+def _one_recording(frame: pl.DataFrame, what: str) -> None:
+    if "recording" in frame.columns and frame["recording"].n_unique() > 1:
+        raise ValueError(f"{what} holds several recordings; one .rrd shows one recording")
+
+
+def trace_blocks(traces: pl.DataFrame) -> Iterator[tuple[tuple, slice]]:
+    """``(key, rows)`` of every trace in ``traces`` (checked, see :func:`checked_traces`): its
+    :data:`TRACE_KEYS` values and its slice of rows. ``ValueError`` when the rows of a trace are
+    not consecutive or its ``t_s`` does not increase."""
+    if traces.is_empty():
+        return
+    starts = traces.select(pl.any_horizontal(pl.col(k).ne_missing(pl.col(k).shift(1)) for k in TRACE_KEYS))
+    first = np.flatnonzero(starts.to_series().to_numpy())
+    keys = traces[first].select(TRACE_KEYS)
+    if keys.is_duplicated().any():
+        raise ValueError("replay traces: the rows of each trace must be consecutive")
+    t = traces["t_s"].to_numpy()
+    step = np.diff(t)
+    step[first[1:] - 1] = 1.0  # a new trace may start anywhere
+    if not (step > 0.0).all():
+        raise ValueError("replay traces: t_s must increase within each trace")
+    bounds = np.append(first, traces.height)
+    for key, lo, hi in zip(keys.iter_rows(), bounds[:-1], bounds[1:], strict=True):
+        yield key, slice(int(lo), int(hi))

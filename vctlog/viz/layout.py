@@ -1,0 +1,121 @@
+"""What one recording's ``.rrd`` holds, decided from its tables before anything is logged.
+
+The writer logs what a :class:`Layout` lists and the blueprint lays out the same list, so the
+two cannot disagree (and the blueprint can be sent first, for a viewer that is watching live).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import polars as pl
+
+from vctlog import ACTUATORS
+from vctlog.channels import Channels
+from vctlog.viz import paths
+
+CLOSED_LOOP = "bench_pi"
+"""The controller whose replay is the closed-loop validation over the whole window."""
+
+STEP_METRICS = ("overshoot_pct", "settling_s", "settling_1deg_s", "rise_s")
+"""Replay metrics of one step; the others (margins, closed-loop fit) are one per controller."""
+
+
+@dataclass(frozen=True)
+class ReplayTrace:
+    """One charted replay: controller, plant and step (``step`` is the entity name, e.g. ``advance_40``)."""
+
+    controller: str
+    plant: str
+    step_deg: float
+    step: str
+
+
+@dataclass(frozen=True)
+class ActuatorLayout:
+    """What is logged of one actuator.
+
+    ``position_band``: the channels carry ``position_std_deg``. ``measured``: the crank raster
+    carries this actuator's readings. ``windows``: number of fits rows; ``models``: any of them
+    with a model (status ok). ``parameters``: charted parameters (some finite value).
+    ``traces``: step replays with traces; ``closed_loop``: plants with a ``bench_pi`` trace.
+    ``metrics``: the replay metrics with some finite value.
+    """
+
+    name: str
+    position_band: bool
+    measured: bool
+    windows: int
+    models: bool
+    parameters: tuple[str, ...]
+    traces: tuple[ReplayTrace, ...]
+    closed_loop: tuple[str, ...]
+    metrics: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What is logged of one recording: its actuators (in CONTRACT order) and the ``/engine``
+    frame columns present."""
+
+    actuators: tuple[ActuatorLayout, ...]
+    engine: tuple[str, ...]
+
+
+def recording_layout(channels: Channels, fits: pl.DataFrame | None, replay: pl.DataFrame | None,
+                     trace_keys: list[tuple] | None) -> Layout:
+    """The layout of a recording's ``.rrd`` from its (checked) tables; ``trace_keys``: the
+    :data:`~vctlog.viz.inputs.TRACE_KEYS` values of every replay trace (or None)."""
+    actuators = []
+    for a in ACTUATORS:
+        if a not in channels.actuators:
+            continue
+        frame = channels.actuators[a]
+        reading = f"{ACTUATORS[a]}_deg"
+        windows = fits.filter(pl.col("actuator") == a) if fits is not None else None
+        n = windows.height if windows is not None else 0
+        # replays are drawn per window: without the fits there is nowhere to put them
+        actuators.append(ActuatorLayout(
+            name=a,
+            position_band="position_std_deg" in frame.columns,
+            measured=reading in channels.crank.columns and channels.crank[reading].is_not_null().any(),
+            windows=n,
+            models=n > 0 and bool((windows["status"] == "ok").any()),
+            parameters=_charted_parameters(windows),
+            traces=_traces(trace_keys, a) if n else (),
+            closed_loop=_closed_loop(trace_keys, a) if n else (),
+            metrics=_metrics(replay, a) if n else (),
+        ))
+    engine = tuple(c for c in paths.ENGINE_SERIES if c in channels.engine.columns and channels.engine.height)
+    return Layout(tuple(actuators), engine)
+
+
+def _charted_parameters(windows: pl.DataFrame | None) -> tuple[str, ...]:
+    if windows is None or windows.is_empty():
+        return ()
+    return tuple(
+        p for p in paths.PARAMETERS
+        if p in windows.columns and np.isfinite(windows[p].cast(pl.Float64).fill_null(np.nan).to_numpy()).any()
+    )
+
+
+def _traces(trace_keys: list[tuple] | None, a: str) -> tuple[ReplayTrace, ...]:
+    if not trace_keys:
+        return ()
+    found = {(c, p, step) for actuator, _, c, p, step in trace_keys
+             if actuator == a and c != CLOSED_LOOP and step is not None}
+    return tuple(ReplayTrace(c, p, step, paths.step_name(step)) for c, p, step in sorted(found))
+
+
+def _closed_loop(trace_keys: list[tuple] | None, a: str) -> tuple[str, ...]:
+    if not trace_keys:
+        return ()
+    return tuple(sorted({p for actuator, _, c, p, _ in trace_keys if actuator == a and c == CLOSED_LOOP}))
+
+
+def _metrics(replay: pl.DataFrame | None, a: str) -> tuple[str, ...]:
+    if replay is None:
+        return ()
+    rows = replay.filter(pl.col("actuator") == a)
+    return tuple(m for m in paths.METRICS if m in rows.columns and rows[m].cast(pl.Float64).is_finite().any())
