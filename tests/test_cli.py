@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -89,3 +91,11 @@ def test_replay_on_the_physics_and_across_windows(workdir, tmp_path):
     physics = replay.filter(pl.col("plant") == "physics")
     assert set(physics["controller"]) == {"pid", "nli_pid"}
     assert physics["settling_s"].is_finite().any()
+
+
+def test_rerun_command_writes_the_recordings_rrd(workdir):
+    assert main(["rerun", str(workdir), "--quiet"]) == 0
+    rrd = workdir / "steps_hot_a.rrd"
+    assert rrd.is_file() and rrd.stat().st_size > 100_000
+    rerun = Path(sys.executable).parent / "rerun"
+    assert subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True).returncode == 0

@@ -150,6 +150,24 @@ def cmd_nightly(args: argparse.Namespace) -> int:
                        pipeline=Path(args.pipeline) if args.pipeline else None, quiet=args.quiet)
 
 
+def cmd_rerun(args: argparse.Namespace) -> int:
+    import polars as pl
+
+    from vctlog.viz import LiveViewer, RrdFile, log_recording
+    from vctlog.workflow import recording_name
+
+    folder = Path(args.dir)
+    channels = _channels_in(folder)
+    name = recording_name(channels)
+    tables = {n: pl.read_parquet(folder / f"{n}.parquet") if (folder / f"{n}.parquet").is_file() else None
+              for n in ("fits", "replay")}
+    sink = LiveViewer(args.connect) if args.connect else RrdFile(folder / f"{name}.rrd")
+    log_recording(sink, channels, tables["fits"], tables["replay"], name=name)
+    if not args.quiet:
+        print(args.connect or folder / f"{name}.rrd")
+    return EXIT_OK
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     from vctlog.viz import view
 
@@ -209,6 +227,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pipeline", default=None, help="another pipeline file")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_nightly)
+
+    p = sub.add_parser("rerun", help="DIR's channels, fits and replays -> DIR/<stem>.rrd, or to a viewer")
+    p.add_argument("dir", help="a folder written by ingest (and identify, replay)")
+    p.add_argument("--connect", default=None, metavar="URL",
+                   help="stream to a running viewer instead, e.g. rerun+http://127.0.0.1:9876/proxy")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_rerun)
 
     p = sub.add_parser("view", help="open a recording's .rrd in the Rerun viewer")
     p.add_argument("path", help="an .rrd file")

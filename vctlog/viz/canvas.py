@@ -3,7 +3,7 @@
 Rerun plots scalars only against a timeline; curves over duty (static maps) or over the time
 within a window or a step (fits, replays) are line strips in a 2D view instead. That view has
 its y axis pointing down and one scale for both axes, so a :class:`Canvas` maps the data box
-``x_range × y_range`` onto a ``width × height`` screen box with y up: the series keep their
+``x_range × y_range`` onto the :data:`WIDTH` × :data:`HEIGHT` screen box with y up: the series keep their
 data coordinates (in the file and in the viewer's hover) under a canvas entity that carries
 the transform, and the canvas draws its own axes, grid and tick labels in data coordinates.
 """

@@ -434,6 +434,12 @@ def _log_maps(stream: rr.RecordingStream, a: ActuatorLayout, windows: pl.DataFra
 
 # -- replays ---------------------------------------------------------------------------------
 
+def _replay_color(controller: str, step_deg: float | None) -> tuple[int, int, int]:
+    """The controller's colour; darker for a retarding (negative) step, to tell the two apart."""
+    base = CONTROLLER_COLORS.get(controller, OTHER_CONTROLLER)
+    return tuple(round(0.6 * c) for c in base) if step_deg is not None and step_deg < 0 else base
+
+
 def _window_of(index: dict[float, int], actuator: str, t_start_s: float) -> int:
     try:
         return index[t_start_s]
@@ -464,7 +470,7 @@ def _log_traces(stream: rr.RecordingStream, a: ActuatorLayout, rec: _Recording, 
                "duty").log(stream, paths.replay_canvas(a.name, "duty"))
     for trace in a.traces:
         blocks = [by_key.get((trace.controller, trace.plant, trace.step_deg), {}).get(i) for i in range(n)]
-        color = CONTROLLER_COLORS.get(trace.controller, OTHER_CONTROLLER)
+        color = _replay_color(trace.controller, trace.step_deg)
         key = (trace.controller, trace.plant, trace.step)
         _send_strips(stream, paths.replay_trace(a.name, "position", *key), rows,
                      [[strip(b, ref), strip(b, pos)] if b else [] for b in blocks], [REFERENCE, color])
@@ -490,7 +496,7 @@ def _log_metrics(stream: rr.RecordingStream, a: ActuatorLayout, replay: pl.DataF
             step = paths.step_name(key[2]) if per_step else None
             path = paths.replay_metric(a.name, metric, key[0], key[1], step)
             label = " ".join(filter(None, (key[0], key[1], step)))
-            stream.log(path, rr.SeriesLines(names=label, colors=[CONTROLLER_COLORS.get(key[0], OTHER_CONTROLLER)]),
+            stream.log(path, rr.SeriesLines(names=label, colors=[_replay_color(key[0], key[2] if per_step else None)]),
                        static=True)
             per_window = np.full(len(rows), np.nan)  # a window without the figure has no row
             per_window[[_window_of(index, a.name, t) for t in group["t_start_s"].to_list()]] = group[metric].to_numpy()
