@@ -8,7 +8,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
+
+# Batch numerics here are many small solves: a multi-threaded BLAS on a shared machine made
+# them ~100x slower (measured), and nightly parallelism is by processes anyway. Set before
+# numpy loads; an explicit setting by the user wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from contextlib import contextmanager
 from pathlib import Path
 
