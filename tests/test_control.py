@@ -11,7 +11,14 @@ import pytest
 from scipy.signal import lfilter
 
 from vctlog.control.inversion import NLIPID
-from vctlog.control.margins import inverted_plant, loop_margins
+from vctlog.control.margins import (
+    LOOP_FORMS,
+    inverted_plant,
+    loop_margins,
+    loop_response,
+    loop_response_at,
+)
+from vctlog.control.model_loop import loop_law, model_loop
 from vctlog.control.pid import PID, DiscretePID, PIDGains
 from vctlog.control.replay import (
     REPLAY_SCHEMA,
@@ -29,6 +36,15 @@ from vctlog.control.truth_model import physics_model
 from vctlog.control.tuning import TuningSettings, analyse, tune
 from vctlog.model import ActuatorModel, LinearisedPlant, StaticMap
 from vctlog.sim import PHASERS, SIMPLIFIED, SimConfig, simulate
+from vctlog.sim.bench import (
+    TICK_S,
+    BenchPI,
+    LoopRecord,
+    SensorSpec,
+    SimplifiedPlant,
+    run_loop,
+)
+from vctlog.sim.engine import EngineProfile, engine_profile
 from vctlog.sim.physics import INLET
 
 T = 0.01
@@ -135,6 +151,22 @@ def test_nli_inverts_a_map_flat_at_its_null():
     assert c.update(0.0, 0.0) == pytest.approx(0.5)
 
 
+def test_the_map_on_one_float_is_the_array_path_exactly():
+    """The controllers evaluate f and f⁻¹ on plain floats every tick: that path must give the
+    array path's numbers to the bit, at the null, the limits, beyond them, and on a flat null."""
+    rng = np.random.default_rng(4)
+    flat = StaticMap(u0=0.5, a1=0.0, a2=2000.0, b1=0.0, b2=-1500.0, u_lo=0.2, u_hi=0.8)
+    for f in (SIMPLIFIED["inlet"].f, SIMPLIFIED["exhaust"].f, flat):
+        u = np.concatenate((rng.uniform(-0.2, 1.2, 2000), [f.u0, f.u_lo, f.u_hi, 0.0, 1.0, -np.inf, np.inf]))
+        reach = max(-f(f.u_lo), f(f.u_hi))
+        v = np.concatenate((rng.uniform(-1.5, 1.5, 2000) * reach, rng.uniform(-1e-3, 1e-3, 200),
+                            [0.0, f(f.u_lo), f(f.u_hi), -np.inf, np.inf]))
+        assert [f(float(x)) for x in u] == f(u).tolist()
+        assert [f.inverse(float(x)) for x in v] == f.inverse(v).tolist()
+        assert type(f(0.5)) is float and type(f.inverse(1.0)) is float
+    assert np.isnan(flat.inverse(float("nan"))) and np.isnan(flat(float("nan")))
+
+
 # -- margins ------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("gains, plant", [(PAPER_PID, PAPER_PID_PLANT), (PAPER_NLI, PAPER_NLI_PLANT)])
@@ -151,6 +183,15 @@ def test_margins_agree_with_python_control(gains, plant):
     assert pade.pm_deg == pytest.approx(34.9 if gains is PAPER_PID else 49.0, abs=1e-3)
     # Padé overstates the gain margin (less phase lag than the delay above 1/td)
     assert exact.gm_db < pade.gm_db - 0.5
+
+
+@pytest.mark.parametrize("form", LOOP_FORMS)
+def test_the_loop_at_one_frequency_is_the_loop_on_a_grid(form):
+    """Root finders refine crossings with the scalar twin of the vectorised loop response."""
+    w = np.geomspace(0.1, 300.0, 50)
+    for gains, plant in ((PAPER_PID, PAPER_PID_PLANT), (PAPER_NLI, PAPER_NLI_PLANT)):
+        at = loop_response_at(gains, plant, form)
+        np.testing.assert_allclose([at(float(x)) for x in w], loop_response(gains, plant, w, form), rtol=1e-13)
 
 
 def test_worst_margins_catch_a_crossover_beyond_a_phase_crossing():
@@ -186,6 +227,20 @@ def test_tuned_controllers_meet_their_margins_and_sit_on_them(which, physics_hot
         assert 0.0 < g.tau <= s.tau_max_rad_s
     nli = tune("nli_pid", model, s)
     assert nli.plant == inverted_plant(model)
+
+
+@pytest.mark.parametrize("which, kind, gains", [
+    ("inlet", "pid", (0.0551107840142326, 0.32590934243324, 0.00454663968117419, 100.0, 11.827425367386263)),
+    ("inlet", "nli_pid", (14.797594900334671, 44.369740176150316, 0.42003901047780157, 96.99705872939577,
+                          5.996885368871238)),
+    ("exhaust", "pid", (0.07176286243096672, 0.3214439554995026, 0.003699861057808177, 100.0, 8.958504290675977)),
+    ("exhaust", "nli_pid", (11.911996603035378, 27.835960822811728, 0.30155503602199785, 100.0, 4.673601202290245)),
+])
+def test_the_designs_are_those_of_the_plain_numpy_search(which, kind, gains):
+    """The shape search and the margin scans run compiled and cached; the designs are the ones
+    the straightforward numpy implementation found (its output, to rounding)."""
+    d = tune(kind, SIMPLIFIED[which])
+    assert dataclasses.astuple(d.gains) == pytest.approx(gains, rel=1e-9)
 
 
 def test_linear_pid_is_linearised_off_the_flat_null():
@@ -304,6 +359,113 @@ def test_anti_windup_bounds_the_overshoot_of_a_40deg_step(kind):
         assert wound[step].overshoot_pct > with_aw[step].overshoot_pct + 8.0
 
 
+# -- the compiled loop ----------------------------------------------------------------------------
+
+def _both_loops(model: ActuatorModel, make, reference: np.ndarray, *, duty0: float, seed: int = 3,
+                sensor: SensorSpec | None = None) -> tuple[LoopRecord, LoopRecord]:
+    """The bench loop of a fresh controller from ``make`` on ``model`` (travel 60°), run by the
+    Python objects and compiled, on the same crank events and sensor noise."""
+    sensor = sensor or SensorSpec()
+    rng = np.random.default_rng(seed)
+    profile = engine_profile(len(reference) * TICK_S, dt=TICK_S, rng=rng, rpm=1500.0, oil_temp_c=90.0)
+    events, _ = profile.crank_events()
+    noise = rng.standard_normal(len(events))
+    y0 = float(reference[0])
+    python = run_loop(SimplifiedPlant(model, 60.0, profile, y0), make(), reference, profile, events, sensor, noise,
+                      duty0=duty0)
+    compiled = model_loop(SimplifiedPlant(model, 60.0, profile, y0), loop_law(make(), duty0), reference, profile,
+                          events, sensor, noise, duty0=duty0)
+    return python, compiled
+
+
+def _assert_same_record(a: LoopRecord, b: LoopRecord) -> None:
+    for field in dataclasses.fields(LoopRecord):
+        np.testing.assert_allclose(getattr(b, field.name), getattr(a, field.name), rtol=1e-12, atol=1e-9,
+                                   err_msg=field.name)
+
+
+# Steps across the travel, onto both end stops (below 0 and beyond 60°) and back, small and large.
+STOP_REFERENCE = np.repeat([20.0, 50.0, 45.0, -5.0, 30.0, 70.0, 12.0, 14.0], 120)
+
+
+@pytest.mark.parametrize("kind", ["pid", "nli_pid", "bench_pi"])
+@pytest.mark.parametrize("td_steps", [1, 3, 6])
+def test_the_compiled_loop_is_the_python_loop(kind, td_steps):
+    """PID (11), NLI-PID and bench PI on (9) with delay, end stops, crank-angle sampling, sensor
+    noise and quantisation: the compiled loop's record is the Python objects' one."""
+    model = dataclasses.replace(SIMPLIFIED["inlet"], td_steps=td_steps)
+    make = BenchPI if kind == "bench_pi" else tune(kind, model).build
+    python, compiled = _both_loops(model, make, STOP_REFERENCE, duty0=model.f.u0)
+    _assert_same_record(python, compiled)
+    # the run went through what the kernel has to get right
+    assert python.duty.min() == 0.0 and python.duty.max() == 1.0  # saturated both ways
+    assert (python.position_deg == 0.0).any() and (python.position_deg == 60.0).any()  # both stops
+    assert np.unique(python.reading_deg).size > 100  # noisy, quantised readings, one per two ticks
+    assert 0.4 * len(STOP_REFERENCE) < len(python.event_true_deg) < 0.6 * len(STOP_REFERENCE)
+
+
+def test_the_compiled_nli_inverts_a_flat_null_and_a_wound_up_pid_as_python_does():
+    flat = StaticMap(u0=0.5, a1=0.0, a2=2000.0, b1=0.0, b2=-1500.0, u_lo=0.2, u_hi=0.8)
+    model = ActuatorModel(flat, M=0.03, td_steps=2)
+    ref = np.repeat([30.0, 31.0, 29.5, 45.0], 150)
+    python, compiled = _both_loops(model, lambda: NLIPID(PIDGains(3.0, 2.0, 0.05, 60.0, 0.5), flat), ref,
+                                   duty0=0.4, seed=8, sensor=SensorSpec(noise_deg=0.5, quant_deg=0.05))
+    _assert_same_record(python, compiled)
+    inside = (python.duty > flat.u_lo) & (python.duty < flat.u_hi) & (python.duty != flat.u0)
+    assert inside.sum() > 100  # the inverse itself, on both sides of the null
+    no_aw = PIDGains(0.2, 1.0, 0.002, 100.0, 0.0)
+    _assert_same_record(*_both_loops(SIMPLIFIED["exhaust"], lambda: PID(no_aw), STOP_REFERENCE, duty0=0.9))
+
+
+class _Counted:
+    """A controller the compiled loop does not know: replays run it in Python."""
+
+    def __init__(self, controller):
+        self.controller = controller
+        self.updates = 0
+
+    def reset(self, duty0: float) -> None:
+        self.controller.reset(duty0)
+
+    def update(self, reference_deg: float, measured_deg: float) -> float:
+        self.updates += 1
+        return self.controller.update(reference_deg, measured_deg)
+
+
+@pytest.mark.parametrize("kind", ["pid", "nli_pid"])
+def test_step_replays_on_a_model_run_compiled_and_give_the_python_loops_responses(kind):
+    model = SIMPLIFIED["exhaust"]
+    settings = ReplaySettings(applications=2, hold_s=1.0)
+    design = tune(kind, model)
+    counted: list[_Counted] = []
+
+    def in_python() -> _Counted:
+        counted.append(_Counted(design.build()))
+        return counted[-1]
+
+    assert loop_law(in_python(), model.f.u0) is None
+    counted.clear()
+    python = replay_steps(in_python, ModelPlant(model), duty0=model.f.u0, settings=settings)
+    assert sum(c.updates for c in counted) == 2 * (100 + 4 * 100)  # both sizes ran tick by tick
+    compiled = replay_steps(design.build, ModelPlant(model), duty0=model.f.u0, settings=settings)
+    for a, b in zip(python, compiled, strict=True):
+        assert a.step_deg == b.step_deg and a.start_deg == b.start_deg
+        np.testing.assert_allclose(b.position_deg, a.position_deg, rtol=1e-12, atol=1e-9)
+        assert dataclasses.astuple(b.metrics) == pytest.approx(dataclasses.astuple(a.metrics), rel=1e-9, abs=1e-12)
+
+
+class _ResumedBenchPI(BenchPI):
+    """The bench PI picked up mid-record, as the Python closed-loop validation ran it: whatever
+    the loop rests at, the integrator starts at ``state0``."""
+
+    def __init__(self, state0: float, **gains):
+        super().__init__(**gains)
+        self.state0 = state0
+
+    def reset(self, duty0: float) -> None:
+        super().reset(self.state0)
+
+
 # -- closed-loop validation and the replay table -------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -325,6 +487,21 @@ def test_closed_loop_validation_scores_the_true_model_high_and_a_wrong_one_lower
     bad = closed_loop_fit(wrong, simplified_recording)
     assert good.fit_pct > 90.0
     assert bad.fit_pct < good.fit_pct - 10.0
+
+
+def test_closed_loop_validation_is_the_python_loop_of_the_bench_pi(simplified_recording):
+    model = SIMPLIFIED["inlet"]
+    frame = simplified_recording.slice(300, 1500)
+    fit = closed_loop_fit(model, frame)
+    t = frame["t_s"].to_numpy()
+    ref, duty, meas = (frame[c].to_numpy() for c in ("reference_deg", "duty", "position_deg"))
+    zeros = np.zeros_like(t)
+    profile = EngineProfile(t - t[0], zeros, zeros, zeros, zeros, zeros)
+    pi = _ResumedBenchPI(duty[0] - BenchPI.kp * (ref[0] - meas[0]))
+    python = run_loop(SimplifiedPlant(model, 60.0, profile, float(meas[0])), pi, ref, profile, profile.t_s[1:],
+                      SensorSpec(noise_deg=0.0, quant_deg=1e-9), np.zeros(len(t) - 1), duty0=float(duty[0]))
+    np.testing.assert_allclose(fit.replayed_deg, python.position_deg, rtol=1e-12, atol=1e-9)
+    assert np.ptp(python.position_deg) > 10.0 and fit.fit_pct > 90.0
 
 
 def _fits_row(model: ActuatorModel, t0: float, t1: float, status: str = "ok") -> dict:

@@ -14,6 +14,7 @@ range: duty above the null advances the actuator (positive velocity).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,6 +82,10 @@ class StaticMap:
 
     def __call__(self, u: np.ndarray | float) -> np.ndarray | float:
         """Steady-state velocity (deg/s) at duty ``u`` (vectorised)."""
+        if isinstance(u, (float, int)):
+            # Controllers call this once per tick: plain floats, the same operations as below.
+            d = min(max(u, self.u_lo), self.u_hi) - self.u0
+            return float((self.a1 + self.a2 * d) * d if d >= 0.0 else (self.b1 + self.b2 * d) * d)
         d = np.clip(u, self.u_lo, self.u_hi) - self.u0
         out = np.where(d >= 0.0, (self.a1 + self.a2 * d) * d, (self.b1 + self.b2 * d) * d)
         return out if np.ndim(out) else float(out)
@@ -107,6 +112,8 @@ class StaticMap:
         monotonic (see :meth:`is_monotonic`).
         """
         v_lo, v_hi = self(self.u_lo), self(self.u_hi)
+        if isinstance(v, (float, int)):
+            return self._inverse_scalar(float(v), v_lo, v_hi)
         v = np.clip(np.asarray(v, dtype=float), v_lo, v_hi)
         w = np.abs(v)
         # Above u0: a1·d + a2·d² = w. Below, with e = u0 − u: b1·e − b2·e² = w.
@@ -120,6 +127,23 @@ class StaticMap:
         u = np.where(v >= v_hi, self.u_hi, np.where(v <= v_lo, self.u_lo, u))
         u = np.where(v == 0.0, self.u0, u)
         return u if u.ndim else float(u)
+
+    def _inverse_scalar(self, v: float, v_lo: float, v_hi: float) -> float:
+        """:meth:`inverse` of one float, with the array path's operations in the same order."""
+        if math.isnan(v):
+            return v
+        v = min(max(v, v_lo), v_hi)
+        if v == 0.0:
+            return float(self.u0)
+        if v >= v_hi:
+            return float(self.u_hi)
+        if v <= v_lo:
+            return float(self.u_lo)
+        w = abs(v)
+        s0, c = (self.a1, self.a2) if v >= 0.0 else (self.b1, -self.b2)
+        den = s0 + math.sqrt(max(s0 * s0 + 4.0 * c * w, 0.0))
+        mag = 2.0 * w / den if den > 0.0 else 0.0
+        return float(min(max(self.u0 + mag if v > 0.0 else self.u0 - mag, self.u_lo), self.u_hi))
 
     def is_monotonic(self) -> bool:
         """True when ``f`` never decreases over ``[u_lo, u_hi]`` (all four edge slopes ≥ 0)."""

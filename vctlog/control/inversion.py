@@ -47,6 +47,16 @@ class NLIPID:
         return self._law.integral
 
     @property
+    def law(self) -> DiscretePID:
+        """The discrete law (11) the velocity command comes from."""
+        return self._law
+
+    @property
+    def reach(self) -> tuple[float, float]:
+        """The map's velocities (deg/s) at the ends of the duty range, ``(f(duty_min), f(duty_max))``."""
+        return self._v_min, self._v_max
+
+    @property
     def last_command(self) -> float:
         """The velocity command (deg/s) of the last tick, before saturation."""
         return self._last_command

@@ -26,10 +26,14 @@ less than 0.1 rad between points, refined by Brent's method.
 
 from __future__ import annotations
 
+import cmath
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
+import numba
 import numpy as np
 from scipy.optimize import brentq
 
@@ -86,12 +90,50 @@ def plant_response(plant: LinearisedPlant, omega: np.ndarray, form: LoopForm, T:
     raise ValueError(f"loop form must be one of {LOOP_FORMS}, not {form!r}")
 
 
+def controller_response(gains: PIDGains, omega: np.ndarray, form: LoopForm, T: float = T_CTRL) -> np.ndarray:
+    """``C(jω)`` in ``form``: the continuous (11) for ``exact``/``pade``, the discrete law for ``sampled``."""
+    omega = np.asarray(omega, dtype=float)
+    return gains.discrete_response(omega, T) if form == "sampled" else gains.response(1j * omega)
+
+
 def loop_response(gains: PIDGains, plant: LinearisedPlant, omega: np.ndarray, form: LoopForm,
                   T: float = T_CTRL) -> np.ndarray:
-    """``L(jω) = C·P`` in ``form``: the continuous (11) for ``exact``/``pade``, the discrete law for ``sampled``."""
-    omega = np.asarray(omega, dtype=float)
-    c = gains.discrete_response(omega, T) if form == "sampled" else gains.response(1j * omega)
-    return c * plant_response(plant, omega, form, T)
+    """``L(jω) = C·P`` in ``form`` (:func:`controller_response`, :func:`plant_response`)."""
+    return controller_response(gains, omega, form, T) * plant_response(plant, omega, form, T)
+
+
+def loop_response_at(gains: PIDGains, plant: LinearisedPlant, form: LoopForm,
+                     T: float = T_CTRL) -> Callable[[float], complex]:
+    """:func:`loop_response` at one frequency (rad/s), as a function of it: the same formulas
+    on Python complex numbers, for root finders that evaluate the loop point by point."""
+    kp, ki, kd, tau = gains.kp, gains.ki, gains.kd, gains.tau
+    K, M, td = plant.gain, plant.M, plant.td_s
+    if form == "exact":
+        def at(w: float) -> complex:
+            s = 1j * w
+            return (kp + ki / s + kd * s / (s / tau + 1.0)) * (K * cmath.exp(-s * td) / (s * (M * s + 1.0)))
+    elif form == "pade":
+        half_td = 0.5 * td
+
+        def at(w: float) -> complex:
+            s = 1j * w
+            h = half_td * s
+            return (kp + ki / s + kd * s / (s / tau + 1.0)) * (K * (1.0 - h) / (1.0 + h) / (s * (M * s + 1.0)))
+    elif form == "sampled":
+        tt = tau * T
+        ki_T, kd_2tau = ki * T, 2.0 * kd * tau
+        td_steps = round(td / T)
+        a = M / (M + T)
+        gain = K * (1.0 - a) * T
+
+        def at(w: float) -> complex:
+            z = cmath.exp(1j * w * T)
+            zi = cmath.exp(-(1j * w) * T)
+            c = kp + ki_T * z / (z - 1.0) + kd_2tau * (z - 1.0) / ((2.0 + tt) * z - (2.0 - tt))
+            return c * (gain * zi**td_steps / ((1.0 - a * zi) * (1.0 - zi)))
+    else:
+        raise ValueError(f"loop form must be one of {LOOP_FORMS}, not {form!r}")
+    return at
 
 
 def frequency_grid(plant: LinearisedPlant, form: LoopForm, T: float = T_CTRL) -> np.ndarray:
@@ -110,68 +152,142 @@ def frequency_grid(plant: LinearisedPlant, form: LoopForm, T: float = T_CTRL) ->
     return np.concatenate((low, high, [w_hi]))
 
 
-def margins_of(response: Callable[[np.ndarray], np.ndarray], omega: np.ndarray) -> Margins:
-    """Margins of the loop whose frequency response is ``response`` (vectorised), scanned on ``omega``.
+def margins_of(response_at: Callable[[float], complex], omega: np.ndarray, on_grid: np.ndarray) -> Margins:
+    """Margins of the loop whose frequency response is ``on_grid`` on the frequencies ``omega``
+    (rad/s) and ``response_at(w)`` at any one of them.
 
     Crossings are located on the grid; only the ones that can be the most critical are
     refined (the nearest to 0 dB, resp. the smallest ``|PM|``, their runners-up and the worst).
     """
-    L = response(omega)
-    mag = np.abs(L)
-    logm = np.log(mag)
-    sin_phase = L.imag / mag
-
-    def log_mag(w: float) -> float:
-        return float(np.log(np.abs(response(np.array([w]))[0])))
-
-    def sin_arg(w: float) -> float:
-        v = response(np.array([w]))[0]
-        return float(v.imag / abs(v))
-
-    # Phase crossings: sin(arg L) changes sign on the negative real side. Refined: the two
-    # nearest 0 dB (python-control's choice) and the one of largest |L| (the worst).
-    pc = _brackets(sin_phase)
-    pc = pc[(L.real[pc] + L.real[pc + 1]) < 0.0]
-    level = logm[pc] + logm[pc + 1]
-    pc = np.unique(np.concatenate((pc[np.argsort(np.abs(level))[:2]], pc[np.argsort(-level)[:1]])))
-    wpc = _refine(sin_arg, omega, pc)
-    if wpc.size:
-        gm = 1.0 / np.abs(response(wpc))
-        i = int(np.argmin(np.abs(np.log(gm))))
-        gm_db, w_pc = float(20.0 * np.log10(gm[i])), float(wpc[i])
-        gm_worst = float(20.0 * np.log10(gm.min()))
-    else:
-        gm_db, w_pc, gm_worst = float("inf"), float("nan"), float("inf")
-
-    gc = _brackets(logm)
-    pm_grid = np.remainder(np.angle(L[gc], deg=True), 360.0) - 180.0
-    gc = np.unique(np.concatenate((gc[np.argsort(np.abs(pm_grid))[:2]], gc[np.argsort(pm_grid)[:1]])))
-    wgc = _refine(log_mag, omega, gc)
-    if wgc.size:
-        pm = np.remainder(np.angle(response(wgc), deg=True), 360.0) - 180.0
-        i = int(np.argmin(np.abs(pm)))
-        pm_deg, w_gc = float(pm[i]), float(wgc[i])
-        pm_worst = float(pm.min())
-    else:
-        pm_deg, w_gc, pm_worst = float("inf"), float("nan"), float("inf")
+    pc, gc = _crossing_brackets(np.ascontiguousarray(on_grid, dtype=complex), True)
+    gm_db, w_pc, gm_worst = _gain_margins(response_at, omega, pc)
+    pm_deg, w_gc, pm_worst = _phase_margins(response_at, omega, gc)
     return Margins(gm_db=gm_db, pm_deg=pm_deg, wgc_rad_s=w_gc, wpc_rad_s=w_pc,
                    gm_worst_db=gm_worst, pm_worst_deg=pm_worst)
 
 
-def _brackets(values: np.ndarray) -> np.ndarray:
-    """Indices ``i`` where ``values`` changes sign between grid points ``i`` and ``i + 1``
-    (a value that is exactly zero counts with the interval it ends)."""
-    s = np.sign(values)
-    return np.flatnonzero((s[:-1] * s[1:] < 0.0) | ((s[1:] == 0.0) & (s[:-1] != 0.0)))
+def _gain_margins(response_at: Callable[[float], complex], omega: np.ndarray,
+                  pc: np.ndarray) -> tuple[float, float, float]:
+    """The most critical gain margin (dB), its phase crossover (rad/s) and the worst gain margin
+    (dB) of the loop ``response_at``, from its phase crossings in the grid brackets ``pc``."""
+
+    def sin_arg(w: float) -> float:
+        v = response_at(w)
+        return v.imag / abs(v)
+
+    wpc = _refine(sin_arg, omega, pc)
+    if not wpc:
+        return float("inf"), float("nan"), float("inf")
+    gm = [1.0 / abs(response_at(w)) for w in wpc]
+    i = min(range(len(gm)), key=lambda k: abs(math.log(gm[k])))
+    return 20.0 * math.log10(gm[i]), wpc[i], 20.0 * math.log10(min(gm))
 
 
-def _refine(fn: Callable[[float], float], omega: np.ndarray, idx: np.ndarray) -> np.ndarray:
+def _phase_margins(response_at: Callable[[float], complex], omega: np.ndarray,
+                   gc: np.ndarray) -> tuple[float, float, float]:
+    """The most critical phase margin (deg), its gain crossover (rad/s) and the worst phase
+    margin (deg), from the gain crossovers in the grid brackets ``gc``."""
+
+    def log_mag(w: float) -> float:
+        return math.log(abs(response_at(w)))
+
+    wgc = _refine(log_mag, omega, gc)
+    if not wgc:
+        return float("inf"), float("nan"), float("inf")
+    pm = [math.degrees(cmath.phase(response_at(w))) % 360.0 - 180.0 for w in wgc]
+    i = min(range(len(pm)), key=lambda k: abs(pm[k]))
+    return pm[i], wgc[i], min(pm)
+
+
+@numba.njit(cache=True)
+def _crossing_brackets(L, gain_crossovers):
+    """Grid brackets ``[i, i + 1]`` of the crossings of ``L`` that can be the most critical.
+
+    Phase crossings, where ``sin(arg L)`` changes sign on the negative real side: the two
+    nearest 0 dB (python-control's choice) and the one of largest ``|L|`` (the worst). Gain
+    crossovers (when ``gain_crossovers``), where ``log|L|`` changes sign: the two of smallest
+    ``|PM|`` on the grid and the one of least PM. Sorted indices, each once; a value exactly
+    zero counts with the interval it ends.
+    """
+    n = len(L)
+    logm = np.empty(n)
+    sin_sign = np.empty(n)
+    for i in range(n):
+        m = abs(L[i])
+        logm[i] = np.log(m)
+        sin_sign[i] = np.sign(L[i].imag / m)
+    pc = np.empty(n, dtype=np.int64)
+    level = np.empty(n)
+    n_pc = 0
+    for i in range(n - 1):
+        a, b = sin_sign[i], sin_sign[i + 1]
+        if (a * b < 0.0 or (b == 0.0 and a != 0.0)) and L[i].real + L[i + 1].real < 0.0:
+            pc[n_pc] = i
+            level[n_pc] = logm[i] + logm[i + 1]
+            n_pc += 1
+    picked_pc = _pick(pc[:n_pc], np.abs(level[:n_pc]), -level[:n_pc])
+    if not gain_crossovers:
+        return picked_pc, np.empty(0, dtype=np.int64)
+    gc = np.empty(n, dtype=np.int64)
+    pm = np.empty(n)
+    n_gc = 0
+    for i in range(n - 1):
+        a, b = np.sign(logm[i]), np.sign(logm[i + 1])
+        if a * b < 0.0 or (b == 0.0 and a != 0.0):
+            gc[n_gc] = i
+            pm[n_gc] = np.remainder(np.degrees(np.arctan2(L[i].imag, L[i].real)), 360.0) - 180.0
+            n_gc += 1
+    return picked_pc, _pick(gc[:n_gc], np.abs(pm[:n_gc]), pm[:n_gc])
+
+
+@numba.njit(cache=True)
+def _pick(idx, closeness, worstness):
+    """``idx`` at the two smallest ``closeness`` and the smallest ``worstness`` (the first on
+    ties), sorted, each once."""
+    first = second = worst = -1
+    for k in range(len(idx)):
+        if first < 0 or closeness[k] < closeness[first]:
+            first, second = k, first
+        elif second < 0 or closeness[k] < closeness[second]:
+            second = k
+        if worst < 0 or worstness[k] < worstness[worst]:
+            worst = k
+    return np.unique(np.array([idx[k] for k in (first, second, worst) if k >= 0], dtype=np.int64))
+
+
+def _refine(fn: Callable[[float], float], omega: np.ndarray, idx: np.ndarray) -> list[float]:
     """The zero of ``fn`` in each bracket ``[omega[i], omega[i + 1]]`` (Brent's method)."""
-    return np.array([brentq(fn, omega[i], omega[i + 1], xtol=1e-12, rtol=1e-13) for i in idx], dtype=float)
+    return [brentq(fn, omega[i], omega[i + 1], xtol=1e-12, rtol=1e-13) for i in idx]
+
+
+@lru_cache(maxsize=64)
+def plant_on_grid(plant: LinearisedPlant, form: LoopForm, T: float = T_CTRL) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`frequency_grid` and the plant's response on it (read-only): tuning analyses one
+    plant with many controllers."""
+    omega = _grid(plant, form == "sampled", T)
+    p = plant_response(plant, omega, form, T)
+    p.flags.writeable = False
+    return omega, p
+
+
+@lru_cache(maxsize=64)
+def _grid(plant: LinearisedPlant, sampled: bool, T: float) -> np.ndarray:
+    """:func:`frequency_grid`, read-only; ``exact`` and ``pade`` share theirs."""
+    omega = frequency_grid(plant, "sampled" if sampled else "exact", T)
+    omega.flags.writeable = False
+    return omega
 
 
 def loop_margins(gains: PIDGains, plant: LinearisedPlant, form: LoopForm = "exact",
                  T: float = T_CTRL) -> Margins:
     """Margins of the PID ``gains`` on ``plant`` in ``form`` (see the module docstring)."""
-    omega = frequency_grid(plant, form, T)
-    return margins_of(lambda w: loop_response(gains, plant, w, form, T), omega)
+    omega, p = plant_on_grid(plant, form, T)
+    return margins_of(loop_response_at(gains, plant, form, T), omega, controller_response(gains, omega, form, T) * p)
+
+
+def worst_gain_margin_db(gains: PIDGains, plant: LinearisedPlant, form: LoopForm = "exact",
+                         T: float = T_CTRL) -> float:
+    """:attr:`Margins.gm_worst_db` of :func:`loop_margins`, without the gain crossovers' work."""
+    omega, p = plant_on_grid(plant, form, T)
+    pc, _ = _crossing_brackets(controller_response(gains, omega, form, T) * p, False)
+    return _gain_margins(loop_response_at(gains, plant, form, T), omega, pc)[2]

@@ -92,6 +92,16 @@ class DiscretePID:
         """The integrator state (output units)."""
         return self._i
 
+    @property
+    def derivative_pole(self) -> float:
+        """The Tustin filter's pole ``(2 − τT)/(2 + τT)``."""
+        return self._d_pole
+
+    @property
+    def derivative_gain(self) -> float:
+        """The Tustin filter's gain on the difference of the error, ``2·kd·τ/(2 + τT)`` (output units per deg)."""
+        return self._d_gain
+
     def reset(self, output0: float) -> None:
         """Rest at output ``output0``: integrator there, derivative idle, no previous error."""
         self._i = float(output0)
@@ -131,6 +141,11 @@ class PID:
     def integral(self) -> float:
         """The integrator state (duty)."""
         return self._law.integral
+
+    @property
+    def law(self) -> DiscretePID:
+        """The discrete law (11) the duty comes from."""
+        return self._law
 
     def reset(self, duty0: float) -> None:
         self._law.reset(duty0)

@@ -5,7 +5,9 @@ A replay runs a controller in the bench's own loop (:func:`vctlog.sim.bench.run_
 speed, with the bench's sensor noise and quantisation unless the settings turn them off) and
 its duty reaches the valve after the plant's transport delay. The plant is either an identified
 model with end stops at 0 and the travel (:class:`ModelPlant`, the simplified model (7)–(9)
-exactly) or the physical phaser (1)–(6) at constant conditions (:class:`PhysicsPlant`).
+exactly) or the physical phaser (1)–(6) at constant conditions (:class:`PhysicsPlant`). On a
+model, vctlog's own controllers run the loop compiled (:mod:`vctlog.control.model_loop`, the
+same numbers): replays of every window of a night's recordings are most of the nightly work.
 
 Steps (paper §4): for each size, the reference alternates between ``centre ∓ size/2`` every
 ``hold_s``, ``applications`` times up and as many down, after a lead-in at the lower level. The
@@ -22,13 +24,15 @@ estimate (``position_deg``) over the window's valid ticks.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
 import polars as pl
 
 from vctlog.control.margins import Margins
+from vctlog.control.model_loop import bench_law, loop_law, model_loop
 from vctlog.control.pid import PIDGains
 from vctlog.control.stepinfo import StepMetrics, step_metrics
 from vctlog.control.tuning import (
@@ -172,17 +176,43 @@ def step_schedule(size_deg: float, centre_deg: float, settings: ReplaySettings) 
     return StepSchedule(ref, ticks, steps, hold)
 
 
+@dataclass(frozen=True)
+class CrankSampling:
+    """A replay's engine: its ``profile``, the crank events' times ``event_t`` (s) and the
+    sensor's standard-normal ``noise`` at each event (arrays read-only: shared by replays)."""
+
+    profile: EngineProfile
+    event_t: np.ndarray
+    noise: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def crank_sampling(n_ticks: int, rpm: float, oil_temp_c: float, seed: int) -> CrankSampling:
+    """The engine of a replay of ``n_ticks`` at ``rpm`` and ``oil_temp_c`` (°C), drawn from
+    ``seed``: the same for every replay of that length, so drawn once."""
+    rng = np.random.default_rng(seed)
+    profile = engine_profile(n_ticks * TICK_S, dt=TICK_S, rng=rng, rpm=rpm, oil_temp_c=oil_temp_c)
+    events, _ = profile.crank_events()
+    noise = rng.standard_normal(len(events))
+    for a in (*(getattr(profile, f.name) for f in fields(profile)), events, noise):
+        a.flags.writeable = False
+    return CrankSampling(profile, events, noise)
+
+
 def run_replay(plant: PlantSpec, controller: Controller, reference_deg: np.ndarray, *, duty0: float,
                settings: ReplaySettings) -> LoopRecord:
     """Run ``controller`` (reset to ``duty0``) on a fresh ``plant`` resting at the first
     reference, against ``reference_deg`` (one value per tick), crank-sampled at
-    ``settings.rpm`` with the settings' sensor."""
-    n = len(reference_deg)
-    rng = np.random.default_rng(settings.seed)
-    profile = engine_profile(n * TICK_S, dt=TICK_S, rng=rng, rpm=settings.rpm, oil_temp_c=plant.oil_temp_c)
-    events, _ = profile.crank_events()
-    return run_loop(plant.build(profile, float(reference_deg[0])), controller, reference_deg, profile, events,
-                    settings.sensor, rng.standard_normal(len(events)), duty0=duty0)
+    ``settings.rpm`` with the settings' sensor. Compiled (:mod:`vctlog.control.model_loop`)
+    when the plant is a model and the controller one of vctlog's."""
+    engine = crank_sampling(len(reference_deg), float(settings.rpm), float(plant.oil_temp_c), settings.seed)
+    built = plant.build(engine.profile, float(reference_deg[0]))
+    law = loop_law(controller, duty0)
+    if law is not None and isinstance(built, SimplifiedPlant):
+        return model_loop(built, law, reference_deg, engine.profile, engine.event_t, settings.sensor,
+                          engine.noise, duty0=duty0)
+    return run_loop(built, controller, reference_deg, engine.profile, engine.event_t, settings.sensor,
+                    engine.noise, duty0=duty0)
 
 
 def replay_steps(make_controller: Callable[[], Controller], plant: PlantSpec, *, duty0: float,
@@ -226,42 +256,31 @@ def closed_loop_fit(model: ActuatorModel, frame: pl.DataFrame, *,
     duty, the PI's integrator at that duty less its proportional part."""
     if frame.height < 2:
         raise ValueError("closed-loop validation needs a window of at least two ticks")
-    t = frame["t_s"].cast(pl.Float64).to_numpy()
-    ref = frame["reference_deg"].cast(pl.Float64).fill_nan(None).forward_fill().backward_fill().to_numpy()
-    meas = frame["position_deg"].cast(pl.Float64).fill_null(np.nan).to_numpy()
-    duty = frame["duty"].cast(pl.Float64).fill_nan(None).forward_fill().backward_fill().to_numpy()
-    valid = frame["valid"].fill_null(False).to_numpy() & np.isfinite(meas)
+    cols = frame.select(
+        pl.col("t_s").cast(pl.Float64),
+        *(pl.col(c).cast(pl.Float64).fill_nan(None).forward_fill().backward_fill() for c in ("reference_deg", "duty")),
+        pl.col("position_deg").cast(pl.Float64).fill_null(np.nan),
+        pl.col("valid").fill_null(False),
+    )
+    t, ref, duty, meas, valid = (cols[c].to_numpy() for c in ("t_s", "reference_deg", "duty", "position_deg", "valid"))
+    valid = valid & np.isfinite(meas)
     if not valid.any() or not np.all(np.isfinite(ref)) or not np.all(np.isfinite(duty)):
         raise ValueError("closed-loop validation needs a reference, a duty and valid positions")
     y0 = float(meas[np.flatnonzero(valid)[0]])
-    profile = EngineProfile(t_s=t - t[0], rpm=np.zeros_like(t), crank_deg=np.zeros_like(t),
-                            oil_temp_c=np.zeros_like(t), coil_temp_c=np.zeros_like(t),
-                            map_kpa=np.zeros_like(t))
+    zeros = np.zeros_like(t)  # the model plant reads the ticks only
+    profile = EngineProfile(t_s=t - t[0], rpm=zeros, crank_deg=zeros, oil_temp_c=zeros, coil_temp_c=zeros,
+                            map_kpa=zeros)
     plant = SimplifiedPlant(model, settings.travel_deg, profile, y0)
     # A reading at every tick after the first: the PI sees the model's position of its tick.
     events = profile.t_s[1:]
-    pi = _Resumed(BenchPI(kp=settings.bench_kp, ki=settings.bench_ki, k_aw=settings.bench_aw, T=TICK_S),
-                  float(duty[0]) - settings.bench_kp * (float(ref[0]) - y0))
-    rec = run_loop(plant, pi, ref, profile, events, SensorSpec(noise_deg=0.0, quant_deg=1e-9),
-                   np.zeros(len(events)), duty0=float(duty[0]))
+    # Picked up mid-record: the integrator that, with the first tick's error, gives the first
+    # tick's logged duty, whatever the valve held before the window.
+    pi = bench_law(settings.bench_kp, settings.bench_ki, settings.bench_aw, TICK_S,
+                   float(duty[0]) - settings.bench_kp * (float(ref[0]) - y0))
+    rec = model_loop(plant, pi, ref, profile, events, SensorSpec(noise_deg=0.0, quant_deg=1e-9),
+                     np.zeros(len(events)), duty0=float(duty[0]))
     fit = nrmse_fit_pct(meas[valid], rec.position_deg[valid])
     return ClosedLoopFit(fit, t, meas, rec.position_deg, valid)
-
-
-class _Resumed:
-    """A controller picked up mid-record: whatever duty the loop rests at before the window,
-    it resets to ``state0`` (for the bench PI the integrator that, with the first tick's error,
-    gives the first tick's logged duty)."""
-
-    def __init__(self, controller: Controller, state0: float):
-        self.controller = controller
-        self.state0 = state0
-
-    def reset(self, duty0: float) -> None:
-        self.controller.reset(self.state0)
-
-    def update(self, reference_deg: float, measured_deg: float) -> float:
-        return self.controller.update(reference_deg, measured_deg)
 
 
 # -- the replay table ---------------------------------------------------------------------------
@@ -403,6 +422,7 @@ def replay_windows(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
     delay (the sampled plant needs one), a validation without valid ticks.
     """
     rows: list[dict] = []
+    slicers = {name: window_slicer(frame) for name, frame in channels.items()}
     for w in fitted_windows(fits):
         for design in tune_window(w, settings, fixed):
             for plant in window_plants(w, settings):
@@ -410,14 +430,26 @@ def replay_windows(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
                     rows.extend(design_rows(w, design, plant, settings))
                 except ValueError:
                     continue
-        frame = channels.get(w.actuator)
-        if frame is not None:
-            part = frame.filter((pl.col("t_s") >= w.t_start_s) & (pl.col("t_s") < w.t_end_s))
+        if w.actuator in slicers:
             try:
-                rows.append(bench_row(w, part, settings))
+                rows.append(bench_row(w, slicers[w.actuator](w.t_start_s, w.t_end_s), settings))
             except ValueError:
                 continue
     return replay_frame(rows)
+
+
+def window_slicer(frame: pl.DataFrame) -> Callable[[float, float], pl.DataFrame]:
+    """The rows of ``frame`` with ``t0 <= t_s < t1``, as a function of ``(t0, t1)`` (s): found
+    by bisection when ``t_s`` is sorted (a recording's ticks are), by a filter otherwise."""
+    t = frame["t_s"].cast(pl.Float64).to_numpy()
+    if np.all(t[1:] >= t[:-1]) and not np.isnan(t[:1]).any():
+        def part(t0: float, t1: float) -> pl.DataFrame:
+            i, j = np.searchsorted(t, [t0, t1], side="left")
+            return frame.slice(int(i), int(j - i))
+    else:
+        def part(t0: float, t1: float) -> pl.DataFrame:
+            return frame.filter((pl.col("t_s") >= t0) & (pl.col("t_s") < t1))
+    return part
 
 
 def cross_replays(windows: Sequence[FittedWindow], *, settings: ReplaySettings = ReplaySettings(),

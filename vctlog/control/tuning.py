@@ -28,7 +28,8 @@ not depend on the scale ``kp``, so its largest admissible crossover follows from
 magnitude curves. The best shape is scaled exactly (Brent's method on the phase, the gain
 margin in closed form) and checked with :func:`vctlog.control.margins.loop_margins`; the
 corner is then set from the crossover found and the design repeated until it stays put
-(2–4 rounds, a few tens of milliseconds per model).
+(2–4 rounds). What does not depend on the corner is computed once per plant and the shape
+search runs compiled: a few milliseconds per model.
 
 Anti-windup. The back-calculation gain is ``k_aw = 1/T_t`` with the tracking time ``T_t`` a
 fixed fraction of the integral time, ``T_t = T_i/2`` (``aw_tracking_ratio``; ``T_i = kp/ki``),
@@ -41,14 +42,24 @@ can be given instead.
 
 from __future__ import annotations
 
+import cmath
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
+import numba
 import numpy as np
 from scipy.optimize import brentq
 
 from vctlog.control.inversion import NLIPID
-from vctlog.control.margins import Margins, inverted_plant, loop_margins, loop_response
+from vctlog.control.margins import (
+    Margins,
+    inverted_plant,
+    loop_margins,
+    loop_response_at,
+    worst_gain_margin_db,
+)
 from vctlog.control.pid import PID, PIDGains
 from vctlog.errors import UsageError
 from vctlog.model import T_CTRL, ActuatorModel, LinearisedPlant
@@ -131,23 +142,33 @@ def operating_duty(model: ActuatorModel, settings: TuningSettings = TuningSettin
     return up if f.slope(up) >= f.slope(down) else down
 
 
-def analyse(controller: ControllerKind, model: ActuatorModel, gains: PIDGains,
-            settings: TuningSettings = TuningSettings()) -> TunedController:
-    """The margins of fixed ``gains`` on ``model`` (for a user's own gains, or a design)."""
+def _design_plant(controller: ControllerKind, model: ActuatorModel,
+                  settings: TuningSettings) -> tuple[float, LinearisedPlant]:
+    """The linearisation duty (NaN for the NLI-PID) and the plant ``controller`` is designed on."""
     if controller == "pid":
         u_op = operating_duty(model, settings)
-        plant = model.linearise(u_op)
-    elif controller == "nli_pid":
-        u_op = float("nan")
-        plant = inverted_plant(model)
-    else:
-        raise UsageError(f"controller must be one of {CONTROLLERS}, not {controller!r}")
+        return u_op, model.linearise(u_op)
+    if controller == "nli_pid":
+        return float("nan"), inverted_plant(model)
+    raise UsageError(f"controller must be one of {CONTROLLERS}, not {controller!r}")
+
+
+def _analysed(controller: ControllerKind, model: ActuatorModel, gains: PIDGains, u_op: float,
+              plant: LinearisedPlant, settings: TuningSettings, margins: Margins | None = None) -> TunedController:
+    """The design of ``gains`` on ``plant``, ``margins`` (exact delay) computed unless given."""
     return TunedController(
         controller=controller, gains=gains, model=model, plant=plant, u_op=u_op,
-        margins=loop_margins(gains, plant, "exact", settings.T),
+        margins=margins if margins is not None else loop_margins(gains, plant, "exact", settings.T),
         margins_pade=loop_margins(gains, plant, "pade", settings.T),
         margins_sampled=loop_margins(gains, plant, "sampled", settings.T),
     )
+
+
+def analyse(controller: ControllerKind, model: ActuatorModel, gains: PIDGains,
+            settings: TuningSettings = TuningSettings()) -> TunedController:
+    """The margins of fixed ``gains`` on ``model`` (for a user's own gains, or a design)."""
+    u_op, plant = _design_plant(controller, model, settings)
+    return _analysed(controller, model, gains, u_op, plant, settings)
 
 
 def tune(controller: ControllerKind, model: ActuatorModel,
@@ -156,16 +177,13 @@ def tune(controller: ControllerKind, model: ActuatorModel,
 
     Raises ValueError when no gains meet them (a plant without gain at ``u_op``).
     """
+    u_op, plant = _design_plant(controller, model, settings)
     if controller == "pid":
-        plant = model.linearise(operating_duty(model, settings))
         gm, pm = settings.pid_gm_min_db, settings.pid_pm_min_deg
-    elif controller == "nli_pid":
-        plant = inverted_plant(model)
-        gm, pm = settings.nli_gm_min_db, settings.nli_pm_min_deg
     else:
-        raise UsageError(f"controller must be one of {CONTROLLERS}, not {controller!r}")
-    gains = fastest_gains(plant, gm, pm, settings)
-    return analyse(controller, model, gains, settings)
+        gm, pm = settings.nli_gm_min_db, settings.nli_pm_min_deg
+    gains, margins = _fastest(plant, gm, pm, settings)
+    return _analysed(controller, model, gains, u_op, plant, settings, margins)
 
 
 def fastest_gains(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
@@ -176,6 +194,12 @@ def fastest_gains(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
     The corner depends on the crossover it sets, so the design iterates: shape and scale for a
     corner, the corner from the crossover found, until it moves by less than 0.5 %.
     """
+    return _fastest(plant, gm_min_db, pm_min_deg, settings)[0]
+
+
+def _fastest(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
+             settings: TuningSettings) -> tuple[PIDGains, Margins]:
+    """:func:`fastest_gains` and the gains' margins (exact delay), which its last check computed."""
     if not plant.gain > 0.0:
         raise ValueError(f"the plant has no gain to design on (K = {plant.gain})")
     wi = 0.0
@@ -193,17 +217,61 @@ def fastest_gains(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
         raise ValueError("the PID design did not settle on an integral corner")
     kp, ki, kd = k, k * wi, k * td
     aw = settings.aw_gain if settings.aw_gain is not None else ki / (kp * settings.aw_tracking_ratio)
-    return PIDGains(float(kp), float(ki), float(kd), float(tau), float(aw))
+    # The margins of the last scaling are these gains' (the anti-windup gain does not enter them).
+    return PIDGains(float(kp), float(ki), float(kd), float(tau), float(aw)), margins
 
 
 def _shape_grid(plant: LinearisedPlant, settings: TuningSettings) -> np.ndarray:
     """Candidate derivative shapes ``(kd/kp [s], τ [rad/s])``, rows, scaled to the plant's
     time ``θ = td + M``; no derivative at all among them."""
     theta = plant.td_s + plant.M
-    td = np.geomspace(0.03, 1.5, 12) * theta
-    tau = np.unique(np.minimum(np.geomspace(3.0, 30.0, 5) / theta, settings.tau_max_rad_s))
+    td = _log_grid(0.03, 1.5, 12) * theta
+    tau = np.unique(np.minimum(_log_grid(3.0, 30.0, 5) / theta, settings.tau_max_rad_s))
     g = np.array(np.meshgrid(td, tau, indexing="ij")).reshape(2, -1).T
     return np.vstack(([0.0, tau[-1]], g))
+
+
+@lru_cache(maxsize=8)
+def _log_grid(lo: float, hi: float, n: int) -> np.ndarray:
+    """``np.geomspace(lo, hi, n)``, read-only: the design's grids scale these to each plant."""
+    g = np.geomspace(lo, hi, n)
+    g.flags.writeable = False
+    return g
+
+
+@dataclass(frozen=True)
+class _Scan:
+    """A plant on a log grid, for the design's curves: frequencies ``w`` (rad/s), ``s = jω``,
+    the plant's response ``p`` and its continuous phase ``p_phase`` (rad); for the shape search
+    also the candidate ``shapes`` and their filtered derivatives ``td·s/(s/τ + 1)`` (a row each).
+    None of it depends on the integral corner that the design's rounds change."""
+
+    w: np.ndarray
+    s: np.ndarray
+    p: np.ndarray
+    p_phase: np.ndarray
+    shapes: np.ndarray | None = None
+    derivative: np.ndarray | None = None
+
+
+@lru_cache(maxsize=64)
+def _scan(plant: LinearisedPlant, n: int, settings: TuningSettings | None = None) -> _Scan:
+    """``plant`` on ``n`` frequencies from 0.01/θ to 20/θ (θ = td + M); with ``settings`` the shape grid too."""
+    theta = plant.td_s + plant.M
+    w = _log_grid(0.01, 20.0, n) / theta
+    s = 1j * w
+    p = plant.frequency_response(w)
+    p_phase = np.unwrap(np.angle(p))
+    if settings is None:
+        scan = _Scan(w, s, p, p_phase)
+    else:
+        shapes = _shape_grid(plant, settings)
+        td, tau = shapes[:, :1], shapes[:, 1:]
+        scan = _Scan(w, s, p, p_phase, shapes, td * s / (s / tau + 1.0))
+    for a in (scan.w, scan.s, scan.p, scan.p_phase, scan.shapes, scan.derivative):
+        if a is not None:
+            a.flags.writeable = False  # cached: shared by every design on the plant
+    return scan
 
 
 def _best_shape(plant: LinearisedPlant, wi: float, gm_min_db: float, pm_min_deg: float,
@@ -216,57 +284,112 @@ def _best_shape(plant: LinearisedPlant, wi: float, gm_min_db: float, pm_min_deg:
     the gain margin above the magnitude at the first phase crossover, and the crossover would
     be the only one (the magnitude below all before it and above all after).
     """
-    theta = plant.td_s + plant.M
-    shapes = _shape_grid(plant, settings)
-    w = np.geomspace(0.01, 20.0, 500) / theta
-    s = 1j * w
-    td, tau = shapes[:, :1], shapes[:, 1:]
-    L = (1.0 + wi / s + td * s / (s / tau + 1.0)) * plant.frequency_response(w)
-    mag = np.abs(L)
-    phase = _unwrapped_phase_deg(L)
-    below = phase < -180.0
-    # The first fall under −180° is the phase crossover the gain margin is read at; a shape
-    # already under −180° at the bottom of the grid is conditionally stable: out.
-    first_pc = np.where(below.any(axis=1), np.argmax(below, axis=1), len(w) - 1)
-    m_pc = mag[np.arange(len(shapes)), first_pc]
-    left_min = np.minimum.accumulate(mag, axis=1)
-    right_max = np.maximum.accumulate(mag[:, ::-1], axis=1)[:, ::-1]
-    after_max = np.concatenate((right_max[:, 1:], np.zeros((len(shapes), 1))), axis=1)
-    feasible = (~below[:, :1] & (np.arange(len(w))[None, :] < first_pc[:, None])
-                & (mag <= left_min) & (after_max < mag)
-                & (phase >= -180.0 + pm_min_deg) & (mag >= m_pc[:, None] * 10.0 ** (gm_min_db / 20.0)))
-    if not feasible.any():
+    scan = _scan(plant, 500, settings)
+    best_j = _highest_admissible(wi, scan.s, scan.derivative, scan.p, scan.p_phase,
+                                 np.radians(-180.0 + pm_min_deg), 10.0 ** (gm_min_db / 20.0))
+    if best_j.max() < 0:
         return None
-    best_j = np.where(feasible.any(axis=1), len(w) - 1 - np.argmax(feasible[:, ::-1], axis=1), -1)
     i = int(np.argmax(best_j))
-    return float(shapes[i, 0]), float(shapes[i, 1])
+    return float(scan.shapes[i, 0]), float(scan.shapes[i, 1])
 
 
-def _unwrapped_phase_deg(L: np.ndarray) -> np.ndarray:
-    """Phase (deg) of each row of ``L`` along its frequency axis, continuous, on the branch that
-    starts within ±180° of −180° (a type-2 loop starts near −180°)."""
-    phase = np.unwrap(np.angle(L), axis=1)
-    phase -= 2.0 * np.pi * np.round((phase[:, :1] + np.pi) / (2.0 * np.pi))
-    return np.degrees(phase)
+@numba.njit(cache=True, inline="always")
+def _tan_at_least(angle):
+    """``t`` with ``atan(x) ≥ angle ⇔ x ≥ t`` (rad): ``tan(angle)`` within ±90°, ∓inf beyond."""
+    if angle >= 0.5 * np.pi:
+        return np.inf
+    if angle <= -0.5 * np.pi:
+        return -np.inf
+    return np.tan(angle)
+
+
+@numba.njit(cache=True)
+def _highest_admissible(wi, s, derivative, p, p_phase, margin_rad, gm_factor):
+    """For each shape (row ``i``), the highest grid index admissible as its crossover, −1 if none.
+
+    On the grid ``C = 1 + wi/s + derivative[i]``, ``L = C·p``, and the loop's phase is
+    ``atan(Im C/Re C) + p_phase`` (:func:`_loop_phase_deg`), compared with −180° and with
+    ``margin_rad`` through tangents (no arctangent per grid point). The first fall under −180°
+    is the phase crossover the gain margin is read at; a shape already under −180° at the
+    bottom of the grid is conditionally stable: out. Admissible below that crossover: ``|L|``
+    not above any earlier value, below every later one, the phase margin kept and ``|L|`` at
+    least ``gm_factor`` times its value at the crossover. NaN propagates as through numpy's
+    accumulations.
+    """
+    n_shapes, n = derivative.shape
+    a = np.empty(n, dtype=np.complex128)
+    below_tan = np.empty(n)
+    margin_tan = np.empty(n)
+    for j in range(n):
+        a[j] = 1.0 + wi / s[j]
+        below_tan[j] = _tan_at_least(-np.pi - p_phase[j])
+        margin_tan[j] = _tan_at_least(margin_rad - p_phase[j])
+    best = np.full(n_shapes, -1, dtype=np.int64)
+    mag = np.empty(n)
+    lowest = np.empty(n, dtype=np.bool_)
+    margin_kept = np.empty(n, dtype=np.bool_)
+    for i in range(n_shapes):
+        first_pc = -1
+        running_min = np.inf
+        for j in range(n):
+            c = a[j] + derivative[i, j]
+            L = c * p[j]
+            m = math.sqrt(L.real * L.real + L.imag * L.imag)  # |L| on a moderate range: no hypot needed
+            tan_c = c.imag / c.real
+            mag[j] = m
+            if math.isnan(m) or m < running_min:
+                running_min = m
+            lowest[j] = m <= running_min
+            margin_kept[j] = tan_c >= margin_tan[j]
+            if first_pc < 0 and not tan_c >= below_tan[j]:
+                first_pc = j
+        if first_pc == 0:
+            continue
+        if first_pc < 0:
+            first_pc = n - 1
+        floor = mag[first_pc] * gm_factor
+        after = 0.0
+        for j in range(n - 1, -1, -1):
+            m = mag[j]
+            if j < first_pc and lowest[j] and after < m and margin_kept[j] and m >= floor:
+                best[i] = j
+                break
+            if math.isnan(m) or m > after:
+                after = m
+    return best
+
+
+def _loop_phase_deg(c: np.ndarray, p_phase: np.ndarray) -> np.ndarray:
+    """Phase (deg) of ``C·P`` along the frequency axis (``c`` a PID with kp = 1 on the plant's
+    grid), continuous from the bottom of the grid, where it lies within ±180° of −180° (a
+    type-2 loop starts near −180°).
+
+    ``arg C`` needs no unwrapping: the integral term is imaginary and the filtered derivative's
+    real part is non-negative, so ``Re C ≥ 1`` and ``arg C = atan(Im C/Re C) ∈ (−90°, 90°)``.
+    The plant's continuous phase ``p_phase`` (rad) starts just below −90° (a positive gain, the
+    integrator, a lag at a hundredth of the plant's corner), so the sum starts in (−180°, 0°).
+    """
+    return np.degrees(np.arctan(c.imag / c.real) + p_phase)
 
 
 def _largest_scale(unit: PIDGains, plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
                    T: float) -> tuple[float, Margins]:
     """The largest ``kp`` scaling ``unit`` (kp = 1) that meets both margins (exact delay), and
     the margins it has."""
-    m1 = loop_margins(unit, plant, "exact", T)
-    k_gm = 10.0 ** ((m1.gm_worst_db - gm_min_db) / 20.0) if np.isfinite(m1.gm_worst_db) else np.inf
+    gm1 = worst_gain_margin_db(unit, plant, "exact", T)
+    k_gm = 10.0 ** ((gm1 - gm_min_db) / 20.0) if np.isfinite(gm1) else np.inf
+
+    unit_at = loop_response_at(unit, plant, "exact", T)
 
     def phase_deg(w: float) -> float:
-        v = loop_response(unit, plant, np.array([w]), "exact", T)[0]
-        return float(np.remainder(np.angle(v, deg=True), 360.0) - 180.0)
+        return math.degrees(cmath.phase(unit_at(w))) % 360.0 - 180.0
 
     # The phase margin a crossover at w would have rises from ~0 at low frequency to a peak and
     # falls to 0 at the first phase crossover: put the crossover where, past the peak, it
     # meets the limit.
-    theta = plant.td_s + plant.M
-    w = np.geomspace(0.01, 20.0, 2000) / theta
-    pm_curve = 180.0 + _unwrapped_phase_deg(loop_response(unit, plant, w, "exact", T)[None, :])[0]
+    scan = _scan(plant, 2000)
+    w = scan.w
+    pm_curve = 180.0 + _loop_phase_deg(unit.response(scan.s), scan.p_phase)
     under = np.flatnonzero(pm_curve < 0.0)
     end = int(under[0]) if under.size else len(w)
     peak = int(np.argmax(pm_curve[:end]))
@@ -274,7 +397,7 @@ def _largest_scale(unit: PIDGains, plant: LinearisedPlant, gm_min_db: float, pm_
     if after.size:
         j = peak + int(after[0])
         w_star = brentq(lambda x: phase_deg(x) - pm_min_deg, w[j - 1], w[j], xtol=1e-10)
-        k_pm = 1.0 / abs(loop_response(unit, plant, np.array([w_star]), "exact", T)[0])
+        k_pm = 1.0 / abs(unit_at(w_star))
     else:
         k_pm = np.inf
     k = min(k_gm, k_pm) * (1.0 - 1e-7)
