@@ -28,7 +28,9 @@ from vctlog.control.replay import (
     closed_loop_fit,
     cross_replays,
     fitted_windows,
+    replay_results,
     replay_steps,
+    replay_traces,
     replay_windows,
 )
 from vctlog.control.stepinfo import step_metrics
@@ -241,6 +243,53 @@ def test_the_designs_are_those_of_the_plain_numpy_search(which, kind, gains):
     the straightforward numpy implementation found (its output, to rounding)."""
     d = tune(kind, SIMPLIFIED[which])
     assert dataclasses.astuple(d.gains) == pytest.approx(gains, rel=1e-9)
+
+
+# Identified-looking inlet models (the demo fixture's inlet map, perturbed) on which the design's
+# corner iteration cycles between two grid shapes instead of settling: (u0, a1, a2, b1, b2,
+# u_lo, u_hi), M (s), delay (ticks), and the controller that cycles.
+CYCLING = [
+    ((0.5426180575973475, 114.23908623154342, 2440.94441165871, 80.0729380627542, -1295.4420343401932,
+      0.22878238840358092, 0.8520375230534739), 0.0034482102338875874, 4, "nli_pid"),
+    ((0.5426180575973475, 88.50035287775889, 3206.2869099754894, 83.59873811101646, -1330.623399496172,
+      0.22878238840358092, 0.8520375230534739), 0.006689133506928378, 5, "pid"),
+]
+
+
+def _corner_rounds(kind: str, model: ActuatorModel, n: int) -> list[float]:
+    """The integral corners (rad/s) of ``n`` bare rounds of the design iteration."""
+    from vctlog.control import tuning
+
+    s = TuningSettings()
+    _, plant = tuning._design_plant(kind, model, s)
+    gm, pm = (s.pid_gm_min_db, s.pid_pm_min_deg) if kind == "pid" else (s.nli_gm_min_db, s.nli_pm_min_deg)
+    wi, out = 0.0, []
+    for _ in range(n):
+        td, tau = tuning._best_shape(plant, wi, gm, pm, s)
+        _, m = tuning._largest_scale(PIDGains(1.0, wi, td, tau, 0.0), plant, gm, pm, s.T)
+        wi = m.wgc_rad_s / s.integral_ratio
+        out.append(wi)
+    return out
+
+
+@pytest.mark.parametrize("f, M, td_steps, cycling", CYCLING)
+def test_a_design_iteration_that_cycles_gives_the_cycles_fastest_design(f, M, td_steps, cycling):
+    model = ActuatorModel(StaticMap(*f), M=M, td_steps=td_steps, T=T)
+    corners = np.array(_corner_rounds(cycling, model, 20))
+    assert (np.abs(np.diff(corners[-6:])) > 5e-3 * corners[-5:]).all()  # it never settles
+    s = TuningSettings()
+    for kind, gm, pm in (("pid", s.pid_gm_min_db, s.pid_pm_min_deg), ("nli_pid", s.nli_gm_min_db, s.nli_pm_min_deg)):
+        d = tune(kind, model, s)
+        assert d.margins.meets(gm, pm), (kind, d.margins)
+        g = d.gains
+        hotter = dataclasses.replace(g, kp=g.kp * 1.02, ki=g.ki * 1.02, kd=g.kd * 1.02)
+        assert not loop_margins(hotter, d.plant, "exact").meets(gm, pm)
+        # the corner of a cycle's round is within the cycle's spread of a fifth of the crossover
+        assert g.ki / g.kp == pytest.approx(d.margins.wgc_rad_s / s.integral_ratio, rel=0.05)
+        assert tune(kind, model, s).gains == g  # deterministic
+    # the fastest round of the cycle: no later round crosses over higher
+    wc = tune(cycling, model, s).margins.wgc_rad_s
+    assert wc == pytest.approx(corners[-6:].max() * s.integral_ratio, rel=1e-3)
 
 
 def test_linear_pid_is_linearised_off_the_flat_null():
@@ -538,3 +587,55 @@ def test_cross_replays_run_each_design_on_the_other_windows_model():
     assert (table["t_start_s"] != table["tuned_on_t_start_s"]).all()
     # the mistuned inversion still brings the actuator to the target
     assert table["settling_1deg_s"].is_finite().all()
+
+
+def test_replay_traces_are_the_responses_behind_the_table_and_go_into_the_rrd(simplified_recording, tmp_path):
+    from vctlog.channels import Channels
+    from vctlog.viz import RrdFile, log_recording
+    from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA, checked_traces, trace_blocks
+
+    true = SIMPLIFIED["inlet"]
+    extra = {"fit_train_pct": 95.0, "fit_valid_pct": 90.0, "drift_alarm": False, "drift_params": ""}
+    fits = pl.DataFrame([{**_fits_row(true, 0.0, 20.0), **extra},
+                         {**_fits_row(true, 20.0, 40.0, "unidentifiable"), **extra}])
+    settings = ReplaySettings(applications=1, hold_s=1.5)
+    results = replay_results(fits, {"inlet": simplified_recording}, settings=settings)
+    traces = results.traces
+    assert results.table.equals(replay_windows(fits, {"inlet": simplified_recording}, settings=settings))
+    assert traces.equals(replay_traces(fits, {"inlet": simplified_recording}, settings))
+    assert traces.schema == pl.Schema(REPLAY_TRACE_SCHEMA)
+    blocks = dict(trace_blocks(checked_traces(traces)))
+    hold = round(1.5 / TICK_S)
+    expected = {("inlet", 0.0, c, "model", s) for c in ("pid", "nli_pid") for s in (10.0, -10.0, 40.0, -40.0)}
+    assert set(blocks) == expected | {("inlet", 0.0, "bench_pi", "model", None)}
+    # one trace per row of the table, keyed as the table is
+    assert set(results.table.select("actuator", "t_start_s", "controller", "plant", "step_deg").iter_rows()) == set(blocks)
+    design = tune("nli_pid", true)
+    for r in replay_steps(design.build, ModelPlant(true), duty0=true.f.u0, settings=settings):
+        tr = traces[blocks[("inlet", 0.0, "nli_pid", "model", r.step_deg)]]
+        assert tr.height == hold and tr["t_s"][0] == 0.0
+        np.testing.assert_array_equal(tr["position_deg"].to_numpy(), r.position_deg)
+        np.testing.assert_array_equal(tr["duty"].to_numpy(), r.duty)
+        # the step's target throughout, and the duty saturates open in the direction of a 40° step
+        assert (tr["reference_deg"] == r.start_deg + r.step_deg).all()
+        if abs(r.step_deg) == 40.0:
+            assert tr["duty"][1] == (1.0 if r.step_deg > 0 else 0.0)
+    bench = traces[blocks[("inlet", 0.0, "bench_pi", "model", None)]]
+    window = simplified_recording.filter(pl.col("t_s") < 20.0)
+    assert bench.height == window.height and bench["t_s"][0] == 0.0
+    np.testing.assert_array_equal(bench["reference_deg"].to_numpy(), window["reference_deg"].to_numpy())
+    fit = closed_loop_fit(true, window, settings=settings)
+    np.testing.assert_array_equal(bench["position_deg"].to_numpy(), fit.replayed_deg)
+    assert np.corrcoef(bench["duty"].to_numpy(), window["duty"].to_numpy())[0, 1] > 0.9  # the bench's own PI
+
+    zeros = pl.DataFrame({"t_s": window["t_s"], "engine_speed_rpm": 1500.0, "map_kpa": 60.0, "oil_temp_c": 90.0})
+    crank = pl.DataFrame({"t_s": window["t_s"], "crank_deg": 0.0, "engine_speed_rpm": 1500.0,
+                          "ivo_deg": window["position_deg"], "evo_deg": None})
+    channels = Channels({"inlet": simplified_recording.with_columns(position_std_deg=0.1, velocity_std_deg_s=1.0)},
+                        zeros, crank, {"source": "rec.mf4"}, 0)
+    path = tmp_path / "rec.rrd"
+    layout = log_recording(RrdFile(path), channels, fits, results.table, traces, name="rec")
+    (inlet,) = layout.actuators
+    assert {(t.controller, t.step_deg) for t in inlet.traces} == {(c, s) for _, _, c, _, s in expected}
+    assert inlet.closed_loop == ("model",)
+    assert path.stat().st_size > 0

@@ -167,8 +167,16 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     name = recording_name(channels)
     tables = {n: pl.read_parquet(folder / f"{n}.parquet") if (folder / f"{n}.parquet").is_file() else None
               for n in ("fits", "replay")}
+    traces = None
+    if tables["fits"] is not None and tables["replay"] is not None:
+        from vctlog.control.replay import ReplaySettings, replay_traces
+
+        # The traces behind the replay table: replayed as `vctlog replay` did (the simulator too
+        # when the table has its rows).
+        physics = bool((tables["replay"]["plant"] == "physics").any())
+        traces = replay_traces(tables["fits"], channels.actuators, ReplaySettings(physics=physics))
     sink = LiveViewer(args.connect) if args.connect else RrdFile(folder / f"{name}.rrd")
-    log_recording(sink, channels, tables["fits"], tables["replay"], name=name)
+    log_recording(sink, channels, tables["fits"], tables["replay"], traces, name=name)
     if not args.quiet:
         print(args.connect or folder / f"{name}.rrd")
     return EXIT_OK

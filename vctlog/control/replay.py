@@ -144,13 +144,16 @@ class ReplaySettings:
 
 @dataclass(frozen=True)
 class StepResponse:
-    """The averaged response to one signed step: times (s) from the step, position (deg)."""
+    """The averaged response to one signed step: times (s) from the step, the reference and
+    position (deg) and the controller's duty (0–1) at those times."""
 
     step_deg: float
     start_deg: float
     t_s: np.ndarray
     position_deg: np.ndarray
     metrics: StepMetrics
+    reference_deg: np.ndarray
+    duty: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -227,24 +230,29 @@ def replay_steps(make_controller: Callable[[], Controller], plant: PlantSpec, *,
         t = np.arange(sched.hold_ticks) * TICK_S
         for sign in (1.0, -1.0):
             starts = sched.step_ticks[np.sign(sched.step_deg) == sign]
-            y = np.mean([rec.position_deg[k:k + sched.hold_ticks] for k in starts], axis=0)
+            held = [slice(k, k + sched.hold_ticks) for k in starts]
+            y = np.mean([rec.position_deg[h] for h in held], axis=0)
+            duty = np.mean([rec.duty[h] for h in held], axis=0)
             y_start = float(sched.reference_deg[starts[0] - 1])
             step = sign * size
-            out.append(StepResponse(step, y_start, t, y,
-                                    step_metrics(t, y, y_start=y_start, step_deg=step)))
+            out.append(StepResponse(step, y_start, t, y, step_metrics(t, y, y_start=y_start, step_deg=step),
+                                    reference_deg=sched.reference_deg[held[0]], duty=duty))
     return tuple(out)
 
 
 @dataclass(frozen=True)
 class ClosedLoopFit:
     """The bench PI replayed on a model against a window's record: ``fit_pct`` (NRMSE, %) of
-    ``replayed_deg`` to ``measured_deg`` over ``valid`` ticks."""
+    ``replayed_deg`` to ``measured_deg`` over ``valid`` ticks; ``reference_deg`` the recorded
+    reference it followed (gaps filled), ``duty`` the replayed PI's (0–1)."""
 
     fit_pct: float
     t_s: np.ndarray
     measured_deg: np.ndarray
     replayed_deg: np.ndarray
     valid: np.ndarray
+    reference_deg: np.ndarray
+    duty: np.ndarray
 
 
 def closed_loop_fit(model: ActuatorModel, frame: pl.DataFrame, *,
@@ -280,7 +288,7 @@ def closed_loop_fit(model: ActuatorModel, frame: pl.DataFrame, *,
     rec = model_loop(plant, pi, ref, profile, events, SensorSpec(noise_deg=0.0, quant_deg=1e-9),
                      np.zeros(len(events)), duty0=float(duty[0]))
     fit = nrmse_fit_pct(meas[valid], rec.position_deg[valid])
-    return ClosedLoopFit(fit, t, meas, rec.position_deg, valid)
+    return ClosedLoopFit(fit, t, meas, rec.position_deg, valid, reference_deg=ref, duty=rec.duty)
 
 
 # -- the replay table ---------------------------------------------------------------------------
@@ -355,26 +363,31 @@ def _tuned_on(window: FittedWindow) -> dict:
 
 
 def design_rows(window: FittedWindow, design: TunedController, plant: PlantSpec,
-                settings: ReplaySettings, tuned_on: FittedWindow | None = None) -> list[dict]:
+                settings: ReplaySettings, tuned_on: FittedWindow | None = None,
+                responses: Sequence[StepResponse] | None = None) -> list[dict]:
     """Replay-table rows of ``design``'s step replays on ``plant``, keyed by ``window`` (the
-    plant's window) and ``tuned_on`` (the design's window; the same when None)."""
+    plant's window) and ``tuned_on`` (the design's window; the same when None); the replays
+    are run unless their ``responses`` are given."""
     src = tuned_on or window
     base = {
         **dict(zip(WINDOW_KEYS, window.keys)), "controller": design.controller, "plant": plant.kind,
         **_design_columns(design), "fit_closed_loop_pct": None,
         **_tuned_on(src),
     }
-    responses = replay_steps(design.build, plant, duty0=design.model.f.u0, settings=settings)
+    if responses is None:
+        responses = replay_steps(design.build, plant, duty0=design.model.f.u0, settings=settings)
     return [{**base, **_step_columns(r)} for r in responses]
 
 
-def bench_row(window: FittedWindow, frame: pl.DataFrame, settings: ReplaySettings) -> dict:
-    """The closed-loop validation row (``bench_pi``) of a window, from its slice of channels,
-    with the bench PI's margins on the window's model linearised as for the linear PID (no
-    derivative: ``kd`` 0, ``tau`` null)."""
+def bench_row(window: FittedWindow, frame: pl.DataFrame, settings: ReplaySettings,
+              fit: ClosedLoopFit | None = None) -> dict:
+    """The closed-loop validation row (``bench_pi``) of a window, from its slice of channels
+    (or the validation's ``fit`` when given), with the bench PI's margins on the window's model
+    linearised as for the linear PID (no derivative: ``kd`` 0, ``tau`` null)."""
     gains = PIDGains(settings.bench_kp, settings.bench_ki, 0.0, 1.0 / TICK_S, settings.bench_aw)
     design = analyse("pid", window.model, gains, settings.tuning)
-    fit = closed_loop_fit(window.model, frame, settings=settings)
+    if fit is None:
+        fit = closed_loop_fit(window.model, frame, settings=settings)
     return {
         **dict(zip(WINDOW_KEYS, window.keys)), "controller": "bench_pi", "plant": "model",
         **_design_columns(design), "tau": None, "fit_closed_loop_pct": fit.fit_pct,
@@ -407,10 +420,21 @@ def window_plants(window: FittedWindow, settings: ReplaySettings) -> list[PlantS
     return plants
 
 
-def replay_windows(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
+@dataclass(frozen=True)
+class ReplayResults:
+    """A recording's replays: the replay ``table`` (:data:`REPLAY_SCHEMA`) and the ``traces``
+    behind it, one row per sample (:data:`vctlog.viz.inputs.REPLAY_TRACE_SCHEMA`): the averaged
+    step responses of each design and plant, and the bench PI's closed-loop replay of each
+    window (``step_deg`` null, ``t_s`` from the window's start)."""
+
+    table: pl.DataFrame
+    traces: pl.DataFrame
+
+
+def replay_results(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
                    settings: ReplaySettings = ReplaySettings(),
-                   fixed: Mapping[str, PIDGains] | None = None) -> pl.DataFrame:
-    """The replay table (CONTRACT §3) of one recording's fits.
+                   fixed: Mapping[str, PIDGains] | None = None) -> ReplayResults:
+    """The replay table (CONTRACT §3) of one recording's fits, and its traces.
 
     ``fits``: the fits table (rows with a status other than ``ok`` are skipped); ``channels``:
     the recording's 10 ms channels per actuator name (``t_s``, ``position_deg``,
@@ -422,20 +446,63 @@ def replay_windows(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
     delay (the sampled plant needs one), a validation without valid ticks.
     """
     rows: list[dict] = []
+    traces: list[dict[str, np.ndarray]] = []
     slicers = {name: window_slicer(frame) for name, frame in channels.items()}
     for w in fitted_windows(fits):
         for design in tune_window(w, settings, fixed):
             for plant in window_plants(w, settings):
                 try:
-                    rows.extend(design_rows(w, design, plant, settings))
+                    responses = replay_steps(design.build, plant, duty0=design.model.f.u0, settings=settings)
                 except ValueError:
                     continue
+                rows.extend(design_rows(w, design, plant, settings, responses=responses))
+                traces.extend(_trace(w, design.controller, plant.kind, r.step_deg, r.t_s, r.reference_deg,
+                                     r.position_deg, r.duty) for r in responses)
         if w.actuator in slicers:
+            frame = slicers[w.actuator](w.t_start_s, w.t_end_s)
             try:
-                rows.append(bench_row(w, slicers[w.actuator](w.t_start_s, w.t_end_s), settings))
+                fit = closed_loop_fit(w.model, frame, settings=settings)
             except ValueError:
                 continue
-    return replay_frame(rows)
+            rows.append(bench_row(w, frame, settings, fit))
+            traces.append(_trace(w, "bench_pi", "model", np.nan, fit.t_s - fit.t_s[0], fit.reference_deg,
+                                 fit.replayed_deg, fit.duty))
+    return ReplayResults(replay_frame(rows), trace_frame(traces))
+
+
+def replay_windows(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
+                   settings: ReplaySettings = ReplaySettings(),
+                   fixed: Mapping[str, PIDGains] | None = None) -> pl.DataFrame:
+    """The replay table of :func:`replay_results`."""
+    return replay_results(fits, channels, settings=settings, fixed=fixed).table
+
+
+def replay_traces(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame],
+                  settings: ReplaySettings = ReplaySettings(),
+                  fixed: Mapping[str, PIDGains] | None = None) -> pl.DataFrame:
+    """The replay traces of :func:`replay_results` (for the Rerun file)."""
+    return replay_results(fits, channels, settings=settings, fixed=fixed).traces
+
+
+def _trace(window: FittedWindow, controller: str, plant: str, step_deg: float, t_s: np.ndarray,
+           reference_deg: np.ndarray, position_deg: np.ndarray, duty: np.ndarray) -> dict[str, np.ndarray]:
+    """One trace's columns (``step_deg`` NaN: null)."""
+    n = len(t_s)
+    return {"actuator": np.full(n, window.actuator, dtype=object), "t_start_s": np.full(n, window.t_start_s),
+            "controller": np.full(n, controller, dtype=object), "plant": np.full(n, plant, dtype=object),
+            "step_deg": np.full(n, step_deg), "t_s": t_s, "reference_deg": reference_deg,
+            "position_deg": position_deg, "duty": duty}
+
+
+def trace_frame(traces: Sequence[Mapping[str, np.ndarray]]) -> pl.DataFrame:
+    """Traces' columns, one after the other, as a frame of the replay-trace schema."""
+    # Imported here: vctlog.viz loads the Rerun SDK, which the replays themselves do not need.
+    from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA
+
+    cols = {k: np.concatenate([t[k] for t in traces]) if traces else np.empty(0) for k in REPLAY_TRACE_SCHEMA}
+    frame = pl.DataFrame({k: pl.Series(k, v, dtype=dtype, strict=False) for (k, dtype), v
+                          in zip(REPLAY_TRACE_SCHEMA.items(), cols.values(), strict=True)})
+    return frame.with_columns(pl.col("step_deg").fill_nan(None))
 
 
 def window_slicer(frame: pl.DataFrame) -> Callable[[float, float], pl.DataFrame]:

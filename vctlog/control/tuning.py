@@ -28,8 +28,9 @@ not depend on the scale ``kp``, so its largest admissible crossover follows from
 magnitude curves. The best shape is scaled exactly (Brent's method on the phase, the gain
 margin in closed form) and checked with :func:`vctlog.control.margins.loop_margins`; the
 corner is then set from the crossover found and the design repeated until it stays put
-(2–4 rounds). What does not depend on the corner is computed once per plant and the shape
-search runs compiled: a few milliseconds per model.
+(2–4 rounds) or, on some plants, cycles between grid shapes (each best at the corner another
+sets): the cycle's design with the highest crossover is taken, deterministically. What does
+not depend on the corner is computed once per plant and the shape search runs compiled: a few milliseconds per model.
 
 Anti-windup. The back-calculation gain is ``k_aw = 1/T_t`` with the tracking time ``T_t`` a
 fixed fraction of the integral time, ``T_t = T_i/2`` (``aw_tracking_ratio``; ``T_i = kp/ki``),
@@ -192,7 +193,10 @@ def fastest_gains(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
     PM ≥ ``pm_min_deg`` (exact delay), the integral corner at ``ki/kp = ω_c/integral_ratio``.
 
     The corner depends on the crossover it sets, so the design iterates: shape and scale for a
-    corner, the corner from the crossover found, until it moves by less than 0.5 %.
+    corner, the corner from the crossover found, until it moves by less than 0.5 %. When it has
+    not after 20 rounds but came back (within 0.5 %) to an earlier round's corner, the rounds
+    cycle between grid shapes: the cycle's round with the highest crossover is taken (each
+    round's design meets the margins).
     """
     return _fastest(plant, gm_min_db, pm_min_deg, settings)[0]
 
@@ -202,6 +206,7 @@ def _fastest(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
     """:func:`fastest_gains` and the gains' margins (exact delay), which its last check computed."""
     if not plant.gain > 0.0:
         raise ValueError(f"the plant has no gain to design on (K = {plant.gain})")
+    rounds: list[tuple[float, float, float, float, Margins]] = []  # (wi, k, td, tau, margins)
     wi = 0.0
     for _ in range(20):
         shape = _best_shape(plant, wi, gm_min_db, pm_min_deg, settings)
@@ -209,12 +214,19 @@ def _fastest(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
             raise ValueError(f"no PID shape reaches GM >= {gm_min_db} dB and PM >= {pm_min_deg} deg")
         td, tau = shape
         k, margins = _largest_scale(PIDGains(1.0, wi, td, tau, 0.0), plant, gm_min_db, pm_min_deg, settings.T)
+        rounds.append((wi, k, td, tau, margins))
         wi_next = margins.wgc_rad_s / settings.integral_ratio
         if abs(wi_next - wi) <= 5e-3 * wi_next:
             break
         wi = wi_next
     else:
-        raise ValueError("the PID design did not settle on an integral corner")
+        # Two grid shapes can each move the corner to where the other is best: the rounds then
+        # cycle, back (within 0.5 %) to an earlier round's corner. Every round's design meets
+        # the margins, its corner within the cycle's spread of ω_c/r: the cycle's fastest is taken.
+        cycle = [i for i, r in enumerate(rounds[:-1]) if abs(wi_next - r[0]) <= 5e-3 * wi_next]
+        if not cycle:
+            raise ValueError("the PID design did not settle on an integral corner")
+        wi, k, td, tau, margins = max(rounds[cycle[-1]:], key=lambda r: r[4].wgc_rad_s)
     kp, ki, kd = k, k * wi, k * td
     aw = settings.aw_gain if settings.aw_gain is not None else ki / (kp * settings.aw_tracking_ratio)
     # The margins of the last scaling are these gains' (the anti-windup gain does not enter them).

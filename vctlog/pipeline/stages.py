@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from vctlog.channels import write_channels
-from vctlog.control.replay import ReplaySettings, replay_windows
+from vctlog.control.replay import ReplaySettings, replay_traces, replay_windows
 from vctlog.errors import BadRecording
 from vctlog.estimate import KalmanSettings
 from vctlog.identify import IdentifySettings
@@ -122,14 +122,18 @@ def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
 
 
 def run_rerun(ctx: RecordingContext) -> Mapping[str, Any]:
-    """Channels (+ fits and replays when the pipeline has them) → ``<stem>.rrd``."""
+    """Channels (+ fits, replays and their traces when the pipeline has them) → ``<stem>.rrd``."""
     settings = ctx.settings("rerun")
     if ctx.spec.has("identify"):
         # The split of each window into identification and validation is the identifier's.
         settings = replace(settings, train_fraction=ctx.settings("identify").train_fraction)
     fits = ctx.table(FITS) if ctx.spec.has("identify") else None
     replay = ctx.table(REPLAY) if ctx.spec.has("replay") else None
-    log_recording(RrdFile(ctx.output(rrd_name(ctx.stem))), ctx.channels(), fits, replay,
+    # The time series behind the replay table, replayed again with its settings (a replay is
+    # cheap; the table's stage writes none).
+    traces = (replay_traces(fits, ctx.channels().actuators, ctx.settings("replay"))
+              if replay is not None and fits is not None else None)
+    log_recording(RrdFile(ctx.output(rrd_name(ctx.stem))), ctx.channels(), fits, replay, traces,
                   name=ctx.stem, settings=settings)
     return {}
 
