@@ -123,7 +123,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import polars as pl
 
     from vctlog.atomic import atomic_path
-    from vctlog.control.replay import ReplaySettings, cross_replays, fitted_windows, replay_windows
+    from vctlog.control.replay import (
+        ReplaySettings,
+        cross_replays,
+        fitted_windows,
+        replay_windows,
+    )
 
     folder = Path(args.dir)
     channels = _channels_in(folder)

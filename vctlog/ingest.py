@@ -14,7 +14,12 @@ import numpy as np
 import polars as pl
 
 from vctlog import ACTUATORS
-from vctlog.channels import Channels, recording_metadata, recording_start_ns, write_channels
+from vctlog.channels import (
+    Channels,
+    recording_metadata,
+    recording_start_ns,
+    write_channels,
+)
 from vctlog.estimate import KalmanSettings, estimate_cam
 from vctlog.recording import Recording, read_recording
 

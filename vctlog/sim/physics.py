@@ -260,12 +260,10 @@ def _rhs(s, u_cmd, crank_deg, pr, cond, out):
 def _clamp_stops(s, travel):
     if s[0] <= 0.0:
         s[0] = 0.0
-        if s[1] < 0.0:
-            s[1] = 0.0
+        s[1] = max(s[1], 0.0)
     elif s[0] >= travel:
         s[0] = travel
-        if s[1] > 0.0:
-            s[1] = 0.0
+        s[1] = min(s[1], 0.0)
     # Cavitation floor: oil cannot sustain tension.
     s[2] = max(s[2], 2.0e3)
     s[3] = max(s[3], 2.0e3)

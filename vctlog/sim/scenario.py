@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta
 from functools import lru_cache
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Literal
 
 import numpy as np
 import polars as pl
@@ -25,7 +26,7 @@ from vctlog.sim.bench import (
     run_loop,
     step_references,
 )
-from vctlog.sim.engine import EngineProfile, COIL_ABOVE_OIL_K, engine_profile
+from vctlog.sim.engine import COIL_ABOVE_OIL_K, EngineProfile, engine_profile
 from vctlog.sim.physics import EXHAUST, INLET, Conditions, PhaserParams
 from vctlog.sim.truth import null_duty, static_map, velocity_step_fit
 
@@ -47,7 +48,7 @@ SIMPLIFIED: dict[str, ActuatorModel] = {
 MAP_DUTY_GRID = np.round(np.arange(0.0, 1.0 + 1e-9, 0.02), 4)
 MAP_OIL_TEMPS_C = (20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0)
 NULL_EVERY_S = 10.0
-SIM_EPOCH = datetime(2026, 1, 5, 22, 0, tzinfo=timezone.utc)
+SIM_EPOCH = datetime(2026, 1, 5, 22, 0, tzinfo=UTC)
 
 
 @dataclass(frozen=True)
@@ -315,5 +316,13 @@ def write_simulation(sim: Simulation, stem: Path, fmt: Literal["mf4", "parquet",
     return [*write_recording(sim.recording, stem, fmt), *sim.truth.write(stem)]
 
 
-__all__ = ["SimConfig", "Simulation", "Truth", "ActuatorTruth", "simulate", "write_simulation",
-           "PHASERS", "SIMPLIFIED"]
+__all__ = [
+    "PHASERS",
+    "SIMPLIFIED",
+    "ActuatorTruth",
+    "SimConfig",
+    "Simulation",
+    "Truth",
+    "simulate",
+    "write_simulation",
+]
