@@ -44,6 +44,7 @@ from vctlog.identify.separable import (
     _gauss_newton_terms,
     _inner_solve,
     _phi,
+    map_constants,
     simulate_oe,
 )
 from vctlog.identify.uncertainty import (
@@ -161,17 +162,7 @@ def _tick_positions(ud, reset, a, u0, lo, hi, T, slopes, v0, sens, P):
     recursions are those of :func:`vctlog.identify.separable._sensitivity_products`.
     """
     n = ud.shape[0]
-    b = 1.0 - a
-    ab = a * b
-    ih = 0.5 / (hi - u0)
-    il = 0.5 / (u0 - lo)
-    s0, s1, r0, r1 = slopes[0], slopes[1], slopes[2], slopes[3]
-    dh = hi - u0
-    dl = u0 - lo
-    kap = (s1 - s0) / (2.0 * dh)
-    mu = (r0 - r1) / (2.0 * dl)
-    idh = 1.0 / dh
-    idl = 1.0 / dl
+    b, ab, ih, il, s0, s1, r0, r1, dh, dl, kap, mu, idh, idl = map_constants(a, u0, lo, hi, slopes)
     gv = y0 = y1 = y2 = y3 = e0 = e2 = e3 = v = ga = 0.0
     p = np.zeros(9)
     seg = -1

@@ -117,6 +117,18 @@ def _normal_equations(ud, fit, reset, v_init, a, u0, lo, hi, y, G, c):
 
 
 @numba.njit(cache=True)
+def map_constants(a, u0, lo, hi, slopes):
+    """What the sensitivity recursions need of the pole and of (7) in edge-slope form:
+    ``1 − a``, ``a(1 − a)``, the half inverse branch widths, the edge slopes, the branch widths
+    ``D_h``/``D_l``, the curvatures ``κ``/``μ`` and the inverse widths."""
+    dh = hi - u0
+    dl = u0 - lo
+    s0, s1, r0, r1 = slopes[0], slopes[1], slopes[2], slopes[3]
+    return (1.0 - a, a * (1.0 - a), 0.5 / dh, 0.5 / dl, s0, s1, r0, r1, dh, dl,
+            (s1 - s0) / (2.0 * dh), (r0 - r1) / (2.0 * dl), 1.0 / dh, 1.0 / dl)
+
+
+@numba.njit(cache=True)
 def _sensitivity_products(ud, fit, reset, v_init, a, u0, lo, hi, y, slopes, DD, DY, Dz):
     """Cross products of the output sensitivities ``D = ∂(model)/∂(u0, log M, u_lo, u_hi)``
     (edge slopes fixed) with themselves, with the regressors ``Y`` and with ``z``, over the
@@ -129,17 +141,7 @@ def _sensitivity_products(ud, fit, reset, v_init, a, u0, lo, hi, y, slopes, DD, 
     ``∂v[k]/∂a = v[k−1] + a·∂v[k−1]/∂a − f[k]``, times ``da/dlog M = a·(1 − a)``.
     """
     n = ud.shape[0]
-    b = 1.0 - a
-    ab = a * b
-    ih = 0.5 / (hi - u0)
-    il = 0.5 / (u0 - lo)
-    s0, s1, r0, r1 = slopes[0], slopes[1], slopes[2], slopes[3]
-    dh = hi - u0
-    dl = u0 - lo
-    kap = (s1 - s0) / (2.0 * dh)
-    mu = (r0 - r1) / (2.0 * dl)
-    idh = 1.0 / dh
-    idl = 1.0 / dl
+    b, ab, ih, il, s0, s1, r0, r1, dh, dl, kap, mu, idh, idl = map_constants(a, u0, lo, hi, slopes)
     y0 = y1 = y2 = y3 = 0.0
     e0 = e2 = e3 = 0.0  # filtered ∂f/∂u0, ∂f/∂u_lo, ∂f/∂u_hi
     # accumulated products: DD (symmetric, 10), DY (16), Dz (4)
