@@ -129,9 +129,10 @@ METADATA = {
 
 
 def written(tmp_path: Path, actuators, engine, crank, name: str = "channels.mcap") -> Path:
-    return write_channels(
+    write_channels(
         tmp_path / name, actuators=actuators, engine=engine, crank=crank, metadata=METADATA, start_ns=START_NS
     )
+    return tmp_path / name
 
 
 def raw_messages(path: Path) -> dict[str, list]:
@@ -275,6 +276,29 @@ def test_empty_crank_raster_reads_back_empty(tmp_path):
     back = read_channels(written(tmp_path, actuators, engine, crank.clear()))
     assert back.crank.height == 0 and back.crank.columns == list(CONTRACT_FIELDS[TOPIC_CRANK])
     assert_frame_equal(back.engine, engine, check_exact=True)
+
+
+@pytest.mark.parametrize("case", ["both", "one actuator", "empty crank", "nan and untyped nulls"])
+def test_the_writer_returns_exactly_what_a_reader_gets_back(case, tmp_path):
+    # the pipeline's identify starts from ingest's returned channels instead of the file:
+    # any difference would make a result depend on whether ingest ran in the same task
+    actuators, engine, crank = synthetic(6, ("inlet",) if case != "both" else ("inlet", "exhaust"),
+                                         extras=case == "both")
+    if case == "empty crank":
+        crank = crank.clear()
+    if case == "nan and untyped nulls":
+        actuators = {"inlet": actuators["inlet"].with_columns(pl.col("measured_deg").fill_null(float("nan")))}
+        crank = crank.with_columns(evo_deg=pl.lit(None))
+    path = tmp_path / "channels.mcap"
+    returned = write_channels(path, actuators=actuators, engine=engine, crank=crank, metadata=METADATA,
+                              start_ns=START_NS)
+    back = read_channels(path)
+    assert returned.actuators.keys() == back.actuators.keys()
+    for name in back.actuators:
+        assert_frame_equal(returned.actuators[name], back.actuators[name], check_exact=True)
+    assert_frame_equal(returned.engine, back.engine, check_exact=True)
+    assert_frame_equal(returned.crank, back.crank, check_exact=True)
+    assert returned.metadata == back.metadata and returned.start_ns == back.start_ns
 
 
 def test_nan_and_untyped_nulls_in_nullable_fields_are_written_as_null(tmp_path):

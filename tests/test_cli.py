@@ -67,6 +67,10 @@ def test_replay_writes_the_contract_replay_table(workdir):
     bench = replay.filter(pl.col("controller") == "bench_pi")
     assert bench["step_deg"].is_null().all()
     assert (bench["fit_closed_loop_pct"] > 85.0).all()  # the model reproduces the bench's loop
+    # and the time series behind every row, for `vctlog rerun`
+    traces = pl.read_parquet(workdir / "replay_traces.parquet")
+    keys = ["actuator", "t_start_s", "controller", "plant", "step_deg"]
+    assert set(traces.select(keys).unique().iter_rows()) == set(replay.select(keys).iter_rows())
 
 
 def test_usage_errors_exit_2(tmp_path, capsys):
@@ -99,3 +103,8 @@ def test_rerun_command_writes_the_recordings_rrd(workdir):
     assert rrd.is_file() and rrd.stat().st_size > 100_000
     rerun = Path(sys.executable).parent / "rerun"
     assert subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True).returncode == 0
+    # the step responses `vctlog replay` wrote are in it
+    from rerun.chunk import RrdReader
+
+    entities = {c.entity_path for c in RrdReader(rrd).stream()}
+    assert {"/inlet/replay/position/pid/model/advance_40", "/exhaust/replay/position/nli_pid/model/retard_10"} <= entities

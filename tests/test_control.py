@@ -30,7 +30,6 @@ from vctlog.control.replay import (
     fitted_windows,
     replay_results,
     replay_steps,
-    replay_traces,
     replay_windows,
 )
 from vctlog.control.stepinfo import step_metrics
@@ -602,7 +601,6 @@ def test_replay_traces_are_the_responses_behind_the_table_and_go_into_the_rrd(si
     results = replay_results(fits, {"inlet": simplified_recording}, settings=settings)
     traces = results.traces
     assert results.table.equals(replay_windows(fits, {"inlet": simplified_recording}, settings=settings))
-    assert traces.equals(replay_traces(fits, {"inlet": simplified_recording}, settings))
     assert traces.schema == pl.Schema(REPLAY_TRACE_SCHEMA)
     blocks = dict(trace_blocks(checked_traces(traces)))
     hold = round(1.5 / TICK_S)

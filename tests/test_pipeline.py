@@ -209,7 +209,7 @@ def test_first_run_writes_the_contract_layout(baseline):
     out, summary = baseline
     for stem in INBOX:
         assert sorted(p.name for p in (out / stem).iterdir()) == sorted(
-            ["channels.mcap", "fits.parquet", "replay.parquet", f"{stem}.rrd"])
+            ["channels.mcap", "fits.parquet", "replay.parquet", "replay_traces.parquet", f"{stem}.rrd"])
     assert (out / "drift.parquet").is_file() and (out / "report.html").is_file()
     assert summary.ran == {**{s: len(INBOX) for s in PER_RECORDING}, "drift": 1, "report": 1}
     assert not any((out / ".vctlog" / "tmp").iterdir())

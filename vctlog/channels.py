@@ -201,8 +201,8 @@ def write_channels(
     crank: pl.DataFrame,
     metadata: Mapping[str, str],
     start_ns: int = 0,
-) -> Path:
-    """Write a channels file at ``path`` and return it.
+) -> Channels:
+    """Write a channels file at ``path``; return its content as :func:`read_channels` gives it.
 
     ``actuators``: ``inlet``/``exhaust`` (those present) → one row per 10 ms tick with the
     ``vctlog.VctState`` fields (``t_s`` s, ``position_deg``, ``velocity_deg_s``,
@@ -230,12 +230,22 @@ def write_channels(
     frames[TOPIC_CRANK] = _with_absent_timings(crank, actuators)
     record = _recording_record(metadata, start_ns)
     topics = list(frames)
+    fields = {t: _conformed(t, frames[t], message_schema(SCHEMA_FILES[t])) for t in topics}
     messages = pl.concat(
-        [_encoded_messages(i, topic, frames[topic], start_ns) for i, topic in enumerate(topics)]
+        [_encoded_messages(i, topic, fields[topic], start_ns) for i, topic in enumerate(topics)]
     ).sort("log_time", maintain_order=True)  # time order across topics, as a recorder writes
     with atomic_path(path) as tmp:
         _write_mcap(tmp, topics, messages, record)
-    return path
+    # The messages' JSON holds each float's shortest round-trip form, so the conformed frames
+    # are what a reader decodes: the next stage can start from them instead of the file.
+    as_read = {t: f if f.height else _empty(t) for t, f in fields.items()}
+    return Channels(
+        actuators={a: as_read[t] for a, t in VCT_TOPICS.items() if t in as_read},
+        engine=as_read[TOPIC_ENGINE],
+        crank=as_read[TOPIC_CRANK],
+        metadata=record,
+        start_ns=start_ns,
+    )
 
 
 def _with_absent_timings(crank: pl.DataFrame, actuators: Mapping[str, object]) -> pl.DataFrame:
@@ -257,10 +267,9 @@ def _recording_record(metadata: Mapping[str, str], start_ns: int) -> dict[str, s
     return {**metadata, "vctlog_version": vctlog.__version__, "start_ns": str(start_ns)}
 
 
-def _encoded_messages(channel: int, topic: str, frame: pl.DataFrame, start_ns: int) -> pl.DataFrame:
-    """One row per message: ``channel`` (index into the topics), ``log_time`` (ns), ``data`` (JSON)."""
-    schema = message_schema(SCHEMA_FILES[topic])
-    fields = _conformed(topic, frame, schema)
+def _encoded_messages(channel: int, topic: str, fields: pl.DataFrame, start_ns: int) -> pl.DataFrame:
+    """One row per message of the conformed ``fields``: ``channel`` (index into the topics),
+    ``log_time`` (ns), ``data`` (JSON)."""
     if fields.height and not (
         0 <= round(fields["t_s"].min() * 1e9) + start_ns
         and round(fields["t_s"].max() * 1e9) + start_ns < 2**63

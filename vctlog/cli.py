@@ -127,7 +127,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         ReplaySettings,
         cross_replays,
         fitted_windows,
-        replay_windows,
+        replay_results,
     )
 
     folder = Path(args.dir)
@@ -139,12 +139,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
     settings = ReplaySettings(physics=args.physics)
     windows = fitted_windows(fits)
     with progress_bar(len(windows) * (2 if args.cross else 1), "replay", args.quiet) as update:
-        replay = replay_windows(fits, channels.actuators, settings=settings)
+        results = replay_results(fits, channels.actuators, settings=settings)
+        replay = results.table
         update(len(windows))
         if args.cross:
             replay = pl.concat([replay, cross_replays(windows, settings=settings)])
             update(len(windows))
     out = folder / "replay.parquet"
+    # The time series behind the table's own replays (not the cross ones), for `vctlog rerun`.
+    with atomic_path(folder / "replay_traces.parquet") as tmp:
+        results.traces.write_parquet(tmp)
     with atomic_path(out) as tmp:
         replay.write_parquet(tmp)
     if not args.quiet:
@@ -171,17 +175,9 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     channels = _channels_in(folder)
     name = recording_name(channels)
     tables = {n: pl.read_parquet(folder / f"{n}.parquet") if (folder / f"{n}.parquet").is_file() else None
-              for n in ("fits", "replay")}
-    traces = None
-    if tables["fits"] is not None and tables["replay"] is not None:
-        from vctlog.control.replay import ReplaySettings, replay_traces
-
-        # The traces behind the replay table: replayed as `vctlog replay` did (the simulator too
-        # when the table has its rows).
-        physics = bool((tables["replay"]["plant"] == "physics").any())
-        traces = replay_traces(tables["fits"], channels.actuators, ReplaySettings(physics=physics))
+              for n in ("fits", "replay", "replay_traces")}
     sink = LiveViewer(args.connect) if args.connect else RrdFile(folder / f"{name}.rrd")
-    log_recording(sink, channels, tables["fits"], tables["replay"], traces, name=name)
+    log_recording(sink, channels, tables["fits"], tables["replay"], tables["replay_traces"], name=name)
     if not args.quiet:
         print(args.connect or folder / f"{name}.rrd")
     return EXIT_OK

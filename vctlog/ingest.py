@@ -103,8 +103,9 @@ def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | N
     tick(1)
     frames = channel_frames(rec, settings)
     tick(2)
-    path = write_channels(
-        Path(out_dir) / CHANNELS_FILE,
+    path = Path(out_dir) / CHANNELS_FILE
+    write_channels(
+        path,
         actuators=frames.actuators,
         engine=frames.engine,
         crank=frames.crank,

@@ -446,7 +446,7 @@ def replay_results(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
     delay (the sampled plant needs one), a validation without valid ticks.
     """
     rows: list[dict] = []
-    traces: list[dict[str, np.ndarray]] = []
+    traces: list[Trace] = []
     slicers = {name: window_slicer(frame) for name, frame in channels.items()}
     for w in fitted_windows(fits):
         for design in tune_window(w, settings, fixed):
@@ -477,31 +477,38 @@ def replay_windows(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
     return replay_results(fits, channels, settings=settings, fixed=fixed).table
 
 
-def replay_traces(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame],
-                  settings: ReplaySettings = ReplaySettings(),
-                  fixed: Mapping[str, PIDGains] | None = None) -> pl.DataFrame:
-    """The replay traces of :func:`replay_results` (for the Rerun file)."""
-    return replay_results(fits, channels, settings=settings, fixed=fixed).traces
+@dataclass(frozen=True)
+class Trace:
+    """One replayed time series: its keys (:data:`vctlog.viz.inputs.TRACE_KEYS`) and its
+    sample columns (``t_s``, ``reference_deg``, ``position_deg``, ``duty``), equally long."""
+
+    keys: tuple[str, float, str, str, float]
+    samples: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 def _trace(window: FittedWindow, controller: str, plant: str, step_deg: float, t_s: np.ndarray,
-           reference_deg: np.ndarray, position_deg: np.ndarray, duty: np.ndarray) -> dict[str, np.ndarray]:
-    """One trace's columns (``step_deg`` NaN: null)."""
-    n = len(t_s)
-    return {"actuator": np.full(n, window.actuator, dtype=object), "t_start_s": np.full(n, window.t_start_s),
-            "controller": np.full(n, controller, dtype=object), "plant": np.full(n, plant, dtype=object),
-            "step_deg": np.full(n, step_deg), "t_s": t_s, "reference_deg": reference_deg,
-            "position_deg": position_deg, "duty": duty}
+           reference_deg: np.ndarray, position_deg: np.ndarray, duty: np.ndarray) -> Trace:
+    """One trace (``step_deg`` NaN: null)."""
+    return Trace((window.actuator, window.t_start_s, controller, plant, step_deg),
+                 (t_s, reference_deg, position_deg, duty))
 
 
-def trace_frame(traces: Sequence[Mapping[str, np.ndarray]]) -> pl.DataFrame:
-    """Traces' columns, one after the other, as a frame of the replay-trace schema."""
+def trace_frame(traces: Sequence[Trace]) -> pl.DataFrame:
+    """Traces, one after the other, as a frame of the replay-trace schema."""
     # Imported here: vctlog.viz loads the Rerun SDK, which the replays themselves do not need.
-    from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA
+    from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA, TRACE_KEYS
 
-    cols = {k: np.concatenate([t[k] for t in traces]) if traces else np.empty(0) for k in REPLAY_TRACE_SCHEMA}
-    frame = pl.DataFrame({k: pl.Series(k, v, dtype=dtype, strict=False) for (k, dtype), v
-                          in zip(REPLAY_TRACE_SCHEMA.items(), cols.values(), strict=True)})
+    # The keys are repeated by index rather than as per-sample object arrays, which polars
+    # would convert one Python string at a time.
+    lengths = np.array([len(t.samples[0]) for t in traces], dtype=np.int64)
+    keys = pl.DataFrame([t.keys for t in traces], schema={k: REPLAY_TRACE_SCHEMA[k] for k in TRACE_KEYS},
+                        orient="row")
+    frame = keys[np.repeat(np.arange(len(traces)), lengths)] if traces else keys
+    sample_cols = [k for k in REPLAY_TRACE_SCHEMA if k not in TRACE_KEYS]
+    samples = {k: pl.Series(k, np.concatenate([t.samples[i] for t in traces]) if traces else np.empty(0),
+                            dtype=REPLAY_TRACE_SCHEMA[k])
+               for i, k in enumerate(sample_cols)}
+    frame = frame.with_columns(**samples).select(list(REPLAY_TRACE_SCHEMA))
     return frame.with_columns(pl.col("step_deg").fill_nan(None))
 
 

@@ -23,6 +23,7 @@ if TYPE_CHECKING:
 CHANNELS = "channels.mcap"
 FITS = "fits.parquet"
 REPLAY = "replay.parquet"
+REPLAY_TRACES = "replay_traces.parquet"
 DRIFT = "drift.parquet"
 REPORT = "report.html"
 
@@ -57,6 +58,13 @@ class RecordingContext:
 
     def input(self, name: str) -> Path:
         return self.out_dir / name
+
+    def loaded(self, name: str, value: Any) -> None:
+        """Hand the later stages of this task an output of this stage as they would load it
+        (a failed stage ends its task, and the memo with it)."""
+        if name not in self.staged:
+            raise ValueError(f"{name} is not an output of this stage")
+        self.memo[name] = value
 
     def channels(self) -> Channels:
         """The recording's channels file, read once per task."""

@@ -194,6 +194,8 @@ def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
                          store: ManifestStore) -> Mapping[str, Any]:
     out_dir = task.out / task.stem
     names = stage.outputs(task.stem)
+    for n in names:
+        memo.pop(n, None)  # the stage replaces them: what was loaded before is stale
     with _staging(task.out, f"{task.stem}.{stage.name}") as tmp:
         ctx = RecordingContext(
             stem=task.stem, source=task.source, source_sha256=task.sha256, spec=task.spec,
@@ -201,8 +203,6 @@ def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
         )
         result = dict(stage.run(ctx))
         sizes = _install(ctx.staged, out_dir, task.out)
-    for n in names:
-        memo.pop(n, None)
     store.save(Manifest(stage.name, key, sizes, result), task.stem)
     return result
 

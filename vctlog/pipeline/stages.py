@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from vctlog.channels import write_channels
-from vctlog.control.replay import ReplaySettings, replay_traces, replay_windows
+from vctlog.control.replay import ReplaySettings, replay_results
 from vctlog.errors import BadRecording
 from vctlog.estimate import KalmanSettings
 from vctlog.identify import IdentifySettings
@@ -29,6 +29,7 @@ from vctlog.pipeline.context import (
     DRIFT,
     FITS,
     REPLAY,
+    REPLAY_TRACES,
     REPORT,
     BatchContext,
     RecordingContext,
@@ -92,8 +93,9 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
         raise BadRecording(ctx.source, "the file changed while it was being read (still being "
                                        "copied?); it is retried on the next run")
     frames = channel_frames(rec, ctx.settings("velocity"))
-    write_channels(ctx.output(CHANNELS), actuators=frames.actuators, engine=frames.engine,
-                   crank=frames.crank, metadata=frames.metadata, start_ns=frames.start_ns)
+    written = write_channels(ctx.output(CHANNELS), actuators=frames.actuators, engine=frames.engine,
+                             crank=frames.crank, metadata=frames.metadata, start_ns=frames.start_ns)
+    ctx.loaded(CHANNELS, written)  # identical to the file read back: the next stages skip reading it
     meta = rec.meta
     return {
         "source": meta.source.name,
@@ -115,10 +117,12 @@ def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
 
 
 def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
-    """Fits + channels → ``replay.parquet`` (CONTRACT §3 replay table)."""
-    replay = replay_windows(ctx.table(FITS), ctx.channels().actuators, settings=ctx.settings("replay"))
-    replay.write_parquet(ctx.output(REPLAY))
-    return {"rows": replay.height}
+    """Fits + channels → ``replay.parquet`` (CONTRACT §3 replay table) and the time series
+    behind it, ``replay_traces.parquet`` (for the Rerun file)."""
+    results = replay_results(ctx.table(FITS), ctx.channels().actuators, settings=ctx.settings("replay"))
+    results.table.write_parquet(ctx.output(REPLAY))
+    results.traces.write_parquet(ctx.output(REPLAY_TRACES))
+    return {"rows": results.table.height}
 
 
 def run_rerun(ctx: RecordingContext) -> Mapping[str, Any]:
@@ -128,11 +132,8 @@ def run_rerun(ctx: RecordingContext) -> Mapping[str, Any]:
         # The split of each window into identification and validation is the identifier's.
         settings = replace(settings, train_fraction=ctx.settings("identify").train_fraction)
     fits = ctx.table(FITS) if ctx.spec.has("identify") else None
-    replay = ctx.table(REPLAY) if ctx.spec.has("replay") else None
-    # The time series behind the replay table, replayed again with its settings (a replay is
-    # cheap; the table's stage writes none).
-    traces = (replay_traces(fits, ctx.channels().actuators, ctx.settings("replay"))
-              if replay is not None and fits is not None else None)
+    replay, traces = ((ctx.table(REPLAY), ctx.table(REPLAY_TRACES)) if ctx.spec.has("replay")
+                      else (None, None))
     log_recording(RrdFile(ctx.output(rrd_name(ctx.stem))), ctx.channels(), fits, replay, traces,
                   name=ctx.stem, settings=settings)
     return {}
@@ -160,8 +161,8 @@ STAGES: Mapping[str, RecordingStage | BatchStage] = {
     for s in (
         RecordingStage("ingest", (), (), ("ingest", "velocity"), lambda stem: (CHANNELS,), run_ingest),
         RecordingStage("identify", ("ingest",), (), ("identify",), lambda stem: (FITS,), run_identify),
-        RecordingStage("replay", ("identify",), ("ingest",), ("replay",), lambda stem: (REPLAY,),
-                       run_replay),
+        RecordingStage("replay", ("identify",), ("ingest",), ("replay",),
+                       lambda stem: (REPLAY, REPLAY_TRACES), run_replay),
         RecordingStage("rerun", ("ingest",), ("identify", "replay"), ("rerun",),
                        lambda stem: (rrd_name(stem),), run_rerun),
         BatchStage("drift", ("identify",), (), ("drift",), (DRIFT,), drift_key_inputs, run_drift),
