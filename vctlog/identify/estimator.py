@@ -416,15 +416,19 @@ class ActuatorIdentifier:
         """
         s = self.settings
         fits: dict[int, OEFit] = {}
-        x_best = x0
+        x_best, td_best = x0, td0
 
         def run(td: int) -> None:
-            nonlocal x_best
+            nonlocal x_best, td_best
             problem = problems.problem(td, kind, fixed_lo, fixed_hi)
             lb, ub = problem.bounds(*ranges)
-            fits[td] = problem.optimise(x_best, lb, ub)
+            # A sample more of delay takes about as much off the lag: the step response's
+            # delay + time constant is what the data pin, so start from the same sum.
+            u0, M, lo, hi = problem.unpack(x_best)
+            M = max(M + (td_best - td) * problem.data.T, 0.5 * M)
+            fits[td] = problem.optimise(problem.pack(u0, M, lo, hi), lb, ub)
             if fits[td].ssr <= min(f.ssr for f in fits.values()):
-                x_best = fits[td].outer
+                x_best, td_best = fits[td].outer, td
 
         run(td0)
         for d in range(1, width + 1):
