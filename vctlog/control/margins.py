@@ -26,8 +26,6 @@ less than 0.1 rad between points, refined by Brent's method.
 
 from __future__ import annotations
 
-import cmath
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
@@ -35,7 +33,6 @@ from typing import Literal
 
 import numba
 import numpy as np
-from scipy.optimize import brentq
 
 from vctlog.control.pid import PIDGains
 from vctlog.model import T_CTRL, ActuatorModel, LinearisedPlant
@@ -102,38 +99,124 @@ def loop_response(gains: PIDGains, plant: LinearisedPlant, omega: np.ndarray, fo
     return controller_response(gains, omega, form, T) * plant_response(plant, omega, form, T)
 
 
+_FORM_CODES = {"exact": 0, "pade": 1, "sampled": 2}
+
+
+def loop_parameters(gains: PIDGains, plant: LinearisedPlant, form: LoopForm, T: float = T_CTRL) -> np.ndarray:
+    """The loop ``C·P`` in ``form`` as the parameter vector of the compiled scalar loop
+    (:func:`loop_response_at`, the crossing refinement)."""
+    if form not in _FORM_CODES:
+        raise ValueError(f"loop form must be one of {LOOP_FORMS}, not {form!r}")
+    return np.array([_FORM_CODES[form], gains.kp, gains.ki, gains.kd, gains.tau, plant.gain, plant.M,
+                     plant.td_s, T, round(plant.td_s / T)], dtype=float)
+
+
+@numba.njit(cache=True)
+def _controller_at(p, w):
+    """:func:`controller_response` at one frequency ``w`` (rad/s), the loop given by
+    :func:`loop_parameters`."""
+    kp, ki, kd, tau, T = p[1], p[2], p[3], p[4], p[8]
+    if p[0] == 2.0:
+        z = np.exp(1j * w * T)
+        tt = tau * T
+        return kp + ki * T * z / (z - 1.0) + 2.0 * kd * tau * (z - 1.0) / ((2.0 + tt) * z - (2.0 - tt))
+    s = 1j * w
+    return kp + ki / s + kd * s / (s / tau + 1.0)
+
+
+@numba.njit(cache=True)
+def _loop_at(p, w):
+    """:func:`loop_response` at one frequency ``w`` (rad/s), the loop given by
+    :func:`loop_parameters`: the same formulas on scalars."""
+    form, K, M, td, T, td_steps = p[0], p[5], p[6], p[7], p[8], p[9]
+    c = _controller_at(p, w)
+    s = 1j * w
+    if form == 2.0:
+        zi = np.exp(-s * T)
+        a = M / (M + T)
+        return c * (K * (1.0 - a) * T * zi ** int(td_steps) / ((1.0 - a * zi) * (1.0 - zi)))
+    if form == 0.0:
+        return c * (K * np.exp(-s * td) / (s * (M * s + 1.0)))
+    h = 0.5 * td * s
+    return c * (K * (1.0 - h) / (1.0 + h) / (s * (M * s + 1.0)))
+
+
 def loop_response_at(gains: PIDGains, plant: LinearisedPlant, form: LoopForm,
                      T: float = T_CTRL) -> Callable[[float], complex]:
-    """:func:`loop_response` at one frequency (rad/s), as a function of it: the same formulas
-    on Python complex numbers, for root finders that evaluate the loop point by point."""
-    kp, ki, kd, tau = gains.kp, gains.ki, gains.kd, gains.tau
-    K, M, td = plant.gain, plant.M, plant.td_s
-    if form == "exact":
-        def at(w: float) -> complex:
-            s = 1j * w
-            return (kp + ki / s + kd * s / (s / tau + 1.0)) * (K * cmath.exp(-s * td) / (s * (M * s + 1.0)))
-    elif form == "pade":
-        half_td = 0.5 * td
+    """:func:`loop_response` at one frequency (rad/s), as a function of it (the compiled
+    scalar twin that the crossings are refined with)."""
+    p = loop_parameters(gains, plant, form, T)
+    return lambda w: complex(_loop_at(p, float(w)))
 
-        def at(w: float) -> complex:
-            s = 1j * w
-            h = half_td * s
-            return (kp + ki / s + kd * s / (s / tau + 1.0)) * (K * (1.0 - h) / (1.0 + h) / (s * (M * s + 1.0)))
-    elif form == "sampled":
-        tt = tau * T
-        ki_T, kd_2tau = ki * T, 2.0 * kd * tau
-        td_steps = round(td / T)
-        a = M / (M + T)
-        gain = K * (1.0 - a) * T
 
-        def at(w: float) -> complex:
-            z = cmath.exp(1j * w * T)
-            zi = cmath.exp(-(1j * w) * T)
-            c = kp + ki_T * z / (z - 1.0) + kd_2tau * (z - 1.0) / ((2.0 + tt) * z - (2.0 - tt))
-            return c * (gain * zi**td_steps / ((1.0 - a * zi) * (1.0 - zi)))
-    else:
-        raise ValueError(f"loop form must be one of {LOOP_FORMS}, not {form!r}")
-    return at
+SIN_ARG, LOG_MAG, PHASE_DEG = 0, 1, 2
+"""What :func:`_crossing` follows: ``sin(arg L)`` (zero at a phase crossing), ``log|L|``
+(zero at a gain crossover), the phase margin ``arg L − (−180°)`` in deg (in [−180, 180))."""
+
+
+@numba.njit(cache=True)
+def _crossing_value(p, kind, w):
+    L = _loop_at(p, w)
+    if kind == 0:
+        return L.imag / abs(L)
+    if kind == 1:
+        return np.log(abs(L))
+    return np.remainder(np.degrees(np.arctan2(L.imag, L.real)), 360.0) - 180.0
+
+
+@numba.njit(cache=True)
+def _crossing(p, kind, target, xa, xb, xtol, rtol):
+    """The ``w`` in ``[xa, xb]`` where the ``kind`` value of the loop ``p`` equals ``target``:
+    Brent's method, as scipy's ``brentq`` (its C code, step for step), compiled so that the
+    loop is evaluated without a Python call per point. The value must change sign over the
+    bracket (the callers bracket on a grid)."""
+    xpre, xcur = xa, xb
+    xblk = fblk = spre = scur = 0.0
+    fpre = _crossing_value(p, kind, xpre) - target
+    fcur = _crossing_value(p, kind, xcur) - target
+    if fpre == 0.0:
+        return xpre
+    if fcur == 0.0:
+        return xcur
+    for _ in range(100):
+        if fpre != 0.0 and fcur != 0.0 and (fpre < 0.0) != (fcur < 0.0):
+            xblk, fblk = xpre, fpre
+            spre = scur = xcur - xpre
+        if abs(fblk) < abs(fcur):
+            xpre, xcur, xblk = xcur, xblk, xcur
+            fpre, fcur, fblk = fcur, fblk, fcur
+        delta = 0.5 * (xtol + rtol * abs(xcur))
+        sbis = 0.5 * (xblk - xcur)
+        if fcur == 0.0 or abs(sbis) < delta:
+            return xcur
+        if abs(spre) > delta and abs(fcur) < abs(fpre):
+            if xpre == xblk:
+                stry = -fcur * (xcur - xpre) / (fcur - fpre)  # secant
+            else:
+                dpre = (fpre - fcur) / (xpre - xcur)
+                dblk = (fblk - fcur) / (xblk - xcur)
+                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre))  # inverse quadratic
+            if 2.0 * abs(stry) < min(abs(spre), 3.0 * abs(sbis) - delta):
+                spre, scur = scur, stry
+            else:
+                spre = scur = sbis
+        else:
+            spre = scur = sbis
+        xpre, fpre = xcur, fcur
+        xcur += scur if abs(scur) > delta else (delta if sbis > 0.0 else -delta)
+        fcur = _crossing_value(p, kind, xcur) - target
+    return xcur
+
+
+XTOL, RTOL = 1e-12, 1e-13
+"""Brent's tolerances for the crossings of the margins (rad/s, relative)."""
+
+
+def crossing(p: np.ndarray, kind: int, w_lo: float, w_hi: float, target: float = 0.0,
+             xtol: float = XTOL, rtol: float = RTOL) -> float:
+    """The frequency (rad/s) in ``[w_lo, w_hi]`` where the loop ``p``'s ``kind`` value
+    (:data:`SIN_ARG`, :data:`LOG_MAG`, :data:`PHASE_DEG`) crosses ``target``."""
+    return float(_crossing(p, kind, float(target), float(w_lo), float(w_hi), xtol, rtol))
 
 
 def frequency_grid(plant: LinearisedPlant, form: LoopForm, T: float = T_CTRL) -> np.ndarray:
@@ -152,51 +235,33 @@ def frequency_grid(plant: LinearisedPlant, form: LoopForm, T: float = T_CTRL) ->
     return np.concatenate((low, high, [w_hi]))
 
 
-def margins_of(response_at: Callable[[float], complex], omega: np.ndarray, on_grid: np.ndarray) -> Margins:
-    """Margins of the loop whose frequency response is ``on_grid`` on the frequencies ``omega``
-    (rad/s) and ``response_at(w)`` at any one of them.
-
-    Crossings are located on the grid; only the ones that can be the most critical are
-    refined (the nearest to 0 dB, resp. the smallest ``|PM|``, their runners-up and the worst).
-    """
-    pc, gc = _crossing_brackets(np.ascontiguousarray(on_grid, dtype=complex), True)
-    gm_db, w_pc, gm_worst = _gain_margins(response_at, omega, pc)
-    pm_deg, w_gc, pm_worst = _phase_margins(response_at, omega, gc)
-    return Margins(gm_db=gm_db, pm_deg=pm_deg, wgc_rad_s=w_gc, wpc_rad_s=w_pc,
-                   gm_worst_db=gm_worst, pm_worst_deg=pm_worst)
-
-
-def _gain_margins(response_at: Callable[[float], complex], omega: np.ndarray,
-                  pc: np.ndarray) -> tuple[float, float, float]:
-    """The most critical gain margin (dB), its phase crossover (rad/s) and the worst gain margin
-    (dB) of the loop ``response_at``, from its phase crossings in the grid brackets ``pc``."""
-
-    def sin_arg(w: float) -> float:
-        v = response_at(w)
-        return v.imag / abs(v)
-
-    wpc = _refine(sin_arg, omega, pc)
-    if not wpc:
-        return float("inf"), float("nan"), float("inf")
-    gm = [1.0 / abs(response_at(w)) for w in wpc]
-    i = min(range(len(gm)), key=lambda k: abs(math.log(gm[k])))
-    return 20.0 * math.log10(gm[i]), wpc[i], 20.0 * math.log10(min(gm))
-
-
-def _phase_margins(response_at: Callable[[float], complex], omega: np.ndarray,
-                   gc: np.ndarray) -> tuple[float, float, float]:
-    """The most critical phase margin (deg), its gain crossover (rad/s) and the worst phase
-    margin (deg), from the gain crossovers in the grid brackets ``gc``."""
-
-    def log_mag(w: float) -> float:
-        return math.log(abs(response_at(w)))
-
-    wgc = _refine(log_mag, omega, gc)
-    if not wgc:
-        return float("inf"), float("nan"), float("inf")
-    pm = [math.degrees(cmath.phase(response_at(w))) % 360.0 - 180.0 for w in wgc]
-    i = min(range(len(pm)), key=lambda k: abs(pm[k]))
-    return pm[i], wgc[i], min(pm)
+@numba.njit(cache=True)
+def _margins(p, omega, plant_on, gain_crossovers):
+    """``(gm_db, w_pc, gm_worst_db, pm_deg, w_gc, pm_worst_deg)`` of the loop ``p`` on the grid
+    ``omega`` with the plant's response ``plant_on`` (the phase margins only when
+    ``gain_crossovers``; inf/NaN where there is no crossing)."""
+    n = omega.shape[0]
+    L = np.empty(n, dtype=np.complex128)
+    for i in range(n):
+        L[i] = _controller_at(p, omega[i]) * plant_on[i]
+    pc, gc = _crossing_brackets(L, gain_crossovers)
+    gm_db, w_pc, gm_worst = np.inf, np.nan, np.inf
+    best = np.inf
+    for i in pc:
+        w = _crossing(p, SIN_ARG, 0.0, omega[i], omega[i + 1], XTOL, RTOL)
+        gm = 1.0 / abs(_loop_at(p, w))
+        if abs(np.log(gm)) < best:
+            best, gm_db, w_pc = abs(np.log(gm)), 20.0 * np.log10(gm), w
+        gm_worst = min(gm_worst, 20.0 * np.log10(gm))
+    pm_deg, w_gc, pm_worst = np.inf, np.nan, np.inf
+    best = np.inf
+    for i in gc:
+        w = _crossing(p, LOG_MAG, 0.0, omega[i], omega[i + 1], XTOL, RTOL)
+        pm = _crossing_value(p, PHASE_DEG, w)
+        if abs(pm) < best:
+            best, pm_deg, w_gc = abs(pm), pm, w
+        pm_worst = min(pm_worst, pm)
+    return gm_db, w_pc, gm_worst, pm_deg, w_gc, pm_worst
 
 
 @numba.njit(cache=True)
@@ -255,11 +320,6 @@ def _pick(idx, closeness, worstness):
     return np.unique(np.array([idx[k] for k in (first, second, worst) if k >= 0], dtype=np.int64))
 
 
-def _refine(fn: Callable[[float], float], omega: np.ndarray, idx: np.ndarray) -> list[float]:
-    """The zero of ``fn`` in each bracket ``[omega[i], omega[i + 1]]`` (Brent's method)."""
-    return [brentq(fn, omega[i], omega[i + 1], xtol=1e-12, rtol=1e-13) for i in idx]
-
-
 @lru_cache(maxsize=64)
 def plant_on_grid(plant: LinearisedPlant, form: LoopForm, T: float = T_CTRL) -> tuple[np.ndarray, np.ndarray]:
     """:func:`frequency_grid` and the plant's response on it (read-only): tuning analyses one
@@ -282,12 +342,15 @@ def loop_margins(gains: PIDGains, plant: LinearisedPlant, form: LoopForm = "exac
                  T: float = T_CTRL) -> Margins:
     """Margins of the PID ``gains`` on ``plant`` in ``form`` (see the module docstring)."""
     omega, p = plant_on_grid(plant, form, T)
-    return margins_of(loop_response_at(gains, plant, form, T), omega, controller_response(gains, omega, form, T) * p)
+    # Crossings are located on the grid; only the ones that can be the most critical are
+    # refined (the nearest to 0 dB, resp. the smallest |PM|, their runners-up and the worst).
+    gm_db, w_pc, gm_worst, pm_deg, w_gc, pm_worst = _margins(loop_parameters(gains, plant, form, T), omega, p, True)
+    return Margins(gm_db=float(gm_db), pm_deg=float(pm_deg), wgc_rad_s=float(w_gc), wpc_rad_s=float(w_pc),
+                   gm_worst_db=float(gm_worst), pm_worst_deg=float(pm_worst))
 
 
 def worst_gain_margin_db(gains: PIDGains, plant: LinearisedPlant, form: LoopForm = "exact",
                          T: float = T_CTRL) -> float:
     """:attr:`Margins.gm_worst_db` of :func:`loop_margins`, without the gain crossovers' work."""
     omega, p = plant_on_grid(plant, form, T)
-    pc, _ = _crossing_brackets(controller_response(gains, omega, form, T) * p, False)
-    return _gain_margins(loop_response_at(gains, plant, form, T), omega, pc)[2]
+    return float(_margins(loop_parameters(gains, plant, form, T), omega, p, False)[2])

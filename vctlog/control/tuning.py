@@ -43,7 +43,6 @@ can be given instead.
 
 from __future__ import annotations
 
-import cmath
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -51,19 +50,23 @@ from typing import Literal
 
 import numba
 import numpy as np
-from scipy.optimize import brentq
 
 from vctlog.control.inversion import NLIPID
 from vctlog.control.margins import (
+    PHASE_DEG,
     Margins,
+    crossing,
     inverted_plant,
     loop_margins,
+    loop_parameters,
     loop_response_at,
     worst_gain_margin_db,
 )
 from vctlog.control.pid import PID, PIDGains
 from vctlog.errors import UsageError
 from vctlog.model import T_CTRL, ActuatorModel, LinearisedPlant
+
+EPS = float(np.finfo(float).eps)
 
 ControllerKind = Literal["pid", "nli_pid"]
 CONTROLLERS: tuple[str, ...] = ("pid", "nli_pid")
@@ -391,10 +394,7 @@ def _largest_scale(unit: PIDGains, plant: LinearisedPlant, gm_min_db: float, pm_
     gm1 = worst_gain_margin_db(unit, plant, "exact", T)
     k_gm = 10.0 ** ((gm1 - gm_min_db) / 20.0) if np.isfinite(gm1) else np.inf
 
-    unit_at = loop_response_at(unit, plant, "exact", T)
-
-    def phase_deg(w: float) -> float:
-        return math.degrees(cmath.phase(unit_at(w))) % 360.0 - 180.0
+    unit_loop = loop_parameters(unit, plant, "exact", T)
 
     # The phase margin a crossover at w would have rises from ~0 at low frequency to a peak and
     # falls to 0 at the first phase crossover: put the crossover where, past the peak, it
@@ -408,8 +408,8 @@ def _largest_scale(unit: PIDGains, plant: LinearisedPlant, gm_min_db: float, pm_
     after = np.flatnonzero(pm_curve[peak:end] < pm_min_deg)
     if after.size:
         j = peak + int(after[0])
-        w_star = brentq(lambda x: phase_deg(x) - pm_min_deg, w[j - 1], w[j], xtol=1e-10)
-        k_pm = 1.0 / abs(unit_at(w_star))
+        w_star = crossing(unit_loop, PHASE_DEG, w[j - 1], w[j], pm_min_deg, xtol=1e-10, rtol=4 * EPS)
+        k_pm = 1.0 / abs(loop_response_at(unit, plant, "exact", T)(w_star))
     else:
         k_pm = np.inf
     k = min(k_gm, k_pm) * (1.0 - 1e-7)
