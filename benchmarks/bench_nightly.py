@@ -2,13 +2,15 @@
 
 1. A 1 h two-actuator recording (physical simulator, steps scenario) through the shipped
    ``pipelines/nightly.toml`` on one worker: real-time factor = recording seconds per
-   processing second (floor 300×, goal 1000×), with each stage's share.
-2. 20 recordings (one 60 s recording under 20 names: equal work each) on 2 workers vs 1:
-   speedup (target ≥ 1.7× on a 2-core machine).
+   processing second (floor 300×, goal 1000×), with each stage's share. A warm-up run on a
+   short recording first loads every module and the JIT caches in this process, so that the
+   figure is the pipeline's, not a first start's.
+2. 20 recordings (one recording under 20 names: equal work each) on 2 workers vs 1
+   (target ≥ 1.7× on a 2-core machine), each run the way a nightly job runs it: ``vctlog
+   nightly`` in a fresh process, its start-up (imports, JIT caches, worker processes)
+   included. Twice: with 60 s recordings, where the start-up weighs most, and with 5 min ones.
 
-A warm-up run on a short recording first loads every module and the JIT caches, so that the
-figures are those of a nightly run, not of a first start. ``--hours H`` shortens or lengthens
-part 1 (e.g. ``--hours 0.1`` for a quick look).
+``--hours H`` shortens or lengthens part 1 (e.g. ``--hours 0.1`` for a quick look).
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from collections import defaultdict
@@ -27,6 +31,7 @@ from vctlog.sim import SimConfig, simulate, write_simulation
 
 FLOOR, GOAL = 300.0, 1000.0
 SPEEDUP_TARGET = 1.7
+MANY_LENGTHS_S = (60.0, 300.0)
 
 
 def recording(folder: Path, stem: str, duration_s: float, seed: int) -> Path:
@@ -43,6 +48,15 @@ def timed_run(inbox: Path, out: Path, workers: int):
     if failed:
         raise SystemExit("benchmark run failed:\n" + "\n".join(failed))
     return elapsed, summary
+
+
+def cli_run(inbox: Path, out: Path, workers: int) -> float:
+    """Wall time of ``vctlog nightly INBOX --out OUT --workers N`` in a fresh process."""
+    start = time.perf_counter()
+    vctlog = Path(sys.executable).parent / "vctlog"  # the console script of this environment
+    subprocess.run([str(vctlog), "nightly", str(inbox), "--out", str(out),
+                    "--workers", str(workers), "--quiet"], check=True)
+    return time.perf_counter() - start
 
 
 def stage_seconds(summary) -> dict[str, float]:
@@ -67,11 +81,13 @@ def main() -> None:
         long_inbox = root / "long"
         duration = 3600.0 * args.hours
         recording(long_inbox, "long", duration, seed=2)
-        many = root / "many"
-        source = recording(root / "one", "one", 60.0, seed=3)
-        many.mkdir()
-        for i in range(20):
-            shutil.copy2(source, many / f"rec_{i:02d}.mf4")
+        inboxes = {}
+        for length in MANY_LENGTHS_S:
+            source = recording(root / f"one_{length:g}", "one", length, seed=3)
+            inboxes[length] = root / f"many_{length:g}"
+            inboxes[length].mkdir()
+            for i in range(20):
+                shutil.copy2(source, inboxes[length] / f"rec_{i:02d}.mf4")
 
         timed_run(warm, root / "out_warm", 1)
 
@@ -84,13 +100,14 @@ def main() -> None:
         for stage, s in stage_seconds(summary).items():
             print(f"   {stage:9s} {s:7.2f} s  {100 * s / elapsed:5.1f} %  ({duration / s:8.0f}× alone)")
 
-        t1, _ = timed_run(many, root / "out_1", 1)
-        t2, _ = timed_run(many, root / "out_2", 2)
-        speedup = t1 / t2
-        print(f"\n2. 20 × 60 s recordings: 1 worker {t1:.1f} s, 2 workers {t2:.1f} s "
-              f"→ speedup {speedup:.2f}× (target ≥ {SPEEDUP_TARGET}×: "
-              f"{'met' if speedup >= SPEEDUP_TARGET else 'NOT met'})")
-        print(f"   throughput: {20 * 60 / t1:.0f}× real time on 1 worker, {20 * 60 / t2:.0f}× on 2")
+        print("\n2. 20 recordings, `vctlog nightly` on 2 workers vs 1 (fresh processes, start-up included):")
+        for length, many in inboxes.items():
+            t1 = cli_run(many, root / f"cli_{length:g}_1", 1)
+            t2 = cli_run(many, root / f"cli_{length:g}_2", 2)
+            speedup = t1 / t2
+            print(f"   20 × {length:g} s: 1 worker {t1:.1f} s, 2 workers {t2:.1f} s → speedup {speedup:.2f}× "
+                  f"(target ≥ {SPEEDUP_TARGET}×: {'met' if speedup >= SPEEDUP_TARGET else 'NOT met'}); "
+                  f"{20 * length / t1:.0f}× / {20 * length / t2:.0f}× real time")
         print(f"\nload average after the runs: {_load()}")
 
 

@@ -157,10 +157,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_nightly(args: argparse.Namespace) -> int:
-    from vctlog.pipeline import run_nightly
-
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    if args.workers > 1 and not args.scheduler:
+        from vctlog.forkserver import forkserver_context
+
+        forkserver_context()  # importing the stages there while this process imports them too
+    from vctlog.pipeline import run_nightly
+
     return run_nightly(Path(args.inbox), Path(args.out), workers=args.workers, scheduler=args.scheduler,
                        pipeline=Path(args.pipeline) if args.pipeline else None, quiet=args.quiet)
 

@@ -13,8 +13,6 @@ paths, not data.
 
 from __future__ import annotations
 
-import multiprocessing
-import multiprocessing.forkserver
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -23,6 +21,7 @@ from typing import Any, Generic, Protocol, Self, TypeVar
 
 import vctlog
 from vctlog.errors import UsageError
+from vctlog.forkserver import forkserver_context
 
 T = TypeVar("T")
 
@@ -61,13 +60,10 @@ class InlineExecutor:
 
 
 class ProcessExecutor:
-    """A pool of ``workers`` local processes.
-
-    Workers are forked from a fresh forkserver process rather than from this one: forking a
-    process whose thread pools (polars, numba) are running can deadlock the child. The
-    forkserver imports the stages once, so that every worker starts with them loaded. As with
-    any forkserver or spawn pool, a script that starts one needs the ``if __name__ ==
-    "__main__":`` guard (the workers import the main module).
+    """A pool of ``workers`` local processes, forked from :mod:`vctlog.forkserver`'s server
+    (the stages already imported there). As with any forkserver or spawn pool, a script that
+    starts one needs the ``if __name__ == "__main__":`` guard (the workers import the main
+    module).
 
     A worker that dies (killed for memory, a crash in native code) breaks the whole pool and
     every item in flight with it, so which item killed it is unknown: the items not finished
@@ -80,18 +76,16 @@ class ProcessExecutor:
         self._pool: ProcessPoolExecutor | None = None
 
     def _new_pool(self, workers: int) -> ProcessPoolExecutor:
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["vctlog.pipeline.runner"])  # and through it every stage
-        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        return ProcessPoolExecutor(max_workers=workers, mp_context=forkserver_context())
 
     def _replace_pool(self, workers: int) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._pool = self._new_pool(workers)
 
     def __enter__(self) -> Self:
+        # The forkserver starts now (unless the caller started it): it imports the stages
+        # while the caller plans the batch.
         self._pool = self._new_pool(self.workers)
-        # Start the forkserver now: it imports the stages while the caller plans the batch.
-        multiprocessing.forkserver.ensure_running()
         return self
 
     def __exit__(self, *exc) -> None:
