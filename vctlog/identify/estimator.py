@@ -22,9 +22,10 @@ one window of channels into a :class:`FitResult`:
    and reported without σ;
 7. one-σ of every estimated parameter (:mod:`vctlog.identify.uncertainty`), of the delay from
    its cost profile;
-8. the linear model ``K·(u − u0)`` of the same structure fitted to the same data (on the
-   readings at the nonlinear model's delay), and the NRMSE fits of both on velocity — always
-   simulated from the applied duty, whatever the method, so that the figures compare.
+8. the linear model ``K·(u − u0)`` of the same structure fitted to the same data by output
+   error on the velocity (with readings, at the nonlinear model's delay), and the NRMSE fits
+   of both on velocity — always simulated from the applied duty, whatever the method, so that
+   the figures compare.
 """
 
 from __future__ import annotations
@@ -348,14 +349,17 @@ class ActuatorIdentifier:
         cov = final.covariance(model, names, lag)
         td_std = _delay_std(profile, best.td, noise_var) * data.T
 
-        # linear model of the same structure, fitted the same way; on the readings at the
-        # nonlinear model's delay only (a yardstick for the map, and the delay the readings
-        # pin is the one the better model finds: it keeps the readings fit within the
-        # velocity fit's time)
-        lin_problem = final.problem(best.td, LINEAR, pin_lo, pin_hi)
+        # linear model of the same structure: a yardstick for the map, scored on the velocity
+        # as the paper compares the two, so fitted there, by output error on the velocity
+        # (10). With readings, at the nonlinear model's delay only (the delay the readings pin
+        # is the one the better model finds). On the readings themselves its cost is nearly
+        # flat along M and Levenberg–Marquardt crawls (20–40 steps, as long as the model's
+        # own fit, moving its fit scores by points); on the velocity it converges in ~5. Its
+        # training score is then the one it minimised, which favours it in the comparison.
+        lin_problem = on_velocity.problem(best.td, LINEAR, pin_lo, pin_hi)
         lin_start = lin_problem.pack(model.f.u0, model.M, model.f.u_lo, model.f.u_hi)
         if on_readings is None:
-            lin, _ = self._delay_search(final, LINEAR, best.td, 1, lin_start, ranges, pin_lo, pin_hi)
+            lin, _ = self._delay_search(on_velocity, LINEAR, best.td, 1, lin_start, ranges, pin_lo, pin_hi)
         else:
             lin = lin_problem.optimise(lin_start, *lin_problem.bounds(*ranges))
 
