@@ -8,7 +8,7 @@
 2. 20 recordings (one recording under 20 names: equal work each) on 2 workers vs 1
    (target ≥ 1.7× on a 2-core machine), each run the way a nightly job runs it: ``vctlog
    nightly`` in a fresh process, its start-up (imports, JIT caches, worker processes)
-   included. Twice: with 60 s recordings, where the start-up weighs most, and with 5 min ones.
+   included. With 60 s recordings, where the start-up weighs most, 5 min and 15 min ones.
 
 ``--hours H`` shortens or lengthens part 1 (e.g. ``--hours 0.1`` for a quick look).
 """
@@ -31,7 +31,7 @@ from vctlog.sim import SimConfig, simulate, write_simulation
 
 FLOOR, GOAL = 300.0, 1000.0
 SPEEDUP_TARGET = 1.7
-MANY_LENGTHS_S = (60.0, 300.0)
+MANY_LENGTHS_S = (60.0, 300.0, 900.0)
 
 
 def recording(folder: Path, stem: str, duration_s: float, seed: int) -> Path:

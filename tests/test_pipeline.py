@@ -437,8 +437,12 @@ def test_night_of_a_recording(tmp_path):
 
 @pytest.mark.slow
 def test_two_worker_processes_give_identical_outputs(baseline, inbox, pipeline_file, tmp_path):
+    from vctlog.cli import main
+
+    # through the command line, which starts the workers' forkserver before the pipeline loads
     out = tmp_path / "out"
-    assert run_nightly(inbox, out, workers=2, pipeline=pipeline_file, quiet=True) == 0
+    assert main(["nightly", str(inbox), "--out", str(out), "--workers", "2", "--pipeline", str(pipeline_file),
+                 "--quiet"]) == 0
     assert _outputs(out) == _outputs(baseline[0])
 
 

@@ -162,6 +162,10 @@ def cmd_nightly(args: argparse.Namespace) -> int:
     if args.workers > 1 and not args.scheduler:
         from vctlog.forkserver import forkserver_context
 
+        # polars sizes its thread pool to the machine in every process: N workers would each
+        # run one, and contend for the cores the workers already fill (set before the
+        # forkserver starts, which the workers inherit it from; the user's setting wins).
+        os.environ.setdefault("POLARS_MAX_THREADS", str(max(1, (os.cpu_count() or 1) // args.workers)))
         forkserver_context()  # importing the stages there while this process imports them too
     from vctlog.pipeline import run_nightly
 

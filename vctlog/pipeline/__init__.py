@@ -4,7 +4,7 @@
 
     OUT/<stem>/channels.mcap   ingest (with the Kalman velocity)
     OUT/<stem>/fits.parquet    identify
-    OUT/<stem>/replay.parquet  replay
+    OUT/<stem>/replay.parquet  replay (and replay_traces.parquet: the time series behind it)
     OUT/<stem>/<stem>.rrd      rerun
     OUT/drift.parquet          drift history across nights
     OUT/report.html            the morning report
