@@ -278,7 +278,8 @@ def test_empty_crank_raster_reads_back_empty(tmp_path):
     assert_frame_equal(back.engine, engine, check_exact=True)
 
 
-@pytest.mark.parametrize("case", ["both", "one actuator", "empty crank", "nan and untyped nulls"])
+@pytest.mark.parametrize("case", ["both", "one actuator", "empty crank", "nan and untyped nulls",
+                                  "empty actuator", "shuffled"])
 def test_the_writer_returns_exactly_what_a_reader_gets_back(case, tmp_path):
     # the pipeline's identify starts from ingest's returned channels instead of the file:
     # any difference would make a result depend on whether ingest ran in the same task
@@ -289,6 +290,11 @@ def test_the_writer_returns_exactly_what_a_reader_gets_back(case, tmp_path):
     if case == "nan and untyped nulls":
         actuators = {"inlet": actuators["inlet"].with_columns(pl.col("measured_deg").fill_null(float("nan")))}
         crank = crank.with_columns(evo_deg=pl.lit(None))
+    if case == "empty actuator":
+        actuators = {"inlet": actuators["inlet"].clear()}
+    if case == "shuffled":
+        actuators = {"inlet": actuators["inlet"].sample(fraction=1.0, shuffle=True, seed=1)}
+        engine = engine.reverse()
     path = tmp_path / "channels.mcap"
     returned = write_channels(path, actuators=actuators, engine=engine, crank=crank, metadata=METADATA,
                               start_ns=START_NS)

@@ -195,6 +195,31 @@ def test_the_loop_at_one_frequency_is_the_loop_on_a_grid(form):
         np.testing.assert_allclose([at(float(x)) for x in w], loop_response(gains, plant, w, form), rtol=1e-13)
 
 
+@pytest.mark.parametrize("form", LOOP_FORMS)
+def test_crossings_are_those_of_scipys_brent(form):
+    """The compiled Brent refinement is scipy's brentq step for step; no sign change: an error."""
+    from scipy.optimize import brentq
+
+    from vctlog.control.margins import LOG_MAG, PHASE_DEG, SIN_ARG, crossing, loop_parameters
+
+    p = loop_parameters(PAPER_PID, PAPER_PID_PLANT, form)
+    at = loop_response_at(PAPER_PID, PAPER_PID_PLANT, form)
+    values = {SIN_ARG: lambda w: at(w).imag / abs(at(w)), LOG_MAG: lambda w: np.log(abs(at(w))),
+              PHASE_DEG: lambda w: np.degrees(np.angle(at(w))) % 360.0 - 180.0}
+    w = np.geomspace(0.5, 300.0, 400)
+    found = 0
+    for kind, value in values.items():
+        target = 30.0 if kind == PHASE_DEG else 0.0
+        v = np.array([value(x) - target for x in w])
+        for i in np.flatnonzero(v[:-1] * v[1:] < 0.0)[:3]:
+            assert crossing(p, kind, w[i], w[i + 1], target) == brentq(
+                lambda x, value=value, target=target: value(x) - target, w[i], w[i + 1], xtol=1e-12, rtol=1e-13)
+            found += 1
+        with pytest.raises(ValueError, match="no crossing"):
+            crossing(p, kind, w[0], w[0] * 1.0001, target)
+    assert found >= 3
+
+
 def test_worst_margins_catch_a_crossover_beyond_a_phase_crossing():
     """An aggressive gain puts |L| > 1 at the first phase crossing: the worst GM is negative even
     though python-control's 'closest to 0 dB' choice may pick a later, harmless crossing."""

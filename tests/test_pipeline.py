@@ -271,6 +271,20 @@ def test_lost_output_is_redone(baseline, inbox, pipeline_file, tmp_path, counted
     assert _outputs(out) == _outputs(baseline[0])
 
 
+def test_a_stage_that_now_writes_more_files_is_redone(baseline, inbox, pipeline_file, tmp_path, counted):
+    # as a manifest from before replay wrote its traces beside its table
+    out = _copy(baseline[0], tmp_path / "out")
+    store = ManifestStore(out)
+    old = store.load("replay", "c")
+    (out / "c" / "replay_traces.parquet").unlink()
+    store.save(Manifest("replay", old.key, {k: v for k, v in old.outputs.items() if "traces" not in k},
+                        old.facts), "c")
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    assert dict(counted) == {"replay": 1}  # same key: the rerun and the report stay as they are
+    assert _outputs(out) == _outputs(baseline[0])
+
+
 class _Killed(BaseException):
     """Stands for SIGKILL: nothing in the runner catches it."""
 

@@ -237,15 +237,24 @@ def write_channels(
     with atomic_path(path) as tmp:
         _write_mcap(tmp, topics, messages, record)
     # The messages' JSON holds each float's shortest round-trip form, so the conformed frames
-    # are what a reader decodes: the next stage can start from them instead of the file.
-    as_read = {t: f if f.height else _empty(t) for t, f in fields.items()}
+    # are what a reader decodes — in the file's (log time) order, and a topic without
+    # messages as a reader finds it: the next stage can start from them instead of the file.
+    as_read = {t: _in_file_order(f, start_ns) if f.height else _empty(t) for t, f in fields.items()}
     return Channels(
-        actuators={a: as_read[t] for a, t in VCT_TOPICS.items() if t in as_read},
+        actuators={a: as_read[t] for a, t in VCT_TOPICS.items() if t in fields and fields[t].height},
         engine=as_read[TOPIC_ENGINE],
         crank=as_read[TOPIC_CRANK],
         metadata=record,
         start_ns=start_ns,
     )
+
+
+def _in_file_order(fields: pl.DataFrame, start_ns: int) -> pl.DataFrame:
+    """``fields`` as a reader gets them back: stably sorted by log time (already so when
+    ``t_s`` increases, as a recording's does)."""
+    if fields["t_s"].is_sorted():
+        return fields
+    return fields.sort((pl.col("t_s") * 1e9).round().cast(pl.Int64) + start_ns, maintain_order=True)
 
 
 def _with_absent_timings(crank: pl.DataFrame, actuators: Mapping[str, object]) -> pl.DataFrame:

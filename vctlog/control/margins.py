@@ -26,6 +26,7 @@ less than 0.1 rad between points, refined by Brent's method.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
@@ -125,9 +126,9 @@ def _controller_at(p, w):
 
 
 @numba.njit(cache=True)
-def _loop_at(p, w):
+def loop_at(p, w):
     """:func:`loop_response` at one frequency ``w`` (rad/s), the loop given by
-    :func:`loop_parameters`: the same formulas on scalars."""
+    :func:`loop_parameters`: the same formulas on scalars, compiled."""
     form, K, M, td, T, td_steps = p[0], p[5], p[6], p[7], p[8], p[9]
     c = _controller_at(p, w)
     s = 1j * w
@@ -146,7 +147,7 @@ def loop_response_at(gains: PIDGains, plant: LinearisedPlant, form: LoopForm,
     """:func:`loop_response` at one frequency (rad/s), as a function of it (the compiled
     scalar twin that the crossings are refined with)."""
     p = loop_parameters(gains, plant, form, T)
-    return lambda w: complex(_loop_at(p, float(w)))
+    return lambda w: complex(loop_at(p, float(w)))
 
 
 SIN_ARG, LOG_MAG, PHASE_DEG = 0, 1, 2
@@ -156,7 +157,7 @@ SIN_ARG, LOG_MAG, PHASE_DEG = 0, 1, 2
 
 @numba.njit(cache=True)
 def _crossing_value(p, kind, w):
-    L = _loop_at(p, w)
+    L = loop_at(p, w)
     if kind == 0:
         return L.imag / abs(L)
     if kind == 1:
@@ -168,8 +169,8 @@ def _crossing_value(p, kind, w):
 def _crossing(p, kind, target, xa, xb, xtol, rtol):
     """The ``w`` in ``[xa, xb]`` where the ``kind`` value of the loop ``p`` equals ``target``:
     Brent's method, as scipy's ``brentq`` (its C code, step for step), compiled so that the
-    loop is evaluated without a Python call per point. The value must change sign over the
-    bracket (the callers bracket on a grid)."""
+    loop is evaluated without a Python call per point. NaN where scipy raises: the value
+    does not change sign over the bracket, or 100 iterations did not converge."""
     xpre, xcur = xa, xb
     xblk = fblk = spre = scur = 0.0
     fpre = _crossing_value(p, kind, xpre) - target
@@ -178,6 +179,8 @@ def _crossing(p, kind, target, xa, xb, xtol, rtol):
         return xpre
     if fcur == 0.0:
         return xcur
+    if not fpre * fcur < 0.0:  # same sign, or NaN
+        return np.nan
     for _ in range(100):
         if fpre != 0.0 and fcur != 0.0 and (fpre < 0.0) != (fcur < 0.0):
             xblk, fblk = xpre, fpre
@@ -205,7 +208,7 @@ def _crossing(p, kind, target, xa, xb, xtol, rtol):
         xpre, fpre = xcur, fcur
         xcur += scur if abs(scur) > delta else (delta if sbis > 0.0 else -delta)
         fcur = _crossing_value(p, kind, xcur) - target
-    return xcur
+    return np.nan
 
 
 XTOL, RTOL = 1e-12, 1e-13
@@ -215,8 +218,12 @@ XTOL, RTOL = 1e-12, 1e-13
 def crossing(p: np.ndarray, kind: int, w_lo: float, w_hi: float, target: float = 0.0,
              xtol: float = XTOL, rtol: float = RTOL) -> float:
     """The frequency (rad/s) in ``[w_lo, w_hi]`` where the loop ``p``'s ``kind`` value
-    (:data:`SIN_ARG`, :data:`LOG_MAG`, :data:`PHASE_DEG`) crosses ``target``."""
-    return float(_crossing(p, kind, float(target), float(w_lo), float(w_hi), xtol, rtol))
+    (:data:`SIN_ARG`, :data:`LOG_MAG`, :data:`PHASE_DEG`) crosses ``target``. ValueError
+    when it does not change sign over the bracket (or the search does not converge)."""
+    w = float(_crossing(p, kind, float(target), float(w_lo), float(w_hi), xtol, rtol))
+    if math.isnan(w):
+        raise ValueError(f"no crossing of {target:g} in [{w_lo:g}, {w_hi:g}] rad/s")
+    return w
 
 
 def frequency_grid(plant: LinearisedPlant, form: LoopForm, T: float = T_CTRL) -> np.ndarray:
@@ -247,9 +254,13 @@ def _margins(p, omega, plant_on, gain_crossovers):
     pc, gc = _crossing_brackets(L, gain_crossovers)
     gm_db, w_pc, gm_worst = np.inf, np.nan, np.inf
     best = np.inf
+    # A bracket whose ends the scalar loop sees on one side (a grid point at the crossing
+    # itself, to rounding) refines to nothing: it is left out.
     for i in pc:
         w = _crossing(p, SIN_ARG, 0.0, omega[i], omega[i + 1], XTOL, RTOL)
-        gm = 1.0 / abs(_loop_at(p, w))
+        if np.isnan(w):
+            continue
+        gm = 1.0 / abs(loop_at(p, w))
         if abs(np.log(gm)) < best:
             best, gm_db, w_pc = abs(np.log(gm)), 20.0 * np.log10(gm), w
         gm_worst = min(gm_worst, 20.0 * np.log10(gm))
@@ -257,6 +268,8 @@ def _margins(p, omega, plant_on, gain_crossovers):
     best = np.inf
     for i in gc:
         w = _crossing(p, LOG_MAG, 0.0, omega[i], omega[i + 1], XTOL, RTOL)
+        if np.isnan(w):
+            continue
         pm = _crossing_value(p, PHASE_DEG, w)
         if abs(pm) < best:
             best, pm_deg, w_gc = abs(pm), pm, w

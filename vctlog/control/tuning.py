@@ -57,9 +57,9 @@ from vctlog.control.margins import (
     Margins,
     crossing,
     inverted_plant,
+    loop_at,
     loop_margins,
     loop_parameters,
-    loop_response_at,
     worst_gain_margin_db,
 )
 from vctlog.control.pid import PID, PIDGains
@@ -407,9 +407,11 @@ def _largest_scale(unit: PIDGains, plant: LinearisedPlant, gm_min_db: float, pm_
     peak = int(np.argmax(pm_curve[:end]))
     after = np.flatnonzero(pm_curve[peak:end] < pm_min_deg)
     if after.size:
+        if after[0] == 0:
+            raise ValueError("the PID shape's phase margin stays below the limit at every crossover")
         j = peak + int(after[0])
         w_star = crossing(unit_loop, PHASE_DEG, w[j - 1], w[j], pm_min_deg, xtol=1e-10, rtol=4 * EPS)
-        k_pm = 1.0 / abs(loop_response_at(unit, plant, "exact", T)(w_star))
+        k_pm = 1.0 / abs(loop_at(unit_loop, w_star))
     else:
         k_pm = np.inf
     k = min(k_gm, k_pm) * (1.0 - 1e-7)

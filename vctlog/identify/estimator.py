@@ -415,8 +415,8 @@ class ActuatorIdentifier:
                       ranges, fixed_lo, fixed_hi) -> tuple[OEFit, dict[int, float]]:
         """Best fit over integer delays ``td0 ± width`` (extended while the best lies at an edge).
 
-        Each delay is fitted from the best outer parameters found so far. Returns the best fit
-        and the cost profile ``{td: SSR}``.
+        Each delay is fitted from the best outer parameters found so far, M shifted by the delay
+        change (see below). Returns the best fit and the cost profile ``{td: SSR}``.
         """
         s = self.settings
         fits: dict[int, OEFit] = {}

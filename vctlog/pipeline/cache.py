@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -96,10 +96,13 @@ class ManifestStore:
         except (OSError, ValueError, KeyError, TypeError):
             return None
 
-    def done(self, stage: str, stem: str | None, key: str) -> Manifest | None:
-        """The manifest when ``stage`` is already done with ``key`` (outputs intact), else None."""
+    def done(self, stage: str, stem: str | None, key: str, outputs: Iterable[str] = ()) -> Manifest | None:
+        """The manifest when ``stage`` is already done with ``key``, its outputs intact and
+        among them every one of ``outputs`` (paths relative to OUT: a manifest from a vctlog
+        whose stage wrote fewer files does not count), else None."""
         manifest = self.load(stage, stem)
-        if manifest is None or manifest.key != key or not manifest.outputs_intact(self.out):
+        if (manifest is None or manifest.key != key or not manifest.outputs_intact(self.out)
+                or any(o not in manifest.outputs for o in outputs)):
             return None
         return manifest
 

@@ -153,6 +153,11 @@ def recording_key(stage: RecordingStage, spec: PipelineSpec, sha256: str, keys: 
     return content_key(stage.name, stage_settings(stage, spec), inputs)
 
 
+def _output_paths(stage: RecordingStage, stem: str) -> tuple[str, ...]:
+    """``stage``'s outputs for ``stem``, relative to OUT (as its manifest records them)."""
+    return tuple(f"{stem}/{name}" for name in stage.outputs(stem))
+
+
 def recording_stages(spec: PipelineSpec) -> list[RecordingStage]:
     return [STAGES[n] for n in RECORDING_ORDER if spec.has(n)]
 
@@ -170,7 +175,7 @@ def run_recording(task: RecordingTask) -> RecordingOutcome:
     memo: dict[str, Any] = {}
     for stage in recording_stages(task.spec):
         key = recording_key(stage, task.spec, task.sha256, keys)
-        done = store.done(stage.name, task.stem, key)
+        done = store.done(stage.name, task.stem, key, _output_paths(stage, task.stem))
         if done is None:
             start = time.perf_counter()
             try:
@@ -335,7 +340,7 @@ def _plan(spec: PipelineSpec, sources: list[Path], out: Path, store: ManifestSto
         facts: dict[str, Mapping[str, Any]] = {}
         for stage in recording_stages(spec):
             key = recording_key(stage, spec, sha, keys)
-            done = store.done(stage.name, stem, key)
+            done = store.done(stage.name, stem, key, _output_paths(stage, stem))
             if done is None:
                 yield RecordingTask(source, stem, sha, out, spec)
                 break
