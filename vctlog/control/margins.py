@@ -243,6 +243,29 @@ def frequency_grid(plant: LinearisedPlant, form: LoopForm, T: float = T_CTRL) ->
 
 
 @numba.njit(cache=True)
+def _critical(p, kind, omega, brackets):
+    """The crossings of ``kind`` (:data:`SIN_ARG` or :data:`LOG_MAG`) refined in the grid
+    ``brackets``: the most critical one's frequency (NaN without any) and ``(its margin,
+    the worst margin)`` — the gain margin as a factor (closest to 1 most critical), the phase
+    margin in deg (smallest magnitude most critical).
+
+    A bracket whose ends the scalar loop sees on one side (a grid point at the crossing itself,
+    to rounding) refines to nothing: it is left out.
+    """
+    w_best, best, margin, worst = np.nan, np.inf, np.inf, np.inf
+    for i in brackets:
+        w = _crossing(p, kind, 0.0, omega[i], omega[i + 1], XTOL, RTOL)
+        if np.isnan(w):
+            continue
+        m = 1.0 / abs(loop_at(p, w)) if kind == SIN_ARG else _crossing_value(p, PHASE_DEG, w)
+        closeness = abs(np.log(m)) if kind == SIN_ARG else abs(m)
+        if closeness < best:
+            w_best, best, margin = w, closeness, m
+        worst = min(worst, m)
+    return w_best, (margin, worst)
+
+
+@numba.njit(cache=True)
 def _margins(p, omega, plant_on, gain_crossovers):
     """``(gm_db, w_pc, gm_worst_db, pm_deg, w_gc, pm_worst_deg)`` of the loop ``p`` on the grid
     ``omega`` with the plant's response ``plant_on`` (the phase margins only when
@@ -252,28 +275,10 @@ def _margins(p, omega, plant_on, gain_crossovers):
     for i in range(n):
         L[i] = _controller_at(p, omega[i]) * plant_on[i]
     pc, gc = _crossing_brackets(L, gain_crossovers)
-    gm_db, w_pc, gm_worst = np.inf, np.nan, np.inf
-    best = np.inf
-    # A bracket whose ends the scalar loop sees on one side (a grid point at the crossing
-    # itself, to rounding) refines to nothing: it is left out.
-    for i in pc:
-        w = _crossing(p, SIN_ARG, 0.0, omega[i], omega[i + 1], XTOL, RTOL)
-        if np.isnan(w):
-            continue
-        gm = 1.0 / abs(loop_at(p, w))
-        if abs(np.log(gm)) < best:
-            best, gm_db, w_pc = abs(np.log(gm)), 20.0 * np.log10(gm), w
-        gm_worst = min(gm_worst, 20.0 * np.log10(gm))
-    pm_deg, w_gc, pm_worst = np.inf, np.nan, np.inf
-    best = np.inf
-    for i in gc:
-        w = _crossing(p, LOG_MAG, 0.0, omega[i], omega[i + 1], XTOL, RTOL)
-        if np.isnan(w):
-            continue
-        pm = _crossing_value(p, PHASE_DEG, w)
-        if abs(pm) < best:
-            best, pm_deg, w_gc = abs(pm), pm, w
-        pm_worst = min(pm_worst, pm)
+    w_pc, gm = _critical(p, SIN_ARG, omega, pc)
+    gm_db, gm_worst = (np.inf, np.inf) if np.isnan(w_pc) else (20.0 * np.log10(gm[0]), 20.0 * np.log10(gm[1]))
+    w_gc, pm = _critical(p, LOG_MAG, omega, gc)
+    pm_deg, pm_worst = (np.inf, np.inf) if np.isnan(w_gc) else (pm[0], pm[1])
     return gm_db, w_pc, gm_worst, pm_deg, w_gc, pm_worst
 
 
