@@ -124,6 +124,9 @@ def identify_windows(
         if engine_frame is not None and "oil_temp_c" in engine_frame.columns and engine_frame.height:
             et = engine_frame["t_s"].cast(pl.Float64).to_numpy()
             oil = engine_frame["oil_temp_c"].cast(pl.Float64).fill_null(np.nan).to_numpy()
+            # in time order, so that each window's ticks are found by bisection
+            order = np.argsort(et, kind="stable")
+            et, oil = et[order], oil[order]
         else:
             et = oil = None
         warm: ActuatorModel | None = None
@@ -136,8 +139,10 @@ def identify_windows(
                 warm = result.model
             temp = None
             if et is not None:
-                sel = (et >= t0) & (et < t1) & np.isfinite(oil)
-                temp = float(oil[sel].mean()) if sel.any() else None
+                i, j = np.searchsorted(et, [t0, t1], side="left")
+                seg = oil[i:j]
+                seg = seg[np.isfinite(seg)]
+                temp = float(seg.mean()) if seg.size else None
             rows.append(fit_row(result, recording=recording, engine_id=engine_id, actuator=actuator,
                                 t_start_s=t0, t_end_s=t1, oil_temp_c=temp))
             if progress is not None:
