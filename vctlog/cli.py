@@ -159,7 +159,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_nightly(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
-    if args.workers > 1 and not args.scheduler:
+    if args.workers > 1 and not args.scheduler and Path(args.inbox).is_dir():
+        # (an INBOX that is not a folder is refused below: no point importing the stages)
         from vctlog.forkserver import forkserver_context
 
         # polars sizes its thread pool to the machine in every process: N workers would each

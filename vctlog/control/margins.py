@@ -292,13 +292,16 @@ def _crossing_brackets(L, gain_crossovers):
     ``|PM|`` on the grid and the one of least PM. Sorted indices, each once; a value exactly
     zero counts with the interval it ends.
     """
+    # Signs only on the whole grid — of Im L, and of |L|² − 1 for log|L| — and logarithms
+    # at the brackets found: the grid is long and the crossings few.
     n = len(L)
-    logm = np.empty(n)
+    sq = np.empty(n)
     sin_sign = np.empty(n)
+    mag_sign = np.empty(n)
     for i in range(n):
-        m = abs(L[i])
-        logm[i] = np.log(m)
-        sin_sign[i] = np.sign(L[i].imag / m)
+        sq[i] = L[i].real * L[i].real + L[i].imag * L[i].imag
+        sin_sign[i] = np.sign(L[i].imag) if sq[i] > 0.0 else np.nan
+        mag_sign[i] = np.sign(sq[i] - 1.0)
     pc = np.empty(n, dtype=np.int64)
     level = np.empty(n)
     n_pc = 0
@@ -306,7 +309,7 @@ def _crossing_brackets(L, gain_crossovers):
         a, b = sin_sign[i], sin_sign[i + 1]
         if (a * b < 0.0 or (b == 0.0 and a != 0.0)) and L[i].real + L[i + 1].real < 0.0:
             pc[n_pc] = i
-            level[n_pc] = logm[i] + logm[i + 1]
+            level[n_pc] = 0.5 * (np.log(sq[i]) + np.log(sq[i + 1]))
             n_pc += 1
     picked_pc = _pick(pc[:n_pc], np.abs(level[:n_pc]), -level[:n_pc])
     if not gain_crossovers:
@@ -315,7 +318,7 @@ def _crossing_brackets(L, gain_crossovers):
     pm = np.empty(n)
     n_gc = 0
     for i in range(n - 1):
-        a, b = np.sign(logm[i]), np.sign(logm[i + 1])
+        a, b = mag_sign[i], mag_sign[i + 1]
         if a * b < 0.0 or (b == 0.0 and a != 0.0):
             gc[n_gc] = i
             pm[n_gc] = np.remainder(np.degrees(np.arctan2(L[i].imag, L[i].real)), 360.0) - 180.0
