@@ -33,6 +33,7 @@ from scipy.stats import chi2
 
 from vctlog.estimate.kalman import STATE_DIM, Model, initial_state, run_nodes
 from vctlog.estimate.noise import (
+    NoiseProblem,
     adaptive_process_noise,
     measurement_variance,
     process_noise_ml,
@@ -258,10 +259,11 @@ def estimate_cam(
     x0, P0 = initial_state(model, ev_z[0], R, PRIOR_DERIVATIVE_STD)
     q = settings.process_noise
     factors = np.ones(ev_t.size)
+    problem = NoiseProblem(model, ev_t, ev_z, impact, x0, P0, R, kick_var)
     if q is None and settings.adaptive_noise:
-        q, factors = adaptive_process_noise(model, ev_t, ev_z, impact, x0, P0, R, kick_var)
+        q, factors = adaptive_process_noise(problem)
     elif q is None:
-        q = process_noise_ml(model, ev_t, ev_z, impact, x0, P0, R, kick_var)
+        q = process_noise_ml(problem)
     used = replace(used, process_noise=q, end_stop_levels_deg=levels)
 
     inside = (tick_t >= ev_t[0]) & (tick_t <= ev_t[-1])
