@@ -108,3 +108,18 @@ def test_rerun_command_writes_the_recordings_rrd(workdir):
 
     entities = {c.entity_path for c in RrdReader(rrd).stream()}
     assert {"/inlet/replay/position/pid/model/advance_40", "/exhaust/replay/position/nli_pid/model/retard_10"} <= entities
+
+
+def test_rerun_leaves_out_traces_of_another_replay_run(workdir, tmp_path, capsys):
+    d = tmp_path / "w"
+    d.mkdir()
+    for name in ("channels.mcap", "fits.parquet", "replay.parquet"):
+        (d / name).write_bytes((workdir / name).read_bytes())
+    traces = pl.read_parquet(workdir / "replay_traces.parquet")
+    traces.filter(pl.col("actuator") == "inlet").write_parquet(d / "replay_traces.parquet")  # half of them
+    assert main(["rerun", str(d), "--quiet"]) == 0
+    assert "not the replays of replay.parquet" in capsys.readouterr().err
+    from rerun.chunk import RrdReader
+
+    entities = {c.entity_path for c in RrdReader(d / "steps_hot_a.rrd").stream()}
+    assert not any("/replay/position/" in e and e.count("/") > 4 for e in entities)

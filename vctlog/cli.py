@@ -185,6 +185,7 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     import polars as pl
 
     from vctlog.viz import LiveViewer, RrdFile, log_recording
+    from vctlog.viz.inputs import traces_match
     from vctlog.workflow import recording_name
 
     folder = Path(args.dir)
@@ -192,8 +193,15 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     name = recording_name(channels)
     tables = {n: pl.read_parquet(folder / f"{n}.parquet") if (folder / f"{n}.parquet").is_file() else None
               for n in ("fits", "replay", "replay_traces")}
+    traces = tables["replay_traces"]
+    if traces is not None and (tables["replay"] is None or not traces_match(traces, tables["replay"])):
+        # `vctlog replay` writes the two files one after the other: one run's traces beside
+        # another run's table (or none) would put the wrong responses under its figures
+        print(f"vctlog: {folder / 'replay_traces.parquet'}: not the replays of replay.parquet "
+              f"(run `vctlog replay {folder}` again); the .rrd leaves the step responses out", file=sys.stderr)
+        traces = None
     sink = LiveViewer(args.connect) if args.connect else RrdFile(folder / f"{name}.rrd")
-    log_recording(sink, channels, tables["fits"], tables["replay"], tables["replay_traces"], name=name)
+    log_recording(sink, channels, tables["fits"], tables["replay"], traces, name=name)
     if not args.quiet:
         print(args.connect or folder / f"{name}.rrd")
     return EXIT_OK

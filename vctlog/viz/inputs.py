@@ -82,6 +82,14 @@ def _one_recording(frame: pl.DataFrame, what: str) -> None:
         raise ValueError(f"{what} holds several recordings; one .rrd shows one recording")
 
 
+def traces_match(traces: pl.DataFrame, replay: pl.DataFrame) -> bool:
+    """Whether ``traces`` are the time series behind ``replay``'s own rows (its cross replays,
+    tuned on another window, have none): one trace per row, keyed alike."""
+    own = replay.filter(pl.col("tuned_on_t_start_s").is_null()
+                        | (pl.col("tuned_on_t_start_s") == pl.col("t_start_s")))
+    return set(traces.select(TRACE_KEYS).unique().iter_rows()) == set(own.select(TRACE_KEYS).iter_rows())
+
+
 def trace_blocks(traces: pl.DataFrame) -> Iterator[tuple[tuple, slice]]:
     """``(key, rows)`` of every trace in ``traces`` (checked, see :func:`checked_traces`): its
     :data:`TRACE_KEYS` values and its slice of rows. ``ValueError`` when the rows of a trace are
