@@ -25,9 +25,8 @@ from filterpy.kalman import KalmanFilter, rts_smoother
 from vctlog import ACTUATORS
 from vctlog.estimate import CamEstimate, KalmanSettings, estimate_cam
 from vctlog.estimate.cam import KICK_STD, PRIOR_DERIVATIVE_STD, STOP_TOL_SIGMAS
-from vctlog.estimate.kalman import initial_state, mean_nis
+from vctlog.estimate.kalman import NodeSequence, initial_state
 from vctlog.estimate.noise import (
-    NoiseProblem,
     adaptive_process_noise,
     process_noise_moment_matched,
     quantisation_step,
@@ -191,11 +190,11 @@ def test_fitted_noise_model_predicts_a_second_noise_draw(bench, estimate):
     stops = detect_end_stops(first, STOP_TOL_SIGMAS * np.sqrt(R), used.stop_min_events)
     kick_var = np.square(KICK_STD[:2])
     x0, P0 = initial_state("cv", first[0], R, PRIOR_DERIVATIVE_STD)
-    q, factors = adaptive_process_noise(NoiseProblem("cv", bench.event_t, first, stops.impact, x0, P0, R, kick_var))
+    q, factors = adaptive_process_noise(NodeSequence("cv", bench.event_t, first, stops.impact, x0, P0, R, kick_var))
     assert q == pytest.approx(used.process_noise)
     second = sensor_reading(bench.true_event_pos, np.random.default_rng(99))
     x0_second, _ = initial_state("cv", second[0], R, PRIOR_DERIVATIVE_STD)
-    fresh = mean_nis("cv", bench.event_t, second, stops.impact, x0_second, P0, q * factors, R, kick_var)
+    fresh = NodeSequence("cv", bench.event_t, second, stops.impact, x0_second, P0, R, kick_var).mean_nis(q * factors)
     assert 0.97 < fresh < 1.08, fresh
 
 
@@ -291,9 +290,9 @@ def test_moment_matched_level_recovers_the_density_where_the_model_is_true(model
     common = (model, event_t, reading, np.zeros(event_t.size, dtype=bool), x0, P0)
     kick_var = np.square(KICK_STD[: 2 if model == "cv" else 3])
     for start in (density / 30.0, density, density * 30.0):
-        q = process_noise_moment_matched(NoiseProblem(*common, R, kick_var), np.ones(event_t.size), start)
+        q = process_noise_moment_matched(NodeSequence(*common, R, kick_var), np.ones(event_t.size), start)
         assert q == pytest.approx(density, rel=0.15), (start, q)
-        assert mean_nis(*common, q, R, kick_var) == pytest.approx(1.0, abs=0.01)
+        assert NodeSequence(*common, R, kick_var).mean_nis(q) == pytest.approx(1.0, abs=0.01)
 
 
 def test_nan_readings_are_skipped():

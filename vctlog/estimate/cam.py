@@ -31,9 +31,8 @@ import numpy as np
 import polars as pl
 from scipy.stats import chi2
 
-from vctlog.estimate.kalman import STATE_DIM, Model, initial_state, run_nodes
+from vctlog.estimate.kalman import STATE_DIM, Model, NodeSequence, initial_state
 from vctlog.estimate.noise import (
-    NoiseProblem,
     adaptive_process_noise,
     measurement_variance,
     process_noise_ml,
@@ -259,11 +258,11 @@ def estimate_cam(
     x0, P0 = initial_state(model, ev_z[0], R, PRIOR_DERIVATIVE_STD)
     q = settings.process_noise
     factors = np.ones(ev_t.size)
-    problem = NoiseProblem(model, ev_t, ev_z, impact, x0, P0, R, kick_var)
+    readings = NodeSequence(model, ev_t, ev_z, impact, x0, P0, R, kick_var)
     if q is None and settings.adaptive_noise:
-        q, factors = adaptive_process_noise(problem)
+        q, factors = adaptive_process_noise(readings)
     elif q is None:
-        q = process_noise_ml(problem)
+        q = process_noise_ml(readings)
     used = replace(used, process_noise=q, end_stop_levels_deg=levels)
 
     inside = (tick_t >= ev_t[0]) & (tick_t <= ev_t[-1])
@@ -276,7 +275,7 @@ def estimate_cam(
     node_z = np.concatenate([ev_z, np.full(tick_in.size, np.nan)])[order]
     node_kick = np.concatenate([impact, np.zeros(tick_in.size, dtype=bool)])[order]
     node_q = q * np.concatenate([factors, factors[nxt]])[order]
-    nodes = run_nodes(model, node_t[order], node_z, node_kick, x0, P0, node_q, R, kick_var, settings.smoother)
+    nodes = NodeSequence(model, node_t[order], node_z, node_kick, x0, P0, R, kick_var).run(node_q, settings.smoother)
 
     where = np.empty(order.size, dtype=np.int64)
     where[order] = np.arange(order.size)

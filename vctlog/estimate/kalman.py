@@ -403,89 +403,70 @@ def initial_state(model: Model, z0: float, R: float, derivative_std: tuple[float
     return x0, P0
 
 
-def _arrays(t, z, kick, x0, P0, kick_var, q):
-    return (
-        np.ascontiguousarray(t, dtype=np.float64),
-        np.ascontiguousarray(z, dtype=np.float64),
-        np.ascontiguousarray(kick, dtype=np.bool_),
-        np.ascontiguousarray(x0, dtype=np.float64),
-        np.ascontiguousarray(P0, dtype=np.float64),
-        np.ascontiguousarray(kick_var, dtype=np.float64),
-        np.ascontiguousarray(np.broadcast_to(np.asarray(q, dtype=np.float64), np.shape(t))),
-    )
-
-
-def run_nodes(
-    model: Model,
-    t: np.ndarray,
-    z: np.ndarray,
-    kick: np.ndarray,
-    x0: np.ndarray,
-    P0: np.ndarray,
-    q: float | np.ndarray,
-    R: float,
-    kick_var: np.ndarray,
-    smooth: bool,
-) -> NodeEstimates:
-    """Filter (and, if ``smooth``, RTS-smooth) the node sequence.
+@dataclass(frozen=True)
+class NodeSequence:
+    """The nodes a filter runs over and what it holds fixed, whatever the process noise.
 
     ``t`` (s, non-decreasing), ``z`` (deg, NaN = prediction-only node), ``kick`` (bool: the
-    step into the node gets ``diag(kick_var)`` added to its process noise); node 0 holds the prior ``x0``/``P0``
-    and is not updated. ``q``: process-noise spectral density, one for all steps or one per
-    node (for the step into it); ``R``: reading variance (deg²).
+    step into the node gets ``diag(kick_var)`` added to its process noise); node 0 holds the
+    prior ``x0``/``P0`` and is not updated; ``R``: reading variance (deg²). Each method takes
+    ``q``, the process-noise spectral density: one for all steps or one per node (for the step
+    into it).
     """
-    forward, rts, _ = _KERNELS[model]
-    t, z, kick, x0, P0, kv, q = _arrays(t, z, kick, x0, P0, kick_var, q)
-    n, d = t.shape[0], x0.shape[0]
-    xf = np.empty((n, d))
-    Pf = np.empty((n, d, d))
-    nu = np.empty(n)
-    s = np.empty(n)
-    forward(t, z, kick, x0, P0, q, float(R), kv, xf, Pf, nu, s)
-    if not smooth:
-        return NodeEstimates(xf, Pf, nu, s, None, None)
-    xs = np.empty_like(xf)
-    Ps = np.empty_like(Pf)
-    energy = np.empty(n)
-    mean_energy = np.empty(n)
-    rts(t, kick, q, kv, xf, Pf, xs, Ps, energy, mean_energy)
-    return NodeEstimates(xs, Ps, nu, s, energy, mean_energy)
 
+    model: Model
+    t: np.ndarray
+    z: np.ndarray
+    kick: np.ndarray
+    x0: np.ndarray
+    P0: np.ndarray
+    R: float
+    kick_var: np.ndarray
 
-def log_likelihood(
-    model: Model,
-    t: np.ndarray,
-    z: np.ndarray,
-    kick: np.ndarray,
-    x0: np.ndarray,
-    P0: np.ndarray,
-    q: float | np.ndarray,
-    R: float,
-    kick_var: np.ndarray,
-) -> float:
-    """Innovations log-likelihood of the readings ``z`` (deg, none NaN) at times ``t`` (s).
+    def __post_init__(self) -> None:
+        # contiguous float/bool arrays, as the compiled kernels take them
+        for name, dtype in (("t", np.float64), ("z", np.float64), ("kick", np.bool_), ("x0", np.float64),
+                            ("P0", np.float64), ("kick_var", np.float64)):
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), dtype=dtype))
+        object.__setattr__(self, "R", float(self.R))
 
-    The first reading is the prior; the steps into kicked readings are left out, since their
-    innovation variance is set by the kick rather than by ``q``.
-    """
-    t, z, kick, x0, P0, kv, q = _arrays(t, z, kick, x0, P0, kick_var, q)
-    return float(_KERNELS[model][2](t, z, kick, x0, P0, q, float(R), kv)[0])
+    def _per_node(self, q: float | np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(q, dtype=np.float64), self.t.shape))
 
+    def run(self, q: float | np.ndarray, smooth: bool) -> NodeEstimates:
+        """Filter (and, if ``smooth``, RTS-smooth) the nodes."""
+        forward, rts, _ = _KERNELS[self.model]
+        q = self._per_node(q)
+        n, d = self.t.shape[0], self.x0.shape[0]
+        xf = np.empty((n, d))
+        Pf = np.empty((n, d, d))
+        nu = np.empty(n)
+        s = np.empty(n)
+        forward(self.t, self.z, self.kick, self.x0, self.P0, q, self.R, self.kick_var, xf, Pf, nu, s)
+        if not smooth:
+            return NodeEstimates(xf, Pf, nu, s, None, None)
+        xs = np.empty_like(xf)
+        Ps = np.empty_like(Pf)
+        energy = np.empty(n)
+        mean_energy = np.empty(n)
+        rts(self.t, self.kick, q, self.kick_var, xf, Pf, xs, Ps, energy, mean_energy)
+        return NodeEstimates(xs, Ps, nu, s, energy, mean_energy)
 
-def mean_nis(
-    model: Model,
-    t: np.ndarray,
-    z: np.ndarray,
-    kick: np.ndarray,
-    x0: np.ndarray,
-    P0: np.ndarray,
-    q: float | np.ndarray,
-    R: float,
-    kick_var: np.ndarray,
-) -> float:
-    """Mean normalised innovation squared ν²/S of the forward filter over the readings ``z``
-    (deg, none NaN) at times ``t`` (s): the same readings as :func:`log_likelihood` (all but
-    the first and the kicked ones), arguments as there."""
-    t, z, kick, x0, P0, kv, q = _arrays(t, z, kick, x0, P0, kick_var, q)
-    count = t.shape[0] - 1 - int(np.count_nonzero(kick[1:]))
-    return float(_KERNELS[model][2](t, z, kick, x0, P0, q, float(R), kv)[1]) / max(count, 1)
+    def _innovation_sums(self, q: float | np.ndarray):
+        return _KERNELS[self.model][2](self.t, self.z, self.kick, self.x0, self.P0, self._per_node(q), self.R,
+                                       self.kick_var)
+
+    def log_likelihood(self, q: float | np.ndarray) -> float:
+        """Innovations log-likelihood of the readings (none NaN).
+
+        The first reading is the prior; the steps into kicked readings are left out, since
+        their innovation variance is set by the kick rather than by ``q``.
+        """
+        return float(self._innovation_sums(q)[0])
+
+    def mean_nis(self, q: float | np.ndarray) -> float:
+        """Mean normalised innovation squared ν²/S of the forward filter over the readings
+        (none NaN): the same readings as :meth:`log_likelihood` (all but the first and the
+        kicked ones)."""
+        count = self.t.shape[0] - 1 - int(np.count_nonzero(self.kick[1:]))
+        return float(self._innovation_sums(q)[1]) / max(count, 1)

@@ -79,13 +79,12 @@ The rule (applied by :func:`vctlog.estimate.estimate_cam` to every setting left 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 from scipy.stats import norm
 
-from vctlog.estimate.kalman import STATE_DIM, Model, log_likelihood, mean_nis, run_nodes
+from vctlog.estimate.kalman import STATE_DIM, NodeSequence
 
 _GAUSS_MAD = 1.482602218505602
 """σ / median(|x|) for a Gaussian x."""
@@ -179,57 +178,26 @@ def measurement_variance(sensor_std_deg: float, quant_deg: float) -> float:
     return sensor_std_deg * sensor_std_deg + quant_deg * quant_deg / 12.0
 
 
-@dataclass(frozen=True)
-class NoiseProblem:
-    """The readings whose process noise is estimated, and what the filter holds fixed meanwhile.
-
-    ``readings_deg`` at ``event_t_s`` (no NaN: skipped events dropped first); ``kick`` marks
-    readings whose incoming step is kicked, with variance ``kick_var`` (see
-    :mod:`vctlog.estimate.kalman`); ``x0``/``P0`` the prior at the first reading; ``R`` the
-    measurement variance (deg²). A density ``q`` — one, or one per step — runs the filter.
-    """
-
-    model: Model
-    event_t_s: np.ndarray
-    readings_deg: np.ndarray
-    kick: np.ndarray
-    x0: np.ndarray
-    P0: np.ndarray
-    R: float
-    kick_var: np.ndarray
-
-    def log_likelihood(self, q: np.ndarray | float) -> float:
-        return log_likelihood(self.model, self.event_t_s, self.readings_deg, self.kick, self.x0, self.P0, q,
-                              self.R, self.kick_var)
-
-    def mean_nis(self, q: np.ndarray | float) -> float:
-        return mean_nis(self.model, self.event_t_s, self.readings_deg, self.kick, self.x0, self.P0, q,
-                        self.R, self.kick_var)
-
-    def smoothed_nodes(self, q: np.ndarray | float):
-        return run_nodes(self.model, self.event_t_s, self.readings_deg, self.kick, self.x0, self.P0, q,
-                         self.R, self.kick_var, smooth=True)
-
-
-def _negative_log_likelihood(problem: NoiseProblem, factors):
+def _negative_log_likelihood(readings: NodeSequence, factors):
     """−log-likelihood as a function of log q, for steps scaled by ``factors``."""
 
     def cost(log_q: float) -> float:
-        return -problem.log_likelihood(math.exp(log_q) * factors)
+        return -readings.log_likelihood(math.exp(log_q) * factors)
 
     return cost
 
 
-def process_noise_ml(problem: NoiseProblem, factors: np.ndarray | float = 1.0) -> float:
+def process_noise_ml(readings: NodeSequence, factors: np.ndarray | float = 1.0) -> float:
     """Spectral density q maximising the innovations log-likelihood (rule step 4): a scan
     of log q, then a bounded Brent search around the best point. The step into reading k
-    gets ``q·factors[k]``.
+    gets ``q·factors[k]``. ``readings``: one node per reading, none NaN (skipped events
+    dropped first), as for every function here.
     """
-    cost = _negative_log_likelihood(problem, factors)
-    d = STATE_DIM[problem.model]
-    dt = float(np.median(np.diff(problem.event_t_s)))
+    cost = _negative_log_likelihood(readings, factors)
+    d = STATE_DIM[readings.model]
+    dt = float(np.median(np.diff(readings.t)))
     step = 1.5 * math.log(10.0)
-    grid = math.log(problem.R / dt ** (2 * d - 1)) + step * np.arange(-4.0, 5.0)
+    grid = math.log(readings.R / dt ** (2 * d - 1)) + step * np.arange(-4.0, 5.0)
     costs = np.array([cost(g) for g in grid])
     best = int(np.argmin(costs))
     bounds = (grid[best] - step, grid[best] + step)
@@ -237,11 +205,11 @@ def process_noise_ml(problem: NoiseProblem, factors: np.ndarray | float = 1.0) -
     return math.exp(found.x)
 
 
-def process_noise_newton_step(problem: NoiseProblem, factors: np.ndarray, q: float) -> float:
+def process_noise_newton_step(readings: NodeSequence, factors: np.ndarray, q: float) -> float:
     """One Newton step from ``q`` toward the maximum-likelihood q (rule steps 4–5): the
     vertex of the parabola through the log-likelihood at log q and log q ± 0.3, moved at most
     ±1 in log q (downhill by 1 where the parabola is not yet convex)."""
-    cost = _negative_log_likelihood(problem, factors)
+    cost = _negative_log_likelihood(readings, factors)
     c, h = math.log(q), _NEWTON_SPAN
     lo, mid, hi = cost(c - h), cost(c), cost(c + h)
     curvature = lo - 2.0 * mid + hi
@@ -260,7 +228,7 @@ def _pooled(values: np.ndarray, weight: float) -> np.ndarray:
     return out
 
 
-def adaptive_process_noise(problem: NoiseProblem) -> tuple[float, np.ndarray]:
+def adaptive_process_noise(readings: NodeSequence) -> tuple[float, np.ndarray]:
     """Base density q and per-reading factors f (step into reading k: q·f[k]) by rule steps
     5 and 6.
 
@@ -268,12 +236,12 @@ def adaptive_process_noise(problem: NoiseProblem) -> tuple[float, np.ndarray]:
     steps without an energy of their own (the first reading, kicked steps) come from their
     neighbours.
     """
-    d = STATE_DIM[problem.model]
+    d = STATE_DIM[readings.model]
     neighbour_weight = (POOLED_DOF / d - 1.0) / 2.0
-    factors = np.ones(problem.event_t_s.size)
-    q = process_noise_ml(problem)
+    factors = np.ones(readings.t.size)
+    q = process_noise_ml(readings)
     for _ in range(VB_ROUNDS):
-        nodes = problem.smoothed_nodes(q * factors)
+        nodes = readings.run(q * factors, smooth=True)
         known = np.isfinite(nodes.step_energy)
         mean_energy = np.where(known, nodes.step_mean_energy, 0.0) / q
         # the posterior covariance's share of the energy, in units of the step's own prior
@@ -283,12 +251,12 @@ def adaptive_process_noise(problem: NoiseProblem) -> tuple[float, np.ndarray]:
         factors = (STUDENT_DOF + _pooled(mean_energy, neighbour_weight)) / (
             STUDENT_DOF + _pooled(determined, neighbour_weight)
         )
-        q = process_noise_newton_step(problem, factors, q)
-    q = process_noise_moment_matched(problem, factors, q)
+        q = process_noise_newton_step(readings, factors, q)
+    q = process_noise_moment_matched(readings, factors, q)
     return q, factors
 
 
-def process_noise_moment_matched(problem: NoiseProblem, factors: np.ndarray, q: float) -> float:
+def process_noise_moment_matched(readings: NodeSequence, factors: np.ndarray, q: float) -> float:
     """The rescaled density c·q at which the forward filter's mean NIS over the readings is 1
     (rule step 6), the steps keeping their ``factors``.
 
@@ -298,7 +266,7 @@ def process_noise_moment_matched(problem: NoiseProblem, factors: np.ndarray, q: 
     """
 
     def excess(log_c: float) -> float:
-        return problem.mean_nis(q * math.exp(log_c) * factors) - 1.0
+        return readings.mean_nis(q * math.exp(log_c) * factors) - 1.0
 
     a, fa = 0.0, excess(0.0)
     if fa == 0.0:
