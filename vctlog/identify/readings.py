@@ -45,6 +45,7 @@ from vctlog.identify.separable import (
     _inner_solve,
     _phi,
     map_constants,
+    map_terms,
     simulate_oe,
 )
 from vctlog.identify.uncertainty import (
@@ -190,16 +191,7 @@ def _tick_positions(ud, reset, a, u0, lo, hi, T, slopes, v0, sens, P):
             p[4] += T * y3
         P[k, 0], P[k, 1], P[k, 2], P[k, 3], P[k, 4] = p[0], p[1], p[2], p[3], p[4]
         if sens:
-            d = min(max(u, lo), hi) - u0
-            dp = max(d, 0.0)
-            dm = min(d, 0.0)
-            up = 1.0 if d >= 0.0 else 0.0
-            f = (s0 + kap * dp) * dp + (r0 + mu * dm) * dm
-            qh = kap * dp * dp * idh
-            ql = mu * dm * dm * idl
-            fu = -(up * s0 + (1.0 - up) * r0) - 2.0 * kap * dp + qh - 2.0 * mu * dm - ql
-            fl = (r0 + 2.0 * mu * dm if u < lo else 0.0) + ql
-            fh = (s0 + 2.0 * kap * dp if u > hi else 0.0) - qh
+            f, fu, fl, fh = map_terms(u, u0, lo, hi, s0, r0, kap, mu, idh, idl)
             ga = v + a * ga - f
             v = a * v + b * f
             e0 = a * e0 + b * fu

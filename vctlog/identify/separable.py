@@ -128,6 +128,24 @@ def map_constants(a, u0, lo, hi, slopes):
             (s1 - s0) / (2.0 * dh), (r0 - r1) / (2.0 * dl), 1.0 / dh, 1.0 / dl)
 
 
+@numba.njit(cache=True, inline="always")
+def map_terms(u, u0, lo, hi, s0, r0, kap, mu, idh, idl):
+    """(7) at duty ``u`` in edge-slope form (constants from :func:`map_constants`) and its
+    derivatives at fixed edge slopes: ``(f, ∂f/∂u0, ∂f/∂u_lo, ∂f/∂u_hi)`` — what both
+    sensitivity recursions (velocity and readings) filter through (9)."""
+    d = min(max(u, lo), hi) - u0
+    dp = max(d, 0.0)
+    dm = min(d, 0.0)
+    up = 1.0 if d >= 0.0 else 0.0
+    f = (s0 + kap * dp) * dp + (r0 + mu * dm) * dm
+    qh = kap * dp * dp * idh
+    ql = mu * dm * dm * idl
+    fu = -(up * s0 + (1.0 - up) * r0) - 2.0 * kap * dp + qh - 2.0 * mu * dm - ql
+    fl = (r0 + 2.0 * mu * dm if u < lo else 0.0) + ql
+    fh = (s0 + 2.0 * kap * dp if u > hi else 0.0) - qh
+    return f, fu, fl, fh
+
+
 @numba.njit(cache=True)
 def _sensitivity_products(ud, fit, reset, v_init, a, u0, lo, hi, y, slopes, DD, DY, Dz):
     """Cross products of the output sensitivities ``D = ∂(model)/∂(u0, log M, u_lo, u_hi)``
@@ -155,16 +173,7 @@ def _sensitivity_products(ud, fit, reset, v_init, a, u0, lo, hi, y, slopes, DD, 
     for k in range(n):
         u = ud[k]
         x0, x1, x2, x3 = _phi(u, u0, lo, hi, ih, il)
-        d = min(max(u, lo), hi) - u0
-        dp = max(d, 0.0)
-        dm = min(d, 0.0)
-        up = 1.0 if d >= 0.0 else 0.0
-        f = (s0 + kap * dp) * dp + (r0 + mu * dm) * dm
-        qh = kap * dp * dp * idh
-        ql = mu * dm * dm * idl
-        fu = -(up * s0 + (1.0 - up) * r0) - 2.0 * kap * dp + qh - 2.0 * mu * dm - ql
-        fl = (r0 + 2.0 * mu * dm if u < lo else 0.0) + ql
-        fh = (s0 + 2.0 * kap * dp if u > hi else 0.0) - qh
+        f, fu, fl, fh = map_terms(u, u0, lo, hi, s0, r0, kap, mu, idh, idl)
         if reset[k] or k == 0:
             v = v_init[k]
             free = v_init[k]
