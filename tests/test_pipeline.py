@@ -271,6 +271,18 @@ def test_lost_output_is_redone(baseline, inbox, pipeline_file, tmp_path, counted
     assert _outputs(out) == _outputs(baseline[0])
 
 
+def test_stages_redone_from_the_files_match_those_fed_in_memory(baseline, inbox, pipeline_file, tmp_path, counted):
+    # In one task, later stages start from the tables an earlier stage handed over; redone
+    # alone, they read the files: the outputs must not tell the two apart.
+    out = _copy(baseline[0], tmp_path / "out")
+    for stem in INBOX:
+        (out / stem / "replay.parquet").unlink()
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    assert dict(counted) == {"replay": len(INBOX)}
+    assert _outputs(out) == _outputs(baseline[0])
+
+
 def test_a_stage_that_now_writes_more_files_is_redone(baseline, inbox, pipeline_file, tmp_path, counted):
     # as a manifest from before replay wrote its traces beside its table
     out = _copy(baseline[0], tmp_path / "out")

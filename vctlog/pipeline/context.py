@@ -66,6 +66,12 @@ class RecordingContext:
             raise ValueError(f"{name} is not an output of this stage")
         self.memo[name] = value
 
+    def write_table(self, name: str, table: pl.DataFrame) -> None:
+        """Write the Parquet output ``name`` and hand it to the later stages of this task, as
+        :meth:`table` would read it back (Parquet keeps these tables' values and dtypes)."""
+        table.write_parquet(self.output(name))
+        self.loaded(name, table)
+
     def channels(self) -> Channels:
         """The recording's channels file, read once per task."""
         if CHANNELS not in self.memo:

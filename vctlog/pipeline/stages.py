@@ -112,7 +112,7 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
 def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
     """Channels → ``fits.parquet`` (CONTRACT §3 fits table), every actuator's windows."""
     fits = fits_table(ctx.channels(), ctx.settings("identify"), recording=ctx.stem)
-    fits.write_parquet(ctx.output(FITS))
+    ctx.write_table(FITS, fits)
     return {"windows": fits.height, "ok": int((fits["status"] == "ok").sum())}
 
 
@@ -120,8 +120,8 @@ def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
     """Fits + channels → ``replay.parquet`` (CONTRACT §3 replay table) and the time series
     behind it, ``replay_traces.parquet`` (for the Rerun file)."""
     results = replay_results(ctx.table(FITS), ctx.channels().actuators, settings=ctx.settings("replay"))
-    results.table.write_parquet(ctx.output(REPLAY))
-    results.traces.write_parquet(ctx.output(REPLAY_TRACES))
+    ctx.write_table(REPLAY, results.table)
+    ctx.write_table(REPLAY_TRACES, results.traces)
     return {"rows": results.table.height}
 
 
