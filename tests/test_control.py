@@ -14,9 +14,10 @@ from vctlog.control.inversion import NLIPID
 from vctlog.control.margins import (
     LOOP_FORMS,
     inverted_plant,
+    loop_at,
     loop_margins,
+    loop_parameters,
     loop_response,
-    loop_response_at,
 )
 from vctlog.control.model_loop import loop_law, model_loop
 from vctlog.control.pid import PID, DiscretePID, PIDGains
@@ -191,8 +192,8 @@ def test_the_loop_at_one_frequency_is_the_loop_on_a_grid(form):
     """Root finders refine crossings with the scalar twin of the vectorised loop response."""
     w = np.geomspace(0.1, 300.0, 50)
     for gains, plant in ((PAPER_PID, PAPER_PID_PLANT), (PAPER_NLI, PAPER_NLI_PLANT)):
-        at = loop_response_at(gains, plant, form)
-        np.testing.assert_allclose([at(float(x)) for x in w], loop_response(gains, plant, w, form), rtol=1e-13)
+        p = loop_parameters(gains, plant, form)
+        np.testing.assert_allclose([loop_at(p, float(x)) for x in w], loop_response(gains, plant, w, form), rtol=1e-13)
 
 
 @pytest.mark.parametrize("form", LOOP_FORMS)
@@ -200,10 +201,12 @@ def test_crossings_are_those_of_scipys_brent(form):
     """The compiled Brent refinement is scipy's brentq step for step; no sign change: an error."""
     from scipy.optimize import brentq
 
-    from vctlog.control.margins import LOG_MAG, PHASE_DEG, SIN_ARG, crossing, loop_parameters
+    from vctlog.control.margins import LOG_MAG, PHASE_DEG, SIN_ARG, crossing
 
     p = loop_parameters(PAPER_PID, PAPER_PID_PLANT, form)
-    at = loop_response_at(PAPER_PID, PAPER_PID_PLANT, form)
+
+    def at(w):
+        return complex(loop_at(p, float(w)))
     values = {SIN_ARG: lambda w: at(w).imag / abs(at(w)), LOG_MAG: lambda w: np.log(abs(at(w))),
               PHASE_DEG: lambda w: np.degrees(np.angle(at(w))) % 360.0 - 180.0}
     w = np.geomspace(0.5, 300.0, 400)

@@ -27,7 +27,6 @@ less than 0.1 rad between points, refined by Brent's method.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Literal
@@ -105,7 +104,7 @@ _FORM_CODES = {"exact": 0, "pade": 1, "sampled": 2}
 
 def loop_parameters(gains: PIDGains, plant: LinearisedPlant, form: LoopForm, T: float = T_CTRL) -> np.ndarray:
     """The loop ``C·P`` in ``form`` as the parameter vector of the compiled scalar loop
-    (:func:`loop_response_at`, the crossing refinement)."""
+    (:func:`loop_at`, the crossing refinement)."""
     if form not in _FORM_CODES:
         raise ValueError(f"loop form must be one of {LOOP_FORMS}, not {form!r}")
     return np.array([_FORM_CODES[form], gains.kp, gains.ki, gains.kd, gains.tau, plant.gain, plant.M,
@@ -140,14 +139,6 @@ def loop_at(p, w):
         return c * (K * np.exp(-s * td) / (s * (M * s + 1.0)))
     h = 0.5 * td * s
     return c * (K * (1.0 - h) / (1.0 + h) / (s * (M * s + 1.0)))
-
-
-def loop_response_at(gains: PIDGains, plant: LinearisedPlant, form: LoopForm,
-                     T: float = T_CTRL) -> Callable[[float], complex]:
-    """:func:`loop_response` at one frequency (rad/s), as a function of it (the compiled
-    scalar twin that the crossings are refined with)."""
-    p = loop_parameters(gains, plant, form, T)
-    return lambda w: complex(loop_at(p, float(w)))
 
 
 SIN_ARG, LOG_MAG, PHASE_DEG = 0, 1, 2
