@@ -17,11 +17,28 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy.signal import lfilter
 
 T_CTRL = 0.01
 """Sampling period of the controller task and of the model (s)."""
+
+
+@numba.njit(cache=True)
+def velocity_recursion(x, a, reset, v_init):
+    """(9) on a sequence of map values ``x[k] = f(u(k − td))``: ``v[k] = a·v[k−1] + (1 − a)·x[k]``
+    (deg/s), the pole ``a = M/(M + bT)``, the state restarting from ``v_init[k]`` at the resets
+    and at ``k = 0``."""
+    n = x.shape[0]
+    y = np.empty(n)
+    b = 1.0 - a
+    prev = 0.0
+    for k in range(n):
+        if reset[k] or k == 0:
+            prev = v_init[k]
+        prev = a * prev + b * x[k]
+        y[k] = prev
+    return y
 
 
 @dataclass(frozen=True)
@@ -213,10 +230,8 @@ class ActuatorModel:
         ``v[k] = M/(M+bT)·v[k−1] + T/(M+bT)·f(u[k−td])`` with ``v[−1] = v0``; duty before
         the start is the first value ``u[0]`` (the loop was resting there).
         """
-        a = self.pole
-        x = self.f(self.delayed(u))
-        out, _ = lfilter([1.0 - a], [1.0, -a], np.atleast_1d(x), zi=[a * v0])
-        return out
+        x = np.atleast_1d(np.asarray(self.f(self.delayed(u)), dtype=float))
+        return velocity_recursion(x, self.pole, np.zeros(x.size, dtype=np.bool_), np.full(x.size, float(v0)))
 
     def simulate_position(self, u: np.ndarray, y0: float = 0.0, v0: float = 0.0) -> np.ndarray:
         """Position (deg) at each sample: ``y[0] = y0`` and ``y[k] = y[k−1] + T·v[k]``.

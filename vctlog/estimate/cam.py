@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import polars as pl
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from vctlog.estimate.kalman import STATE_DIM, Model, NodeSequence, initial_state
 from vctlog.estimate.noise import (
@@ -213,7 +213,9 @@ def _innovation_stats(n_events: int, event_index, nu, s, skip) -> InnovationStat
     count = int(used.sum())
     ll = float(-0.5 * np.sum(np.log(2.0 * math.pi * s[used]) + nu[used] ** 2 / s[used]))
     tail = (1.0 - NIS_CONFIDENCE) / 2.0
-    band = (float(chi2.ppf(tail, count) / count), float(chi2.ppf(1.0 - tail, count) / count))
+    # the χ²(count) quantiles (scipy.stats' chi2.ppf, whose import costs a second at start-up)
+    band = (float(2.0 * gammaincinv(count / 2.0, tail) / count),
+            float(2.0 * gammaincinv(count / 2.0, 1.0 - tail) / count))
     return InnovationStats(nis, count, float(np.nanmean(nis)), band, ll)
 
 

@@ -82,7 +82,7 @@ import math
 
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
-from scipy.stats import norm
+from scipy.special import ndtr
 
 from vctlog.estimate.kalman import STATE_DIM, NodeSequence
 
@@ -91,7 +91,7 @@ _GAUSS_MAD = 1.482602218505602
 
 _TRIM = 3.0
 _TRIM_ITERATIONS = 20
-_TRIM_VAR = 1.0 - 2.0 * _TRIM * norm.pdf(_TRIM) / (2.0 * norm.cdf(_TRIM) - 1.0)
+_TRIM_VAR = 1.0 - 2.0 * _TRIM * (math.exp(-_TRIM**2 / 2.0) / math.sqrt(2.0 * math.pi)) / (2.0 * ndtr(_TRIM) - 1.0)
 """E[x² | |x| < 3] for a standard Gaussian x: the variance left after trimming at ±3σ."""
 
 _ON_LATTICE_FRACTION = 0.99

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from vctlog.model import ActuatorModel, StaticMap
+from vctlog.model import ActuatorModel, StaticMap, velocity_recursion
 
 QUADRATIC = "quadratic"
 LINEAR = "linear"
@@ -266,21 +266,6 @@ def _pole_sensitivity(x, a, reset, v_init):
         v = a * v + b * x[k]
         g[k] = ga
     return g
-
-
-@numba.njit(cache=True)
-def _filter_signal(x, a, reset, v_init):
-    """(9) on one sequence of map values, the state restarting from ``v_init`` at the resets."""
-    n = x.shape[0]
-    y = np.empty(n)
-    b = 1.0 - a
-    prev = 0.0
-    for k in range(n):
-        if reset[k] or k == 0:
-            prev = v_init[k]
-        prev = a * prev + b * x[k]
-        y[k] = prev
-    return y
 
 
 @numba.njit(cache=True)
@@ -644,7 +629,7 @@ def simulate_oe(model: ActuatorModel, data: OEData, duty: np.ndarray | None = No
     ``data.duty``): the free-run output the fit and the fit scores refer to."""
     u = data.duty if duty is None else duty
     x = np.asarray(model.f(model.delayed(u)), dtype=float)
-    return _filter_signal(x, model.pole, data.reset, data.v_init)
+    return velocity_recursion(x, model.pole, data.reset, data.v_init)
 
 
 def branch_design_columns(X: np.ndarray, a: float, reset: np.ndarray) -> np.ndarray:
