@@ -640,18 +640,19 @@ def test_replay_traces_are_the_responses_behind_the_table_and_go_into_the_rrd(si
     for r in replay_steps(design.build, ModelPlant(true), duty0=true.f.u0, settings=settings):
         tr = traces[blocks[("inlet", 0.0, "nli_pid", "model", r.step_deg)]]
         assert tr.height == hold and tr["t_s"][0] == 0.0
-        np.testing.assert_array_equal(tr["position_deg"].to_numpy(), r.position_deg)
-        np.testing.assert_array_equal(tr["duty"].to_numpy(), r.duty)
+        # in single precision, what the .rrd draws
+        np.testing.assert_array_equal(tr["position_deg"].to_numpy(), r.position_deg.astype(np.float32))
+        np.testing.assert_array_equal(tr["duty"].to_numpy(), r.duty.astype(np.float32))
         # the step's target throughout, and the duty saturates open in the direction of a 40° step
-        assert (tr["reference_deg"] == r.start_deg + r.step_deg).all()
+        assert (tr["reference_deg"].to_numpy() == np.float32(r.start_deg + r.step_deg)).all()
         if abs(r.step_deg) == 40.0:
             assert tr["duty"][1] == (1.0 if r.step_deg > 0 else 0.0)
     bench = traces[blocks[("inlet", 0.0, "bench_pi", "model", None)]]
     window = simplified_recording.filter(pl.col("t_s") < 20.0)
     assert bench.height == window.height and bench["t_s"][0] == 0.0
-    np.testing.assert_array_equal(bench["reference_deg"].to_numpy(), window["reference_deg"].to_numpy())
+    np.testing.assert_array_equal(bench["reference_deg"].to_numpy(), window["reference_deg"].to_numpy().astype(np.float32))
     fit = closed_loop_fit(true, window, settings=settings)
-    np.testing.assert_array_equal(bench["position_deg"].to_numpy(), fit.replayed_deg)
+    np.testing.assert_array_equal(bench["position_deg"].to_numpy(), fit.replayed_deg.astype(np.float32))
     assert np.corrcoef(bench["duty"].to_numpy(), window["duty"].to_numpy())[0, 1] > 0.9  # the bench's own PI
 
     zeros = pl.DataFrame({"t_s": window["t_s"], "engine_speed_rpm": 1500.0, "map_kpa": 60.0, "oil_temp_c": 90.0})

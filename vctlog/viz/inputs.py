@@ -5,24 +5,27 @@
 - replay: the replay table (CONTRACT §3), one row per (actuator, window, controller, plant, step);
 - replay traces: the time series behind the replay table, one row per sample (below).
 
-**Replay traces** (a polars frame; extra columns are ignored):
+**Replay traces** (a polars frame; extra columns are ignored, other dtypes are cast):
 
 ============== ======= ==========================================================================
 column         dtype   meaning
 ============== ======= ==========================================================================
-actuator       Utf8    ``inlet`` / ``exhaust``
+actuator       Enum    ``inlet`` / ``exhaust``
 t_start_s      Float64 the window's ``t_start_s``, exactly as in the fits table (s)
-controller     Utf8    ``pid``, ``nli_pid`` or ``bench_pi``
-plant          Utf8    ``model`` or ``physics``
+controller     Enum    ``pid``, ``nli_pid`` or ``bench_pi``
+plant          Enum    ``model`` or ``physics``
 step_deg       Float64 signed step (deg, +40 = 40° advance); null for ``bench_pi``
-t_s            Float64 s since the step (controllers) or since the window start (``bench_pi``)
-reference_deg  Float64 reference the loop follows (deg)
-position_deg   Float64 replayed position (deg)
-duty           Float64 replayed duty (fraction 0–1)
+t_s            Float32 s since the step (controllers) or since the window start (``bench_pi``)
+reference_deg  Float32 reference the loop follows (deg)
+position_deg   Float32 replayed position (deg)
+duty           Float32 replayed duty (fraction 0–1)
 ============== ======= ==========================================================================
 
 The samples of one trace (one actuator, window, controller, plant, step) are consecutive rows,
-in increasing ``t_s``.
+in increasing ``t_s``. They are single precision because they are drawn, and Rerun's line
+strips keep no more (the replay table's figures are worked out from the replays themselves);
+with the keys as enums, that halves the file and the time to write and read it (an hour of
+recording has 4 million samples).
 """
 
 from __future__ import annotations
@@ -32,16 +35,18 @@ from collections.abc import Iterator
 import numpy as np
 import polars as pl
 
-REPLAY_TRACE_SCHEMA: dict[str, type[pl.DataType]] = {
-    "actuator": pl.Utf8,
-    "t_start_s": pl.Float64,
-    "controller": pl.Utf8,
-    "plant": pl.Utf8,
-    "step_deg": pl.Float64,
-    "t_s": pl.Float64,
-    "reference_deg": pl.Float64,
-    "position_deg": pl.Float64,
-    "duty": pl.Float64,
+from vctlog import ACTUATORS
+
+REPLAY_TRACE_SCHEMA: dict[str, pl.DataType] = {
+    "actuator": pl.Enum(list(ACTUATORS)),
+    "t_start_s": pl.Float64(),
+    "controller": pl.Enum(["pid", "nli_pid", "bench_pi"]),
+    "plant": pl.Enum(["model", "physics"]),
+    "step_deg": pl.Float64(),
+    "t_s": pl.Float32(),
+    "reference_deg": pl.Float32(),
+    "position_deg": pl.Float32(),
+    "duty": pl.Float32(),
 }
 TRACE_KEYS = ("actuator", "t_start_s", "controller", "plant", "step_deg")
 """Columns that name one trace — and one row of the replay table."""
@@ -68,7 +73,10 @@ def checked_replay(replay: pl.DataFrame) -> pl.DataFrame:
 def checked_traces(traces: pl.DataFrame) -> pl.DataFrame:
     """The replay traces with :data:`REPLAY_TRACE_SCHEMA`'s columns, cast to its dtypes."""
     _require(traces, tuple(REPLAY_TRACE_SCHEMA), "replay traces")
-    return traces.select(pl.col(name).cast(dtype) for name, dtype in REPLAY_TRACE_SCHEMA.items())
+    try:
+        return traces.select(pl.col(name).cast(dtype) for name, dtype in REPLAY_TRACE_SCHEMA.items())
+    except pl.exceptions.InvalidOperationError as e:  # a name outside an enum's categories
+        raise ValueError(f"replay traces: {e}") from None
 
 
 def _require(frame: pl.DataFrame, columns: tuple[str, ...], what: str) -> None:
