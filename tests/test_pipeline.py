@@ -218,6 +218,36 @@ def test_first_run_writes_the_contract_layout(baseline):
     assert manifest.outputs == {"a/fits.parquet": (out / "a" / "fits.parquet").stat().st_size}
 
 
+def test_report_steps_are_the_replay_stages_own_responses(baseline, pipeline_file):
+    """The morning report draws, per engine and actuator, the step responses the replay stage
+    recorded for the best-fitting window of the latest recording (nothing is replayed again)."""
+    from vctlog.control.replay import ModelPlant, fitted_windows, replay_steps, tune_window
+    from vctlog.pipeline.context import BatchContext
+    from vctlog.pipeline.morning import history_frame, step_curves
+
+    out, summary = baseline
+    spec = load_pipeline(pipeline_file)
+    ctx = BatchContext(out, spec, summary.recordings, None, {}, {"drift": "k"})
+    history = history_frame(ctx)
+    curves = step_curves(ctx, history)
+    engines = history.filter(pl.col("status") == "ok").select("engine_id", "actuator").unique()
+    # one step each way per design: PID and NLI-PID, ±10°
+    assert len(curves) == 4 * engines.height
+    settings = spec.section("replay")
+    for c in curves:
+        row = history.filter((pl.col("recording") == c.recording) & (pl.col("actuator") == c.actuator)
+                             & (pl.col("t_start_s") == c.t_start_s))
+        assert row["fit_valid_pct"][0] == history.filter(
+            (pl.col("recording") == c.recording) & (pl.col("actuator") == c.actuator))["fit_valid_pct"].max()
+        window = fitted_windows(row)[0]
+        design = next(d for d in tune_window(window, settings) if d.controller == c.controller)
+        (r,) = [r for r in replay_steps(design.build, ModelPlant(window.model, settings.travel_deg),
+                                        duty0=design.model.f.u0, settings=settings) if r.step_deg == c.step_deg]
+        assert c.start_deg == pytest.approx(r.start_deg, abs=1e-5)
+        assert (c.t_s == r.t_s.astype("float32")).all()
+        assert (c.position_deg == r.position_deg.astype("float32")).all()
+
+
 def test_second_run_redoes_nothing(baseline, inbox, pipeline_file, tmp_path, counted):
     out = _copy(baseline[0], tmp_path / "out")
     before = _mtimes(out)

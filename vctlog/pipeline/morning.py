@@ -13,8 +13,7 @@ from typing import Any
 
 import polars as pl
 
-from vctlog.control.replay import ModelPlant, fitted_windows, replay_steps, tune_window
-from vctlog.pipeline.context import DRIFT, FITS, REPLAY, BatchContext, rrd_name
+from vctlog.pipeline.context import DRIFT, FITS, REPLAY, REPLAY_TRACES, BatchContext, rrd_name
 from vctlog.report import RecordingRow, ReportData, StepCurve, write_report
 
 
@@ -71,9 +70,9 @@ def replay_frame(ctx: BatchContext, history: pl.DataFrame) -> pl.DataFrame:
 
 
 def step_curves(ctx: BatchContext, history: pl.DataFrame) -> tuple[StepCurve, ...]:
-    """Per engine and actuator, the designs of tonight's latest recording's best-fitting window
-    replayed for steps (:func:`vctlog.control.replay.replay_steps` on its model)."""
-    settings = ctx.settings("replay")
+    """Per engine and actuator, the step responses of the designs of tonight's latest
+    recording's best-fitting window on its model, as the replay stage recorded them (its
+    ``replay_traces.parquet``)."""
     tonight = [o.stem for o in ctx.recordings if "replay" in o.keys]
     if not tonight or not history.height:
         return ()
@@ -84,12 +83,15 @@ def step_curves(ctx: BatchContext, history: pl.DataFrame) -> tuple[StepCurve, ..
         latest = rows.sort([*order, "recording"], nulls_last=True)["recording"][-1]
         best = (rows.filter(pl.col("recording") == latest)
                 .sort(["fit_valid_pct", "t_start_s"], descending=[True, False], nulls_last=True).head(1))
-        window = fitted_windows(best)[0]
-        for design in tune_window(window, settings):
-            plant = ModelPlant(window.model, settings.travel_deg)
-            for r in replay_steps(design.build, plant, duty0=design.model.f.u0, settings=settings):
-                curves.append(StepCurve(engine, actuator, latest, window.t_start_s, design.controller,
-                                        r.step_deg, r.start_deg, r.t_s, r.position_deg))
+        t_start = best["t_start_s"][0]
+        steps = pl.read_parquet(ctx.out / latest / REPLAY_TRACES).filter(
+            (pl.col("actuator") == actuator) & (pl.col("t_start_s") == t_start)
+            & (pl.col("plant") == "model") & pl.col("step_deg").is_not_null())
+        for (controller, step), trace in steps.group_by(["controller", "step_deg"], maintain_order=True):
+            # a step's reference is its target throughout: where it started from is that less the step
+            start = float(trace["reference_deg"][0]) - step
+            curves.append(StepCurve(engine, actuator, latest, t_start, controller, step, start,
+                                    trace["t_s"].to_numpy(), trace["position_deg"].to_numpy()))
     return tuple(sorted(curves, key=lambda c: (str(c.engine_id), c.actuator, c.controller, c.step_deg)))
 
 
