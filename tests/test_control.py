@@ -616,6 +616,22 @@ def test_cross_replays_run_each_design_on_the_other_windows_model():
     assert table["settling_1deg_s"].is_finite().all()
 
 
+def test_trace_keys_name_every_controller_and_plant_and_refuse_others():
+    from vctlog.control.replay import ModelPlant, PhysicsPlant
+    from vctlog.control.tuning import CONTROLLERS
+    from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA, checked_traces
+    from vctlog.viz.layout import CLOSED_LOOP
+
+    assert list(REPLAY_TRACE_SCHEMA["controller"].categories) == [*CONTROLLERS, CLOSED_LOOP]
+    assert set(REPLAY_TRACE_SCHEMA["plant"].categories) == {ModelPlant.kind, PhysicsPlant.kind}
+    row = {"actuator": "inlet", "t_start_s": 0.0, "controller": "pid", "plant": "model", "step_deg": 10.0,
+           "t_s": 0.0, "reference_deg": 10.0, "position_deg": 0.0, "duty": 0.5}
+    assert checked_traces(pl.DataFrame([row])).schema == pl.Schema(REPLAY_TRACE_SCHEMA)
+    for bad in ({"controller": "lqr"}, {"actuator": 1}):
+        with pytest.raises(ValueError, match="replay traces"):
+            checked_traces(pl.DataFrame([{**row, **bad}]))
+
+
 def test_replay_traces_are_the_responses_behind_the_table_and_go_into_the_rrd(simplified_recording, tmp_path):
     from vctlog.channels import Channels
     from vctlog.viz import RrdFile, log_recording

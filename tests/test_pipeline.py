@@ -223,13 +223,13 @@ def test_report_steps_are_the_replay_stages_own_responses(baseline, pipeline_fil
     recorded for the best-fitting window of the latest recording (nothing is replayed again)."""
     from vctlog.control.replay import ModelPlant, fitted_windows, replay_steps, tune_window
     from vctlog.pipeline.context import BatchContext
-    from vctlog.pipeline.morning import history_frame, step_curves
+    from vctlog.pipeline.morning import history_frame, replay_frame, step_curves
 
     out, summary = baseline
     spec = load_pipeline(pipeline_file)
     ctx = BatchContext(out, spec, summary.recordings, None, {}, {"drift": "k"})
     history = history_frame(ctx)
-    curves = step_curves(ctx, history)
+    curves = step_curves(ctx, history, replay_frame(ctx, history))
     engines = history.filter(pl.col("status") == "ok").select("engine_id", "actuator").unique()
     # one step each way per design: PID and NLI-PID, ±10°
     assert len(curves) == 4 * engines.height
@@ -246,6 +246,14 @@ def test_report_steps_are_the_replay_stages_own_responses(baseline, pipeline_fil
         assert c.start_deg == pytest.approx(r.start_deg, abs=1e-5)
         assert (c.t_s == r.t_s.astype("float32")).all()
         assert (c.position_deg == r.position_deg.astype("float32")).all()
+    # a window without replays (no design admitted) is passed over for the next best
+    first = curves[0]
+    replays = replay_frame(ctx, history)
+    others = step_curves(ctx, history, replays.filter(
+        ~((pl.col("recording") == first.recording) & (pl.col("actuator") == first.actuator)
+          & (pl.col("t_start_s") == first.t_start_s))))
+    mine = [c for c in others if (c.engine_id, c.actuator) == (first.engine_id, first.actuator)]
+    assert len(mine) == 4 and {c.t_start_s for c in mine} != {first.t_start_s}
 
 
 def test_second_run_redoes_nothing(baseline, inbox, pipeline_file, tmp_path, counted):

@@ -46,8 +46,8 @@ class ReportSettings:
     """``[stages.report]``.
 
     ``band_sigma``: half-width of the bars and bands, in standard deviations. ``parameters``:
-    those plotted against time and oil temperature. ``step_responses``: replay the designs of
-    one window per engine and actuator for the step-response plots.
+    those plotted against time and oil temperature. ``step_responses``: plot, per engine and
+    actuator, the step responses the replay stage recorded for one window's designs.
     """
 
     title: str = "vctlog nightly report"

@@ -69,28 +69,33 @@ def replay_frame(ctx: BatchContext, history: pl.DataFrame) -> pl.DataFrame:
     return replays
 
 
-def step_curves(ctx: BatchContext, history: pl.DataFrame) -> tuple[StepCurve, ...]:
+def step_curves(ctx: BatchContext, history: pl.DataFrame, replays: pl.DataFrame) -> tuple[StepCurve, ...]:
     """Per engine and actuator, the step responses of the designs of tonight's latest
-    recording's best-fitting window on its model, as the replay stage recorded them (its
-    ``replay_traces.parquet``)."""
+    recording's best-fitting window on its model (of the windows that have them: ``replays``,
+    tonight's replay tables), as the replay stage recorded them (its ``replay_traces.parquet``)."""
     tonight = [o.stem for o in ctx.recordings if "replay" in o.keys]
-    if not tonight or not history.height:
+    if not tonight or not history.height or not replays.height:
         return ()
     ok = history.filter(pl.col("recording").is_in(tonight) & (pl.col("status") == "ok"))
+    on_model = replays.filter((pl.col("plant") == "model") & pl.col("step_deg").is_not_null())
     curves: list[StepCurve] = []
     for (engine, actuator), rows in ok.group_by(["engine_id", "actuator"], maintain_order=True):
         order = [c for c in ("night", "started_at") if c in rows.columns]
         latest = rows.sort([*order, "recording"], nulls_last=True)["recording"][-1]
-        best = (rows.filter(pl.col("recording") == latest)
+        replayed = on_model.filter((pl.col("recording") == latest) & (pl.col("actuator") == actuator))["t_start_s"]
+        best = (rows.filter((pl.col("recording") == latest) & pl.col("t_start_s").is_in(replayed.implode()))
                 .sort(["fit_valid_pct", "t_start_s"], descending=[True, False], nulls_last=True).head(1))
+        if not best.height:
+            continue  # no window of it admitted a design
         t_start = best["t_start_s"][0]
-        steps = pl.read_parquet(ctx.out / latest / REPLAY_TRACES).filter(
+        # (the traces are in window order: the file's statistics let the scan read only its part)
+        steps = pl.scan_parquet(ctx.out / latest / REPLAY_TRACES).filter(
             (pl.col("actuator") == actuator) & (pl.col("t_start_s") == t_start)
-            & (pl.col("plant") == "model") & pl.col("step_deg").is_not_null())
+            & (pl.col("plant") == "model") & pl.col("step_deg").is_not_null()).collect()
         for (controller, step), trace in steps.group_by(["controller", "step_deg"], maintain_order=True):
             # a step's reference is its target throughout: where it started from is that less the step
             start = float(trace["reference_deg"][0]) - step
-            curves.append(StepCurve(engine, actuator, latest, t_start, controller, step, start,
+            curves.append(StepCurve(engine, actuator, latest, t_start, str(controller), step, start,
                                     trace["t_s"].to_numpy(), trace["position_deg"].to_numpy()))
     return tuple(sorted(curves, key=lambda c: (str(c.engine_id), c.actuator, c.controller, c.step_deg)))
 
@@ -99,11 +104,12 @@ def write_morning_report(ctx: BatchContext, target: Path) -> dict[str, Any]:
     settings = ctx.settings("report")
     history = history_frame(ctx)
     drift = ctx.facts_of("drift")
-    steps = step_curves(ctx, history) if settings.step_responses and ctx.spec.has("replay") else ()
+    replays = replay_frame(ctx, history)
+    steps = step_curves(ctx, history, replays) if settings.step_responses and ctx.spec.has("replay") else ()
     data = ReportData(
         recordings=recording_rows(ctx),
         history=history,
-        replays=replay_frame(ctx, history),
+        replays=replays,
         steps=steps,
         references=drift.get("references", {}),
         problems=tuple(ctx.problems),

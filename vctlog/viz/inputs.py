@@ -75,7 +75,7 @@ def checked_traces(traces: pl.DataFrame) -> pl.DataFrame:
     _require(traces, tuple(REPLAY_TRACE_SCHEMA), "replay traces")
     try:
         return traces.select(pl.col(name).cast(dtype) for name, dtype in REPLAY_TRACE_SCHEMA.items())
-    except pl.exceptions.InvalidOperationError as e:  # a name outside an enum's categories
+    except pl.exceptions.PolarsError as e:  # a key outside its enum, a column of another kind
         raise ValueError(f"replay traces: {e}") from None
 
 
