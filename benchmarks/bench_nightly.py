@@ -10,7 +10,9 @@
    nightly`` in a fresh process, its start-up (imports, JIT caches, worker processes)
    included. With 60 s recordings, where the start-up weighs most, 5 min and 15 min ones.
 
-``--hours H`` shortens or lengthens part 1 (e.g. ``--hours 0.1`` for a quick look).
+``--hours H`` shortens or lengthens part 1 (e.g. ``--hours 0.1`` for a quick look);
+``--lengths 60,3600`` sets part 2's recording lengths in seconds (20 one-hour recordings, a
+night of a bench's logs, take about ten minutes).
 """
 
 from __future__ import annotations
@@ -72,6 +74,8 @@ def stage_seconds(summary) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hours", type=float, default=1.0)
+    parser.add_argument("--lengths", type=lambda text: tuple(float(x) for x in text.split(",")),
+                        default=MANY_LENGTHS_S, help="part 2's recording lengths (s), comma-separated")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench_nightly.") as tmp:
         root = Path(tmp)
@@ -82,7 +86,7 @@ def main() -> None:
         duration = 3600.0 * args.hours
         recording(long_inbox, "long", duration, seed=2)
         inboxes = {}
-        for length in MANY_LENGTHS_S:
+        for length in args.lengths:
             source = recording(root / f"one_{length:g}", "one", length, seed=3)
             inboxes[length] = root / f"many_{length:g}"
             inboxes[length].mkdir()
