@@ -83,7 +83,7 @@ def step_curves(ctx: BatchContext, history: pl.DataFrame, replays: pl.DataFrame)
         order = [c for c in ("night", "started_at") if c in rows.columns]
         latest = rows.sort([*order, "recording"], nulls_last=True)["recording"][-1]
         replayed = on_model.filter((pl.col("recording") == latest) & (pl.col("actuator") == actuator))["t_start_s"]
-        best = (rows.filter((pl.col("recording") == latest) & pl.col("t_start_s").is_in(replayed.implode()))
+        best = (rows.filter((pl.col("recording") == latest) & pl.col("t_start_s").is_in(replayed.to_list()))
                 .sort(["fit_valid_pct", "t_start_s"], descending=[True, False], nulls_last=True).head(1))
         if not best.height:
             continue  # no window of it admitted a design
