@@ -24,7 +24,7 @@ import operator
 import struct
 import zlib
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from functools import cache
@@ -141,6 +141,20 @@ class Channels:
     """Recording start, ns since the Unix epoch (0 when unknown): ``log_time − t_s·1e9``."""
 
 
+def window_slicer(frame: pl.DataFrame) -> Callable[[float, float], pl.DataFrame]:
+    """The rows of ``frame`` with ``t0 <= t_s < t1``, as a function of ``(t0, t1)`` (s): found
+    by bisection when ``t_s`` is sorted (a recording's ticks are), by a filter otherwise."""
+    t = frame["t_s"].cast(pl.Float64).to_numpy()
+    if np.all(t[1:] >= t[:-1]) and not np.isnan(t[:1]).any():
+        def part(t0: float, t1: float) -> pl.DataFrame:
+            i, j = np.searchsorted(t, [t0, t1], side="left")
+            return frame.slice(int(i), int(j - i))
+    else:
+        def part(t0: float, t1: float) -> pl.DataFrame:
+            return frame.filter((pl.col("t_s") >= t0) & (pl.col("t_s") < t1))
+    return part
+
+
 @cache
 def message_schema(file_name: str) -> MessageSchema:
     """The message type described by ``schemas/<file_name>``."""
@@ -254,7 +268,12 @@ def _in_file_order(fields: pl.DataFrame, start_ns: int) -> pl.DataFrame:
     ``t_s`` increases, as a recording's does)."""
     if fields["t_s"].is_sorted():
         return fields
-    return fields.sort((pl.col("t_s") * 1e9).round().cast(pl.Int64) + start_ns, maintain_order=True)
+    return fields.sort(_log_time(start_ns), maintain_order=True)
+
+
+def _log_time(start_ns: int) -> pl.Expr:
+    """A message's ``log_time`` (ns): ``start_ns + round(t_s·1e9)``."""
+    return (pl.col("t_s") * 1e9).round().cast(pl.Int64) + start_ns
 
 
 def _with_absent_timings(crank: pl.DataFrame, actuators: Mapping[str, object]) -> pl.DataFrame:
@@ -286,7 +305,7 @@ def _encoded_messages(channel: int, topic: str, fields: pl.DataFrame, start_ns: 
         raise ValueError(f"{topic}: start_ns + t_s·1e9 must lie in 0 … 2⁶³ ns (MCAP log times are unsigned)")
     return fields.select(
         pl.lit(channel, pl.UInt8).alias("channel"),
-        ((pl.col("t_s") * 1e9).round().cast(pl.Int64) + start_ns).alias("log_time"),
+        _log_time(start_ns).alias("log_time"),
         pl.struct(fields.columns).struct.json_encode().cast(pl.Binary).alias("data"),
     )
 

@@ -163,18 +163,7 @@ def cmd_nightly(args: argparse.Namespace) -> int:
         # (an INBOX that is not a folder is refused below: no point importing the stages)
         from vctlog.forkserver import forkserver_context
 
-        # polars sizes its thread pool to the machine in every process: N workers would each
-        # run one, and contend for the cores the workers already fill. The forkserver, which
-        # the workers inherit their environment from, gets a share (the user's setting wins);
-        # this process keeps its own.
-        own = os.environ.get("POLARS_MAX_THREADS")
-        if own is None:
-            os.environ["POLARS_MAX_THREADS"] = str(max(1, len(os.sched_getaffinity(0)) // args.workers))
-        try:
-            forkserver_context()  # importing the stages there while this process imports them too
-        finally:
-            if own is None:
-                del os.environ["POLARS_MAX_THREADS"]
+        forkserver_context(args.workers)  # importing the stages there while this process imports them too
     from vctlog.pipeline import run_nightly
 
     return run_nightly(Path(args.inbox), Path(args.out), workers=args.workers, scheduler=args.scheduler,

@@ -14,15 +14,29 @@ from __future__ import annotations
 import multiprocessing
 import multiprocessing.context
 import multiprocessing.forkserver
+import os
 
 PRELOAD = ["vctlog.pipeline.runner"]
 """What the forkserver imports (and through the runner every stage)."""
 
 
-def forkserver_context() -> multiprocessing.context.BaseContext:
-    """The forkserver start method with :data:`PRELOAD`, its server started (a no-op when it
-    runs already)."""
+def forkserver_context(workers: int) -> multiprocessing.context.BaseContext:
+    """The forkserver start method with :data:`PRELOAD`, its server started for ``workers``
+    workers (a no-op when it runs already).
+
+    polars sizes its thread pool to the machine in every process: N workers would each run
+    one and contend for the cores the workers already fill. So the server, whose environment
+    the workers inherit, gets ``POLARS_MAX_THREADS`` = a worker's share of the cores (unless
+    the user set it); the calling process keeps its own.
+    """
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(PRELOAD)
-    multiprocessing.forkserver.ensure_running()
+    own = os.environ.get("POLARS_MAX_THREADS")
+    if own is None:
+        os.environ["POLARS_MAX_THREADS"] = str(max(1, len(os.sched_getaffinity(0)) // workers))
+    try:
+        multiprocessing.forkserver.ensure_running()
+    finally:
+        if own is None:
+            del os.environ["POLARS_MAX_THREADS"]
     return ctx

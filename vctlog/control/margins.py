@@ -146,6 +146,12 @@ SIN_ARG, LOG_MAG, PHASE_DEG = 0, 1, 2
 (zero at a gain crossover), the phase margin ``arg L − (−180°)`` in deg (in [−180, 180))."""
 
 
+@numba.njit(cache=True, inline="always")
+def _phase_margin_deg(L):
+    """``arg L − (−180°)`` in deg, in [−180, 180): the phase margin at a crossover at ``L``."""
+    return np.remainder(np.degrees(np.arctan2(L.imag, L.real)), 360.0) - 180.0
+
+
 @numba.njit(cache=True)
 def _crossing_value(p, kind, w):
     L = loop_at(p, w)
@@ -153,7 +159,7 @@ def _crossing_value(p, kind, w):
         return L.imag / abs(L)
     if kind == 1:
         return np.log(abs(L))
-    return np.remainder(np.degrees(np.arctan2(L.imag, L.real)), 360.0) - 180.0
+    return _phase_margin_deg(L)
 
 
 @numba.njit(cache=True)
@@ -312,7 +318,7 @@ def _crossing_brackets(L, gain_crossovers):
         a, b = mag_sign[i], mag_sign[i + 1]
         if a * b < 0.0 or (b == 0.0 and a != 0.0):
             gc[n_gc] = i
-            pm[n_gc] = np.remainder(np.degrees(np.arctan2(L[i].imag, L[i].real)), 360.0) - 180.0
+            pm[n_gc] = _phase_margin_deg(L[i])
             n_gc += 1
     return picked_pc, _pick(gc[:n_gc], np.abs(pm[:n_gc]), pm[:n_gc])
 

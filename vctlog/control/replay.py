@@ -35,6 +35,7 @@ from vctlog.control.margins import Margins
 from vctlog.control.model_loop import bench_law, loop_law, model_loop
 from vctlog.control.pid import PIDGains
 from vctlog.control.stepinfo import StepMetrics, step_metrics
+from vctlog.channels import window_slicer
 from vctlog.control.tuning import (
     CONTROLLERS,
     TunedController,
@@ -502,28 +503,13 @@ def trace_frame(traces: Sequence[Trace]) -> pl.DataFrame:
     # would convert one Python string at a time.
     lengths = np.array([len(t.samples[0]) for t in traces], dtype=np.int64)
     keys = pl.DataFrame([t.keys for t in traces], schema={k: REPLAY_TRACE_SCHEMA[k] for k in TRACE_KEYS},
-                        orient="row")
+                        orient="row").with_columns(pl.col("step_deg").fill_nan(None))
     frame = keys[np.repeat(np.arange(len(traces)), lengths)] if traces else keys
     sample_cols = [k for k in REPLAY_TRACE_SCHEMA if k not in TRACE_KEYS]
     samples = {k: pl.Series(k, np.concatenate([t.samples[i] for t in traces]) if traces else np.empty(0),
                             dtype=REPLAY_TRACE_SCHEMA[k])
                for i, k in enumerate(sample_cols)}
-    frame = frame.with_columns(**samples).select(list(REPLAY_TRACE_SCHEMA))
-    return frame.with_columns(pl.col("step_deg").fill_nan(None))
-
-
-def window_slicer(frame: pl.DataFrame) -> Callable[[float, float], pl.DataFrame]:
-    """The rows of ``frame`` with ``t0 <= t_s < t1``, as a function of ``(t0, t1)`` (s): found
-    by bisection when ``t_s`` is sorted (a recording's ticks are), by a filter otherwise."""
-    t = frame["t_s"].cast(pl.Float64).to_numpy()
-    if np.all(t[1:] >= t[:-1]) and not np.isnan(t[:1]).any():
-        def part(t0: float, t1: float) -> pl.DataFrame:
-            i, j = np.searchsorted(t, [t0, t1], side="left")
-            return frame.slice(int(i), int(j - i))
-    else:
-        def part(t0: float, t1: float) -> pl.DataFrame:
-            return frame.filter((pl.col("t_s") >= t0) & (pl.col("t_s") < t1))
-    return part
+    return frame.with_columns(**samples).select(list(REPLAY_TRACE_SCHEMA))
 
 
 def cross_replays(windows: Sequence[FittedWindow], *, settings: ReplaySettings = ReplaySettings(),

@@ -163,7 +163,7 @@ def _tick_positions(ud, reset, a, u0, lo, hi, T, slopes, v0, sens, P):
     recursions are those of :func:`vctlog.identify.separable._sensitivity_products`.
     """
     n = ud.shape[0]
-    b, ab, ih, il, s0, s1, r0, r1, dh, dl, kap, mu, idh, idl = map_constants(a, u0, lo, hi, slopes)
+    b, ab, ih, il, s0, r0, kap, mu, idh, idl = map_constants(a, u0, lo, hi, slopes)
     gv = y0 = y1 = y2 = y3 = e0 = e2 = e3 = v = ga = 0.0
     p = np.zeros(9)
     seg = -1

@@ -119,12 +119,13 @@ def _normal_equations(ud, fit, reset, v_init, a, u0, lo, hi, y, G, c):
 @numba.njit(cache=True)
 def map_constants(a, u0, lo, hi, slopes):
     """What the sensitivity recursions need of the pole and of (7) in edge-slope form:
-    ``1 − a``, ``a(1 − a)``, the half inverse branch widths, the edge slopes, the branch widths
-    ``D_h``/``D_l``, the curvatures ``κ``/``μ`` and the inverse widths."""
+    ``1 − a``, ``a(1 − a)``, the half inverse branch widths ``1/(2·D_h)``, ``1/(2·D_l)``, the
+    slopes at u0 ``s0``/``r0``, the curvatures ``κ``/``μ`` and the inverse widths ``1/D_h``,
+    ``1/D_l`` (``D_h = u_hi − u0``, ``D_l = u0 − u_lo``)."""
     dh = hi - u0
     dl = u0 - lo
     s0, s1, r0, r1 = slopes[0], slopes[1], slopes[2], slopes[3]
-    return (1.0 - a, a * (1.0 - a), 0.5 / dh, 0.5 / dl, s0, s1, r0, r1, dh, dl,
+    return (1.0 - a, a * (1.0 - a), 0.5 / dh, 0.5 / dl, s0, r0,
             (s1 - s0) / (2.0 * dh), (r0 - r1) / (2.0 * dl), 1.0 / dh, 1.0 / dl)
 
 
@@ -159,7 +160,7 @@ def _sensitivity_products(ud, fit, reset, v_init, a, u0, lo, hi, y, slopes, DD, 
     ``∂v[k]/∂a = v[k−1] + a·∂v[k−1]/∂a − f[k]``, times ``da/dlog M = a·(1 − a)``.
     """
     n = ud.shape[0]
-    b, ab, ih, il, s0, s1, r0, r1, dh, dl, kap, mu, idh, idl = map_constants(a, u0, lo, hi, slopes)
+    b, ab, ih, il, s0, r0, kap, mu, idh, idl = map_constants(a, u0, lo, hi, slopes)
     y0 = y1 = y2 = y3 = 0.0
     e0 = e2 = e3 = 0.0  # filtered ∂f/∂u0, ∂f/∂u_lo, ∂f/∂u_hi
     # accumulated products: DD (symmetric, 10), DY (16), Dz (4)

@@ -6,6 +6,7 @@ import numpy as np
 import polars as pl
 
 from vctlog import ACTUATORS
+from vctlog.channels import window_slicer
 from vctlog.identify.channels import ActuatorChannels
 from vctlog.identify.drift import detect_drift
 from vctlog.identify.estimator import OK, ActuatorIdentifier, FitResult
@@ -121,14 +122,9 @@ def identify_windows(
         T = ch.sample_period_s
         window = round(settings.window_s / T)
         hop = max(1, round(settings.hop_s / T))
-        if engine_frame is not None and "oil_temp_c" in engine_frame.columns and engine_frame.height:
-            et = engine_frame["t_s"].cast(pl.Float64).to_numpy()
-            oil = engine_frame["oil_temp_c"].cast(pl.Float64).fill_null(np.nan).to_numpy()
-            # in time order, so that each window's ticks are found by bisection
-            order = np.argsort(et, kind="stable")
-            et, oil = et[order], oil[order]
-        else:
-            et = oil = None
+        oil = (window_slicer(engine_frame.select("t_s", pl.col("oil_temp_c").cast(pl.Float64)))
+               if engine_frame is not None and "oil_temp_c" in engine_frame.columns and engine_frame.height
+               else None)
         warm: ActuatorModel | None = None
         for i0 in window_starts(n, window, hop):
             i1 = min(i0 + window, n)
@@ -138,9 +134,8 @@ def identify_windows(
             if result.status == OK:
                 warm = result.model
             temp = None
-            if et is not None:
-                i, j = np.searchsorted(et, [t0, t1], side="left")
-                seg = oil[i:j]
+            if oil is not None:
+                seg = oil(t0, t1)["oil_temp_c"].fill_null(np.nan).to_numpy()
                 seg = seg[np.isfinite(seg)]
                 temp = float(seg.mean()) if seg.size else None
             rows.append(fit_row(result, recording=recording, engine_id=engine_id, actuator=actuator,

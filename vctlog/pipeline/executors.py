@@ -76,7 +76,7 @@ class ProcessExecutor:
         self._pool: ProcessPoolExecutor | None = None
 
     def _new_pool(self, workers: int) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=workers, mp_context=forkserver_context())
+        return ProcessPoolExecutor(max_workers=workers, mp_context=forkserver_context(self.workers))
 
     def _replace_pool(self, workers: int) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)

@@ -77,7 +77,8 @@ def step_curves(ctx: BatchContext, history: pl.DataFrame, replays: pl.DataFrame)
     if not tonight or not history.height or not replays.height:
         return ()
     ok = history.filter(pl.col("recording").is_in(tonight) & (pl.col("status") == "ok"))
-    on_model = replays.filter((pl.col("plant") == "model") & pl.col("step_deg").is_not_null())
+    model_steps = (pl.col("plant") == "model") & pl.col("step_deg").is_not_null()
+    on_model = replays.filter(model_steps)
     curves: list[StepCurve] = []
     for (engine, actuator), rows in ok.group_by(["engine_id", "actuator"], maintain_order=True):
         order = [c for c in ("night", "started_at") if c in rows.columns]
@@ -90,8 +91,7 @@ def step_curves(ctx: BatchContext, history: pl.DataFrame, replays: pl.DataFrame)
         t_start = best["t_start_s"][0]
         # (the traces are in window order: the file's statistics let the scan read only its part)
         steps = pl.scan_parquet(ctx.out / latest / REPLAY_TRACES).filter(
-            (pl.col("actuator") == actuator) & (pl.col("t_start_s") == t_start)
-            & (pl.col("plant") == "model") & pl.col("step_deg").is_not_null()).collect()
+            (pl.col("actuator") == actuator) & (pl.col("t_start_s") == t_start) & model_steps).collect()
         for (controller, step), trace in steps.group_by(["controller", "step_deg"], maintain_order=True):
             # a step's reference is its target throughout: where it started from is that less the step
             start = float(trace["reference_deg"][0]) - step
