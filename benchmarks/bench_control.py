@@ -11,9 +11,9 @@ Prints, each against a baseline:
   against the bench's own PI in the same loop;
 - the closed-loop validation of a 100 s window;
 - :func:`vctlog.control.replay.replay_windows` per window on a recording whose 100 s windows
-  (20 s hop, both actuators, each window its own slightly different model) are replayed as the
+  (the nightly hop, both actuators, each window its own slightly different model) are replayed as the
   nightly pipeline does: ms per window (wall, best of 3, and CPU), the share of the tuning, and
-  the estimate for a 1 h two-actuator recording (352 windows), against the recorded figure of
+  the estimate for a 1 h two-actuator recording (142 windows at the default 50 s hop), against the recorded figure of
   the pure-Python replays before compilation, 1 s per window (target ≤ 20 ms).
 
 With ``--table``: the paper-style comparison (both controllers, 10° and 40° steps averaged over
@@ -47,6 +47,7 @@ from vctlog.control.replay import (
 )
 from vctlog.control.truth_model import physics_model
 from vctlog.control.tuning import tune
+from vctlog.identify import IdentifySettings
 from vctlog.model import LinearisedPlant
 from vctlog.sim import PHASERS, SIMPLIFIED, SimConfig, simulate
 from vctlog.sim.bench import BenchPI
@@ -55,8 +56,9 @@ PAPER_PID = PIDGains(0.0161, 0.0385, 4.47e-4, 93.49, 4.5)
 PAPER_PLANT = LinearisedPlant(1072.0190429647828, 0.02498089375360249, 0.05)
 RECORDED_S_PER_WINDOW = 1.0
 """replay_windows per window before the replays were compiled (Python loops; the brief's figure)."""
-WINDOWS_PER_HOUR = 2 * (round((3600.0 - 100.0) / 20.0) + 1)
-"""100 s windows every 20 s over 1 h, two actuators."""
+WINDOW_S, HOP_S = IdentifySettings().window_s, IdentifySettings().hop_s
+WINDOWS_PER_HOUR = 2 * (round((3600.0 - WINDOW_S) / HOP_S) + 1)
+"""The nightly windows (100 s every 50 s) over 1 h, two actuators."""
 
 
 def best_of(fn, repeats: int = 5) -> float:
@@ -143,7 +145,7 @@ def bench_closed_loop() -> None:
 
 
 def drifting_fits(duration_s: float, seed: int = 0) -> pl.DataFrame:
-    """A fits table of 100 s windows every 20 s for both actuators, each window's model its
+    """A fits table of the nightly windows for both actuators, each window's model its
     actuator's simplified truth with a few per cent of independent scatter on every
     parameter (windows of one recording differ little, but each is tuned afresh)."""
     rng = np.random.default_rng(seed)
@@ -151,10 +153,10 @@ def drifting_fits(duration_s: float, seed: int = 0) -> pl.DataFrame:
     for actuator in ("inlet", "exhaust"):
         m = SIMPLIFIED[actuator]
         f = m.f
-        for t0 in np.arange(0.0, duration_s - 100.0 + 1e-9, 20.0):
+        for t0 in np.arange(0.0, duration_s - WINDOW_S + 1e-9, HOP_S):
             s = 1.0 + 0.03 * rng.standard_normal(6)
             rows.append({"recording": "bench", "engine_id": "E1", "actuator": actuator, "t_start_s": float(t0),
-                         "t_end_s": float(t0) + 100.0, "oil_temp_c": 90.0, "u0": f.u0 * s[0], "a1": f.a1 * s[1],
+                         "t_end_s": float(t0) + WINDOW_S, "oil_temp_c": 90.0, "u0": f.u0 * s[0], "a1": f.a1 * s[1],
                          "a2": f.a2 * s[2], "b1": f.b1 * s[3], "b2": f.b2 * s[4], "u_lo": f.u_lo, "u_hi": f.u_hi,
                          "M": m.M * s[5], "b": 1.0, "td_s": m.td_s, "status": "ok"})
     return pl.DataFrame(rows)

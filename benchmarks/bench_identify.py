@@ -3,7 +3,7 @@
 1. One 100 s window at a fixed delay: the variable-projection fit (`OEProblem.optimise`) vs a
    straightforward `scipy.optimize.least_squares` over all eight parameters with finite
    differences, from the same start and with the same cost (10) — cost reached and time.
-2. Sliding windows (100 s every 20 s) over a 1 h two-actuator recording: `identify_windows`
+2. Sliding windows (the defaults: 100 s every 50 s) over a 1 h two-actuator recording: `identify_windows`
    (warm starts) vs cold-starting every window.
 
 Data: the simplified model in closed loop (tests/closedloop_data.py). Times are wall clock
@@ -127,17 +127,18 @@ def bench_sliding_windows() -> None:
     # actuator, enough for a per-window figure
     ident = ActuatorIdentifier(settings)
     n_cold = 40
+    window, hop = round(settings.window_s / 0.01), round(settings.hop_s / 0.01)
 
     def run_cold():
         for data in (inlet, exhaust):
             ch = ActuatorChannels.from_frame(data.frame)
             for i in range(n_cold):
-                ident.fit(ch.slice(2000 * i, 2000 * i + 10000))
+                ident.fit(ch.slice(hop * i, hop * i + window))
 
     t_cold, c_cold, _ = timed(run_cold)
     per_cold, cpu_cold = t_cold / (2 * n_cold), c_cold / (2 * n_cold)
 
-    print("2. sliding windows (100 s / 20 s) over a 1 h two-actuator recording")
+    print(f"2. sliding windows ({settings.window_s:.0f} s / {settings.hop_s:.0f} s) over a 1 h two-actuator recording")
     print(f"   identify_windows (warm starts): {t_warm:6.2f} s [{c_warm:.2f} s CPU] for {n} windows"
           f" ({1e3 * t_warm / n:.1f} [{1e3 * c_warm / n:.1f}] ms/window), {ok} ok, drift alarms {alarms}")
     print(f"   cold start every window       : {1e3 * per_cold:.1f} [{1e3 * cpu_cold:.1f}] ms/window"

@@ -1,7 +1,7 @@
 """Speed of the Rerun output (vctlog.viz) on one synthetic hour of two actuators.
 
-Logs the hour's channels (10 ms ticks, crank events every 20 ms), its fits (100 s windows every
-20 s: 176 per actuator), its replay table and replay traces (two controllers × two steps per
+Logs the hour's channels (10 ms ticks, crank events every 20 ms), its fits (the nightly
+windows, 100 s every 50 s: 71 per actuator), its replay table and replay traces (two controllers × two steps per
 window, and the closed-loop replay over each window) to an ``.rrd`` with
 :func:`vctlog.viz.log_recording`, and prints the time (target: ≤ 2 s), the file size and the
 rows sent. Baselines in the same process: the same channels sent with one ``send_columns``
@@ -25,6 +25,7 @@ import polars as pl
 import rerun as rr
 
 from vctlog.channels import Channels
+from vctlog.identify import IdentifySettings
 from vctlog.model import ActuatorModel, StaticMap
 from vctlog.viz import LogSettings, RrdFile, log_recording
 from vctlog.viz.columns import Times, send_scalars
@@ -32,7 +33,7 @@ from vctlog.viz.columns import Times, send_scalars
 HOUR_S = 3600.0
 TICK_S = 0.01
 CRANK_S = 0.02
-WINDOW_S, HOP_S = 100.0, 20.0
+WINDOW_S, HOP_S = IdentifySettings().window_s, IdentifySettings().hop_s
 REPEAT = 3
 START_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z
 TRUE = {"u0": 0.5, "a1": 900.0, "a2": -400.0, "b1": 800.0, "b2": 300.0, "u_lo": 0.2, "u_hi": 0.8,

@@ -313,8 +313,8 @@ def test_fits_table_has_the_contract_columns(stationary):
     assert set(required) <= set(table.columns)
     estimated = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
     assert {f"{p}_std" for p in estimated} <= set(table.columns)
-    assert table.height == (600 - 100) // 20 + 1
-    assert table["t_start_s"].to_list() == pytest.approx([20.0 * i for i in range(table.height)])
+    assert table.height == (600 - 100) // 50 + 1
+    assert table["t_start_s"].to_list() == pytest.approx([50.0 * i for i in range(table.height)])
     assert (table["t_end_s"] - table["t_start_s"]).to_list() == pytest.approx([100.0] * table.height)
     assert table["oil_temp_c"].to_list() == pytest.approx([90.0] * table.height)
 
@@ -345,8 +345,31 @@ def test_warm_up_drift_is_flagged():
     assert table["drift_alarm"][-1]
     assert "u0" in table["drift_params"][-1].split(",")
     first = int(np.argmax(table["drift_alarm"].to_numpy()))
-    # flagged once the null has moved by 0.015 at most
-    assert data.u0[int(table["t_end_s"][first] / 0.01) - 1] - 0.47 < 0.015
+    # flagged by the 14th minute of the ramp, once the null has moved by 0.019 at most
+    assert table["t_end_s"][first] <= 840.0
+    assert data.u0[int(table["t_end_s"][first] / 0.01) - 1] - 0.47 < 0.019
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("hop_s", [50.0, 20.0])
+def test_drift_chart_calibration(hop_s):
+    """DriftSettings' calibration: six stationary 15-minute recordings stay clear of the limit,
+    six with the brief's smallest warm-up are all flagged on the null duty by the 14th minute
+    of its 15-minute ramp, whether the windows overlap by half (the default) or by four fifths."""
+    settings = dataclasses.replace(IdentifySettings(), hop_s=hop_s)
+    def table(data):
+        return identify_windows(data.frame, data.engine, recording="r", engine_id="E1",
+                                actuator="inlet", settings=settings)
+    scores = [table(closed_loop(900.0, 300 + seed))["drift_score"].max() for seed in range(6)]
+    assert max(scores) < 0.9, scores
+    for seed in range(6):
+        data = closed_loop(900.0, 400 + seed, drift=Drift(u0_shift=0.02, gain_factor_end=0.85))
+        t = table(data)
+        alarms = t["drift_alarm"].to_numpy()
+        assert alarms.any(), seed
+        first = int(np.argmax(alarms))
+        assert "u0" in t["drift_params"][first].split(","), (seed, t["drift_params"][first])
+        assert t["t_end_s"][first] <= 840.0, (seed, t["t_end_s"][first])
 
 
 def test_drift_against_an_earlier_night(stationary):

@@ -229,16 +229,17 @@ def test_physics_speed_sweep_reaches_what_one_window_allows(recordings, actuator
 @pytest.mark.parametrize("speed", list(SPEEDS))
 def test_null_duty_is_tracked_through_a_warm_up(recordings, speed):
     """Oil 20 → 90 °C over 15 minutes (the null rises by ~0.03): the windows' u0 against the
-    truth's null averaged over each window, RMS ≤ 0.02. Measured (inlet/exhaust): RMS
-    0.0060/0.0038 at 1500 rpm, 0.0064/0.0056 in a 1000 → 3000 rpm sweep, worst window 0.014
-    (on the velocity alone: 0.0067/0.0068 and 0.0088/0.0059)."""
+    truth's null averaged over each window, RMS ≤ 0.02. Measured (inlet/exhaust, 17 windows
+    every 50 s): RMS 0.0059/0.0041 at 1500 rpm, 0.0063/0.0058 in a 1000 → 3000 rpm sweep,
+    worst window 0.014 (with a 20 s hop: 0.0060/0.0038 and 0.0064/0.0056; on the velocity
+    alone: 0.0067/0.0068 and 0.0088/0.0059)."""
     sim, channels = recordings("physics", speed, scenario="warmup", duration_s=900.0)
     for actuator in ("inlet", "exhaust"):
         truth = sim.truth.actuators[actuator]
         table = identify_windows(channels.actuators[actuator], channels.engine, recording="warm",
                                  engine_id=None, actuator=actuator, crank=channels.crank)
         ok = table.filter(pl.col("status") == "ok")
-        assert ok.height == table.height == 41
+        assert ok.height == table.height == (900 - 100) // 50 + 1
         null = np.array([np.mean(np.interp(np.linspace(a, b, 101), truth.null_t_s, truth.null_duty))
                          for a, b in zip(ok["t_start_s"], ok["t_end_s"])])
         err = ok["u0"].to_numpy() - null

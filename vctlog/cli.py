@@ -232,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("identify", help="DIR/channels.mcap -> DIR/fits.parquet (model (7)-(9) per window)")
     p.add_argument("dir", help="a folder written by `vctlog ingest`")
     p.add_argument("--window", type=float, default=None, help="window length, s (default 100)")
-    p.add_argument("--hop", type=float, default=None, help="hop between windows, s (default 20)")
+    p.add_argument("--hop", type=float, default=None, help="hop between windows, s (default 50)")
     p.add_argument("--method", choices=("direct", "projection"), default=None,
                    help="closed-loop method (default: the paper's direct output error)")
     p.add_argument("--quiet", action="store_true")

@@ -38,10 +38,13 @@ class DriftSettings:
     the limits); ``relative_floor``: σ floor of gains and ``M`` as a fraction of the reference
     value (for ``a2``/``b2``: of the branch's slope scale ``|a2| + |a1|/(u_hi − u0)``).
 
-    Calibrated on simplified-model recordings (tests): over six stationary 15-minute
-    recordings no chart came closer than 0.86 of its limit (a1; u0 within 0.5), while a
-    warm-up moving the null by 0.02 and the gains by −15 % over 15 minutes was flagged (on u0)
-    in all six, from 8–11 minutes on.
+    Calibrated on simplified-model recordings (``test_drift_chart_calibration``), with 100 s
+    windows every 50 s: over six stationary 15-minute recordings no chart came closer than
+    0.77 of its limit, while a warm-up moving the null by 0.02 and the gains by −15 % over
+    15 minutes was flagged (on u0) in all six, from 10–13 minutes on. A 20 s hop gives the
+    same (0.86; 10–13 minutes): the chart accounts for the overlap, so the finer hop adds
+    rows, not evidence. A 100 s hop puts half of such a recording into the baseline and
+    missed four of the six.
     """
 
     parameters: tuple[str, ...] = CHARTED

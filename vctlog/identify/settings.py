@@ -18,7 +18,10 @@ class IdentifySettings:
     """How windows are cut and fitted. Times in seconds, duty as a fraction, angles in deg."""
 
     window_s: float = 100.0
-    hop_s: float = 20.0
+    hop_s: float = 50.0
+    """Half a window: a 100 s window's estimate changes little faster than that, and a finer hop
+    repeats the same data (at 20 s, five times over) without flagging drift any sooner
+    (:class:`vctlog.identify.drift.DriftSettings`)."""
     train_fraction: float = 0.8
     """First part of each window fits the model, the rest validates it (paper: 80 s / 20 s)."""
     method: str = "direct"

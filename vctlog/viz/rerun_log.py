@@ -25,9 +25,10 @@ What is drawn, and from what:
 The window plots are the one place where samples are dropped, for display only: each of their
 curves keeps at most ``window_plot_points`` samples, every k-th one and the last
 (:func:`vctlog.viz.canvas.thinned`; 1500 of a 100 s window's 10 000 ticks: every 7th, 70 ms
-apart, about three per pixel of a plot on screen). Overlapping windows repeat every tick five
-times over (100 s windows every 20 s), which at full resolution doubled the file and the time
-to write it. ``window_plot_points=None`` keeps every tick.
+apart, about three per pixel of a plot on screen). Overlapping windows repeat every tick
+(twice with the default 100 s windows every 50 s; five times with a 20 s hop, where at full
+resolution they doubled the file and the time to write it). ``window_plot_points=None`` keeps
+every tick.
 """
 
 from __future__ import annotations
