@@ -22,13 +22,16 @@ from pathlib import Path
 import polars as pl
 import pytest
 
+from vctlog.atomic import atomic_path, fsync_deferred
 from vctlog.channels import read_channels
 from vctlog.errors import UsageError
 from vctlog.pipeline import load_pipeline, run_nightly, run_pipeline
+from vctlog.pipeline import runner as runner_module
 from vctlog.pipeline import stages as stage_registry
 from vctlog.pipeline.cache import Manifest, ManifestStore, content_key
 from vctlog.pipeline.executors import DaskExecutor, ProcessExecutor
 from vctlog.pipeline.history import HISTORY_KEY, night_of
+from vctlog.pipeline.install import Installer, InstallFailed
 from vctlog.pipeline.lock import OutputLock
 from vctlog.pipeline.spec import default_pipeline, parse_pipeline
 from vctlog.resources import resource_dir
@@ -422,6 +425,81 @@ def test_a_stage_that_raises_leaves_no_partial_output(baseline, inbox, pipeline_
     assert summary.exit_status == 0
     assert summary.ran == {"replay": 3, "rerun": 3, "report": 1}
     assert _outputs(out) == _outputs(baseline[0])
+
+
+def test_an_install_that_fails_fails_its_recording_at_that_stage(baseline, inbox, pipeline_file,
+                                                                 tmp_path, monkeypatch):
+    """Installs run in the background: a failed one (a full disk, say) still fails the
+    recording at its own stage, with nothing of that stage or after it vouched for."""
+    real = runner_module.install
+
+    def disk_full(staged, target_dir, out):
+        if target_dir.name == "b" and "fits.parquet" in staged:
+            raise OSError(28, "No space left on device")
+        return real(staged, target_dir, out)
+
+    monkeypatch.setattr(runner_module, "install", disk_full)
+    out = tmp_path / "out"
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 1
+    failed = {r.stem: r for r in summary.recordings if not r.ok}
+    assert set(failed) == {"b"}
+    assert failed["b"].failed_stage == "identify"
+    assert failed["b"].reason == "identify failed: OSError: [Errno 28] No space left on device"
+    assert failed["b"].ran == ("ingest",) and set(failed["b"].keys) == {"ingest"}
+    store = ManifestStore(out)
+    assert store.load("ingest", "b") is not None
+    assert all(store.load(stage, "b") is None for stage in PER_RECORDING[1:])
+    assert not any((out / "b").glob("*.parquet")) and not (out / "b" / "b.rrd").exists()
+    assert not any((out / ".vctlog" / "tmp").iterdir())
+    assert "No space left on device" in (out / ".vctlog" / "logs" / "b.log").read_text()
+    monkeypatch.setattr(runner_module, "install", real)
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    assert next(r for r in summary.recordings if r.stem == "b").ran == PER_RECORDING[1:]
+    assert _outputs(out) == _outputs(baseline[0])
+
+
+def test_installer_keeps_stage_order_and_stops_after_a_failure(tmp_path):
+    done = []
+    dirs = [tmp_path / f"s{i}" for i in range(4)]
+    for d in dirs:
+        d.mkdir()
+
+    def job(name, fail=False):
+        def run():
+            time.sleep(0.02 if name == "first" else 0.0)  # order must not depend on speed
+            if fail:
+                raise OSError("disk gone")
+            done.append(name)
+        return run
+
+    with Installer() as installer:
+        installer.submit("first", dirs[0], job("first"))
+        installer.submit("second", dirs[1], job("second"))
+        installer.settle()
+        assert done == ["first", "second"]
+        installer.submit("third", dirs[2], job("third", fail=True))
+        installer.submit("fourth", dirs[3], job("fourth"))
+        with pytest.raises(InstallFailed) as caught:
+            installer.settle()
+    assert caught.value.stage == "third" and isinstance(caught.value.error, OSError)
+    assert done == ["first", "second"]  # nothing installed after the failure
+    assert not any(d.exists() for d in dirs)  # every staging folder removed, run or not
+
+
+def test_staged_writes_leave_the_fsync_to_the_install(tmp_path, monkeypatch):
+    synced = []
+    monkeypatch.setattr(os, "fsync", lambda fd: synced.append(fd))
+    with atomic_path(tmp_path / "durable.txt") as tmp:
+        tmp.write_text("x")
+    assert len(synced) == 1
+    with fsync_deferred(), atomic_path(tmp_path / "staged.txt") as tmp:
+        tmp.write_text("y")
+    assert len(synced) == 1 and (tmp_path / "staged.txt").read_text() == "y"
+    with atomic_path(tmp_path / "again.txt") as tmp:  # the block ended: fsync again
+        tmp.write_text("z")
+    assert len(synced) == 2
 
 
 def test_two_recordings_with_one_stem_both_fail(sources, pipeline_file, tmp_path, capsys):

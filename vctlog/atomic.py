@@ -10,7 +10,22 @@ import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
+
+_FSYNC_DEFERRED: ContextVar[bool] = ContextVar("vctlog_fsync_deferred", default=False)
+
+
+@contextmanager
+def fsync_deferred() -> Iterator[None]:
+    """Within this block (in this thread), :func:`atomic_path` renames without its fsync: for
+    a caller that writes into a staging folder and makes each file durable itself before it
+    installs it (the pipeline runner)."""
+    token = _FSYNC_DEFERRED.set(True)
+    try:
+        yield
+    finally:
+        _FSYNC_DEFERRED.reset(token)
 
 
 @contextmanager
@@ -28,8 +43,9 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     os.chmod(tmp, 0o666 & ~umask)
     try:
         yield tmp
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
+        if not _FSYNC_DEFERRED.get():
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
         os.replace(tmp, target)
     except BaseException:
         tmp.unlink(missing_ok=True)

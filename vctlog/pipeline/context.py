@@ -6,7 +6,7 @@ loaded once per task) and writes every declared output to the temporary path it 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -49,6 +49,9 @@ class RecordingContext:
     """Facts of the stages already done for this recording (stage name → facts)."""
     memo: dict[str, Any] = field(default_factory=dict)
     """Inputs already loaded by an earlier stage of the same task (shared between contexts)."""
+    settle: Callable[[], None] = lambda: None
+    """Waits until the outputs of this task's earlier stages are installed (the runner installs
+    them in the background)."""
 
     def settings(self, section: str) -> Any:
         return self.spec.section(section)
@@ -57,6 +60,7 @@ class RecordingContext:
         return self.staged[name]
 
     def input(self, name: str) -> Path:
+        self.settle()
         return self.out_dir / name
 
     def loaded(self, name: str, value: Any) -> None:

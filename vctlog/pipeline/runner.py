@@ -6,9 +6,11 @@ It owns, for all stages alike:
   key in its manifest; a stage whose outputs are in place with the same key is skipped, so a
   second run redoes nothing and a changed setting redoes only the stages downstream of it;
 - **atomic writes** — a stage writes into a fresh temporary folder under ``OUT/.vctlog/tmp/``;
-  the runner fsyncs each output and renames it into place, and writes the manifest last. A run
-  killed at any point (SIGKILL included) leaves every file either complete or absent, and a
-  manifest only behind complete outputs: the next run redoes exactly what was not recorded;
+  the runner fsyncs each output and renames it into place, and writes the manifest last
+  (:mod:`vctlog.pipeline.install`: in the background, in stage order, while the next stage
+  computes; a recording is reported only once its installs are done). A run killed at any
+  point (SIGKILL included) leaves every file either complete or absent, and a manifest only
+  behind complete outputs: the next run redoes exactly what was not recorded;
 - **parallelism** — recordings run as independent tasks on an executor
   (:mod:`vctlog.pipeline.executors`), each task running the recording's stages in order; the
   batch stages (drift, report) then run once in this process;
@@ -22,24 +24,29 @@ Only one run at a time may write an OUT (:mod:`vctlog.pipeline.lock`).
 
 from __future__ import annotations
 
-import os
 import shutil
 import sys
-import tempfile
 import time
 import traceback
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
 from tqdm import tqdm
 
+from vctlog.atomic import fsync_deferred
 from vctlog.errors import BadRecording, UsageError
 from vctlog.pipeline.cache import STATE_DIR, Manifest, ManifestStore, content_key
 from vctlog.pipeline.context import BatchContext, RecordingContext
 from vctlog.pipeline.executors import Completed, Executor, InlineExecutor
+from vctlog.pipeline.install import (
+    Installer,
+    InstallFailed,
+    install,
+    new_staging,
+    staging,
+)
 from vctlog.pipeline.lock import OutputLock
 from vctlog.pipeline.spec import PipelineSpec
 from vctlog.pipeline.stages import (
@@ -172,6 +179,26 @@ def run_recording(task: RecordingTask) -> RecordingOutcome:
     facts: dict[str, Mapping[str, Any]] = {}
     ran: list[str] = []
     seconds: dict[str, float] = {}
+    with Installer() as installer:
+        try:
+            outcome = _run_stages(task, store, installer, keys, facts, ran, seconds)
+            installer.settle()  # the outcome vouches for outputs in place
+        except InstallFailed as exc:  # the recording fails there, whatever ran after it
+            _log_traceback(task, exc.stage)
+            order = [s.name for s in recording_stages(task.spec)]
+            before = set(order[: order.index(exc.stage)])
+
+            def kept(d: Mapping[str, Any]) -> dict[str, Any]:
+                return {k: v for k, v in d.items() if k in before}
+
+            reason = f"{exc.stage} failed: {type(exc.error).__name__}: {exc.error}"
+            return _failed(task, exc.stage, reason, kept(keys), kept(facts), [r for r in ran if r in before],
+                           kept(seconds), None)
+    return outcome
+
+
+def _run_stages(task: RecordingTask, store: ManifestStore, installer: Installer, keys: dict[str, str],
+                facts: dict[str, Mapping[str, Any]], ran: list[str], seconds: dict[str, float]) -> RecordingOutcome:
     memo: dict[str, Any] = {}
     for stage in recording_stages(task.spec):
         key = recording_key(stage, task.spec, task.sha256, keys)
@@ -179,9 +206,11 @@ def run_recording(task: RecordingTask) -> RecordingOutcome:
         if done is None:
             start = time.perf_counter()
             try:
-                facts[stage.name] = _run_recording_stage(stage, task, key, facts, memo, store)
+                facts[stage.name] = _run_recording_stage(stage, task, key, facts, memo, store, installer)
             except BadRecording as exc:
                 return _failed(task, stage.name, exc.reason, keys, facts, ran, seconds, exc.path)
+            except InstallFailed:
+                raise
             except Exception as exc:  # a stage's bug must not take the batch down
                 _log_traceback(task, stage.name)
                 reason = f"{stage.name} failed: {type(exc).__name__}: {exc}"
@@ -191,24 +220,35 @@ def run_recording(task: RecordingTask) -> RecordingOutcome:
         else:
             facts[stage.name] = done.facts
         keys[stage.name] = key
-    return RecordingOutcome(task.stem, task.source, OK, keys, facts, tuple(ran), seconds)
+    return RecordingOutcome(task.stem, task.source, OK, dict(keys), dict(facts), tuple(ran), dict(seconds))
 
 
 def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
                          facts: Mapping[str, Mapping[str, Any]], memo: dict[str, Any],
-                         store: ManifestStore) -> Mapping[str, Any]:
+                         store: ManifestStore, installer: Installer) -> Mapping[str, Any]:
+    """Run ``stage`` into a staging folder and queue the install of its outputs and manifest."""
     out_dir = task.out / task.stem
     names = stage.outputs(task.stem)
     for n in names:
         memo.pop(n, None)  # the stage replaces them: what was loaded before is stale
-    with _staging(task.out, f"{task.stem}.{stage.name}") as tmp:
-        ctx = RecordingContext(
-            stem=task.stem, source=task.source, source_sha256=task.sha256, spec=task.spec,
-            out_dir=out_dir, staged={n: tmp / n for n in names}, facts=dict(facts), memo=memo,
-        )
-        result = dict(stage.run(ctx))
-        sizes = _install(ctx.staged, out_dir, task.out)
-    store.save(Manifest(stage.name, key, sizes, result), task.stem)
+    tmp = new_staging(task.out, f"{task.stem}.{stage.name}")
+    ctx = RecordingContext(
+        stem=task.stem, source=task.source, source_sha256=task.sha256, spec=task.spec,
+        out_dir=out_dir, staged={n: tmp / n for n in names}, facts=dict(facts), memo=memo,
+        settle=installer.settle,
+    )
+    try:
+        with fsync_deferred():  # install() makes the staged files durable
+            result = dict(stage.run(ctx))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+    def install_and_vouch() -> None:
+        sizes = install(ctx.staged, out_dir, task.out)
+        store.save(Manifest(stage.name, key, sizes, result), task.stem)
+
+    installer.submit(stage.name, tmp, install_and_vouch)
     return result
 
 
@@ -225,43 +265,6 @@ def _log_traceback(task: RecordingTask, stage: str) -> None:
             fh.write(f"--- {task.source} · stage {stage}\n{traceback.format_exc()}\n")
     except OSError:
         pass  # the error line still reaches stderr and the report
-
-
-# -- staging and installing outputs -------------------------------------------------------------
-
-@contextmanager
-def _staging(out: Path, label: str) -> Iterator[Path]:
-    """A fresh temporary folder under ``OUT/.vctlog/tmp/`` (same file system as the outputs,
-    so that installing is a rename), removed on exit."""
-    root = out / STATE_DIR / "tmp"
-    root.mkdir(parents=True, exist_ok=True)
-    path = Path(tempfile.mkdtemp(prefix=f"{label}.", dir=root))
-    try:
-        yield path
-    finally:
-        shutil.rmtree(path, ignore_errors=True)
-
-
-def _install(staged: Mapping[str, Path], target_dir: Path, out: Path) -> dict[str, int]:
-    """Move every staged output into ``target_dir`` (fsync, then rename); returns the outputs'
-    sizes keyed by their path relative to ``out``."""
-    missing = [n for n, p in staged.items() if not p.is_file()]
-    if missing:
-        raise RuntimeError(f"the stage did not write {', '.join(missing)}")
-    target_dir.mkdir(parents=True, exist_ok=True)
-    sizes: dict[str, int] = {}
-    for name, tmp in staged.items():
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        sizes[str((target_dir / name).relative_to(out))] = tmp.stat().st_size
-    for name, tmp in staged.items():
-        os.replace(tmp, target_dir / name)
-    dir_fd = os.open(target_dir, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-    return sizes
 
 
 # -- the whole run ------------------------------------------------------------------------------
@@ -396,9 +399,10 @@ def _batch_log(out: Path) -> Path:
 def _run_batch_stage(stage: BatchStage, probe: BatchContext, key: str,
                      store: ManifestStore) -> Mapping[str, Any]:
     out = probe.out
-    with _staging(out, stage.name) as tmp:
+    with staging(out, stage.name) as tmp:
         ctx = replace(probe, staged={n: tmp / n for n in stage.outputs})
-        result = dict(stage.run(ctx))
-        sizes = _install(ctx.staged, out, out)
+        with fsync_deferred():
+            result = dict(stage.run(ctx))
+        sizes = install(ctx.staged, out, out)
     store.save(Manifest(stage.name, key, sizes, result), None)
     return result

@@ -1,0 +1,124 @@
+"""Installing a stage's outputs: staged in a temporary folder, made durable, renamed into place,
+then vouched for by the stage's manifest.
+
+The runner does this for every stage alike. A recording's stages hand their installs to an
+:class:`Installer`, which works through them on a thread of its own: the fsyncs are disk time
+(about 4 % of a recording alone, twice that when two workers write at once) that the next
+stage's computing can overlap. The order is that of the stages, so a manifest is written after
+its outputs are in place and after every earlier stage's manifest; once an install fails,
+nothing later is installed.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Self
+
+from vctlog.pipeline.cache import STATE_DIR
+
+
+def new_staging(out: Path, label: str) -> Path:
+    """A fresh temporary folder under ``OUT/.vctlog/tmp/`` (same file system as the outputs,
+    so that installing is a rename)."""
+    root = out / STATE_DIR / "tmp"
+    root.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=f"{label}.", dir=root))
+
+
+@contextmanager
+def staging(out: Path, label: str) -> Iterator[Path]:
+    """:func:`new_staging`, removed on exit."""
+    path = new_staging(out, label)
+    try:
+        yield path
+    finally:
+        shutil.rmtree(path, ignore_errors=True)
+
+
+def install(staged: Mapping[str, Path], target_dir: Path, out: Path) -> dict[str, int]:
+    """Move every staged output into ``target_dir`` (fsync, then rename); returns the outputs'
+    sizes keyed by their path relative to ``out``."""
+    missing = [n for n, p in staged.items() if not p.is_file()]
+    if missing:
+        raise RuntimeError(f"the stage did not write {', '.join(missing)}")
+    target_dir.mkdir(parents=True, exist_ok=True)
+    sizes: dict[str, int] = {}
+    for name, tmp in staged.items():
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        sizes[str((target_dir / name).relative_to(out))] = tmp.stat().st_size
+    for name, tmp in staged.items():
+        os.replace(tmp, target_dir / name)
+    dir_fd = os.open(target_dir, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+    return sizes
+
+
+class InstallFailed(Exception):
+    """An install of ``stage`` raised ``error`` (the task fails at that stage)."""
+
+    def __init__(self, stage: str, error: Exception):
+        super().__init__(stage, error)
+        self.stage, self.error = stage, error
+
+
+class Installer:
+    """One task's installs, in order, on a background thread (see the module docstring).
+
+    ``submit(stage, staging_dir, job)`` queues ``job()`` (install and manifest) and removes
+    ``staging_dir`` after it, whether it ran or not. ``settle()`` waits for everything queued
+    and raises :class:`InstallFailed` for the first install that raised an ``Exception``
+    (anything else, e.g. an interpreter exit, is re-raised as it is). Use as a context manager:
+    leaving it settles what is still queued (raising as ``settle`` does when the block ended
+    normally, only waiting when it ended with an error).
+    """
+
+    def __init__(self) -> None:
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="vctlog-install")
+        self._queued: list[tuple[str, Future]] = []
+        self._failed = False
+
+    def submit(self, stage: str, staging_dir: Path, job: Callable[[], None]) -> None:
+        self._queued.append((stage, self._pool.submit(self._run, staging_dir, job)))
+
+    def _run(self, staging_dir: Path, job: Callable[[], None]) -> None:
+        try:
+            if not self._failed:
+                job()
+        except BaseException:
+            self._failed = True
+            raise
+        finally:
+            shutil.rmtree(staging_dir, ignore_errors=True)
+
+    def settle(self) -> None:
+        queued, self._queued = self._queued, []
+        first = None
+        for stage, future in queued:
+            error = future.exception()
+            if error is not None and first is None:
+                first = (stage, error)
+        if first is not None:
+            stage, error = first
+            if isinstance(error, Exception):
+                raise InstallFailed(stage, error) from error
+            raise error
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type, *_) -> None:
+        try:
+            if exc_type is None:
+                self.settle()
+        finally:
+            self._pool.shutdown(wait=True)  # on an error too: a staged output ends installed or removed
