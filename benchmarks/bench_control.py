@@ -11,10 +11,12 @@ Prints, each against a baseline:
   against the bench's own PI in the same loop;
 - the closed-loop validation of a 100 s window;
 - :func:`vctlog.control.replay.replay_windows` per window on a recording whose 100 s windows
-  (the nightly hop, both actuators, each window its own slightly different model) are replayed as the
-  nightly pipeline does: ms per window (wall, best of 3, and CPU), the share of the tuning, and
-  the estimate for a 1 h two-actuator recording (142 windows at the default 50 s hop), against the recorded figure of
-  the pure-Python replays before compilation, 1 s per window (target ≤ 20 ms).
+  (every 50 s, the default of IdentifySettings and pipelines/nightly.toml; both actuators,
+  each window its own slightly different model) are replayed as the nightly pipeline does:
+  ms per window (wall, best of 3, and CPU), the share of the tuning, and the estimate for a
+  1 h two-actuator recording (142 windows; 352 with the 20 s hop of figures before
+  2026-12-13), against the recorded figure of the pure-Python replays before compilation,
+  1 s per window (target ≤ 20 ms).
 
 With ``--table``: the paper-style comparison (both controllers, 10° and 40° steps averaged over
 4 applications per direction, margins and crossovers) on the simplified-model truth and on the
@@ -48,7 +50,8 @@ from vctlog.control.replay import (
 from vctlog.control.truth_model import physics_model
 from vctlog.control.tuning import tune
 from vctlog.identify import IdentifySettings
-from vctlog.model import LinearisedPlant
+from vctlog.identify.windows import window_starts
+from vctlog.model import T_CTRL, LinearisedPlant
 from vctlog.sim import PHASERS, SIMPLIFIED, SimConfig, simulate
 from vctlog.sim.bench import BenchPI
 
@@ -57,8 +60,8 @@ PAPER_PLANT = LinearisedPlant(1072.0190429647828, 0.02498089375360249, 0.05)
 RECORDED_S_PER_WINDOW = 1.0
 """replay_windows per window before the replays were compiled (Python loops; the brief's figure)."""
 WINDOW_S, HOP_S = IdentifySettings().window_s, IdentifySettings().hop_s
-WINDOWS_PER_HOUR = 2 * (round((3600.0 - WINDOW_S) / HOP_S) + 1)
-"""The nightly windows (100 s every 50 s) over 1 h, two actuators."""
+WINDOWS_PER_HOUR = 2 * len(window_starts(round(3600.0 / T_CTRL), round(WINDOW_S / T_CTRL), round(HOP_S / T_CTRL)))
+"""The default windows (100 s every 50 s) over 1 h, two actuators."""
 
 
 def best_of(fn, repeats: int = 5) -> float:
@@ -145,7 +148,7 @@ def bench_closed_loop() -> None:
 
 
 def drifting_fits(duration_s: float, seed: int = 0) -> pl.DataFrame:
-    """A fits table of the nightly windows for both actuators, each window's model its
+    """A fits table of the default windows for both actuators, each window's model its
     actuator's simplified truth with a few per cent of independent scatter on every
     parameter (windows of one recording differ little, but each is tuned afresh)."""
     rng = np.random.default_rng(seed)

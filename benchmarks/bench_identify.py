@@ -38,7 +38,7 @@ from vctlog.identify import (
     identify_windows,
 )
 from vctlog.identify.separable import QUADRATIC, OEProblem, simulate_oe
-from vctlog.model import ActuatorModel, StaticMap
+from vctlog.model import T_CTRL, ActuatorModel, StaticMap
 
 EXHAUST = ActuatorModel(StaticMap(0.45, 180.0, 700.0, 260.0, -500.0, 0.12, 0.80), M=0.055, td_steps=5)
 
@@ -127,7 +127,7 @@ def bench_sliding_windows() -> None:
     # actuator, enough for a per-window figure
     ident = ActuatorIdentifier(settings)
     n_cold = 40
-    window, hop = round(settings.window_s / 0.01), round(settings.hop_s / 0.01)
+    window, hop = round(settings.window_s / T_CTRL), round(settings.hop_s / T_CTRL)
 
     def run_cold():
         for data in (inlet, exhaust):

@@ -1,8 +1,9 @@
 """Speed of the Rerun output (vctlog.viz) on one synthetic hour of two actuators.
 
-Logs the hour's channels (10 ms ticks, crank events every 20 ms), its fits (the nightly
-windows, 100 s every 50 s: 71 per actuator), its replay table and replay traces (two controllers × two steps per
-window, and the closed-loop replay over each window) to an ``.rrd`` with
+Logs the hour's channels (10 ms ticks, crank events every 20 ms), its fits (the default
+windows, 100 s every 50 s: 71 per actuator; 176 with the 20 s hop of figures before
+2026-12-13), its replay table and replay traces (two controllers × two steps per window, and
+the closed-loop replay over each window) to an ``.rrd`` with
 :func:`vctlog.viz.log_recording`, and prints the time (target: ≤ 2 s), the file size and the
 rows sent. Baselines in the same process: the same channels sent with one ``send_columns``
 per series and nothing else (the floor for the time series), and 2 000 ticks of one series

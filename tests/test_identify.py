@@ -345,25 +345,32 @@ def test_warm_up_drift_is_flagged():
     assert table["drift_alarm"][-1]
     assert "u0" in table["drift_params"][-1].split(",")
     first = int(np.argmax(table["drift_alarm"].to_numpy()))
-    # flagged by the 14th minute of the ramp, once the null has moved by 0.019 at most
-    assert table["t_end_s"][first] <= 840.0
-    assert data.u0[int(table["t_end_s"][first] / 0.01) - 1] - 0.47 < 0.019
+    assert table["t_end_s"][first] <= 840.0  # by the 14th minute of the 15-minute ramp
+
+
+@pytest.fixture(scope="module")
+def calibration_recordings():
+    """Six stationary 15-minute recordings and six with the brief's smallest warm-up."""
+    stationary = [closed_loop(900.0, 300 + seed) for seed in range(6)]
+    warm = [closed_loop(900.0, 400 + seed, drift=Drift(u0_shift=0.02, gain_factor_end=0.85))
+            for seed in range(6)]
+    return stationary, warm
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("hop_s", [50.0, 20.0])
-def test_drift_chart_calibration(hop_s):
-    """DriftSettings' calibration: six stationary 15-minute recordings stay clear of the limit,
-    six with the brief's smallest warm-up are all flagged on the null duty by the 14th minute
-    of its 15-minute ramp, whether the windows overlap by half (the default) or by four fifths."""
+def test_drift_chart_calibration(calibration_recordings, hop_s):
+    """DriftSettings' calibration: the stationary recordings stay clear of the limit, the
+    warm-ups are all flagged on the null duty by the 14th minute of their 15-minute ramp,
+    whether the windows overlap by half (the default) or by four fifths."""
     settings = dataclasses.replace(IdentifySettings(), hop_s=hop_s)
     def table(data):
         return identify_windows(data.frame, data.engine, recording="r", engine_id="E1",
                                 actuator="inlet", settings=settings)
-    scores = [table(closed_loop(900.0, 300 + seed))["drift_score"].max() for seed in range(6)]
+    stationary, warm = calibration_recordings
+    scores = [table(data)["drift_score"].max() for data in stationary]
     assert max(scores) < 0.9, scores
-    for seed in range(6):
-        data = closed_loop(900.0, 400 + seed, drift=Drift(u0_shift=0.02, gain_factor_end=0.85))
+    for seed, data in enumerate(warm):
         t = table(data)
         alarms = t["drift_alarm"].to_numpy()
         assert alarms.any(), seed

@@ -474,6 +474,8 @@ def test_installer_keeps_stage_order_and_stops_after_a_failure(tmp_path):
             done.append(name)
         return run
 
+    late = tmp_path / "late"
+    late.mkdir()
     with Installer() as installer:
         installer.submit("first", dirs[0], job("first"))
         installer.submit("second", dirs[1], job("second"))
@@ -483,9 +485,58 @@ def test_installer_keeps_stage_order_and_stops_after_a_failure(tmp_path):
         installer.submit("fourth", dirs[3], job("fourth"))
         with pytest.raises(InstallFailed) as caught:
             installer.settle()
+        # the failure sticks: a stage that swallowed it cannot make the task look done
+        with pytest.raises(InstallFailed):
+            installer.check()
+        with pytest.raises(InstallFailed):
+            installer.submit("fifth", late, job("fifth"))
     assert caught.value.stage == "third" and isinstance(caught.value.error, OSError)
     assert done == ["first", "second"]  # nothing installed after the failure
-    assert not any(d.exists() for d in dirs)  # every staging folder removed, run or not
+    assert not any(d.exists() for d in [*dirs, late])  # every staging folder removed, run or not
+
+
+def test_a_stage_reading_an_earlier_output_from_disk_waits_for_its_install(
+        baseline, inbox, pipeline_file, tmp_path, monkeypatch):
+    real, stage = runner_module.install, stage_registry.STAGES["replay"]
+
+    def slow(staged, target_dir, out):
+        time.sleep(0.3)
+        return real(staged, target_dir, out)
+
+    def from_disk(ctx):
+        ctx.memo.clear()  # as if identify had not handed its table on
+        return stage.run(ctx)
+
+    monkeypatch.setattr(runner_module, "install", slow)
+    monkeypatch.setitem(stage_registry.STAGES, "replay", dataclasses.replace(stage, run=from_disk))
+    out = tmp_path / "out"
+    assert run_pipeline(load_pipeline(pipeline_file), inbox, out).exit_status == 0
+    assert _outputs(out) == _outputs(baseline[0])
+
+
+def test_each_output_is_made_durable_once_before_it_is_installed(sources, pipeline_file, tmp_path,
+                                                                 monkeypatch):
+    synced = Counter()
+    real = os.fsync
+
+    def counting(fd):
+        synced[os.readlink(f"/proc/self/fd/{fd}")] += 1
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", counting)
+    out = tmp_path / "out"
+    assert run_pipeline(load_pipeline(pipeline_file), _inbox(sources, tmp_path / "inbox", ("a",)), out).exit_status == 0
+    outputs = [p for p in out.rglob("*") if p.is_file() and ".vctlog" not in p.relative_to(out).parts]
+    assert len(outputs) == len(PER_RECORDING) + 1 + 2  # a's five files, drift.parquet, report.html
+    staged = out / ".vctlog" / "tmp"
+    for path in outputs:  # fsynced under its staging name, once: not also by its writer
+        hits = [n for f, n in synced.items() if Path(f).is_relative_to(staged)
+                and (Path(f).name == path.name or Path(f).name.startswith(f".{path.name}."))]
+        assert hits == [1], (path.name, hits)
+    assert synced[str(out / "a")] >= 1  # the folder it was renamed into
+    manifests = out / ".vctlog" / "manifests"
+    assert all(synced[str(p)] == 0 for p in manifests.rglob("*.json"))  # synced as temporaries
+    assert sum(n for f, n in synced.items() if Path(f).parent.is_relative_to(manifests)) >= len(PER_RECORDING) + 2
 
 
 def test_staged_writes_leave_the_fsync_to_the_install(tmp_path, monkeypatch):

@@ -18,9 +18,9 @@ _FSYNC_DEFERRED: ContextVar[bool] = ContextVar("vctlog_fsync_deferred", default=
 
 @contextmanager
 def fsync_deferred() -> Iterator[None]:
-    """Within this block (in this thread), :func:`atomic_path` renames without its fsync: for
-    a caller that writes into a staging folder and makes each file durable itself before it
-    installs it (the pipeline runner)."""
+    """Within this block (in this context: threads started in it do not inherit it),
+    :func:`atomic_path` renames without its fsync: for a caller that writes into a staging
+    folder and makes each file durable itself before it installs it (the pipeline runner)."""
     token = _FSYNC_DEFERRED.set(True)
     try:
         yield

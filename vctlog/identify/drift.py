@@ -41,10 +41,12 @@ class DriftSettings:
     Calibrated on simplified-model recordings (``test_drift_chart_calibration``), with 100 s
     windows every 50 s: over six stationary 15-minute recordings no chart came closer than
     0.77 of its limit, while a warm-up moving the null by 0.02 and the gains by −15 % over
-    15 minutes was flagged (on u0) in all six, from 10–13 minutes on. A 20 s hop gives the
-    same (0.86; 10–13 minutes): the chart accounts for the overlap, so the finer hop adds
-    rows, not evidence. A 100 s hop puts half of such a recording into the baseline and
-    missed four of the six.
+    15 minutes was flagged (on u0) in all six, from 10–13 minutes on (mean 11.2). A 20 s hop
+    gives 0.86 and 10–13 minutes (mean 11.7) on the same recordings: the chart accounts for
+    the overlap, so the finer hop adds rows, not evidence. Per recording the first alarm
+    moves by up to 2.5 minutes either way between the two: the alarms fall on a coarser grid,
+    and the baseline's five windows span 300 s instead of 180 s. A 100 s hop puts half of such
+    a recording into the baseline and missed four of the six.
     """
 
     parameters: tuple[str, ...] = CHARTED

@@ -19,8 +19,8 @@ class IdentifySettings:
 
     window_s: float = 100.0
     hop_s: float = 50.0
-    """Half a window: a 100 s window's estimate changes little faster than that, and a finer hop
-    repeats the same data (at 20 s, five times over) without flagging drift any sooner
+    """Half the default window. A finer hop fits the same data again (five times over at 20 s)
+    and, on the drift chart's calibration recordings, did not flag warm-ups sooner on average
     (:class:`vctlog.identify.drift.DriftSettings`)."""
     train_fraction: float = 0.8
     """First part of each window fits the model, the rest validates it (paper: 80 s / 20 s)."""

@@ -3,8 +3,7 @@ then vouched for by the stage's manifest.
 
 The runner does this for every stage alike. A recording's stages hand their installs to an
 :class:`Installer`, which works through them on a thread of its own: the fsyncs are disk time
-(about 4 % of a recording alone, twice that when two workers write at once) that the next
-stage's computing can overlap. The order is that of the stages, so a manifest is written after
+(more of it when two workers write at once) that the next stage's computing can overlap. The order is that of the stages, so a manifest is written after
 its outputs are in place and after every earlier stage's manifest; once an install fails,
 nothing later is installed.
 """
@@ -75,50 +74,53 @@ class Installer:
     """One task's installs, in order, on a background thread (see the module docstring).
 
     ``submit(stage, staging_dir, job)`` queues ``job()`` (install and manifest) and removes
-    ``staging_dir`` after it, whether it ran or not. ``settle()`` waits for everything queued
-    and raises :class:`InstallFailed` for the first install that raised an ``Exception``
-    (anything else, e.g. an interpreter exit, is re-raised as it is). Use as a context manager:
-    leaving it settles what is still queued (raising as ``settle`` does when the block ended
-    normally, only waiting when it ended with an error).
+    ``staging_dir`` after it, whether it ran or not. Once a job has raised, later jobs are
+    skipped, and :meth:`check` (at once) and :meth:`settle` (after waiting for everything
+    queued) raise its error from then on: :class:`InstallFailed` for an ``Exception``, anything
+    else (an interpreter exit, say) as it is. Use as a context manager: leaving it waits for
+    what is queued; the caller settles before it trusts the installs.
     """
 
     def __init__(self) -> None:
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="vctlog-install")
-        self._queued: list[tuple[str, Future]] = []
-        self._failed = False
+        self._queued: list[Future] = []
+        self._error: tuple[str, BaseException] | None = None
 
     def submit(self, stage: str, staging_dir: Path, job: Callable[[], None]) -> None:
-        self._queued.append((stage, self._pool.submit(self._run, staging_dir, job)))
-
-    def _run(self, staging_dir: Path, job: Callable[[], None]) -> None:
         try:
-            if not self._failed:
-                job()
+            self.check()
+            self._queued.append(self._pool.submit(self._run, stage, staging_dir, job))
         except BaseException:
-            self._failed = True
+            shutil.rmtree(staging_dir, ignore_errors=True)
             raise
+
+    def _run(self, stage: str, staging_dir: Path, job: Callable[[], None]) -> None:
+        try:
+            if self._error is None:
+                job()
+        except BaseException as error:
+            self._error = (stage, error)
         finally:
             shutil.rmtree(staging_dir, ignore_errors=True)
 
-    def settle(self) -> None:
-        queued, self._queued = self._queued, []
-        first = None
-        for stage, future in queued:
-            error = future.exception()
-            if error is not None and first is None:
-                first = (stage, error)
-        if first is not None:
-            stage, error = first
+    def check(self) -> None:
+        """Raise the error of a failed install, if one has failed by now."""
+        if self._error is not None:
+            stage, error = self._error
             if isinstance(error, Exception):
                 raise InstallFailed(stage, error) from error
             raise error
 
+    def settle(self) -> None:
+        """Wait for every install queued so far, then :meth:`check`."""
+        for future in list(self._queued):
+            future.result()
+        self.check()
+
     def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, exc_type, *_) -> None:
-        try:
-            if exc_type is None:
-                self.settle()
-        finally:
-            self._pool.shutdown(wait=True)  # on an error too: a staged output ends installed or removed
+    def __exit__(self, *_) -> None:
+        # the queued installs finish (after an error too): every staged output ends installed
+        # or removed
+        self._pool.shutdown(wait=True)

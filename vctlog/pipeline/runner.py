@@ -37,7 +37,13 @@ from tqdm import tqdm
 
 from vctlog.atomic import fsync_deferred
 from vctlog.errors import BadRecording, UsageError
-from vctlog.pipeline.cache import STATE_DIR, Manifest, ManifestStore, content_key
+from vctlog.pipeline.cache import (
+    STATE_DIR,
+    Manifest,
+    ManifestStore,
+    canonical,
+    content_key,
+)
 from vctlog.pipeline.context import BatchContext, RecordingContext
 from vctlog.pipeline.executors import Completed, Executor, InlineExecutor
 from vctlog.pipeline.install import (
@@ -90,6 +96,8 @@ class RecordingOutcome:
     facts: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     ran: tuple[str, ...] = ()
     seconds: Mapping[str, float] = field(default_factory=dict)
+    """Wall time of each stage run in this pass; its install runs in the background, beside
+    the next stage, and is not counted."""
     failed_stage: str | None = None
     reason: str = ""
     error_path: Path | None = None
@@ -201,6 +209,7 @@ def _run_stages(task: RecordingTask, store: ManifestStore, installer: Installer,
                 facts: dict[str, Mapping[str, Any]], ran: list[str], seconds: dict[str, float]) -> RecordingOutcome:
     memo: dict[str, Any] = {}
     for stage in recording_stages(task.spec):
+        installer.check()  # a failed install ends the task: no point computing what follows
         key = recording_key(stage, task.spec, task.sha256, keys)
         done = store.done(stage.name, task.stem, key, _output_paths(stage, task.stem))
         if done is None:
@@ -243,10 +252,11 @@ def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    recorded = canonical(result)  # as it is now: later stages share the dict
 
     def install_and_vouch() -> None:
         sizes = install(ctx.staged, out_dir, task.out)
-        store.save(Manifest(stage.name, key, sizes, result), task.stem)
+        store.save(Manifest(stage.name, key, sizes, recorded), task.stem)
 
     installer.submit(stage.name, tmp, install_and_vouch)
     return result
