@@ -8,11 +8,12 @@
 2. 20 recordings (one recording under 20 names: equal work each) on 2 workers vs 1
    (target ≥ 1.7× on a 2-core machine), each run the way a nightly job runs it: ``vctlog
    nightly`` in a fresh process, its start-up (imports, JIT caches, worker processes)
-   included. With 60 s recordings, where the start-up weighs most, 5 min and 15 min ones.
+   included. By default with 1 h recordings (part 1's length, a night of a bench's logs: the
+   target's case), 15 min ones, and 60 s ones, where the fixed ~3 s of start-up and finish
+   that no worker count shortens weighs most. About nine minutes in all.
 
 ``--hours H`` shortens or lengthens part 1 (e.g. ``--hours 0.1`` for a quick look);
-``--lengths 60,3600`` sets part 2's recording lengths in seconds (20 one-hour recordings, a
-night of a bench's logs, take about ten minutes).
+``--lengths 60,300`` sets part 2's recording lengths in seconds.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from vctlog.sim import SimConfig, simulate, write_simulation
 
 FLOOR, GOAL = 300.0, 1000.0
 SPEEDUP_TARGET = 1.7
-MANY_LENGTHS_S = (60.0, 300.0, 900.0)
+MANY_LENGTHS_S = (3600.0, 900.0, 60.0)
 
 
 def recording(folder: Path, stem: str, duration_s: float, seed: int) -> Path:
