@@ -3,9 +3,9 @@ then vouched for by the stage's manifest.
 
 The runner does this for every stage alike. A recording's stages hand their installs to an
 :class:`Installer`, which works through them on a thread of its own: the fsyncs are disk time
-(more of it when two workers write at once) that the next stage's computing can overlap. The order is that of the stages, so a manifest is written after
-its outputs are in place and after every earlier stage's manifest; once an install fails,
-nothing later is installed.
+(more of it when two workers write at once) that the next stage's computing can overlap.
+The order is that of the stages, so a manifest is written after its outputs are in place and
+after every earlier stage's manifest; once an install fails, nothing later is installed.
 """
 
 from __future__ import annotations
