@@ -33,6 +33,7 @@ from vctlog.identify import (
 )
 from vctlog.identify import estimator as estimator_module
 from vctlog.identify.delay import estimate_delay
+from vctlog.identify.drift import window_overlaps
 from vctlog.identify.separable import QUADRATIC, OEProblem
 from vctlog.model import ActuatorModel, StaticMap
 
@@ -377,6 +378,27 @@ def test_drift_chart_calibration(calibration_recordings, hop_s):
         first = int(np.argmax(alarms))
         assert "u0" in t["drift_params"][first].split(","), (seed, t["drift_params"][first])
         assert t["t_end_s"][first] <= 840.0, (seed, t["t_end_s"][first])
+
+
+def test_drift_chart_takes_each_windows_overlap_from_its_own_recording(stationary):
+    """Short recordings are one window each, all starting at 0: they do not overlap one another,
+    and they chart as non-overlapping windows of one recording would. Before, one overlap per
+    chart came from the median step between rows (0 here: 'full overlap'), which widened the
+    limit 2.6-fold. A history mixing hops gives each window its own recording's overlap."""
+    _, table = stationary
+    ok = table.filter(pl.col("status") == "ok").drop("drift_alarm", "drift_params", "drift_score")
+    rows = ok.gather_every(2)  # every 100 s: windows that share no data
+    as_one = rows.with_columns(t_start_s=pl.Series(np.arange(rows.height) * 100.0),
+                               t_end_s=pl.Series(np.arange(rows.height) * 100.0 + 100.0))
+    as_many = as_one.with_columns(recording=pl.Series([f"short_{i:02d}" for i in range(rows.height)]),
+                                  t_start_s=pl.lit(0.0), t_end_s=pl.lit(100.0))
+    assert window_overlaps(as_one).tolist() == window_overlaps(as_many).tolist() == [0.0] * rows.height
+    one, many = detect_drift(as_one), detect_drift(as_many)
+    assert many["drift_score"].to_list() == pytest.approx(one["drift_score"].to_list(), rel=1e-12)
+    # a night fitted every 50 s after one fitted every 20 s: each keeps its own overlap
+    night20 = ok.with_columns(t_start_s=pl.col("t_start_s") * 0.4, t_end_s=pl.col("t_start_s") * 0.4 + 100.0)
+    mixed = pl.concat([night20, ok.with_columns(recording=pl.lit("night2"))])
+    assert window_overlaps(mixed).tolist() == [0.8] * ok.height + [0.5] * ok.height
 
 
 def test_drift_against_an_earlier_night(stationary):

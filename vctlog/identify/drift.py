@@ -15,7 +15,8 @@ Calibration, because windows are neither independent nor as precise as their Jac
   windows (overlapping windows share data: they do not count separately).
 - Overlapping windows' z are correlated (``corr(m) = max(0, 1 − m·hop/window)`` for windows
   m apart, the share of common data), which inflates an EWMA's variance; ``σ_E`` is computed
-  for exactly that correlation, not for independent z.
+  for exactly that correlation, not for independent z, with each window's recording's hop
+  (a history may mix hops).
 """
 
 from __future__ import annotations
@@ -99,13 +100,25 @@ def _n_effective(frame: pl.DataFrame) -> float:
     return max(total, 1.0)
 
 
-def _overlap(frame: pl.DataFrame) -> float:
-    """Share of data consecutive windows have in common (0 when they do not overlap)."""
-    if frame.height < 2:
-        return 0.0
-    length = float(np.median(frame["t_end_s"].to_numpy() - frame["t_start_s"].to_numpy()))
-    hop = float(np.median(np.abs(np.diff(frame["t_start_s"].to_numpy()))))
-    return float(np.clip(1.0 - hop / max(length, 1e-9), 0.0, 1.0))
+def window_overlaps(frame: pl.DataFrame) -> np.ndarray:
+    """Per row: the share of data its window has in common with the next window of its
+    recording (0 when they do not overlap, and for a recording's only window), from the
+    recording's median window length and hop over its ok windows. Per recording, because a
+    history holds nights fitted with different hops, and one-window recordings (all starting
+    at 0) do not overlap each other."""
+    out = np.zeros(frame.height)
+    recording = frame["recording"].to_numpy()
+    ok = (frame["status"] == "ok").to_numpy()
+    start, end = frame["t_start_s"].to_numpy(), frame["t_end_s"].to_numpy()
+    for name in np.unique(recording):
+        rows = recording == name
+        used = rows & ok
+        if used.sum() < 2:
+            continue
+        length = float(np.median(end[used] - start[used]))
+        hop = float(np.median(np.diff(np.sort(start[used]))))
+        out[rows] = np.clip(1.0 - hop / max(length, 1e-9), 0.0, 1.0)
+    return out
 
 
 def _ok(frame: pl.DataFrame) -> pl.DataFrame:
@@ -163,12 +176,14 @@ def detect_drift(fits: pl.DataFrame, reference: pl.DataFrame | None = None,
         if not ok.any() or ref_frame.height == 0:
             continue
         refs = _references(ref_frame, settings)
-        lim = settings.limit * ewma_sigma(settings.ewma_lambda, _overlap(_ok(group)))
+        overlaps = window_overlaps(group)
+        sigma_e = {o: ewma_sigma(settings.ewma_lambda, o) for o in set(overlaps[ok].tolist())}
         values = {p: group[p].cast(pl.Float64).fill_null(np.nan).to_numpy() for p in refs}
         stds = {p: group[f"{p}_std"].cast(pl.Float64).fill_null(np.nan).to_numpy() for p in refs}
         ewma = dict.fromkeys(refs, 0.0)
         rows = group["_row"].to_numpy()
         for i in np.flatnonzero(ok):
+            lim = settings.limit * sigma_e[overlaps[i]]
             flagged, worst = [], 0.0
             for p, ref in refs.items():
                 theta, std = values[p][i], stds[p][i]
