@@ -31,11 +31,11 @@ from typing import Protocol
 import numpy as np
 import polars as pl
 
+from vctlog.channels import window_slicer
 from vctlog.control.margins import Margins
 from vctlog.control.model_loop import bench_law, loop_law, model_loop
 from vctlog.control.pid import PIDGains
 from vctlog.control.stepinfo import StepMetrics, step_metrics
-from vctlog.channels import window_slicer
 from vctlog.control.tuning import (
     CONTROLLERS,
     TunedController,

@@ -87,16 +87,14 @@ def ewma_sigma(lam: float, overlap: float, terms: int = 400) -> float:
 
 
 def _n_effective(frame: pl.DataFrame) -> float:
-    """Independent windows in ``frame``: per recording, 1 + (n − 1)·hop/window (capped at n)."""
+    """Independent windows in ``frame``: per recording, 1 + (n − 1)·(1 − overlap), with the
+    overlap of :func:`window_overlaps` (overlapping windows share data)."""
+    recording = frame["recording"].to_numpy()
+    overlaps = window_overlaps(frame)
     total = 0.0
-    for _, g in frame.group_by("recording", maintain_order=True):
-        n = g.height
-        if n == 0:
-            continue
-        length = float(np.median(g["t_end_s"].to_numpy() - g["t_start_s"].to_numpy()))
-        starts = np.sort(g["t_start_s"].to_numpy())
-        hop = float(np.median(np.diff(starts))) if n > 1 else length
-        total += 1.0 + (n - 1) * min(1.0, hop / max(length, 1e-9))
+    for name in np.unique(recording):
+        rows = recording == name
+        total += 1.0 + (np.count_nonzero(rows) - 1) * (1.0 - overlaps[rows][0])
     return max(total, 1.0)
 
 
