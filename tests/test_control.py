@@ -215,8 +215,10 @@ def test_crossings_are_those_of_scipys_brent(form):
         target = 30.0 if kind == PHASE_DEG else 0.0
         v = np.array([value(x) - target for x in w])
         for i in np.flatnonzero(v[:-1] * v[1:] < 0.0)[:3]:
-            assert crossing(p, kind, w[i], w[i + 1], target) == brentq(
-                lambda x, value=value, target=target: value(x) - target, w[i], w[i + 1], xtol=1e-12, rtol=1e-13)
+            # Both stop within xtol of the root; compiled and numpy arithmetic may round differently.
+            assert crossing(p, kind, w[i], w[i + 1], target) == pytest.approx(brentq(
+                lambda x, value=value, target=target: value(x) - target, w[i], w[i + 1], xtol=1e-12, rtol=1e-13),
+                rel=1e-12, abs=4e-12)
             found += 1
         with pytest.raises(ValueError, match="no crossing"):
             crossing(p, kind, w[0], w[0] * 1.0001, target)

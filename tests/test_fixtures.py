@@ -28,13 +28,37 @@ def test_fixture_still_matches_its_seed(stem, regenerated):
     fmt = FIXTURES[stem][1]
     source = f"{stem}.mf4" if fmt == "mf4" else f"{stem}.crank.{fmt}"
     bundled, fresh = read_recording(FIXTURE_DIR / source), read_recording(regenerated / source)
-    assert bundled.crank.equals(fresh.crank)
-    assert bundled.ctrl.equals(fresh.ctrl)
-    if fmt != "mf4":  # asammdf stamps the file's history with the time of writing
-        assert bundled.meta.sha256 == fresh.meta.sha256
-    assert json.loads((FIXTURE_DIR / f"{stem}.truth.json").read_text()) == json.loads(
-        (regenerated / f"{stem}.truth.json").read_text())
-    assert Truth.read(FIXTURE_DIR / stem).frame.equals(Truth.read(regenerated / stem).frame)
+    # Another CPU's libm may round a last bit differently: the numbers must agree far below
+    # any sensor resolution, not bit for bit.
+    assert_frames_close(bundled.crank, fresh.crank)
+    assert_frames_close(bundled.ctrl, fresh.ctrl)
+    assert_json_close(json.loads((FIXTURE_DIR / f"{stem}.truth.json").read_text()),
+                      json.loads((regenerated / f"{stem}.truth.json").read_text()))
+    assert_frames_close(Truth.read(FIXTURE_DIR / stem).frame, Truth.read(regenerated / stem).frame)
+
+
+def assert_frames_close(a: pl.DataFrame, b: pl.DataFrame, rtol: float = 1e-9) -> None:
+    assert a.columns == b.columns and a.height == b.height
+    for col in a.columns:
+        if a[col].dtype.is_float():
+            np.testing.assert_allclose(b[col].to_numpy(), a[col].to_numpy(), rtol=rtol, atol=1e-9, err_msg=col)
+        else:
+            assert a[col].equals(b[col]), col
+
+
+def assert_json_close(a, b, path: str = "") -> None:
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), path
+        for k in a:
+            assert_json_close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_json_close(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert b == pytest.approx(a, rel=1e-9, abs=1e-12), path
+    else:
+        assert a == b, path
 
 
 @pytest.mark.parametrize("fmt", ["mf4", "parquet", "csv"])

@@ -182,7 +182,7 @@ METERING_EXPONENT = 1.6
 C_OMEGA, C_PSUP, C_RHO, C_TAUV, C_TF, C_RLAM, C_GS, C_GV, C_DAMP = range(9)
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True)
 def _orifice_flow(kv_open, dp, r_lam):
     """Flow through an orifice ``Q = kv·√Δp`` in series with a laminar resistance ``Δp = r·Q``:
     the positive root of ``Q²/kv² + r·Q = Δp`` (signed with Δp)."""
@@ -194,7 +194,7 @@ def _orifice_flow(kv_open, dp, r_lam):
     return q if dp >= 0.0 else -q
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True)
 def _bulk(pr, p_abs):
     """Effective bulk modulus with entrained air (isothermal gas): air shrinks as pressure rises."""
     beta = pr[I_BETA]
@@ -202,7 +202,7 @@ def _bulk(pr, p_abs):
     return 1.0 / ((1.0 - air) / beta + air / max(p_abs, 2.0e4))
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True)
 def _rhs(s, u_cmd, crank_deg, pr, cond, out):
     """Time derivative of the state ``s = [y, v, p1, p2, x]`` (see module docstring)."""
     y, v, p1, p2, x = s[0], s[1], s[2], s[3], s[4]
@@ -256,7 +256,7 @@ def _rhs(s, u_cmd, crank_deg, pr, cond, out):
     out[4] = dx
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True)
 def _clamp_stops(s, travel):
     if s[0] <= 0.0:
         s[0] = 0.0
@@ -269,7 +269,7 @@ def _clamp_stops(s, travel):
     s[3] = max(s[3], 2.0e3)
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True)
 def advance(s, t0, t1, u_before, u_after, t_switch, crank0, crank_rate, pr, cond, dt,
             sample_t, sample_out, fine_out):
     """Integrate state ``s`` in place from ``t0`` to ``t1`` (s).
