@@ -19,7 +19,7 @@ from vctlog.control.margins import (
     loop_parameters,
     loop_response,
 )
-from vctlog.control.model_loop import loop_law, model_loop
+from vctlog.control.model_loop import ModelPhaser, loop_law, model_loop
 from vctlog.control.pid import PID, DiscretePID, PIDGains
 from vctlog.control.replay import (
     REPLAY_SCHEMA,
@@ -43,7 +43,6 @@ from vctlog.sim.bench import (
     BenchPI,
     LoopRecord,
     SensorSpec,
-    SimplifiedPlant,
     run_loop,
 )
 from vctlog.sim.engine import EngineProfile, engine_profile
@@ -74,12 +73,16 @@ def _pc_plant(p: LinearisedPlant, pade_order: int):
 
 
 def _pc_sampled(g: PIDGains, p: LinearisedPlant):
+    """The sampled loop from python-control's own discretisations: the duty held over the tick
+    (zero-order hold of the velocity lag), the delay in whole ticks, the trapezoid position
+    (Tustin of the integrator); the controller's integral backward Euler, its filter Tustin."""
+    s = control.tf("s")
     z = control.tf([1, 0], [1], T)
     tt = g.tau * T
     c = g.kp + g.ki * T * z / (z - 1) + 2 * g.kd * g.tau * (z - 1) / ((2 + tt) * z - (2 - tt))
-    a = p.M / (p.M + T)
-    td = round(p.td_s / T)
-    return c * p.gain * (1 - a) * T * z**2 / ((z - a) * (z - 1) * z**td)
+    lag = control.c2d(p.gain / (p.M * s + 1), T, "zoh")
+    position = control.c2d(1 / s, T, "tustin")
+    return c * lag * position / z ** round(p.td_s / T)
 
 
 def _assert_margins_equal(ours, theirs, tol=1e-3):
@@ -245,43 +248,44 @@ def physics_hot() -> ActuatorModel:
 def test_tuned_controllers_meet_their_margins_and_sit_on_them(which, physics_hot):
     model = physics_hot if which == "physics" else SIMPLIFIED[which]
     s = TuningSettings()
-    for kind, gm, pm in (("pid", s.pid_gm_min_db, s.pid_pm_min_deg), ("nli_pid", s.nli_gm_min_db, s.nli_pm_min_deg)):
+    for kind in ("pid", "nli_pid"):
+        gm, pm, ratio = s.targets(kind)
         d = tune(kind, model, s)
         assert d.margins.meets(gm, pm), (kind, d.margins)
         # as fast as possible: 2 % more gain breaks a constraint
         g = d.gains
         hotter = dataclasses.replace(g, kp=g.kp * 1.02, ki=g.ki * 1.02, kd=g.kd * 1.02)
         assert not loop_margins(hotter, d.plant, "exact").meets(gm, pm)
-        # the structure: integral corner a fifth of the crossover, tracking time half of T_i
-        assert g.ki / g.kp == pytest.approx(d.margins.wgc_rad_s / s.integral_ratio, rel=0.01)
+        # the structure: the paper's integral corner below crossover, tracking time half of T_i
+        assert g.ki / g.kp == pytest.approx(d.margins.wgc_rad_s / ratio, rel=0.01)
         assert g.aw_gain == pytest.approx(2.0 * g.ki / g.kp)
         assert 0.0 < g.tau <= s.tau_max_rad_s
     nli = tune("nli_pid", model, s)
-    assert nli.plant == inverted_plant(model)
+    assert nli.plant == dataclasses.replace(inverted_plant(model), td_s=s.loop_delay_s(model))
 
 
-@pytest.mark.parametrize("which, kind, gains", [
-    ("inlet", "pid", (0.0551107840142326, 0.32590934243324, 0.00454663968117419, 100.0, 11.827425367386263)),
-    ("inlet", "nli_pid", (14.797594900334671, 44.369740176150316, 0.42003901047780157, 96.99705872939577,
-                          5.996885368871238)),
-    ("exhaust", "pid", (0.07176286243096672, 0.3214439554995026, 0.003699861057808177, 100.0, 8.958504290675977)),
-    ("exhaust", "nli_pid", (11.911996603035378, 27.835960822811728, 0.30155503602199785, 100.0, 4.673601202290245)),
-])
-def test_the_designs_are_those_of_the_plain_numpy_search(which, kind, gains):
-    """The shape search and the margin scans run compiled and cached; the designs are the ones
-    the straightforward numpy implementation found (its output, to rounding)."""
-    d = tune(kind, SIMPLIFIED[which])
-    assert dataclasses.astuple(d.gains) == pytest.approx(gains, rel=1e-9)
+@pytest.mark.parametrize("kind", ["pid", "nli_pid"])
+@pytest.mark.parametrize("which", ["inlet", "exhaust"])
+def test_designs_sit_on_their_margins_by_python_controls_reckoning(which, kind):
+    """The design's loop, built by python-control (delay: 12th-order Padé, within 1e-6 rad of
+    the exact phase up to ten times the crossover), meets both margins and sits on one of them."""
+    s = TuningSettings()
+    gm_min, pm_min, _ = s.targets(kind)
+    d = tune(kind, SIMPLIFIED[which], s)
+    gm, pm, _, wpc, wgc, _ = control.stability_margins(_pc_pid(d.gains) * _pc_plant(d.plant, 12), returnall=True)
+    gm_db = 20 * np.log10(np.min(gm[wpc > 0]))
+    pm_deg = np.min(pm)
+    assert gm_db >= gm_min - 0.01 and pm_deg >= pm_min - 0.01
+    assert min(gm_db - gm_min, pm_deg - pm_min) < 0.01
+    assert np.max(wgc) == pytest.approx(d.margins.wgc_rad_s, rel=1e-3)
 
 
 # Identified-looking inlet models (the demo fixture's inlet map, perturbed) on which the design's
 # corner iteration cycles between two grid shapes instead of settling: (u0, a1, a2, b1, b2,
 # u_lo, u_hi), M (s), delay (ticks), and the controller that cycles.
 CYCLING = [
-    ((0.5426180575973475, 114.23908623154342, 2440.94441165871, 80.0729380627542, -1295.4420343401932,
-      0.22878238840358092, 0.8520375230534739), 0.0034482102338875874, 4, "nli_pid"),
-    ((0.5426180575973475, 88.50035287775889, 3206.2869099754894, 83.59873811101646, -1330.623399496172,
-      0.22878238840358092, 0.8520375230534739), 0.006689133506928378, 5, "pid"),
+    ((0.5426180575973475, 69.10795995982575, 2872.827123396319, 91.38592866034554, -1458.0474211263092,
+      0.22878238840358092, 0.8520375230534739), 0.021560205062459814, 3, "pid"),
 ]
 
 
@@ -290,13 +294,14 @@ def _corner_rounds(kind: str, model: ActuatorModel, n: int) -> list[float]:
     from vctlog.control import tuning
 
     s = TuningSettings()
-    _, plant = tuning._design_plant(kind, model, s)
-    gm, pm = (s.pid_gm_min_db, s.pid_pm_min_deg) if kind == "pid" else (s.nli_gm_min_db, s.nli_pm_min_deg)
+    _, own = tuning._design_plant(kind, model, s)
+    plant = dataclasses.replace(own, td_s=s.loop_delay_s(model))
+    gm, pm, ratio = s.targets(kind)
     wi, out = 0.0, []
     for _ in range(n):
         td, tau = tuning._best_shape(plant, wi, gm, pm, s)
         _, m = tuning._largest_scale(PIDGains(1.0, wi, td, tau, 0.0), plant, gm, pm, s.T)
-        wi = m.wgc_rad_s / s.integral_ratio
+        wi = m.wgc_rad_s / ratio
         out.append(wi)
     return out
 
@@ -307,30 +312,39 @@ def test_a_design_iteration_that_cycles_gives_the_cycles_fastest_design(f, M, td
     corners = np.array(_corner_rounds(cycling, model, 20))
     assert (np.abs(np.diff(corners[-6:])) > 5e-3 * corners[-5:]).all()  # it never settles
     s = TuningSettings()
-    for kind, gm, pm in (("pid", s.pid_gm_min_db, s.pid_pm_min_deg), ("nli_pid", s.nli_gm_min_db, s.nli_pm_min_deg)):
+    for kind in ("pid", "nli_pid"):
+        gm, pm, ratio = s.targets(kind)
         d = tune(kind, model, s)
         assert d.margins.meets(gm, pm), (kind, d.margins)
         g = d.gains
         hotter = dataclasses.replace(g, kp=g.kp * 1.02, ki=g.ki * 1.02, kd=g.kd * 1.02)
         assert not loop_margins(hotter, d.plant, "exact").meets(gm, pm)
         # the corner of a cycle's round is within the cycle's spread of a fifth of the crossover
-        assert g.ki / g.kp == pytest.approx(d.margins.wgc_rad_s / s.integral_ratio, rel=0.05)
+        assert g.ki / g.kp == pytest.approx(d.margins.wgc_rad_s / ratio, rel=0.05)
         assert tune(kind, model, s).gains == g  # deterministic
     # the fastest round of the cycle: no later round crosses over higher
     wc = tune(cycling, model, s).margins.wgc_rad_s
-    assert wc == pytest.approx(corners[-6:].max() * s.integral_ratio, rel=1e-3)
+    assert wc == pytest.approx(corners[-6:].max() * s.targets(cycling)[2], rel=1e-3)
 
 
 def test_linear_pid_is_linearised_off_the_flat_null():
     model = SIMPLIFIED["inlet"]
     d = tune("pid", model)
     f = model.f
-    assert abs(f(d.u_op)) == pytest.approx(0.1 * min(f(f.u_hi), -f(f.u_lo)), rel=1e-6)
+    # halfway along the branch of the larger mean slope, where the quadratic's slope is that mean
+    up, down = f(f.u_hi) / (f.u_hi - f.u0), -f(f.u_lo) / (f.u0 - f.u_lo)
+    limit = f.u_hi if up >= down else f.u_lo
+    assert d.u_op == pytest.approx(0.5 * (f.u0 + limit), abs=1e-12)
+    assert d.plant.gain == pytest.approx(max(up, down), rel=1e-9)
     assert d.plant.gain == pytest.approx(f.slope(d.u_op))
     assert d.plant.gain > 2.0 * max(f.a1, f.b1)
     fixed = analyse("pid", model, PAPER_PID, TuningSettings(u_op=0.7))
     assert fixed.u_op == 0.7 and fixed.gains == PAPER_PID
-    assert fixed.margins == loop_margins(PAPER_PID, model.linearise(0.7), "exact")
+    # analysed with the loop's delay: the transport delay, half a tick of hold, half a reading period
+    s = TuningSettings()
+    assert fixed.plant == dataclasses.replace(model.linearise(0.7), td_s=model.td_s + 0.5 * T + 0.5 * s.reading_period_s)
+    assert s.reading_period_s == pytest.approx(0.02)  # one reading per 180° of crank at 1500 rpm
+    assert fixed.margins == loop_margins(PAPER_PID, fixed.plant, "exact")
 
 
 # -- step metrics --------------------------------------------------------------------------------
@@ -402,6 +416,11 @@ def test_nli_settles_40pct_faster_on_40deg_steps_on_the_simplified_truth(simplif
     assert _mean(nli, 40.0, "settling_s") <= 0.6 * _mean(lin, 40.0, "settling_s")
 
 
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "On the simplified truth the NLI-PID overshoots ±10° steps by 16.8 % on average, the linear "
+    "PID by 10.2 %: inverted, the loop is the linear design itself (PM 49°), whose step overshoot "
+    "this is, while the linear PID's 10° transient saturates the valve and settles through the "
+    "low-gain null, which damps it."))
 def test_nli_overshoots_less_on_10deg_steps_on_the_simplified_truth(simplified_replays):
     lin, nli = simplified_replays["pid"], simplified_replays["nli_pid"]
     assert _mean(nli, 10.0, "overshoot_pct") < _mean(lin, 10.0, "overshoot_pct")
@@ -412,12 +431,6 @@ def test_nli_settles_40pct_faster_on_40deg_steps_on_the_hot_physics(physics_repl
     assert _mean(nli, 40.0, "settling_s") <= 0.6 * _mean(lin, 40.0, "settling_s")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "On the physics the NLI-PID overshoots 10° steps more (~25 %) than the linear PID (~10–15 %): "
-    "inverted, its loop is the linear design itself (PM 49° nominal, ~40° once the crank-angle "
-    "sampling's delay is counted), whose step overshoot this is; the linear PID's 10° transient "
-    "saturates the valve and settles through the low-gain null, which damps it. The paper's 10° "
-    "steps barely saturated (its loops were half as fast)."))
 def test_nli_overshoots_less_on_10deg_steps_on_the_hot_physics(physics_replays):
     lin, nli = physics_replays["pid"], physics_replays["nli_pid"]
     assert _mean(nli, 10.0, "overshoot_pct") < _mean(lin, 10.0, "overshoot_pct")
@@ -434,7 +447,10 @@ def test_anti_windup_bounds_the_overshoot_of_a_40deg_step(kind):
     wound = _by_step(replay_steps(none.build, plant, duty0=model.f.u0, settings=settings))
     for step in (40.0, -40.0):
         assert with_aw[step].overshoot_pct < 15.0
-        assert wound[step].overshoot_pct > with_aw[step].overshoot_pct + 8.0
+        if kind == "pid":  # the wound-up integral carries the PID past the target
+            assert wound[step].overshoot_pct > with_aw[step].overshoot_pct + 8.0
+        else:  # the inverted loop's slow integrator, wound up, creeps back onto the target
+            assert wound[step].settling_s > 2.0 * with_aw[step].settling_s
 
 
 # -- the compiled loop ----------------------------------------------------------------------------
@@ -449,9 +465,9 @@ def _both_loops(model: ActuatorModel, make, reference: np.ndarray, *, duty0: flo
     events, _ = profile.crank_events()
     noise = rng.standard_normal(len(events))
     y0 = float(reference[0])
-    python = run_loop(SimplifiedPlant(model, 60.0, profile, y0), make(), reference, profile, events, sensor, noise,
+    python = run_loop(ModelPhaser(model, 60.0, profile, y0), make(), reference, profile, events, sensor, noise,
                       duty0=duty0)
-    compiled = model_loop(SimplifiedPlant(model, 60.0, profile, y0), loop_law(make(), duty0), reference, profile,
+    compiled = model_loop(ModelPhaser(model, 60.0, profile, y0), loop_law(make(), duty0), reference, profile,
                           events, sensor, noise, duty0=duty0)
     return python, compiled
 
@@ -576,7 +592,7 @@ def test_closed_loop_validation_is_the_python_loop_of_the_bench_pi(simplified_re
     zeros = np.zeros_like(t)
     profile = EngineProfile(t - t[0], zeros, zeros, zeros, zeros, zeros)
     pi = _ResumedBenchPI(duty[0] - BenchPI.kp * (ref[0] - meas[0]))
-    python = run_loop(SimplifiedPlant(model, 60.0, profile, float(meas[0])), pi, ref, profile, profile.t_s[1:],
+    python = run_loop(ModelPhaser(model, 60.0, profile, float(meas[0])), pi, ref, profile, profile.t_s[1:],
                       SensorSpec(noise_deg=0.0, quant_deg=1e-9), np.zeros(len(t) - 1), duty0=float(duty[0]))
     np.testing.assert_allclose(fit.replayed_deg, python.position_deg, rtol=1e-12, atol=1e-9)
     assert np.ptp(python.position_deg) > 10.0 and fit.fit_pct > 90.0

@@ -10,11 +10,13 @@ inverted plant, ``K = 1`` (velocity command → velocity, :func:`inverted_plant`
   delay's above ``1/td``, so it overstates the gain margin;
 - ``exact``: continuous (11), ``e^{−jω·td}`` itself — what tuning constrains;
 - ``sampled``: the loop as it runs on the model, both sides discrete: the controller as
-  :class:`vctlog.control.pid.DiscretePID` computes it and the model's own (9) with its
-  backward-Euler position, ``K·(1 − a)·T·z^{−td}/((1 − a·z^{−1})(1 − z^{−1}))``,
-  ``a = M/(M + T)``, up to the Nyquist frequency. It leaves out the crank-angle sampling of
-  the reading (one reading per 180° of crank, held: on average another half crank period of
-  delay), which only replays see.
+  :class:`vctlog.control.pid.DiscretePID` computes it and the model sampled as replays run it
+  (:mod:`vctlog.control.model_loop`: the duty held over the tick, the velocity relaxing exactly,
+  the trapezoid position), ``K·(1 − α)·T·(1 + z^{−1})·z^{−1−n}/(2·(1 − α·z^{−1})(1 − z^{−1}))``,
+  ``α = exp(−T/M)``, ``n = td/T``, up to the Nyquist frequency. The hold costs about half a
+  tick of phase more than ``e^{−s·td}``. It leaves out the crank-angle sampling of the reading
+  (one reading per 180° of crank, held: on average another half crank period of delay), which
+  only replays see.
 
 Margins follow python-control's ``stability_margins`` conventions: the gain margin is read at
 the real-axis crossings of ``L`` on the negative side and the most critical one (closest to
@@ -81,9 +83,9 @@ def plant_response(plant: LinearisedPlant, omega: np.ndarray, form: LoopForm, T:
         return plant.gain * (1.0 - h) / (1.0 + h) / (s * (plant.M * s + 1.0))
     if form == "sampled":
         td_steps = round(plant.td_s / T)
-        a = plant.M / (plant.M + T)
+        a = math.exp(-T / plant.M)
         zi = np.exp(-s * T)  # z^{-1}
-        return plant.gain * (1.0 - a) * T * zi**td_steps / ((1.0 - a * zi) * (1.0 - zi))
+        return plant.gain * (1.0 - a) * 0.5 * T * (1.0 + zi) * zi ** (td_steps + 1) / ((1.0 - a * zi) * (1.0 - zi))
     raise ValueError(f"loop form must be one of {LOOP_FORMS}, not {form!r}")
 
 
@@ -133,8 +135,8 @@ def loop_at(p, w):
     s = 1j * w
     if form == 2.0:
         zi = np.exp(-s * T)
-        a = M / (M + T)
-        return c * (K * (1.0 - a) * T * zi ** int(td_steps) / ((1.0 - a * zi) * (1.0 - zi)))
+        a = np.exp(-T / M)
+        return c * (K * (1.0 - a) * 0.5 * T * (1.0 + zi) * zi ** (int(td_steps) + 1) / ((1.0 - a * zi) * (1.0 - zi)))
     if form == 0.0:
         return c * (K * np.exp(-s * td) / (s * (M * s + 1.0)))
     h = 0.5 * td * s

@@ -1,19 +1,30 @@
-"""The bench loop on the simplified model, compiled: what replays spend their time in.
+"""The bench loop on an identified model, compiled: what replays spend their time in.
 
-:func:`vctlog.sim.bench.run_loop` with a :class:`~vctlog.sim.bench.SimplifiedPlant` and one of
-the controllers vctlog replays — the PID (11) (:class:`vctlog.control.pid.PID`), the PID with
-nonlinear inversion (:class:`vctlog.control.inversion.NLIPID`), the bench PI
-(:class:`vctlog.sim.bench.BenchPI`) — as one numba kernel. Per tick it takes the latest
-crank-event reading (noise and quantisation of the bench's sensor), runs the controller's law
-and steps (9) with the valve's delay and the end stops, then interpolates the true phase at the
-tick's crank events: the Python objects' operations in the same order on the same doubles, so
-the numbers are theirs (the tests hold the two to each other). Which crank events fall in each
-tick and the noise in degrees are worked out before the loop. Other plants and controllers have
-no compiled form (:func:`loop_law` gives None): they run in the Python loop.
+The model (7)–(8) runs sampled the way the fits table means it: the duty ``u[k]`` the controller
+computes at tick ``t_k`` is held until the next tick and reaches the valve ``td = n·T`` later;
+``v[k]`` is the velocity **at** ``t_k``, so over the tick from ``t_k`` the velocity relaxes exactly
+(zero-order hold of the map) towards ``f`` of the duty the valve holds then,
+``v[k+1] = α·v[k] + (1 − α)·f(u[k − n])`` with ``α = exp(−T/M)``; position is the trapezoid
+``y[k+1] = y[k] + T·(v[k] + v[k+1])/2`` of a velocity moving linearly across the tick, and a crank
+event inside the tick sees that position at its own time. At an end stop the vane halts
+(velocity 0): such stretches are not (8), and fits leave them out. :func:`plant_step` is that
+step, the one place it is written.
+
+:func:`vctlog.sim.bench.run_loop` drives :class:`ModelPhaser` (the model as a bench plant) with
+any controller; :func:`model_loop` is the same loop as one numba kernel for the controllers
+vctlog replays — the PID (11) (:class:`vctlog.control.pid.PID`), the PID with nonlinear
+inversion (:class:`vctlog.control.inversion.NLIPID`), the bench PI
+(:class:`vctlog.sim.bench.BenchPI`) — with the Python objects' operations in the same order on
+the same doubles, so the numbers are theirs (the tests hold the two to each other). Per tick it
+takes the latest crank-event reading (noise and quantisation of the bench's sensor), runs the
+controller's law and steps the model. Which crank events fall in each tick and the noise in
+degrees are worked out before the loop. Other controllers have no compiled form
+(:func:`loop_law` gives None): they run in the Python loop.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -21,8 +32,8 @@ import numpy as np
 
 from vctlog.control.inversion import NLIPID
 from vctlog.control.pid import PID, DiscretePID
-from vctlog.model import StaticMap
-from vctlog.sim.bench import TICK_S, BenchPI, LoopRecord, SensorSpec, SimplifiedPlant
+from vctlog.model import ActuatorModel, StaticMap
+from vctlog.sim.bench import TICK_S, BenchPI, LoopRecord, SensorSpec
 from vctlog.sim.engine import EngineProfile
 
 PID_LAW = 0
@@ -77,14 +88,51 @@ def loop_law(controller: object, duty0: float) -> LoopLaw | None:
     return None
 
 
-def model_loop(plant: SimplifiedPlant, law: LoopLaw, reference_deg: np.ndarray, profile: EngineProfile,
+def velocity_pole(model: ActuatorModel) -> float:
+    """``α = exp(−T/M)``: what is left of the velocity's distance to ``f(u)`` after one tick."""
+    return math.exp(-model.T / model.M)
+
+
+class ModelPhaser:
+    """An identified model with end stops at 0 and ``travel_deg`` (deg) as a bench plant
+    (:class:`vctlog.sim.bench.Plant`), stepped by :func:`plant_step`; it starts at rest at
+    ``y0`` (deg). The valve gets the duty ``td_steps`` whole ticks after the controller."""
+
+    def __init__(self, model: ActuatorModel, travel_deg: float, profile: EngineProfile, y0: float = 0.0):
+        self.model = model
+        self.travel_deg = float(travel_deg)
+        self.transport_delay_s = model.td_steps * model.T
+        self._map = np.array(_map_coefficients(model.f))
+        self._alpha = velocity_pole(model)
+        self._t0 = profile.t_s
+        self._state = np.array([float(y0), 0.0])
+        self._ys: list[float] = []
+        self._vs: list[float] = []
+
+    def position(self) -> float:
+        return float(self._state[0])
+
+    def velocity(self) -> float:
+        return float(self._state[1])
+
+    def truth(self) -> tuple[np.ndarray, np.ndarray]:
+        """The model's own position (deg) and velocity (deg/s) at each tick."""
+        return np.array(self._ys), np.array(self._vs)
+
+    def advance(self, k, u_before, u_after, t_switch, event_t, out):
+        # The delay is whole ticks: the valve holds u_after over the whole interval.
+        self._ys.append(float(self._state[0]))
+        self._vs.append(float(self._state[1]))
+        plant_step(self._state, self._map, self._alpha, self.model.T, self.travel_deg, float(u_after),
+                   float(self._t0[k]), np.ascontiguousarray(event_t, dtype=float), 0, len(out), out)
+
+
+def model_loop(plant: ModelPhaser, law: LoopLaw, reference_deg: np.ndarray, profile: EngineProfile,
                event_t: np.ndarray, sensor: SensorSpec, noise: np.ndarray, *, duty0: float) -> LoopRecord:
     """:func:`vctlog.sim.bench.run_loop` of ``law`` on ``plant``, compiled: the same arguments
     (the controller as its :class:`LoopLaw`) and the same record. ``plant`` gives the model,
     the end stop, the delay and the starting position; it is not advanced itself."""
     n = len(profile.t_s)
-    delay_ticks = plant.transport_delay_s / TICK_S
-    n_whole = int(np.floor(delay_ticks + 1e-9))
     t_ticks = np.ascontiguousarray(profile.t_s, dtype=float)
     event_t = np.ascontiguousarray(event_t, dtype=float)
     bounds = np.searchsorted(event_t, t_ticks, side="right")
@@ -94,8 +142,8 @@ def model_loop(plant: SimplifiedPlant, law: LoopLaw, reference_deg: np.ndarray, 
     duty, valve = np.empty(n), np.empty(n)
     position, velocity = np.empty(n), np.empty(n)
     ev_true = np.full(len(event_t), np.nan)
-    _loop(law.kind, law.coefficients, law.integral0, np.array(_map_coefficients(model.f)), model.pole,
-          model.T, float(plant.travel_deg), float(plant.position()), n_whole, float(duty0),
+    _loop(law.kind, law.coefficients, law.integral0, np.array(_map_coefficients(model.f)), velocity_pole(model),
+          model.T, plant.travel_deg, plant.position(), model.td_steps, float(duty0),
           np.ascontiguousarray(reference_deg, dtype=float), t_ticks, event_t, bounds,
           sensor.noise_deg * noise, float(sensor.quant_deg), duty, valve, position, velocity, ev_true)
     return LoopRecord(np.asarray(reference_deg, dtype=float), duty, valve, position, velocity, ev_true,
@@ -134,7 +182,26 @@ def _inverse(fm, v):
 
 
 @numba.njit(cache=True)
-def _loop(kind, c, integral0, fm, pole, T, travel, y0, n_whole, duty0, refs, t_ticks, ev_t, bounds,
+def plant_step(state, fm, alpha, T, travel, u_valve, t0, event_t, lo, hi, event_out):
+    """One tick of the model from ``state = [y, v]`` (deg and deg/s at the tick ``t0``, s; updated
+    in place to the next tick's), the valve holding ``u_valve`` (duty) throughout;
+    ``event_out[j]`` for ``lo ≤ j < hi`` gets the position at the crank event ``event_t[j]``
+    (``t0 < event_t[j] ≤ t0 + T``), on the stroke ``[0, travel]``."""
+    y, v = state[0], state[1]
+    v1 = alpha * v + (1.0 - alpha) * _map(fm, u_valve)
+    for j in range(lo, hi):
+        dt = event_t[j] - t0
+        event_out[j] = min(max(y + dt * (v + 0.5 * (v1 - v) * dt / T), 0.0), travel)
+    y1 = y + 0.5 * T * (v + v1)
+    if y1 <= 0.0 or y1 >= travel:
+        y1 = min(max(y1, 0.0), travel)
+        v1 = 0.0
+    state[0] = y1
+    state[1] = v1
+
+
+@numba.njit(cache=True)
+def _loop(kind, c, integral0, fm, alpha, T, travel, y0, n_delay, duty0, refs, t_ticks, ev_t, bounds,
           noise_deg, q, duty, valve, position, velocity, ev_true):
     """The loop of :func:`model_loop`; fills ``duty``, ``valve``, ``position``, ``velocity``
     (per tick) and ``ev_true`` (per crank event)."""
@@ -142,8 +209,7 @@ def _loop(kind, c, integral0, fm, pole, T, travel, y0, n_whole, duty0, refs, t_t
     d = 0.0
     e_prev = 0.0
     first = True
-    y = y0
-    v = 0.0
+    state = np.array([y0, 0.0])
     latest = y0
     law_map = c[7:14]
     for k in range(len(t_ticks)):
@@ -175,15 +241,7 @@ def _loop(kind, c, integral0, fm, pole, T, travel, y0, n_whole, duty0, refs, t_t
                     u = min(max(_inverse(law_map, raw), c[5]), c[6])
                 i += c[4] * (min(max(raw, v_min), v_max) - raw)
         duty[k] = u
-        u_valve = duty[k - n_whole] if k >= n_whole else duty0
-        valve[k] = u_valve
-        position[k] = y
-        velocity[k] = v
-        v = pole * v + (1.0 - pole) * _map(fm, u_valve)
-        y1 = y + T * v
-        if y1 <= 0.0 or y1 >= travel:
-            y1 = min(max(y1, 0.0), travel)
-            v = 0.0
-        for jj in range(bounds[k], bounds[k + 1]):
-            ev_true[jj] = y + (ev_t[jj] - t_ticks[k]) / T * (y1 - y)
-        y = y1
+        valve[k] = duty[k - n_delay] if k >= n_delay else duty0
+        position[k] = state[0]
+        velocity[k] = state[1]
+        plant_step(state, fm, alpha, T, travel, valve[k], t_ticks[k], ev_t, bounds[k], bounds[k + 1], ev_true)

@@ -4,8 +4,8 @@ A replay runs a controller in the bench's own loop (:func:`vctlog.sim.bench.run_
 10 ms it reads the latest crank-event reading (one per 180° of crank at the replay's engine
 speed, with the bench's sensor noise and quantisation unless the settings turn them off) and
 its duty reaches the valve after the plant's transport delay. The plant is either an identified
-model with end stops at 0 and the travel (:class:`ModelPlant`, the simplified model (7)–(9)
-exactly) or the physical phaser (1)–(6) at constant conditions (:class:`PhysicsPlant`). On a
+model with end stops at 0 and the travel (:class:`ModelPlant`, the simplified model (7)–(8)
+sampled as the fits table means it, :mod:`vctlog.control.model_loop`) or the physical phaser (1)–(6) at constant conditions (:class:`PhysicsPlant`). On a
 model, vctlog's own controllers run the loop compiled (:mod:`vctlog.control.model_loop`, the
 same numbers): replays of every window of a night's recordings are most of the nightly work.
 
@@ -23,8 +23,9 @@ estimate (``position_deg``) over the window's valid ticks.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from functools import lru_cache
 from typing import Protocol
 
@@ -33,7 +34,7 @@ import polars as pl
 
 from vctlog.channels import window_slicer
 from vctlog.control.margins import Margins
-from vctlog.control.model_loop import bench_law, loop_law, model_loop
+from vctlog.control.model_loop import ModelPhaser, bench_law, loop_law, model_loop
 from vctlog.control.pid import PIDGains
 from vctlog.control.stepinfo import StepMetrics, step_metrics
 from vctlog.control.tuning import (
@@ -41,6 +42,7 @@ from vctlog.control.tuning import (
     TunedController,
     TuningSettings,
     analyse,
+    reading_period_s,
     tune,
 )
 from vctlog.errors import UsageError
@@ -54,7 +56,6 @@ from vctlog.sim.bench import (
     PhysicalPlant,
     Plant,
     SensorSpec,
-    SimplifiedPlant,
     run_loop,
 )
 from vctlog.sim.engine import EngineProfile, engine_profile
@@ -88,8 +89,8 @@ class ModelPlant:
     """Only sets the engine profile's oil temperature; the model does not depend on it."""
     kind: str = "model"
 
-    def build(self, profile: EngineProfile, y0: float) -> SimplifiedPlant:
-        return SimplifiedPlant(self.model, self.travel_deg, profile, y0)
+    def build(self, profile: EngineProfile, y0: float) -> ModelPhaser:
+        return ModelPhaser(self.model, self.travel_deg, profile, y0)
 
 
 @dataclass(frozen=True)
@@ -123,9 +124,11 @@ class ReplaySettings:
     travel_deg: float = 60.0
     """End stop of the identified models' replays (the fits table does not carry it)."""
     rpm: float = 1500.0
+    """Engine speed of the replays: one position reading per 180° of crank."""
     sensor: SensorSpec = field(default_factory=SensorSpec)
     seed: int = 0
     tuning: TuningSettings = field(default_factory=TuningSettings)
+    """The designs' targets; their reading period is the replays' (:attr:`loop_tuning`)."""
     physics: bool = False
     """Also replay on the physical simulator (the window's actuator at its mean oil temperature)."""
     bench_kp: float = BenchPI.kp
@@ -138,6 +141,13 @@ class ReplaySettings:
             raise UsageError("replay steps_deg must be positive sizes in degrees")
         if self.applications < 1 or not self.hold_s > 0.0 or self.lead_s < 0.0:
             raise UsageError("replay needs applications >= 1, hold_s > 0 and lead_s >= 0")
+        if not (math.isfinite(self.rpm) and self.rpm > 0.0):
+            raise UsageError("replay rpm must be a positive engine speed")
+
+    @property
+    def loop_tuning(self) -> TuningSettings:
+        """:attr:`tuning` with the reading period of the replays' engine speed."""
+        return replace(self.tuning, reading_period_s=reading_period_s(self.rpm))
 
     def centre(self, travel_deg: float) -> float:
         return 0.5 * travel_deg if self.centre_deg is None else self.centre_deg
@@ -212,7 +222,7 @@ def run_replay(plant: PlantSpec, controller: Controller, reference_deg: np.ndarr
     engine = crank_sampling(len(reference_deg), float(settings.rpm), float(plant.oil_temp_c), settings.seed)
     built = plant.build(engine.profile, float(reference_deg[0]))
     law = loop_law(controller, duty0)
-    if law is not None and isinstance(built, SimplifiedPlant):
+    if law is not None and isinstance(built, ModelPhaser):
         return model_loop(built, law, reference_deg, engine.profile, engine.event_t, settings.sensor,
                           engine.noise, duty0=duty0)
     return run_loop(built, controller, reference_deg, engine.profile, engine.event_t, settings.sensor,
@@ -279,7 +289,7 @@ def closed_loop_fit(model: ActuatorModel, frame: pl.DataFrame, *,
     zeros = np.zeros_like(t)  # the model plant reads the ticks only
     profile = EngineProfile(t_s=t - t[0], rpm=zeros, crank_deg=zeros, oil_temp_c=zeros, coil_temp_c=zeros,
                             map_kpa=zeros)
-    plant = SimplifiedPlant(model, settings.travel_deg, profile, y0)
+    plant = ModelPhaser(model, settings.travel_deg, profile, y0)
     # A reading at every tick after the first: the PI sees the model's position of its tick.
     events = profile.t_s[1:]
     # Picked up mid-record: the integrator that, with the first tick's error, gives the first
@@ -386,7 +396,7 @@ def bench_row(window: FittedWindow, frame: pl.DataFrame, settings: ReplaySetting
     (or the validation's ``fit`` when given), with the bench PI's margins on the window's model
     linearised as for the linear PID (no derivative: ``kd`` 0, ``tau`` null)."""
     gains = PIDGains(settings.bench_kp, settings.bench_ki, 0.0, 1.0 / TICK_S, settings.bench_aw)
-    design = analyse("pid", window.model, gains, settings.tuning)
+    design = analyse("pid", window.model, gains, settings.loop_tuning)
     if fit is None:
         fit = closed_loop_fit(window.model, frame, settings=settings)
     return {
@@ -405,8 +415,8 @@ def tune_window(window: FittedWindow, settings: ReplaySettings,
     designs = []
     for c in CONTROLLERS:
         try:
-            designs.append(analyse(c, window.model, fixed[c], settings.tuning) if c in fixed
-                           else tune(c, window.model, settings.tuning))
+            designs.append(analyse(c, window.model, fixed[c], settings.loop_tuning) if c in fixed
+                           else tune(c, window.model, settings.loop_tuning))
         except ValueError:
             continue
     return designs

@@ -50,7 +50,8 @@ def physics_model(params: PhaserParams, oil_temp_c: float, rpm: float = 1500.0,
     """The simplified model of the phaser ``params`` at ``oil_temp_c`` (°C) and ``rpm``.
 
     ``duty``: where the static map is measured (default: 0–1, denser within ±0.15 of the null,
-    where the map bends). The delay is rounded to whole samples of ``T``.
+    where the map bends). The delay is the fit's dead time rounded to whole samples of ``T``: a
+    sampled model's velocity starts to move exactly ``td`` after the duty does.
     """
     cond = Conditions(rpm, oil_temp_c, oil_temp_c + COIL_ABOVE_OIL_K)
     u0 = null_duty(params, cond)
@@ -60,4 +61,4 @@ def physics_model(params: PhaserParams, oil_temp_c: float, rpm: float = 1500.0,
     v = static_map(params, cond, duty)
     f = fit_static_map(duty, v, u0)
     step = velocity_step_fit(params, cond)
-    return ActuatorModel(f, M=step.tau_s, td_steps=max(round(step.delay_s / T), 1), T=T)
+    return ActuatorModel(f, M=step.tau_s, td_steps=round(step.delay_s / T), T=T)

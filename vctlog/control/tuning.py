@@ -1,48 +1,57 @@
-"""Tuning the two controllers per identified model: the fastest loop that keeps its margins.
+"""Tuning the two controllers per identified model, as the paper designs them (§4).
 
 Both designs maximise the gain crossover ``ω_c`` of ``L = C·P`` subject to a minimum gain and
 phase margin with the exact delay (:mod:`vctlog.control.margins`, form ``exact``; every
 crossing must keep them, :meth:`Margins.meets`):
 
-- the linear PID (11) on the plant linearised at the operating duty ``u_op``,
-  ``f'(u_op)·e^{−s·td}/(s(Ms + 1))``: GM ≥ 3 dB, PM ≥ 35° by default (the paper's design);
-- the NLI-PID on the inverted plant ``e^{−s·td}/(s(Ms + 1))``: GM ≥ 8 dB, PM ≥ 49° (the
+- the linear PID (11) on the plant linearised at a high-gain duty ``u_op``,
+  ``f'(u_op)·e^{−s·θ}/(s(Ms + 1))``: GM ≥ 3.35 dB, PM ≥ 34.9° (the paper's design);
+- the NLI-PID on the inverted plant ``e^{−s·θ}/(s(Ms + 1))``: GM ≥ 8 dB, PM ≥ 49° (the
   paper's: the map's uncertainty wants the larger margins).
 
-Where to linearise the linear PID. At ``u0`` itself the slope is ``a1`` (or ``b1``), and an
-identified map's slope grows ten-fold and more within a few per cent of duty (the overlap band
-of a spool valve): a PID tuned on the null's slope with a 3 dB gain margin oscillates as soon as
-the duty leaves the band, i.e. on every step, and one tuned on the steepest slope crawls near
-the null. The paper linearised at ``u = 0.82`` and describes good tracking while the duty is
-away from ``u0`` and sluggish, overshooting settling once it returns there — a PID tuned on a
-slope above the null's. ``u_op`` defaults to the duty where ``|f|`` reaches ``op_fraction``
-(10 %) of the map's reach in its weaker direction, on the branch that is steeper there: scale
-free, just out of the flat band. A fixed duty can be given (``u_op``).
+The delay. ``θ`` is the loop's, in seconds: the model's transport delay ``td``, half a tick for
+the duty held over the tick, and half the time between position readings for the age of the
+reading the controller acts on (one reading per 180° of crank: 20 ms at 1500 rpm,
+``reading_period_s``). Designed on ``td`` alone, a loop tuned to a 3 dB gain margin has none
+left once it runs: on the sampled model the PID rings on every small step.
 
-Structure. The integral corner sits a fixed ratio below crossover, ``ki/kp = ω_c/r``
-(``integral_ratio`` r = 5): left free, maximising ``ω_c`` drives ``ki`` to nothing (the
-integrator only costs phase), yet the integrator is what finds the null duty. The derivative
-time ``kd/kp`` and filter corner ``τ ≤ τ_max`` (the Tustin filter's pole stays non-negative)
-are searched on a grid, all shapes at once on one frequency grid: for a shape the phase does
-not depend on the scale ``kp``, so its largest admissible crossover follows from its phase and
-magnitude curves. The best shape is scaled exactly (Brent's method on the phase, the gain
-margin in closed form) and checked with :func:`vctlog.control.margins.loop_margins`; the
-corner is then set from the crossover found and the design repeated until it stays put
-(2–4 rounds) or, on some plants, cycles between grid shapes (each best at the corner another
-sets): the cycle's design with the highest crossover is taken, deterministically. What does
-not depend on the corner is computed once per plant and the shape search runs compiled: a few milliseconds per model.
+Where to linearise the linear PID. The paper linearised its inlet at ``u = 0.82``, away from the
+null where the map is steep, and explains its result by it: the PID tracks well while the duty
+is far from ``u0``, where its design gain holds, and settles slowly, overshooting, once it
+returns to the null, where the plant's gain is a fraction of it. Our maps' equivalent: halfway
+between the null and the limit on the branch of larger mean slope — there a quadratic's slope
+is the branch's mean slope, ``f(limit)/(limit − u0)``, the gain a large step sees on average (5
+to 25 times the null's on the maps of the simulator's phasers). A fixed duty can be given
+(``u_op``).
+
+Structure. The integral corner sits a fixed ratio below crossover, ``ki/kp = ω_c/r``, the
+paper's for each design: ``r`` = 7.56 for the PID (its 18.067 rad/s over 0.0385/0.0161) and 33
+for the NLI-PID (8.25 rad/s over 0.015/0.06). Left free, maximising ``ω_c`` drives ``ki`` to
+nothing (the integrator only costs phase); the linear PID needs it to find the null duty, the
+inversion finds it by itself (``f⁻¹(0) = u0``) and its integrator only trims the map's error: a
+corner near crossover would make the inverted loop a double integrator that overshoots small
+steps by a quarter and more. The derivative time ``kd/kp`` and filter corner ``τ ≤ τ_max``
+(the Tustin filter's pole stays non-negative) are searched on a grid, all shapes at once on one
+frequency grid: for a shape the phase does not depend on the scale ``kp``, so its largest
+admissible crossover follows from its phase and magnitude curves. The best shape is scaled
+exactly (Brent's method on the phase, the gain margin in closed form) and checked with
+:func:`vctlog.control.margins.loop_margins`; the corner is then set from the crossover found
+and the design repeated until it stays put (2–4 rounds) or, on some plants, cycles between grid
+shapes (each best at the corner another sets): the cycle's design with the highest crossover is
+taken, deterministically. What does not depend on the corner is computed once per plant and the
+shape search runs compiled: a few milliseconds per model.
 
 Anti-windup. The back-calculation gain is ``k_aw = 1/T_t`` with the tracking time ``T_t`` a
 fixed fraction of the integral time, ``T_t = T_i/2`` (``aw_tracking_ratio``; ``T_i = kp/ki``),
-inside Åström and Hägglund's ``T_d < T_t < T_i``. Replays of 40° steps on the simplified-model
-truth and on the physical simulator settle fastest near ``T_t ≈ T_i/2`` for both controllers:
-a longer ``T_t`` lets the integrator wind up during the slew (overshoot), a shorter one lets
-the derivative kick of the step drain it (a slow creep onto the target). A fixed ``aw_gain``
-can be given instead.
+inside Åström and Hägglund's ``T_d < T_t < T_i``. For the PID that is the paper's: its 4.5 s⁻¹
+is ``T_t = 0.53·T_i``. The paper's NLI-PID gain, 0.2 s⁻¹ (``T_t = 1.25·T_i``), lets the
+velocity-domain integrator wind up during a saturated 40° slew on our phasers and creep onto the
+target for a second and more; ``T_i/2`` does not. A fixed ``aw_gain`` can be given instead.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -65,6 +74,7 @@ from vctlog.control.margins import (
 from vctlog.control.pid import PID, PIDGains
 from vctlog.errors import UsageError
 from vctlog.model import T_CTRL, ActuatorModel, LinearisedPlant
+from vctlog.sim.engine import CRANK_EVENT_DEG
 
 EPS = float(np.finfo(float).eps)
 
@@ -72,33 +82,41 @@ ControllerKind = Literal["pid", "nli_pid"]
 CONTROLLERS: tuple[str, ...] = ("pid", "nli_pid")
 
 
+def reading_period_s(rpm: float) -> float:
+    """Time (s) between the position readings at engine speed ``rpm``: one per 180° of crank."""
+    return CRANK_EVENT_DEG / (6.0 * rpm)
+
+
 @dataclass(frozen=True)
 class TuningSettings:
-    """Design targets and search ranges. Margins in dB and deg, frequencies in rad/s, duty 0–1."""
+    """Design targets and search ranges. Margins in dB and deg, frequencies in rad/s, duty 0–1,
+    times in s."""
 
-    pid_gm_min_db: float = 3.0
-    pid_pm_min_deg: float = 35.0
+    pid_gm_min_db: float = 3.35
+    pid_pm_min_deg: float = 34.9
     nli_gm_min_db: float = 8.0
     nli_pm_min_deg: float = 49.0
     u_op: float | None = None
-    """Linearisation duty of the linear PID; None: where ``|f|`` is ``op_fraction`` of its reach."""
-    op_fraction: float = 0.1
+    """Linearisation duty of the linear PID; None: halfway along the branch of larger mean slope."""
     tau_max_rad_s: float = 1.0 / T_CTRL
-    integral_ratio: float = 5.0
-    """Gain crossover over integral corner, ``ω_c/(ki/kp)``, for both designs."""
+    pid_integral_ratio: float = 7.56
+    """Gain crossover over integral corner, ``ω_c/(ki/kp)``, of the linear PID."""
+    nli_integral_ratio: float = 33.0
+    """Gain crossover over integral corner of the NLI-PID."""
     aw_tracking_ratio: float = 0.5
     """Back-calculation tracking time over integral time, ``T_t/T_i`` (``k_aw = 1/T_t``)."""
     aw_gain: float | None = None
     """A fixed back-calculation gain (1/s) for both designs instead of ``aw_tracking_ratio``."""
+    reading_period_s: float = reading_period_s(1500.0)
+    """Time between the position readings the controller acts on (one per 180° of crank: 20 ms
+    at 1500 rpm); replays set it from their engine speed."""
     T: float = T_CTRL
 
     def __post_init__(self) -> None:
         if not (self.pid_pm_min_deg > 0.0 and self.nli_pm_min_deg > 0.0):
             raise UsageError("tuning phase margins must be positive degrees")
-        if not self.integral_ratio > 1.0:
-            raise UsageError("tuning integral_ratio must exceed 1 (integral corner below crossover)")
-        if not 0.0 < self.op_fraction < 1.0:
-            raise UsageError("tuning op_fraction must lie strictly between 0 and 1")
+        if not (self.pid_integral_ratio > 1.0 and self.nli_integral_ratio > 1.0):
+            raise UsageError("tuning integral ratios must exceed 1 (integral corner below crossover)")
         if not self.tau_max_rad_s > 0.0:
             raise UsageError("tuning tau_max_rad_s must be positive")
         if not self.aw_tracking_ratio > 0.0:
@@ -107,6 +125,19 @@ class TuningSettings:
             raise UsageError("tuning aw_gain must be >= 0")
         if self.tau_max_rad_s * self.T > 2.0:
             raise UsageError("tuning tau_max_rad_s above 2/T makes the Tustin filter ring")
+        if not (math.isfinite(self.reading_period_s) and self.reading_period_s >= 0.0):
+            raise UsageError("tuning reading_period_s must be a finite time >= 0")
+
+    def targets(self, controller: str) -> tuple[float, float, float]:
+        """``controller``'s gain margin (dB), phase margin (deg) and integral ratio."""
+        if controller == "pid":
+            return self.pid_gm_min_db, self.pid_pm_min_deg, self.pid_integral_ratio
+        return self.nli_gm_min_db, self.nli_pm_min_deg, self.nli_integral_ratio
+
+    def loop_delay_s(self, model: ActuatorModel) -> float:
+        """The loop's delay (s) on ``model``: its transport delay, half a tick of hold, and the
+        mean age of the reading (half the reading period)."""
+        return model.td_s + 0.5 * self.T + 0.5 * self.reading_period_s
 
 
 @dataclass(frozen=True)
@@ -114,9 +145,10 @@ class TunedController:
     """A controller design on one model: its gains, the plant it was analysed on, its margins.
 
     ``controller`` ``pid`` or ``nli_pid``; ``model`` the identified model it is for (the NLI-PID
-    inverts its map); ``u_op`` the linearisation duty (NaN for the NLI-PID); ``margins`` with the
-    exact delay, ``margins_pade`` with the Padé approximant, ``margins_sampled`` of the
-    discrete loop on the model's own (9).
+    inverts its map); ``plant`` the linearised plant with the loop's delay the design is for;
+    ``u_op`` the linearisation duty (NaN for the NLI-PID); ``margins`` with the exact delay,
+    ``margins_pade`` with the Padé approximant, ``margins_sampled`` of the discrete loop on the
+    model as replays sample it, the readings taken at the ticks.
     """
 
     controller: str
@@ -136,19 +168,19 @@ class TunedController:
 
 
 def operating_duty(model: ActuatorModel, settings: TuningSettings = TuningSettings()) -> float:
-    """The linear PID's linearisation duty (see the module docstring)."""
+    """The linear PID's linearisation duty: halfway from ``u0`` to the limit on the branch of
+    larger mean slope (see the module docstring), or the settings' ``u_op``."""
     if settings.u_op is not None:
         return float(settings.u_op)
     f = model.f
-    v = settings.op_fraction * min(float(f(f.u_hi)), -float(f(f.u_lo)))
-    up = float(f.inverse(v))
-    down = float(f.inverse(-v))
-    return up if f.slope(up) >= f.slope(down) else down
+    up = float(f(f.u_hi)) / (f.u_hi - f.u0) if f.u_hi > f.u0 else 0.0
+    down = -float(f(f.u_lo)) / (f.u0 - f.u_lo) if f.u0 > f.u_lo else 0.0
+    return 0.5 * (f.u0 + f.u_hi) if up >= down else 0.5 * (f.u0 + f.u_lo)
 
 
 def _design_plant(controller: ControllerKind, model: ActuatorModel,
                   settings: TuningSettings) -> tuple[float, LinearisedPlant]:
-    """The linearisation duty (NaN for the NLI-PID) and the plant ``controller`` is designed on."""
+    """The linearisation duty (NaN for the NLI-PID) and the model's own linearised plant there."""
     if controller == "pid":
         u_op = operating_duty(model, settings)
         return u_op, model.linearise(u_op)
@@ -158,13 +190,15 @@ def _design_plant(controller: ControllerKind, model: ActuatorModel,
 
 
 def _analysed(controller: ControllerKind, model: ActuatorModel, gains: PIDGains, u_op: float,
-              plant: LinearisedPlant, settings: TuningSettings, margins: Margins | None = None) -> TunedController:
-    """The design of ``gains`` on ``plant``, ``margins`` (exact delay) computed unless given."""
+              own: LinearisedPlant, settings: TuningSettings, margins: Margins | None = None) -> TunedController:
+    """The design of ``gains`` on the model's plant ``own``: margins with the loop's delay
+    (``margins`` for the exact delay when already known), sampled on ``own`` itself."""
+    plant = dataclasses.replace(own, td_s=settings.loop_delay_s(model))
     return TunedController(
         controller=controller, gains=gains, model=model, plant=plant, u_op=u_op,
         margins=margins if margins is not None else loop_margins(gains, plant, "exact", settings.T),
         margins_pade=loop_margins(gains, plant, "pade", settings.T),
-        margins_sampled=loop_margins(gains, plant, "sampled", settings.T),
+        margins_sampled=loop_margins(gains, own, "sampled", settings.T),
     )
 
 
@@ -181,16 +215,14 @@ def tune(controller: ControllerKind, model: ActuatorModel,
 
     Raises ValueError when no gains meet them (a plant without gain at ``u_op``).
     """
-    u_op, plant = _design_plant(controller, model, settings)
-    if controller == "pid":
-        gm, pm = settings.pid_gm_min_db, settings.pid_pm_min_deg
-    else:
-        gm, pm = settings.nli_gm_min_db, settings.nli_pm_min_deg
-    gains, margins = _fastest(plant, gm, pm, settings)
-    return _analysed(controller, model, gains, u_op, plant, settings, margins)
+    u_op, own = _design_plant(controller, model, settings)
+    gm, pm, ratio = settings.targets(controller)
+    plant = dataclasses.replace(own, td_s=settings.loop_delay_s(model))
+    gains, margins = _fastest(plant, gm, pm, ratio, settings)
+    return _analysed(controller, model, gains, u_op, own, settings, margins)
 
 
-def fastest_gains(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
+def fastest_gains(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float, integral_ratio: float,
                   settings: TuningSettings = TuningSettings()) -> PIDGains:
     """PID gains of the largest gain crossover ``ω_c`` on ``plant`` with GM ≥ ``gm_min_db`` and
     PM ≥ ``pm_min_deg`` (exact delay), the integral corner at ``ki/kp = ω_c/integral_ratio``.
@@ -201,10 +233,10 @@ def fastest_gains(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
     cycle between grid shapes: the cycle's round with the highest crossover is taken (each
     round's design meets the margins).
     """
-    return _fastest(plant, gm_min_db, pm_min_deg, settings)[0]
+    return _fastest(plant, gm_min_db, pm_min_deg, integral_ratio, settings)[0]
 
 
-def _fastest(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
+def _fastest(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float, integral_ratio: float,
              settings: TuningSettings) -> tuple[PIDGains, Margins]:
     """:func:`fastest_gains` and the gains' margins (exact delay), which its last check computed."""
     if not plant.gain > 0.0:
@@ -218,7 +250,7 @@ def _fastest(plant: LinearisedPlant, gm_min_db: float, pm_min_deg: float,
         td, tau = shape
         k, margins = _largest_scale(PIDGains(1.0, wi, td, tau, 0.0), plant, gm_min_db, pm_min_deg, settings.T)
         rounds.append((wi, k, td, tau, margins))
-        wi_next = margins.wgc_rad_s / settings.integral_ratio
+        wi_next = margins.wgc_rad_s / integral_ratio
         if abs(wi_next - wi) <= 5e-3 * wi_next:
             break
         wi = wi_next
