@@ -133,7 +133,7 @@ def test_pid_saturates_the_duty_and_back_calculates():
 def test_nli_sends_the_inverse_of_the_map_and_full_duty_beyond_its_reach():
     f = SIMPLIFIED["inlet"].f
     g = PIDGains(kp=2.0, ki=0.0, kd=0.0, tau=100.0, aw_gain=3.0)
-    c = NLIPID(g, f)
+    c = NLIPID(g, f, hold_integral=False)
     for err, expect_v in [(10.0, 20.0), (-10.0, -20.0), (0.5, 1.0), (-0.05, -0.1)]:
         c.reset(f.u0)
         u = c.update(err, 0.0)
@@ -144,6 +144,12 @@ def test_nli_sends_the_inverse_of_the_map_and_full_duty_beyond_its_reach():
     assert c.integral == pytest.approx(T * 3.0 * (f(f.u_hi) - 400.0))  # back-calculated on f(u_hi)
     c.reset(f.u0)
     assert c.update(-200.0, 0.0) == 0.0
+    # holding instead: a saturated tick leaves the integrator where it was, an unsaturated one integrates
+    held = NLIPID(dataclasses.replace(g, ki=5.0), f)
+    held.reset(f.u0)
+    assert held.update(200.0, 0.0) == 1.0 and held.integral == 0.0
+    held.update(1.0, 0.0)
+    assert held.integral == pytest.approx(T * 5.0 * 1.0)
 
 
 def test_nli_inverts_a_map_flat_at_its_null():
@@ -258,7 +264,8 @@ def test_tuned_controllers_meet_their_margins_and_sit_on_them(which, physics_hot
         assert not loop_margins(hotter, d.plant, "exact").meets(gm, pm)
         # the structure: the paper's integral corner below crossover, tracking time half of T_i
         assert g.ki / g.kp == pytest.approx(d.margins.wgc_rad_s / ratio, rel=0.01)
-        assert g.aw_gain == pytest.approx(2.0 * g.ki / g.kp)
+        # the inversion holds its integrator instead of back-calculating (no gain)
+        assert g.aw_gain == (pytest.approx(2.0 * g.ki / g.kp) if kind == "pid" else 0.0)
         assert 0.0 < g.tau <= s.tau_max_rad_s
     nli = tune("nli_pid", model, s)
     assert nli.plant == dataclasses.replace(inverted_plant(model), td_s=s.loop_delay_s(model))
@@ -411,13 +418,34 @@ def physics_replays(physics_hot):
     return _replays(physics_hot, PhysicsPlant(PHASERS["inlet"], 90.0))
 
 
-def test_nli_settles_40pct_faster_on_40deg_steps_on_the_simplified_truth(simplified_replays):
-    lin, nli = simplified_replays["pid"], simplified_replays["nli_pid"]
-    assert _mean(nli, 40.0, "settling_s") <= 0.6 * _mean(lin, 40.0, "settling_s")
+_INLET = SIMPLIFIED["inlet"]
+# The held-out inlet's identified map has no slope at its null: the simplified inlet made so.
+_FLAT_NULL = dataclasses.replace(_INLET, f=dataclasses.replace(_INLET.f, a1=0.0, b1=0.0))
+
+
+@pytest.mark.parametrize("model", [
+    pytest.param(_INLET, id="paper-shaped"),
+    pytest.param(SIMPLIFIED["exhaust"], id="exhaust"),
+    pytest.param(_FLAT_NULL, id="flat-null", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+        "measured 0.64: on a map without slope at the null the linear PID still settles +40° steps in "
+        "0.57 s (-40°: 1.12 s); the NLI-PID takes 0.56 s and 0.51 s"))),
+])
+def test_nli_settles_40pct_faster_on_40deg_steps_from_several_starts(model):
+    """The paper's result on plants with its map shape (steep away from the null, a fraction of
+    that slope at it): mean 2 % settling of ±40° steps from three mid positions (25°, 30°, 35°;
+    further out the steps end on a stop)."""
+    designs = {k: tune(k, model) for k in ("pid", "nli_pid")}
+    settling = {k: [] for k in designs}
+    for centre in (25.0, 30.0, 35.0):
+        settings = ReplaySettings(steps_deg=(40.0,), centre_deg=centre)
+        for kind, d in designs.items():
+            settling[kind] += [r.metrics.settling_s for r in replay_steps(d.build, ModelPlant(model),
+                                                                           duty0=model.f.u0, settings=settings)]
+    assert np.mean(settling["nli_pid"]) <= 0.6 * np.mean(settling["pid"])
 
 
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "On the simplified truth the NLI-PID overshoots ±10° steps by 16.8 % on average, the linear "
+    "On the simplified truth the NLI-PID overshoots ±10° steps by 16.7 % on average, the linear "
     "PID by 10.2 %: inverted, the loop is the linear design itself (PM 49°), whose step overshoot "
     "this is, while the linear PID's 10° transient saturates the valve and settles through the "
     "low-gain null, which damps it."))
@@ -442,15 +470,37 @@ def test_anti_windup_bounds_the_overshoot_of_a_40deg_step(kind):
     plant = ModelPlant(model)
     settings = ReplaySettings(steps_deg=(40.0,), applications=1)
     design = tune(kind, model)
-    none = analyse(kind, model, dataclasses.replace(design.gains, aw_gain=0.0))
+    if kind == "pid":
+        def none():
+            return PID(dataclasses.replace(design.gains, aw_gain=0.0))
+    else:
+        assert design.gains.aw_gain == 0.0 and design.build().hold_integral
+
+        def none():
+            return NLIPID(design.gains, model.f, hold_integral=False)
     with_aw = _by_step(replay_steps(design.build, plant, duty0=model.f.u0, settings=settings))
-    wound = _by_step(replay_steps(none.build, plant, duty0=model.f.u0, settings=settings))
+    wound = _by_step(replay_steps(none, plant, duty0=model.f.u0, settings=settings))
     for step in (40.0, -40.0):
         assert with_aw[step].overshoot_pct < 15.0
         if kind == "pid":  # the wound-up integral carries the PID past the target
             assert wound[step].overshoot_pct > with_aw[step].overshoot_pct + 8.0
         else:  # the inverted loop's slow integrator, wound up, creeps back onto the target
             assert wound[step].settling_s > 2.0 * with_aw[step].settling_s
+
+
+def test_the_inversion_holding_its_integrator_settles_40deg_steps_faster_than_back_calculating():
+    """Back-calculation in the velocity domain drives the NLI-PID's slow integrator against the
+    motion through a saturated slew; holding it instead settles 40° steps without the creep."""
+    model = SIMPLIFIED["inlet"]
+    settings = ReplaySettings(steps_deg=(40.0,), applications=1)
+    g = tune("nli_pid", model).gains
+    for k_aw in (0.2, 0.5 * g.ki / g.kp, 2.0 * g.ki / g.kp):  # the paper's, and around T_t = T_i/2
+        def back_calculating():
+            return NLIPID(dataclasses.replace(g, aw_gain=k_aw), model.f, hold_integral=False)
+        held = _by_step(replay_steps(tune("nli_pid", model).build, ModelPlant(model), duty0=model.f.u0,
+                                     settings=settings))
+        bc = _by_step(replay_steps(back_calculating, ModelPlant(model), duty0=model.f.u0, settings=settings))
+        assert held[40.0].settling_s + held[-40.0].settling_s < 0.9 * (bc[40.0].settling_s + bc[-40.0].settling_s)
 
 
 # -- the compiled loop ----------------------------------------------------------------------------
@@ -507,6 +557,9 @@ def test_the_compiled_nli_inverts_a_flat_null_and_a_wound_up_pid_as_python_does(
     _assert_same_record(python, compiled)
     inside = (python.duty > flat.u_lo) & (python.duty < flat.u_hi) & (python.duty != flat.u0)
     assert inside.sum() > 100  # the inverse itself, on both sides of the null
+    # the back-calculating inversion too, saturated both ways
+    _assert_same_record(*_both_loops(model, lambda: NLIPID(PIDGains(3.0, 2.0, 0.05, 60.0, 0.5), flat,
+                                                           hold_integral=False), STOP_REFERENCE, duty0=0.4))
     no_aw = PIDGains(0.2, 1.0, 0.002, 100.0, 0.0)
     _assert_same_record(*_both_loops(SIMPLIFIED["exhaust"], lambda: PID(no_aw), STOP_REFERENCE, duty0=0.9))
 

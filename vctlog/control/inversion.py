@@ -10,10 +10,17 @@ Saturation happens after the inversion, at the map's reach: a command at or beyo
 ``f(u_hi)`` (``f(u_lo)``) gets the full duty ``duty_max`` (``duty_min``). On the model that is
 the same velocity as ``u_hi`` (``f`` is flat beyond its limits), and on the valve it can only
 be more — an identified limit the data never clearly reached is pinned to the duty seen, below
-the valve's true one. The back-calculation runs in the velocity domain on what the saturated
-duty delivers on the map, ``v_sat = f(u)``: ``I += T·k_aw·(v_sat − v_cmd)``. Inside the reach
-``f(f⁻¹(v)) = v`` and the anti-windup is idle; across the flat band near ``u0`` the inverse is
-steep but finite (:meth:`vctlog.model.StaticMap.inverse`).
+the valve's true one. Across the flat band near ``u0`` the inverse is steep but finite
+(:meth:`vctlog.model.StaticMap.inverse`).
+
+Anti-windup. By default the integrator holds while the command is beyond the map's reach
+(conditional integration, ``hold_integral``). The integrator of the inverted loop only trims
+the map's error (``f⁻¹(0) = u0`` finds the null by itself), so its corner sits far below
+crossover; back-calculation in the velocity domain, ``I += T·k_aw·(f(u) − v_cmd)``, drives it
+against the motion for the whole of a saturated slew (the proportional part alone asks for
+several times the map's reach), and that slow integrator then creeps the actuator onto the
+target for a second and more — what made the NLI-PID no faster than the linear PID on 40°
+steps. With ``hold_integral`` False the gains' ``aw_gain`` back-calculates, the paper's scheme.
 """
 
 from __future__ import annotations
@@ -30,8 +37,9 @@ class NLIPID:
     """
 
     def __init__(self, gains: PIDGains, static_map: StaticMap, T: float = T_CTRL,
-                 duty_min: float = 0.0, duty_max: float = 1.0):
+                 duty_min: float = 0.0, duty_max: float = 1.0, hold_integral: bool = True):
         self.gains = gains
+        self.hold_integral = hold_integral
         self.static_map = static_map
         self.duty_min = duty_min
         self.duty_max = duty_max
@@ -80,5 +88,9 @@ class NLIPID:
         self._last_command = v_cmd
         duty = self.duty_for(v_cmd)
         # f(duty) itself, without evaluating the map again: inside the reach the inverse is exact.
-        self._law.commit(min(max(v_cmd, self._v_min), self._v_max))
+        v_sat = min(max(v_cmd, self._v_min), self._v_max)
+        if self.hold_integral and v_sat != v_cmd:
+            self._law.hold()
+        else:
+            self._law.commit(v_sat)
         return duty

@@ -39,7 +39,8 @@ from vctlog.sim.engine import EngineProfile
 PID_LAW = 0
 """(11) on the duty: ``kp, T·ki, derivative pole, derivative gain, T·k_aw, duty_min, duty_max``."""
 NLI_LAW = 1
-"""(11) on a velocity command, then ``f⁻¹``: the PID's coefficients, the map's seven, ``v_min, v_max``."""
+"""(11) on a velocity command, then ``f⁻¹``: the PID's coefficients, the map's seven, ``v_min, v_max``,
+and 1 when the integrator holds while saturated (0: back-calculation)."""
 BENCH_LAW = 2
 """The bench PI: ``kp, ki, k_aw, T``."""
 
@@ -81,7 +82,7 @@ def loop_law(controller: object, duty0: float) -> LoopLaw | None:
         # NLIPID.reset: the integrator holds the velocity the (clipped) duty gives on the map.
         v0 = float(f(min(max(duty0, controller.duty_min), controller.duty_max)))
         coefficients = (_pid_coefficients(controller.law, controller.duty_min, controller.duty_max)
-                        + _map_coefficients(f) + list(controller.reach))
+                        + _map_coefficients(f) + list(controller.reach) + [float(controller.hold_integral)])
         return LoopLaw(NLI_LAW, np.array(coefficients), v0)
     if isinstance(controller, BenchPI):
         return bench_law(controller.kp, controller.ki, controller.k_aw, controller.T, duty0)
@@ -226,6 +227,7 @@ def _loop(kind, c, integral0, fm, alpha, T, travel, y0, n_delay, duty0, refs, t_
             first = False
             e_prev = e
             d = c[2] * d + c[3] * de
+            i_before = i
             i += c[1] * e
             raw = c[0] * e + i + d
             if kind == PID_LAW:
@@ -239,7 +241,11 @@ def _loop(kind, c, integral0, fm, alpha, T, travel, y0, n_delay, duty0, refs, t_
                     u = c[5]
                 else:
                     u = min(max(_inverse(law_map, raw), c[5]), c[6])
-                i += c[4] * (min(max(raw, v_min), v_max) - raw)
+                v_sat = min(max(raw, v_min), v_max)
+                if c[16] > 0.0 and v_sat != raw:
+                    i = i_before
+                else:
+                    i += c[4] * (v_sat - raw)
         duty[k] = u
         valve[k] = duty[k - n_delay] if k >= n_delay else duty0
         position[k] = state[0]

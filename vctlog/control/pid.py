@@ -13,7 +13,9 @@
   ``(2 − τT)/(2 + τT)`` is stable for every τ > 0 and non-negative (no sign-alternating
   ringing) while ``τT ≤ 2``, which the tuner respects (``τ ≤ 1/T``);
 - anti-windup: back-calculation (Kothare et al., 1994), ``I[k] += T·k_aw·(u_sat[k] − u[k])``
-  once the saturated output of this tick is known, so it acts from the next tick on.
+  once the saturated output of this tick is known, so it acts from the next tick on; or
+  conditional integration (:meth:`DiscretePID.hold`: a saturated tick does not integrate),
+  which the PID with nonlinear inversion uses (:mod:`vctlog.control.inversion`).
 
 The margins of :mod:`vctlog.control.margins` use the continuous (11) for the ``exact`` and
 ``pade`` forms (the paper's analysis) and this discrete law, :meth:`PIDGains.discrete_response`,
@@ -86,6 +88,7 @@ class DiscretePID:
         self._d = 0.0
         self._e_prev: float | None = None
         self._raw = 0.0
+        self._i_before = 0.0
 
     @property
     def integral(self) -> float:
@@ -116,6 +119,7 @@ class DiscretePID:
         de = 0.0 if self._e_prev is None else error - self._e_prev
         self._e_prev = error
         self._d = self._d_pole * self._d + self._d_gain * de
+        self._i_before = self._i
         self._i += self.T * g.ki * error
         self._raw = g.kp * error + self._i + self._d
         return self._raw
@@ -123,6 +127,11 @@ class DiscretePID:
     def commit(self, saturated: float) -> None:
         """Back-calculate from the saturated output of the tick just computed."""
         self._i += self.T * self.gains.aw_gain * (saturated - self._raw)
+
+    def hold(self) -> None:
+        """Conditional integration: undo the tick just computed's integration, for a caller
+        whose output saturated (instead of :meth:`commit`)."""
+        self._i = self._i_before
 
 
 class PID:

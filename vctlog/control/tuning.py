@@ -41,12 +41,15 @@ shapes (each best at the corner another sets): the cycle's design with the highe
 taken, deterministically. What does not depend on the corner is computed once per plant and the
 shape search runs compiled: a few milliseconds per model.
 
-Anti-windup. The back-calculation gain is ``k_aw = 1/T_t`` with the tracking time ``T_t`` a
+Anti-windup. The linear PID back-calculates with ``k_aw = 1/T_t``, the tracking time ``T_t`` a
 fixed fraction of the integral time, ``T_t = T_i/2`` (``aw_tracking_ratio``; ``T_i = kp/ki``),
-inside Åström and Hägglund's ``T_d < T_t < T_i``. For the PID that is the paper's: its 4.5 s⁻¹
-is ``T_t = 0.53·T_i``. The paper's NLI-PID gain, 0.2 s⁻¹ (``T_t = 1.25·T_i``), lets the
-velocity-domain integrator wind up during a saturated 40° slew on our phasers and creep onto the
-target for a second and more; ``T_i/2`` does not. A fixed ``aw_gain`` can be given instead.
+inside Åström and Hägglund's ``T_d < T_t < T_i``: the paper's 4.5 s⁻¹ is ``T_t = 0.53·T_i``.
+The NLI-PID's design has no back-calculation gain (``aw_gain`` 0): its integrator holds while
+the command is beyond the map's reach (:mod:`vctlog.control.inversion`). Back-calculating, at
+the paper's 0.2 s⁻¹ (``T_t = 1.25·T_i``) or at ``T_i/2``, winds that slow integrator against the
+motion during a saturated 40° slew, and the actuator creeps onto the target for a second and
+more. A fixed ``aw_gain`` can be given instead (for both designs: an NLI-PID with one
+back-calculates).
 """
 
 from __future__ import annotations
@@ -164,7 +167,8 @@ class TunedController:
         """A fresh controller object (:class:`vctlog.sim.bench.Controller`) with these gains."""
         if self.controller == "pid":
             return PID(self.gains, self.model.T)
-        return NLIPID(self.gains, self.model.f, self.model.T)
+        # Without a back-calculation gain the inversion holds its integrator while saturated.
+        return NLIPID(self.gains, self.model.f, self.model.T, hold_integral=self.gains.aw_gain == 0.0)
 
 
 def operating_duty(model: ActuatorModel, settings: TuningSettings = TuningSettings()) -> float:
@@ -219,6 +223,8 @@ def tune(controller: ControllerKind, model: ActuatorModel,
     gm, pm, ratio = settings.targets(controller)
     plant = dataclasses.replace(own, td_s=settings.loop_delay_s(model))
     gains, margins = _fastest(plant, gm, pm, ratio, settings)
+    if controller == "nli_pid" and settings.aw_gain is None:
+        gains = dataclasses.replace(gains, aw_gain=0.0)
     return _analysed(controller, model, gains, u_op, own, settings, margins)
 
 
