@@ -1,10 +1,19 @@
 """Drift of identified parameters: an EWMA control chart per actuator and parameter.
 
-Each window's estimate ``θ`` is compared with a reference ``θ_ref`` — the median of the first
-ok windows of the actuator, or of a reference table the caller passes (earlier nights of the
+Each window's estimate ``θ`` is compared with a reference ``θ_ref`` at matching conditions —
+the median over the reference windows closest to the window's oil temperature, from the first
+ok windows of the actuator or from a reference table the caller passes (earlier nights of the
 same engine) — as the standardised change ``z = (θ − θ_ref)/√(σ² + σ_ref²)``. An EWMA
 ``E_k = λ·z_k + (1 − λ)·E_{k−1}`` (``E = 0`` before the first window) is charted against
-``±h·σ_E`` and a parameter drifts at window k when ``|E_k|`` lies beyond it.
+``±h·σ_E`` and a parameter drifts at window k when ``|E_k|`` lies beyond it. The score
+``drift_score`` is the largest ``|E_k|/(h·σ_E)`` over the parameters: 1 is the alarm limit.
+
+Matching conditions, because the map moves with the oil (the null duty rises and the gains
+fall as it warms): a reference night that is a cold start spans 20–90 °C, and its median would
+make every later hot night of the unchanged engine look drifted. A window is compared with the
+``baseline_windows`` reference windows nearest to it in oil temperature; outside the
+reference's range the nearest ones (its coldest or hottest) stand in. Windows or references
+without a temperature use all reference windows.
 
 Calibration, because windows are neither independent nor as precise as their Jacobian says:
 
@@ -21,6 +30,7 @@ Calibration, because windows are neither independent nor as precise as their Jac
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +44,8 @@ class DriftSettings:
     """EWMA chart settings.
 
     ``parameters``: the charted parameters. ``baseline_windows``: ok windows that form the
-    reference when the caller passes none. ``ewma_lambda`` (0–1) and ``limit`` (``h``, in σ_E).
+    reference when the caller passes none, and the reference windows nearest in oil
+    temperature each window is compared with. ``ewma_lambda`` (0–1) and ``limit`` (``h``, in σ_E).
     ``absolute_floor``: per-parameter σ floors in the parameter's unit (duty for ``u0`` and
     the limits); ``relative_floor``: σ floor of gains and ``M`` as a fraction of the reference
     value (for ``a2``/``b2``: of the branch's slope scale ``|a2| + |a1|/(u_hi − u0)``).
@@ -173,17 +184,18 @@ def detect_drift(fits: pl.DataFrame, reference: pl.DataFrame | None = None,
         ref_frame, baseline = _reference_rows(group, reference, settings)
         if not ok.any() or ref_frame.height == 0:
             continue
-        refs = _references(ref_frame, settings)
+        matching = _matching_references(group, ref_frame, settings)
         overlaps = window_overlaps(group)
         sigma_e = {o: ewma_sigma(settings.ewma_lambda, o) for o in set(overlaps[ok].tolist())}
-        values = {p: group[p].cast(pl.Float64).fill_null(np.nan).to_numpy() for p in refs}
-        stds = {p: group[f"{p}_std"].cast(pl.Float64).fill_null(np.nan).to_numpy() for p in refs}
-        ewma = dict.fromkeys(refs, 0.0)
+        params = [p for p in settings.parameters if p in group.columns]
+        values = {p: group[p].cast(pl.Float64).fill_null(np.nan).to_numpy() for p in params}
+        stds = {p: group[f"{p}_std"].cast(pl.Float64).fill_null(np.nan).to_numpy() for p in params}
+        ewma = dict.fromkeys(params, 0.0)
         rows = group["_row"].to_numpy()
         for i in np.flatnonzero(ok):
             lim = settings.limit * sigma_e[overlaps[i]]
             flagged, worst = [], 0.0
-            for p, ref in refs.items():
+            for p, ref in matching(i).items():
                 theta, std = values[p][i], stds[p][i]
                 if not (np.isfinite(theta) and np.isfinite(std)):
                     continue  # not estimated in this window (e.g. a pinned saturation limit)
@@ -202,6 +214,35 @@ def detect_drift(fits: pl.DataFrame, reference: pl.DataFrame | None = None,
     )
 
 
+def _matching_references(group: pl.DataFrame, ref_frame: pl.DataFrame,
+                         settings: DriftSettings) -> Callable[[int], dict[str, _Reference]]:
+    """Per row of ``group``: the references from the ``baseline_windows`` rows of ``ref_frame``
+    nearest to its oil temperature (all rows when either side has none)."""
+    ref_temp = _oil_temps(ref_frame)
+    temp = _oil_temps(group)
+    cache: dict[tuple[int, ...], dict[str, _Reference]] = {}
+
+    def at(i: int) -> dict[str, _Reference]:
+        if np.isfinite(temp[i]) and np.isfinite(ref_temp).all():
+            # stable: equally near windows are taken in the reference's order
+            near = np.argsort(np.abs(ref_temp - temp[i]), kind="stable")[: settings.baseline_windows]
+            key = tuple(sorted(near.tolist()))
+        else:
+            key = tuple(range(ref_frame.height))
+        if key not in cache:
+            cache[key] = _references(ref_frame[list(key)], settings)
+        return cache[key]
+
+    return at
+
+
+def _oil_temps(frame: pl.DataFrame) -> np.ndarray:
+    """Window mean oil temperatures (°C), NaN where unknown."""
+    if "oil_temp_c" not in frame.columns:
+        return np.full(frame.height, np.nan)
+    return frame["oil_temp_c"].cast(pl.Float64).fill_null(np.nan).to_numpy()
+
+
 def _reference_rows(group: pl.DataFrame, reference: pl.DataFrame | None,
                     settings: DriftSettings) -> tuple[pl.DataFrame, np.ndarray]:
     """The reference windows of one actuator and which of ``group``'s rows are its baseline."""
@@ -209,7 +250,8 @@ def _reference_rows(group: pl.DataFrame, reference: pl.DataFrame | None,
     if reference is not None and reference.height:
         ref = _ok(reference).filter(pl.col("actuator") == group["actuator"][0])
         if "engine_id" in ref.columns and "engine_id" in group.columns:
-            same = ref.filter(pl.col("engine_id") == group["engine_id"][0])
+            # eq_missing: recordings without an engine id are their own engine, not no match
+            same = ref.filter(pl.col("engine_id").eq_missing(pl.lit(group["engine_id"][0], dtype=ref.schema["engine_id"])))
             ref = same if same.height else ref
         if ref.height:
             return ref, baseline
