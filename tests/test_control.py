@@ -680,11 +680,24 @@ def test_cross_replays_run_each_design_on_the_other_windows_model():
     warm = dataclasses.replace(true, f=dataclasses.replace(true.f, u0=true.f.u0 + 0.02))
     fits = pl.DataFrame([_fits_row(true, 0.0, 20.0), _fits_row(warm, 20.0, 40.0)])
     windows = fitted_windows(fits)
-    table = cross_replays(windows, settings=ReplaySettings(applications=1, hold_s=1.5, steps_deg=(40.0,)))
+    settings = ReplaySettings(applications=1, hold_s=1.5, steps_deg=(40.0,))
+    table = cross_replays(windows, settings=settings)
     assert table.height == 2 * 2 * 2  # 2 ordered pairs × 2 controllers × ±40°
     assert (table["t_start_s"] != table["tuned_on_t_start_s"]).all()
-    # the mistuned inversion still brings the actuator to the target
-    assert table["settling_1deg_s"].is_finite().all()
+    for plant_model, design_model, t_start in ((warm, true, 20.0), (true, warm, 0.0)):
+        for kind in ("pid", "nli_pid"):
+            rows = table.filter((pl.col("t_start_s") == t_start) & (pl.col("controller") == kind)).sort("step_deg")
+            # the design is the other window's, replayed on this window's model
+            design = tune(kind, design_model, settings.loop_tuning)
+            assert rows["kp"].to_list() == pytest.approx([design.gains.kp] * 2, rel=1e-12)
+            direct = sorted(replay_steps(design.build, ModelPlant(plant_model), duty0=design_model.f.u0,
+                                         settings=settings), key=lambda r: r.step_deg)
+            assert rows["settling_1deg_s"].to_list() == pytest.approx([r.metrics.settling_1deg_s for r in direct],
+                                                                      rel=1e-9)
+    # the inversion of a null 0.02 off sends a velocity offset its integrator has to trim: it
+    # still ends within 1° of both targets well inside the hold
+    crossed = table.filter((pl.col("t_start_s") == 20.0) & (pl.col("controller") == "nli_pid"))
+    assert (crossed["settling_1deg_s"] < 0.5 * settings.hold_s).all()
 
 
 def test_trace_keys_name_every_controller_and_plant_and_refuse_others():

@@ -63,7 +63,7 @@ from vctlog.sim.physics import PhaserParams
 from vctlog.sim.scenario import PHASERS
 
 WINDOW_KEYS = ("recording", "engine_id", "actuator", "t_start_s", "t_end_s")
-"""The fits table's keys of a window (CONTRACT §3), carried into every replay row."""
+"""The fits table's keys of a window, carried into every replay row."""
 
 MODEL_COLUMNS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
 
@@ -326,7 +326,7 @@ class FittedWindow:
 
 
 def fitted_windows(fits: pl.DataFrame, T: float = TICK_S) -> list[FittedWindow]:
-    """The windows of a fits table (CONTRACT §3) whose status is ``ok``, with their models."""
+    """The windows of a fits table whose status is ``ok``, with their models."""
     missing = [c for c in (*WINDOW_KEYS, *MODEL_COLUMNS, "status") if c not in fits.columns]
     if missing:
         raise UsageError(f"fits table lacks column(s) {', '.join(missing)}")
@@ -445,7 +445,7 @@ class ReplayResults:
 def replay_results(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
                    settings: ReplaySettings = ReplaySettings(),
                    fixed: Mapping[str, PIDGains] | None = None) -> ReplayResults:
-    """The replay table (CONTRACT §3) of one recording's fits, and its traces.
+    """The replay table of one recording's fits, and its traces.
 
     ``fits``: the fits table (rows with a status other than ``ok`` are skipped); ``channels``:
     the recording's 10 ms channels per actuator name (``t_s``, ``position_deg``,
@@ -555,7 +555,7 @@ REPLAY_SCHEMA: dict[str, pl.DataType] = {
     "u_op": pl.Float64, "plant_gain": pl.Float64,
     "tuned_on_recording": pl.String, "tuned_on_t_start_s": pl.Float64, "tuned_on_t_end_s": pl.Float64,
 }
-"""Columns of the replay table, CONTRACT §3's first, then the extras: ``wpc_rad_s`` (phase
+"""Columns of the replay table, the contract's first, then the extras: ``wpc_rad_s`` (phase
 crossover), the Padé and sampled-loop margins, the linearisation duty ``u_op`` and plant gain,
 and the window a design was tuned on (the row's own window but in cross replays)."""
 
