@@ -427,8 +427,9 @@ _FLAT_NULL = dataclasses.replace(_INLET, f=dataclasses.replace(_INLET.f, a1=0.0,
     pytest.param(_INLET, id="paper-shaped"),
     pytest.param(SIMPLIFIED["exhaust"], id="exhaust"),
     pytest.param(_FLAT_NULL, id="flat-null", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-        "measured 0.64: on a map without slope at the null the linear PID still settles +40° steps in "
-        "0.57 s (-40°: 1.12 s); the NLI-PID takes 0.56 s and 0.51 s"))),
+        "measured 0.64: on a map without slope at the null the linear PID's +40° overshoot (1.3 %) "
+        "stays inside the 2 % band, so its slow return through the low-gain null never counts: "
+        "0.57 s (-40°: 1.12 s) against the NLI-PID's 0.56 s and 0.51 s"))),
 ])
 def test_nli_settles_40pct_faster_on_40deg_steps_from_several_starts(model):
     """The paper's result on plants with its map shape (steep away from the null, a fraction of
@@ -442,6 +443,20 @@ def test_nli_settles_40pct_faster_on_40deg_steps_from_several_starts(model):
             settling[kind] += [r.metrics.settling_s for r in replay_steps(d.build, ModelPlant(model),
                                                                            duty0=model.f.u0, settings=settings)]
     assert np.mean(settling["nli_pid"]) <= 0.6 * np.mean(settling["pid"])
+
+
+@pytest.mark.parametrize("which", ["inlet", "exhaust"])
+def test_the_linear_pid_settles_at_a_fraction_of_its_design_loop_gain(which):
+    """The paper's explanation: designed at a high-gain duty, the linear PID has its design loop
+    gain while the duty is far from ``u0``; once the actuator is within 1° of a 40° step's
+    target the duty is back near the null, where the map's slope is under half the design's."""
+    model = SIMPLIFIED[which]
+    design = tune("pid", model)
+    settings = ReplaySettings(steps_deg=(40.0,), applications=1)
+    for r in replay_steps(design.build, ModelPlant(model), duty0=model.f.u0, settings=settings):
+        near = int(np.argmax(np.abs(r.position_deg - (r.start_deg + r.step_deg)) < 1.0))
+        gain = np.array([model.f.slope(u) for u in r.duty[near:near + 50]]) / design.plant.gain
+        assert np.mean(gain) < 0.5, (r.step_deg, np.mean(gain))
 
 
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
