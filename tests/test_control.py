@@ -349,7 +349,8 @@ def test_linear_pid_is_linearised_off_the_flat_null():
     assert fixed.u_op == 0.7 and fixed.gains == PAPER_PID
     # analysed with the loop's delay: the transport delay, half a tick of hold, half a reading period
     s = TuningSettings()
-    assert fixed.plant == dataclasses.replace(model.linearise(0.7), td_s=model.td_s + 0.5 * T + 0.5 * s.reading_period_s)
+    loop_delay = model.td_s + 0.5 * T + 0.5 * s.reading_period_s
+    assert fixed.plant == dataclasses.replace(model.linearise(0.7), td_s=loop_delay)
     assert s.reading_period_s == pytest.approx(0.02)  # one reading per 180° of crank at 1500 rpm
     assert fixed.margins == loop_margins(PAPER_PID, fixed.plant, "exact")
 
@@ -461,8 +462,8 @@ def test_the_linear_pid_settles_at_a_fraction_of_its_design_loop_gain(which):
 
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "On the simplified truth the NLI-PID overshoots ±10° steps by 16.7 % on average, the linear "
-    "PID by 10.2 %: inverted, the loop is the linear design itself (PM 49°), whose step overshoot "
-    "this is, while the linear PID's 10° transient saturates the valve and settles through the "
+    "PID by 10.2 %: inverted, the loop is the linear design itself (PM 49°, about the 16-20 % a "
+    "second-order loop with that margin overshoots), while the linear PID's 10° transient saturates the valve and settles through the "
     "low-gain null, which damps it."))
 def test_nli_overshoots_less_on_10deg_steps_on_the_simplified_truth(simplified_replays):
     lin, nli = simplified_replays["pid"], simplified_replays["nli_pid"]

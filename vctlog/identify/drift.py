@@ -251,7 +251,8 @@ def _reference_rows(group: pl.DataFrame, reference: pl.DataFrame | None,
         ref = _ok(reference).filter(pl.col("actuator") == group["actuator"][0])
         if "engine_id" in ref.columns and "engine_id" in group.columns:
             # eq_missing: recordings without an engine id are their own engine, not no match
-            same = ref.filter(pl.col("engine_id").eq_missing(pl.lit(group["engine_id"][0], dtype=ref.schema["engine_id"])))
+            engine = pl.lit(group["engine_id"][0], dtype=ref.schema["engine_id"])
+            same = ref.filter(pl.col("engine_id").eq_missing(engine))
             ref = same if same.height else ref
         if ref.height:
             return ref, baseline
