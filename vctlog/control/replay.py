@@ -7,7 +7,8 @@ its duty reaches the valve after the plant's transport delay. The plant is eithe
 model with end stops at 0 and the travel (:class:`ModelPlant`, the simplified model (7)–(8)
 sampled as the fits table means it, :mod:`vctlog.control.model_loop`) or the physical phaser
 (1)–(6) at constant conditions (:class:`PhysicsPlant`). On a model, vctlog's own controllers
-run the loop compiled (:mod:`vctlog.control.model_loop`, the same numbers): replays of every window of a night's recordings are most of the nightly work.
+run the loop compiled (:mod:`vctlog.control.model_loop`, the same numbers): replays of every
+window of a night's recordings are most of the nightly work.
 
 Steps (paper §4): for each size, the reference alternates between ``centre ∓ size/2`` every
 ``hold_s``, ``applications`` times up and as many down, after a lead-in at the lower level. The
