@@ -521,6 +521,52 @@ def test_the_inversion_holding_its_integrator_settles_40deg_steps_faster_than_ba
 
 # -- the compiled loop ----------------------------------------------------------------------------
 
+class _Sequence:
+    """An open-loop controller: the duties of ``duty`` tick by tick, whatever it reads."""
+
+    def __init__(self, duty: np.ndarray):
+        self.duty, self.k = duty, 0
+
+    def reset(self, duty0: float) -> None:
+        self.k = 0
+
+    def update(self, reference_deg: float, measured_deg: float) -> float:
+        self.k += 1
+        return float(self.duty[self.k - 1])
+
+
+def test_the_model_plant_is_the_fits_tables_sampled_model():
+    """The fits table's convention: the duty held over the tick reaches the valve td later, the
+    velocity at each tick is the continuous (8)'s exactly (here: scipy's lsim of the lag on a
+    finely held input), position is the trapezoid of the ticks' velocities, a crank event between
+    ticks sees the position of a velocity moving linearly across the tick."""
+    from scipy.integrate import cumulative_trapezoid
+    from scipy.signal import lsim
+
+    model = SIMPLIFIED["inlet"]
+    n = 300
+    rng = np.random.default_rng(4)
+    duty = np.repeat(model.f.u0 + rng.uniform(-0.12, 0.12, n // 20), 20)  # 200 ms holds
+    profile = engine_profile(n * TICK_S, dt=TICK_S, rng=rng, rpm=1500.0, oil_temp_c=90.0)
+    events, _ = profile.crank_events()
+    rec = run_loop(ModelPhaser(model, 1e3, profile, 500.0), _Sequence(duty), np.zeros(n), profile, events,
+                   SensorSpec(noise_deg=0.0, quant_deg=1e-9), np.zeros(len(events)), duty0=model.f.u0)
+    delay = model.td_steps
+    np.testing.assert_array_equal(rec.valve_duty[delay:], duty[:-delay])
+    fine = 100
+    t = np.arange(n * fine) * (TICK_S / fine)
+    _, v, _ = lsim(([1.0], [model.M, 1.0]), np.repeat(model.f(rec.valve_duty), fine), t, interp=False)
+    np.testing.assert_allclose(rec.velocity_deg_s, v[::fine], rtol=0, atol=1e-6 * np.abs(v).max())
+    y = 500.0 + cumulative_trapezoid(rec.velocity_deg_s, dx=TICK_S, initial=0.0)
+    np.testing.assert_allclose(rec.position_deg, y, rtol=0, atol=1e-9)
+    inside = (events > profile.t_s[0]) & (events < profile.t_s[-2])
+    k = np.searchsorted(profile.t_s, events[inside]) - 1
+    dt = events[inside] - profile.t_s[k]
+    v0, v1 = rec.velocity_deg_s[k], rec.velocity_deg_s[k + 1]
+    expect = rec.position_deg[k] + dt * (v0 + 0.5 * (v1 - v0) * dt / TICK_S)
+    np.testing.assert_allclose(rec.event_true_deg[inside], expect, rtol=0, atol=1e-9)
+
+
 def _both_loops(model: ActuatorModel, make, reference: np.ndarray, *, duty0: float, seed: int = 3,
                 sensor: SensorSpec | None = None) -> tuple[LoopRecord, LoopRecord]:
     """The bench loop of a fresh controller from ``make`` on ``model`` (travel 60°), run by the
