@@ -431,6 +431,11 @@ _FLAT_NULL = dataclasses.replace(_INLET, f=dataclasses.replace(_INLET.f, a1=0.0,
         "measured 0.64: on a map without slope at the null the linear PID's +40° overshoot (1.3 %) "
         "stays inside the 2 % band, so its slow return through the low-gain null never counts: "
         "0.57 s (-40°: 1.12 s) against the NLI-PID's 0.56 s and 0.51 s"))),
+    pytest.param(dataclasses.replace(_FLAT_NULL, M=0.008), id="flat-null-8ms", marks=pytest.mark.xfail(
+        strict=True, raises=AssertionError, reason=(
+            "measured 0.86: the held-out inlet's fit (flat null, M = 8 ms); the linear PID comes off "
+            "its saturated slew overshooting under 1 %, inside the 2 % band, and settles +-40° in "
+            "0.67 s / 0.38 s; the NLI-PID, overshooting 2 %, in 0.47 s / 0.44 s"))),
 ])
 def test_nli_settles_40pct_faster_on_40deg_steps_from_several_starts(model):
     """The paper's result on plants with its map shape (steep away from the null, a fraction of
