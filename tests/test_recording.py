@@ -357,7 +357,7 @@ def test_corrupt_record_count_is_refused_before_allocating(tmp_path):
     path.write_bytes(bytes(data))
     err = bad_reason(path)
     assert (
-        err.reason.startswith("unreadable MDF4 (the ")
+        err.reason.startswith("unreadable MDF4 (channel group 1 (ctrl) ")
         and "claims 1000000000000 records" in err.reason
     )
 
@@ -407,16 +407,20 @@ def test_mdf4_crank_deg_without_a_group_of_its_own_is_bad(tmp_path):
     assert "crank raster needs a channel group of its own with its own time master" in err.reason
 
 
-def test_mdf4_crank_channel_outside_the_crank_group_is_bad(tmp_path):
+def test_mdf4_crank_channel_outside_the_crank_group_is_interpolated_onto_the_events(tmp_path):
     rec = synthetic()
+    tt = rec.ctrl["time_s"].to_numpy()
+    speed_10ms = 1500.0 + 40.0 * np.sin(2 * np.pi * 0.5 * tt)  # smooth: linear is near-exact
     crank = signals_of(rec.crank.drop("engine_speed_rpm"))
-    ctrl = signals_of(rec.ctrl) + [
-        Signal(
-            np.full(rec.ctrl.height, 1500.0), rec.ctrl["time_s"].to_numpy(), name="engine_speed_rpm"
-        )
-    ]
-    err = bad_reason(write_mdf_groups(tmp_path / "split.mf4", [crank, ctrl]))
-    assert err.reason == "engine_speed_rpm is not in the crank group (channel group 0)"
+    ctrl = signals_of(rec.ctrl) + [Signal(speed_10ms, tt, name="engine_speed_rpm", unit="rpm")]
+    got = read_recording(write_mdf_groups(tmp_path / "split.mf4", [crank, ctrl]))
+    tc = rec.crank["time_s"].to_numpy()
+    # independent truth: the sine at each event; linear interpolation of 10 ms samples of a
+    # 0.5 Hz sine errs at most by A·(ω·dt)²/8 = 40·(π·0.01)²/8 ≈ 5e-3 rpm
+    truth = 1500.0 + 40.0 * np.sin(2 * np.pi * 0.5 * np.clip(tc, tt[0], tt[-1]))
+    np.testing.assert_allclose(got.crank["engine_speed_rpm"].to_numpy(), truth, atol=5e-3)
+    assert any("engine_speed_rpm from channel group 1" in n and "interpolated linearly" in n
+               for n in got.notes)
 
 
 def test_mdf4_groups_are_found_by_their_channels_not_their_order(tmp_path):
@@ -430,25 +434,35 @@ def test_mdf4_groups_are_found_by_their_channels_not_their_order(tmp_path):
     assert_frame_equal(got.ctrl, rec.ctrl, check_exact=False, rel_tol=1e-12)
 
 
-def test_mdf4_channel_in_a_foreign_unit_is_refused(tmp_path):
+def test_mdf4_pressure_in_bar_is_converted(tmp_path):
     rec = synthetic()
+    ctrl = rec.ctrl.with_columns(map_kpa=pl.col("map_kpa") / 100.0)  # 1 bar = 100 kPa
     path = write_mdf_groups(
-        tmp_path / "bar.mf4", [signals_of(rec.crank), signals_of(rec.ctrl, {"map_kpa": "bar"})]
+        tmp_path / "bar.mf4", [signals_of(rec.crank), signals_of(ctrl, {"map_kpa": "bar"})]
     )
-    assert bad_reason(path).reason == "map_kpa has unit 'bar'; expected kPa"
+    got = read_recording(path)
+    np.testing.assert_allclose(got.ctrl["map_kpa"].to_numpy(), rec.ctrl["map_kpa"].to_numpy(), rtol=1e-12)
 
 
 @pytest.mark.parametrize(
     ("unit", "expected"),
     [
-        ("", "ivo_duty has no unit and reaches 87.5: percent or fraction? refusing to guess"),
-        (
-            "pct",
-            "ivo_duty has unit 'pct', which is not understood, and reaches 87.5: percent or fraction? refusing to guess",
-        ),
+        ("V", "map_kpa has unit 'V', which does not convert to kPa (state the right one in the "
+              "channel map's [units])"),
+        ("kPaa", "map_kpa has unit 'kPaa', which is not a unit (state the right one in "
+                     "the channel map's [units])"),
     ],
 )
-def test_ambiguous_percent_duty_is_refused(tmp_path, unit, expected):
+def test_mdf4_channel_in_an_unconvertible_unit_is_refused(tmp_path, unit, expected):
+    rec = synthetic()
+    path = write_mdf_groups(
+        tmp_path / "volt.mf4", [signals_of(rec.crank), signals_of(rec.ctrl, {"map_kpa": unit})]
+    )
+    err = bad_reason(path)
+    assert err.reason == expected and err.path == path
+
+
+def test_unitless_duty_above_one_is_refused_as_ambiguous(tmp_path):
     rec = synthetic()
     ctrl = rec.ctrl.with_columns(ivo_duty=pl.col("ivo_duty") * 100).with_columns(
         ivo_duty=pl.when(pl.col("time_s") == 3.0)
@@ -457,10 +471,25 @@ def test_ambiguous_percent_duty_is_refused(tmp_path, unit, expected):
     )
     path = write_mdf_groups(
         tmp_path / "ambiguous.mf4",
-        [signals_of(rec.crank), signals_of(ctrl, {"ivo_duty": unit, "evo_duty": "1"})],
+        [signals_of(rec.crank), signals_of(ctrl, {"ivo_duty": "", "evo_duty": "1"})],
     )
     err = bad_reason(path)
-    assert err.reason == expected and "ambiguous.mf4" in str(err)
+    assert err.reason == (
+        "ivo_duty has no unit and reaches 87.5: percent or fraction? refusing to guess "
+        "(state it in the channel map's [units])"
+    ) and err.path == path
+
+
+@pytest.mark.parametrize("unit", ["pct", "%", "percent"])
+def test_duty_in_a_percent_spelling_is_converted(tmp_path, unit):
+    rec = synthetic()
+    ctrl = rec.ctrl.with_columns(ivo_duty=pl.col("ivo_duty") * 100)
+    path = write_mdf_groups(
+        tmp_path / "pct.mf4",
+        [signals_of(rec.crank), signals_of(ctrl, {"ivo_duty": unit, "evo_duty": "1"})],
+    )
+    got = read_recording(path)
+    np.testing.assert_allclose(got.ctrl["ivo_duty"].to_numpy(), rec.ctrl["ivo_duty"].to_numpy(), rtol=1e-12)
 
 
 # --------------------------------------------------------------------------------- missing files
@@ -827,3 +856,4 @@ def test_unwritable_header_writes_nothing(tmp_path):
         with pytest.raises(ValueError, match="timezone-aware"):
             write_recording(rec, tmp_path / "naive", fmt)
     assert list(tmp_path.iterdir()) == []
+

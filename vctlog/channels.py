@@ -1,4 +1,4 @@
-"""The channels file (CONTRACT §2): a recording's estimated states as an MCAP, written and read back.
+"""The channels file: a recording's estimated states as an MCAP, written and read back.
 
 One MCAP holds, on the bench controller's 10 ms ticks, ``/vct/inlet`` and ``/vct/exhaust``
 (whichever actuators the recording has) and ``/engine``, plus ``/crank/events`` with one message

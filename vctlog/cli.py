@@ -78,9 +78,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_ingest(args: argparse.Namespace) -> int:
     from vctlog.ingest import ingest
+    from vctlog.recording import load_channel_map
 
+    channel_map = load_channel_map(args.channels) if args.channels else None
     with progress_bar(4, "ingest", args.quiet) as update:
-        out = ingest(args.rec, args.out, progress=update)
+        out = ingest(args.rec, args.out, progress=update, channel_map=channel_map)
     if not args.quiet:
         print(out)
     return EXIT_OK
@@ -167,7 +169,8 @@ def cmd_nightly(args: argparse.Namespace) -> int:
     from vctlog.pipeline import run_nightly
 
     return run_nightly(Path(args.inbox), Path(args.out), workers=args.workers, scheduler=args.scheduler,
-                       pipeline=Path(args.pipeline) if args.pipeline else None, quiet=args.quiet)
+                       pipeline=Path(args.pipeline) if args.pipeline else None, quiet=args.quiet,
+                       channels=Path(args.channels) if args.channels else None)
 
 
 def cmd_rerun(args: argparse.Namespace) -> int:
@@ -226,6 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("ingest", help="recording -> DIR/channels.mcap (Kalman position and velocity at 10 ms)")
     p.add_argument("rec", help="a recording: .mf4, either file of a pair, or a pair's stem")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--channels", default=None, metavar="MAP",
+                   help="channel map (TOML) for a file in a test cell's own channel names")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_ingest)
 
@@ -253,6 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     p.add_argument("--scheduler", default=None, help="a Dask scheduler, tcp://HOST:PORT")
     p.add_argument("--pipeline", default=None, help="another pipeline file")
+    p.add_argument("--channels", default=None, metavar="MAP",
+                   help="channel map (TOML) for every recording (default: INBOX/channels.toml if there)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_nightly)
 

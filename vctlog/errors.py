@@ -20,3 +20,9 @@ class BadRecording(VctlogError):
 
 class UsageError(VctlogError):
     """Bad command-line usage or configuration (exit status 2)."""
+
+
+class ChannelMapError(BadRecording, UsageError):
+    """A channel map that does not fit a recording (a glob matching no channel or several, a file
+    name its identity regex does not match): a configuration error (exit status 2) that names the
+    map file, and in a batch fails only the recording it met."""

@@ -1,4 +1,4 @@
-"""Ingest: a bench recording → the 10 ms channels of CONTRACT §2.
+"""Ingest: a bench recording → the 10 ms channels vctlog writes.
 
 :func:`channel_frames` is the pure middle (recording in, the :class:`Channels` frames out: the Kalman
 estimate of each actuator on the ctrl raster's ticks, the engine channels, the raw crank
@@ -21,7 +21,7 @@ from vctlog.channels import (
     write_channels,
 )
 from vctlog.estimate import KalmanSettings, estimate_cam
-from vctlog.recording import Recording, read_recording
+from vctlog.recording import ChannelMap, Recording, read_recording
 
 CHANNELS_FILE = "channels.mcap"
 
@@ -94,12 +94,12 @@ def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> Ch
 
 
 def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | None = None,
-           progress=None) -> Path:
-    """Read the recording ``source`` and write ``out_dir/channels.mcap`` (atomically).
-    ``progress``, when given, is called with the work done: 1 after reading, 2 after the
-    estimates, 1 after writing (4 in all)."""
+           progress=None, channel_map: ChannelMap | None = None) -> Path:
+    """Read the recording ``source`` (its channels named as ``channel_map`` says, when given)
+    and write ``out_dir/channels.mcap`` (atomically). ``progress``, when given, is called with
+    the work done: 1 after reading, 2 after the estimates, 1 after writing (4 in all)."""
     tick = progress or (lambda n: None)
-    rec = read_recording(source)
+    rec = read_recording(source, channel_map=channel_map)
     tick(1)
     frames = channel_frames(rec, settings)
     tick(2)

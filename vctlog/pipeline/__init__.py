@@ -25,20 +25,24 @@ from vctlog.errors import UsageError
 from vctlog.pipeline.executors import make_executor
 from vctlog.pipeline.runner import EXIT_USAGE, RunSummary, run_pipeline
 from vctlog.pipeline.spec import PipelineSpec, load_pipeline
+from vctlog.recording import inbox_channel_map
 
 __all__ = ["PipelineSpec", "RunSummary", "load_pipeline", "run_nightly", "run_pipeline"]
 
 
 def run_nightly(inbox: Path, out: Path, *, workers: int = 1, scheduler: str | None = None,
-                pipeline: Path | None = None, quiet: bool = False) -> int:
+                pipeline: Path | None = None, quiet: bool = False, channels: Path | None = None) -> int:
     """Run the pipeline (``pipeline``, or the shipped ``pipelines/nightly.toml``) on every
     recording in ``inbox`` into ``out``, on ``workers`` local processes or on the Dask scheduler
-    at ``scheduler`` (which then decides the parallelism). Returns the exit status."""
+    at ``scheduler`` (which then decides the parallelism), their channels named by the channel
+    map ``channels``, else by the inbox's own ``channels.toml`` if it has one. Returns the exit
+    status."""
     try:
         spec = load_pipeline(pipeline)
+        channel_map = inbox_channel_map(Path(inbox), channels)
         executor = make_executor(workers, scheduler)
         summary = run_pipeline(spec, Path(inbox), Path(out), executor,
-                               progress=not quiet and sys.stderr.isatty())
+                               progress=not quiet and sys.stderr.isatty(), channel_map=channel_map)
     except UsageError as exc:
         print(f"vctlog: {exc}", file=sys.stderr)
         return EXIT_USAGE

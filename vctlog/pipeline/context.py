@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import polars as pl
 
 from vctlog.channels import Channels, read_channels
+from vctlog.recording import ChannelMap
 
 if TYPE_CHECKING:
     from vctlog.pipeline.cache import Manifest
@@ -52,6 +53,8 @@ class RecordingContext:
     settle: Callable[[], None] = lambda: None
     """Waits until the outputs of this task's earlier stages are installed (the runner installs
     them in the background)."""
+    channel_map: ChannelMap | None = None
+    """The map naming the recording's channels (None: vctlog's own names)."""
 
     def settings(self, section: str) -> Any:
         return self.spec.section(section)

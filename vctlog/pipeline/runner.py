@@ -62,7 +62,7 @@ from vctlog.pipeline.stages import (
     BatchStage,
     RecordingStage,
 )
-from vctlog.recording import find_recordings, recording_sha256
+from vctlog.recording import ChannelMap, find_recordings, recording_sha256
 from vctlog.recording.types import RecordingMeta
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -78,6 +78,8 @@ class RecordingTask:
     sha256: str
     out: Path
     spec: PipelineSpec
+    channel_map: ChannelMap | None = None
+    """The map naming the recording's channels (None: vctlog's own names)."""
 
 
 @dataclass(frozen=True)
@@ -158,11 +160,14 @@ def stage_settings(stage: RecordingStage | BatchStage, spec: PipelineSpec) -> di
     return {section: spec.section(section) for section in stage.sections}
 
 
-def recording_key(stage: RecordingStage, spec: PipelineSpec, sha256: str, keys: Mapping[str, str]) -> str:
-    """Content key of ``stage`` for a recording with source digest ``sha256`` and upstream
-    ``keys`` (which must hold every ``needs`` and every ``uses`` the pipeline runs)."""
+def recording_key(stage: RecordingStage, spec: PipelineSpec, sha256: str, keys: Mapping[str, str],
+                  channel_map: ChannelMap | None = None) -> str:
+    """Content key of ``stage`` for a recording with source digest ``sha256``, read with
+    ``channel_map``, and upstream ``keys`` (which must hold every ``needs`` and every ``uses``
+    the pipeline runs)."""
     if not stage.needs:
-        inputs: dict[str, Any] = {"source_sha256": sha256}
+        inputs: dict[str, Any] = {"source_sha256": sha256,
+                                  "channel_map": None if channel_map is None else channel_map.digest}
     else:
         inputs = {n: keys[n] for n in (*stage.needs, *stage.uses) if spec.has(n)}
     return content_key(stage.name, stage_settings(stage, spec), inputs)
@@ -210,7 +215,7 @@ def _run_stages(task: RecordingTask, store: ManifestStore, installer: Installer,
     memo: dict[str, Any] = {}
     for stage in recording_stages(task.spec):
         installer.check()  # a failed install ends the task: no point computing what follows
-        key = recording_key(stage, task.spec, task.sha256, keys)
+        key = recording_key(stage, task.spec, task.sha256, keys, task.channel_map)
         done = store.done(stage.name, task.stem, key, _output_paths(stage, task.stem))
         if done is None:
             start = time.perf_counter()
@@ -244,7 +249,7 @@ def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
     ctx = RecordingContext(
         stem=task.stem, source=task.source, source_sha256=task.sha256, spec=task.spec,
         out_dir=out_dir, staged={n: tmp / n for n in names}, facts=dict(facts), memo=memo,
-        settle=installer.settle,
+        settle=installer.settle, channel_map=task.channel_map,
     )
     try:
         with fsync_deferred():  # install() makes the staged files durable
@@ -280,8 +285,10 @@ def _log_traceback(task: RecordingTask, stage: str) -> None:
 # -- the whole run ------------------------------------------------------------------------------
 
 def run_pipeline(spec: PipelineSpec, inbox: Path, out: Path, executor: Executor | None = None, *,
-                 progress: bool = False, err: TextIO | None = None) -> RunSummary:
-    """Run ``spec`` on every recording in ``inbox`` into ``out``.
+                 progress: bool = False, err: TextIO | None = None,
+                 channel_map: ChannelMap | None = None) -> RunSummary:
+    """Run ``spec`` on every recording in ``inbox`` into ``out``, their channels named as
+    ``channel_map`` says (vctlog's own names when None).
 
     Failures are written to ``err`` (stderr by default) as they happen, one line each. Raises
     UsageError when the inbox is not a folder or another run holds ``out``.
@@ -296,7 +303,7 @@ def run_pipeline(spec: PipelineSpec, inbox: Path, out: Path, executor: Executor 
     with OutputLock(out), executor:
         shutil.rmtree(out / STATE_DIR / "tmp", ignore_errors=True)  # a killed run's leftovers
         store = ManifestStore(out)
-        planned = list(_plan(spec, sources, out, store))
+        planned = list(_plan(spec, sources, out, store, channel_map))
         tasks = [p for p in planned if isinstance(p, RecordingTask)]
         outcomes = [p for p in planned if isinstance(p, RecordingOutcome)]
         for o in outcomes:
@@ -324,7 +331,8 @@ def _outcome(done: Completed[RecordingTask]) -> RecordingOutcome:
     return RecordingOutcome(t.stem, t.source, FAILED, failed_stage="worker", reason=done.crash)
 
 
-def _plan(spec: PipelineSpec, sources: list[Path], out: Path, store: ManifestStore):
+def _plan(spec: PipelineSpec, sources: list[Path], out: Path, store: ManifestStore,
+          channel_map: ChannelMap | None = None):
     """Per recording: a task when some stage is not done, else its outcome from the manifests
     (and a failed outcome for a recording that cannot even be located or digested)."""
     by_stem: dict[str, list[Path]] = {}
@@ -352,10 +360,10 @@ def _plan(spec: PipelineSpec, sources: list[Path], out: Path, store: ManifestSto
         keys: dict[str, str] = {}
         facts: dict[str, Mapping[str, Any]] = {}
         for stage in recording_stages(spec):
-            key = recording_key(stage, spec, sha, keys)
+            key = recording_key(stage, spec, sha, keys, channel_map)
             done = store.done(stage.name, stem, key, _output_paths(stage, stem))
             if done is None:
-                yield RecordingTask(source, stem, sha, out, spec)
+                yield RecordingTask(source, stem, sha, out, spec, channel_map)
                 break
             keys[stage.name], facts[stage.name] = key, done.facts
         else:

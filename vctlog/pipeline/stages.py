@@ -88,7 +88,7 @@ class BatchStage:
 
 def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
     """Recording → ``channels.mcap`` (with the Kalman velocity estimate)."""
-    rec = read_recording(ctx.source, ctx.settings("ingest"))
+    rec = read_recording(ctx.source, ctx.settings("ingest"), ctx.channel_map)
     if rec.meta.sha256 != ctx.source_sha256:
         raise BadRecording(ctx.source, "the file changed while it was being read (still being "
                                        "copied?); it is retried on the next run")

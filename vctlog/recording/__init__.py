@@ -1,5 +1,12 @@
-"""Bench recordings (CONTRACT §1): finding, reading and validating, writing."""
+"""Bench recordings: finding, reading (with a channel map for files in a cell's own names) and
+validating, writing."""
 
+from vctlog.recording.channel_map import (
+    INBOX_MAP,
+    ChannelMap,
+    inbox_channel_map,
+    load_channel_map,
+)
 from vctlog.recording.locate import (
     find_recordings,
     recording_files,
@@ -12,10 +19,14 @@ from vctlog.recording.validate import ValidationSettings
 from vctlog.recording.writing import write_recording
 
 __all__ = [
+    "INBOX_MAP",
+    "ChannelMap",
     "Recording",
     "RecordingMeta",
     "ValidationSettings",
     "find_recordings",
+    "inbox_channel_map",
+    "load_channel_map",
     "read_recording",
     "recording_files",
     "recording_sha256",

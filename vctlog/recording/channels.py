@@ -1,4 +1,4 @@
-"""The channels of a bench recording (CONTRACT §1): names in output order, units, actuator prefixes."""
+"""The channels of a bench recording: names in output order, units, actuator prefixes."""
 
 from __future__ import annotations
 
@@ -31,16 +31,5 @@ UNITS = {
     **{c: "1" for c in DUTY_CHANNELS},
     **{actuator_columns(a)["crank"][0]: "deg" for a in ACTUATORS},
 }
-"""The unit each channel is written with (duty as a fraction, unit ``1``)."""
-
-UNIT_SPELLINGS = {
-    "s": {"s", "sec"},
-    "deg": {"deg", "°", "°ca", "degca", "deg ca", "°kw", "degree", "degrees"},
-    "rpm": {"rpm", "1/min", "min-1", "min^-1", "u/min"},
-    "kPa": {"kpa"},
-    "degC": {"degc", "°c", "deg c", "c"},
-}
-"""Unit strings (lower-case) accepted as meaning each written unit; an empty unit is accepted too."""
-
-FRACTION_UNITS = {"1", "-", "fraction", "frac"}
-PERCENT_UNITS = {"%"}
+"""The unit each channel is written and read in (duty as a fraction, unit ``1``); what a file
+states is converted into it (:mod:`vctlog.recording.units`)."""

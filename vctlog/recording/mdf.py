@@ -1,15 +1,22 @@
 """Bench recordings as MDF4 (``.mf4``), through asammdf.
 
-Layout: two channel groups, each with its own time master. The crank group holds
-``crank_deg``, ``engine_speed_rpm``, ``ivo_deg``, ``evo_deg``; the ctrl group holds
-``ivo_ref_deg``, ``evo_ref_deg``, ``ivo_duty``, ``evo_duty``, ``map_kpa``, ``oil_temp_c``
-(either actuator's channels may be absent). Groups are found by the channels they hold, not by
-their order. Header: the start time in the header block (UTC ns + the UTC offset, to the µs), the
-engine and bench ids as ``engine_id``/``bench_id`` entries of the header comment's
-``<common_properties>``.
+Layout: channel groups, each with its own time master. The crank group is the one holding
+``crank_deg`` (one row per crank event); the ctrl group the one holding the duties
+``ivo_duty``/``evo_duty`` (the 10 ms task), which must be another group. Every other channel
+(``engine_speed_rpm``, ``ivo_deg``, ``evo_deg`` of the crank raster; ``ivo_ref_deg``,
+``evo_ref_deg``, ``map_kpa``, ``oil_temp_c`` of the ctrl raster) is read from whichever group
+holds it: its own raster's group when it is there, else another group, whose samples are then
+brought onto the raster (:mod:`vctlog.recording.rasters`). Either actuator's channels may be
+absent. Groups are found by the channels they hold, not by their order; groups holding no
+wanted channel (CAN frames, further engine channels) are not read at all. A channel map
+(:mod:`vctlog.recording.channel_map`) gives the channels' names in the file; they are looked up
+with asammdf's own channel search.
 
-Duty is read by its unit: ``%`` is divided by 100, ``1``/``-``/``fraction`` (or no unit with
-values within 0–1) is a fraction; a duty with no or an unknown unit that exceeds 1 is refused.
+Units are read from each channel (and each group's time master) and converted into vctlog's
+(:mod:`vctlog.recording.units`); a duty with no unit is a fraction when it stays within 0–1 and
+refused otherwise. Header: the start time in the header block (UTC ns + the UTC offset, to the
+µs), the engine and bench ids as ``engine_id``/``bench_id`` entries of the header comment's
+``<common_properties>``.
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ from __future__ import annotations
 import io
 import re
 import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta, timezone
 from pathlib import Path
 from typing import BinaryIO, Literal
@@ -27,19 +35,19 @@ from asammdf import MDF, Signal
 from asammdf.blocks import v4_constants as v4c
 from asammdf.blocks.mdf_v4 import MDF4
 
-from vctlog import ACTUATORS
 from vctlog.errors import BadRecording
-from vctlog.recording.channels import (
-    ACTUATOR_CHANNELS,
-    CRANK_CHANNELS,
-    CTRL_CHANNELS,
-    DUTY_CHANNELS,
-    FRACTION_UNITS,
-    PERCENT_UNITS,
-    UNIT_SPELLINGS,
-    UNITS,
+from vctlog.recording.channel_map import (
+    NO_MAP,
+    ChannelMap,
+    contract_values,
+    missing_channels_error,
+    same_channel_error,
+    several_channels_error,
 )
-from vctlog.recording.raw import Header, RawRecording, exception_summary
+from vctlog.recording.channels import CRANK_CHANNELS, CTRL_CHANNELS, DUTY_CHANNELS, UNITS
+from vctlog.recording.names import FileChannel, name_regex
+from vctlog.recording.raw import Header, OtherRaster, RawRecording, exception_summary
+from vctlog.recording.units import UnitError, conversion
 from vctlog.recording.types import Recording
 
 DutyUnit = Literal["1", "%"]
@@ -55,25 +63,28 @@ _NUMERIC_DATA_TYPES = {
     v4c.DATA_TYPE_REAL_MOTOROLA,
 }
 _REAL_DATA_TYPES = {v4c.DATA_TYPE_REAL_INTEL, v4c.DATA_TYPE_REAL_MOTOROLA}
+_MASTER_TYPES = {v4c.CHANNEL_TYPE_MASTER, v4c.CHANNEL_TYPE_VIRTUAL_MASTER}
 
 
-def read_mdf(path: Path, data: bytes) -> RawRecording:
-    """The rasters and header of the MDF4 file ``path`` whose bytes are ``data``.
+def read_mdf(path: Path, data: bytes, channel_map: ChannelMap = NO_MAP) -> RawRecording:
+    """The rasters and header of the MDF4 file ``path`` whose bytes are ``data``, its channels
+    named as ``channel_map`` says.
 
-    Raises BadRecording for an unreadable file or a layout other than the one above.
+    Raises BadRecording for an unreadable file or a layout other than the one above, and
+    ChannelMapError where the map's names do not fit the file.
     """
     try:
         mdf = MDF(io.BytesIO(data))
     except Exception as exc:  # asammdf fails on damaged files with whatever error it meets
         _release_half_built(exc)
-        raise BadRecording(path, f"unreadable MDF4 ({exception_summary(exc)})") from None
+        raise BadRecording(path, f"unreadable MDF4 ({exception_summary(exc, path.name)})") from None
     with mdf:
         try:
-            return _read_open_mdf(mdf, path)
+            return _read_open_mdf(mdf, path, channel_map)
         except BadRecording:
             raise
         except Exception as exc:
-            raise BadRecording(path, f"unreadable MDF4 ({exception_summary(exc)})") from None
+            raise BadRecording(path, f"unreadable MDF4 ({exception_summary(exc, path.name)})") from None
 
 
 def write_mdf(rec: Recording, f: BinaryIO, duty_unit: DutyUnit = "1") -> None:
@@ -113,113 +124,188 @@ def _release_half_built(exc: BaseException) -> None:
         tb = tb.tb_next
 
 
-def _read_open_mdf(mdf: MDF, path: Path) -> RawRecording:
+@dataclass(frozen=True)
+class _Located:
+    """Where one of vctlog's channels lies in the file."""
+
+    group: int
+    index: int
+    label: str
+    """Its name in the file."""
+
+
+def _read_open_mdf(mdf: MDF, path: Path, channel_map: ChannelMap) -> RawRecording:
     if not str(mdf.version).startswith("4"):
         raise BadRecording(path, f"not MDF4 (MDF version {mdf.version})")
-    crank_group, ctrl_group = _raster_groups(mdf, path)
+    found = _file_channels(mdf)
+    located = _located(mdf, path, channel_map)
+    crank_group, ctrl_group = _raster_groups(located, path)
     notes: list[str] = []
-    crank = _group_frame(mdf, crank_group, CRANK_CHANNELS, "crank", path, notes)
-    ctrl = _group_frame(mdf, ctrl_group, CTRL_CHANNELS, "ctrl", path, notes)
-    header = _header(mdf, notes)
+    by_group: dict[int, dict[str, _Located]] = {}
+    for name, where in located.items():
+        by_group.setdefault(where.group, {})[name] = where
+    frames = {crank_group: pl.DataFrame({"time_s": []}), ctrl_group: pl.DataFrame({"time_s": []})}
+    elsewhere: dict[str, OtherRaster] = {}
+    for group, channels in sorted(by_group.items()):
+        time_s, columns = _group_columns(mdf, group, channels, path, channel_map, notes)
+        if group in (crank_group, ctrl_group):
+            own = CRANK_CHANNELS if group == crank_group else CTRL_CHANNELS
+            frames[group] = pl.DataFrame({"time_s": time_s, **{n: v for n, v in columns.items() if n in own}})
+            columns = {n: v for n, v in columns.items() if n not in own}
+        for name, values in columns.items():
+            elsewhere[name] = OtherRaster(time_s, values, _group_label(mdf, group))
     return RawRecording(
-        crank=crank, ctrl=ctrl, crank_file=path, ctrl_file=path, header=header, notes=tuple(notes)
+        crank=frames[crank_group],
+        ctrl=frames[ctrl_group],
+        crank_file=path,
+        ctrl_file=path,
+        header=_header(mdf, notes),
+        notes=tuple(notes),
+        elsewhere=elsewhere,
+        crank_found=found,
+        ctrl_found=found,
     )
 
 
-def _groups_of(mdf: MDF, name: str) -> list[int]:
-    return [g for g, _ in mdf.channels_db.get(name, ())]
+def _file_channels(mdf: MDF) -> tuple[FileChannel, ...]:
+    """Every channel of the file but the time masters, once per name (only the channel blocks
+    are read, no data)."""
+    seen: dict[str, FileChannel] = {}
+    for grp in mdf.groups:
+        for channel in grp.channels:
+            if channel.channel_type not in _MASTER_TYPES and channel.name not in seen:
+                seen[channel.name] = FileChannel(channel.name, (channel.unit or "").strip())
+    return tuple(seen.values())
 
 
-def _raster_groups(mdf: MDF, path: Path) -> tuple[int, int]:
-    """Indices of the crank group (holding crank_deg) and the ctrl group (holding the duties)."""
-    if not any(name in mdf.channels_db for names in ACTUATOR_CHANNELS.values() for name in names):
-        prefixes = " nor ".join(f"{p}_*" for p in ACTUATORS.values())
-        raise BadRecording(path, f"no actuator channels: neither {prefixes}")
-    crank_groups = _groups_of(mdf, "crank_deg")
-    if not crank_groups:
-        raise BadRecording(path, "required channel crank_deg missing")
-    if len(crank_groups) > 1:
-        raise BadRecording(
-            path, f"crank_deg appears in channel groups {_listed(crank_groups)}; expected one"
-        )
-    crank = crank_groups[0]
-    duty_groups = sorted({g for name in DUTY_CHANNELS for g in _groups_of(mdf, name)})
-    if not duty_groups:
-        names = " nor ".join(DUTY_CHANNELS)
-        raise BadRecording(path, f"no ctrl group: neither {names} found")
-    if crank in duty_groups:
-        raise BadRecording(
-            path,
-            f"the duty shares channel group {crank} with crank_deg: the crank raster needs a "
-            "channel group of its own with its own time master",
-        )
+def _located(mdf: MDF, path: Path, channel_map: ChannelMap) -> dict[str, _Located]:
+    """Where each of vctlog's channels that the file holds lies. A name found in several groups
+    is taken from its raster's group (the crank angle's for crank channels, the duty's for ctrl
+    channels) when it lies there once."""
+    located: dict[str, _Located] = {}
+    for name in ("crank_deg", *DUTY_CHANNELS):
+        where = _locate(mdf, name, None, path, channel_map)
+        if where is not None:
+            located[name] = where
+    crank = located["crank_deg"].group if "crank_deg" in located else None
+    duty = next((located[n].group for n in DUTY_CHANNELS if n in located), None)
+    for name in CRANK_CHANNELS + CTRL_CHANNELS:
+        if name not in located:
+            where = _locate(mdf, name, crank if name in CRANK_CHANNELS else duty, path, channel_map)
+            if where is not None:
+                located[name] = where
+    by_channel: dict[tuple[int, int], str] = {}
+    for name, where in located.items():
+        other = by_channel.setdefault((where.group, where.index), name)
+        if other != name:
+            raise same_channel_error(channel_map, other, name, where.label, path)
+    return located
+
+
+def _locate(mdf: MDF, name: str, preferred: int | None, path: Path, channel_map: ChannelMap) -> _Located | None:
+    """Where the channel ``name`` lies (None when the file has none, and the map does not name
+    it), found by asammdf's channel search for the map's name or glob."""
+    hits = mdf.search(name_regex(channel_map.pattern(name)), mode="regex")
+    entries = sorted({
+        entry for hit in hits for entry in mdf.channels_db[hit]
+        if mdf.groups[entry[0]].channels[entry[1]].channel_type not in _MASTER_TYPES
+    })
+    if not entries:
+        if channel_map.is_mapped(name):
+            raise missing_channels_error(channel_map, [name], path, _file_channels(mdf))
+        return None
+    if len(entries) > 1:
+        # one channel logged in several groups is taken from its raster's group; several
+        # channels that the name or glob matches are the map's ambiguity, never resolved here
+        names = {mdf.groups[g].channels[i].name for g, i in entries}
+        mine = [e for e in entries if e[0] == preferred]
+        if len(names) > 1 or len(mine) != 1:
+            described = [f"{mdf.groups[g].channels[i].name} ({_group_label(mdf, g)})" for g, i in entries]
+            raise several_channels_error(channel_map, name, path, described)
+        entries = mine
+    group, index = entries[0]
+    return _Located(group, index, mdf.groups[group].channels[index].name)
+
+
+def _group_label(mdf: MDF, group: int) -> str:
+    acq = (mdf.groups[group].channel_group.acq_name or "").strip()
+    return f"channel group {group} ({acq})" if acq else f"channel group {group}"
+
+
+def _raster_groups(located: dict[str, _Located], path: Path) -> tuple[int | None, int | None]:
+    """The crank group (holding crank_deg) and the ctrl group (holding the duties); None for a
+    raster whose defining channel is missing (validation then says what is missing)."""
+    crank = located["crank_deg"].group if "crank_deg" in located else None
+    duty_groups = sorted({located[n].group for n in DUTY_CHANNELS if n in located})
     if len(duty_groups) > 1:
         raise BadRecording(
             path,
             f"duty channels lie in channel groups {_listed(duty_groups)}; expected one ctrl group",
         )
-    return crank, duty_groups[0]
+    ctrl = duty_groups[0] if duty_groups else None
+    if crank is not None and crank == ctrl:
+        raise BadRecording(
+            path,
+            f"the duty shares channel group {crank} with crank_deg: the crank raster needs a "
+            "channel group of its own with its own time master",
+        )
+    return crank, ctrl
 
 
 def _listed(groups: list[int]) -> str:
     return ", ".join(str(g) for g in groups[:-1]) + f" and {groups[-1]}"
 
 
-def _group_frame(
+def _group_columns(
     mdf: MDF,
     group: int,
-    names: tuple[str, ...],
-    raster: str,
+    channels: dict[str, _Located],
     path: Path,
+    channel_map: ChannelMap,
     notes: list[str],
-) -> pl.DataFrame:
-    """The raster in channel group ``group``: time_s (from its master) and the channels found."""
-    wanted: list[tuple[str, int]] = []
-    for name in names:
-        here = [i for g, i in mdf.channels_db.get(name, ()) if g == group]
-        if len(here) > 1:
-            raise BadRecording(path, f"{name} appears {len(here)} times in the {raster} group")
-        if here:
-            wanted.append((name, here[0]))
-        elif name in mdf.channels_db:
-            raise BadRecording(path, f"{name} is not in the {raster} group (channel group {group})")
-    master = _time_master(mdf, group, raster, path)
-    _check_record_count(mdf, group, raster, path)
-    for name, index in wanted + [("time master", master)]:
-        _check_layout(mdf, group, index, name, path)
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Time (s) and the values of ``channels`` (in vctlog's units) in channel group ``group``."""
+    where = _group_label(mdf, group)
+    master, master_unit = _time_master(mdf, group, where, path)
+    _check_record_count(mdf, group, where, path)
+    for name, located in channels.items():
+        _check_layout(mdf, group, located.index, located.label, path)
+    _check_layout(mdf, group, master, "time master", path)
 
-    signals = mdf.select([(name, group, index) for name, index in wanted], copy_master=False)
-    time_s = np.asarray(signals[0].timestamps, dtype=np.float64)
-    columns = {"time_s": time_s}
-    for (name, _), signal in zip(wanted, signals):
-        values = _values(signal, name, time_s.size, path)
-        if name in DUTY_CHANNELS:
-            values = _duty_fraction(values, name, signal.unit, path, notes)
-        else:
-            _check_unit(name, signal.unit, path)
-        columns[name] = values
-    return pl.DataFrame(columns)
+    wanted = list(channels.items())
+    signals = mdf.select([(located.label, group, located.index) for _, located in wanted], copy_master=False)
+    try:
+        to_seconds = conversion(master_unit or "s", "s")
+    except UnitError:
+        raise BadRecording(
+            path, f"the time master of {where} has unit {master_unit!r}; expected a time (s, ms, µs)"
+        ) from None
+    time_s = to_seconds.apply(signals[0].timestamps)
+    columns = {}
+    for (name, located), signal in zip(wanted, signals):
+        values = _values(signal, located.label, time_s.size, path)
+        unit = channel_map.stated_unit(name, (signal.unit or "").strip())
+        columns[name] = contract_values(name, values, unit, path, notes, label=located.label)
+    return time_s, columns
 
 
-def _time_master(mdf: MDF, group: int, raster: str, path: Path) -> int:
+def _time_master(mdf: MDF, group: int, where: str, path: Path) -> tuple[int, str]:
+    """The index of ``group``'s time master and the unit it states."""
     index = mdf.masters_db.get(group)
     channels = mdf.groups[group].channels
     if index is None or not 0 <= index < len(channels):
-        raise BadRecording(path, f"the {raster} group (channel group {group}) has no time master")
+        raise BadRecording(path, f"{where} has no time master")
     master = channels[index]
     if master.channel_type != v4c.CHANNEL_TYPE_MASTER or master.sync_type != v4c.SYNC_TYPE_TIME:
         raise BadRecording(
             path,
-            f"the {raster} group (channel group {group}) has no time master (its master is "
+            f"{where} has no time master (its master is "
             f"{v4c.SYNC_TYPE_TO_STRING.get(master.sync_type, master.sync_type)})",
         )
-    unit = (master.unit or "").strip()
-    if unit and unit.lower() not in UNIT_SPELLINGS["s"]:
-        raise BadRecording(path, f"the {raster} group's time master has unit {unit!r}; expected s")
-    return index
+    return index, (master.unit or "").strip()
 
 
-def _check_record_count(mdf: MDF, group: int, raster: str, path: Path) -> None:
+def _check_record_count(mdf: MDF, group: int, where: str, path: Path) -> None:
     # asammdf sizes its arrays by the group's record count; a corrupt count would have it
     # allocate terabytes. The records must fit in the group's data blocks.
     grp = mdf.groups[group]
@@ -230,8 +316,7 @@ def _check_record_count(mdf: MDF, group: int, raster: str, path: Path) -> None:
     if cg.cycles_nr * (cg.samples_byte_nr + cg.invalidation_bytes_nr) > sum(sizes):
         raise BadRecording(
             path,
-            f"unreadable MDF4 (the {raster} group claims {cg.cycles_nr} records, more than "
-            "its data holds)",
+            f"unreadable MDF4 ({where} claims {cg.cycles_nr} records, more than its data holds)",
         )
 
 
@@ -267,34 +352,6 @@ def _values(signal: Signal, name: str, n: int, path: Path) -> np.ndarray:
     values = samples.astype(np.float64)  # always a copy: asammdf may hand out shared buffers
     if signal.invalidation_bits is not None:
         values[np.asarray(signal.invalidation_bits, dtype=bool)] = np.nan
-    return values
-
-
-def _check_unit(name: str, unit: str, path: Path) -> None:
-    unit = (unit or "").strip()
-    expected = UNITS[name]
-    if unit and unit.lower() not in UNIT_SPELLINGS[expected]:
-        raise BadRecording(path, f"{name} has unit {unit!r}; expected {expected}")
-
-
-def _duty_fraction(
-    values: np.ndarray, name: str, unit: str, path: Path, notes: list[str]
-) -> np.ndarray:
-    unit = (unit or "").strip()
-    if unit in PERCENT_UNITS:
-        notes.append(f"{name} converted from % to a fraction")
-        return values / 100.0
-    if unit.lower() in FRACTION_UNITS:
-        return values
-    finite = values[np.isfinite(values)]
-    peak = float(finite.max()) if finite.size else 0.0
-    if peak > 1.0:
-        what = "has no unit" if not unit else f"has unit {unit!r}, which is not understood,"
-        raise BadRecording(
-            path, f"{name} {what} and reaches {peak:.6g}: percent or fraction? refusing to guess"
-        )
-    if unit:
-        notes.append(f"{name} unit {unit!r} not understood; values within 0–1 read as a fraction")
     return values
 
 

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
+import numpy as np
 import polars as pl
+
+from vctlog.recording.names import FileChannel
 
 
 @dataclass(frozen=True)
@@ -20,12 +25,25 @@ class Header:
 
 
 @dataclass(frozen=True)
+class OtherRaster:
+    """A channel that lies on another raster than its own (e.g. oil temperature at 100 ms):
+    its samples, in vctlog's unit, on that raster's own time."""
+
+    time_s: np.ndarray
+    values: np.ndarray
+    where: str
+    """Where in the file it lies, for messages (e.g. ``channel group 3 (100ms)``)."""
+
+
+@dataclass(frozen=True)
 class RawRecording:
     """Both rasters as read: Float64 columns (NaN or null where the file has no value).
 
-    ``crank`` and ``ctrl`` hold ``time_s`` and whichever CONTRACT channels the file has (duty
-    already as a fraction); ``crank_file``/``ctrl_file`` are the files to name in errors (the same
-    ``.mf4`` for MDF4).
+    ``crank`` and ``ctrl`` hold ``time_s`` and whichever of vctlog's channels the file has on
+    that raster, under vctlog's names and in its units (duty as a fraction); ``elsewhere`` the
+    channels found on other rasters. ``crank_file``/``ctrl_file`` are the files to name in errors
+    (the same ``.mf4`` for MDF4); ``crank_found``/``ctrl_found`` every channel those files hold,
+    as they name them (for the messages about a channel that is missing).
     """
 
     crank: pl.DataFrame
@@ -35,10 +53,20 @@ class RawRecording:
     header: Header = field(default_factory=Header)
     notes: tuple[str, ...] = ()
     """Remarks from reading (e.g. unit conversions)."""
+    elsewhere: Mapping[str, OtherRaster] = field(default_factory=dict)
+    crank_found: tuple[FileChannel, ...] = ()
+    ctrl_found: tuple[FileChannel, ...] = ()
 
 
-def exception_summary(exc: BaseException) -> str:
-    """One short line for an error raised by a file library: its type and first message line."""
+_STREAM_REPR = re.compile(r"<_io\.\w+ object at 0x[0-9a-fA-F]+>")
+
+
+def exception_summary(exc: BaseException, file_name: str = "the file") -> str:
+    """One short line for an error raised by a file library: its type and first message line.
+
+    vctlog hands libraries the bytes it read, so their messages name an in-memory stream
+    (``<_io.BytesIO object at 0x…>``): that is replaced by ``file_name``.
+    """
     lines = str(exc).strip().splitlines()
-    first = lines[0][:160] if lines else ""
+    first = _STREAM_REPR.sub(file_name, lines[0])[:160] if lines else ""
     return f"{type(exc).__name__}: {first}" if first else type(exc).__name__

@@ -2,40 +2,50 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from vctlog.errors import BadRecording
+from vctlog.recording.channel_map import NO_MAP, ChannelMap
 from vctlog.recording.locate import recording_files, source_digest
 from vctlog.recording.mdf import read_mdf
 from vctlog.recording.raw import exception_summary
 from vctlog.recording.tables import read_pair
-from vctlog.recording.types import Recording, RecordingMeta
+from vctlog.recording.types import Recording, RecordingMeta, recording_stem
 from vctlog.recording.validate import ValidationSettings, validated
 
 _DEFAULT_SETTINGS = ValidationSettings()
 
 
-def read_recording(path: str | Path, settings: ValidationSettings = _DEFAULT_SETTINGS) -> Recording:
-    """The recording ``path`` names (an ``.mf4``, either file of a pair, or a pair's stem).
+def read_recording(
+    path: str | Path,
+    settings: ValidationSettings = _DEFAULT_SETTINGS,
+    channel_map: ChannelMap | None = None,
+) -> Recording:
+    """The recording ``path`` names (an ``.mf4``, either file of a pair, or a pair's stem), its
+    channels named, scaled and identified as ``channel_map`` says (vctlog's own names when None).
 
     Each file is read once: its bytes are both parsed and digested, so ``meta.sha256`` is the
     digest of exactly what was read. Raises BadRecording (the file and one reason) when the
-    recording cannot be used.
+    recording cannot be used, and ChannelMapError (the map file and the problem) where the map
+    does not fit it.
     """
+    channel_map = NO_MAP if channel_map is None else channel_map
     files = recording_files(path)
     contents = tuple(_read_bytes(p) for p in files.data_files)
     if files.form == "mf4":
-        raw = read_mdf(files.source, contents[0])
+        raw = read_mdf(files.source, contents[0], channel_map)
     else:
-        raw = read_pair(files, *contents)
+        raw = read_pair(files, *contents, channel_map)
+    header, notes = channel_map.identified(raw.header, recording_stem(files.source.name))
     meta = RecordingMeta(
         source=files.source,
         sha256=source_digest(contents),
-        engine_id=raw.header.engine_id,
-        bench_id=raw.header.bench_id,
-        started_at=raw.header.started_at,
+        engine_id=header.engine_id,
+        bench_id=header.bench_id,
+        started_at=header.started_at,
     )
-    return validated(raw, meta, settings)
+    return validated(replace(raw, notes=raw.notes + notes), meta, settings, channel_map)
 
 
 def _read_bytes(path: Path) -> bytes:

@@ -1,13 +1,18 @@
 """Bench recordings as a Parquet or CSV pair, plus the pair's optional ``meta.json``.
 
 ``<stem>.crank.<ext>`` and ``<stem>.ctrl.<ext>`` each hold ``time_s`` (float64 s) and their
-raster's channels; these forms carry no units, so duty is a fraction. ``<stem>.meta.json`` is an
-object with ``engine_id``, ``bench_id`` (strings) and ``started_at`` (ISO 8601 with a UTC
-offset), each optional or null.
+raster's channels, named as a channel map says (vctlog's own names without one). Parquet carries
+no units, so its channels are in vctlog's units (duty a fraction) unless the map's ``[units]``
+says otherwise. A CSV is UTF-8, comma-separated with a decimal point and one header row, unless
+the map's ``[csv]`` table gives another dialect (separator, decimal comma, a units row under the
+header, an encoding); a byte-order mark and CRLF line ends are read as they come.
+``<stem>.meta.json`` is an object with ``engine_id``, ``bench_id`` (strings) and ``started_at``
+(ISO 8601 with a UTC offset), each optional or null.
 """
 
 from __future__ import annotations
 
+import codecs
 import io
 import json
 from datetime import datetime
@@ -18,53 +23,199 @@ import polars as pl
 from polars.exceptions import PanicException
 
 from vctlog.errors import BadRecording
+from vctlog.recording.channel_map import (
+    NO_MAP,
+    ChannelMap,
+    CsvDialect,
+    contract_values,
+    missing_channels_error,
+    same_channel_error,
+    several_channels_error,
+)
 from vctlog.recording.channels import CRANK_CHANNELS, CTRL_CHANNELS
 from vctlog.recording.locate import Form, RecordingFiles
+from vctlog.recording.names import FileChannel, matching_names
 from vctlog.recording.raw import Header, RawRecording, exception_summary
 
 _FORM_NAMES = {"parquet": "Parquet", "csv": "CSV"}
+_BOMS = ((codecs.BOM_UTF8, "utf-8-sig"), (codecs.BOM_UTF16_LE, "utf-16"), (codecs.BOM_UTF16_BE, "utf-16"))
+_SEPARATORS = (",", ";", "\t", "|")
 
 
-def read_pair(files: RecordingFiles, crank_data: bytes, ctrl_data: bytes) -> RawRecording:
-    """The rasters of the pair ``files`` (file contents given) and its meta.json, if any."""
+def read_pair(
+    files: RecordingFiles, crank_data: bytes, ctrl_data: bytes, channel_map: ChannelMap = NO_MAP
+) -> RawRecording:
+    """The rasters of the pair ``files`` (file contents given), its channels named as
+    ``channel_map`` says, and its meta.json, if any."""
     assert files.ctrl is not None and files.meta is not None
-    crank = read_table(files.source, crank_data, files.form, CRANK_CHANNELS)
-    ctrl = read_table(files.ctrl, ctrl_data, files.form, CTRL_CHANNELS)
+    notes: list[str] = []
+    crank, crank_found = read_table(files.source, crank_data, files.form, CRANK_CHANNELS, channel_map, notes)
+    ctrl, ctrl_found = read_table(files.ctrl, ctrl_data, files.form, CTRL_CHANNELS, channel_map, notes)
     header = read_meta_json(files.meta) if files.meta.is_file() else Header()
     return RawRecording(
-        crank=crank, ctrl=ctrl, crank_file=files.source, ctrl_file=files.ctrl, header=header
+        crank=crank,
+        ctrl=ctrl,
+        crank_file=files.source,
+        ctrl_file=files.ctrl,
+        header=header,
+        notes=tuple(notes),
+        crank_found=crank_found,
+        ctrl_found=ctrl_found,
     )
 
 
-def read_table(path: Path, data: bytes, form: Form, channels: tuple[str, ...]) -> pl.DataFrame:
-    """``time_s`` and those of ``channels`` the table has, as Float64 (other columns dropped)."""
-    if form == "csv" and data and not data.endswith(b"\n"):
-        # A CSV has no footer: an incomplete last line is the one sign of a cut-off file.
-        raise BadRecording(path, "truncated CSV (the last line has no line end)")
-    try:
-        if form == "parquet":
-            table = pl.read_parquet(io.BytesIO(data))
-        else:
-            table = pl.read_csv(io.BytesIO(data), infer_schema=False)
-    except (Exception, PanicException) as exc:  # damaged files raise many kinds, even panics
-        raise BadRecording(
-            path, f"unreadable {_FORM_NAMES[form]} ({exception_summary(exc)})"
-        ) from None
-    names = [c for c in ("time_s",) + channels if c in table.columns]
-    table = table.select(names)
+def read_table(
+    path: Path,
+    data: bytes,
+    form: Form,
+    channels: tuple[str, ...],
+    channel_map: ChannelMap = NO_MAP,
+    notes: list[str] | None = None,
+) -> tuple[pl.DataFrame, tuple[FileChannel, ...]]:
+    """``time_s`` and those of ``channels`` the table has, as Float64 in vctlog's units and
+    under vctlog's names (other columns dropped); and every column the file has, as it names
+    them. Unit conversions are noted in ``notes``."""
+    notes = [] if notes is None else notes
     if form == "csv":
-        return _parsed_csv(table, path)
+        table, units = _csv_cells(path, data, channel_map.csv)
+    else:
+        table, units = _parquet_table(path, data), {}
+    found = tuple(FileChannel(c, units.get(c, "")) for c in table.columns)
+    chosen = _chosen_columns(table.columns, ("time_s",) + channels, channel_map, path, found)
+    table = table.select([pl.col(column).alias(name) for name, column in chosen.items()])
+    if form == "csv":
+        table = _parsed_csv(table, path, channel_map.csv.decimal)
     for name, dtype in table.schema.items():
-        if name == "time_s" and dtype != pl.Float64:
+        stated = channel_map.stated_unit(name, units.get(chosen[name], ""))
+        if name == "time_s" and dtype != pl.Float64 and not stated:
             raise BadRecording(path, f"time_s must be float64 seconds, not {dtype}")
         if not dtype.is_numeric():
             raise BadRecording(path, f"{name} is not numeric ({dtype})")
-    return table.cast(pl.Float64)
+    columns = {
+        name: contract_values(
+            name,
+            table[name].cast(pl.Float64).to_numpy(),
+            channel_map.stated_unit(name, units.get(column, "")),
+            path,
+            notes,
+            label=column,
+            units_stated=form == "csv" and channel_map.csv.units_row,
+        )
+        for name, column in chosen.items()
+    }
+    return pl.DataFrame(columns, schema={name: pl.Float64 for name in columns}), found
 
 
-def _parsed_csv(table: pl.DataFrame, path: Path) -> pl.DataFrame:
+def _parquet_table(path: Path, data: bytes) -> pl.DataFrame:
+    try:
+        return pl.read_parquet(io.BytesIO(data))
+    except (Exception, PanicException) as exc:  # damaged files raise many kinds, even panics
+        raise BadRecording(path, f"unreadable Parquet ({exception_summary(exc, path.name)})") from None
+
+
+def _csv_cells(path: Path, data: bytes, dialect: CsvDialect) -> tuple[pl.DataFrame, dict[str, str]]:
+    """The CSV's cells as text, and the unit of each column its units row states."""
+    utf8 = _utf8(path, data, dialect.encoding)
+    if utf8 and not utf8.endswith(b"\n"):
+        # A CSV has no footer: an incomplete last line is the one sign of a cut-off file.
+        raise BadRecording(path, "truncated CSV (the last line has no line end)")
+    _check_header(path, utf8.split(b"\n", 1)[0].decode("utf-8").rstrip("\r"), dialect)
+    try:
+        table = pl.read_csv(io.BytesIO(utf8), separator=dialect.separator, infer_schema=False)
+    except (Exception, PanicException) as exc:
+        raise BadRecording(path, f"unreadable CSV ({exception_summary(exc, path.name)})") from None
+    units: dict[str, str] = {}
+    if dialect.units_row:
+        if table.height == 0:
+            raise BadRecording(path, "CSV ends before its units row (the map's [csv] units_row)")
+        units = {c: (u or "").strip() for c, u in table.row(0, named=True).items()}
+        table = table.slice(1)
+    return table, units
+
+
+def _utf8(path: Path, data: bytes, encoding: str) -> bytes:
+    """``data`` as UTF-8 without a byte-order mark: decoded by its byte-order mark if it has
+    one, else as ``encoding``."""
+    for bom, codec in _BOMS:
+        if data.startswith(bom):
+            encoding = codec
+            break
+    else:
+        if codecs.lookup(encoding).name == "utf-8" and b"\x00" in data[:4096]:
+            raise BadRecording(
+                path,
+                "CSV holds NUL bytes: UTF-16 without a byte-order mark? (set encoding = "
+                '"utf-16-le" in the channel map\'s [csv])',
+            )
+    try:
+        text = data.decode(encoding)
+    except UnicodeDecodeError as exc:
+        raise BadRecording(
+            path,
+            f"CSV is not {encoding} text (byte 0x{data[exc.start]:02x} at offset {exc.start}; "
+            "set its encoding in the channel map's [csv])",
+        ) from None
+    return data if encoding == "utf-8" else text.encode("utf-8")
+
+
+def _check_header(path: Path, first: str, dialect: CsvDialect) -> None:
+    """Refuse a first line that is no header of this dialect, saying why."""
+    sep = dialect.separator
+    if not first.strip():
+        return  # an empty file: polars says so
+    if sep not in first:
+        for other in _SEPARATORS:
+            if other != sep and other in first:
+                raise BadRecording(
+                    path,
+                    f"CSV columns are separated by {other!r}, not {sep!r} (set separator = "
+                    f"{json.dumps(other)} in the channel map's [csv])",
+                )
+    cells = [c.strip().replace(dialect.decimal, ".") for c in first.split(sep)]
+    if all(_is_number(c) for c in cells):
+        raise BadRecording(
+            path, f"CSV has no header row: its first line is numbers ({first[:40]!r}), not column names"
+        )
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _chosen_columns(
+    columns: list[str],
+    names: tuple[str, ...],
+    channel_map: ChannelMap,
+    path: Path,
+    found: tuple[FileChannel, ...],
+) -> dict[str, str]:
+    """vctlog name → the file's column, for each of ``names`` the file has."""
+    chosen: dict[str, str] = {}
+    for name in names:
+        hits = matching_names(columns, channel_map.pattern(name))
+        if not hits:
+            if channel_map.is_mapped(name):
+                raise missing_channels_error(channel_map, [name], path, found)
+            continue
+        if len(hits) > 1:
+            raise several_channels_error(channel_map, name, path, hits)
+        other = next((n for n, c in chosen.items() if c == hits[0]), None)
+        if other is not None:
+            raise same_channel_error(channel_map, other, name, hits[0], path)
+        chosen[name] = hits[0]
+    return chosen
+
+
+def _parsed_csv(table: pl.DataFrame, path: Path, decimal: str) -> pl.DataFrame:
     text = table.with_columns(pl.all().str.strip_chars())
-    parsed = text.cast(pl.Float64, strict=False)
+    numbers = text
+    if decimal != ".":
+        numbers = text.with_columns(pl.all().str.replace(decimal, ".", literal=True))
+    parsed = numbers.cast(pl.Float64, strict=False)
     for name in parsed.columns:
         failed = (parsed[name].is_null() & text[name].is_not_null() & (text[name] != "")).arg_true()
         if failed.len():

@@ -1,4 +1,4 @@
-"""The one in-memory form of a bench recording (CONTRACT §1), whatever file it came from."""
+"""The one in-memory form of a bench recording, whatever file it came from."""
 
 from __future__ import annotations
 

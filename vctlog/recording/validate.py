@@ -1,4 +1,4 @@
-"""Validation of a bench recording (CONTRACT §1): structure, time, plausible ranges, dropouts.
+"""Validation of a bench recording: structure, time, plausible ranges, dropouts.
 
 Uncompressed MDF4 has no checksum, so corrupt bytes read back silently: every value is
 range-checked, and the crank raster's event angles and times are checked against each other, so
@@ -8,12 +8,15 @@ Dropouts (NaN/inf, or null in Parquet/CSV) shorter than ``max_dropout_s`` are br
 in the ``bridged`` column: on the crank raster the readings are left null (the estimator skips
 them); on the ctrl raster values are held from the last good row (the first good one for a
 leading dropout). A dropout's length is the time from its first bad row to the next good row,
-so n bad rows on a 10 ms raster last n·10 ms.
+so n bad rows on a 10 ms raster last n·10 ms. Gaps are measured alike and refused at the same
+length: missing crank events from where the first of them was due to the next event logged,
+missing ctrl ticks beyond the one tick expected, and the stretches without samples of a channel
+logged on another raster (:mod:`vctlog.recording.rasters`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +24,16 @@ import polars as pl
 
 from vctlog import ACTUATORS
 from vctlog.errors import BadRecording
+from vctlog.recording.channel_map import (
+    MAPPABLE,
+    NO_MAP,
+    ChannelMap,
+    foreign_channels_reason,
+    missing_channels_error,
+)
 from vctlog.recording.channels import ACTUATOR_CHANNELS, CRANK_CHANNELS, CTRL_CHANNELS
-from vctlog.recording.raw import RawRecording
+from vctlog.recording.rasters import held, interpolated, longest_gap
+from vctlog.recording.raw import OtherRaster, RawRecording
 from vctlog.recording.types import CRANK_COLUMNS, CTRL_COLUMNS, Recording, RecordingMeta
 
 _EPS_S = 1e-9
@@ -63,26 +74,40 @@ class ValidationSettings:
         return None
 
 
-def validated(raw: RawRecording, meta: RecordingMeta, settings: ValidationSettings) -> Recording:
-    """The Recording that ``raw`` holds, checked and with short dropouts bridged.
+def validated(
+    raw: RawRecording,
+    meta: RecordingMeta,
+    settings: ValidationSettings,
+    channel_map: ChannelMap = NO_MAP,
+) -> Recording:
+    """The Recording that ``raw`` holds, checked and with short dropouts bridged; channels found
+    on other rasters are brought onto their own (:mod:`vctlog.recording.rasters`).
 
-    Raises BadRecording (naming the raster's file and one reason) for the first problem found.
+    Raises BadRecording (naming the raster's file and one reason) for the first problem found;
+    a ChannelMapError naming ``channel_map``'s file when a channel the map should name is missing.
     """
-    actuators = _actuators_present(raw)
+    actuators = _checked_presence(raw, channel_map)
     crank_names = CRANK_COLUMNS[1:] + tuple(c for c in CRANK_CHANNELS if _wanted(c, actuators))
     ctrl_names = tuple(c for c in CTRL_CHANNELS if c in CTRL_COLUMNS or _wanted(c, actuators))
-    _require_channels(raw.crank, crank_names, "crank", raw.crank_file)
-    _require_channels(raw.ctrl, ctrl_names, "ctrl", raw.ctrl_file)
 
     notes = list(raw.notes)
-    crank_t = _checked_time(raw.crank, "crank", raw.crank_file)
-    ctrl_t = _checked_time(raw.ctrl, "ctrl", raw.ctrl_file)
+    crank_t = _checked_time(raw.crank["time_s"].to_numpy(), "crank raster", raw.crank_file)
+    ctrl_t = _checked_time(raw.ctrl["time_s"].to_numpy(), "ctrl raster", raw.ctrl_file)
     if crank_t[-1] < ctrl_t[0] or ctrl_t[-1] < crank_t[0]:
         raise BadRecording(
             raw.crank_file,
             f"crank raster (t={crank_t[0]:.2f}…{crank_t[-1]:.2f} s) and ctrl raster "
             f"(t={ctrl_t[0]:.2f}…{ctrl_t[-1]:.2f} s) do not overlap",
         )
+    crank_frame, ctrl_frame = raw.crank, raw.ctrl
+    for name, other in raw.elsewhere.items():
+        if name in CRANK_CHANNELS:
+            values = _onto_raster(name, other, crank_t, "crank events", settings, raw.crank_file, notes)
+            crank_frame = crank_frame.with_columns(pl.Series(name, values, dtype=pl.Float64))
+        else:
+            values = _onto_raster(name, other, ctrl_t, "ctrl ticks", settings, raw.ctrl_file, notes)
+            ctrl_frame = ctrl_frame.with_columns(pl.Series(name, values, dtype=pl.Float64))
+    raw = replace(raw, crank=crank_frame, ctrl=ctrl_frame, elsewhere={})
     crank = _validated_crank(raw, crank_t, crank_names, settings, notes)
     ctrl = _validated_ctrl(raw, ctrl_t, ctrl_names, settings, notes)
     return Recording(crank=crank, ctrl=ctrl, meta=meta, notes=tuple(notes))
@@ -92,41 +117,88 @@ def _wanted(channel: str, actuators: tuple[str, ...]) -> bool:
     return any(channel in ACTUATOR_CHANNELS[a] for a in actuators)
 
 
-def _actuators_present(raw: RawRecording) -> tuple[str, ...]:
-    columns = set(raw.crank.columns) | set(raw.ctrl.columns)
-    present = tuple(a for a in ACTUATORS if columns & set(ACTUATOR_CHANNELS[a]))
-    if not present:
-        prefixes = " nor ".join(f"{p}_*" for p in ACTUATORS.values())
-        raise BadRecording(raw.crank_file, f"no actuator channels: neither {prefixes}")
-    return present
-
-
-def _require_channels(frame: pl.DataFrame, names: tuple[str, ...], raster: str, file: Path) -> None:
-    for name in ("time_s",) + names:
-        if name not in frame.columns:
-            raise BadRecording(file, f"required channel {name} missing from the {raster} raster")
-
-
-def _checked_time(frame: pl.DataFrame, raster: str, file: Path) -> np.ndarray:
-    """The raster's time_s (s), which must be finite and strictly increasing over ≥ 2 rows."""
-    if frame.height < 2:
-        raise BadRecording(
-            file, f"{raster} raster has {frame.height} row(s); at least 2 are needed"
+def _checked_presence(raw: RawRecording, channel_map: ChannelMap) -> tuple[str, ...]:
+    """The actuators ``raw`` holds; refuses a raster that lacks a channel it needs (every
+    actuator's when it holds none)."""
+    found = set(raw.crank.columns) | set(raw.ctrl.columns) | set(raw.elsewhere)
+    actuators = tuple(a for a in ACTUATORS if found & set(ACTUATOR_CHANNELS[a]))
+    needed = actuators or tuple(ACTUATORS)
+    missing: dict[str, list[str]] = {}
+    for raster, frame, names in (("crank", raw.crank, CRANK_CHANNELS), ("ctrl", raw.ctrl, CTRL_CHANNELS)):
+        here = set(frame.columns) | set(raw.elsewhere)
+        required = ("time_s",) + tuple(
+            c for c in names if c in CRANK_COLUMNS + CTRL_COLUMNS or _wanted(c, needed)
         )
-    t = frame["time_s"].to_numpy()
+        missing[raster] = [c for c in required if c not in here]
+    if raw.crank_file == raw.ctrl_file:  # one file (MDF4): one message for all it lacks
+        missing = {"crank": missing["crank"] + missing["ctrl"], "ctrl": []} if missing["crank"] else missing
+    for raster, names in missing.items():
+        if names:
+            _refuse_missing(raw, names, raster, channel_map, no_actuator=not actuators)
+    return actuators
+
+
+def _refuse_missing(
+    raw: RawRecording, missing: list[str], raster: str, channel_map: ChannelMap, no_actuator: bool
+) -> None:
+    """Refuse a raster lacking the channels ``missing``: the map's error with a map; without
+    one, for a file named in foreign names, what it lacks, the closest it has, what it holds."""
+    file, found = (
+        (raw.crank_file, raw.crank_found) if raster == "crank" else (raw.ctrl_file, raw.ctrl_found)
+    )
+    if channel_map.path is not None:
+        raise missing_channels_error(channel_map, missing, file, found)
+    if any(c.name not in MAPPABLE for c in found):
+        raise BadRecording(file, foreign_channels_reason(missing, found))
+    if no_actuator:
+        prefixes = " nor ".join(f"{p}_*" for p in ACTUATORS.values())
+        raise BadRecording(file, f"no actuator channels: neither {prefixes}")
+    raise BadRecording(file, f"required channel {missing[0]} missing from the {raster} raster")
+
+
+def _checked_time(t: np.ndarray, raster: str, file: Path) -> np.ndarray:
+    """The raster's time_s (s), which must be finite and strictly increasing over ≥ 2 rows."""
+    if t.size < 2:
+        raise BadRecording(file, f"{raster} has {t.size} row(s); at least 2 are needed")
     bad = np.flatnonzero(~np.isfinite(t))
     if bad.size:
         value = "NaN" if np.isnan(t[bad[0]]) else t[bad[0]]
-        raise BadRecording(file, f"{raster} raster: time_s is {value} at index {bad[0]}")
+        raise BadRecording(file, f"{raster}: time_s is {value} at index {bad[0]}")
     back = np.flatnonzero(np.diff(t) <= 0)
     if back.size:
         i = int(back[0]) + 1
         raise BadRecording(
             file,
-            f"{raster} raster: time_s is not strictly increasing at index {i} "
+            f"{raster}: time_s is not strictly increasing at index {i} "
             f"(t={t[i]:.6g} s after t={t[i - 1]:.6g} s)",
         )
     return t
+
+
+def _onto_raster(
+    name: str,
+    other: OtherRaster,
+    t: np.ndarray,
+    onto: str,
+    settings: ValidationSettings,
+    file: Path,
+    notes: list[str],
+) -> np.ndarray:
+    """The channel ``name`` from its own raster ``other`` on the times ``t`` of its raster."""
+    t_src = _checked_time(other.time_s, f"{name}'s raster ({other.where})", file)
+    gap = longest_gap(t_src, t)
+    if gap.skipped_s >= settings.max_dropout_s - _EPS_S:
+        raise BadRecording(
+            file,
+            f"{name} ({other.where}) has no sample for {gap.length_s:.2f} s after "
+            f"t={gap.after_s:.2f} s (its interval is {gap.interval_s * 1e3:.3g} ms; gaps of "
+            f"{settings.max_dropout_s:g} s or more are not bridged)",
+        )
+    how = "interpolated linearly onto" if onto == "crank events" else "held onto"
+    notes.append(f"{name} from {other.where} (every {gap.interval_s * 1e3:.3g} ms), {how} the {onto}")
+    if onto == "crank events":
+        return interpolated(t_src, other.values, t)
+    return held(t_src, other.values, t)
 
 
 @dataclass(frozen=True)
@@ -222,6 +294,19 @@ def _validated_crank(
 
     events = _checked_events(columns["crank_deg"], t, columns["engine_speed_rpm"], settings, file)
     missing = events - 1
+    # Missing events last from where the first of them was due to the next event logged, the
+    # same measure as a dropout's, and are refused at the same length.
+    dt = np.diff(t)
+    missed_s = dt * missing / events
+    long = np.flatnonzero(missed_s >= settings.max_dropout_s - _EPS_S)
+    if long.size:
+        i = long[0]
+        raise BadRecording(
+            file,
+            f"crank raster has no events for {missed_s[i]:.2f} s after t={t[i]:.2f} s "
+            f"({int(missing[i])} crank events missing; only gaps shorter than "
+            f"{settings.max_dropout_s:g} s are bridged)",
+        )
     if missing.any():
         gaps = np.flatnonzero(missing)
         worst = gaps[np.argmax(missing[gaps])]
