@@ -12,6 +12,7 @@ from vctlog import ACTUATORS
 from vctlog.channels import read_channels
 from vctlog.cli import main
 from vctlog.ingest import channel_frames
+from vctlog.recording import recording_sha256
 from vctlog.sim import SimConfig, simulate
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
@@ -61,14 +62,19 @@ def test_position_error_below_sensor_noise_and_innovations_consistent(estimated,
 
 
 def test_ingest_every_fixture_form(tmp_path):
-    sources = [FIXTURES / "steps_hot_a.mf4", FIXTURES / "steps_hot_b.crank.csv", FIXTURES / "steps_hot_b"]
-    for i, src in enumerate(sources):
+    # a pair's stem or either half stands for the pair, which its crank file names
+    sources = {FIXTURES / "steps_hot_a.mf4": "steps_hot_a.mf4",
+               FIXTURES / "steps_hot_b.crank.csv": "steps_hot_b.crank.csv",
+               FIXTURES / "steps_hot_b.ctrl.csv": "steps_hot_b.crank.csv",
+               FIXTURES / "steps_hot_b": "steps_hot_b.crank.csv"}
+    for i, (src, source_name) in enumerate(sources.items()):
         out = tmp_path / f"o{i}"
         assert main(["ingest", str(src), "--out", str(out), "--quiet"]) == 0
         ch = read_channels(out / "channels.mcap")
         assert set(ch.actuators) == {"inlet", "exhaust"}
         assert len(ch.engine) == 10_000 and len(ch.actuators["inlet"]) == 10_000
-        assert ch.metadata["source"] == src.name if src.suffix else True
+        assert ch.metadata["source"] == source_name
+        assert ch.metadata["sha256"] == recording_sha256(src)
         assert [p.name for p in out.iterdir()] == ["channels.mcap"]
 
 

@@ -154,30 +154,44 @@ def test_round_trip_keeps_values_and_metadata(tmp_path, fmt):
     assert got.actuators == ("inlet", "exhaust")
 
 
+CONTRACT_CRANK = ["time_s", "crank_deg", "engine_speed_rpm", "ivo_deg", "evo_deg", "bridged"]
+CONTRACT_CTRL = ["time_s", "ivo_ref_deg", "evo_ref_deg", "ivo_duty", "evo_duty", "map_kpa",
+                 "oil_temp_c", "bridged"]
+
+
 @pytest.mark.parametrize("fmt", FORMS)
-def test_output_frames_have_the_contract_columns_and_dtypes(tmp_path, fmt):
-    got = read_recording(write_recording(synthetic(), tmp_path / "r", fmt)[0])
-    assert got.crank.columns == [
-        "time_s",
-        "crank_deg",
-        "engine_speed_rpm",
-        "ivo_deg",
-        "evo_deg",
-        "bridged",
-    ]
-    assert got.ctrl.columns == [
-        "time_s",
-        "ivo_ref_deg",
-        "evo_ref_deg",
-        "ivo_duty",
-        "evo_duty",
-        "map_kpa",
-        "oil_temp_c",
-        "bridged",
-    ]
+def test_frames_come_in_contract_order_and_float64_whatever_the_file_holds(tmp_path, fmt):
+    """A file with its columns in another order and stored as float32 / integers: the frames
+    still have the contract's columns, in its order, as Float64, with the file's values."""
+    rec = synthetic()
+    crank = rec.crank.drop("bridged").select(list(reversed(CONTRACT_CRANK[:-1])))
+    crank = crank.with_columns(pl.col("crank_deg").cast(pl.Int64), pl.col("ivo_deg").cast(pl.Float32))
+    ctrl = rec.ctrl.drop("bridged").select(["oil_temp_c", "time_s", "evo_duty", "map_kpa",
+                                            "ivo_ref_deg", "ivo_duty", "evo_ref_deg"])
+    ctrl = ctrl.with_columns(pl.col("map_kpa").cast(pl.Float32), pl.col("ivo_ref_deg").cast(pl.Int32))
+    if fmt == "mf4":
+        path = write_mdf_groups(tmp_path / "r.mf4", [signals_of(crank, {"engine_speed_rpm": "rpm"}),
+                                                      signals_of(ctrl, {"map_kpa": "kPa"})])
+    else:
+        for raster, frame in (("crank", crank), ("ctrl", ctrl)):
+            target = tmp_path / f"r.{raster}.{fmt}"
+            frame.write_parquet(target) if fmt == "parquet" else frame.write_csv(target)
+        path = tmp_path / f"r.crank.{fmt}"
+    got = read_recording(path)
+    assert got.crank.columns == CONTRACT_CRANK and got.ctrl.columns == CONTRACT_CTRL
     for frame in (got.crank, got.ctrl):
-        assert frame.schema["bridged"] == pl.Boolean
+        assert frame.schema["bridged"] == pl.Boolean and not frame["bridged"].any()
         assert all(dtype == pl.Float64 for name, dtype in frame.schema.items() if name != "bridged")
+    for mine, stored in ((got.crank, crank), (got.ctrl, ctrl)):
+        for name in stored.columns:
+            # what the file holds, to its own precision (float32, which CSV writes in its
+            # shortest decimal form: 2**-24 relative)
+            rtol = 2**-24 if stored.schema[name] == pl.Float32 else 1e-12
+            np.testing.assert_allclose(mine[name].to_numpy(), stored[name].cast(pl.Float64).to_numpy(),
+                                       rtol=rtol, err_msg=name)
+    # and that is the truth, to the precision it was stored at
+    np.testing.assert_allclose(got.ctrl["map_kpa"].to_numpy(), rec.ctrl["map_kpa"].to_numpy(), rtol=2**-23)
+    np.testing.assert_allclose(got.crank["crank_deg"].to_numpy(), rec.crank["crank_deg"].to_numpy(), rtol=1e-15)
 
 
 @pytest.mark.parametrize("fmt", FORMS)
@@ -857,3 +871,70 @@ def test_unwritable_header_writes_nothing(tmp_path):
             write_recording(rec, tmp_path / "naive", fmt)
     assert list(tmp_path.iterdir()) == []
 
+
+# ------------------------------------------------- gaps and dropouts refused at the same length
+
+
+@pytest.mark.parametrize("fmt", FORMS)
+@pytest.mark.parametrize(("missing", "bad"), [(4, False), (5, True), (500, True)])
+def test_crank_event_gaps_are_refused_like_nan_runs(tmp_path, fmt, missing, bad):
+    """n missing events on a 20 ms raster last n·20 ms, as n NaN rows would: 4 are bridged,
+    5 (100 ms) are refused, and so is a 10 s gap (once accepted with a fit "ok")."""
+    rec = synthetic(15.0)
+    keep = ~pl.int_range(rec.crank.height).is_between(200, 200 + missing - 1)
+    gapped = with_frames(rec, crank=rec.crank.filter(keep))
+    nan_run = with_frames(rec, crank=with_values(rec.crank, "ivo_deg", slice(200, 200 + missing), np.nan))
+    for case, r in (("gap", gapped), ("nan", nan_run)):
+        path = write_recording(r, tmp_path / case, fmt)[0]
+        if not bad:
+            read_recording(path)
+            continue
+        reason = bad_reason(path).reason
+        if case == "gap":
+            assert reason.startswith(
+                f"crank raster has no events for {missing * CRANK_DT:.2f} s after t=3.98 s "
+                f"({missing} crank events missing; only gaps shorter than 0.1 s are bridged)"
+            )
+        else:
+            assert reason.startswith(f"ivo_deg is NaN for {missing * CRANK_DT:.2f} s from t=4.00 s")
+
+
+# -------------------------------------------------------------- what the readers say, and where
+
+
+def test_library_errors_name_the_file_not_a_stream(tmp_path):
+    for fmt in ("mf4", "parquet"):
+        written = write_recording(synthetic(2.0), tmp_path / fmt, fmt)
+        written[0].write_bytes(b"\x00garbage" * 64)
+        err = bad_reason(written[0])
+        assert err.path == written[0]
+        assert "_io." not in str(err) and "object at 0x" not in str(err), str(err)
+
+
+@pytest.mark.parametrize(
+    ("edit", "reason"),
+    [
+        (lambda text: text.split("\n", 1)[1], "CSV has no header row: its first line is numbers"),
+        (lambda text: text.replace(",", ";"), "CSV columns are separated by ';', not ',' (set separator = \";\""),
+        (lambda text: text.replace(",", "\t"), "CSV columns are separated by '\\t', not ','"),
+    ],
+    ids=["header-less", "semicolon", "tab"],
+)
+def test_csv_in_another_layout_says_what_it_is(tmp_path, edit, reason):
+    written = write_recording(synthetic(2.0), tmp_path / "r", "csv")
+    written[0].write_text(edit(written[0].read_text()))
+    err = bad_reason(written[0])
+    assert err.path == written[0] and err.reason.startswith(reason), err.reason
+
+
+def test_utf16_csv_is_read_by_its_bom_and_refused_without_one(tmp_path):
+    rec = synthetic(2.0)
+    written = write_recording(rec, tmp_path / "r", "csv")
+    text = written[1].read_text()
+    written[1].write_bytes(text.encode("utf-16"))  # with a byte-order mark
+    got = read_recording(written[0])
+    assert_frame_equal(got.ctrl, rec.ctrl, check_exact=False, rel_tol=1e-12)
+    written[1].write_bytes(text.encode("utf-16-le"))
+    err = bad_reason(written[0])
+    assert err.path == written[1]
+    assert err.reason.startswith("CSV holds NUL bytes: UTF-16 without a byte-order mark?")
