@@ -6,6 +6,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import polars as pl
 import pytest
 
 from vctlog import ACTUATORS
@@ -90,3 +91,101 @@ def test_bad_recording_is_one_line_naming_the_file_and_leaves_nothing(tmp_path, 
     shutil.copy(FIXTURES / "steps_hot_b.crank.csv", half / "r.crank.csv")
     assert main(["ingest", str(half / "r.crank.csv"), "--out", str(tmp_path / "o2")]) == 1
     assert "r.ctrl" in capsys.readouterr().err
+
+
+# -------------------------------------------------- randomised bad inputs: one line, exit 1
+
+
+def _write_form(crank, ctrl, stem: Path, fmt: str) -> Path:
+    """The two rasters as a recording of form ``fmt``, whatever their columns and dtypes."""
+    if fmt != "mf4":
+        for raster, frame in (("crank", crank), ("ctrl", ctrl)):
+            target = stem.with_name(f"{stem.name}.{raster}.{fmt}")
+            frame.write_parquet(target) if fmt == "parquet" else frame.write_csv(target)
+        return stem.with_name(f"{stem.name}.crank.{fmt}")
+    from asammdf import MDF, Signal
+
+    units = {"engine_speed_rpm": "rpm", "map_kpa": "kPa", "oil_temp_c": "degC"}
+    mdf = MDF(version="4.10")
+    for frame in (crank, ctrl):
+        t = frame["time_s"].to_numpy() if "time_s" in frame.columns else np.arange(frame.height) * 0.01
+        signals = []
+        for name in frame.columns:
+            if name == "time_s":
+                continue
+            x = frame[name]
+            text = x.dtype == pl.String
+            values = x.cast(pl.Binary).to_numpy().astype("S8") if text else x.to_numpy()
+            unit = "deg" if name.endswith("_deg") else "1" if name.endswith("_duty") else units.get(name, "")
+            signals.append(Signal(values, t, name=name, unit=unit, encoding="utf-8" if text else None))
+        mdf.append(signals, common_timebase=True)
+    path = stem.with_name(f"{stem.name}.mf4")
+    mdf.save(path)
+    mdf.close()
+    return path
+
+
+def _corrupted(kind: str, crank, ctrl, rng: np.random.Generator):
+    """The rasters with one fault of ``kind`` at a random place, of a random size."""
+    which = rng.integers(2)
+    frame = (crank, ctrl)[which]
+    channels = [c for c in frame.columns if c != "time_s"]
+    name = channels[rng.integers(len(channels))]
+    n = frame.height
+    if kind == "column":
+        frame = frame.drop(str(rng.choice(frame.columns)))
+    elif kind == "name":
+        foreign = "".join(rng.choice(list("abcdefXYZ_0123"), size=8))
+        frame = frame.rename({name: f"{foreign}\\ETK:1"})
+    elif kind == "dtype":
+        row = int(rng.integers(n))
+        text = frame[name].cast(pl.String).to_numpy().astype(object)
+        text[row] = str(rng.choice(["n/a", "1,5e", "--", "#WERT!"]))
+        frame = frame.with_columns(pl.Series(name, text, dtype=pl.String))
+    elif kind == "nan_run":
+        dt = float(np.median(np.diff(frame["time_s"].to_numpy())))
+        rows = int(np.ceil(0.1 / dt)) + int(rng.integers(0, 200))
+        start = int(rng.integers(0, n - rows))
+        x = frame[name].to_numpy().copy()
+        x[start:start + rows] = np.nan
+        frame = frame.with_columns(pl.Series(name, x))
+    elif kind == "gap":
+        dt = float(np.median(np.diff(frame["time_s"].to_numpy())))
+        # the ctrl raster tolerates the one tick expected: one more row for it
+        rows = int(np.ceil(0.1 / dt)) + int(which) + int(rng.integers(0, 200))
+        start = int(rng.integers(1, n - rows - 1))
+        frame = frame.filter(~pl.int_range(n).is_between(start, start + rows - 1))
+    elif kind == "time":
+        i = int(rng.integers(1, n))
+        t = frame["time_s"].to_numpy().copy()
+        t[i] = t[i - 1] - float(rng.uniform(0, 1))
+        frame = frame.with_columns(pl.Series("time_s", t))
+    return (frame, ctrl) if which == 0 else (crank, frame)
+
+
+BAD_KINDS = ("column", "name", "dtype", "nan_run", "gap", "time")
+HOSTILE_STEMS = ("run 1", "Prüfstand-ß 7", "-rf", "a;b&c", "x'y\"z", "ünï cödé")
+
+
+@pytest.mark.parametrize("seed", range(36))
+def test_random_bad_recording_is_one_line_exit_1_and_leaves_nothing(tmp_path, capsys, seed):
+    from test_recording import synthetic
+
+    rng = np.random.default_rng(seed)
+    kind, fmt = BAD_KINDS[seed % len(BAD_KINDS)], ("mf4", "parquet", "csv")[seed // len(BAD_KINDS) % 3]
+    rec = synthetic(float(rng.uniform(3.0, 8.0)))
+    crank, ctrl = _corrupted(kind, rec.crank.drop("bridged"), rec.ctrl.drop("bridged"), rng)
+    folder = tmp_path / "in"
+    folder.mkdir()
+    src = _write_form(crank, ctrl, folder / str(rng.choice(HOSTILE_STEMS)), fmt)
+    before = sorted(p.name for p in folder.iterdir())
+    out = tmp_path / "out"
+    capsys.readouterr()
+    assert main(["ingest", str(src), "--out", str(out)]) == 1, (kind, fmt)
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vctlog: "), (kind, fmt, captured.err)
+    stem = src.name.split(".")[0]
+    assert stem in lines[0] and "Traceback" not in captured.err and captured.out == ""
+    assert not out.exists() or not any(out.iterdir())
+    assert sorted(p.name for p in folder.iterdir()) == before
