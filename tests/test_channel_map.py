@@ -471,3 +471,29 @@ def test_nightly_inbox_with_its_own_map_fits_as_the_twin_and_keeps_engines_apart
     drift = pl.read_parquet(tmp_path / "out" / "drift.parquet")
     by_recording = drift.group_by("recording").agg(pl.col("engine_id").unique())
     assert {r: tuple(e) for r, e in by_recording.iter_rows()} == {"E17_steps": ("E17",), "E18_steps": ("E18",)}
+
+
+def test_the_map_is_part_of_ingests_key_and_nightly_channels_overrides_the_inbox_map(sim, tmp_path):
+    from vctlog.channels import read_channels
+
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    write_inca_mf4(sim, inbox / "E17_steps.mf4")
+    inca = (EXAMPLES / "channels_inca.toml").read_text()
+    write_map(inbox / "channels.toml", inca)
+    pipeline = write_map(tmp_path / "p.toml", '[pipeline]\nstages = ["ingest"]\n')
+    out = tmp_path / "out"
+    mcap = out / "E17_steps" / "channels.mcap"
+
+    def nightly(*extra: str) -> dict[str, str]:
+        assert main(["nightly", str(inbox), "--out", str(out), "--pipeline", str(pipeline), "--quiet", *extra]) == 0
+        return read_channels(mcap).metadata
+
+    assert nightly()["bench_id"] == "VCT-CELL-3"
+    first = mcap.stat().st_mtime_ns
+    write_map(inbox / "channels.toml", "# re-commented, same content\n" + inca)
+    assert nightly()["bench_id"] == "VCT-CELL-3" and mcap.stat().st_mtime_ns == first
+    write_map(inbox / "channels.toml", inca.replace('"VCT-CELL-3"', '"VCT-CELL-4"'))
+    assert nightly()["bench_id"] == "VCT-CELL-4"
+    other = write_map(tmp_path / "other.toml", inca.replace('"VCT-CELL-3"', '"CELL-9"'))
+    assert nightly("--channels", str(other))["bench_id"] == "CELL-9"
