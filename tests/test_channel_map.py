@@ -20,7 +20,6 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_exports import (  # noqa: E402
-    CANAPE_NAMES,
     CSV_NAMES,
     INCA_NAMES,
     SLOW_EVERY,
@@ -249,7 +248,8 @@ def test_unit_conversions(text, target, value, expected):
 
 @pytest.mark.parametrize(
     ("text", "target"),
-    [("V", "kPa"), ("deg", "1"), ("%", "deg"), ("kg", "degC"), ("rpm", "deg"), ("m", "s"), ("bananas", "s")],
+    [("V", "kPa"), ("deg", "1"), ("%", "deg"), ("kg", "degC"), ("rpm", "deg"), ("m", "s"), ("bananas", "s"),
+     ("kW", "deg")],  # kilowatts, not the German crank degrees "°KW"
 )
 def test_unconvertible_units_are_refused(text, target):
     with pytest.raises(UnitError, match=re.escape(repr(text))):
@@ -442,7 +442,6 @@ FIT_PARAMS = ("u0", "a1", "a2", "b1", "b2", "M", "td_s")
 @pytest.mark.slow
 def test_nightly_inbox_with_its_own_map_fits_as_the_twin_and_keeps_engines_apart(tmp_path):
     from vctlog.pipeline import run_nightly
-    from vctlog.sim import write_simulation
 
     sims = {e: simulate(SimConfig(seed=s, duration_s=20.0, plant="simplified", engine_id=e))
             for e, s in (("E17", 2), ("E18", 3))}

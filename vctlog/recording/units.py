@@ -4,10 +4,10 @@ vctlog's channels are in ``s``, ``deg`` (crank degrees), ``rpm``, ``kPa``, ``deg
 duty, a fraction (``1``). A file may state any unit pint knows that measures the same quantity
 (``ms``, ``µs``; ``rad``; ``hPa``, ``bar``, ``mbar``, ``Pa``, ``psi``; ``K``, ``degF``;
 ``percent``), plus the spellings test cells use that pint does not know: ``°CA``, ``degCA``,
-``°KW``/``KW`` (crank degrees), ``U/min`` (revolutions per minute), ``-`` (a plain number),
-``pct``, ``°C``, ``deg C``. An engine speed stated as a bare rate (``1/min``, ``min^-1``, ``1/s``,
-``Hz``) counts revolutions, as it does on every bench (pint alone would read ``1/min`` as
-radians per minute).
+``°KW``, ``Grad KW`` (crank degrees; a bare ``kW`` stays kilowatts), ``U/min`` (revolutions
+per minute), ``-`` (a plain number), ``pct``, ``°C``, ``deg C``. An engine speed stated as a
+bare rate (``1/min``, ``min^-1``, ``1/s``, ``Hz``) counts revolutions, as it does on every
+bench (pint alone would read ``1/min`` as radians per minute).
 
 Angles are a quantity of their own here: pint counts radians as plain numbers, which would let
 a duty in ``°`` pass as a fraction, so a unit is an angle when its root units hold a radian,
@@ -31,7 +31,6 @@ BENCH_SPELLINGS = {
     "deg ca": "degree",
     "grad kw": "degree",
     "°kw": "degree",
-    "kw": "degree",
     "u/min": "revolution / minute",
     "-": "dimensionless",
     "pct": "percent",
