@@ -496,3 +496,20 @@ def test_the_map_is_part_of_ingests_key_and_nightly_channels_overrides_the_inbox
     assert nightly()["bench_id"] == "VCT-CELL-4"
     other = write_map(tmp_path / "other.toml", inca.replace('"VCT-CELL-3"', '"CELL-9"'))
     assert nightly("--channels", str(other))["bench_id"] == "CELL-9"
+
+
+@pytest.mark.parametrize("command", ["ingest", "nightly"])
+@pytest.mark.parametrize("content", [None, "[channels\n"], ids=["missing", "not-toml"])
+def test_unreadable_map_is_one_line_exit_2(sim, tmp_path, capsys, command, content):
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    rec = write_inca_mf4(sim, inbox / "E17_x.mf4")
+    bad = tmp_path / "map.toml"
+    if content is not None:
+        bad.write_text(content)
+    target = rec if command == "ingest" else inbox
+    capsys.readouterr()
+    assert main([command, str(target), "--out", str(tmp_path / "out"), "--channels", str(bad), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(bad) in err[0], err
+    assert not (tmp_path / "out").exists()
