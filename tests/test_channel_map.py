@@ -97,23 +97,14 @@ def test_canape_mf4_through_its_map_reads_the_values_written(sim, twin, tmp_path
     assert any("map_kpa (MAP::XCP) converted from mbar to kPa" == n for n in got.notes)
 
 
-PUMA_MAP = "[channels]\n" + "".join(f'{k} = "{v}"\n' for k, v in CSV_NAMES.items()) + """
-[csv]
-separator = ";"
-decimal = ","
-units_row = true
-
-[identity]
-engine_id_from_filename = '^(?P<engine_id>[A-Z]\\d+)-'
-"""
+PUMA_MAP = EXAMPLES / "channels_puma.toml"
 
 
 def test_puma_csv_pair_in_its_dialect_reads_the_values_written(twin, tmp_path):
     files = write_puma_csv(twin, tmp_path / "P7-warmup")
     raw = files[0].read_bytes()
     assert raw.startswith(b"\xef\xbb\xbf") and b"\r\n" in raw and b";" in raw  # as PUMA writes
-    channel_map = parse_channel_map(PUMA_MAP, tmp_path / "puma.toml")
-    got = read_recording(files[0], channel_map=channel_map)
+    got = read_recording(files[0], channel_map=load_channel_map(PUMA_MAP))
     assert_same_rasters(got, twin)
     assert got.meta.engine_id == "P7"
 
@@ -124,7 +115,7 @@ def test_parquet_pair_under_foreign_names(twin, tmp_path):
         frame = getattr(twin, raster).drop("bridged")
         frame.rename({c: CSV_NAMES[c] for c in frame.columns}).write_parquet(f"{stem}.{raster}.parquet")
     got = read_recording(f"{stem}.crank.parquet",
-                         channel_map=parse_channel_map(PUMA_MAP.split("[csv]")[0], tmp_path / "m.toml"))
+                         channel_map=parse_channel_map(PUMA_MAP.read_text().split("\n[csv]")[0], tmp_path / "m.toml"))
     assert_same_rasters(got, twin)
 
 
@@ -339,13 +330,13 @@ def test_slow_raster_skipping_samples_is_refused(sim, tmp_path):
 def test_identity_order_header_then_file_name_then_fixed_value(sim, tmp_path):
     text = "[identity]\nengine_id = 'FALLBACK'\nengine_id_from_filename = '^(?P<engine_id>E\\d+)_'\n"
     channel_map = parse_channel_map(
-        (EXAMPLES / "channels_inca.toml").read_text().split("[identity]")[0] + text, tmp_path / "m.toml")
+        (EXAMPLES / "channels_inca.toml").read_text().split("\n[identity]")[0] + text, tmp_path / "m.toml")
     named = read_recording(write_inca_mf4(sim, tmp_path / "E23_x.mf4"), channel_map=channel_map)
     unnamed = read_recording(write_inca_mf4(sim, tmp_path / "night_x.mf4"), channel_map=channel_map)
     assert (named.meta.engine_id, unnamed.meta.engine_id) == ("E23", "FALLBACK")
     assert "engine_id 'E23' from the file name" in named.notes
     canape_map = parse_channel_map(
-        (EXAMPLES / "channels_canape.toml").read_text().split("[identity]")[0] + text,
+        (EXAMPLES / "channels_canape.toml").read_text().split("\n[identity]")[0] + text,
         tmp_path / "c.toml")
     header = read_recording(write_canape_mf4(sim, tmp_path / "E99_y.mf4", engine_id="HDR-1"),
                             channel_map=canape_map)
