@@ -504,3 +504,23 @@ def test_unreadable_map_is_one_line_exit_2(sim, tmp_path, capsys, command, conte
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(bad) in err[0], err
     assert not (tmp_path / "out").exists()
+
+
+def test_units_time_s_sets_the_unit_of_mdf4_time_masters(twin, tmp_path):
+    """A tool that logs time in ms and states no unit: [units] time_s says so."""
+    from asammdf import MDF, Signal
+
+    mdf = MDF(version="4.10")
+    for frame in (twin.crank, twin.ctrl):
+        t_ms = frame["time_s"].to_numpy() * 1000.0
+        mdf.append([Signal(frame[c].to_numpy(), t_ms, name=c, unit="1" if c.endswith("duty") else "")
+                    for c in frame.columns if c not in ("time_s", "bridged")], common_timebase=True)
+    for group in range(2):
+        mdf.groups[group].channels[mdf.masters_db[group]].unit = ""
+    path = tmp_path / "ms.mf4"
+    mdf.save(path)
+    mdf.close()
+    with pytest.raises(BadRecording):  # read as seconds: 180° every 20 s is no engine
+        read_recording(path)
+    got = read_recording(path, channel_map=parse_channel_map("[units]\ntime_s = 'ms'\n", tmp_path / "m.toml"))
+    assert_same_rasters(got, twin)

@@ -26,7 +26,8 @@ A name or glob must match exactly one channel of the file (for MDF4 through asam
 channel search; for a Parquet/CSV pair among the columns of the raster's file). Where one
 channel lies in several channel groups, the one in the group of its raster (the crank angle's
 group for crank channels, the duty's for ctrl channels) is taken. ``time_s`` names a pair's time
-column; an MDF4 group's time is always its time master.
+column; an MDF4 group's time is always its time master, whose unit ``[units] time_s`` sets
+for every group (for masters that state none, or a wrong one).
 
 Identity: the file's own header (MDF4) or ``meta.json`` (pairs) comes first; an id it lacks is
 taken from the file name's regex, else from the fixed value. A file name the regex does not

@@ -274,6 +274,7 @@ def _group_columns(
 
     wanted = list(channels.items())
     signals = mdf.select([(located.label, group, located.index) for _, located in wanted], copy_master=False)
+    master_unit = channel_map.stated_unit("time_s", master_unit)
     try:
         to_seconds = conversion(master_unit or "s", "s")
     except UnitError:
