@@ -524,3 +524,29 @@ def test_units_time_s_sets_the_unit_of_mdf4_time_masters(twin, tmp_path):
         read_recording(path)
     got = read_recording(path, channel_map=parse_channel_map("[units]\ntime_s = 'ms'\n", tmp_path / "m.toml"))
     assert_same_rasters(got, twin)
+
+
+def _fits(source: Path, out: Path, *channels: str) -> pl.DataFrame:
+    assert main(["ingest", str(source), "--out", str(out), "--quiet", *channels]) == 0
+    assert main(["identify", str(out), "--window", "10", "--hop", "10", "--quiet"]) == 0
+    return pl.read_parquet(out / "fits.parquet")
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="the channels read from the CSV equal the twin's to 4e-15 (its time went through ms), "
+    "yet the identifier lands the exhaust window at 10 s on another optimum of a nearly flat "
+    "objective: u0 0.530426 vs 0.530550 (0.074 sd), a1 50.71 vs 51.32, training fit 87.7746 vs "
+    "87.7737 %; the other windows agree to 3e-11",
+)
+def test_puma_csv_pair_identifies_as_its_contract_named_twin(twin, tmp_path):
+    files = write_puma_csv(twin, tmp_path / "P7-warmup")
+    theirs = _fits(write_recording(twin, tmp_path / "twin", "mf4")[0], tmp_path / "o_twin")
+    mine = _fits(files[0], tmp_path / "o_puma", "--channels", str(PUMA_MAP))
+    assert mine.height == theirs.height > 0 and (mine["status"] == "ok").all()
+    assert set(mine["engine_id"]) == {"P7"}
+    for name in FIT_PARAMS:  # lossless within the optimiser's noise (see the nightly test)
+        diff = np.abs(mine[name].to_numpy() - theirs[name].to_numpy())
+        assert np.all(diff <= 0.01 * theirs[f"{name}_std"].to_numpy() + 1e-12), (name, diff)
