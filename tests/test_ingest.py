@@ -189,3 +189,33 @@ def test_random_bad_recording_is_one_line_exit_1_and_leaves_nothing(tmp_path, ca
     assert stem in lines[0] and "Traceback" not in captured.err and captured.out == ""
     assert not out.exists() or not any(out.iterdir())
     assert sorted(p.name for p in folder.iterdir()) == before
+
+
+def test_random_bad_recordings_in_a_nightly_fail_alone_with_one_line_each(tmp_path, capsys):
+    from test_recording import synthetic
+
+    from vctlog.recording import write_recording
+
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    stems = []
+    for seed, kind in enumerate(BAD_KINDS):
+        rng = np.random.default_rng(100 + seed)
+        rec = synthetic(float(rng.uniform(3.0, 8.0)))
+        crank, ctrl = _corrupted(kind, rec.crank.drop("bridged"), rec.ctrl.drop("bridged"), rng)
+        stems.append(f"{HOSTILE_STEMS[seed]} {seed}")
+        _write_form(crank, ctrl, inbox / stems[-1], ("mf4", "parquet", "csv")[seed % 3])
+    write_recording(synthetic(12.0), inbox / "good", "mf4")
+    pipeline = tmp_path / "p.toml"
+    pipeline.write_text('[pipeline]\nstages = ["ingest"]\n')
+    out = tmp_path / "out"
+    capsys.readouterr()
+    assert main(["nightly", str(inbox), "--out", str(out), "--pipeline", str(pipeline), "--quiet"]) == 1
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == len(stems) and "Traceback" not in captured.err, captured.err
+    for stem in stems:
+        assert sum(line.startswith(f"vctlog: {inbox / stem}.") for line in lines) == 1, (stem, lines)
+    # the good one is done; the bad ones leave nothing but the run's bookkeeping
+    assert sorted(p.name for p in out.iterdir()) == [".vctlog", "good"]
+    assert [p.name for p in (out / "good").iterdir()] == ["channels.mcap"]
