@@ -550,3 +550,19 @@ def test_puma_csv_pair_identifies_as_its_contract_named_twin(twin, tmp_path):
     for name in FIT_PARAMS:  # lossless within the optimiser's noise (see the nightly test)
         diff = np.abs(mine[name].to_numpy() - theirs[name].to_numpy())
         assert np.all(diff <= 0.01 * theirs[f"{name}_std"].to_numpy() + 1e-12), (name, diff)
+
+
+def test_a_map_that_does_not_fit_one_recording_fails_only_that_one(sim, tmp_path, capsys):
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    write_inca_mf4(sim, inbox / "E17_good.mf4")
+    write_inca_mf4(sim, inbox / "steps_no_engine.mf4")  # the identity regex cannot match
+    (inbox / "channels.toml").write_bytes((EXAMPLES / "channels_inca.toml").read_bytes())
+    pipeline = write_map(tmp_path / "p.toml", '[pipeline]\nstages = ["ingest"]\n')
+    out = tmp_path / "out"
+    capsys.readouterr()
+    assert main(["nightly", str(inbox), "--out", str(out), "--pipeline", str(pipeline), "--quiet"]) == 1
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert str(inbox / "channels.toml") in lines[0] and "'steps_no_engine'" in lines[0]
+    assert (out / "E17_good" / "channels.mcap").is_file() and not (out / "steps_no_engine").exists()
