@@ -180,6 +180,11 @@ def test_two_contract_channels_on_one_file_channel_are_refused(sim, tmp_path):
         ("[identity]\nengine_id_from_filename = '^(?P<engine>E\\d+)'", "has no group (?P<engine_id>…)"),
         ("[identity]\nengine_id_from_filename = '('", "[identity] engine_id_from_filename: bad regex"),
         ("channels = 3", "channels must be a table"),
+        ("[channels]\nivo_duty = ''", "[channels] ivo_duty: expected a non-empty string, got ''"),
+        ("[csv]\nquote = '\"'", "[csv] unknown key(s) quote (known: separator, decimal, units_row, encoding)"),
+        ("[csv]\nunits_row = 'yes'", "[csv] units_row: expected true or false, got 'yes'"),
+        ("[csv]\nencoding = 'klingon'", "[csv] encoding: 'klingon' is not a text encoding"),
+        ("[identity]\nengine_id = 17", "[identity] engine_id: expected a non-empty string, got 17"),
         ("[channels\n", "not valid TOML"),
     ],
 )
@@ -566,3 +571,44 @@ def test_a_map_that_does_not_fit_one_recording_fails_only_that_one(sim, tmp_path
     assert len(lines) == 1, lines
     assert str(inbox / "channels.toml") in lines[0] and "'steps_no_engine'" in lines[0]
     assert (out / "E17_good" / "channels.mcap").is_file() and not (out / "steps_no_engine").exists()
+
+
+def test_reader_refusals_of_a_dialect_or_layout_name_file_and_cause(twin, tmp_path):
+    from asammdf import MDF, Signal
+
+    stem = tmp_path / "r"
+    files = write_recording(twin, stem, "csv")
+    m = parse_channel_map("[csv]\nunits_row = true\nencoding = 'cp1252'\n", tmp_path / "m.toml")
+    files[0].write_bytes(files[0].read_bytes().split(b"\n")[0] + b"\n")
+    with pytest.raises(BadRecording, match="CSV ends before its units row") as info:
+        read_recording(files[0], channel_map=m)
+    assert info.value.path == files[0]
+    files[0].write_bytes(b"time_s,crank_deg\n\x81\x8d\n")
+    m8 = parse_channel_map("[csv]\nunits_row = true\n", tmp_path / "m.toml")
+    with pytest.raises(BadRecording, match=r"CSV is not utf-8 text \(byte 0x81 at offset 17"):
+        read_recording(files[0], channel_map=m8)
+
+    def mf4(name, groups, master_unit="s"):
+        mdf = MDF(version="4.10")
+        for frame in groups:
+            mdf.append([Signal(frame[c].to_numpy(), frame["time_s"].to_numpy(), name=c,
+                               unit="1" if c.endswith("duty") else "")
+                        for c in frame.columns if c not in ("time_s", "bridged")], common_timebase=True)
+        mdf.groups[1].channels[mdf.masters_db[1]].unit = master_unit
+        mdf.save(tmp_path / name)
+        mdf.close()
+        return tmp_path / name
+
+    crank, ctrl = twin.crank, twin.ctrl
+    path = mf4("deg.mf4", [crank, ctrl], master_unit="deg")
+    assert read_reason(path) == "the time master of channel group 1 has unit 'deg'; expected a time (s, ms, µs)"
+    split = [crank, ctrl.drop("evo_duty"), ctrl.select("time_s", "evo_duty")]
+    assert read_reason(mf4("split.mf4", split)) == (
+        "duty channels lie in channel groups 1 and 2; expected one ctrl group")
+
+
+def read_reason(path: Path) -> str:
+    with pytest.raises(BadRecording) as info:
+        read_recording(path)
+    assert info.value.path == path
+    return info.value.reason
