@@ -1,9 +1,15 @@
-"""Closed-loop test data from the simplified model (7)–(9): a detuned bench PI on a noisy
+"""Closed-loop test data from the simplified model (7)–(8): a detuned bench PI on a noisy
 position reading, random 2 s reference steps over a 0–60° travel with end stops.
 
-Test support only (the product's simulator is ``vctlog.sim``): the plant is exactly
-:class:`vctlog.model.ActuatorModel`, optionally with its null duty and gains ramping over the
-recording (a warm-up), so identification results can be scored against known truth.
+Test support only (the product's simulator is ``vctlog.sim``): the plant is the model with the
+parameters of an :class:`vctlog.model.ActuatorModel`, optionally with its null duty and gains
+ramping over the recording (a warm-up), so identification results can be scored against known
+truth. It is written here from the sampling convention itself, not from vctlog's code: the duty
+``u[k]`` computed at ``t_k`` is held until ``t_{k+1}`` and reaches the valve ``td`` ticks later;
+the velocity at ``t_k`` is (8) solved exactly over each tick, ``v[k] = e^{−T/M}·v[k−1] +
+(1 − e^{−T/M})·f(u[k − 1 − td])``; between ticks the velocity moves linearly, so position is the
+trapezoid and a crank event between ticks sees ``y[k−1] + T·(w·v[k−1] + w²/2·(v[k] − v[k−1]))``
+at fraction ``w`` of the interval.
 """
 
 from __future__ import annotations
@@ -42,7 +48,8 @@ class Loop:
 class Noise:
     """Measurement noise.
 
-    ``position_deg``: white noise on the reading the PI uses. ``velocity_white``/``velocity_
+    ``position_deg``: white noise on the tick position the PI uses. ``reading_deg`` and
+    ``reading_quant_deg``: the crank-event sensor's white noise and quantisation. ``velocity_white``/``velocity_
     coloured`` (deg/s): independent velocity-estimate errors, the coloured one AR(1) with pole
     ``velocity_pole``. ``feedback`` (deg/s): an AR(1) (pole ``feedback_pole``) error common to
     both readings — in the velocity as is, in the position as its leaky integral — so that the
@@ -50,6 +57,8 @@ class Noise:
     """
 
     position_deg: float = 0.1
+    reading_deg: float = 0.2
+    reading_quant_deg: float = 0.1
     velocity_white: float = 3.0
     velocity_coloured: float = 8.0
     velocity_pole: float = 0.8
@@ -71,6 +80,8 @@ class ClosedLoopData:
     frame: pl.DataFrame
     """Actuator channels (CONTRACT §2 columns + ``at_stop``)."""
     engine: pl.DataFrame
+    crank: pl.DataFrame
+    """Crank events every 180° at 1500 rpm (``t_s``, the inlet's ``ivo_deg`` reading)."""
     true_velocity: np.ndarray
     true_position: np.ndarray
     u0: np.ndarray
@@ -91,20 +102,21 @@ def _ar1(rng, n, sigma, pole):
 def _run(ref, u0_t, g_t, mp, M, td, T, kp, ki, aw, travel, y0, pos_noise, vel_noise, duty0):
     n = ref.shape[0]
     a1, a2, b1, b2, lo, hi = mp
-    a = M / (M + T)
+    a = np.exp(-T / M)
     duty = np.empty(n)
     y = np.empty(n)
     v = np.empty(n)
     stop = np.zeros(n, dtype=np.bool_)
     yk, vk, integ = y0, 0.0, duty0
     for k in range(n):
-        # plant: (9) with the duty logged td ticks earlier, then the end stops
-        ud = duty[k - td] if k - td >= 0 else duty0
+        # plant: the duty logged 1 + td ticks earlier held over the tick, then the end stops
+        ud = duty[k - 1 - td] if k - 1 - td >= 0 else duty0
         uc = min(max(ud, lo), hi)
         d = uc - u0_t[k]
         fv = g_t[k] * ((a1 + a2 * d) * d if d >= 0.0 else (b1 + b2 * d) * d)
+        v_prev = vk
         vk = a * vk + (1.0 - a) * fv
-        yk = yk + T * vk
+        yk = yk + 0.5 * T * (v_prev + vk)
         if yk <= 0.0 or yk >= travel:
             yk = min(max(yk, 0.0), travel)
             vk = 0.0
@@ -146,6 +158,14 @@ def closed_loop(duration_s: float = 100.0, seed: int = 0, *, model: ActuatorMode
                             loop.aw, loop.travel_deg, 0.5 * loop.travel_deg, pos_noise, vel_noise,
                             f.u0)
     t = np.arange(n) * T
+    # crank events every 20 ms from a random phase; the truth at each from its interval (at a
+    # stop the stored velocity is 0: those events are off the fitted stretches anyway)
+    ev_t = np.arange(rng.uniform(T, 0.02), t[-1], 0.02)
+    k = np.searchsorted(t, ev_t, side="left")
+    w = (ev_t - t[k - 1]) / T
+    ev_true = np.clip(y[k - 1] + T * (w * v[k - 1] + 0.5 * w * w * (v[k] - v[k - 1])), 0.0, loop.travel_deg)
+    q = noise.reading_quant_deg
+    reading = np.round((ev_true + noise.reading_deg * rng.standard_normal(len(ev_t))) / q) * q
     vel_std = float(np.hypot(np.hypot(noise.velocity_white, noise.velocity_coloured), noise.feedback))
     frame = pl.DataFrame({
         "t_s": t,
@@ -164,7 +184,8 @@ def closed_loop(duration_s: float = 100.0, seed: int = 0, *, model: ActuatorMode
         "map_kpa": np.full(n, 45.0),
         "oil_temp_c": np.full(n, oil_temp_c),
     })
-    return ClosedLoopData(frame, engine, v, y, u0_t, g_t, model)
+    crank = pl.DataFrame({"t_s": ev_t, "ivo_deg": reading})
+    return ClosedLoopData(frame, engine, crank, v, y, u0_t, g_t, model)
 
 
 def map_error_pct(identified: StaticMap, truth: StaticMap, duty: np.ndarray) -> float:

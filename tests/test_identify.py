@@ -27,6 +27,7 @@ from vctlog.identify import (
     FITS_SCHEMA,
     ActuatorChannels,
     ActuatorIdentifier,
+    CrankReadings,
     IdentifySettings,
     detect_drift,
     identify_windows,
@@ -61,11 +62,12 @@ def runs():
 # -- delay -----------------------------------------------------------------------------------
 
 def test_impulse_response_delay_estimate_finds_the_transport_delay(runs):
+    """The duty of a reference step's tick first drives the velocity 1 + td ticks later."""
     for data, _ in runs:
         f = data.frame
         est = estimate_delay(f["reference_deg"].to_numpy(), f["velocity_deg_s"].to_numpy(),
                              ~f["at_stop"].to_numpy())
-        assert est.steps == TRUE_MODEL.td_steps
+        assert est.steps == TRUE_MODEL.td_steps + 1
         assert np.all(np.abs(est.response[est.lags < est.steps]) <= est.noise_floor)
 
 
@@ -436,3 +438,25 @@ def test_settings_are_validated():
 def test_frame_without_required_columns_is_rejected(runs):
     with pytest.raises(ValueError, match="duty"):
         ActuatorChannels.from_frame(runs[0][0].frame.drop("duty"))
+
+
+# -- the sampling convention, on data written from it -----------------------------------------
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_fit_on_readings_recovers_structure_exact_data(seed):
+    """Data generated from the sampling convention itself (exact zero-order-hold velocity,
+    trapezoid position, crank events at their own times; tests/closedloop_data.py): the fit on
+    the readings must give the delay exactly, ``M`` within 1 % and the map close. A fit that
+    integrated position by backward Euler would put ``M`` short by about T/2 (−12 %) and the
+    delay one sample long."""
+    data = closed_loop(100.0, seed)
+    r = ActuatorIdentifier().fit(data.frame, readings=CrankReadings(data.crank["t_s"].to_numpy(),
+                                                                    data.crank["ivo_deg"].to_numpy()))
+    assert r.status == "ok", r.note
+    assert r.n_readings > 3000
+    m = r.model
+    assert m.td_steps == TRUE_MODEL.td_steps
+    assert abs(m.M / TRUE_MODEL.M - 1.0) < 0.01, m.M
+    assert abs(m.f.u0 - TRUE_MAP.u0) < 0.002
+    assert map_error_pct(m.f, TRUE_MAP, data.frame["duty"].to_numpy()) <= 0.5
+    assert truth_fit_pct(m, data, start=int(0.8 * data.frame.height)) >= 99.0

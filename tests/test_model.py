@@ -1,9 +1,10 @@
-"""The simplified model (7)–(9): the map, its inverse, the discretisation, the linearisation."""
+"""The simplified model (7)–(8): the map, its inverse, the exact sampling, the linearisation."""
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
 
-from vctlog.model import ActuatorModel, LinearisedPlant, StaticMap
+from vctlog.model import ActuatorModel, LinearisedPlant, StaticMap, delayed_duty, interval_weights
 
 F = StaticMap(u0=0.47, a1=250.0, a2=900.0, b1=220.0, b2=-700.0, u_lo=0.15, u_hi=0.85)
 
@@ -63,41 +64,70 @@ def test_map_rejects_unordered_limits():
         StaticMap(0.9, 1, 0, 1, 0, 0.1, 0.8)
 
 
-def test_simulate_velocity_is_equation_9_exactly():
-    m = ActuatorModel(F, M=0.04, td_steps=3)
-    rng = np.random.default_rng(1)
-    u = rng.uniform(0, 1, 300)
-    v0 = 12.0
-    v = m.simulate_velocity(u, v0)
-    a = 0.04 / (0.04 + 1.0 * 0.01)
-    ref = np.empty_like(u)
-    prev = v0
+def _ode_velocity(model: ActuatorModel, u: np.ndarray, v0: float) -> np.ndarray:
+    """Independent truth: ``M·dv/dt = −v + f(u(t − td))`` integrated by scipy, the duty held
+    over each tick from the tick it was computed at (before the start: ``u[0]``), sampled at
+    the ticks ``t_k = k·T``; ``v(−T) = v0``."""
+    T, td = model.T, model.td_s
+
+    def duty_at(t):
+        k = int(np.floor((t - td) / T + 1e-9))
+        return u[min(max(k, 0), len(u) - 1)]
+
+    out, v = np.empty(len(u)), v0
     for k in range(len(u)):
-        ud = u[k - 3] if k >= 3 else u[0]  # before the start: the first value
-        prev = 0.04 / (0.04 + 0.01) * prev + 0.01 / (0.04 + 0.01) * F(ud)
-        ref[k] = prev
-    assert v == pytest.approx(ref, rel=1e-12, abs=1e-9)
-    assert m.pole == pytest.approx(a)
-    assert m.step_velocity(v[9], u[10 - 3]) == pytest.approx(v[10])
-    assert m.b == 1.0 and m.td_s == pytest.approx(0.03)
+        # over (t_{k−1}, t_k] the delayed duty is one constant: integrate the interval on its own
+        x = float(F(duty_at(0.5 * ((k - 1) * T + k * T))))
+        sol = solve_ivp(lambda t, y: (x - y) / model.M, ((k - 1) * T, k * T), [v], rtol=1e-11, atol=1e-12)
+        v = sol.y[0, -1]
+        out[k] = v
+    return out
+
+
+@pytest.mark.parametrize("td_steps", [0, 3])
+def test_simulate_velocity_samples_equation_8_exactly(td_steps):
+    """The velocity at each tick is that of the continuous (8) with the duty held over each tick."""
+    m = ActuatorModel(F, M=0.04, td_steps=td_steps)
+    rng = np.random.default_rng(1)
+    u = rng.uniform(0, 1, 120)
+    v = m.simulate_velocity(u, 12.0)
+    assert v == pytest.approx(_ode_velocity(m, u, 12.0), rel=1e-8, abs=1e-8)
+    assert m.pole == pytest.approx(np.exp(-0.01 / 0.04), rel=1e-15)
+    assert m.step_velocity(v[9], m.delayed(u)[10]) == pytest.approx(v[10], rel=1e-12)
+    assert m.b == 1.0 and m.td_s == pytest.approx(0.01 * td_steps)
+
+
+def test_delayed_duty_is_the_one_held_over_the_interval_before_each_tick():
+    u = np.arange(10.0)
+    assert delayed_duty(u, 0).tolist() == [0, 0, 1, 2, 3, 4, 5, 6, 7, 8]
+    assert delayed_duty(u, 2).tolist() == [0, 0, 0, 0, 1, 2, 3, 4, 5, 6]
+    assert delayed_duty(u[:2], 4).tolist() == [0, 0]
 
 
 def test_steady_state_velocity_is_the_map_and_M_the_time_constant():
-    m = ActuatorModel(F, M=0.05, td_steps=0, T=0.001)
-    u = np.full(2000, 0.7)
+    m = ActuatorModel(F, M=0.05, td_steps=2)
+    u = np.concatenate((np.full(10, F.u0), np.full(400, 0.7)))
     v = m.simulate_velocity(u)
     assert v[-1] == pytest.approx(F(0.7), rel=1e-9)
-    # one time constant after the step: 1 − e⁻¹ of the way (backward Euler at T ≪ M)
-    assert v[49] / F(0.7) == pytest.approx(1 - np.exp(-1), abs=0.01)
+    # the step at tick 10 reaches the valve 2 ticks later; 5 ticks (one M) on: 1 − e⁻¹ exactly
+    assert v[12] == 0.0
+    assert v[12 + 5] / F(0.7) == pytest.approx(1 - np.exp(-1), rel=1e-12)
 
 
-def test_simulate_position_integrates_velocity():
+def test_position_is_the_trapezoid_and_readings_see_a_linear_velocity():
     m = ActuatorModel(F, M=0.04, td_steps=2)
     u = np.concatenate((np.full(50, 0.47), np.full(100, 0.7), np.full(50, 0.3)))
     v = m.simulate_velocity(u, 5.0)
     y = m.simulate_position(u, y0=10.0, v0=5.0)
     assert y[0] == 10.0
-    assert np.diff(y) == pytest.approx(0.01 * v[1:])
+    assert np.diff(y) == pytest.approx(0.01 * 0.5 * (v[1:] + v[:-1]), rel=1e-12)
+    # a velocity moving linearly from v0 to v1 over the interval: its integral up to w·T
+    w = np.linspace(0.0, 1.0, 11)
+    c_prev, c_next = interval_weights(w)
+    v0, v1 = 3.0, 7.0
+    exact = v0 * w + (v1 - v0) * w**2 / 2  # ∫₀ʷ (v0 + (v1 − v0)·s) ds, in units of T
+    assert c_prev * v0 + c_next * v1 == pytest.approx(exact, rel=1e-12, abs=1e-15)
+    assert (c_prev[-1], c_next[-1]) == (0.5, 0.5)
 
 
 def test_linearise_gives_slope_delay_and_integrator():

@@ -123,7 +123,8 @@ def test_truth_delay_and_time_constant_come_from_the_physics(steps):
         assert np.allclose(t.null_duty, t.null_duty[0], atol=0.006)  # hot soak: steady null
 
 
-def test_simplified_plant_follows_equation_9_exactly():
+def test_simplified_plant_is_the_sampled_model_exactly():
+    """Velocity at the ticks the exact zero-order-hold recursion, position its trapezoid."""
     sim = simulate(SimConfig(plant="simplified", seed=2, duration_s=30.0))
     for name in ("inlet", "exhaust"):
         model = SIMPLIFIED[name]
@@ -135,6 +136,8 @@ def test_simplified_plant_follows_equation_9_exactly():
         free = (y[1:] > 0.0) & (y[1:] < PHASERS[name].travel_deg) & (y[:-1] > 0.0)
         assert free.mean() > 0.8
         np.testing.assert_allclose(v[1:][free], pred[free], rtol=1e-12, atol=1e-9)
+        trapezoid = y[:-1] + 0.005 * (v[:-1] + v[1:])
+        np.testing.assert_allclose(y[1:][free], trapezoid[free], rtol=1e-12, atol=1e-9)
         t = sim.truth.actuators[name]
         assert t.model["u0"] == model.f.u0 and t.effective_delay_s == model.td_s
 

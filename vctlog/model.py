@@ -10,6 +10,20 @@ its discretisation (9) in ``ỹ = ẏ`` shows.)
 ``f`` is (7) with the input saturation read as clipping of the duty to ``[u_lo, u_hi]``, a
 quadratic on each side of the null duty ``u0``. It is monotonic increasing over the clipping
 range: duty above the null advances the actuator (positive velocity).
+
+Sampling, on ticks ``t_k = k·T``. The duty ``u[k]`` is the one the controller computed at
+``t_k`` and is held until ``t_{k+1}``; ``v[k]`` is the velocity *at* ``t_k`` (the instant a
+velocity estimate on the ticks describes); the delay ``td`` is a whole number of ticks. Over
+``(t_{k−1}, t_k]`` the valve then sees the constant duty ``u[k − 1 − td]``, and (8) sampled
+exactly is
+
+    ``v[k] = α·v[k−1] + (1 − α)·f(u[k − 1 − td])``,  ``α = exp(−T/M)``.
+
+The paper's (9) is the same recursion with the backward-Euler pole ``M/(M + T)`` and the duty
+``u[k − td]``: read with the convention above it reports ``M`` short by about ``T/2`` and the
+delay long by one tick. Between ticks the velocity is taken to move linearly from ``v[k−1]`` to
+``v[k]``, so position is the trapezoid ``y[k] = y[k−1] + T·(v[k−1] + v[k])/2`` and a reading at
+fraction ``w`` of the interval sees ``y[k−1] + T·(w − w²/2)·v[k−1] + T·(w²/2)·v[k]``.
 """
 
 from __future__ import annotations
@@ -25,10 +39,51 @@ T_CTRL = 0.01
 
 
 @numba.njit(cache=True)
+def velocity_pole(M, T):
+    """The velocity pole ``α = exp(−T/M)`` of the exactly sampled (8): ``M`` and ``T`` in s."""
+    return math.exp(-T / M)
+
+
+@numba.njit(cache=True)
+def pole_log_sensitivity(a):
+    """``dα/d(log M) = α·T/M = −α·ln α`` of the pole ``α`` of :func:`velocity_pole`."""
+    return -a * math.log(a)
+
+
+def delayed_duty(u: np.ndarray, td_steps: int) -> np.ndarray:
+    """The duty that drives ``v[k]``: ``u[k − 1 − td]``, the duty held over ``(t_{k−1}, t_k]``
+    after the delay; before the start it is ``u[0]`` (the loop was resting there)."""
+    u = np.asarray(u, dtype=float)
+    lag = td_steps + 1
+    if u.size == 0:
+        return u
+    return np.concatenate((np.full(min(lag, u.size), u[0]), u[: max(u.size - lag, 0)]))
+
+
+def interval_weights(w: np.ndarray | float) -> tuple[np.ndarray | float, np.ndarray | float]:
+    """Weights ``(c_prev, c_next)`` of ``T·v[k−1]`` and ``T·v[k]`` in the position gained from
+    ``t_{k−1}`` to ``t_{k−1} + w·T`` (``w`` in [0, 1]) when the velocity moves linearly from
+    ``v[k−1]`` to ``v[k]``: ``w − w²/2`` and ``w²/2`` (their sum at ``w = 1`` is the trapezoid)."""
+    half_sq = 0.5 * w * w
+    return w - half_sq, half_sq
+
+
+def position_from_velocity(v: np.ndarray, y0: float, T: float) -> np.ndarray:
+    """Position (deg) at every tick from the velocities at the ticks (deg/s; rows are ticks,
+    columns allowed): ``y[0] = y0``, then the trapezoid ``y[k] = y[k−1] + T·(v[k−1] + v[k])/2``."""
+    v = np.asarray(v, dtype=float)
+    y = np.empty_like(v)
+    if len(v):
+        y[0] = y0
+        y[1:] = y0 + T * np.cumsum(0.5 * (v[1:] + v[:-1]), axis=0)
+    return y
+
+
+@numba.njit(cache=True)
 def velocity_recursion(x, a, reset, v_init):
-    """(9) on a sequence of map values ``x[k] = f(u(k − td))``: ``v[k] = a·v[k−1] + (1 − a)·x[k]``
-    (deg/s), the pole ``a = M/(M + bT)``, the state restarting from ``v_init[k]`` at the resets
-    and at ``k = 0``."""
+    """The velocity recursion on a sequence of map values ``x[k] = f(u[k − 1 − td])``:
+    ``v[k] = a·v[k−1] + (1 − a)·x[k]`` (deg/s) with the pole ``a`` of :func:`velocity_pole`,
+    the state ``v[k−1]`` taken as ``v_init[k]`` at the resets and at ``k = 0``."""
     n = x.shape[0]
     y = np.empty(n)
     b = 1.0 - a
@@ -209,42 +264,34 @@ class ActuatorModel:
 
     @property
     def pole(self) -> float:
-        """Discrete velocity pole ``M/(M + b·T)`` of (9)."""
-        return self.M / (self.M + self.b * self.T)
+        """Velocity pole ``α = exp(−T/M)`` (module docstring)."""
+        return velocity_pole(self.M, self.T)
 
     def delayed(self, u: np.ndarray) -> np.ndarray:
-        """Duty as the valve sees it: ``u[k − td]``, with ``u`` before the start held at ``u[0]``."""
-        u = np.asarray(u, dtype=float)
-        if self.td_steps == 0 or u.size == 0:
-            return u
-        return np.concatenate((np.full(min(self.td_steps, u.size), u[0]), u[: -self.td_steps]))
+        """The duty that drives each ``v[k]``: ``u[k − 1 − td]`` (:func:`delayed_duty`)."""
+        return delayed_duty(u, self.td_steps)
 
     def step_velocity(self, v_prev: float, u_delayed: float) -> float:
-        """One step of (9): velocity (deg/s) from the previous one and the duty ``u(k − td)``."""
+        """Velocity (deg/s) one tick on from ``v_prev``, the valve holding ``u_delayed`` over
+        that tick (the duty logged ``1 + td`` ticks before its end)."""
         a = self.pole
         return a * v_prev + (1.0 - a) * float(self.f(u_delayed))
 
     def simulate_velocity(self, u: np.ndarray, v0: float = 0.0) -> np.ndarray:
-        """Velocity (deg/s) at each sample of the duty sequence ``u``, equation (9) exactly.
+        """Velocity (deg/s) at each tick of the duty sequence ``u``, the sampled (8) exactly.
 
-        ``v[k] = M/(M+bT)·v[k−1] + T/(M+bT)·f(u[k−td])`` with ``v[−1] = v0``; duty before
-        the start is the first value ``u[0]`` (the loop was resting there).
+        ``v[k] = α·v[k−1] + (1 − α)·f(u[k − 1 − td])`` with ``v[−1] = v0``; duty before the
+        start is the first value ``u[0]`` (the loop was resting there).
         """
         x = np.atleast_1d(np.asarray(self.f(self.delayed(u)), dtype=float))
         return velocity_recursion(x, self.pole, np.zeros(x.size, dtype=np.bool_), np.full(x.size, float(v0)))
 
     def simulate_position(self, u: np.ndarray, y0: float = 0.0, v0: float = 0.0) -> np.ndarray:
-        """Position (deg) at each sample: ``y[0] = y0`` and ``y[k] = y[k−1] + T·v[k]``.
-
-        The backward-Euler integral that matches (9); ``v`` from :meth:`simulate_velocity`
-        with ``v0``. No end stops: this is the free-running model.
+        """Position (deg) at each tick: ``y[0] = y0`` and the trapezoid
+        ``y[k] = y[k−1] + T·(v[k−1] + v[k])/2`` (:func:`position_from_velocity`), ``v`` from
+        :meth:`simulate_velocity` with ``v0``. No end stops: this is the free-running model.
         """
-        v = self.simulate_velocity(u, v0)
-        y = np.empty_like(v)
-        if v.size:
-            y[0] = y0
-            y[1:] = y0 + self.T * np.cumsum(v[1:])
-        return y
+        return position_from_velocity(self.simulate_velocity(u, v0), y0, self.T)
 
     def linearise(self, u_op: float) -> LinearisedPlant:
         """Small-signal plant at duty ``u_op``: gain ``K = f'(u_op)`` (deg/s per unit duty)."""

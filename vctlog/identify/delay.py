@@ -38,8 +38,9 @@ def estimate_delay(
 ) -> DelayEstimate:
     """Least-squares FIR of the velocity on reference increments ``Δr[k − j]``, ``j = −lead…max_lag``.
 
-    The bench PI moves the duty in the same tick as a reference step, so the closed-loop
-    response is zero for lags below the plant delay and the first significant lag is the delay.
+    The bench PI moves the duty in the same tick as a reference step, and the duty of tick
+    ``j`` first drives the velocity at tick ``j + 1 + td``, so the closed-loop response is zero
+    for lags up to the plant delay and the first significant lag is the delay plus one.
     Regressing on the increments (sparse, nearly white for step references) rather than on the
     reference level keeps the problem well conditioned, and the closed loop's velocity response
     to a reference step dies out within the FIR. With ``increments=False`` the regressor is the

@@ -38,6 +38,7 @@ import polars as pl
 from vctlog.identify.channels import ActuatorChannels, end_stop_mask
 from vctlog.identify.closed_loop import project_duty
 from vctlog.identify.delay import estimate_delay
+from vctlog.identify.errors import FitFailed
 from vctlog.identify.excitation import (
     ExcitationReport,
     check_excitation,
@@ -204,7 +205,7 @@ class ActuatorIdentifier:
                              excitation=report)
         try:
             return self._identify(ch, w, report, warm_start, readings)
-        except (np.linalg.LinAlgError, ValueError, FloatingPointError, ZeroDivisionError) as exc:
+        except (FitFailed, np.linalg.LinAlgError, ValueError, FloatingPointError, ZeroDivisionError) as exc:
             return FitResult(FAILED, s.method, f"numerical failure: {exc}", duty_range=report.duty_range,
                              n_train=int(w.data.fit.sum()), n_valid=int(w.valid_rows.sum()),
                              excitation=report)
@@ -261,7 +262,8 @@ class ActuatorIdentifier:
                                  "(impulse-response estimate)",
                                  duty_range=report.duty_range, n_train=int(applied.fit.sum()),
                                  n_valid=int(w.valid_rows.sum()), excitation=report)
-            td0, width = est.steps, s.delay_search
+            # the duty of tick j first drives the velocity at tick j + 1 + td
+            td0, width = est.steps - 1, s.delay_search
         td0 = int(np.clip(td0, 0, s.max_delay_steps))
 
         # ranges of the searched parameters

@@ -1,14 +1,13 @@
-"""Output-error fit of (9) on the crank-event position readings themselves.
+"""Output-error fit of the sampled model on the crank-event position readings themselves.
 
 The velocity the identifier fits first is a Kalman estimate from readings taken once per 180°
 of crank (every 20 ms at 1500 rpm). The RTS smoother behind it spreads every change of velocity
 over several readings, both ways in time, so a velocity fit sees the response begin early and
-rise slowly: measured on simulated recordings of the simplified model, the delay came out one
-sample short and ``M`` about 24 % long (``td·T + M`` roughly kept). Comparing like with like
-removes that bias: the model's own position — (9) integrated by backward Euler, as
-:meth:`vctlog.model.ActuatorModel.simulate_position` does, linear between the 10 ms ticks — is
-interpolated to the event times and fitted to the raw readings, whose noise is white (sensor
-noise and quantisation).
+rise slowly. Comparing like with like removes that bias: the model's own position — its
+velocity at the ticks integrated by the trapezoid, the velocity moving linearly between the
+ticks, so that a reading between two ticks sees the position at its own time
+(:func:`vctlog.model.interval_weights`) — is fitted to the raw readings, whose noise is white
+(sensor noise and quantisation).
 
 A free-running integrator drifts (any map error integrates), and the paper fits velocity so as
 not to weigh steady-state accuracy; so the position is compared over segments. The window's
@@ -25,10 +24,10 @@ In each segment the model starts from rest in its own forced response, and the s
 offset and initial velocity are free nuisance parameters — the readings alone determine them,
 so no smeared velocity estimate enters the fit. They are eliminated exactly: every column of the
 problem is projected, segment by segment, off the span of the constant and of the position the
-initial velocity alone produces, ``g[k] = T·Σ a^{i+1}`` (Frisch–Waugh), which leaves the
-variable-projection problem of :mod:`vctlog.identify.separable` — inner edge slopes ≥ 0, outer
-``(u0, log M, u_lo, u_hi)`` by Levenberg–Marquardt with Kaufman's Jacobian from accumulated
-cross products — in the position domain.
+initial velocity alone produces (``g``, the free response ``a^j`` integrated) (Frisch–Waugh),
+which leaves the variable-projection problem of :mod:`vctlog.identify.separable` — inner edge
+slopes ≥ 0, outer ``(u0, log M, u_lo, u_hi)`` by Levenberg–Marquardt with Kaufman's Jacobian
+from accumulated cross products — in the position domain.
 """
 
 from __future__ import annotations
@@ -54,7 +53,7 @@ from vctlog.identify.uncertainty import (
     sandwich_covariance,
     velocity_sensitivities,
 )
-from vctlog.model import ActuatorModel
+from vctlog.model import ActuatorModel, interval_weights, position_from_velocity
 
 
 @dataclass(frozen=True)
@@ -82,15 +81,17 @@ class ReadingData:
     ``ticks``: the window's 10 ms data (duty, fit rows) with ``reset`` marking every segment
     start (the model's forced response restarts from rest there; ``v_init`` is 0). Readings,
     sorted in time: ``tick`` — the tick ``k`` closing the interval ``(t_{k−1}, t_k]`` the
-    reading lies in, ``weight`` — its place in that interval (0–1], ``deg`` — the reading,
-    ``fit`` — in the cost (both ticks of its interval fitted, in one segment), ``segment`` —
-    its segment's number (segments count from 0 at the window's first tick).
-    ``segment_first_tick``: per tick, the first tick of its segment.
+    reading lies in, ``c_prev``/``c_next`` — the weights of ``T·v[k−1]`` and ``T·v[k]`` in the
+    position it sees beyond ``y[k−1]`` (:func:`vctlog.model.interval_weights` of its place in
+    the interval), ``deg`` — the reading, ``fit`` — in the cost (both ticks of its interval
+    fitted, in one segment), ``segment`` — its segment's number (segments count from 0 at the
+    window's first tick). ``segment_first_tick``: per tick, the first tick of its segment.
     """
 
     ticks: OEData
     tick: np.ndarray
-    weight: np.ndarray
+    c_prev: np.ndarray
+    c_next: np.ndarray
     deg: np.ndarray
     fit: np.ndarray
     segment: np.ndarray
@@ -137,11 +138,12 @@ def reading_data(window: OEData, usable: np.ndarray, t_s: np.ndarray, speed: np.
     k = np.searchsorted(t_s, et, side="left")
     inside = (k >= 1) & (k < n)
     et, ez, k = et[inside], ez[inside], k[inside]
-    w = (et - t_s[k - 1]) / T
+    c_prev, c_next = interval_weights((et - t_s[k - 1]) / T)
     fit = window.fit[k] & window.fit[k - 1] & ~starts[k]
     segment = np.cumsum(starts)[k] - 1
     first_tick = np.maximum.accumulate(np.where(starts, np.arange(n), 0))
-    return ReadingData(ticks, k.astype(np.int64), w, ez, fit, segment.astype(np.int64), first_tick)
+    return ReadingData(ticks, k.astype(np.int64), c_prev, c_next, ez, fit, segment.astype(np.int64),
+                       first_tick)
 
 
 SINGULAR = 1e-9
@@ -153,19 +155,23 @@ N_STATS = 13
 
 
 @numba.njit(cache=True)
-def _tick_positions(ud, reset, a, u0, lo, hi, T, slopes, v0, sens, P):
-    """Position columns at every tick, from 0 at each segment start → ``P`` (n × 5 or n × 9).
+def _tick_states(ud, reset, a, u0, lo, hi, T, slopes, v0, sens, V, P):
+    """Velocity columns at every tick → ``V`` and their positions, from 0 at each segment
+    start, → ``P`` (n × 5, or n × 9 with ``sens``).
 
-    Column 0: ``g``, the position a unit initial velocity gives; 1–4: the edge-slope
-    regressors filtered through (9) and integrated; with ``sens`` 5–8: the sensitivities to
+    Column 0: the free response of a unit initial velocity; 1–4: the edge-slope regressors
+    filtered through the velocity recursion; with ``sens`` 5–8: the sensitivities to
     ``(u0, log M, u_lo, u_hi)`` at edge slopes ``slopes``, the pole's with each segment's
     initial velocity ``v0[segment]`` (its free response depends on the pole too). The
-    recursions are those of :func:`vctlog.identify.separable._sensitivity_products`.
+    recursions are those of :func:`vctlog.identify.separable._sensitivity_products`; positions
+    are their trapezoid, ``p[k] = p[k−1] + T·(v[k−1] + v[k])/2``.
     """
     n = ud.shape[0]
+    m = V.shape[1]
     b, ab, ih, il, s0, r0, kap, mu, idh, idl = map_constants(a, u0, lo, hi, slopes)
     gv = y0 = y1 = y2 = y3 = e0 = e2 = e3 = v = ga = 0.0
     p = np.zeros(9)
+    vel = np.zeros(9)
     seg = -1
     for k in range(n):
         u = ud[k]
@@ -181,15 +187,8 @@ def _tick_positions(ud, reset, a, u0, lo, hi, T, slopes, v0, sens, P):
         y1 = a * y1 + b * x1
         y2 = a * y2 + b * x2
         y3 = a * y3 + b * x3
-        if start:
-            p[:] = 0.0
-        else:
-            p[0] += T * gv
-            p[1] += T * y0
-            p[2] += T * y1
-            p[3] += T * y2
-            p[4] += T * y3
-        P[k, 0], P[k, 1], P[k, 2], P[k, 3], P[k, 4] = p[0], p[1], p[2], p[3], p[4]
+        new0, new1, new2, new3, new4 = gv, y0, y1, y2, y3
+        new5 = new6 = new7 = new8 = 0.0
         if sens:
             f, fu, fl, fh = map_terms(u, u0, lo, hi, s0, r0, kap, mu, idh, idl)
             ga = v + a * ga - f
@@ -197,12 +196,26 @@ def _tick_positions(ud, reset, a, u0, lo, hi, T, slopes, v0, sens, P):
             e0 = a * e0 + b * fu
             e2 = a * e2 + b * fl
             e3 = a * e3 + b * fh
-            if not start:
-                p[5] += T * e0
-                p[6] += T * ga * ab
-                p[7] += T * e2
-                p[8] += T * e3
-            P[k, 5], P[k, 6], P[k, 7], P[k, 8] = p[5], p[6], p[7], p[8]
+            new5, new6, new7, new8 = e0, ga * ab, e2, e3
+        if start:
+            p[:] = 0.0
+        else:
+            h = 0.5 * T
+            p[0] += h * (vel[0] + new0)
+            p[1] += h * (vel[1] + new1)
+            p[2] += h * (vel[2] + new2)
+            p[3] += h * (vel[3] + new3)
+            p[4] += h * (vel[4] + new4)
+            if sens:
+                p[5] += h * (vel[5] + new5)
+                p[6] += h * (vel[6] + new6)
+                p[7] += h * (vel[7] + new7)
+                p[8] += h * (vel[8] + new8)
+        vel[0], vel[1], vel[2], vel[3], vel[4] = new0, new1, new2, new3, new4
+        vel[5], vel[6], vel[7], vel[8] = new5, new6, new7, new8
+        for i in range(m):
+            V[k, i] = vel[i]
+            P[k, i] = p[i]
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -217,17 +230,17 @@ def _dot(x, y, start, stop):
 
 
 @numba.njit(cache=True)
-def _reading_products(P, ev_k, ev_w, ev_z, ev_seg, ev_fit, first, out, stats):
+def _reading_products(V, P, T, ev_k, ev_cp, ev_cn, ev_z, ev_seg, ev_fit, first, out, stats):
     """Cross products of the reading columns, each segment's projected off ``[1, g]``, summed
     over segments → ``out`` (m × m, zeroed by the caller, filled symmetric); with ``first``
     > 0 only the rows (and columns) from ``first`` on — the sensitivity pass needs no more.
     The per-segment sums (count, Σg, Σg², Σ and Σ·g of columns 0–4) → ``stats`` (n_seg × 13,
     or no rows).
 
-    The columns at a fitted reading: the reading ``z``, then columns 1… of the tick positions
-    ``P`` (:func:`_tick_positions`) interpolated to its time; ``g`` (column 0 of ``P``) spans
-    the nuisance with the constant. The columns are laid out contiguously first, so that each
-    segment's products are dot products over its readings.
+    The columns at a fitted reading: the reading ``z``, then columns 1… of the tick states
+    (:func:`_tick_states`) carried to its time, ``P[k−1] + T·(c_prev·V[k−1] + c_next·V[k])``;
+    ``g`` (column 0, likewise) spans the nuisance with the constant. The columns are laid out
+    contiguously first, so that each segment's products are dot products over its readings.
     """
     m = out.shape[0]
     rows = np.flatnonzero(ev_fit)
@@ -238,11 +251,12 @@ def _reading_products(P, ev_k, ev_w, ev_z, ev_seg, ev_fit, first, out, stats):
     for r in range(n):
         e = rows[r]
         k = ev_k[e]
-        w = ev_w[e]
-        g[r] = P[k - 1, 0] + w * (P[k, 0] - P[k - 1, 0])
+        cp = T * ev_cp[e]
+        cn = T * ev_cn[e]
+        g[r] = P[k - 1, 0] + cp * V[k - 1, 0] + cn * V[k, 0]
         E[0, r] = ev_z[e]
         for i in range(1, m):
-            E[i, r] = P[k - 1, i] + w * (P[k, i] - P[k - 1, i])
+            E[i, r] = P[k - 1, i] + cp * V[k - 1, i] + cn * V[k, i]
     S = np.empty(m)
     Sg = np.empty(m)
     r0 = 0
@@ -310,21 +324,22 @@ class ReadingProblem(OEProblem):
         ne = int(rows[-1]) + 1 if rows.size else 0
         reset = data.ticks.reset[:end]
         # readings past the last fitted one, and ticks past its interval, cannot change the cost
-        self._r = (self.ud[:end], reset, data.tick[:ne], data.weight[:ne], data.deg[:ne],
-                   data.segment[:ne], data.fit[:ne])
+        self._r = (self.ud[:end], reset, data.tick[:ne], data.c_prev[:ne], data.c_next[:ne],
+                   data.deg[:ne], data.segment[:ne], data.fit[:ne])
         self._n_seg = int(reset.sum())  # reading_data starts a segment at tick 0
 
     def _products(self, x: np.ndarray, slopes: np.ndarray, v0: np.ndarray | None):
         u0, M, lo, hi = self.unpack(x)
         sens = v0 is not None
         m = 9 if sens else 5
-        ud, reset, ek, ew, ez, es, ef = self._r
+        ud, reset, ek, ecp, ecn, ez, es, ef = self._r
+        V = np.empty((len(ud), m))
         P = np.empty((len(ud), m))
-        _tick_positions(ud, reset, self._pole(M), u0, lo, hi, self.data.T, slopes,
-                        v0 if sens else np.zeros(0), sens, P)
+        _tick_states(ud, reset, self._pole(M), u0, lo, hi, self.data.T, slopes,
+                     v0 if sens else np.zeros(0), sens, V, P)
         out = np.zeros((m, m))
         stats = np.zeros((0 if sens else self._n_seg, N_STATS))
-        _reading_products(P, ek, ew, ez, es, ef, 5 if sens else 0, out, stats)
+        _reading_products(V, P, self.data.T, ek, ecp, ecn, ez, es, ef, 5 if sens else 0, out, stats)
         return out, stats
 
     def _evaluate(self, x: np.ndarray):
@@ -350,24 +365,24 @@ class ReadingProblem(OEProblem):
 
 def _segment_positions(values: np.ndarray, data: ReadingData) -> np.ndarray:
     """Per-tick velocities (rows; columns allowed) → their position at every fitted reading,
-    from 0 at each segment start, linear between the ticks."""
-    c = np.cumsum(values, axis=0)
-    p = data.ticks.T * (c - c[data.segment_first_tick])
+    from 0 at each segment start: the trapezoid between ticks, carried to the reading's time
+    with the velocity moving linearly."""
+    T = data.ticks.T
+    p = position_from_velocity(values, 0.0, T)
+    p -= p[data.segment_first_tick]
     k = data.tick[data.fit]
-    w = data.weight[data.fit]
-    return p[k - 1] + (w if values.ndim == 1 else w[:, None]) * (p[k] - p[k - 1])
+    cp, cn = T * data.c_prev[data.fit], T * data.c_next[data.fit]
+    if values.ndim > 1:
+        cp, cn = cp[:, None], cn[:, None]
+    return p[k - 1] + cp * values[k - 1] + cn * values[k]
 
 
 def _free_position(model: ActuatorModel, data: ReadingData) -> np.ndarray:
     """``g``: the position (deg per deg/s) a unit initial velocity alone gives at every fitted
-    reading, ``T·a²·(1 − a^j)/(1 − a)`` after ``j`` ticks of its segment."""
-    a = model.pole
-    k = data.tick[data.fit]
-    j = k - data.segment_first_tick[k]
-    scale = model.T * a * a / (1.0 - a)
-    g1 = scale * (1.0 - np.exp(j * np.log(a)))
-    g0 = scale * (1.0 - np.exp((j - 1) * np.log(a)))
-    return g0 + data.weight[data.fit] * (g1 - g0)
+    reading; its velocity is ``a^(j+1)`` ``j`` ticks into its segment."""
+    n = len(data.ticks.reset)
+    j = np.arange(n) - data.segment_first_tick
+    return _segment_positions(np.exp((j + 1) * np.log(model.pole)), data)
 
 
 def _projected(x: np.ndarray, g: np.ndarray, data: ReadingData) -> tuple[np.ndarray, np.ndarray]:
@@ -413,7 +428,7 @@ def reading_residual(model: ActuatorModel, data: ReadingData) -> np.ndarray:
 def reading_covariance(model: ActuatorModel, data: ReadingData, names: tuple[str, ...],
                        max_lag: int) -> ParameterCovariance:
     """Sandwich covariance of ``names`` at ``model`` (the optimum of the fit on the readings
-    ``data``); ``max_lag`` in readings. Raises ``numpy.linalg.LinAlgError`` when the Jacobian
+    ``data``); ``max_lag`` in readings. Raises :class:`~vctlog.identify.errors.FitFailed` when the Jacobian
     is rank-deficient.
 
     The Jacobian is that of the model position at the fitted readings, projected off each

@@ -1,6 +1,7 @@
-"""Output-error fit of (9) by separable least squares (variable projection).
+"""Output-error fit of the sampled model (8) by separable least squares (variable projection).
 
-For a fixed null ``u0``, pole ``a = M/(M+T)``, delay and saturation limits the model velocity is
+The model is the recursion of :mod:`vctlog.model`, ``v[k] = a·v[k−1] + (1 − a)·f(u[k − 1 − td])``
+with ``a = exp(−T/M)``. For a fixed null ``u0``, pole, delay and saturation limits the model velocity is
 linear in the map's coefficients, so the cost (10) is minimised exactly over them by a small
 bounded least-squares problem, and only ``(u0, M, u_lo, u_hi)`` are searched nonlinearly.
 
@@ -12,7 +13,7 @@ is the same model with the four slopes tied to one ``K ≥ 0``.
 
 The outer search is Levenberg–Marquardt on the projected residual with Kaufman's Jacobian
 ``J = −(I − P)·∂(Aθ)/∂x``: the sensitivities of the model output to ``u0``, ``log M`` and the
-limits at fixed inner coefficients, filtered through (9), projected off the span of the inner
+limits at fixed inner coefficients, filtered through the velocity recursion, projected off the span of the inner
 columns. Everything it needs — the cost, ``JᵀJ`` and ``Jᵀr`` — follows from 4×4 cross-product
 sums accumulated in one pass over the window, so no N-row residual or Jacobian is ever formed:
 an iteration costs two passes over the samples. (:func:`scipy.optimize.least_squares` would
@@ -21,7 +22,7 @@ the benchmark compares against it.)
 
 Excluded samples (invalid, at an end stop) are simulated through but left out of the cost;
 the model state is re-initialised to the measured velocity at the first sample after each
-excluded stretch (``reset``), so a stop, where the real piston halts and (9) does not hold,
+excluded stretch (``reset``), so a stop, where the real piston halts and the model does not hold,
 cannot leave a wrong state behind. With ``M`` of a few tens of ms, the initial state's noise is
 forgotten within a few samples.
 """
@@ -33,7 +34,15 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from vctlog.model import ActuatorModel, StaticMap, velocity_recursion
+from vctlog.identify.errors import FitFailed, numerical_failure
+from vctlog.model import (
+    ActuatorModel,
+    StaticMap,
+    delayed_duty,
+    pole_log_sensitivity,
+    velocity_pole,
+    velocity_recursion,
+)
 
 QUADRATIC = "quadratic"
 LINEAR = "linear"
@@ -68,7 +77,7 @@ def _normal_equations(ud, fit, reset, v_init, a, u0, lo, hi, y, G, c):
     """Normal equations of the inner problem; returns ``zᵀz``.
 
     The regressors are the columns φ (slopes upper at u0, at u_hi, lower at u0, at u_lo)
-    filtered through (9) with zero state at the resets, ``Y``; the output is ``z = y − F``,
+    filtered through the velocity recursion with zero state at the resets, ``Y``; the output is ``z = y − F``,
     ``F`` the decay of the reset states ``v_init``. Writes ``G = YᵀY`` and ``c = Yᵀz`` over the
     fit rows. (Unrolled over the four columns: this loop is the identifier's inner kernel.)
     """
@@ -119,13 +128,13 @@ def _normal_equations(ud, fit, reset, v_init, a, u0, lo, hi, y, G, c):
 @numba.njit(cache=True)
 def map_constants(a, u0, lo, hi, slopes):
     """What the sensitivity recursions need of the pole and of (7) in edge-slope form:
-    ``1 − a``, ``a(1 − a)``, the half inverse branch widths ``1/(2·D_h)``, ``1/(2·D_l)``, the
+    ``1 − a``, ``da/d(log M)``, the half inverse branch widths ``1/(2·D_h)``, ``1/(2·D_l)``, the
     slopes at u0 ``s0``/``r0``, the curvatures ``κ``/``μ`` and the inverse widths ``1/D_h``,
     ``1/D_l`` (``D_h = u_hi − u0``, ``D_l = u0 − u_lo``)."""
     dh = hi - u0
     dl = u0 - lo
     s0, s1, r0, r1 = slopes[0], slopes[1], slopes[2], slopes[3]
-    return (1.0 - a, a * (1.0 - a), 0.5 / dh, 0.5 / dl, s0, r0,
+    return (1.0 - a, pole_log_sensitivity(a), 0.5 / dh, 0.5 / dl, s0, r0,
             (s1 - s0) / (2.0 * dh), (r0 - r1) / (2.0 * dl), 1.0 / dh, 1.0 / dl)
 
 
@@ -133,7 +142,7 @@ def map_constants(a, u0, lo, hi, slopes):
 def map_terms(u, u0, lo, hi, s0, r0, kap, mu, idh, idl):
     """(7) at duty ``u`` in edge-slope form (constants from :func:`map_constants`) and its
     derivatives at fixed edge slopes: ``(f, ∂f/∂u0, ∂f/∂u_lo, ∂f/∂u_hi)`` — what both
-    sensitivity recursions (velocity and readings) filter through (9)."""
+    sensitivity recursions (velocity and readings) filter through the velocity recursion."""
     d = min(max(u, lo), hi) - u0
     dp = max(d, 0.0)
     dm = min(d, 0.0)
@@ -156,8 +165,8 @@ def _sensitivity_products(ud, fit, reset, v_init, a, u0, lo, hi, y, slopes, DD, 
     ``f = s0·d⁺ + κ·d⁺² + r0·d⁻ + μ·d⁻²`` with ``κ = (s1 − s0)/(2·D_h)``,
     ``μ = (r0 − r1)/(2·D_l)``, ``D_h = u_hi − u0``, ``D_l = u0 − u_lo`` (``d⁺``/``d⁻``: the
     positive/negative part of the clipped duty less u0); the clipped duty moves with a limit.
-    The pole's sensitivity follows from differentiating (9):
-    ``∂v[k]/∂a = v[k−1] + a·∂v[k−1]/∂a − f[k]``, times ``da/dlog M = a·(1 − a)``.
+    The pole's sensitivity follows from differentiating the recursion:
+    ``∂v[k]/∂a = v[k−1] + a·∂v[k−1]/∂a − f[k]``, times ``da/dlog M = −a·ln a``.
     """
     n = ud.shape[0]
     b, ab, ih, il, s0, r0, kap, mu, idh, idl = map_constants(a, u0, lo, hi, slopes)
@@ -237,7 +246,7 @@ def _sensitivity_products(ud, fit, reset, v_init, a, u0, lo, hi, y, slopes, DD, 
 
 @numba.njit(cache=True)
 def _filter_columns(X, a, reset):
-    """(9) applied to every column of ``X`` with zero state at the resets."""
+    """The velocity recursion applied to every column of ``X`` with zero state at the resets."""
     n, p = X.shape
     Y = np.empty((n, p))
     b = 1.0 - a
@@ -253,7 +262,7 @@ def _filter_columns(X, a, reset):
 
 @numba.njit(cache=True)
 def _pole_sensitivity(x, a, reset, v_init):
-    """∂v/∂a of (9) on map values ``x``, restarting with the state at the resets."""
+    """∂v/∂a of the velocity recursion on map values ``x``, restarting with the state at the resets."""
     n = x.shape[0]
     g = np.empty(n)
     b = 1.0 - a
@@ -474,10 +483,9 @@ class OEData:
     T: float
 
     def delayed(self, td: int) -> np.ndarray:
-        """Input as the valve sees it, ``duty[k − td]`` (held at ``duty[0]`` before the start)."""
-        if td == 0:
-            return self.duty
-        return np.concatenate((np.full(td, self.duty[0]), self.duty[:-td]))
+        """The duty that drives each ``v[k]`` at delay ``td``: ``duty[k − 1 − td]``
+        (:func:`vctlog.model.delayed_duty`)."""
+        return delayed_duty(self.duty, td)
 
 
 @dataclass(frozen=True)
@@ -540,7 +548,7 @@ class OEProblem:
         return np.array((u0, np.log(M), lo, hi), dtype=float)[self._cols]
 
     def _pole(self, M: float) -> float:
-        return M / (M + self.data.T)
+        return velocity_pole(M, self.data.T)
 
     def _evaluate(self, x: np.ndarray):
         """Inner solve at ``x``: (cost, edge slopes, inner coefficients not at a bound, G, c)."""
@@ -556,8 +564,10 @@ class OEProblem:
         return self._cache[1:]
 
     def cost(self, x: np.ndarray) -> float:
-        """The projected cost (10) at ``x`` (deg²/s²): the SSR with the inner problem solved."""
-        return self._evaluate(x)[0]
+        """The projected cost (10) at ``x`` (deg²/s²): the SSR with the inner problem solved.
+        Raises :class:`~vctlog.identify.errors.FitFailed` when the inner problem is singular."""
+        with numerical_failure(f"{self.kind} fit at delay {self.td}"):
+            return self._evaluate(x)[0]
 
     def gauss_newton(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(JᵀJ, Jᵀr)`` of the projected residual ``r`` at ``x``, Kaufman's ``J``.
@@ -596,11 +606,18 @@ class OEProblem:
         (``ftol·SSR/N``: a change of Δχ² = 0.01 means nothing statistically, and near the
         optimum the cost is only piecewise smooth — samples cross u0 and the limits — so
         Gauss–Newton steps stop paying), or moves no parameter by more than ``xtol``, or after
-        four rejected steps in a row.
+        four rejected steps in a row. Raises :class:`~vctlog.identify.errors.FitFailed` when
+        a step's linear algebra breaks down or the cost is not finite.
         """
+        with numerical_failure(f"{self.kind} fit at delay {self.td}"):
+            return self._optimise(x0, lb, ub, max_iter, ftol, xtol)
+
+    def _optimise(self, x0, lb, ub, max_iter, ftol, xtol) -> OEFit:
         x = np.clip(np.asarray(x0, dtype=float), lb, ub)
         before = self.nfev
         f = self.cost(x)
+        if not np.isfinite(f):
+            raise FitFailed(f"{self.kind} fit at delay {self.td}: cost not finite at the start")
         H, g = self.gauss_newton(x)
         lam = 1e-3
         rejected = 0
@@ -634,7 +651,7 @@ def simulate_oe(model: ActuatorModel, data: OEData, duty: np.ndarray | None = No
 
 
 def branch_design_columns(X: np.ndarray, a: float, reset: np.ndarray) -> np.ndarray:
-    """Each column of ``X`` (n × p, map-value derivatives) through (9), zero state at resets."""
+    """Each column of ``X`` (n × p, map-value derivatives) through the velocity recursion, zero state at resets."""
     return _filter_columns(np.ascontiguousarray(X, dtype=float), a, reset)
 
 

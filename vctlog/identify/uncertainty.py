@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vctlog.identify.errors import FitFailed
 from vctlog.identify.linalg import cross
 from vctlog.identify.separable import (
     OEData,
@@ -27,7 +28,7 @@ from vctlog.identify.separable import (
     pole_sensitivity,
     simulate_oe,
 )
-from vctlog.model import ActuatorModel
+from vctlog.model import ActuatorModel, pole_log_sensitivity
 
 PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M")
 """All continuous parameters of the model, in covariance order (``b`` is fixed, ``td`` discrete)."""
@@ -85,8 +86,9 @@ def velocity_sensitivities(model: ActuatorModel, data: OEData, names: tuple[str,
 
     With ``d = clip(u) − u0`` and ``f = a1·d⁺ + a2·d⁺² + b1·d⁻ + b2·d⁻²``: the map's
     derivatives — the monomials for the coefficients, ``−f'(u)`` for ``u0``, ``f'(limit)``
-    where the duty is clipped for each limit — filtered through (9); ``M`` through the pole,
-    ``∂v[k]/∂a = v[k−1] + a·∂v[k−1]/∂a − f[k]`` and ``da/dM = T/(M + T)²``.
+    where the duty is clipped for each limit — filtered through the velocity recursion; ``M``
+    through the pole, ``∂v[k]/∂a = v[k−1] + a·∂v[k−1]/∂a − f[k]`` and
+    ``da/dM = da/d(log M) / M``.
     """
     f = model.f
     u = model.delayed(data.duty)
@@ -104,7 +106,7 @@ def velocity_sensitivities(model: ActuatorModel, data: OEData, names: tuple[str,
     for name in names:
         if name == "M":
             fv = np.asarray(f(u), dtype=float)
-            da_dM = model.T / (model.M + model.T) ** 2
+            da_dM = pole_log_sensitivity(model.pole) / model.M
             out.append(pole_sensitivity(fv, model.pole, data.reset, data.v_init) * da_dM)
         else:
             out.append(Y[:, j])
@@ -126,7 +128,7 @@ def parameter_covariance(model: ActuatorModel, data: OEData, names: tuple[str, .
                          max_lag: int) -> ParameterCovariance:
     """Sandwich covariance of ``names`` at ``model`` (the optimum of the fit on ``data``).
 
-    ``max_lag`` is the Bartlett window's last lag (samples). Raises ``numpy.linalg.LinAlgError``
+    ``max_lag`` is the Bartlett window's last lag (samples). Raises :class:`FitFailed`
     when the Jacobian is rank-deficient (a parameter the data do not determine).
     """
     rows = data.fit
@@ -139,14 +141,16 @@ def sandwich_covariance(J: np.ndarray, r: np.ndarray, names: tuple[str, ...], va
                         max_lag: int) -> ParameterCovariance:
     """HAC sandwich covariance from the Jacobian ``J`` (n × p, columns ``names``) and the
     residuals ``r`` (n) at the optimum ``values``; ``max_lag`` the Bartlett window's last lag
-    (rows). Raises ``numpy.linalg.LinAlgError`` when ``J`` is rank-deficient."""
+    (rows). Raises :class:`FitFailed` when ``J`` is rank-deficient or not finite."""
     n, p = J.shape
     scale = np.linalg.norm(J, axis=0)
     scale[scale == 0.0] = 1.0
     Js = J / scale
     info = cross(Js)
-    if not np.all(np.isfinite(info)) or np.linalg.cond(info) > 1e14:
-        raise np.linalg.LinAlgError("Jacobian rank-deficient")
+    if not np.all(np.isfinite(info)):
+        raise FitFailed("Jacobian not finite")
+    if np.linalg.cond(info) > 1e14:
+        raise FitFailed("Jacobian rank-deficient: " + ", ".join(names) + " not all determined")
     bread = np.linalg.inv(info)
     g = Js * r[:, None]
     white = np.einsum("ij,ij->j", g, g)

@@ -2,7 +2,7 @@
 
 The bench controller runs every 10 ms on the latest crank-event reading (the cam sensor is read
 only once per 180° of crank), and its duty reaches the valve after the transport delay. The
-plant is pluggable — the physical phaser (1)–(6) or the paper's simplified model (7)–(9) — and so
+plant is pluggable — the physical phaser (1)–(6) or the paper's simplified model (7)–(8) — and so
 is the controller, so that later replays can drive the physical simulator with their own PIDs.
 """
 
@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from vctlog.model import ActuatorModel
+from vctlog.model import ActuatorModel, interval_weights
 from vctlog.sim.engine import EngineProfile
 from vctlog.sim.physics import Conditions, PhaserParams, advance, initial_state
 from vctlog.sim.truth import DT_TRUTH
@@ -150,22 +150,21 @@ class PhysicalPlant:
 
 
 class SimplifiedPlant:
-    """The paper's simplified model (7)–(9) itself, exactly, with end stops.
+    """The paper's simplified model (7)–(8) itself, sampled exactly (:mod:`vctlog.model`), with
+    end stops.
 
-    (9) makes ``v[k+1] = a·v[k] + (1 − a)·f(u[k+1−td])``: the duty acting over the interval
-    after tick k is the one logged ``td − 1`` ticks earlier, so the loop is handed a transport
-    delay of ``(td − 1)·T`` (``td ≥ 1``: a sampled plant cannot react to the duty of its own
-    tick). Position is the backward-Euler integral ``y[k+1] = y[k] + T·v[k+1]`` of
-    :meth:`ActuatorModel.simulate_position`, linear in between for the crank events. At a stop
-    the vane halts (velocity state 0); such stretches are not (9) and fits leave them out.
+    The loop is handed the model's delay ``td·T``: over the interval after tick ``k`` the valve
+    holds the duty logged ``td`` ticks earlier, and the velocity at the next tick is
+    ``v[k+1] = α·v[k] + (1 − α)·f(u[k − td])``. Position moves by the trapezoid; a crank event
+    between the ticks sees it with the velocity moving linearly
+    (:func:`vctlog.model.interval_weights`). At a stop the vane halts (velocity 0); such
+    stretches are not the model and fits leave them out.
     """
 
     def __init__(self, model: ActuatorModel, travel_deg: float, profile: EngineProfile, y0: float = 0.0):
-        if model.td_steps < 1:
-            raise ValueError("the simplified plant needs a delay of at least one sample")
         self.model = model
         self.travel_deg = travel_deg
-        self.transport_delay_s = (model.td_steps - 1) * model.T
+        self.transport_delay_s = model.td_s
         self._t0 = profile.t_s
         self._y = y0
         self._v = 0.0
@@ -179,20 +178,22 @@ class SimplifiedPlant:
         return self._v
 
     def truth(self):
-        """The model's own state at each tick: (9) exactly."""
+        """The model's own state at each tick."""
         return np.array(self._ys), np.array(self._vs)
 
     def advance(self, k, u_before, u_after, t_switch, event_t, out):
         self._ys.append(self._y)
         self._vs.append(self._v)
-        v = self.model.step_velocity(self._v, u_after)
-        y0 = self._y
-        y1 = y0 + self.model.T * v
+        T = self.model.T
+        v0, y0 = self._v, self._y
+        v1 = self.model.step_velocity(v0, u_after)
+        c_prev, c_next = interval_weights((event_t - self._t0[k]) / T)
+        out[:] = np.clip(y0 + T * (c_prev * v0 + c_next * v1), 0.0, self.travel_deg)
+        y1 = y0 + 0.5 * T * (v0 + v1)
         if y1 <= 0.0 or y1 >= self.travel_deg:
             y1 = min(max(y1, 0.0), self.travel_deg)
-            v = 0.0
-        self._y, self._v = y1, v
-        out[:] = y0 + (event_t - self._t0[k]) / self.model.T * (y1 - y0)
+            v1 = 0.0
+        self._y, self._v = y1, v1
 
 
 @dataclass(frozen=True)

@@ -106,14 +106,12 @@ STEP_SMOOTHING = 40
 
 def model_step_fit(model: ActuatorModel) -> StepResponseFit:
     """The same first-order-plus-dead-time fit as :func:`velocity_step_fit`, of an identified
-    model's own velocity step response (the duty stepped at a logging tick), so that an
-    identified delay can be compared with the physics' effective delay like for like: (9)'s
-    ``td`` counts the samples until the velocity of the interval ending at a tick responds,
-    which is about one sample more than the dead time of the response."""
+    model's own velocity step response — the duty stepped at a logging tick reaches the valve
+    ``td·T`` later and the velocity follows it with the time constant ``M`` — sampled, smoothed
+    and fitted as the physics' is, so that an identified delay and time constant compare with
+    the physics' effective ones like for like."""
     t = np.arange(int(0.25 / STEP_DT)) * STEP_DT
-    j = np.ceil(t / model.T - 1e-9).astype(int)
-    a = model.pole
-    v = np.where(j >= model.td_steps, 1.0 - a ** np.maximum(j - model.td_steps + 1, 0), 0.0)
+    v = np.where(t > model.td_s, -np.expm1(-(t - model.td_s) / model.M), 0.0)
     v = np.convolve(v, np.ones(STEP_SMOOTHING) / STEP_SMOOTHING, mode="same")
     return _fopdt(t, v, [model.td_s, max(model.M, 0.005), 1.0])
 
