@@ -33,9 +33,12 @@ from vctlog.identify import (
     identify_windows,
 )
 from vctlog.identify import estimator as estimator_module
+from vctlog.identify import separable as separable_module
 from vctlog.identify.delay import estimate_delay
 from vctlog.identify.drift import window_overlaps
+from vctlog.identify.errors import FitFailed
 from vctlog.identify.separable import QUADRATIC, OEProblem
+from vctlog.identify.uncertainty import sandwich_covariance
 from vctlog.model import ActuatorModel, StaticMap
 
 NAMES = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M")
@@ -237,13 +240,47 @@ def test_duty_that_never_saturates_pins_the_limits_and_reports_the_rest():
         assert abs(_value(r.model, name) - _value(TRUE_MODEL, name)) < 3 * r.std(name), name
 
 
+def test_rank_deficient_jacobian_is_a_fit_failure():
+    J = np.column_stack((np.arange(50.0), 2.0 * np.arange(50.0)))  # two columns, one direction
+    with pytest.raises(FitFailed, match="rank-deficient"):
+        sandwich_covariance(J, np.ones(50), ("a1", "b1"), np.zeros(2), 5)
+
+
 def test_numerical_failure_is_reported_as_failed(runs, monkeypatch):
     def singular(*args, **kwargs):
-        raise np.linalg.LinAlgError("Jacobian rank-deficient")
+        raise FitFailed("Jacobian rank-deficient: u0 not all determined")
 
     monkeypatch.setattr(estimator_module, "parameter_covariance", singular)
     r = ActuatorIdentifier().fit(runs[0][0].frame)
     assert r.status == "failed" and "rank-deficient" in r.note and r.model is None
+
+
+def test_singular_linear_algebra_inside_the_optimiser_is_a_fit_failure(runs, monkeypatch):
+    def singular(*args, **kwargs):
+        raise np.linalg.LinAlgError("Matrix is singular to machine precision.")
+
+    monkeypatch.setattr(separable_module, "_lm_step", singular)
+    r = ActuatorIdentifier().fit(runs[0][0].frame)
+    assert r.status == "failed" and "singular" in r.note and r.model is None
+
+
+def test_singular_delay_estimate_is_a_fit_failure(runs, monkeypatch):
+    def singular(*args, **kwargs):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(estimator_module, "estimate_delay", singular)
+    r = ActuatorIdentifier().fit(runs[0][0].frame)
+    assert r.status == "failed" and "window fit: Singular matrix" in r.note
+
+
+def test_an_error_that_is_not_numerical_propagates(runs, monkeypatch):
+    """A defect (here a shape error inside the fit) must not vanish into a 'failed' row."""
+    def broken(*args, **kwargs):
+        raise ValueError("operands could not be broadcast together with shapes (3,) (4,)")
+
+    monkeypatch.setattr(estimator_module, "parameter_covariance", broken)
+    with pytest.raises(ValueError, match="broadcast"):
+        ActuatorIdentifier().fit(runs[0][0].frame)
 
 
 # -- closed loop: direct vs projection -------------------------------------------------------

@@ -38,7 +38,7 @@ import polars as pl
 from vctlog.identify.channels import ActuatorChannels, end_stop_mask
 from vctlog.identify.closed_loop import project_duty
 from vctlog.identify.delay import estimate_delay
-from vctlog.identify.errors import FitFailed
+from vctlog.identify.errors import FitFailed, numerical_failure
 from vctlog.identify.excitation import (
     ExcitationReport,
     check_excitation,
@@ -204,8 +204,10 @@ class ActuatorIdentifier:
                              n_train=int(w.data.fit.sum()), n_valid=int(w.valid_rows.sum()),
                              excitation=report)
         try:
-            return self._identify(ch, w, report, warm_start, readings)
-        except (FitFailed, np.linalg.LinAlgError, ValueError, FloatingPointError, ZeroDivisionError) as exc:
+            # the delay estimate and the duty projection solve their own small systems
+            with numerical_failure("window fit"):
+                return self._identify(ch, w, report, warm_start, readings)
+        except FitFailed as exc:
             return FitResult(FAILED, s.method, f"numerical failure: {exc}", duty_range=report.duty_range,
                              n_train=int(w.data.fit.sum()), n_valid=int(w.valid_rows.sum()),
                              excitation=report)
