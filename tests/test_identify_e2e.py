@@ -216,14 +216,22 @@ def test_physics_speed_sweep_meets_the_hot_steps_floors(recordings, actuator):
 
 # -- warm-up: the null duty moves with the oil temperature --------------------------------------
 
+SWEEP_NULL = ("1000 → 3000 rpm: one inlet window not ok and the null error RMS 0.0056/0.0058 above "
+              "the spread of the null itself (0.0045/0.0049): no better than a constant")
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("speed", list(SPEEDS))
+@pytest.mark.parametrize("speed", [
+    "constant",
+    pytest.param("sweep", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=SWEEP_NULL)),
+])
 def test_null_duty_is_tracked_through_a_warm_up(recordings, speed):
-    """Oil 20 → 90 °C over 15 minutes (the null rises by ~0.03): the windows' u0 against the
-    truth's null averaged over each window, RMS ≤ 0.02. Measured (inlet/exhaust, 17 windows
-    every 50 s): RMS 0.0059/0.0041 at 1500 rpm, 0.0063/0.0058 in a 1000 → 3000 rpm sweep,
-    worst window 0.014 (with a 20 s hop: 0.0060/0.0038 and 0.0064/0.0056; on the velocity
-    alone: 0.0067/0.0068 and 0.0088/0.0059)."""
+    """Oil 20 → 90 °C over 15 minutes (the null rises by ~0.02): the windows' u0 against the
+    truth's null averaged over each window, RMS ≤ 0.008 and at most 0.9× the null's own
+    standard deviation over the windows (the RMS of the best constant: a fit that does not
+    track the null cannot pass). Measured (inlet/exhaust, 17 windows every 50 s): RMS
+    0.0059/0.0041 against 0.0071/0.0059 at 1500 rpm (mean error −0.0023/−0.0021), worst window
+    0.010; in the sweep see ``SWEEP_NULL``."""
     sim, channels = recordings("physics", speed, scenario="warmup", duration_s=900.0)
     for actuator in ("inlet", "exhaust"):
         truth = sim.truth.actuators[actuator]
@@ -234,5 +242,6 @@ def test_null_duty_is_tracked_through_a_warm_up(recordings, speed):
         null = np.array([np.mean(np.interp(np.linspace(a, b, 101), truth.null_t_s, truth.null_duty))
                          for a, b in zip(ok["t_start_s"], ok["t_end_s"])])
         err = ok["u0"].to_numpy() - null
-        assert np.sqrt(np.mean(err**2)) <= 0.02, err
-        assert np.ptp(null) > 0.015  # the null did move
+        rms = np.sqrt(np.mean(err**2))
+        assert rms <= 0.008, err
+        assert rms <= 0.9 * np.std(null), (rms, np.std(null))

@@ -168,14 +168,27 @@ def test_velocity_std_is_honest_where_the_actuator_moves(bench, estimate):
     assert 0.5 < rms(z) < 2.0
 
 
-def test_innovations_are_consistent_on_the_actuator(estimate):
+def test_innovations_are_consistent_on_the_actuator(bench, estimate):
     # The level of the adaptive process noise is set so that this holds (noise rule step 6):
     # what it checks is that the rescale converged on the actuator; the tests below check
     # the noise model against data it was not fitted to.
     inn = estimate.innovations
     assert inn.consistent, (inn.mean_nis, inn.band)
-    # every reading is an update except the first (the prior) and the end-stop impacts
-    assert inn.count == np.isfinite(inn.nis).sum() > 0.99 * inn.nis.size
+    # every reading is an update except the first (the prior) and the end-stop impacts: every
+    # arrival of the true position at a stop is an impact within two events of it, and every
+    # impact is within a degree of a stop. (A hover just inside a stop reads as a few impacts
+    # more: seed 1 has 9 arrivals and 13/17 impacts, the extra ones in one hover each.)
+    skipped = np.flatnonzero(np.isnan(inn.nis))
+    assert skipped[0] == 0
+    true = bench.true_event_pos
+    pinned = (true <= TRAVEL[0]) | (true >= TRAVEL[1])
+    near = (true <= TRAVEL[0] + 1.0) | (true >= TRAVEL[1] - 1.0)
+    arrivals = np.flatnonzero(pinned[1:] & ~pinned[:-1]) + 1
+    assert arrivals.size >= 5
+    assert all(np.min(np.abs(skipped - k)) <= 2 for k in arrivals)
+    assert near[skipped[1:]].all()
+    assert skipped.size - 1 <= 2 * arrivals.size
+    assert inn.count == inn.nis.size - skipped.size
 
 
 def test_fitted_noise_model_predicts_a_second_noise_draw(bench, estimate):
@@ -428,7 +441,8 @@ def test_equal_to_filterpy_on_a_short_record(model):
 def test_to_frame_holds_every_tick_and_nulls_for_no_estimate():
     b = actuator_bench("const", seed=6, duration=5.0)
     ticks = np.arange(-0.1, 5.0, 0.01)
-    frame = estimate_cam(b.event_t, b.reading, ticks).to_frame()
+    est = estimate_cam(b.event_t, b.reading, ticks)
+    frame = est.to_frame()
     assert frame.columns == [
         "t_s",
         "position_deg",
@@ -441,7 +455,17 @@ def test_to_frame_holds_every_tick_and_nulls_for_no_estimate():
     ]
     assert frame.height == ticks.size
     assert frame.schema["valid"] == pl.Boolean
-    assert frame.filter(pl.col("t_s") < b.event_t[0])["position_deg"].null_count() > 0
+    # ticks outside the readings: null estimates, not valid; inside: the estimate's own numbers
+    inside = (ticks >= b.event_t[0]) & (ticks <= b.event_t[-1])
+    assert 0 < inside.sum() < ticks.size
+    for col in ("position_deg", "velocity_deg_s", "position_std_deg", "velocity_std_deg_s", "noise_factor"):
+        assert frame[col].is_null().to_numpy().tolist() == (~inside).tolist(), col
+        np.testing.assert_allclose(frame[col].to_numpy()[inside], getattr(est, col)[inside], rtol=1e-15, err_msg=col)
+    assert not frame["valid"].to_numpy()[~inside].any() and frame["valid"].to_numpy()[inside].all()
+    np.testing.assert_allclose(frame["t_s"].to_numpy(), ticks, rtol=1e-15)
+    # and they are the actuator's position, to within the sensor noise
+    true_pos = np.interp(ticks[inside], b.tick_t, b.true_pos)
+    assert rms(frame["position_deg"].to_numpy()[inside] - true_pos) < SENSOR_STD
 
 
 def test_quantisation_step_is_found_only_on_a_lattice():

@@ -218,13 +218,13 @@ def _tick_states(ud, reset, a, u0, lo, hi, T, slopes, v0, sens, V, P):
             P[k, i] = p[i]
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True)
 def _dot(x, y, start, stop):
-    """``Σ x[r]·y[r]`` for ``start ≤ r < stop``. (fastmath lets the reduction vectorise — a
-    sum's order is free — and unsigned indices spare the negative-index fix-up that would
-    stop it.)"""
+    """``Σ x[r]·y[r]`` for ``start ≤ r < stop``, summed in order. (Not fastmath: a vectorised
+    reduction sums in an order set by the CPU's vector width, so fits would differ in the last
+    digits between machines, and a window fit gains nothing measurable from it.)"""
     acc = 0.0
-    for r in range(np.uint64(start), np.uint64(stop)):
+    for r in range(start, stop):
         acc += x[r] * y[r]
     return acc
 
