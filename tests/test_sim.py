@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -149,3 +151,14 @@ def test_speed_sweep_changes_the_crank_event_spacing():
     assert dt[0] == pytest.approx(0.03, abs=0.001) and dt[-1] == pytest.approx(0.01, abs=0.0005)
     assert sim.recording.actuators == ("exhaust",)
     assert "ivo_duty" not in sim.recording.ctrl.columns
+
+
+def test_underlapped_spool_has_the_gain_at_the_null_an_overlapped_one_lacks():
+    cond = Conditions(1500.0, 90.0, 90.0 + COIL_ABOVE_OIL_K)
+    slope = {}
+    for overlap in (-0.04, 0.12):
+        p = replace(PHASERS["inlet"], overlap=overlap)
+        u0 = null_duty(p, cond)
+        v = static_map(p, cond, np.array([u0 - 0.01, u0 + 0.01]))
+        slope[overlap] = (v[1] - v[0]) / 0.02
+    assert slope[-0.04] > 5.0 * slope[0.12] > 0.0

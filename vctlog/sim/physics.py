@@ -13,9 +13,10 @@ command) is an input held over one integration interval.
   ``V1 = V0 + D·y`` and ``V2 = V0 + D·(y_t − y)`` (``V0``: passages and dead volume, which keep
   the volumes finite at the stops) and ``Q_x`` the vane-tip leakage from chamber 1 to 2.
   The effective bulk modulus ``β`` falls with entrained air at low pressure.
-- (5)–(6) orifice flows through the spool valve: for ``x ≥ 0`` supply → chamber 1 and
-  chamber 2 → return, mirrored for ``x < 0``; opening ``max(|x| − overlap, 0)``, so that in the
-  overlap band only laminar leakage flows, and notched lands open the port area progressively
+- (5)–(6) orifice flows through the spool valve: for ``x > overlap`` supply → chamber 1 and
+  chamber 2 → return, mirrored for ``x < −overlap``; opening ``max(±x − overlap, 0)``, so that
+  in the overlap band only laminar leakage flows (an underlapped spool, ``overlap < 0``, has
+  both port pairs open around the centre), and notched lands open the port area progressively
   (the flat region of the static map near the null);
   each flow passes a laminar passage resistance in series (``Δp = R·μ·Q``), which is what makes
   cold, viscous oil slow.
@@ -70,7 +71,8 @@ class PhaserParams:
     flow_gain: float = 2.2e-7
     """Orifice coefficient at full opening, ``Q = K·g(x)·√Δp`` (m³/s/√Pa)."""
     overlap: float = 0.08
-    """Spool overlap as a fraction of its travel: the dead band around the null."""
+    """Spool overlap as a fraction of its travel: the dead band around the null; negative for
+    an underlapped spool (both port pairs open at the centre). Not 0."""
     passage_resistance: float = 4.0e10
     """Laminar passage resistance per unit viscosity (Pa·s/m³ per Pa·s) in series with each orifice."""
     spool_leak: float = 3.0e-12
@@ -214,24 +216,24 @@ def _rhs(s, u_cmd, crank_deg, pr, cond, out):
 
     ov = pr[I_OV]
     # Metering notches: the port area grows faster than linearly as the land uncovers it.
-    kv = pr[I_KV] * (max(abs(x) - ov, 0.0) / (1.0 - ov)) ** METERING_EXPONENT
+    # The lands for x > 0 (supply → 1, 2 → return) open past x = ov, those for x < 0 past
+    # x = −ov; with underlap (ov < 0) both pairs are open around the centre.
+    kv_pos = pr[I_KV] * (max(x - ov, 0.0) / (1.0 - ov)) ** METERING_EXPONENT
+    kv_neg = pr[I_KV] * (max(-x - ov, 0.0) / (1.0 - ov)) ** METERING_EXPONENT
     r_lam = cond[C_RLAM]
     gs = cond[C_GS]
-    if x >= 0.0:
-        q1 = _orifice_flow(kv, psup - p1, r_lam)
-        q2 = -_orifice_flow(kv, p2 - P_ATM, r_lam)
-    else:
-        q1 = -_orifice_flow(kv, p1 - P_ATM, r_lam)
-        q2 = _orifice_flow(kv, psup - p2, r_lam)
+    q1 = _orifice_flow(kv_pos, psup - p1, r_lam) - _orifice_flow(kv_neg, p1 - P_ATM, r_lam)
+    q2 = _orifice_flow(kv_neg, psup - p2, r_lam) - _orifice_flow(kv_pos, p2 - P_ATM, r_lam)
     # The lands leak from supply into each chamber and from each chamber to return, more
     # the shorter the land still sealing (conductance ∝ 1/sealing length): this is what gives
     # the static map a small but strictly positive slope across the overlap band.
     # The clearance at the land's edge keeps it finite and smooth once the land has opened.
     l_pos = max(ov - x, 0.0)   # sealing length of the lands that uncover for x > 0
     l_neg = max(ov + x, 0.0)   # and of those that uncover for x < 0
-    edge = 0.3 * ov
-    g_open_pos = gs * ov / np.sqrt(l_pos * l_pos + edge * edge)
-    g_open_neg = gs * ov / np.sqrt(l_neg * l_neg + edge * edge)
+    lap = abs(ov)
+    edge = 0.3 * lap
+    g_open_pos = gs * lap / np.sqrt(l_pos * l_pos + edge * edge)
+    g_open_neg = gs * lap / np.sqrt(l_neg * l_neg + edge * edge)
     q1 += g_open_pos * (psup - p1) - g_open_neg * (p1 - P_ATM)
     q2 += g_open_neg * (psup - p2) - g_open_pos * (p2 - P_ATM)
     qx = cond[C_GV] * (p1 - p2)

@@ -59,7 +59,9 @@ class SimConfig:
     — oil 20 → 90 °C over 15 minutes (the coil warming with it), the paper's model 1 vs model
     2. ``rpm``: a constant speed or ``(start, end)`` for a sweep. ``plant``: the physical
     phaser (1)–(6) or the simplified model (7)–(9) exactly. ``dropout_rate``: fraction of
-    crank events lost at random (missing rows, as a bench loses them).
+    crank events lost at random (missing rows, as a bench loses them). ``phasers``: physical
+    parameters per actuator name instead of :data:`PHASERS` (a phaser of
+    :mod:`vctlog.sim.family`).
     """
 
     scenario: Scenario = "steps"
@@ -72,6 +74,7 @@ class SimConfig:
     dropout_rate: float = 0.0
     engine_id: str = "SIM-ENGINE-1"
     bench_id: str = "SIM-BENCH-1"
+    phasers: tuple[tuple[str, PhaserParams], ...] = ()
 
     @property
     def duration(self) -> float:
@@ -243,7 +246,7 @@ def simulate(config: SimConfig = SimConfig(), progress: Callable[[int], None] | 
     Deterministic for a given config: each random part (speed wander, references, sensor
     noise, dropouts) draws from its own stream spawned from ``config.seed``.
     """
-    unknown = set(config.actuators) - set(ACTUATORS)
+    unknown = (set(config.actuators) | set(dict(config.phasers))) - set(ACTUATORS)
     if unknown or not config.actuators:
         raise ValueError(f"actuators must be some of {tuple(ACTUATORS)}, got {config.actuators}")
     duration = config.duration
@@ -267,7 +270,7 @@ def simulate(config: SimConfig = SimConfig(), progress: Callable[[int], None] | 
         if name not in config.actuators:
             continue
         rng_ref, rng_noise, _ = (np.random.default_rng(s) for s in streams[2 + 3 * i: 5 + 3 * i])
-        params = PHASERS[name]
+        params = dict(config.phasers).get(name, PHASERS[name])
         refs = step_references(n, travel_deg=params.travel_deg, rng=rng_ref)
         if config.plant == "physics":
             plant = PhysicalPlant(params, profile)
