@@ -470,6 +470,8 @@ def test_settings_are_validated():
         IdentifySettings(method="indirect")
     with pytest.raises(UsageError):
         IdentifySettings(train_fraction=1.0)
+    with pytest.raises(UsageError, match="max_speed_ratio"):
+        IdentifySettings(max_speed_ratio=1.0)
 
 
 def test_frame_without_required_columns_is_rejected(runs):

@@ -17,6 +17,7 @@ from vctlog.identify import (
     ActuatorChannels,
     ActuatorIdentifier,
     CrankReadings,
+    IdentifySettings,
     identify_windows,
 )
 from vctlog.identify.scores import nrmse_fit_pct
@@ -47,9 +48,9 @@ def recordings():
     return get
 
 
-def _fit(channels, actuator: str, *, readings: bool = True) -> dict:
+def _fit(channels, actuator: str, *, readings: bool = True, settings: IdentifySettings = IdentifySettings()) -> dict:
     table = identify_windows(channels.actuators[actuator], channels.engine, recording="sim", engine_id=None,
-                             actuator=actuator, crank=channels.crank if readings else None)
+                             actuator=actuator, crank=channels.crank if readings else None, settings=settings)
     assert table.height == 1
     row = table.row(0, named=True)
     assert row["status"] == "ok", row["note"]
@@ -97,7 +98,8 @@ def test_simplified_plant_meets_the_accuracy_floors(recordings, speed, actuator)
     truth fit 99.9 % (on the velocity alone: delay one short in 3 of the 4, M +24 % or −14 %
     with |z| 12–15, map error 0.4–0.7 %, truth fit 92.5–96.7 %)."""
     sim, channels = recordings("simplified", speed)
-    row = _fit(channels, actuator)
+    # the simplified plant's map does not follow the speed: its sweep only spaces the readings
+    row = _fit(channels, actuator, settings=IdentifySettings(max_speed_ratio=None))
     model, true = _model(row), SIMPLIFIED[actuator]
     duty = channels.actuators[actuator]["duty"].to_numpy()
     assert model.td_steps == true.td_steps
@@ -197,17 +199,30 @@ def test_physics_hot_steps_meet_the_floors(recordings, actuator):
     assert s["truth_fit_pct"] >= 80.0, s
 
 
+@pytest.mark.parametrize("actuator", ["inlet", "exhaust"])
+def test_physics_speed_sweep_window_is_reported_unidentifiable(recordings, actuator):
+    """A window that sweeps 1000 → 3000 rpm is not reported as an ok model (see below why)."""
+    _, channels = recordings("physics", "sweep")
+    table = identify_windows(channels.actuators[actuator], channels.engine, recording="sim", engine_id=None,
+                             actuator=actuator, crank=channels.crank)
+    row = table.row(0, named=True)
+    assert row["status"] == "unidentifiable" and row["u0"] is None
+    assert row["note"].startswith("engine speed 1100–2900 rpm in the window"), row["note"]
+
+
 @pytest.mark.xfail(strict=True, raises=AssertionError,
                    reason="1000 → 3000 rpm doubles the phaser's gain: one map (7) cannot describe the "
                           "window (truth fit 74.9 %/69.5 %, map error 6.8 %/7.8 % at seed 0)")
 @pytest.mark.parametrize("actuator", ["inlet", "exhaust"])
 def test_physics_speed_sweep_meets_the_hot_steps_floors(recordings, actuator):
-    """1000 → 3000 rpm in one 100 s window, scored against the truth map at the median speed,
-    with the hot-steps floors. The phaser's gains double over the sweep (oil pressure), so no
-    single model (7)–(8) fits the whole window. Measured at seed 0 (inlet/exhaust): dead time
-    −0.17/−0.43 samples, null −0.0106/−0.0035, map error 6.8 %/7.8 %, truth fit 74.9 %/69.5 %."""
+    """1000 → 3000 rpm in one 100 s window fitted anyway (the speed check off), scored against
+    the truth map at the median speed, with the hot-steps floors. The phaser's gains double
+    over the sweep (oil pressure), so no single model (7)–(8) fits the whole window. Measured
+    at seed 0 (inlet/exhaust): dead time −0.17/−0.43 samples, null −0.0106/−0.0035, map error
+    6.8 %/7.8 %, truth fit 74.9 %/69.5 %."""
     sim, channels = recordings("physics", "sweep")
-    s = _physics_scores(sim, channels, actuator, _fit(channels, actuator))
+    row = _fit(channels, actuator, settings=IdentifySettings(max_speed_ratio=None))
+    s = _physics_scores(sim, channels, actuator, row)
     assert abs(s["delay_samples"]) <= 1.0, s
     assert abs(s["null"]) <= 0.01, s
     assert s["map_pct"] <= 7.5, s

@@ -56,6 +56,10 @@ class IdentifySettings:
     projection_lags_s: tuple[float, float] = (0.3, 1.5)
     """Non-causal and causal FIR length of the projection method's stage 1."""
     projection_order: int = 3
+    max_speed_ratio: float | None = 1.5
+    """A window whose engine speed (95th over 5th percentile) spans more than this is reported
+    ``unidentifiable``, not fitted: the phaser's gains follow the oil pressure (a 1000 → 3000 rpm
+    sweep doubles them) and no single model (7)–(8) holds. None: fit every window."""
     drift: DriftSettings = field(default_factory=DriftSettings)
 
     def __post_init__(self) -> None:
@@ -69,6 +73,8 @@ class IdentifySettings:
             raise UsageError("identify delay_search must be >= 0 and max_delay_steps >= 1")
         if not self.reading_segment_s > 0:
             raise UsageError("identify reading_segment_s must be positive seconds")
+        if self.max_speed_ratio is not None and not self.max_speed_ratio > 1.0:
+            raise UsageError("identify max_speed_ratio must be above 1 (or None)")
         if self.projection_order not in (1, 2, 3, 4, 5):
             raise UsageError("identify projection_order must be 1…5")
 

@@ -9,7 +9,7 @@ from vctlog import ACTUATORS
 from vctlog.channels import window_slicer
 from vctlog.identify.channels import ActuatorChannels
 from vctlog.identify.drift import detect_drift
-from vctlog.identify.estimator import OK, ActuatorIdentifier, FitResult
+from vctlog.identify.estimator import OK, UNIDENTIFIABLE, ActuatorIdentifier, FitResult
 from vctlog.identify.readings import CrankReadings
 from vctlog.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from vctlog.model import ActuatorModel
@@ -79,6 +79,28 @@ def crank_readings(crank: pl.DataFrame | None, actuator: str) -> CrankReadings |
     return CrankReadings(t, deg)
 
 
+def _engine_channel(engine_frame: pl.DataFrame | None, name: str):
+    """A window slicer over one ``/engine`` channel, None when the recording has none."""
+    if engine_frame is None or name not in engine_frame.columns or not engine_frame.height:
+        return None
+    return window_slicer(engine_frame.select("t_s", pl.col(name).cast(pl.Float64)))
+
+
+def _speed_sweep_note(window: pl.DataFrame, max_ratio: float) -> str | None:
+    """Why a window whose engine speed spans more than ``max_ratio`` (95th over 5th
+    percentile) is not one model, or None when it does not."""
+    rpm = window["engine_speed_rpm"].fill_null(np.nan).to_numpy()
+    rpm = rpm[np.isfinite(rpm) & (rpm > 0.0)]
+    if rpm.size < 2:
+        return None
+    lo, hi = np.quantile(rpm, [0.05, 0.95])
+    if hi <= max_ratio * lo:
+        return None
+    return (f"engine speed {lo:.0f}–{hi:.0f} rpm in the window: the valve's flow gain follows the "
+            f"oil pressure, which rises with speed, so one static map cannot describe it "
+            f"(more than ×{max_ratio:g}); fit shorter windows")
+
+
 def window_starts(n: int, window: int, hop: int) -> list[int]:
     """First sample of each window: every ``hop`` samples while a whole window fits; a
     recording shorter than one window is a single window."""
@@ -122,15 +144,18 @@ def identify_windows(
         T = ch.sample_period_s
         window = round(settings.window_s / T)
         hop = max(1, round(settings.hop_s / T))
-        oil = (window_slicer(engine_frame.select("t_s", pl.col("oil_temp_c").cast(pl.Float64)))
-               if engine_frame is not None and "oil_temp_c" in engine_frame.columns and engine_frame.height
-               else None)
+        oil = _engine_channel(engine_frame, "oil_temp_c")
+        speed = _engine_channel(engine_frame, "engine_speed_rpm") if settings.max_speed_ratio else None
         warm: ActuatorModel | None = None
         for i0 in window_starts(n, window, hop):
             i1 = min(i0 + window, n)
             t0, t1 = float(ch.t_s[i0]), float(ch.t_s[i1 - 1] + T)
             window_readings = None if readings is None else readings.between(t0 - T, t1 - T)
-            result = identifier.fit(ch.slice(i0, i1), warm_start=warm, readings=window_readings)
+            swept = None if speed is None else _speed_sweep_note(speed(t0, t1), settings.max_speed_ratio)
+            if swept is not None:
+                result = FitResult(UNIDENTIFIABLE, settings.method, swept)
+            else:
+                result = identifier.fit(ch.slice(i0, i1), warm_start=warm, readings=window_readings)
             if result.status == OK:
                 warm = result.model
             temp = None
