@@ -1,4 +1,4 @@
-"""The VCT bench simulator: physical phasers (1)–(6) or the simplified model (7)–(9) in the
+"""The VCT bench simulator: physical phasers (1)–(6) or the simplified model (7)–(8) in the
 bench's closed loop, sampled as a bench samples them, with the truth that scores vctlog."""
 
 from vctlog.sim.scenario import (

@@ -58,7 +58,7 @@ class SimConfig:
     ``scenario``: ``steps`` — hot oil (90 °C), ~1500 rpm, 100 s, the paper's test; ``warmup``
     — oil 20 → 90 °C over 15 minutes (the coil warming with it), the paper's model 1 vs model
     2. ``rpm``: a constant speed or ``(start, end)`` for a sweep. ``plant``: the physical
-    phaser (1)–(6) or the simplified model (7)–(9) exactly. ``dropout_rate``: fraction of
+    phaser (1)–(6) or the simplified model (7)–(8) sampled exactly. ``dropout_rate``: fraction of
     crank events lost at random (missing rows, as a bench loses them). ``phasers``: physical
     parameters per actuator name instead of :data:`PHASERS` (a phaser of
     :mod:`vctlog.sim.family`).
