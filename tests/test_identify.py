@@ -27,14 +27,18 @@ from vctlog.identify import (
     FITS_SCHEMA,
     ActuatorChannels,
     ActuatorIdentifier,
+    CrankReadings,
     IdentifySettings,
     detect_drift,
     identify_windows,
 )
 from vctlog.identify import estimator as estimator_module
+from vctlog.identify import separable as separable_module
 from vctlog.identify.delay import estimate_delay
 from vctlog.identify.drift import window_overlaps
+from vctlog.identify.errors import FitFailed
 from vctlog.identify.separable import QUADRATIC, OEProblem
+from vctlog.identify.uncertainty import sandwich_covariance
 from vctlog.model import ActuatorModel, StaticMap
 
 NAMES = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M")
@@ -61,11 +65,12 @@ def runs():
 # -- delay -----------------------------------------------------------------------------------
 
 def test_impulse_response_delay_estimate_finds_the_transport_delay(runs):
+    """The duty of a reference step's tick first drives the velocity 1 + td ticks later."""
     for data, _ in runs:
         f = data.frame
         est = estimate_delay(f["reference_deg"].to_numpy(), f["velocity_deg_s"].to_numpy(),
                              ~f["at_stop"].to_numpy())
-        assert est.steps == TRUE_MODEL.td_steps
+        assert est.steps == TRUE_MODEL.td_steps + 1
         assert np.all(np.abs(est.response[est.lags < est.steps]) <= est.noise_floor)
 
 
@@ -235,13 +240,47 @@ def test_duty_that_never_saturates_pins_the_limits_and_reports_the_rest():
         assert abs(_value(r.model, name) - _value(TRUE_MODEL, name)) < 3 * r.std(name), name
 
 
+def test_rank_deficient_jacobian_is_a_fit_failure():
+    J = np.column_stack((np.arange(50.0), 2.0 * np.arange(50.0)))  # two columns, one direction
+    with pytest.raises(FitFailed, match="rank-deficient"):
+        sandwich_covariance(J, np.ones(50), ("a1", "b1"), np.zeros(2), 5)
+
+
 def test_numerical_failure_is_reported_as_failed(runs, monkeypatch):
     def singular(*args, **kwargs):
-        raise np.linalg.LinAlgError("Jacobian rank-deficient")
+        raise FitFailed("Jacobian rank-deficient: u0 not all determined")
 
     monkeypatch.setattr(estimator_module, "parameter_covariance", singular)
     r = ActuatorIdentifier().fit(runs[0][0].frame)
     assert r.status == "failed" and "rank-deficient" in r.note and r.model is None
+
+
+def test_singular_linear_algebra_inside_the_optimiser_is_a_fit_failure(runs, monkeypatch):
+    def singular(*args, **kwargs):
+        raise np.linalg.LinAlgError("Matrix is singular to machine precision.")
+
+    monkeypatch.setattr(separable_module, "_lm_step", singular)
+    r = ActuatorIdentifier().fit(runs[0][0].frame)
+    assert r.status == "failed" and "singular" in r.note and r.model is None
+
+
+def test_singular_delay_estimate_is_a_fit_failure(runs, monkeypatch):
+    def singular(*args, **kwargs):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(estimator_module, "estimate_delay", singular)
+    r = ActuatorIdentifier().fit(runs[0][0].frame)
+    assert r.status == "failed" and "window fit: Singular matrix" in r.note
+
+
+def test_an_error_that_is_not_numerical_propagates(runs, monkeypatch):
+    """A defect (here a shape error inside the fit) must not vanish into a 'failed' row."""
+    def broken(*args, **kwargs):
+        raise ValueError("operands could not be broadcast together with shapes (3,) (4,)")
+
+    monkeypatch.setattr(estimator_module, "parameter_covariance", broken)
+    with pytest.raises(ValueError, match="broadcast"):
+        ActuatorIdentifier().fit(runs[0][0].frame)
 
 
 # -- closed loop: direct vs projection -------------------------------------------------------
@@ -431,8 +470,32 @@ def test_settings_are_validated():
         IdentifySettings(method="indirect")
     with pytest.raises(UsageError):
         IdentifySettings(train_fraction=1.0)
+    with pytest.raises(UsageError, match="max_speed_ratio"):
+        IdentifySettings(max_speed_ratio=1.0)
 
 
 def test_frame_without_required_columns_is_rejected(runs):
     with pytest.raises(ValueError, match="duty"):
         ActuatorChannels.from_frame(runs[0][0].frame.drop("duty"))
+
+
+# -- the sampling convention, on data written from it -----------------------------------------
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_fit_on_readings_recovers_structure_exact_data(seed):
+    """Data generated from the sampling convention itself (exact zero-order-hold velocity,
+    trapezoid position, crank events at their own times; tests/closedloop_data.py): the fit on
+    the readings must give the delay exactly, ``M`` within 1 % and the map close. A fit that
+    integrated position by backward Euler would put ``M`` short by about T/2 (−12 %) and the
+    delay one sample long."""
+    data = closed_loop(100.0, seed)
+    r = ActuatorIdentifier().fit(data.frame, readings=CrankReadings(data.crank["t_s"].to_numpy(),
+                                                                    data.crank["ivo_deg"].to_numpy()))
+    assert r.status == "ok", r.note
+    assert r.n_readings > 3000
+    m = r.model
+    assert m.td_steps == TRUE_MODEL.td_steps
+    assert abs(m.M / TRUE_MODEL.M - 1.0) < 0.01, m.M
+    assert abs(m.f.u0 - TRUE_MAP.u0) < 0.002
+    assert map_error_pct(m.f, TRUE_MAP, data.frame["duty"].to_numpy()) <= 0.5
+    assert truth_fit_pct(m, data, start=int(0.8 * data.frame.height)) >= 99.0

@@ -2,16 +2,9 @@
 
 The recordings are the simulator's 100 s bench tests (random 2 s reference steps, detuned PI,
 readings once per 180° of crank) at a constant 1500 rpm and in a 1000 → 3000 rpm sweep, for
-both actuators, on the simplified plant (7)–(9) itself and on the physical phaser (1)–(6). The
+both actuators, on the simplified plant (7)–(8) itself and on the physical phaser (1)–(6). The
 fits are refined on the crank-event readings (``identify_windows(..., crank=...)``); without
-them a fit on the Kalman velocity comes out one delay sample short with ``M`` ~24 % long.
-
-Over 80 windows of the simplified plant (seeds 0–19, both speeds and actuators) the fits on
-the readings had the delay exact in all, |Δu0| ≤ 0.0004, map error ≤ 0.09 %, truth fit
-≥ 99.5 %, M within 0.05 % on average, standardised errors of RMS 0.9–1.3 and one |z| > 3 in
-3 windows; on the velocity alone the delay was one short in 59 of them, M 13 % long on
-average, |z| of M > 3 in all 80, truth fit down to 89.7 %. The figures at this file's seeds
-are in the test docstrings.
+them a fit on the Kalman velocity has ``M`` a few per cent long (the smoother's smear).
 """
 
 import numpy as np
@@ -24,6 +17,7 @@ from vctlog.identify import (
     ActuatorChannels,
     ActuatorIdentifier,
     CrankReadings,
+    IdentifySettings,
     identify_windows,
 )
 from vctlog.identify.scores import nrmse_fit_pct
@@ -54,9 +48,9 @@ def recordings():
     return get
 
 
-def _fit(channels, actuator: str, *, readings: bool = True) -> dict:
+def _fit(channels, actuator: str, *, readings: bool = True, settings: IdentifySettings = IdentifySettings()) -> dict:
     table = identify_windows(channels.actuators[actuator], channels.engine, recording="sim", engine_id=None,
-                             actuator=actuator, crank=channels.crank if readings else None)
+                             actuator=actuator, crank=channels.crank if readings else None, settings=settings)
     assert table.height == 1
     row = table.row(0, named=True)
     assert row["status"] == "ok", row["note"]
@@ -104,7 +98,8 @@ def test_simplified_plant_meets_the_accuracy_floors(recordings, speed, actuator)
     truth fit 99.9 % (on the velocity alone: delay one short in 3 of the 4, M +24 % or −14 %
     with |z| 12–15, map error 0.4–0.7 %, truth fit 92.5–96.7 %)."""
     sim, channels = recordings("simplified", speed)
-    row = _fit(channels, actuator)
+    # the simplified plant's map does not follow the speed: its sweep only spaces the readings
+    row = _fit(channels, actuator, settings=IdentifySettings(max_speed_ratio=None))
     model, true = _model(row), SIMPLIFIED[actuator]
     duty = channels.actuators[actuator]["duty"].to_numpy()
     assert model.td_steps == true.td_steps
@@ -120,16 +115,17 @@ def test_simplified_plant_meets_the_accuracy_floors(recordings, speed, actuator)
 
 def test_readings_remove_the_bias_of_the_velocity_estimate(recordings):
     """The same window fitted on the Kalman velocity alone (the old call, no crank events)
-    and with the readings: the smoother's smear puts the delay one sample short and M long."""
+    and with the readings: the smoother's smear makes ``M`` long on the velocity; on the
+    readings ``M`` is within 1 %. Measured at seed 0 (inlet/exhaust): on the velocity
+    +5.6 %/+2.7 %, on the readings +0.2 %/+0.3 %, the delay exact in both."""
     _, channels = recordings("simplified", "constant")
     for actuator in ("inlet", "exhaust"):
         true = SIMPLIFIED[actuator]
         on_velocity = _model(_fit(channels, actuator, readings=False))
         on_readings = _model(_fit(channels, actuator))
-        assert on_velocity.td_steps == true.td_steps - 1
-        assert on_velocity.M > 1.15 * true.M
         assert on_readings.td_steps == true.td_steps
-        assert abs(on_readings.M / true.M - 1.0) < 0.03
+        assert abs(on_readings.M / true.M - 1.0) < 0.01
+        assert abs(on_velocity.M / true.M - 1.0) > 2.0 * abs(on_readings.M / true.M - 1.0)
 
 
 def test_lost_crank_events_leave_the_fit_exact(recordings):
@@ -187,52 +183,70 @@ def _physics_scores(sim, channels, actuator: str, row: dict) -> dict:
 
 @pytest.mark.parametrize("actuator", ["inlet", "exhaust"])
 def test_physics_hot_steps_meet_the_floors(recordings, actuator):
-    """Delay within ±1 sample of the effective delay, null within ±0.01, map error ≤ 8 %,
-    truth fit ≥ 75 %.
+    """Delay within ±1 sample of the effective delay, null within ±0.005, map error ≤ 8 %,
+    truth fit ≥ 80 %. Measured at seed 0 (inlet/exhaust): dead time −0.18/+0.30 samples,
+    null +0.0018/+0.0030, map error 2.0 %/3.8 %, truth fit 88.3 %/82.8 %.
 
     The truth's ``effective_delay_s`` is the dead time of a first-order-plus-dead-time fit to
-    the phaser's velocity step response, a continuous-time figure; (9)'s ``td`` counts samples
-    until the velocity of the interval ending at a tick responds, about one more. So the
-    identified model's dead time is measured the same way (:func:`vctlog.sim.truth.model_step_fit`)
-    and compared. Measured at seed 0 (inlet/exhaust): dead time +0.40/−0.00 samples, null
-    +0.0016/+0.0014, map error 2.2 %/3.8 %, truth fit 84 %/85 %.
+    the phaser's velocity step response, a continuous-time figure, so the identified model's
+    dead time is measured the same way (:func:`vctlog.sim.truth.model_step_fit`) and compared.
     """
     sim, channels = recordings("physics", "constant")
     s = _physics_scores(sim, channels, actuator, _fit(channels, actuator))
     assert abs(s["delay_samples"]) <= 1.0, s
-    assert abs(s["null"]) <= 0.01, s
+    assert abs(s["null"]) <= 0.005, s
     assert s["map_pct"] <= 8.0, s
-    assert s["truth_fit_pct"] >= 75.0, s
+    assert s["truth_fit_pct"] >= 80.0, s
 
 
 @pytest.mark.parametrize("actuator", ["inlet", "exhaust"])
-def test_physics_speed_sweep_reaches_what_one_window_allows(recordings, actuator):
-    """1000 → 3000 rpm in one 100 s window: the phaser's gains double over the sweep (oil
-    pressure), so no single model (7)–(9) fits the whole window, and the truth map is the one
-    at the median speed. Delay, null and map meet the hot-steps floors at this seed, the
-    truth fit does not (≥ 75 %): measured at seed 0 (inlet/exhaust) dead time −0.51/+0.13
-    samples, null +0.0034/+0.0013, map error 7.5 %/7.2 %, truth fit 73 %/71 %; over seeds
-    0–2 the null reaches 0.011 and the map error 8.5 % (exhaust, seed 2), the truth fit
-    72–75 %. On the velocity alone: dead time −0.52/−0.82, null +0.017/+0.000, map
-    5.6 %/5.6 %, truth fit 76 %/73 %."""
+def test_physics_speed_sweep_window_is_reported_unidentifiable(recordings, actuator):
+    """A window that sweeps 1000 → 3000 rpm is not reported as an ok model (see below why)."""
+    _, channels = recordings("physics", "sweep")
+    table = identify_windows(channels.actuators[actuator], channels.engine, recording="sim", engine_id=None,
+                             actuator=actuator, crank=channels.crank)
+    row = table.row(0, named=True)
+    assert row["status"] == "unidentifiable" and row["u0"] is None
+    assert row["note"].startswith("engine speed 1100–2900 rpm in the window"), row["note"]
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="1000 → 3000 rpm doubles the phaser's gain: one map (7) cannot describe the "
+                          "window (truth fit 74.9 %/69.5 %, map error 6.8 %/7.8 % at seed 0)")
+@pytest.mark.parametrize("actuator", ["inlet", "exhaust"])
+def test_physics_speed_sweep_meets_the_hot_steps_floors(recordings, actuator):
+    """1000 → 3000 rpm in one 100 s window fitted anyway (the speed check off), scored against
+    the truth map at the median speed, with the hot-steps floors. The phaser's gains double
+    over the sweep (oil pressure), so no single model (7)–(8) fits the whole window. Measured
+    at seed 0 (inlet/exhaust): dead time −0.17/−0.43 samples, null −0.0106/−0.0035, map error
+    6.8 %/7.8 %, truth fit 74.9 %/69.5 %."""
     sim, channels = recordings("physics", "sweep")
-    s = _physics_scores(sim, channels, actuator, _fit(channels, actuator))
+    row = _fit(channels, actuator, settings=IdentifySettings(max_speed_ratio=None))
+    s = _physics_scores(sim, channels, actuator, row)
     assert abs(s["delay_samples"]) <= 1.0, s
     assert abs(s["null"]) <= 0.01, s
-    assert s["map_pct"] <= 8.0, s
-    assert s["truth_fit_pct"] >= 68.0, s  # not the 75 % floor: see the docstring
+    assert s["map_pct"] <= 7.5, s
+    assert s["truth_fit_pct"] >= 75.0, s
 
 
 # -- warm-up: the null duty moves with the oil temperature --------------------------------------
 
+SWEEP_NULL = ("1000 → 3000 rpm: one inlet window not ok and the null error RMS 0.0056/0.0058 above "
+              "the spread of the null itself (0.0045/0.0049): no better than a constant")
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("speed", list(SPEEDS))
+@pytest.mark.parametrize("speed", [
+    "constant",
+    pytest.param("sweep", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=SWEEP_NULL)),
+])
 def test_null_duty_is_tracked_through_a_warm_up(recordings, speed):
-    """Oil 20 → 90 °C over 15 minutes (the null rises by ~0.03): the windows' u0 against the
-    truth's null averaged over each window, RMS ≤ 0.02. Measured (inlet/exhaust, 17 windows
-    every 50 s): RMS 0.0059/0.0041 at 1500 rpm, 0.0063/0.0058 in a 1000 → 3000 rpm sweep,
-    worst window 0.014 (with a 20 s hop: 0.0060/0.0038 and 0.0064/0.0056; on the velocity
-    alone: 0.0067/0.0068 and 0.0088/0.0059)."""
+    """Oil 20 → 90 °C over 15 minutes (the null rises by ~0.02): the windows' u0 against the
+    truth's null averaged over each window, RMS ≤ 0.008 and at most 0.9× the null's own
+    standard deviation over the windows (the RMS of the best constant: a fit that does not
+    track the null cannot pass). Measured (inlet/exhaust, 17 windows every 50 s): RMS
+    0.0059/0.0041 against 0.0071/0.0059 at 1500 rpm (mean error −0.0023/−0.0021), worst window
+    0.010; in the sweep see ``SWEEP_NULL``."""
     sim, channels = recordings("physics", speed, scenario="warmup", duration_s=900.0)
     for actuator in ("inlet", "exhaust"):
         truth = sim.truth.actuators[actuator]
@@ -243,5 +257,6 @@ def test_null_duty_is_tracked_through_a_warm_up(recordings, speed):
         null = np.array([np.mean(np.interp(np.linspace(a, b, 101), truth.null_t_s, truth.null_duty))
                          for a, b in zip(ok["t_start_s"], ok["t_end_s"])])
         err = ok["u0"].to_numpy() - null
-        assert np.sqrt(np.mean(err**2)) <= 0.02, err
-        assert np.ptp(null) > 0.015  # the null did move
+        rms = np.sqrt(np.mean(err**2))
+        assert rms <= 0.008, err
+        assert rms <= 0.9 * np.std(null), (rms, np.std(null))

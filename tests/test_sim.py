@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -123,7 +125,8 @@ def test_truth_delay_and_time_constant_come_from_the_physics(steps):
         assert np.allclose(t.null_duty, t.null_duty[0], atol=0.006)  # hot soak: steady null
 
 
-def test_simplified_plant_follows_equation_9_exactly():
+def test_simplified_plant_is_the_sampled_model_exactly():
+    """Velocity at the ticks the exact zero-order-hold recursion, position its trapezoid."""
     sim = simulate(SimConfig(plant="simplified", seed=2, duration_s=30.0))
     for name in ("inlet", "exhaust"):
         model = SIMPLIFIED[name]
@@ -135,6 +138,8 @@ def test_simplified_plant_follows_equation_9_exactly():
         free = (y[1:] > 0.0) & (y[1:] < PHASERS[name].travel_deg) & (y[:-1] > 0.0)
         assert free.mean() > 0.8
         np.testing.assert_allclose(v[1:][free], pred[free], rtol=1e-12, atol=1e-9)
+        trapezoid = y[:-1] + 0.005 * (v[:-1] + v[1:])
+        np.testing.assert_allclose(y[1:][free], trapezoid[free], rtol=1e-12, atol=1e-9)
         t = sim.truth.actuators[name]
         assert t.model["u0"] == model.f.u0 and t.effective_delay_s == model.td_s
 
@@ -146,3 +151,14 @@ def test_speed_sweep_changes_the_crank_event_spacing():
     assert dt[0] == pytest.approx(0.03, abs=0.001) and dt[-1] == pytest.approx(0.01, abs=0.0005)
     assert sim.recording.actuators == ("exhaust",)
     assert "ivo_duty" not in sim.recording.ctrl.columns
+
+
+def test_underlapped_spool_has_the_gain_at_the_null_an_overlapped_one_lacks():
+    cond = Conditions(1500.0, 90.0, 90.0 + COIL_ABOVE_OIL_K)
+    slope = {}
+    for overlap in (-0.04, 0.12):
+        p = replace(PHASERS["inlet"], overlap=overlap)
+        u0 = null_duty(p, cond)
+        v = static_map(p, cond, np.array([u0 - 0.01, u0 + 0.01]))
+        slope[overlap] = (v[1] - v[0]) / 0.02
+    assert slope[-0.04] > 5.0 * slope[0.12] > 0.0
