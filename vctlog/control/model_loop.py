@@ -24,7 +24,6 @@ degrees are worked out before the loop. Other controllers have no compiled form
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numba
@@ -89,11 +88,6 @@ def loop_law(controller: object, duty0: float) -> LoopLaw | None:
     return None
 
 
-def velocity_pole(model: ActuatorModel) -> float:
-    """``α = exp(−T/M)``: what is left of the velocity's distance to ``f(u)`` after one tick."""
-    return math.exp(-model.T / model.M)
-
-
 class ModelPhaser:
     """An identified model with end stops at 0 and ``travel_deg`` (deg) as a bench plant
     (:class:`vctlog.sim.bench.Plant`), stepped by :func:`plant_step`; it starts at rest at
@@ -104,7 +98,7 @@ class ModelPhaser:
         self.travel_deg = float(travel_deg)
         self.transport_delay_s = model.td_steps * model.T
         self._map = np.array(_map_coefficients(model.f))
-        self._alpha = velocity_pole(model)
+        self._alpha = model.pole
         self._t0 = profile.t_s
         self._state = np.array([float(y0), 0.0])
         self._ys: list[float] = []
@@ -143,7 +137,7 @@ def model_loop(plant: ModelPhaser, law: LoopLaw, reference_deg: np.ndarray, prof
     duty, valve = np.empty(n), np.empty(n)
     position, velocity = np.empty(n), np.empty(n)
     ev_true = np.full(len(event_t), np.nan)
-    _loop(law.kind, law.coefficients, law.integral0, np.array(_map_coefficients(model.f)), velocity_pole(model),
+    _loop(law.kind, law.coefficients, law.integral0, np.array(_map_coefficients(model.f)), model.pole,
           model.T, plant.travel_deg, plant.position(), model.td_steps, float(duty0),
           np.ascontiguousarray(reference_deg, dtype=float), t_ticks, event_t, bounds,
           sensor.noise_deg * noise, float(sensor.quant_deg), duty, valve, position, velocity, ev_true)
