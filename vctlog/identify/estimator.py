@@ -37,6 +37,7 @@ import polars as pl
 
 from vctlog.identify.channels import ActuatorChannels, end_stop_mask
 from vctlog.identify.closed_loop import project_duty
+from vctlog.identify.diagnostics import ResidualDiagnostics, residual_diagnostics
 from vctlog.identify.delay import estimate_delay
 from vctlog.identify.excitation import (
     ExcitationReport,
@@ -107,6 +108,8 @@ class FitResult:
     limits_identified: tuple[bool, bool] = (False, False)
     excitation: ExcitationReport | None = None
     n_readings: int = 0
+    diagnostics: ResidualDiagnostics | None = None
+    """The validation residual's whiteness and duty-independence tests (None: too few samples)."""
 
     def std(self, name: str) -> float:
         """One-σ of parameter ``name`` (``td_s`` included); NaN when not estimated."""
@@ -375,6 +378,7 @@ class ActuatorIdentifier:
             float(applied.T * np.sum(v_hat[va] - v[va])), best.ssr, int(tr.sum()), int(va.sum()),
             (dmin, dmax), (lo_id, hi_id), report,
             0 if on_readings is None else on_readings.data.n_fit,
+            residual_diagnostics(applied.duty[va], v[va] - v_hat[va]),
         )
 
     def _start(self, problems: _Problems, td: int, warm: ActuatorModel | None, ranges, fixed_lo,

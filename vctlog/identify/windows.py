@@ -8,6 +8,7 @@ import polars as pl
 from vctlog import ACTUATORS
 from vctlog.channels import window_slicer
 from vctlog.identify.channels import ActuatorChannels
+from vctlog.identify.diagnostics import DIAGNOSTIC_SCHEMA, parameter_correlation
 from vctlog.identify.drift import detect_drift
 from vctlog.identify.estimator import OK, ActuatorIdentifier, FitResult
 from vctlog.identify.readings import CrankReadings
@@ -29,11 +30,13 @@ FITS_SCHEMA: dict[str, pl.DataType] = {
     "status": pl.Utf8, "method": pl.Utf8, "note": pl.Utf8,
     "n_samples": pl.Int64, "n_valid_samples": pl.Int64,
     "drift_alarm": pl.Boolean, "drift_params": pl.Utf8, "drift_score": pl.Float64,
+    **DIAGNOSTIC_SCHEMA,
 }
 """Columns of the fits table, in order. Units: duty fractions (u0, limits), deg/s per duty
 (a1, b1) and per duty² (a2, b2), s (M, td_s), °C, %, deg. ``n_samples``: usable identification
 samples; ``n_valid_samples``: usable validation samples. Extra columns beyond CONTRACT §3:
-the linear model's fits, the validation position drift, the note and the drift score."""
+the linear model's fits, the validation position drift, the note, the drift score and the
+identification diagnostics (:data:`vctlog.identify.diagnostics.DIAGNOSTIC_SCHEMA`)."""
 
 
 def _nan_to_none(x: float) -> float | None:
@@ -61,6 +64,10 @@ def fit_row(result: FitResult, *, recording: str, engine_id: str | None, actuato
             "fit_valid_linear_pct": _nan_to_none(result.fit_valid_linear_pct),
             "position_drift_deg": _nan_to_none(result.position_drift_deg),
         })
+        if result.diagnostics is not None:
+            row.update(result.diagnostics.columns())
+        if result.parameters is not None:
+            row.update(parameter_correlation(result.parameters.names, result.parameters.covariance).columns())
     else:
         lo, hi = result.duty_range
         row.update({"u_lo": _nan_to_none(lo), "u_hi": _nan_to_none(hi)})
