@@ -6,10 +6,13 @@ reference, the second with two windows drifting in ``u0`` and ``M``; one recordi
 
 from __future__ import annotations
 
+import html
 import json
 import re
+import shlex
 import shutil
 import subprocess
+import urllib.parse
 from datetime import UTC, date, datetime
 
 import numpy as np
@@ -131,7 +134,7 @@ def test_every_plot_is_inline_svg_and_nothing_is_fetched():
     params = len(PARAMETERS)
     assert len(_svgs(text)) == 2 * params + 1 + 4 + 2  # against time, oil; maps; steps ±10, ±40; margins
     assert "<script" not in text and "<link" not in text and "<img" not in text
-    assert re.findall(r'(?:src|href)="(?!night2/night2\.rrd)', text) == []
+    assert re.findall(r'(?:src|href)="(?!\./night2/night2\.rrd)', text) == []
     assert set(re.findall(r"https?://[^\"' ]+", text)) == {"http://www.w3.org/2000/svg"}
 
 
@@ -150,9 +153,23 @@ def test_parameter_panels_draw_every_ok_window_and_flag_the_drifting_ones_in_red
 
 def test_rrd_links_and_how_to_open_them():
     text = render_report(_data())
-    assert '<a href="night2/night2.rrd">night2.rrd</a>' in text
+    assert '<a href="./night2/night2.rrd">night2.rrd</a>' in text
     assert "<code>vctlog view night2/night2.rrd</code>" in text
     assert "vctlog view --serve STEM/STEM.rrd" in text
+
+
+@pytest.mark.parametrize("stem", ["javascript:alert(1)%2f%2f", "data:text,<b>x</b>",
+                                  "a b#c?d", "-rf", "it's"])
+def test_hostile_names_give_relative_links_and_quoted_view_hints(stem):
+    text = render_report(_data(stem=stem))
+    rrd = f"{stem}/{stem}.rrd"
+    [href] = re.findall(r'<a href="([^"]*)"', text)
+    target = urllib.parse.urlsplit(html.unescape(href))
+    # a relative path (no scheme, host, query or fragment) that decodes back to the file
+    assert (target.scheme, target.netloc, target.query, target.fragment) == ("", "", "", "")
+    assert urllib.parse.unquote(target.path) == f"./{rrd}"
+    hint = re.findall(r"<code>vctlog view ([^<]*)</code>", text)[0]  # the recordings table's
+    assert shlex.split(html.unescape(hint)) == [rrd]
 
 
 def test_render_is_deterministic_and_escapes_names():

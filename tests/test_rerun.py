@@ -8,8 +8,13 @@ traces; the file is read back and every entity is compared with the numbers it c
 from __future__ import annotations
 
 import io
+import os
+import re
+import select
+import signal
 import socket
 import subprocess
+import sys
 import time
 import urllib.request
 from pathlib import Path
@@ -548,43 +553,56 @@ def test_bad_tables_are_refused_before_writing(data, tmp_path):
     assert not (tmp_path / "r.rrd").exists()
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def announced_port(process: subprocess.Popen, log: Path, pattern, timeout_s: float = 20.0) -> int:
+    """The port ``process`` (a ``rerun`` started with ``--port 0``) says it listens on: no port
+    chosen here that another program could take first."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        found = pattern.search(log.read_text(errors="replace")) if log.exists() else None
+        if found:
+            return int(found[1])
+        assert process.poll() is None, f"rerun exited: {log.read_text(errors='replace')[-500:]}"
+        time.sleep(0.05)
+    raise AssertionError("rerun did not say where it listens")
+
+
+def streamed_duty(received: Path, actuator: str) -> np.ndarray:
+    duty = [c for c in RrdReader(received).stream() if c.entity_path == P.duty(actuator) and not c.is_static]
+    return np.concatenate([c.to_record_batch().column("Scalars:scalars").flatten().to_numpy() for c in duty]
+                          or [np.empty(0)])
+
+
+def arrived(received: Path, actuator: str) -> int:
+    """Samples of ``actuator``'s duty in the file so far (0 while its last message is half written)."""
+    try:
+        return streamed_duty(received, actuator).size
+    except RuntimeError as e:
+        if "exceeds file size" in str(e) or "No such file" in str(e):
+            return 0
+        raise
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
 def test_streaming_to_a_running_viewer(tmp_path):
-    port = free_port()
-    received = tmp_path / "received.rrd"
-    server = subprocess.Popen([str(rerun_executable()), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
-                               "--save", str(received)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    received, log = tmp_path / "received.rrd", tmp_path / "server.log"
+    channels = make_channels(("inlet",))
+    sent = channels.actuators["inlet"]["duty"].to_numpy()
+    with log.open("w") as out:
+        server = subprocess.Popen([str(rerun_executable()), "--serve-grpc", "--bind", "127.0.0.1", "--port", "0",
+                                   "--save", str(received)], stdout=out, stderr=subprocess.STDOUT)
     try:
-        for _ in range(100):
-            if view_module._listening(port):
-                break
-            server.poll()
-            assert server.returncode is None, "the test server exited"
-            time.sleep(0.1)
-        channels = make_channels(("inlet",))
+        port = announced_port(server, log, view_module._GRPC_LISTENING)
         log_recording(LiveViewer(f"rerun+http://127.0.0.1:{port}/proxy"), channels)
-        # the server writes what it received on its own time: wait until the file stops growing
-        size, still = -1, 0
-        for _ in range(200):
-            now = received.stat().st_size if received.exists() else 0
-            still = still + 1 if now == size and now > 0 else 0
-            if still >= 10:
-                break
-            size = now
-            time.sleep(0.05)
+        # the server writes what it received on its own time (and drops its queue when stopped):
+        # wait for the last sample to arrive, however long that takes here
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and arrived(received, "inlet") < sent.size:
+            time.sleep(0.1)
     finally:
         view_module._stop(server)
     reader = RrdReader(received)
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
-    duty = [c for c in reader.stream() if c.entity_path == P.duty("inlet") and not c.is_static]
-    values = np.concatenate([c.to_record_batch().column("Scalars:scalars").flatten().to_numpy() for c in duty])
-    assert np.array_equal(values, channels.actuators["inlet"]["duty"].to_numpy())
+    assert np.array_equal(streamed_duty(received, "inlet"), sent)
 
 
 # -- the viewer -------------------------------------------------------------------------------
@@ -614,6 +632,9 @@ def test_view_runs_the_desktop_viewer_in_the_foreground(thin, monkeypatch):
             started.append(command)
 
         def wait(self, timeout=None):
+            return 0
+
+        def poll(self):
             return 0
 
     monkeypatch.setattr(view_module.subprocess, "Popen", Viewer)
@@ -658,9 +679,9 @@ def listening_addresses(port: int) -> set[str]:
 
 def test_serve_listens_on_localhost_only_and_gives_the_url(thin):
     path, _ = thin
-    web, grpc = free_port(), free_port()
-    assert web_command(path, web, grpc)[1:5] == ["--serve-web", "--bind", "127.0.0.1", "--port"]
-    with serve_web(path, web, grpc) as viewer:
+    assert web_command(path, 0)[1:7] == ["--serve-web", "--bind", "127.0.0.1", "--port", "0", "--web-viewer-port"]
+    with serve_web(path, 0) as viewer:
+        web, grpc = viewer.web_port, viewer.grpc_port
         assert viewer.url == (f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy")
         with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as page:
             assert page.status == 200 and b"rerun" in page.read().lower()
@@ -670,16 +691,100 @@ def test_serve_listens_on_localhost_only_and_gives_the_url(thin):
     assert process.poll() is not None  # stopped on leaving the block
 
 
-def test_serve_reports_a_port_in_use(thin):
+def test_serve_refuses_a_taken_port_before_starting_anything(thin, monkeypatch):
     path, _ = thin
+    monkeypatch.setattr(view_module.subprocess, "Popen", lambda *a, **k: pytest.fail("a viewer was started"))
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         busy = taken.getsockname()[1]
         out, err = io.StringIO(), io.StringIO()
-        # the gRPC port is taken: the executable exits and says why
-        assert view(path, serve=True, web_port=free_port(), grpc_port=busy, out=out, err=err) == 1
-    assert "exited with status" in err.getvalue()
+        assert view(path, serve=True, port=busy, out=out, err=err) == 2
+    assert err.getvalue() == f"vctlog view: 127.0.0.1:{busy} is taken by another program; choose another port with --port\n"
+    assert out.getvalue() == ""
+
+
+def test_view_refuses_a_bad_port_or_host(thin):
+    path, _ = thin
+    err = io.StringIO()
+    assert view(path, serve=True, port=70000, err=err) == 2 and "--port 70000: not a port number" in err.getvalue()
+    err = io.StringIO()
+    # TEST-NET-1: not an address of this machine
+    assert view(path, serve=True, host="192.0.2.1", port=9, err=err) == 2
+    assert err.getvalue().startswith("vctlog view: --host 192.0.2.1: cannot listen there")
+
+
+def test_the_cli_takes_host_and_port():
+    from vctlog.cli import build_parser
+
+    args = build_parser().parse_args(["view", "x.rrd", "--serve"])
+    assert (args.host, args.port) == ("127.0.0.1", None)
+    args = build_parser().parse_args(["view", "x.rrd", "--serve", "--host", "::1", "--port", "8000"])
+    assert (args.host, args.port) == ("::1", 8000)
+
+
+def children(pid: int) -> list[int]:
+    return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+
+
+def serving(path: Path) -> tuple[subprocess.Popen, int, int]:
+    """``vctlog view PATH --serve --port 0`` started as a user would, once it printed its URL:
+    the process, the viewer's pid and the web port."""
+    vctlog = subprocess.Popen([sys.executable, "-c", "import sys; from vctlog.cli import main; sys.exit(main())",
+                               "view", str(path), "--serve", "--port", "0"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = vctlog.stdout.readline()
+    assert line.startswith("serving "), vctlog.stderr.read()
+    port = int(re.search(r"http://127\.0\.0\.1:(\d+)/", line)[1])
+    [viewer] = children(vctlog.pid)
+    return vctlog, viewer, port
+
+
+def ended(pid: int, timeout_s: float) -> bool:
+    """True once ``pid`` (not our child) has ended, waiting on its pidfd: an event, not a poll."""
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:
+        return True
+    try:
+        return bool(select.select([fd], [], [], timeout_s)[0])
+    finally:
+        os.close(fd)
+
+
+linux_only = pytest.mark.skipif(not hasattr(os, "pidfd_open") or not Path("/proc/self/task").exists(),
+                                reason="needs Linux (pidfd, /proc)")
+
+
+@linux_only
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
+def test_a_signal_to_view_serve_stops_the_viewer_too(thin, sig):
+    path, _ = thin
+    vctlog, viewer, port = serving(path)
+    try:
+        vctlog.send_signal(sig)  # to vctlog alone, not its process group
+        assert vctlog.wait(15) == 0
+        # vctlog waited for the viewer to end: nothing listens any more
+        assert ended(viewer, 0.0) and listening_addresses(port) == set()
+        assert vctlog.stderr.read() == ""
+    finally:
+        if vctlog.poll() is None:
+            vctlog.kill()
+        if not ended(viewer, 0.0):
+            os.kill(viewer, signal.SIGKILL)
+
+
+@linux_only
+def test_a_killed_view_serve_takes_the_viewer_with_it(thin):
+    path, _ = thin
+    vctlog, viewer, port = serving(path)
+    try:
+        vctlog.kill()
+        vctlog.wait()
+        assert ended(viewer, 15.0)
+    finally:
+        if not ended(viewer, 0.0):
+            os.kill(viewer, signal.SIGKILL)
 
 
 # -- plot helpers ----------------------------------------------------------------------------

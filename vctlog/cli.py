@@ -199,7 +199,7 @@ def cmd_rerun(args: argparse.Namespace) -> int:
 def cmd_view(args: argparse.Namespace) -> int:
     from vctlog.viz import view
 
-    return view(Path(args.path), serve=args.serve)
+    return view(Path(args.path), serve=args.serve, host=args.host, port=args.port)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -265,7 +265,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("view", help="open a recording's .rrd in the Rerun viewer")
     p.add_argument("path", help="an .rrd file")
-    p.add_argument("--serve", action="store_true", help="serve the web viewer on 127.0.0.1 instead")
+    p.add_argument("--serve", action="store_true", help="serve the web viewer instead (on --host)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, help="port of the web viewer with --serve (default 9090), else of the viewer (9876)")
     p.set_defaults(func=cmd_view)
     return parser
 

@@ -18,10 +18,12 @@ from __future__ import annotations
 import html
 import itertools
 import math
+import shlex
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from pathlib import Path
+from pathlib import Path, PurePosixPath
+from urllib.parse import quote
 
 import numpy as np
 import polars as pl
@@ -194,7 +196,8 @@ def _recordings(data: ReportData, current: pl.DataFrame) -> str:
                   if mine.height and "drift_alarm" in mine.columns else 0)
         status = ('<span class="good">ok</span>' if r.status == "ok"
                   else f'<span class="bad">failed</span> — {_e(r.reason)}')
-        rrd = (f'<a href="{_e(r.rrd)}">{_e(Path(r.rrd).name)}</a><br><code>vctlog view {_e(r.rrd)}</code>'
+        rrd = (f'<a href="{_e(_relative_link(r.rrd))}">{_e(Path(r.rrd).name)}</a>'
+               f"<br><code>vctlog view {_e(shlex.quote(r.rrd))}</code>"
                if r.rrd else "–")
         notes = "<br>".join(_e(n) for n in r.notes)
         lines.append(
@@ -610,6 +613,13 @@ def _duration(seconds: float | None) -> str:
     if seconds is None:
         return "–"
     return f"{seconds / 60:.1f} min" if seconds >= 120 else f"{seconds:.0f} s"
+
+
+def _relative_link(path: str) -> str:
+    """``path`` (relative to the report) as a link that stays a relative path: every segment
+    percent-encoded, so that a file name cannot become a scheme (``javascript:``), a query or a
+    fragment, and led by ``./``."""
+    return "./" + "/".join(quote(part, safe="") for part in PurePosixPath(path).parts)
 
 
 def _e(value) -> str:

@@ -1,21 +1,32 @@
-"""Open a recording's ``.rrd``: the desktop viewer, or the web viewer served on 127.0.0.1.
+"""Open a recording's ``.rrd``: the desktop viewer, or the web viewer served on one address.
 
 Both run the ``rerun`` executable that ships with the SDK, in the foreground until it ends (the
-window closes, or Ctrl-C): no detached viewer, no zombie. Everything listens on 127.0.0.1
-only — the executable's default (and the SDK's ``serve_grpc``/``serve_web_viewer``, which take
-no address) is every interface.
+window closes, Ctrl-C, or SIGTERM to vctlog): no detached viewer, no zombie, no listener left
+behind. The address is 127.0.0.1 unless ``--host`` says otherwise — the executable's default
+(and the SDK's ``serve_grpc``/``serve_web_viewer``, which take no address) is every interface.
 
-- desktop: ``rerun --bind 127.0.0.1 FILE`` (on the default port 9876 the executable hands the
-  file to a viewer that already listens there, says its help). Without a display (``DISPLAY``/``WAYLAND_DISPLAY`` unset on Linux)
-  nothing is started: the command says so and points to ``--serve`` (``rr.spawn`` would warn
-  only after seconds and leave a zombie behind).
-- ``serve``: ``rerun --serve-web --bind 127.0.0.1 --port GRPC --web-viewer-port WEB FILE``; once
-  both ports answer, the URL to open is printed.
+- desktop: ``rerun --bind HOST [--port PORT] FILE`` (on the default port 9876 the executable
+  hands the file to a viewer that already listens there, says its help). Without a display
+  (``DISPLAY``/``WAYLAND_DISPLAY`` unset on Linux) nothing is started: the command says so and
+  points to ``--serve`` (``rr.spawn`` would warn only after seconds and leave a zombie behind).
+- ``serve``: ``rerun --serve-web --bind HOST --port 0 --web-viewer-port WEB FILE``. A web port
+  already taken is refused before anything starts (else the executable would point the user at
+  the other program's listener). The gRPC port is the executable's to choose (``0``): the
+  browser learns it from the URL, so the user never has to; the URL is printed once the
+  executable has said where it listens and both ports answer.
+
+The child is started in its own session (a Ctrl-C in the terminal reaches vctlog only, which
+then stops it) and, on Linux, with a parent-death signal, so that even a SIGKILL of vctlog
+does not leave it running.
 """
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import os
+import re
+import shlex
 import shutil
 import signal
 import socket
@@ -39,14 +50,24 @@ WEB_PORT = 9090
 GRPC_PORT = 9876
 READY_TIMEOUT_S = 20.0
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+_PR_SET_PDEATHSIG = 1
+# what the executable logs once it listens (rerun-sdk 0.2x–0.4x)
+_WEB_LISTENING = re.compile(r"Hosting a web-viewer at https?://[^\s:]+:(\d+)")
+_GRPC_LISTENING = re.compile(r"Listening for gRPC connections on \S+:(\d+)")
 
 
 @dataclass(frozen=True)
 class WebViewer:
-    """A running web viewer: the ``rerun`` process and the URL to open in a browser."""
+    """A running web viewer: the ``rerun`` process, its ports and the URL to open in a browser."""
 
     process: subprocess.Popen
     url: str
+    web_port: int
+    grpc_port: int
+
+
+class Stopped(Exception):
+    """SIGTERM, SIGHUP or SIGINT reached vctlog while a viewer ran: stop it and end normally."""
 
 
 def find_rrd(path: str | Path) -> Path:
@@ -86,111 +107,187 @@ def has_display(environ: dict[str, str] | None = None) -> bool:
     return bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"))
 
 
-def desktop_command(rrd: Path) -> list[str]:
-    return [str(rerun_executable()), "--bind", HOST, str(rrd)]
+def desktop_command(rrd: Path, host: str = HOST, port: int | None = None) -> list[str]:
+    return [str(rerun_executable()), "--bind", host, *(["--port", str(port)] if port else []), str(rrd)]
 
 
-def web_command(rrd: Path, web_port: int, grpc_port: int) -> list[str]:
-    return [str(rerun_executable()), "--serve-web", "--bind", HOST, "--port", str(grpc_port),
+def web_command(rrd: Path, web_port: int, host: str = HOST) -> list[str]:
+    return [str(rerun_executable()), "--serve-web", "--bind", host, "--port", "0",
             "--web-viewer-port", str(web_port), str(rrd)]
 
 
-def web_url(web_port: int, grpc_port: int) -> str:
-    """The web viewer's address, told where to fetch the recording (both on 127.0.0.1)."""
-    proxy = f"rerun+http://{HOST}:{grpc_port}/proxy"
-    return f"http://{HOST}:{web_port}/?url={quote(proxy, safe='')}"
+def web_url(host: str, web_port: int, grpc_port: int) -> str:
+    """The web viewer's address, told where to fetch the recording."""
+    proxy = f"rerun+http://{_url_host(host)}:{grpc_port}/proxy"
+    return f"http://{_url_host(host)}:{web_port}/?url={quote(proxy, safe='')}"
+
+
+def port_taken(host: str, port: int) -> bool:
+    """True when another program listens on ``host:port`` (``UsageError`` for a host that is
+    not an address of this machine). ``SO_REUSEADDR`` as a server sets it: a port left in
+    TIME_WAIT is free, a listening one is not."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            if e.errno == errno.EADDRINUSE:
+                return True
+            raise UsageError(f"--host {host}: cannot listen there ({e.strerror or e})") from None
+    return False
 
 
 @contextmanager
-def serve_web(rrd: Path, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT) -> Iterator[WebViewer]:
-    """Serve ``rrd`` in the web viewer on 127.0.0.1 while the ``with`` block runs.
+def serve_web(rrd: Path, web_port: int = WEB_PORT, host: str = HOST) -> Iterator[WebViewer]:
+    """Serve ``rrd`` in the web viewer on ``host`` while the ``with`` block runs.
 
-    Yields once both ports accept connections; ``RuntimeError`` with the executable's last
-    words when it exits first (a port taken, say) or is not ready within 20 s. On exit the
-    process is stopped (SIGINT, then killed if it lingers).
+    ``web_port`` 0 lets the executable choose. ``UsageError`` when ``web_port`` is taken;
+    ``RuntimeError`` with the executable's last words when it exits first or is not ready
+    within 20 s. Yields once it has said where it listens and both ports answer. On exit the
+    process is stopped (SIGTERM, then killed if it lingers).
     """
+    if web_port and port_taken(host, web_port):
+        raise UsageError(f"{host}:{web_port} is taken by another program; choose another port with --port")
     # its log goes to a file: a pipe nobody reads would fill up and stall a long session
     with tempfile.TemporaryFile("w+") as log:
-        process = subprocess.Popen(web_command(rrd, web_port, grpc_port), stdin=subprocess.DEVNULL,
-                                   stdout=log, stderr=subprocess.STDOUT)
+        process = _start(web_command(rrd, web_port, host), stdout=log, stderr=subprocess.STDOUT)
         try:
             deadline = time.monotonic() + READY_TIMEOUT_S
-            while not (_listening(web_port) and _listening(grpc_port)):
+            while True:
+                log.seek(0)
+                said = log.read()
+                web, grpc = _WEB_LISTENING.search(said), _GRPC_LISTENING.search(said)
+                if web and grpc and _listening(host, int(web[1])) and _listening(host, int(grpc[1])):
+                    break
                 if process.poll() is not None:
-                    log.seek(0)
-                    raise RuntimeError(f"the web viewer exited with status {process.returncode}: {_tail(log.read())}")
+                    raise RuntimeError(f"the web viewer exited with status {process.returncode}: {_tail(said)}")
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"the web viewer did not listen on {HOST}:{web_port} and :{grpc_port} "
-                                       f"within {READY_TIMEOUT_S:g} s")
+                    raise RuntimeError(f"the web viewer did not listen on {host} within {READY_TIMEOUT_S:g} s: "
+                                       f"{_tail(said)}")
                 time.sleep(0.1)
-            yield WebViewer(process, web_url(web_port, grpc_port))
+            ports = int(web[1]), int(grpc[1])
+            yield WebViewer(process, web_url(host, *ports), *ports)
         finally:
             _stop(process)
 
 
-def view(path: str | Path, *, serve: bool = False, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT,
+def view(path: str | Path, *, serve: bool = False, host: str = HOST, port: int | None = None,
          out: TextIO = sys.stdout, err: TextIO = sys.stderr) -> int:
-    """``vctlog view PATH [--serve]``: open the recording's ``.rrd`` and wait until the viewer ends.
+    """``vctlog view PATH [--serve] [--host H] [--port P]``: open the recording's ``.rrd`` and
+    wait until the viewer ends.
 
-    Returns the exit status: 0 when the viewer ended normally (or Ctrl-C); 1 when it failed;
-    2 (``EXIT_USAGE``) when ``PATH`` names no ``.rrd`` or, without ``serve``, there is no display
-    — the message then suggests ``--serve``. Messages go to ``out``/``err``.
+    ``port``: the web viewer's (default 9090) with ``serve``, else the desktop viewer's (default
+    9876). Returns the exit status: 0 when the viewer ended normally (or Ctrl-C, SIGTERM); 1
+    when it failed; 2 (``EXIT_USAGE``) when ``PATH`` names no ``.rrd``, the port is taken, or,
+    without ``serve``, there is no display — the message then suggests ``--serve``. Messages go
+    to ``out``/``err``.
     """
     try:
+        if port is not None and not 0 <= port <= 65535:
+            raise UsageError(f"--port {port}: not a port number (0-65535)")
         rrd = find_rrd(path)
+        with _signals_stop():
+            if serve:
+                return _serve(rrd, host, WEB_PORT if port is None else port, out, err)
+            return _desktop(rrd, host, port, path, err)
     except UsageError as e:
         print(f"vctlog view: {e}", file=err)
         return EXIT_USAGE
-    if serve:
-        return _serve(rrd, web_port, grpc_port, out, err)
+
+
+def _desktop(rrd: Path, host: str, port: int | None, path: str | Path, err: TextIO) -> int:
     if not has_display():
         print("vctlog view: no display to open the viewer on (DISPLAY and WAYLAND_DISPLAY are unset);"
-              f" use `vctlog view {path} --serve` and open the printed URL in a browser", file=err)
+              f" use `vctlog view {shlex.quote(str(path))} --serve` and open the printed URL in a browser",
+              file=err)
         return EXIT_USAGE
-    process = subprocess.Popen(desktop_command(rrd), stdin=subprocess.DEVNULL)
+    process = _start(desktop_command(rrd, host, port))
     try:
         status = process.wait()
-    except KeyboardInterrupt:
-        _stop(process)
+    except (KeyboardInterrupt, Stopped):
         return EXIT_OK
+    finally:
+        _stop(process)
     return _ended(status, "the viewer", err)
 
 
-def _serve(rrd: Path, web_port: int, grpc_port: int, out: TextIO, err: TextIO) -> int:
+def _serve(rrd: Path, host: str, web_port: int, out: TextIO, err: TextIO) -> int:
     try:
-        with serve_web(rrd, web_port, grpc_port) as viewer:
-            print(f"serving {rrd.name} on {HOST} only; open {viewer.url}  (Ctrl-C stops)", file=out, flush=True)
+        with serve_web(rrd, web_port, host) as viewer:
+            print(f"serving {rrd.name} on {host} only; open {viewer.url}  (Ctrl-C stops)", file=out, flush=True)
             try:
                 status = viewer.process.wait()
-            except KeyboardInterrupt:
+            except (KeyboardInterrupt, Stopped):
                 return EXIT_OK
     except RuntimeError as e:
         print(f"vctlog view: {e}", file=err)
         return EXIT_FAILED
+    except (KeyboardInterrupt, Stopped):  # while it was starting
+        return EXIT_OK
     return _ended(status, "the web viewer", err)
 
 
+@contextmanager
+def _signals_stop() -> Iterator[None]:
+    """While a viewer runs, SIGTERM, SIGHUP and SIGINT unwind, so that the child is stopped on
+    the way out: the default action of the first two would end vctlog and leave it running, and
+    SIGINT is ignored altogether when vctlog was started in the background by a shell."""
+    if sys.platform == "win32":
+        yield
+        return
+
+    def stop(signum, frame):
+        raise Stopped(signal.Signals(signum).name)
+
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _start(command: list[str], **kwargs) -> subprocess.Popen:
+    if sys.platform == "win32":
+        return subprocess.Popen(command, stdin=subprocess.DEVNULL, **kwargs)
+    return subprocess.Popen(command, stdin=subprocess.DEVNULL, start_new_session=True,
+                            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None, **kwargs)
+
+
+def _die_with_parent() -> None:
+    # runs in the child between fork and exec: SIGTERM it when vctlog ends, however it ends
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def _ended(status: int, what: str, err: TextIO) -> int:
-    # Ctrl-C in the terminal reaches the viewer too: ended by SIGINT is a normal end
-    if status in (0, -signal.SIGINT):
+    if status in (0, -signal.SIGINT, -signal.SIGTERM):
         return EXIT_OK
     print(f"vctlog view: {what} exited with status {status}", file=err)
     return EXIT_FAILED
 
 
-def _listening(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def _listening(host: str, port: int) -> bool:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
         s.settimeout(0.2)
-        return s.connect_ex((HOST, port)) == 0
+        return s.connect_ex((_connect_host(host), port)) == 0
+
+
+def _connect_host(host: str) -> str:
+    # a wildcard address is listened on, not connected to
+    return {"0.0.0.0": "127.0.0.1", "::": "::1", "": "127.0.0.1"}.get(host, host)
+
+
+def _url_host(host: str) -> str:
+    h = _connect_host(host)
+    return f"[{h}]" if ":" in h else h
 
 
 def _stop(process: subprocess.Popen, grace_s: float = 5.0) -> None:
-    """End ``process`` (SIGINT, as Ctrl-C would; SIGKILL if it is still there after ``grace_s``)."""
+    """End ``process`` (SIGTERM; SIGKILL if it is still there after ``grace_s``)."""
     if process.poll() is None:
-        if sys.platform == "win32":
-            process.terminate()
-        else:
-            process.send_signal(signal.SIGINT)
+        process.terminate()
         try:
             process.wait(grace_s)
         except subprocess.TimeoutExpired:
