@@ -26,7 +26,7 @@ from vctlog.report import (
     ReportSettings,
     StepCurve,
     _axis,
-    _time_axis,
+    _recording_time,
     render_report,
     write_report,
 )
@@ -50,7 +50,10 @@ def _fits(recording: str, night: date, started: datetime, drifting: bool) -> pl.
         **{f"{p}_std": np.full(n, s) for p, s in (("u0", 0.002), ("a1", 5.0), ("a2", 20.0), ("b1", 5.0),
                                                    ("b2", 20.0), ("u_lo", 0.005), ("u_hi", 0.005),
                                                    ("M", 0.001), ("td_s", 0.005))},
-        "fit_train_pct": [90.0] * n, "fit_valid_pct": [88.0] * n, "status": ["ok"] * (n - 1) + ["unidentifiable"],
+        "fit_train_pct": [90.0] * n, "fit_valid_pct": [88.0 - i for i in range(n)],
+        "fit_valid_linear_pct": [60.0] * n, "resid_white": [True] * (n - 2) + [False, None],
+        "duty_resid_independent": [True] * (n - 1) + [None],
+        "param_corr_max": [0.5, -0.97, 0.3, 0.2, None], "param_corr_pair": ["a1,b1", "u0,M", "a1,a2", "a1,a2", None], "status": ["ok"] * (n - 1) + ["unidentifiable"],
         "drift_alarm": [False] * n, "drift_params": [""] * n, "drift_score": [0.1] * n,
         "night": [night] * n, "started_at": [started] * n, "drift_reference": [not drifting] * (n - 1) + [False],
     }
@@ -193,14 +196,71 @@ def test_axes_hold_their_data_with_round_ticks():
     assert np.allclose(steps, 0.01) and axis.labels == tuple(f"{t:.2f}" for t in axis.ticks)
     flat = _axis(np.array([2.0, 2.0]), "")
     assert flat.lo < 2.0 < flat.hi
-    morning = N1.replace(hour=6).timestamp()
-    t = _time_axis(np.array([morning, morning + 3 * 3600]))
-    assert all(re.fullmatch(r"\d\d:\d\d", label) for label in t.labels) and t.title == "time (UTC, 2026-03-01)"
-    night = _time_axis(np.array([N1.timestamp(), N1.timestamp() + 3 * 3600]))  # across midnight
-    assert all(re.fullmatch(r"\d\d-\d\d \d\d:\d\d", label) for label in night.labels)
-    days = _time_axis(np.array([N1.timestamp(), N1.timestamp() + 10 * 86400]))
-    assert all(re.fullmatch(r"\d\d-\d\d", label) for label in days.labels) and days.title == "date (UTC, 2026)"
-    assert 2 <= len(days.ticks) <= 5
+
+
+def test_identification_quality_per_recording_tonight():
+    text = render_report(_data())
+    section = text[text.index("Identification quality (tonight)"):text.index("Largest drift score tonight")]
+    # night2's 5 windows are all ok: validation fit 88, 87, 86, 85, 84 → median 86, worst 84
+    row = re.search(r"<tr><td>night2</td>.*?</tr>", section)[0]
+    assert "<td>5/5</td><td>90.0 (worst 90.0)</td><td>86.0 (worst 84.0)</td><td>60.0 (worst 60.0)</td>" in row
+    # residual whiteness: 3 of the 4 tested windows pass; duty independence: all 4 tested
+    assert '<td class="bad">3/4 not white</td><td class="good">4/4 independent</td>' in row
+    assert "<td>u0–M -0.97</td>" in row
+
+
+def test_glossary_units_and_gains_in_their_own_units():
+    text = render_report(_data())
+    glossary = text[text.index('id="glossary"'):]
+    for p in PARAMETERS:
+        assert f"<tr><td>{p}</td>" in glossary
+    assert "<tr><td>M</td><td>s</td><td>time constant" in glossary
+    assert "<tr><td>PID</td><td>duty/deg</td><td>duty/(deg·s)</td>" in glossary
+    assert "<tr><td>NLI-PID</td><td>1/s</td><td>1/s²</td>" in glossary
+    margins = text[text.index("Designs and margins"):text.index('id="glossary"')]
+    assert "<th>gain margin (dB)</th>" in margins and "gm_db" not in margins
+    pid = re.search(r"<tr><td>PID</td>.*?</tr>", margins)[0]
+    nli = re.search(r"<tr><td>NLI-PID</td>.*?</tr>", margins)[0]
+    assert " duty/deg</td>" in pid and " 1/s</td>" in nli
+
+
+def test_the_drift_score_is_explained_in_words():
+    text = render_report(_data())
+    alarms = text[text.index('id="alarms"'):text.index('id="recordings"')]
+    assert "<th>drift score</th>" in alarms and "share of the alarm limit" in alarms
+    assert "Largest drift score tonight: <b>3.50</b> — at or past the alarm limit" in text
+
+
+def test_panels_only_where_there_is_data():
+    data = _data()
+    # one ok window only: a table of estimates, no near-empty panels
+    one = data.history.filter((pl.col("recording") == "night2") & (pl.col("t_start_s") == 0.0))
+    text = render_report(ReportData(recordings=data.recordings[:1], history=one, replays=pl.DataFrame()))
+    assert "too few windows for plots" in text
+    assert [">steady-state velocity f(u)<" in svg for svg in _svgs(text)] == [True]  # tonight's map only
+    # td_s never estimated, one oil temperature: no td_s panel, nothing against the oil temperature
+    flat = data.history.with_columns(pl.lit(None, dtype=pl.Float64).alias("td_s"), pl.lit(80.0).alias("oil_temp_c"))
+    text = render_report(ReportData(recordings=data.recordings, history=flat, replays=pl.DataFrame()))
+    assert ">td_s (s)<" not in text and "against oil temperature" not in text
+    assert len(_svgs(text)) == len(PARAMETERS) - 1 + 1  # against time; tonight's maps
+
+
+def test_recording_time_puts_recordings_back_to_back_and_each_night_on_its_own_stretch():
+    # night 1: a 1 h warm-up recording at 01:00 and a 0.5 h one at 09:00; night 2: 1 h at 02:00
+    n1, n2 = date(2026, 3, 1), date(2026, 3, 2)
+    rows = [("warm", n1, datetime(2026, 3, 1, 1, 0, tzinfo=UTC), 3600.0),
+            ("late", n1, datetime(2026, 3, 1, 9, 0, tzinfo=UTC), 1800.0),
+            ("next", n2, datetime(2026, 3, 2, 2, 0, tzinfo=UTC), 3600.0)]
+    frame = pl.DataFrame([{"recording": r, "night": n, "started_at": st, "t_start_s": length - 100.0,
+                           "t_end_s": length} for r, n, st, length in rows])
+    x, axis = _recording_time(frame)
+    gap_h = 0.04 * (3600 + 1800 + 3600) / 3600
+    # each window's middle: 50 s before its recording's end, the recordings following one another
+    expected = np.array([1.0, 1.5, 1.5 + gap_h + 1.0]) - 50.0 / 3600
+    assert np.allclose(x, expected, atol=1e-9)
+    assert np.allclose(axis.ticks, [0.0, 1.5 + gap_h], atol=1e-9)
+    assert axis.labels == ("03-01 01:00", "03-02 02:00")
+    assert axis.lo < 0.0 and axis.hi > x.max()
 
 
 def test_bad_settings_are_refused():

@@ -33,8 +33,29 @@ from vctlog.atomic import atomic_path
 from vctlog.model import StaticMap
 
 PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
-UNITS = {"u0": "duty", "a1": "deg/s", "a2": "deg/s", "b1": "deg/s", "b2": "deg/s", "u_lo": "duty",
-         "u_hi": "duty", "M": "s", "td_s": "s"}
+UNITS = {"u0": "duty", "a1": "deg/s per duty", "a2": "deg/s per duty²", "b1": "deg/s per duty",
+         "b2": "deg/s per duty²", "u_lo": "duty", "u_hi": "duty", "M": "s", "td_s": "s"}
+MEANINGS = {
+    "u0": "null duty: the duty that holds the cam still",
+    "a1": "steady-state velocity per duty above the null (linear term)",
+    "a2": "steady-state velocity per duty² above the null (quadratic term)",
+    "b1": "steady-state velocity per duty below the null (linear term)",
+    "b2": "steady-state velocity per duty² below the null (quadratic term)",
+    "u_lo": "duty below which the velocity no longer changes (the valve is fully open one way)",
+    "u_hi": "duty above which the velocity no longer changes (fully open the other way)",
+    "M": "time constant of the velocity's response to the duty",
+    "td_s": "dead time between a duty change and the first movement",
+}
+"""The glossary of the parameters of the identified model (the static map f and the dynamics)."""
+GAIN_UNITS = {
+    "pid": ("duty/deg", "duty/(deg·s)", "duty·s/deg"),
+    "bench_pi": ("duty/deg", "duty/(deg·s)", "duty·s/deg"),
+    "nli_pid": ("1/s", "1/s²", "–"),
+}
+"""Units of kp, ki, kd: the PID acts on duty; the NLI-PID asks for a velocity (deg/s per deg of
+error), which the inverted map turns into duty — so its gains are not comparable to the PID's."""
+MIN_WINDOWS_FOR_PANELS = 3
+"""Fewer ok windows than this: the parameters are listed in a table, not drawn as near-empty panels."""
 MAP_PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi")
 CONTROLLER_NAMES = {"pid": "PID", "nli_pid": "NLI-PID", "bench_pi": "bench PI"}
 CONTROLLER_COLOURS = {"pid": "#1f77b4", "nli_pid": "#ff7f0e"}
@@ -136,6 +157,7 @@ def render_report(data: ReportData, settings: ReportSettings = ReportSettings())
         _alarms(data, current),
         _recordings(data, current),
         *_actuator_sections(data, history, current, settings),
+        _glossary(data),
         _viewing(data),
     ]
     return _PAGE.format(title=_e(settings.title), style=_CSS, body="\n".join(b for b in body if b))
@@ -181,10 +203,18 @@ def _alarms(data: ReportData, current: pl.DataFrame) -> str:
             for score, engine, rec, act, n, total, params, t0 in rows)
         table = ("<table class=\"alarms\"><tr><th>engine</th><th>recording</th><th>actuator</th>"
                  "<th>windows alarmed</th><th>drifting parameters</th><th>first alarm at</th>"
-                 f"<th>score</th></tr>{lines}</table>")
+                 f"<th>drift score</th></tr>{lines}</table><p class=\"legend\">{DRIFT_SCORE_TEXT}</p>")
     if not items:
         items.append('<li class="good">no drift alarms; every recording processed</li>')
     return f'<section id="alarms"><h2>Alarms</h2><ul>{"".join(items)}</ul>{table}</section>'
+
+
+DRIFT_SCORE_TEXT = (
+    "Drift score: how far a window's parameters have moved from the engine's reference, as a "
+    "share of the alarm limit — the largest, over the parameters, of the distance of the "
+    "parameter's smoothed (EWMA) value from the reference median, divided by the limit (a "
+    "multiple of the EWMA's own standard deviation). Below 1: within the limit; 1 or more: "
+    "that parameter alarms. A score of 2 is twice as far as the alarm limit allows.")
 
 
 def _recordings(data: ReportData, current: pl.DataFrame) -> str:
@@ -237,13 +267,27 @@ def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now
     parts = [f'<section class="actuator"><h2>{_e(actuator)} · engine {_e(engine or "unknown")}</h2>',
              f"<p>{ok.height} ok window(s) of {rows.height} in the history"
              + (f"; reference: {_e(reference)}" if reference else "") + "</p>"]
-    if ok.height:
+    if now.height:
+        parts.append(_quality_table(now))
+    if "drift_score" in now.columns and now["drift_score"].drop_nulls().len():
+        worst = float(now["drift_score"].drop_nulls().max())
+        verdict = "at or past the alarm limit" if worst >= 1.0 else f"{worst:.0%} of the alarm limit"
+        parts.append(f"<p>Largest drift score tonight: <b>{worst:.2f}</b> — {verdict} "
+                     "(see the alarms for what the score means).</p>")
+    if 0 < ok.height < MIN_WINDOWS_FOR_PANELS:
+        parts.append("<h3>Parameters</h3>" + _parameter_table(ok, settings))
+    elif ok.height:
         legend = (f"dots: windows, bars ±{k:g}σ; grey band: the reference ±{k:g}σ; "
                   "grey dots: reference windows; red: drifting")
-        parts.append(f"<h3>Parameters against time</h3><p class=\"legend\">{legend}</p>")
+        parts.append("<h3>Parameters against recording time</h3><p class=\"legend\">"
+                     f"{legend}; each night on its own stretch of the axis (ticks: its date and its first "
+                     "recording's start, UTC), gaps between recordings left out</p>")
         parts.append(_parameter_grid(ok, "time", settings))
-        parts.append(f"<h3>Parameters against oil temperature</h3><p class=\"legend\">{legend}</p>")
-        parts.append(_parameter_grid(ok, "oil", settings))
+        oil = ok["oil_temp_c"].cast(pl.Float64).drop_nulls() if "oil_temp_c" in ok.columns else pl.Series([])
+        oil = oil.filter(oil.is_finite()) if oil.len() else oil
+        if oil.len() and float(oil.max()) - float(oil.min()) >= MIN_OIL_SPAN_C:
+            parts.append(f"<h3>Parameters against oil temperature</h3><p class=\"legend\">{legend}</p>")
+            parts.append(_parameter_grid(ok, "oil", settings))
     now_ok = now.filter(pl.col("status") == "ok")
     if now_ok.height:
         parts.append("<h3>Static maps of tonight's windows</h3>")
@@ -264,6 +308,90 @@ def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now
     return "\n".join(parts)
 
 
+MIN_OIL_SPAN_C = 1.0
+"""Oil temperatures spanning less than this: no panels against the oil temperature (one column of dots)."""
+QUALITY_COLUMNS = (
+    ("fit_train_pct", "fit, training (%)"), ("fit_valid_pct", "fit, validation (%)"),
+    ("fit_valid_linear_pct", "linear model's validation fit (%)"),
+)
+
+
+def _quality_table(now: pl.DataFrame) -> str:
+    """How well tonight's windows were identified, per recording: fit % on the training and the
+    validation part (100 % = every sample explained; the linear model's fit is the yardstick the
+    nonlinear one must beat), and the residual tests of the validation part."""
+    lines = []
+    for (rec,), g in now.group_by(["recording"], maintain_order=True):
+        ok = g.filter(pl.col("status") == "ok")
+        cells = [f"<td>{_e(rec)}</td><td>{ok.height}/{g.height}</td>"]
+        for c, _ in QUALITY_COLUMNS:
+            v = ok[c].cast(pl.Float64).drop_nulls() if c in ok.columns else pl.Series([], dtype=pl.Float64)
+            v = v.filter(v.is_finite())
+            cells.append(f"<td>{v.median():.1f} (worst {v.min():.1f})</td>" if v.len() else "<td>–</td>")
+        cells.append(_verdict_cell(ok, "resid_white", "white", "not white"))
+        cells.append(_verdict_cell(ok, "duty_resid_independent", "independent", "correlated"))
+        if "param_corr_max" in ok.columns and ok["param_corr_max"].drop_nulls().len():
+            i = int(ok["param_corr_max"].abs().arg_max())
+            pair = (ok["param_corr_pair"][i] or "").replace(",", "–")
+            cells.append(f"<td>{_e(pair)} {ok['param_corr_max'][i]:+.2f}</td>")
+        else:
+            cells.append("<td>–</td>")
+        lines.append(f"<tr>{''.join(cells)}</tr>")
+    head = "".join(f"<th>{t}</th>" for _, t in QUALITY_COLUMNS)
+    return ("<h3>Identification quality (tonight)</h3><p class=\"legend\">fit %: 100·(1 − ‖y − ŷ‖/‖y − ȳ‖) "
+            "of the velocity, median over the ok windows (and the worst); residual white: the validation "
+            "residual's autocorrelation stays within its 99 % band (Ljung–Box), windows passing / tested; "
+            "duty independent: no duty→residual cross-correlation outside its 99 % band; parameter "
+            "correlation: the most correlated pair of estimates (near ±1: the data cannot tell them "
+            "apart)</p><table><tr><th>recording</th><th>windows ok</th>"
+            f"{head}<th>residual white</th><th>duty independent</th><th>strongest parameter correlation</th>"
+            f"</tr>{''.join(lines)}</table>")
+
+
+def _verdict_cell(ok: pl.DataFrame, column: str, good: str, bad: str) -> str:
+    if column not in ok.columns or not ok[column].drop_nulls().len():
+        return "<td>–</td>"
+    v = ok[column].drop_nulls()
+    passed, tested = int(v.sum()), v.len()
+    cls = "good" if passed == tested else "bad"
+    return f'<td class="{cls}">{passed}/{tested} {good if passed == tested else bad}</td>'
+
+
+def _parameter_table(ok: pl.DataFrame, settings: ReportSettings) -> str:
+    k = settings.band_sigma
+    present = [p for p in settings.parameters if p in ok.columns and ok[p].drop_nulls().len()]
+    head = "".join(f"<th>{p} ({UNITS[p]})</th>" for p in present)
+    lines = []
+    for row in ok.iter_rows(named=True):
+        cells = []
+        for p in present:
+            std = row.get(f"{p}_std")
+            cells.append(f"<td>{row[p]:.4g}" + (f" ± {k * std:.2g}" if std is not None and math.isfinite(std)
+                                                 else "") + "</td>")
+        night = f"{row['night']} · " if row.get("night") is not None else ""
+        lines.append(f"<tr><td>{_e(night)}{_e(row['recording'])}</td><td>{row['t_start_s']:.0f} s</td>"
+                     f"{''.join(cells)}</tr>")
+    return (f"<p class=\"legend\">too few windows for plots: each window's estimate ±{k:g}σ</p>"
+            f"<table><tr><th>night · recording</th><th>window from</th>{head}</tr>{''.join(lines)}</table>")
+
+
+def _glossary(data: ReportData) -> str:
+    if not data.history.height:
+        return ""
+    params = "".join(f"<tr><td>{p}</td><td>{_e(UNITS[p])}</td><td>{_e(MEANINGS[p])}</td></tr>" for p in PARAMETERS)
+    gains = "".join(f"<tr><td>{CONTROLLER_NAMES[c]}</td>" + "".join(f"<td>{u}</td>" for u in GAIN_UNITS[c]) + "</tr>"
+                    for c in ("pid", "nli_pid", "bench_pi"))
+    return ('<section id="glossary"><h2>Glossary</h2><p>The identified model: the cam velocity follows '
+            "the steady-state velocity f(u) of the duty u with the time constant M, after the dead time "
+            "td_s; f is two quadratics joined at the null u0, flat outside [u_lo, u_hi].</p>"
+            f"<table><tr><th>parameter</th><th>unit</th><th>meaning</th></tr>{params}</table>"
+            "<p>Controller gains (kp, ki, kd) act on the position error in deg. The PID and the bench PI "
+            "command the duty; the NLI-PID commands a velocity that the inverted map f⁻¹ turns into duty, "
+            "so its gains are in other units and not comparable with the PID's.</p>"
+            f"<table><tr><th>controller</th><th>kp</th><th>ki</th><th>kd</th></tr>{gains}</table>"
+            f"<p>{DRIFT_SCORE_TEXT}</p></section>")
+
+
 def _viewing(data: ReportData) -> str:
     if not any(r.rrd for r in data.recordings):
         return ""
@@ -273,12 +401,19 @@ def _viewing(data: ReportData) -> str:
             "<code>vctlog view --serve STEM/STEM.rrd</code> in the web viewer on localhost.</p></section>")
 
 
+MARGIN_HEADERS = {
+    "kp": "kp", "ki": "ki", "kd": "kd", "gm_db": "gain margin (dB)", "pm_deg": "phase margin (°)",
+    "wc_rad_s": "crossover (rad/s)", "overshoot_pct": "overshoot (%)", "settling_s": "settling (s)",
+    "rise_s": "rise (s)", "fit_closed_loop_pct": "closed-loop fit (%)",
+}
+
+
 def _margin_table(replays: pl.DataFrame) -> str:
     cols = [("kp", "{:.4g}"), ("ki", "{:.4g}"), ("kd", "{:.4g}"), ("gm_db", "{:.1f}"),
             ("pm_deg", "{:.1f}"), ("wc_rad_s", "{:.2f}"), ("overshoot_pct", "{:.1f}"),
             ("settling_s", "{:.2f}"), ("rise_s", "{:.2f}"), ("fit_closed_loop_pct", "{:.1f}")]
     present = [(c, f) for c, f in cols if c in replays.columns]
-    head = "".join(f"<th>{_e(c)}</th>" for c, _ in present)
+    head = "".join(f"<th>{_e(MARGIN_HEADERS[c])}</th>" for c, _ in present)
     lines = []
     for controller in ("pid", "nli_pid", "bench_pi"):
         d = replays.filter(pl.col("controller") == controller)
@@ -288,7 +423,8 @@ def _margin_table(replays: pl.DataFrame) -> str:
         for c, fmt in present:
             v = d[c].cast(pl.Float64).drop_nulls()
             v = v.filter(v.is_finite())
-            cells.append(f"<td>{fmt.format(v.median())}</td>" if v.len() else "<td>–</td>")
+            unit = f" {GAIN_UNITS[controller]['kp ki kd'.split().index(c)]}" if c in ("kp", "ki", "kd") else ""
+            cells.append(f"<td>{fmt.format(v.median())}{unit}</td>" if v.len() else "<td>–</td>")
         n = d.unique(["recording", "t_start_s"]).height
         lines.append(f"<tr><td>{CONTROLLER_NAMES[controller]}</td><td>{n}</td>{''.join(cells)}</tr>")
     return ("<p class=\"legend\">medians over tonight's windows (and steps)</p><table><tr><th>controller</th>"
@@ -300,8 +436,7 @@ def _margin_table(replays: pl.DataFrame) -> str:
 def _parameter_grid(ok: pl.DataFrame, against: str, settings: ReportSettings) -> str:
     k = settings.band_sigma
     if against == "time":
-        x = _window_times(ok)
-        x_axis = _time_axis(x)
+        x, x_axis = _recording_time(ok)
     else:
         x = ok["oil_temp_c"].cast(pl.Float64).fill_null(np.nan).to_numpy()
         x_axis = _axis(x, "oil temperature (°C)")
@@ -311,6 +446,8 @@ def _parameter_grid(ok: pl.DataFrame, against: str, settings: ReportSettings) ->
     panels = []
     for p in (p for p in settings.parameters if p in ok.columns):
         y = ok[p].cast(pl.Float64).fill_null(np.nan).to_numpy()
+        if not np.isfinite(y).any():
+            continue  # not estimated anywhere (e.g. a pinned limit): no empty panel
         std = (ok[f"{p}_std"].cast(pl.Float64).fill_null(np.nan).to_numpy() if f"{p}_std" in ok.columns
                else np.full(ok.height, np.nan))
         bar = np.where(np.isfinite(std), k * std, 0.0)
@@ -354,6 +491,41 @@ def _window_times(frame: pl.DataFrame) -> np.ndarray:
             start = datetime(night.year, night.month, night.day, tzinfo=UTC)
         base.append(start.timestamp() if start is not None else 0.0)
     return np.asarray(base) + mids
+
+
+def _recording_time(frame: pl.DataFrame) -> tuple[np.ndarray, Axis]:
+    """Each window's middle on an axis of recording time (h) where the recordings follow one
+    another in order of their start, without the hours between them, and each night begins
+    after a gap of its own: a night of recordings at 01:00 and 09:00 gets an even axis, and
+    several nights do not squash into one stretched clock. Ticks: each night's start, labelled
+    with its date and its first recording's start (UTC)."""
+    times = _window_times(frame)
+    starts = times - ((frame["t_start_s"] + frame["t_end_s"]) / 2).to_numpy()
+    nights = (frame["night"].to_list() if "night" in frame.columns else [None] * frame.height)
+    recordings = frame["recording"].to_list()
+    ends = frame["t_end_s"].cast(pl.Float64).to_numpy()
+    order = sorted({(str(n), st, r) for n, st, r in zip(nights, starts, recordings)})
+    length = {key: float(np.nanmax(ends[[(str(n), st, r) == key for n, st, r in zip(nights, starts, recordings)]]))
+              for key in order}
+    total = sum(length.values())
+    gap = 0.04 * total
+    offset, ticks, labels, at, previous = {}, [], [], 0.0, None
+    for key in order:
+        night = key[0]
+        if night != previous:
+            if previous is not None:
+                at += gap
+            ticks.append(at / 3600.0)
+            clock = datetime.fromtimestamp(key[1], UTC)
+            labels.append(f"{clock:%m-%d %H:%M}")
+            previous = night
+        offset[key] = at
+        at += length[key]
+    x = np.array([(offset[(str(n), st, r)] + (t - st)) / 3600.0
+                  for n, st, r, t in zip(nights, starts, recordings, times)])
+    span = max(at / 3600.0, 1e-3)
+    axis = Axis(-0.03 * span, 1.03 * span, tuple(ticks), tuple(labels), "recording time (h), gaps left out")
+    return x, axis
 
 
 def _static_map_plot(now: pl.DataFrame, ok: pl.DataFrame) -> str:
@@ -413,8 +585,7 @@ def _step_plots(steps: Sequence[StepCurve]) -> str:
 def _margin_plots(designs: pl.DataFrame) -> str:
     per_design = designs.unique(["recording", "t_start_s", "controller", "plant"], keep="first",
                                 maintain_order=True)
-    x = _window_times(per_design)
-    x_axis = _time_axis(x)
+    x, x_axis = _recording_time(per_design)
     panels = []
     for column, title in (("gm_db", "gain margin (dB)"), ("pm_deg", "phase margin (deg)")):
         y = per_design[column].cast(pl.Float64).fill_null(np.nan).to_numpy()
@@ -457,34 +628,6 @@ def _axis(values: np.ndarray, title: str, pad: float = 0.06) -> Axis:
     ticks = [first + i * step for i in range(int((hi - first) / step + 1e-9) + 1)]
     decimals = max(0, -math.floor(math.log10(step) + 1e-9))
     labels = tuple(f"{0.0 if abs(t) < 1e-9 * step else t:.{decimals}f}" for t in ticks)
-    return Axis(lo, hi, tuple(ticks), labels, title)
-
-
-_TIME_STEPS_S = (60, 300, 900, 1800, 3600, 3 * 3600, 6 * 3600, 12 * 3600, 86400, 2 * 86400,
-                 7 * 86400, 14 * 86400, 28 * 86400, 91 * 86400, 182 * 86400, 364 * 86400)
-
-
-def _time_axis(t: np.ndarray) -> Axis:
-    """A time axis over ``t`` (s since the epoch, UTC) with a few ticks at round clock times or
-    dates (few: a date and time label is wide)."""
-    v = np.asarray(t, dtype=float)
-    v = v[np.isfinite(v)]
-    lo, hi = (float(v.min()), float(v.max())) if v.size else (0.0, 3600.0)
-    if hi - lo < 60.0:
-        lo, hi = lo - 30.0, hi + 30.0
-    span = hi - lo
-    lo, hi = lo - 0.04 * span, hi + 0.04 * span
-    step = next((s for s in _TIME_STEPS_S if s >= (hi - lo) / 4), _TIME_STEPS_S[-1])
-    first = math.ceil(lo / step) * step
-    ticks = [first + i * step for i in range(int((hi - first) // step) + 1)]
-    start, end = (datetime.fromtimestamp(x, UTC) for x in (lo, hi))
-    if step >= 86400:
-        fmt, title = "%m-%d", f"date (UTC, {start:%Y})"
-    elif start.date() == end.date():
-        fmt, title = "%H:%M", f"time (UTC, {start:%Y-%m-%d})"
-    else:
-        fmt, title = "%m-%d %H:%M", f"time (UTC, {start:%Y})"
-    labels = tuple(datetime.fromtimestamp(x, UTC).strftime(fmt) for x in ticks)
     return Axis(lo, hi, tuple(ticks), labels, title)
 
 
