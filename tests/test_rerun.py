@@ -325,9 +325,12 @@ def test_text_log_names_the_unidentifiable_window_and_the_alarms(thin, data):
     _, rrd = thin
     log = rrd.rows[P.text_log("inlet")]
     texts = [t[0] for t in log.column("TextLog:text").to_pylist()]
-    assert texts[0] == "window 2 (40–140 s): unidentifiable"
-    assert texts[1:] == [f"window {i} ({20 * i:g}–{20 * i + 100:g} s): drift alarm on M, u0" for i in (5, 6, 7)]
-    assert log.column("window").to_pylist() == [2, 5, 6, 7]
+    levels = [t[0] for t in log.column("TextLog:level").to_pylist()]
+    windows = log.column("window").to_pylist()
+    # one line per window (see the next test), plus one per alarm, the bad window as a warning
+    notable = [(w, t, lv) for w, t, lv in zip(windows, texts, levels) if lv != "INFO"]
+    assert notable == [(2, "window 2 (40–140 s): unidentifiable", "WARN")] + [
+        (i, f"window {i} ({20 * i:g}–{20 * i + 100:g} s): drift alarm on M, u0", "ERROR") for i in (5, 6, 7)]
 
 
 # -- window plots ----------------------------------------------------------------------------
@@ -551,6 +554,97 @@ def test_bad_tables_are_refused_before_writing(data, tmp_path):
         log_recording(RrdFile(tmp_path / "r.rrd"), channels,
                       pl.concat([fits, fits.with_columns(pl.lit("other").alias("recording"))]))
     assert not (tmp_path / "r.rrd").exists()
+
+
+def blueprint_views(path: Path) -> list[tuple[str, str, list[str]]]:
+    """The views of the file's blueprint: (class, origin, content queries with $origin filled in)."""
+    reader = RrdReader(path)
+    views: dict[str, dict] = {}
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store):
+            batch = chunk.to_record_batch()
+            view = views.setdefault(chunk.entity_path, {})
+            if "ViewBlueprint:class_identifier" in batch.schema.names:
+                view["class"] = batch.column("ViewBlueprint:class_identifier").to_pylist()[-1][0]
+                view["origin"] = batch.column("ViewBlueprint:space_origin").to_pylist()[-1][0]
+            if "ViewContents:query" in batch.schema.names:
+                view["queries"] = batch.column("ViewContents:query").to_pylist()[-1] or []
+    found = []
+    for entity, view in views.items():
+        if "class" in view:
+            queries = view.get("queries") or views.get(entity.rsplit("/", 1)[0] + "/ViewContents", {}).get("queries")
+            queries = [q.replace("$origin", view["origin"]) for q in (queries or ["$origin/**"])]
+            found.append((view["class"], view["origin"], queries))
+    return found
+
+
+def entities_with_data(rrd: Rrd) -> set[str]:
+    """Entities with some temporal value to draw: a finite scalar, a text, a strip, a point."""
+    shown = set()
+    for entity, table in rrd.rows.items():
+        for name in table.column_names:
+            if ":" not in name:
+                continue  # a timeline
+            values = table.column(name)
+            while pa.types.is_list(values.type) or pa.types.is_large_list(values.type):
+                values = pa.chunked_array([c.flatten() for c in values.chunks], type=values.type.value_type)
+            if name.startswith("Scalars:"):
+                if np.isfinite(values.to_numpy(zero_copy_only=False).astype(float)).any():
+                    shown.add(entity)
+            elif values.null_count < len(values):
+                shown.add(entity)
+    return shown
+
+
+def _matches(entity: str, query: str) -> bool:
+    if query.endswith("/**"):
+        root = query.removesuffix("/**").rstrip("/")
+        return entity == root or entity.startswith(root + "/") or root == ""
+    return entity == query
+
+
+@pytest.fixture(scope="module")
+def sparse(data, tmp_path_factory) -> tuple[Path, Rrd]:
+    """One actuator, no drift stage (no verdicts), no fit % and no replays."""
+    channels, fits, _, _ = data
+    channels = make_channels(("inlet",))
+    fits = fits.filter(pl.col("actuator") == "inlet").with_columns(
+        pl.lit(None, dtype=pl.Boolean).alias("drift_alarm"), pl.lit(None, dtype=pl.Float64).alias("fit_train_pct"),
+        pl.lit(None, dtype=pl.Float64).alias("fit_valid_pct"))
+    path = tmp_path_factory.mktemp("rrd") / "sparse.rrd"
+    log_recording(RrdFile(path), channels, fits)
+    return path, Rrd(path)
+
+
+@pytest.mark.parametrize("which", ["thin", "sparse"])
+def test_every_view_of_the_blueprint_shows_data(which, request):
+    path, rrd = request.getfixturevalue(which)
+    drawn = entities_with_data(rrd)
+    views = blueprint_views(path)
+    assert len(views) > 5
+    empty = [(cls, origin) for cls, origin, queries in views
+             if not any(_matches(e, q) for e in drawn for q in queries)]
+    assert not empty
+    origins = {origin for _, origin, _ in views}
+    if which == "sparse":
+        assert "/inlet/fit" not in origins and "/inlet/drift" not in origins and "/exhaust/position" not in origins
+    else:
+        assert {"/inlet/fit", "/inlet/drift"} <= origins
+
+
+def test_the_status_log_tells_what_happened_to_each_window(thin, data):
+    _, rrd = thin
+    _, fits, _, _ = data
+    inlet = fits.filter(pl.col("actuator") == "inlet").sort("t_start_s")
+    text = rrd.rows[P.text_log("inlet")].column("TextLog:text").to_pylist()
+    text = [t[0] if isinstance(t, list) else t for t in text]
+    for i, row in enumerate(inlet.iter_rows(named=True)):
+        span = f"window {i} ({row['t_start_s']:g}–{row['t_end_s']:g} s): "
+        [line] = [t for t in text if t.startswith(span) and "drift alarm" not in t]
+        if row["status"] == "ok":
+            assert line.startswith(span + f"identified; fit {row['fit_train_pct']:.0f} % training")
+        else:
+            assert line == span + row["status"]
 
 
 def announced_port(process: subprocess.Popen, log: Path, pattern, timeout_s: float = 20.0) -> int:

@@ -79,18 +79,16 @@ def _actuator_tabs(a: ActuatorLayout) -> list[rrb.Container]:
     tabs: list[rrb.Container] = [rrb.Horizontal(signals, window, column_shares=[3.0, 2.0],
                                                 name=f"{n} · signals & window fit")]
     trends = [rrb.TimeSeriesView(origin=paths.param(n, p), name=p, axis_x=FULL) for p in a.parameters]
-    trends += [
-        rrb.TimeSeriesView(origin=f"/{n}/fit", name="fit (%)", axis_x=FULL),
-        rrb.TimeSeriesView(origin=f"/{n}/drift", name="drift alarm", axis_x=FULL),
-    ]
+    if a.fit:
+        trends.append(rrb.TimeSeriesView(origin=f"/{n}/fit", name="fit (%)", axis_x=FULL))
+    if a.drift:
+        trends.append(rrb.TimeSeriesView(origin=f"/{n}/drift", name="drift alarm", axis_x=FULL))
     log = rrb.TextLogView(origin=paths.text_log(n), name="status & drift log")
-    tabs.append(rrb.Horizontal(
-        rrb.Vertical(_plot(paths.map_canvas(n), "static maps f(u) by oil temperature"), log, row_shares=[3.0, 1.0])
-        if a.models else log,
-        rrb.Grid(*trends, grid_columns=3),
-        column_shares=[2.0, 3.0],
-        name=f"{n} · model & drift",
-    ))
+    left = (rrb.Vertical(_plot(paths.map_canvas(n), "static maps f(u) by oil temperature"), log, row_shares=[3.0, 1.0])
+            if a.models else log)
+    tabs.append(rrb.Horizontal(left, rrb.Grid(*trends, grid_columns=3), column_shares=[2.0, 3.0],
+                               name=f"{n} · model & drift") if trends else
+                rrb.Horizontal(left, name=f"{n} · model & drift"))
     if a.traces or a.metrics:
         replays: list[rrb.View | rrb.Container] = []
         if a.traces:

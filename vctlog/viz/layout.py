@@ -40,7 +40,8 @@ class ActuatorLayout:
     carries this actuator's readings. ``windows``: number of fits rows; ``models``: any of them
     with a model (status ok). ``parameters``: charted parameters (some finite value).
     ``traces``: step replays with traces; ``closed_loop``: plants with a ``bench_pi`` trace.
-    ``metrics``: the replay metrics with some finite value.
+    ``metrics``: the replay metrics with some finite value. ``fit``: some window has a finite
+    fit %; ``drift``: some window has a drift verdict (none without a drift stage).
     """
 
     name: str
@@ -52,6 +53,8 @@ class ActuatorLayout:
     traces: tuple[ReplayTrace, ...]
     closed_loop: tuple[str, ...]
     metrics: tuple[str, ...]
+    fit: bool = False
+    drift: bool = False
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,8 @@ def recording_layout(channels: Channels, fits: pl.DataFrame | None, replay: pl.D
             traces=_traces(trace_keys, a) if n else (),
             closed_loop=_closed_loop(trace_keys, a) if n else (),
             metrics=_metrics(replay, a) if n else (),
+            fit=n > 0 and any(windows[c].cast(pl.Float64).is_finite().any() for c in ("fit_train_pct", "fit_valid_pct")),
+            drift=n > 0 and windows["drift_alarm"].is_not_null().any(),
         ))
     engine = tuple(c for c in paths.ENGINE_SERIES if c in channels.engine.columns and channels.engine.height)
     return Layout(tuple(actuators), engine)

@@ -280,6 +280,20 @@ def _log_engine(stream: rr.RecordingStream, layout: Layout, engine: pl.DataFrame
 
 # -- per-window table values ----------------------------------------------------------------
 
+def _window_outcome(row: dict) -> str:
+    """What happened to one window, in words: its status, fit % and residual verdict."""
+    if row["status"] != "ok":
+        return row["status"]
+    said = ["identified"]
+    fits = [(w, row.get(c)) for w, c in (("training", "fit_train_pct"), ("validation", "fit_valid_pct"))]
+    fits = [f"{v:.0f} % {w}" for w, v in fits if v is not None and np.isfinite(v)]
+    if fits:
+        said.append("fit " + ", ".join(fits))
+    if row.get("resid_white") is not None:
+        said.append("residual white" if row["resid_white"] else "residual not white")
+    return "; ".join(said)
+
+
 def _column(frame: pl.DataFrame, name: str) -> np.ndarray:
     return frame[name].cast(pl.Float64).fill_null(np.nan).to_numpy()
 
@@ -303,23 +317,24 @@ def _log_window_table(stream: rr.RecordingStream, a: ActuatorLayout, windows: pl
                        static=True)
             send_scalars(stream, path, rows, np.where(flagged, values, np.nan))
 
-    for part, column, color in (("train_pct", "fit_train_pct", TRAIN), ("valid_pct", "fit_valid_pct", VALID)):
-        path = paths.fit(a.name, part)
-        stream.log(path, rr.SeriesLines(names=f"fit {part.removesuffix('_pct')} (%)", colors=[color]),
-                   static=True)
-        send_scalars(stream, path, rows, _column(windows, column))
-
-    path = paths.drift_alarm(a.name)
-    stream.log(path, rr.SeriesPoints(names="drift alarm", colors=[DRIFT], marker_sizes=3.0), static=True)
-    send_scalars(stream, path, rows, _column(windows, "drift_alarm"))
+    # views without data would be empty panels: fit % and drift verdicts only where there are some
+    if a.fit:
+        for part, column, color in (("train_pct", "fit_train_pct", TRAIN), ("valid_pct", "fit_valid_pct", VALID)):
+            path = paths.fit(a.name, part)
+            stream.log(path, rr.SeriesLines(names=f"fit {part.removesuffix('_pct')} (%)", colors=[color]),
+                       static=True)
+            send_scalars(stream, path, rows, _column(windows, column))
+    if a.drift:
+        path = paths.drift_alarm(a.name)
+        stream.log(path, rr.SeriesPoints(names="drift alarm", colors=[DRIFT], marker_sizes=3.0), static=True)
+        send_scalars(stream, path, rows, _column(windows, "drift_alarm"))
 
     notes, levels, at = [], [], []
     for i, row in enumerate(windows.iter_rows(named=True)):
         span = f"window {i} ({row['t_start_s']:g}–{row['t_end_s']:g} s)"
-        if row["status"] != "ok":
-            notes.append(f"{span}: {row['status']}")
-            levels.append(rr.TextLogLevel.WARN)
-            at.append(i)
+        notes.append(f"{span}: {_window_outcome(row)}")
+        levels.append(rr.TextLogLevel.INFO if row["status"] == "ok" else rr.TextLogLevel.WARN)
+        at.append(i)
         if row["drift_alarm"]:
             notes.append(f"{span}: drift alarm on {', '.join(sorted(drifting[i])) or 'unnamed parameters'}")
             levels.append(rr.TextLogLevel.ERROR)
