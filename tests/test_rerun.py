@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -904,3 +905,24 @@ def test_nice_ticks_and_thinning():
     xs, _ = thinned(np.arange(11.0), np.arange(11.0), 4)
     assert list(xs) == [0, 4, 8, 10]
     assert thinned(x, x, None)[0] is x
+
+
+def test_view_from_another_thread_leaves_the_signal_handlers_alone(thin, monkeypatch):
+    # a caller embedding view() in a worker thread: no "signal only works in main thread"
+    path, _ = thin
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(view_module.sys, "platform", "linux")
+    errors, status = [], []
+    before = signal.getsignal(signal.SIGTERM)
+
+    def run():
+        try:
+            status.append(view(path, err=io.StringIO()))  # no display: returns 2 once inside
+        except Exception as e:  # noqa: BLE001 - the test reports whatever escaped
+            errors.append(e)
+
+    worker = threading.Thread(target=run)
+    worker.start()
+    worker.join(30)
+    assert errors == [] and status == [2] and signal.getsignal(signal.SIGTERM) is before

@@ -33,6 +33,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -233,8 +234,8 @@ def _signals_stop() -> Iterator[None]:
     """While a viewer runs, SIGTERM, SIGHUP and SIGINT unwind, so that the child is stopped on
     the way out: the default action of the first two would end vctlog and leave it running, and
     SIGINT is ignored altogether when vctlog was started in the background by a shell."""
-    if sys.platform == "win32":
-        yield
+    if sys.platform == "win32" or threading.current_thread() is not threading.main_thread():
+        yield  # handlers can only be set from the main thread
         return
 
     def stop(signum, frame):
