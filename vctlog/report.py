@@ -48,9 +48,9 @@ MEANINGS = {
 }
 """The glossary of the parameters of the identified model (the static map f and the dynamics)."""
 GAIN_UNITS = {
-    "pid": ("duty/deg", "duty/(deg·s)", "duty·s/deg"),
-    "bench_pi": ("duty/deg", "duty/(deg·s)", "duty·s/deg"),
-    "nli_pid": ("1/s", "1/s²", "–"),
+    "pid": {"kp": "duty/deg", "ki": "duty/(deg·s)", "kd": "duty·s/deg"},
+    "bench_pi": {"kp": "duty/deg", "ki": "duty/(deg·s)", "kd": "duty·s/deg"},
+    "nli_pid": {"kp": "1/s", "ki": "1/s²", "kd": "–"},
 }
 """Units of kp, ki, kd: the PID acts on duty; the NLI-PID asks for a velocity (deg/s per deg of
 error), which the inverted map turns into duty — so its gains are not comparable to the PID's."""
@@ -211,10 +211,12 @@ def _alarms(data: ReportData, current: pl.DataFrame) -> str:
 
 DRIFT_SCORE_TEXT = (
     "Drift score: how far a window's parameters have moved from the engine's reference, as a "
-    "share of the alarm limit — the largest, over the parameters, of the distance of the "
-    "parameter's smoothed (EWMA) value from the reference median, divided by the limit (a "
-    "multiple of the EWMA's own standard deviation). Below 1: within the limit; 1 or more: "
-    "that parameter alarms. A score of 2 is twice as far as the alarm limit allows.")
+    "share of the alarm limit. Each window's parameter is compared with the reference median in "
+    "standard deviations (the window's and the reference's uncertainty together); these deviations "
+    "are smoothed window after window (EWMA), and the score is the largest smoothed deviation over "
+    "the parameters divided by the alarm limit (4 standard deviations of the smoothed value by "
+    "default). Below 1: within the limit; 1 or more: that parameter alarms (the reference's own "
+    "windows never do). A score of 2 is twice as far as the limit allows.")
 
 
 def _recordings(data: ReportData, current: pl.DataFrame) -> str:
@@ -379,7 +381,7 @@ def _glossary(data: ReportData) -> str:
     if not data.history.height:
         return ""
     params = "".join(f"<tr><td>{p}</td><td>{_e(UNITS[p])}</td><td>{_e(MEANINGS[p])}</td></tr>" for p in PARAMETERS)
-    gains = "".join(f"<tr><td>{CONTROLLER_NAMES[c]}</td>" + "".join(f"<td>{u}</td>" for u in GAIN_UNITS[c]) + "</tr>"
+    gains = "".join(f"<tr><td>{CONTROLLER_NAMES[c]}</td>" + "".join(f"<td>{GAIN_UNITS[c][g]}</td>" for g in ("kp", "ki", "kd")) + "</tr>"
                     for c in ("pid", "nli_pid", "bench_pi"))
     return ('<section id="glossary"><h2>Glossary</h2><p>The identified model: the cam velocity follows '
             "the steady-state velocity f(u) of the duty u with the time constant M, after the dead time "
@@ -423,7 +425,7 @@ def _margin_table(replays: pl.DataFrame) -> str:
         for c, fmt in present:
             v = d[c].cast(pl.Float64).drop_nulls()
             v = v.filter(v.is_finite())
-            unit = f" {GAIN_UNITS[controller]['kp ki kd'.split().index(c)]}" if c in ("kp", "ki", "kd") else ""
+            unit = f" {GAIN_UNITS[controller][c]}" if c in GAIN_UNITS[controller] else ""
             cells.append(f"<td>{fmt.format(v.median())}{unit}</td>" if v.len() else "<td>–</td>")
         n = d.unique(["recording", "t_start_s"]).height
         lines.append(f"<tr><td>{CONTROLLER_NAMES[controller]}</td><td>{n}</td>{''.join(cells)}</tr>")
