@@ -7,6 +7,8 @@ and prints the report's path and each recording's ``.rrd`` with the command that
 from __future__ import annotations
 
 import os
+import shlex
+import shutil
 import sys
 from pathlib import Path
 
@@ -29,10 +31,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nmorning report: {report.resolve()}")
     rrds = sorted(out.glob("*/*.rrd"))
     if rrds:
-        print("Rerun recordings (open one with `vctlog view PATH`):")
+        vctlog = vctlog_command()
+        print(f"Rerun recordings (open one with `{vctlog} view PATH`, add --serve without a display):")
         for path in rrds:
-            print(f"  vctlog view {path}")
+            print(f"  {vctlog} view {shlex.quote(str(path))}")
     return status
+
+
+def vctlog_command() -> str:
+    """How to run vctlog from the user's shell, as printed: ``vctlog`` when it is on PATH, else
+    the script next to this Python (``make demo`` runs in a virtualenv nobody activated)."""
+    if shutil.which("vctlog"):
+        return "vctlog"
+    beside = Path(sys.executable).parent / "vctlog"
+    return shlex.quote(str(beside)) if beside.is_file() else "vctlog"
 
 
 if __name__ == "__main__":
