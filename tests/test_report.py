@@ -243,6 +243,10 @@ def test_panels_only_where_there_is_data():
     text = render_report(ReportData(recordings=data.recordings, history=flat, replays=pl.DataFrame()))
     assert ">td_s (s)<" not in text and "against oil temperature" not in text
     assert len(_svgs(text)) == len(PARAMETERS) - 1 + 1  # against time; tonight's maps
+    # designs of one window: their margins in the table, no trend panels of two dots
+    first = data.replays.filter(pl.col("t_start_s") == data.replays["t_start_s"].min())
+    text = render_report(ReportData(recordings=data.recordings, history=data.history, replays=first))
+    assert "<th>gain margin (dB)</th>" in text and ">gain margin (dB)<" not in "".join(_svgs(text))
 
 
 def test_recording_time_puts_recordings_back_to_back_and_each_night_on_its_own_stretch():

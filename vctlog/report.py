@@ -50,7 +50,7 @@ MEANINGS = {
 GAIN_UNITS = {
     "pid": {"kp": "duty/deg", "ki": "duty/(deg·s)", "kd": "duty·s/deg"},
     "bench_pi": {"kp": "duty/deg", "ki": "duty/(deg·s)", "kd": "duty·s/deg"},
-    "nli_pid": {"kp": "1/s", "ki": "1/s²", "kd": "–"},
+    "nli_pid": {"kp": "1/s", "ki": "1/s²", "kd": "dimensionless"},
 }
 """Units of kp, ki, kd: the PID acts on duty; the NLI-PID asks for a velocity (deg/s per deg of
 error), which the inverted map turns into duty — so its gains are not comparable to the PID's."""
@@ -304,7 +304,8 @@ def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now
         parts.append("<h3>Designs and margins</h3>")
         parts.append(_margin_table(replays))
         designs = replays.filter(pl.col("controller").is_in(["pid", "nli_pid"]))
-        if designs.height:
+        # a trend of margins needs windows to trend over; the table above has the few
+        if designs.unique(["recording", "t_start_s"]).height >= MIN_WINDOWS_FOR_PANELS:
             parts.append(_margin_plots(designs))
     parts.append("</section>")
     return "\n".join(parts)
@@ -425,7 +426,8 @@ def _margin_table(replays: pl.DataFrame) -> str:
         for c, fmt in present:
             v = d[c].cast(pl.Float64).drop_nulls()
             v = v.filter(v.is_finite())
-            unit = f" {GAIN_UNITS[controller][c]}" if c in GAIN_UNITS[controller] else ""
+            unit = GAIN_UNITS[controller].get(c, "dimensionless")
+            unit = "" if unit == "dimensionless" else f" {unit}"
             cells.append(f"<td>{fmt.format(v.median())}{unit}</td>" if v.len() else "<td>–</td>")
         n = d.unique(["recording", "t_start_s"]).height
         lines.append(f"<tr><td>{CONTROLLER_NAMES[controller]}</td><td>{n}</td>{''.join(cells)}</tr>")
