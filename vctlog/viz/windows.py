@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
-from vctlog.model import T_CTRL, ActuatorModel, StaticMap
+from vctlog.model import T_CTRL, ActuatorModel, StaticMap, position_from_velocity
 
 MAP_COEFFICIENTS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi")
 MODEL_PARAMETERS = (*MAP_COEFFICIENTS, "M", "td_s")
@@ -104,11 +104,8 @@ def window_fits(frame: pl.DataFrame, windows: pl.DataFrame, train_fraction: floa
         mv = my = None
         if model is not None and hi > lo:
             mv = model.simulate_velocity(u[lo:hi], float(vw[0]))
-            # integrated as ActuatorModel.simulate_position does (y[0] = y0, y[k] = y[k−1] + T·v[k]),
-            # from the velocity at hand: that method would simulate it a second time
-            my = np.empty_like(mv)
-            my[0] = yw[0]
-            my[1:] = yw[0] + model.T * np.cumsum(mv[1:])
+            # from the velocity at hand: simulate_position would simulate it a second time
+            my = position_from_velocity(mv, float(yw[0]), model.T)
         out.append(WindowFit(
             index=i, t_start_s=float(row["t_start_s"]), t_end_s=float(row["t_end_s"]),
             status=str(row.get("status")), t_s=t[lo:hi], velocity_deg_s=vw, position_deg=yw,
