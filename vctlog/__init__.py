@@ -1,6 +1,20 @@
-"""vctlog: bench logs of hydraulic VCT actuators → channels, identified models, replays."""
+"""vctlog: bench logs of hydraulic VCT actuators → channels, identified models, replays.
 
+The public API is flat (see ``docs/api.md``)::
+
+    import vctlog
+    rec = vctlog.read_recording("bench_01.mf4")      # or vctlog.recording_from_frames(crank, ctrl)
+    ident = vctlog.identify_recording(rec)   # fits table + an ActuatorModel per window
+    designs = vctlog.design_controllers(ident.model("inlet"))
+    results = vctlog.replay(ident)                   # PID and NLI-PID replays per window
+    vctlog.log_rerun(ident, "bench_01.rrd", replay=results)
+
+Names are imported on first use, so ``import vctlog`` itself stays fast.
+"""
+
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
 try:
     __version__ = version("vctlog")
@@ -8,4 +22,51 @@ except PackageNotFoundError:  # running from a source tree that was never instal
     __version__ = "0.0.0+src"
 
 ACTUATORS = {"inlet": "ivo", "exhaust": "evo"}
-"""Actuator name → channel prefix in bench recordings (CONTRACT §1)."""
+"""Actuator name → channel prefix in bench recordings."""
+
+_EXPORTS = {
+    "read_recording": "vctlog.api",
+    "recording_from_frames": "vctlog.api",
+    "write_recording": "vctlog.api",
+    "simulate": "vctlog.api",
+    "estimate_channels": "vctlog.api",
+    "read_channels": "vctlog.api",
+    "identify_recording": "vctlog.api",
+    "Identification": "vctlog.api",
+    "design_controllers": "vctlog.api",
+    "step_responses": "vctlog.api",
+    "replay": "vctlog.api",
+    "log_rerun": "vctlog.api",
+    "run_nightly": "vctlog.api",
+    "Recording": "vctlog.recording",
+    "ValidationSettings": "vctlog.recording",
+    "ChannelMap": "vctlog.recording",
+    "Channels": "vctlog.channels",
+    "KalmanSettings": "vctlog.estimate",
+    "IdentifySettings": "vctlog.identify",
+    "DriftSettings": "vctlog.identify",
+    "detect_drift": "vctlog.identify",
+    "ActuatorModel": "vctlog.model",
+    "StaticMap": "vctlog.model",
+    "TuningSettings": "vctlog.control.tuning",
+    "ReplaySettings": "vctlog.control.replay",
+    "ReplayResults": "vctlog.control.replay",
+    "VctlogError": "vctlog.errors",
+    "BadRecording": "vctlog.errors",
+    "UsageError": "vctlog.errors",
+}
+
+__all__ = ["ACTUATORS", "__version__", *_EXPORTS]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'vctlog' has no attribute {name!r}")
+    value = getattr(import_module(module), name)
+    globals()[name] = value  # later lookups skip this hook
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
