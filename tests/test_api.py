@@ -98,6 +98,28 @@ def test_frames_missing_a_channel_are_refused_in_one_line():
     assert "\n" not in message and "engine_speed_rpm" in message and "bench_01" in message
 
 
+def test_the_numerics_run_on_one_blas_thread_and_leave_the_setting_as_found(monkeypatch):
+    from threadpoolctl import threadpool_info
+
+    def blas_threads():
+        return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+
+    def by_library():
+        return {p["filepath"]: p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+
+    np.linalg.solve(np.eye(2), np.ones(2))  # BLAS loaded
+    before = by_library()
+    seen = []
+    monkeypatch.setattr("vctlog.workflow.fits_table", lambda *a, **k: seen.append(blas_threads()) or
+                        pl.DataFrame(schema=vctlog.identify.FITS_SCHEMA))
+    channels = vctlog.estimate_channels(vctlog.simulate(duration_s=10.0, seed=3, plant="simplified",
+                                                        actuators=("inlet",)).recording)
+    vctlog.identify_recording(channels)
+    assert seen == [{1}]
+    after = by_library()
+    assert {lib: after[lib] for lib in before} == before
+
+
 def test_settings_as_keywords_and_as_dataclass_agree():
     settings = vctlog.IdentifySettings(window_s=20.0, hop_s=10.0)
     assert api._settings(vctlog.IdentifySettings, None, {"window_s": 20.0, "hop_s": 10.0}) == settings

@@ -57,8 +57,8 @@ def single_blas_thread(func: _F) -> _F:
     ... def blas_threads():
     ...     return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
     >>> _ = np.linalg.solve(np.eye(2), np.ones(2))  # BLAS loaded
-    >>> blas_threads() <= {1}
-    True
+    >>> blas_threads()
+    {1}
     """
 
     @functools.wraps(func)
