@@ -639,7 +639,7 @@ def log_rerun(identification: Identification | Channels, path: str | Path | None
     return connect if connect else Path(path)
 
 
-def run_nightly(inbox: str | Path, out: str | Path, *, workers: int = 1,
+def run_nightly(inbox: str | Path, out: str | Path, *, workers: int = 1, scheduler: str | None = None,
                 pipeline: str | Path | None = None, channels: str | Path | None = None,
                 progress: bool = False) -> RunSummary:
     """Run every recording of a folder through the nightly pipeline (as ``vctlog nightly``).
@@ -656,6 +656,9 @@ def run_nightly(inbox: str | Path, out: str | Path, *, workers: int = 1,
         ``report.html``).
     workers : int, default 1
         Local worker processes.
+    scheduler : str, optional
+        A Dask scheduler (``tcp://HOST:PORT``) to run the recordings on instead; it then
+        decides the parallelism.
     pipeline : str or Path, optional
         A pipeline file; default the shipped ``nightly.toml``.
     channels : str or Path, optional
@@ -693,5 +696,5 @@ def run_nightly(inbox: str | Path, out: str | Path, *, workers: int = 1,
         raise UsageError(f"workers must be at least 1, got {workers}")
     spec = load_pipeline(Path(pipeline) if pipeline else None)
     channel_map = inbox_channel_map(Path(inbox), Path(channels) if channels else None)
-    return run_pipeline(spec, Path(inbox), Path(out), make_executor(workers, None),
+    return run_pipeline(spec, Path(inbox), Path(out), make_executor(workers, scheduler),
                         progress=progress, channel_map=channel_map)
