@@ -15,6 +15,16 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 T = 0.01
 
 
+@pytest.mark.parametrize("name", ["identify_one_recording.py", "drift_and_controllers.py"])
+def test_the_walkthroughs_open_as_notebooks(name):
+    jupytext = pytest.importorskip("jupytext")
+    text = (EXAMPLES / name).read_text(encoding="utf-8")
+    assert jupytext.formats.guess_format(text, ".py")[0] == "percent"
+    notebook = jupytext.reads(text, fmt="py:percent")
+    kinds = [cell.cell_type for cell in notebook.cells]
+    assert kinds[0] == "markdown" and kinds.count("code") >= 3 and kinds.count("markdown") >= 3
+
+
 @pytest.mark.slow
 def test_identify_one_recording_matches_the_fixture_truth(capsys):
     """Floors of the physical phaser's hot fits (tests/test_identify_e2e.py): null within
