@@ -89,6 +89,19 @@ def test_a_recording_from_frames_gives_the_file_fits_table():
     assert_same_fits(vctlog.identify_recording(again).fits, vctlog.identify_recording(rec).fits)
 
 
+@pytest.mark.slow
+def test_log_rerun_writes_fits_and_replays_into_the_rrd(tmp_path):
+    rec = vctlog.simulate(duration_s=30.0, seed=2, plant="simplified", actuators=("inlet",)).recording
+    ident = vctlog.identify_recording(rec, window_s=20.0, hop_s=10.0, train_fraction=0.7)
+    bare = vctlog.log_rerun(ident.channels, tmp_path / "bare.rrd")
+    full = vctlog.log_rerun(ident, tmp_path / "full.rrd", replay=vctlog.replay(ident))
+    assert full == tmp_path / "full.rrd"
+    # The windows, their fits and the step responses add to the channels alone (measured 2.2×).
+    assert full.stat().st_size > 1.5 * bare.stat().st_size
+    with pytest.raises(ValueError):
+        vctlog.log_rerun(ident)
+
+
 def test_frames_missing_a_channel_are_refused_in_one_line():
     sim = vctlog.simulate(duration_s=10.0, seed=3, plant="simplified", actuators=("inlet",))
     with pytest.raises(vctlog.VctlogError) as err:

@@ -625,17 +625,20 @@ def log_rerun(identification: Identification | Channels, path: str | Path | None
     ('b.rrd', True)
     """
     from vctlog.channels import Channels
-    from vctlog.viz import LiveViewer, RrdFile, log_recording
+    from vctlog.viz import LiveViewer, LogSettings, RrdFile, log_recording
 
     if (path is None) == (connect is None):
         raise ValueError("give either path (an .rrd file) or connect (a viewer's URL)")
+    settings = LogSettings()
     if isinstance(identification, Channels):
         channels, fits = identification, None
     else:
         channels, fits = identification.channels, identification.fits
+        # The split of each window into identification and validation is the identifier's.
+        settings = replace(settings, train_fraction=identification.settings.train_fraction)
     sink = LiveViewer(connect) if connect else RrdFile(Path(path))
     log_recording(sink, channels, fits, replay.table if replay else None,
-                  replay.traces if replay else None, name=name)
+                  replay.traces if replay else None, name=name, settings=settings)
     return connect if connect else Path(path)
 
 
