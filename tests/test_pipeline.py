@@ -19,16 +19,20 @@ from collections import Counter
 from datetime import UTC, date, datetime
 from pathlib import Path
 
+import blake3
 import polars as pl
 import pytest
+
+import vctlog
 
 from vctlog.atomic import atomic_path, fsync_deferred
 from vctlog.channels import read_channels
 from vctlog.errors import UsageError
 from vctlog.pipeline import load_pipeline, run_nightly, run_pipeline
+from vctlog.pipeline import cache as cache_module
 from vctlog.pipeline import runner as runner_module
 from vctlog.pipeline import stages as stage_registry
-from vctlog.pipeline.cache import Manifest, ManifestStore, content_key
+from vctlog.pipeline.cache import Manifest, ManifestStore, Output, code_digest, code_files, content_key, tree_digest
 from vctlog.pipeline.executors import DaskExecutor, ProcessExecutor
 from vctlog.pipeline.history import HISTORY_KEY, night_of
 from vctlog.pipeline.install import Installer, InstallFailed
@@ -216,9 +220,10 @@ def test_first_run_writes_the_contract_layout(baseline):
     assert (out / "drift.parquet").is_file() and (out / "report.html").is_file()
     assert summary.ran == {**{s: len(INBOX) for s in PER_RECORDING}, "drift": 1, "report": 1}
     assert not any((out / ".vctlog" / "tmp").iterdir())
-    # the manifest records the key and sizes of what is in place
+    # the manifest records the key, sizes and digests of what is in place
     manifest = ManifestStore(out).load("identify", "a")
-    assert manifest.outputs == {"a/fits.parquet": (out / "a" / "fits.parquet").stat().st_size}
+    fits = (out / "a" / "fits.parquet").read_bytes()
+    assert manifest.outputs == {"a/fits.parquet": Output(len(fits), blake3.blake3(fits).hexdigest())}
 
 
 def test_report_steps_are_the_replay_stages_own_responses(baseline, pipeline_file):
@@ -300,6 +305,103 @@ def test_identify_setting_reruns_identify_and_everything_after_it(baseline, inbo
     drift = _drift(out)
     assert drift.filter(pl.col("recording") == "a").height == pl.read_parquet(out / "a" / "fits.parquet").height
     assert drift.select(HISTORY_KEY).is_unique().all()
+
+
+def test_code_digest_covers_the_package_source_and_the_shipped_files(tmp_path):
+    package = Path(vctlog.__file__).resolve().parent
+    copy = tmp_path / "vctlog"
+    shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    for name in ("schemas", "pipelines"):
+        shutil.copytree(resource_dir(name), tmp_path / name)
+    # where vctlog is installed does not matter, only what it is
+    assert tree_digest(code_files(copy)) == code_digest()
+    edits = [
+        lambda: (copy / "pipeline" / "stages.py").write_text((copy / "pipeline" / "stages.py").read_text() + "# x\n"),
+        lambda: (copy / "identify" / "extra.py").write_text(""),
+        lambda: (tmp_path / "schemas" / "vctlog.Engine.v1.json").write_bytes(
+            (tmp_path / "schemas" / "vctlog.Engine.v1.json").read_bytes() + b" "),
+        lambda: (tmp_path / "pipelines" / "nightly.toml").write_text(
+            (tmp_path / "pipelines" / "nightly.toml").read_text().replace("limit = 4.0", "limit = 4.5")),
+        lambda: (copy / "identify" / "extra.py").rename(copy / "identify" / "other.py"),
+    ]
+    seen = {code_digest()}
+    for edit in edits:
+        edit()
+        seen.add(tree_digest(code_files(copy)))
+    assert len(seen) == len(edits) + 1
+
+
+def test_an_edited_vctlog_redoes_every_stage(baseline, inbox, pipeline_file, tmp_path, counted, monkeypatch):
+    # an editable install keeps its version through edits: the code's digest is in the keys
+    out = _copy(baseline[0], tmp_path / "out")
+    monkeypatch.setattr(cache_module, "code_digest", lambda: "e" * 64, raising=False)
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    assert dict(counted) == {**{s: len(INBOX) for s in PER_RECORDING}, "drift": 1, "report": 1}
+    assert _outputs(out) == _outputs(baseline[0])  # (the same code in truth)
+
+
+def test_a_changed_meta_json_redoes_its_recording_and_the_history(baseline, sources, pipeline_file,
+                                                                  tmp_path, counted):
+    inbox = _inbox(sources, tmp_path / "inbox")
+    out = _copy(baseline[0], tmp_path / "out")
+    meta = inbox / "b.meta.json"
+    doc = json.loads(meta.read_text())
+    assert doc["engine_id"] == "E1"
+    meta.write_text(json.dumps({**doc, "engine_id": "E9"}))
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    assert dict(counted) == {**{s: 1 for s in PER_RECORDING}, "drift": 1, "report": 1}
+    assert read_channels(out / "b" / "channels.mcap").metadata["engine_id"] == "E9"
+    assert set(pl.read_parquet(out / "b" / "fits.parquet")["engine_id"]) == {"E9"}
+    drift = _drift(out)
+    assert set(drift.filter(pl.col("recording") == "b")["engine_id"]) == {"E9"}
+    assert set(drift.filter(pl.col("recording") != "b")["engine_id"]) == {"E1", "E2"}
+    assert "E9" in (out / "report.html").read_text()
+    # without its meta.json the recording has no engine id: redone again
+    meta.unlink()
+    counted.clear()
+    assert run_pipeline(load_pipeline(pipeline_file), inbox, out).exit_status == 0
+    assert counted["ingest"] == 1
+    assert pl.read_parquet(out / "b" / "fits.parquet")["engine_id"].is_null().all()
+
+
+def test_a_broken_meta_json_on_an_existing_out_fails_its_recording(baseline, sources, pipeline_file,
+                                                                   tmp_path, capsys):
+    inbox = _inbox(sources, tmp_path / "inbox")
+    out = _copy(baseline[0], tmp_path / "out")
+    (inbox / "b.meta.json").write_text('{"engine_id": ')
+    assert run_nightly(inbox, out, pipeline=pipeline_file) == 1
+    captured = capsys.readouterr()
+    err = captured.err.splitlines()
+    assert len(err) == 1 and f"{inbox / 'b.meta.json'}: unreadable meta.json" in err[0], err
+    assert "1 failed" in captured.out
+
+
+@pytest.mark.parametrize("damage", ["zeroed", "swapped"])
+def test_an_output_changed_since_it_was_written_is_named_and_redone(baseline, inbox, pipeline_file, tmp_path,
+                                                                    counted, capsys, damage):
+    out = _copy(baseline[0], tmp_path / "out")
+    fits = out / "a" / "fits.parquet"
+    if damage == "zeroed":  # the same size, and the file still reads
+        data = bytearray(fits.read_bytes())
+        data[4000:4200] = bytes(200)
+        fits.write_bytes(bytes(data))
+        named = [fits]
+    else:  # two recordings' fits swapped
+        other = out / "b" / "fits.parquet"
+        a, b = fits.read_bytes(), other.read_bytes()
+        fits.write_bytes(b)
+        other.write_bytes(a)
+        named = [fits, other]
+    assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == len(named), err
+    for path, line in zip(named, err):
+        assert line.startswith(f"vctlog: {path}: changed since") and line.endswith("identify is redone")
+    # redone with the same key: nothing after it changes
+    assert dict(counted) == {"identify": len(named)}
+    assert _outputs(out) == _outputs(baseline[0])
 
 
 def test_lost_output_is_redone(baseline, inbox, pipeline_file, tmp_path, counted):

@@ -13,6 +13,9 @@ from contextlib import contextmanager
 from contextvars import ContextVar
 from pathlib import Path
 
+_NAME_CHARS = 200
+"""Most characters of the target's name that its temporary name repeats."""
+
 _FSYNC_DEFERRED: ContextVar[bool] = ContextVar("vctlog_fsync_deferred", default=False)
 
 
@@ -34,7 +37,8 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     ``target``, on an exception it is removed."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    # (the name cut short: a file system allows 255 characters, and the target may have ~250)
+    fd, name = tempfile.mkstemp(prefix=f".{target.name[:_NAME_CHARS]}.", suffix=".tmp", dir=target.parent)
     os.close(fd)
     tmp = Path(name)
     # mkstemp makes the file private; outputs get the permissions of any other new file.

@@ -20,3 +20,12 @@ class BadRecording(VctlogError):
 
 class UsageError(VctlogError):
     """Bad command-line usage or configuration (exit status 2)."""
+
+
+def one_line(text: str) -> str:
+    """``text`` as one line of printable characters: control characters (a newline or an escape
+    sequence in a file name, say) are written as Python escapes (``\\n``, ``\\x1b``), so that a
+    name can neither start a line of its own on stderr nor move the terminal's cursor."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)

@@ -10,10 +10,14 @@ from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parent
 
+SHIPPED = ("schemas", "pipelines")
+"""The folders that ship with the package."""
 
-def resource_dir(name: str) -> Path:
-    """The shipped folder ``name`` (``"schemas"`` or ``"pipelines"``)."""
-    for candidate in (_PACKAGE / name, _PACKAGE.parent / name):
+
+def resource_dir(name: str, package: Path = _PACKAGE) -> Path:
+    """The shipped folder ``name`` (one of :data:`SHIPPED`) of the vctlog in ``package`` (its
+    folder; this one by default)."""
+    for candidate in (package / name, package.parent / name):
         if candidate.is_dir():
             return candidate
     raise FileNotFoundError(f"vctlog installation is missing its {name}/ folder")

@@ -21,7 +21,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from vctlog.errors import UsageError
+from vctlog.errors import UsageError, one_line
 from vctlog.pipeline.executors import make_executor
 from vctlog.pipeline.runner import EXIT_USAGE, RunSummary, run_pipeline
 from vctlog.pipeline.spec import PipelineSpec, load_pipeline
@@ -40,7 +40,7 @@ def run_nightly(inbox: Path, out: Path, *, workers: int = 1, scheduler: str | No
         summary = run_pipeline(spec, Path(inbox), Path(out), executor,
                                progress=not quiet and sys.stderr.isatty())
     except UsageError as exc:
-        print(f"vctlog: {exc}", file=sys.stderr)
+        print(f"vctlog: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_USAGE
     if not quiet:
         print(summary_text(summary))
@@ -48,12 +48,13 @@ def run_nightly(inbox: Path, out: Path, *, workers: int = 1, scheduler: str | No
 
 
 def summary_text(summary: RunSummary) -> str:
-    """Short account of a run: counts, what ran, where the report is."""
+    """Short account of a run: counts, what ran, which batch stages failed, where the report is."""
     n = len(summary.recordings)
     failed = sum(not r.ok for r in summary.recordings)
     ran = summary.ran
     did = ", ".join(f"{stage} ×{count}" for stage, count in ran.items()) or "nothing (all up to date)"
     lines = [f"{n} recording(s): {n - failed} ok, {failed} failed; ran {did}"]
+    lines += [one_line(b.reason) for b in summary.batch if not b.ok]
     report = summary.out / "report.html"
     if report.is_file():
         lines.append(f"report: {report}")

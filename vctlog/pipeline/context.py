@@ -40,6 +40,9 @@ class RecordingContext:
     source: Path
     source_sha256: str
     """Digest of the source as planned: the one in ``ingest``'s key."""
+    side_inputs: Mapping[str, str | None]
+    """Digests of the side inputs as planned (name → digest, None when absent): also in
+    ``ingest``'s key (:func:`vctlog.pipeline.stages.side_inputs`)."""
     spec: PipelineSpec
     out_dir: Path
     """``OUT/<stem>``: where the completed outputs of this recording's stages are."""
@@ -97,13 +100,19 @@ class BatchContext:
     spec: PipelineSpec
     recordings: tuple[RecordingOutcome, ...]
     previous: Manifest | None
-    """This stage's manifest from the last run that completed it (None on the first)."""
+    """This stage's manifest from the last run that completed it, when its outputs are in place
+    as that run wrote them (else None)."""
     staged: Mapping[str, Path]
     upstream: Mapping[str, str]
     """Content keys of the batch stages done in this pass (stage name → key)."""
     upstream_facts: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     problems: tuple[str, ...] = ()
     """Why earlier batch stages of this pass failed."""
+    notify: Callable[[str], None] = lambda line: None
+    """Tells the user one line (on stderr), e.g. that a damaged output was rebuilt."""
+    changed: tuple[str, ...] = ()
+    """This stage's outputs (relative to OUT) found changed since they were written, which the
+    runner has named already."""
 
     def settings(self, section: str) -> Any:
         return self.spec.section(section)

@@ -1,11 +1,15 @@
 """The drift history ``OUT/drift.parquet``: every night's fits, charted per engine.
 
 One row per recording × actuator × window (key :data:`HISTORY_KEY`): the fits-table columns
-(CONTRACT §3) plus ``night`` (the recording's date: its start time's UTC date, or the file's
-modification date when the recording does not say), ``started_at``, ``source_sha256`` and
-``drift_reference`` (the row is one of its engine's reference windows). A run replaces all rows
-of the recordings it has fits for and keeps every other row, so re-runs never duplicate a row
-and earlier nights stay when their recordings have left the inbox.
+plus ``night`` (the recording's date: its start time's UTC date, or the file's modification
+date when the recording does not say; decided when it is ingested), ``started_at``,
+``source_sha256`` and ``drift_reference`` (the row is one of its engine's reference windows). A
+run replaces all rows of the recordings it has fits for and keeps every other row, so re-runs
+never duplicate a row and earlier nights stay when their recordings have left the inbox.
+
+Every recording's fits stay in ``OUT/<stem>/fits.parquet``, so a history that is not in place
+as the last run wrote it (truncated, deleted, its manifest lost) is rebuilt from them: the
+rows of every recording whose fits are in OUT, which is what the history held.
 
 Drift is charted per engine and actuator (:func:`vctlog.identify.drift.detect_drift`, which sets
 ``drift_alarm``, ``drift_params`` and ``drift_score``) in time order, against the engine's
@@ -25,6 +29,7 @@ import polars as pl
 
 from vctlog.errors import UsageError
 from vctlog.identify.drift import DriftSettings, detect_drift
+from vctlog.pipeline.cache import ManifestStore
 from vctlog.pipeline.context import DRIFT, FITS, BatchContext
 
 HISTORY_KEY = ("recording", "actuator", "t_start_s")
@@ -82,31 +87,61 @@ def night_of(started_at: str | None, source: Path) -> date:
 
 def history_entries(ctx: BatchContext) -> dict[str, Any]:
     """Recording → [identify key, night] of every recording the history will hold: the last
-    history's entries, with tonight's recordings (those with fits) put over them."""
-    entries = dict(ctx.previous.facts.get("history", {})) if ctx.previous is not None else {}
+    history's entries (those of every recording with fits in OUT when the last history is not in
+    place: :func:`kept_entries`), with tonight's recordings (those with fits) put over them."""
+    entries = dict(ctx.previous.facts.get("history", {})) if ctx.previous is not None else kept_entries(ctx.out)
     for o in ctx.recordings:
         if "identify" in o.keys:
-            night = night_of(o.facts["ingest"].get("started_at"), o.source)
-            entries[o.stem] = [o.keys["identify"], night.isoformat()]
+            entries[o.stem] = [o.keys["identify"], o.facts["ingest"]["night"]]
     return dict(sorted(entries.items()))
+
+
+def kept_entries(out: Path) -> dict[str, Any]:
+    """Recording → [identify key, night] of every recording whose fits are in OUT as its
+    identify stage wrote them."""
+    store = ManifestStore(out)
+    entries = {}
+    for stem in store.stems():
+        ingest, identify = store.load("ingest", stem), store.load("identify", stem)
+        if ingest is not None and identify is not None and identify.verdict(out).manifest is not None:
+            entries[stem] = [identify.key, ingest.facts["night"]]
+    return entries
+
+
+def recording_rows(out: Path, stem: str, ingest: Mapping[str, Any]) -> pl.DataFrame:
+    """A recording's fits (``OUT/<stem>/fits.parquet``) with the history's added columns, from
+    its ingest stage's facts."""
+    started = ingest.get("started_at")
+    return pl.read_parquet(out / stem / FITS).with_columns(
+        pl.lit(stem).alias("recording"),
+        pl.lit(date.fromisoformat(ingest["night"]), dtype=pl.Date).alias("night"),
+        pl.lit(datetime.fromisoformat(started).astimezone(UTC) if started else None,
+               dtype=ADDED_COLUMNS["started_at"]).alias("started_at"),
+        pl.lit(ingest["sha256"], dtype=pl.String).alias("source_sha256"),
+    )
 
 
 def tonight_rows(ctx: BatchContext) -> list[pl.DataFrame]:
     """Each recording's fits with the history's added columns, for the recordings with fits."""
-    frames = []
-    for o in ctx.recordings:
-        if "identify" not in o.keys:
-            continue
-        ingest = o.facts["ingest"]
-        started = ingest.get("started_at")
-        frames.append(pl.read_parquet(ctx.out / o.stem / FITS).with_columns(
-            pl.lit(o.stem).alias("recording"),
-            pl.lit(night_of(started, o.source), dtype=pl.Date).alias("night"),
-            pl.lit(datetime.fromisoformat(started).astimezone(UTC) if started else None,
-                   dtype=ADDED_COLUMNS["started_at"]).alias("started_at"),
-            pl.lit(ingest["sha256"], dtype=pl.String).alias("source_sha256"),
-        ))
-    return frames
+    return [recording_rows(ctx.out, o.stem, o.facts["ingest"]) for o in ctx.recordings if "identify" in o.keys]
+
+
+def previous_history(ctx: BatchContext) -> pl.DataFrame | None:
+    """The history the last run left, or, when it is not in place as that run wrote it, the one
+    rebuilt from the fits kept in OUT (said in one line, unless the runner has already named
+    the damaged file); None on a first run."""
+    current = ctx.out / DRIFT
+    if ctx.previous is not None:
+        return pl.read_parquet(current)
+    stored = ManifestStore(ctx.out)
+    had_history = current.exists() or stored.path("drift", None).exists()
+    tonight = {o.stem for o in ctx.recordings if "identify" in o.keys}
+    kept = {stem: stored.load("ingest", stem) for stem in kept_entries(ctx.out) if stem not in tonight}
+    if had_history and not ctx.changed:
+        ctx.notify(f"{current}: not as the last run left it (missing, or its manifest lost); rebuilt "
+                   f"from the fits of {len(kept) + len(tonight)} recording(s) kept in {ctx.out}")
+    frames = [recording_rows(ctx.out, stem, m.facts) for stem, m in kept.items()]
+    return pl.concat(frames, how="diagonal_relaxed") if frames else None
 
 
 def merged_history(previous: pl.DataFrame | None, tonight: list[pl.DataFrame]) -> pl.DataFrame:
@@ -155,9 +190,7 @@ def chart_history(history: pl.DataFrame, settings: HistorySettings) -> tuple[pl.
 
 def update_history(ctx: BatchContext, target: Path) -> dict[str, Any]:
     """Write the new history to ``target``; returns the drift stage's facts."""
-    current = ctx.out / DRIFT
-    previous = pl.read_parquet(current) if current.is_file() else None
-    history = merged_history(previous, tonight_rows(ctx))
+    history = merged_history(previous_history(ctx), tonight_rows(ctx))
     charted, references = chart_history(history, ctx.settings("drift"))
     charted.write_parquet(target)
     alarms = charted.filter(pl.col("drift_alarm")) if "drift_alarm" in charted.columns else charted.clear()

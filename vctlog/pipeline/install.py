@@ -19,15 +19,20 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Self
 
-from vctlog.pipeline.cache import STATE_DIR
+from vctlog.pipeline.cache import STATE_DIR, Output
+
+
+_LABEL_CHARS = 64
+"""Most characters of a label a staging folder's name keeps: with a long stem (up to ~250
+characters) the whole label would pass the file system's 255 a name may have."""
 
 
 def new_staging(out: Path, label: str) -> Path:
     """A fresh temporary folder under ``OUT/.vctlog/tmp/`` (same file system as the outputs,
-    so that installing is a rename)."""
+    so that installing is a rename), its name starting with ``label`` (cut short)."""
     root = out / STATE_DIR / "tmp"
     root.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f"{label}.", dir=root))
+    return Path(tempfile.mkdtemp(prefix=f"{label[:_LABEL_CHARS]}.", dir=root))
 
 
 @contextmanager
@@ -40,18 +45,18 @@ def staging(out: Path, label: str) -> Iterator[Path]:
         shutil.rmtree(path, ignore_errors=True)
 
 
-def install(staged: Mapping[str, Path], target_dir: Path, out: Path) -> dict[str, int]:
-    """Move every staged output into ``target_dir`` (fsync, then rename); returns the outputs'
-    sizes keyed by their path relative to ``out``."""
+def install(staged: Mapping[str, Path], target_dir: Path, out: Path) -> dict[str, Output]:
+    """Move every staged output into ``target_dir`` (fsync, then rename); returns each output's
+    size and digest keyed by its path relative to ``out``."""
     missing = [n for n, p in staged.items() if not p.is_file()]
     if missing:
         raise RuntimeError(f"the stage did not write {', '.join(missing)}")
     target_dir.mkdir(parents=True, exist_ok=True)
-    sizes: dict[str, int] = {}
+    written: dict[str, Output] = {}
     for name, tmp in staged.items():
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
-        sizes[str((target_dir / name).relative_to(out))] = tmp.stat().st_size
+        written[str((target_dir / name).relative_to(out))] = Output.of(tmp)
     for name, tmp in staged.items():
         os.replace(tmp, target_dir / name)
     dir_fd = os.open(target_dir, os.O_RDONLY)
@@ -59,7 +64,7 @@ def install(staged: Mapping[str, Path], target_dir: Path, out: Path) -> dict[str
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
-    return sizes
+    return written
 
 
 class InstallFailed(Exception):

@@ -33,8 +33,11 @@ class OutputLock:
         self._fd: int | None = None
 
     def __enter__(self) -> Self:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:  # a read-only OUT, say: nothing can be done in it
+            raise UsageError(f"{self.out}: cannot write to the output folder ({exc.strerror or exc})") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -44,10 +47,14 @@ class OutputLock:
                 f"{self.out} is in use by another vctlog nightly run{holder}; wait for it to "
                 f"finish or use another --out"
             ) from None
-        os.ftruncate(fd, 0)
         info = {"pid": os.getpid(), "host": socket.gethostname(),
                 "since": datetime.now().astimezone().isoformat(timespec="seconds")}
-        os.write(fd, json.dumps(info).encode())
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, json.dumps(info).encode())
+        except OSError as exc:  # a full disk: no room for the run's outputs either
+            os.close(fd)
+            raise UsageError(f"{self.out}: cannot write to the output folder ({exc.strerror or exc})") from None
         self._fd = fd
         return self
 

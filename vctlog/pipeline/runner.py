@@ -3,8 +3,10 @@
 It owns, for all stages alike:
 
 - **caching** — each stage's content key (:mod:`vctlog.pipeline.cache`) is compared with the
-  key in its manifest; a stage whose outputs are in place with the same key is skipped, so a
-  second run redoes nothing and a changed setting redoes only the stages downstream of it;
+  key in its manifest; a stage whose outputs are in place with the same key and the digests
+  its manifest recorded is skipped, so a second run redoes nothing and a changed setting redoes
+  only the stages downstream of it. An output changed since it was written (damaged, or
+  swapped for another) is named in one line and its stage redone;
 - **atomic writes** — a stage writes into a fresh temporary folder under ``OUT/.vctlog/tmp/``;
   the runner fsyncs each output and renames it into place, and writes the manifest last
   (:mod:`vctlog.pipeline.install`: in the background, in stage order, while the next stage
@@ -36,11 +38,12 @@ from typing import Any, TextIO
 from tqdm import tqdm
 
 from vctlog.atomic import fsync_deferred
-from vctlog.errors import BadRecording, UsageError
+from vctlog.errors import BadRecording, UsageError, one_line
 from vctlog.pipeline.cache import (
     STATE_DIR,
     Manifest,
     ManifestStore,
+    Verdict,
     canonical,
     content_key,
 )
@@ -61,8 +64,10 @@ from vctlog.pipeline.stages import (
     STAGES,
     BatchStage,
     RecordingStage,
+    side_inputs,
 )
 from vctlog.recording import find_recordings, recording_sha256
+from vctlog.recording.locate import inbox_recording
 from vctlog.recording.types import RecordingMeta
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -76,8 +81,13 @@ class RecordingTask:
     source: Path
     stem: str
     sha256: str
+    side_inputs: Mapping[str, str | None]
+    """The recording's side inputs (name → digest, None when absent): see :func:`side_inputs`."""
     out: Path
     spec: PipelineSpec
+    verified: Mapping[str, Manifest] = field(default_factory=dict)
+    """The manifests of the stages the plan found done (outputs checked against their
+    digests): the task takes their facts and does not read the outputs again."""
 
 
 @dataclass(frozen=True)
@@ -158,11 +168,13 @@ def stage_settings(stage: RecordingStage | BatchStage, spec: PipelineSpec) -> di
     return {section: spec.section(section) for section in stage.sections}
 
 
-def recording_key(stage: RecordingStage, spec: PipelineSpec, sha256: str, keys: Mapping[str, str]) -> str:
-    """Content key of ``stage`` for a recording with source digest ``sha256`` and upstream
-    ``keys`` (which must hold every ``needs`` and every ``uses`` the pipeline runs)."""
+def recording_key(stage: RecordingStage, spec: PipelineSpec, sha256: str,
+                  side: Mapping[str, str | None], keys: Mapping[str, str]) -> str:
+    """Content key of ``stage`` for a recording with source digest ``sha256``, side inputs
+    ``side`` (:func:`~vctlog.pipeline.stages.side_inputs`) and upstream ``keys`` (which must
+    hold every ``needs`` and every ``uses`` the pipeline runs)."""
     if not stage.needs:
-        inputs: dict[str, Any] = {"source_sha256": sha256}
+        inputs: dict[str, Any] = {"source_sha256": sha256, "side_inputs": dict(side)}
     else:
         inputs = {n: keys[n] for n in (*stage.needs, *stage.uses) if spec.has(n)}
     return content_key(stage.name, stage_settings(stage, spec), inputs)
@@ -210,9 +222,9 @@ def _run_stages(task: RecordingTask, store: ManifestStore, installer: Installer,
     memo: dict[str, Any] = {}
     for stage in recording_stages(task.spec):
         installer.check()  # a failed install ends the task: no point computing what follows
-        key = recording_key(stage, task.spec, task.sha256, keys)
-        done = store.done(stage.name, task.stem, key, _output_paths(stage, task.stem))
-        if done is None:
+        key = recording_key(stage, task.spec, task.sha256, task.side_inputs, keys)
+        done = task.verified.get(stage.name)
+        if done is None or done.key != key:
             start = time.perf_counter()
             try:
                 facts[stage.name] = _run_recording_stage(stage, task, key, facts, memo, store, installer)
@@ -242,7 +254,8 @@ def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
         memo.pop(n, None)  # the stage replaces them: what was loaded before is stale
     tmp = new_staging(task.out, f"{task.stem}.{stage.name}")
     ctx = RecordingContext(
-        stem=task.stem, source=task.source, source_sha256=task.sha256, spec=task.spec,
+        stem=task.stem, source=task.source, source_sha256=task.sha256, side_inputs=task.side_inputs,
+        spec=task.spec,
         out_dir=out_dir, staged={n: tmp / n for n in names}, facts=dict(facts), memo=memo,
         settle=installer.settle,
     )
@@ -255,8 +268,8 @@ def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
     recorded = canonical(result)  # as it is now: later stages share the dict
 
     def install_and_vouch() -> None:
-        sizes = install(ctx.staged, out_dir, task.out)
-        store.save(Manifest(stage.name, key, sizes, recorded), task.stem)
+        written = install(ctx.staged, out_dir, task.out)
+        store.save(Manifest(stage.name, key, written, recorded), task.stem)
 
     installer.submit(stage.name, tmp, install_and_vouch)
     return result
@@ -283,8 +296,9 @@ def run_pipeline(spec: PipelineSpec, inbox: Path, out: Path, executor: Executor 
                  progress: bool = False, err: TextIO | None = None) -> RunSummary:
     """Run ``spec`` on every recording in ``inbox`` into ``out``.
 
-    Failures are written to ``err`` (stderr by default) as they happen, one line each. Raises
-    UsageError when the inbox is not a folder or another run holds ``out``.
+    Failures are written to ``err`` (stderr by default) as they happen, one line each, and so
+    are outputs found changed since they were written (they are redone). Raises UsageError
+    when the inbox is not a folder, ``out`` cannot be written or another run holds it.
     """
     err = sys.stderr if err is None else err
     executor = InlineExecutor() if executor is None else executor
@@ -292,16 +306,19 @@ def run_pipeline(spec: PipelineSpec, inbox: Path, out: Path, executor: Executor 
     sources = find_recordings(inbox)
     if out.exists() and not out.is_dir():
         raise UsageError(f"{out}: --out must be a folder, and this is a file")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{out}: cannot create the output folder ({exc.strerror or exc})") from None
     with OutputLock(out), executor:
         shutil.rmtree(out / STATE_DIR / "tmp", ignore_errors=True)  # a killed run's leftovers
         store = ManifestStore(out)
-        planned = list(_plan(spec, sources, out, store))
+        planned = list(_plan(spec, sources, inbox, out, store, lambda line: _say(line, err)))
         tasks = [p for p in planned if isinstance(p, RecordingTask)]
         outcomes = [p for p in planned if isinstance(p, RecordingOutcome)]
         for o in outcomes:
             if not o.ok:
-                print(f"vctlog: {o.error_line}", file=err)
+                _say(o.error_line, err)
         bar = tqdm(total=len(tasks), desc="nightly", unit="rec", disable=not progress, leave=False,
                    dynamic_ncols=True, file=sys.stderr)
         with bar:
@@ -309,12 +326,16 @@ def run_pipeline(spec: PipelineSpec, inbox: Path, out: Path, executor: Executor 
                 outcome = _outcome(done)
                 outcomes.append(outcome)
                 bar.update(1)
-                bar.set_postfix_str(outcome.stem, refresh=False)
+                bar.set_postfix_str(one_line(outcome.stem), refresh=False)
                 if not outcome.ok:
-                    bar.write(f"vctlog: {outcome.error_line}", file=err)
+                    bar.write(f"vctlog: {one_line(outcome.error_line)}", file=err)
         recordings = tuple(sorted(outcomes, key=lambda o: (o.stem, str(o.source))))
         batch = _run_batch(spec, out, recordings, store, err)
     return RunSummary(out, recordings, batch)
+
+
+def _say(line: str, err: TextIO) -> None:
+    print(f"vctlog: {one_line(line)}", file=err)
 
 
 def _outcome(done: Completed[RecordingTask]) -> RecordingOutcome:
@@ -324,12 +345,26 @@ def _outcome(done: Completed[RecordingTask]) -> RecordingOutcome:
     return RecordingOutcome(t.stem, t.source, FAILED, failed_stage="worker", reason=done.crash)
 
 
-def _plan(spec: PipelineSpec, sources: list[Path], out: Path, store: ManifestStore):
+def reserved_stems() -> frozenset[str]:
+    """Stems that ``OUT/<stem>/`` would collide with (the batch stages' outputs, the bookkeeping
+    folder), casefolded: on a case-insensitive file system ``Report.html`` is ``report.html``."""
+    names = {STATE_DIR, *(o for s in STAGES.values() if isinstance(s, BatchStage) for o in s.outputs)}
+    return frozenset(n.casefold() for n in names)
+
+
+def _changed_line(out: Path, changed: tuple[str, ...], stage: str) -> str:
+    names = ", ".join(str(out / rel) for rel in changed)
+    return f"{names}: changed since this vctlog wrote it (its digest differs from the manifest's); {stage} is redone"
+
+
+def _plan(spec: PipelineSpec, sources: list[Path], inbox: Path, out: Path, store: ManifestStore, say):
     """Per recording: a task when some stage is not done, else its outcome from the manifests
-    (and a failed outcome for a recording that cannot even be located or digested)."""
+    (and a failed outcome for a recording that cannot even be located or digested). Every
+    stage's outputs are checked against their digests here, once; ``say`` names those changed."""
     by_stem: dict[str, list[Path]] = {}
     for source in sources:
         by_stem.setdefault(RecordingMeta(source=source, sha256="").stem, []).append(source)
+    reserved = reserved_stems()
     for stem, group in sorted(by_stem.items()):
         if len(group) > 1:
             names = ", ".join(p.name for p in group)
@@ -339,27 +374,36 @@ def _plan(spec: PipelineSpec, sources: list[Path], out: Path, store: ManifestSto
                                               f"({names}); rename all but one")
             continue
         source = group[0]
+        if stem.casefold() in reserved:
+            yield RecordingOutcome(stem, source, FAILED, failed_stage="ingest",
+                                   reason=f"its stem {stem!r} is the name of a batch output or folder in "
+                                          f"OUT (OUT/{stem}); rename the recording")
+            continue
         try:
-            sha = recording_sha256(source)
+            files = inbox_recording(source, inbox)
+            sha, side = recording_sha256(files), side_inputs(files)
         except BadRecording as exc:
             yield RecordingOutcome(stem, source, FAILED, failed_stage="ingest", reason=exc.reason,
                                    error_path=exc.path)
             continue
         except OSError as exc:
             yield RecordingOutcome(stem, source, FAILED, failed_stage="ingest",
-                                   reason=f"cannot read the file ({exc.strerror or exc})")
+                                   reason=f"cannot read the file ({exc.strerror or exc})",
+                                   error_path=Path(exc.filename) if exc.filename else None)
             continue
         keys: dict[str, str] = {}
-        facts: dict[str, Mapping[str, Any]] = {}
+        verified: dict[str, Manifest] = {}
         for stage in recording_stages(spec):
-            key = recording_key(stage, spec, sha, keys)
-            done = store.done(stage.name, stem, key, _output_paths(stage, stem))
-            if done is None:
-                yield RecordingTask(source, stem, sha, out, spec)
-                break
-            keys[stage.name], facts[stage.name] = key, done.facts
+            keys[stage.name] = recording_key(stage, spec, sha, side, keys)
+            verdict = store.verdict(stage.name, stem, keys[stage.name], _output_paths(stage, stem))
+            if verdict.changed:
+                say(_changed_line(out, verdict.changed, stage.name))
+            if verdict.manifest is not None:
+                verified[stage.name] = verdict.manifest
+        if len(verified) == len(keys):
+            yield RecordingOutcome(stem, source, OK, keys, {n: m.facts for n, m in verified.items()})
         else:
-            yield RecordingOutcome(stem, source, OK, keys, facts)
+            yield RecordingTask(source, stem, sha, side, out, spec, verified)
 
 
 def _run_batch(spec: PipelineSpec, out: Path, recordings: tuple[RecordingOutcome, ...],
@@ -378,20 +422,21 @@ def _run_batch(spec: PipelineSpec, out: Path, recordings: tuple[RecordingOutcome
             continue
         start = time.perf_counter()
         previous = store.load(name, None)
-        if previous is not None and not previous.outputs_intact(out):
-            previous = None
-        ctx = BatchContext(out, spec, recordings, previous, {}, dict(keys), dict(facts), tuple(problems))
+        verdict = previous.verdict(out) if previous is not None else Verdict(None)
+        if verdict.changed:
+            _say(_changed_line(out, verdict.changed, name), err)
+        ctx = BatchContext(out, spec, recordings, verdict.manifest, {}, dict(keys), dict(facts), tuple(problems),
+                           notify=lambda line: _say(line, err), changed=verdict.changed)
         try:
             key = content_key(name, stage_settings(stage, spec), stage.key_inputs(ctx))
-            if previous is not None and previous.key == key:
-                ran, facts[name] = False, previous.facts
+            if verdict.manifest is not None and verdict.manifest.key == key:
+                ran, facts[name] = False, verdict.manifest.facts
             else:
                 ran, facts[name] = True, _run_batch_stage(stage, ctx, key, store)
         except Exception as exc:  # a batch stage's bug: reported, the run goes on without it
-            with open(_batch_log(out), "a", encoding="utf-8") as fh:
-                fh.write(f"--- stage {name}\n{traceback.format_exc()}\n")
+            _log_batch_traceback(out, name)
             reason = f"{name} failed: {type(exc).__name__}: {exc}"
-            print(f"vctlog: {out}: {reason}", file=err)
+            _say(f"{out}: {reason}", err)
             problems.append(reason)
             results.append(BatchOutcome(name, None, False, reason, time.perf_counter() - start))
             continue
@@ -400,10 +445,14 @@ def _run_batch(spec: PipelineSpec, out: Path, recordings: tuple[RecordingOutcome
     return tuple(results)
 
 
-def _batch_log(out: Path) -> Path:
-    path = out / STATE_DIR / "logs" / "batch.log"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return path
+def _log_batch_traceback(out: Path, stage: str) -> None:
+    log = out / STATE_DIR / "logs" / "batch.log"
+    try:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "a", encoding="utf-8") as fh:
+            fh.write(f"--- stage {stage}\n{traceback.format_exc()}\n")
+    except OSError:
+        pass  # the error line still reaches stderr and the report
 
 
 def _run_batch_stage(stage: BatchStage, probe: BatchContext, key: str,
@@ -413,6 +462,6 @@ def _run_batch_stage(stage: BatchStage, probe: BatchContext, key: str,
         ctx = replace(probe, staged={n: tmp / n for n in stage.outputs})
         with fsync_deferred():
             result = dict(stage.run(ctx))
-        sizes = install(ctx.staged, out, out)
-    store.save(Manifest(stage.name, key, sizes, result), None)
+        written = install(ctx.staged, out, out)
+    store.save(Manifest(stage.name, key, written, result), None)
     return result

@@ -35,9 +35,10 @@ from vctlog.pipeline.context import (
     RecordingContext,
     rrd_name,
 )
-from vctlog.pipeline.history import HistorySettings, history_entries, update_history
+from vctlog.pipeline.history import HistorySettings, history_entries, night_of, update_history
 from vctlog.pipeline.morning import report_inputs, write_morning_report
-from vctlog.recording import ValidationSettings, read_recording
+from vctlog.recording import ValidationSettings, read_recording, recording_files
+from vctlog.recording.locate import RecordingFiles, side_digests
 from vctlog.report import ReportSettings
 from vctlog.viz.rerun_log import LogSettings, RrdFile, log_recording
 from vctlog.workflow import fits_table
@@ -86,12 +87,27 @@ class BatchStage:
 
 # -- per-recording adapters -------------------------------------------------------------------
 
+def side_inputs(files: RecordingFiles) -> dict[str, str | None]:
+    """What besides its data files a recording's ingest depends on, name → digest (None when
+    absent): its side files (a pair's ``meta.json``). A further input (a channel map, say) is one
+    more entry here: it joins ingest's key, and so every key after it."""
+    return side_digests(files)
+
+
 def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
     """Recording → ``channels.mcap`` (with the Kalman velocity estimate)."""
     rec = read_recording(ctx.source, ctx.settings("ingest"))
     if rec.meta.sha256 != ctx.source_sha256:
         raise BadRecording(ctx.source, "the file changed while it was being read (still being "
                                        "copied?); it is retried on the next run")
+    files = recording_files(ctx.source)
+    # (read after the recording: a side file that changed since the plan, before or while
+    # the reader read it, differs from the planned digest now)
+    for name, digest in side_inputs(files).items():
+        if digest != ctx.side_inputs.get(name):
+            raise BadRecording(files.side_files.get(name, ctx.source),
+                               "the file changed while the recording was being read; it is retried "
+                               "on the next run")
     frames = channel_frames(rec, ctx.settings("velocity"))
     written = write_channels(ctx.output(CHANNELS), actuators=frames.actuators, engine=frames.engine,
                              crank=frames.crank, metadata=frames.metadata, start_ns=frames.start_ns)
@@ -103,6 +119,7 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
         "engine_id": meta.engine_id,
         "bench_id": meta.bench_id,
         "started_at": meta.started_at.isoformat() if meta.started_at else None,
+        "night": night_of(meta.started_at.isoformat() if meta.started_at else None, ctx.source).isoformat(),
         "duration_s": rec.duration_s,
         "actuators": list(rec.actuators),
         "notes": list(rec.notes),

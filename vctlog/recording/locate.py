@@ -1,14 +1,23 @@
-"""Where a recording's files are: resolving a REC argument, listing an inbox, the source digest.
+"""Where a recording's files are: resolving a REC argument, listing an inbox, the digests.
 
 A recording is one ``.mf4`` file or a Parquet/CSV pair ``<stem>.crank.<ext>`` +
-``<stem>.ctrl.<ext>`` with an optional ``<stem>.meta.json`` (CONTRACT §1). A REC argument names
-the ``.mf4``, either file of a pair, or the pair's stem; every form resolves to one canonical
-source file: the ``.mf4`` or the pair's ``.crank.*`` file.
+``<stem>.ctrl.<ext>`` with an optional ``<stem>.meta.json``. A REC argument names the ``.mf4``,
+either file of a pair, or the pair's stem; every form resolves to one canonical source file: the
+``.mf4`` or the pair's ``.crank.*`` file.
+
+In an inbox (:func:`find_recordings`, :func:`inbox_recording`) every file of a recording must be
+a regular file, or a symbolic link that resolves to a regular file inside the inbox: links are
+followed only while they stay in it, so that a link can rename a recording but cannot bring a
+file from elsewhere (``passwd.mf4 -> /etc/passwd``) into the batch, its messages and its report.
+Links that leave the inbox or lead nowhere, folders, FIFOs, sockets and devices with a
+recording's name are refused with one line each, never skipped in silence (and a FIFO is never
+opened: reading it would wait for a writer forever).
 """
 
 from __future__ import annotations
 
 import hashlib
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -36,6 +45,12 @@ class RecordingFiles:
     def data_files(self) -> tuple[Path, ...]:
         """The files whose bytes make up the recording (the digest covers exactly these)."""
         return (self.source,) if self.ctrl is None else (self.source, self.ctrl)
+
+    @property
+    def side_files(self) -> dict[str, Path]:
+        """Files beside the data that change what is read from it, by name (they need not
+        exist): a pair's ``meta.json``."""
+        return {} if self.meta is None else {"meta.json": self.meta}
 
 
 def pair_files(stem: Path, form: Form) -> RecordingFiles:
@@ -82,15 +97,17 @@ def find_recordings(inbox: str | Path) -> list[Path]:
     """Every recording in the folder ``inbox`` (not its subfolders), each once, sorted.
 
     Each is listed by its canonical source file. A lone half of a pair is listed too (as the file
-    that is there), so that reading it reports the missing half instead of skipping it silently.
-    Hidden files (names starting with ``.``, e.g. half-written temporary files) are ignored.
+    that is there), so that reading it reports the missing half instead of skipping it silently;
+    so is every other entry with a recording's name (a folder, a FIFO, a dangling link: see
+    :func:`inbox_recording`, which refuses them). Hidden files (names starting with ``.``, e.g.
+    half-written temporary files) are ignored.
     """
     inbox = Path(inbox)
     if not inbox.is_dir():
         raise UsageError(f"{inbox}: not a folder")
     found: set[Path] = set()
     for path in inbox.iterdir():
-        if path.name.startswith(".") or not path.is_file():
+        if path.name.startswith("."):
             continue
         parsed = _parse_name(path)
         if parsed is None:
@@ -98,21 +115,69 @@ def find_recordings(inbox: str | Path) -> list[Path]:
         stem, form, raster = parsed
         if raster == "ctrl":
             crank = pair_files(stem, form).source
-            found.add(crank if crank.is_file() else path)
+            found.add(crank if _entry_exists(crank) else path)
         else:
             found.add(path)
     return sorted(found)
 
 
-def recording_sha256(path: str | Path) -> str:
-    """sha256 (hex) identifying the recording ``path`` names.
+def inbox_recording(path: Path, inbox: Path) -> RecordingFiles:
+    """The files of the recording that :func:`find_recordings` listed as ``path`` in ``inbox``,
+    held to the inbox's rules (module docstring). Raises BadRecording naming the file refused."""
+    root = Path(inbox).resolve()
+    parsed = _parse_name(path)
+    if parsed is not None and parsed[1] != "mf4":
+        layout = pair_files(parsed[0], parsed[1])
+        own = (layout.source, layout.ctrl, layout.meta)
+    else:
+        own = (path,)
+    for entry in own:
+        if _entry_exists(entry):
+            _inbox_entry_checked(entry, root)
+    return recording_files(path)
+
+
+def _entry_exists(path: Path) -> bool:
+    """Something is at ``path`` (a dangling link included)."""
+    return path.is_symlink() or path.exists()
+
+
+_KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISSOCK, "a socket"),
+          (stat.S_ISCHR, "a device"), (stat.S_ISBLK, "a device"))
+
+
+def _inbox_entry_checked(path: Path, root: Path) -> None:
+    if path.is_symlink():
+        try:
+            target = path.resolve(strict=True)
+        except (OSError, RuntimeError):
+            raise BadRecording(path, "a symbolic link that leads nowhere (its target is missing)") from None
+        if not target.is_relative_to(root):
+            raise BadRecording(path, "a symbolic link out of the inbox, refused (links are followed "
+                                     "only when they resolve inside the inbox)")
+    mode = path.stat().st_mode
+    if not stat.S_ISREG(mode):
+        kind = next((name for test, name in _KINDS if test(mode)), "not a file")
+        raise BadRecording(path, f"{kind}, not a recording file")
+
+
+def recording_sha256(path: str | Path | RecordingFiles) -> str:
+    """sha256 (hex) identifying the recording ``path`` names (or of the files given).
 
     For an ``.mf4`` it is the digest of the file's bytes. For a pair it is the digest of the two
     files' digests — the 32 raw bytes of sha256(crank file) followed by those of
-    sha256(ctrl file) — so it changes whenever either half changes. ``meta.json`` is not covered.
+    sha256(ctrl file) — so it changes whenever either half changes. ``meta.json`` is not covered
+    (see :func:`side_digests`).
     """
-    files = recording_files(path)
+    files = path if isinstance(path, RecordingFiles) else recording_files(path)
     return source_digest(tuple(p.read_bytes() for p in files.data_files))
+
+
+def side_digests(files: RecordingFiles) -> dict[str, str | None]:
+    """sha256 (hex) of each of the recording's side files (:attr:`RecordingFiles.side_files`), by
+    name; None for one that is absent (or not a regular file: the readers pass over it too)."""
+    return {name: hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
+            for name, p in files.side_files.items()}
 
 
 def source_digest(contents: tuple[bytes, ...]) -> str:
