@@ -853,6 +853,46 @@ def test_sigkill_anywhere_then_rerun_gives_the_uninterrupted_outputs(
     assert _drift(out).select(HISTORY_KEY).is_unique().all()
 
 
+def _session(sid: int) -> list[int]:
+    """The processes of session ``sid`` (a run started in a session of its own, and all it forked)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        try:
+            if entry.isdigit() and os.getsid(int(entry)) == sid:
+                pids.append(int(entry))
+        except ProcessLookupError:
+            pass
+    return pids
+
+
+@pytest.mark.slow
+def test_sigkill_with_two_workers_leaves_no_process_behind(baseline, sources, pipeline_file, tmp_path):
+    inbox = _inbox(sources, tmp_path / "inbox")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-c", "import sys; from vctlog.cli import main; sys.exit(main())",
+                             "nightly", str(inbox), "--out", str(out),
+                             "--workers", "2", "--pipeline", str(pipeline_file), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        # a worker is writing an output: the pool's processes are all running
+        reached = _wait_for(proc, lambda: _staging_busy(out))
+        workers = [p for p in _session(proc.pid) if p != proc.pid]
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        assert reached, proc.stderr.read().decode()
+        assert len(workers) >= 3  # the forkserver and two workers at least
+        deadline = time.monotonic() + 20.0
+        while _session(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _session(proc.pid) == []
+    finally:
+        for pid in _session(proc.pid):
+            os.kill(pid, signal.SIGKILL)
+    _assert_complete(out)
+    assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
+    assert _outputs(out) == _outputs(baseline[0])
+
+
 @pytest.mark.slow
 def test_sigkill_while_adding_a_night_never_duplicates_history_rows(baseline, sources, pipeline_file,
                                                                      tmp_path):

@@ -11,10 +11,14 @@ asammdf) run side by side on two cores instead of one after the other.
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import multiprocessing.context
 import multiprocessing.forkserver
 import os
+import select
+import signal
+import threading
 
 PRELOAD = ["vctlog.pipeline.runner"]
 """What the forkserver imports (and through the runner every stage)."""
@@ -40,3 +44,33 @@ def forkserver_context(workers: int) -> multiprocessing.context.BaseContext:
         if own is None:
             del os.environ["POLARS_MAX_THREADS"]
     return ctx
+
+
+_PR_SET_PDEATHSIG = 1
+"""``prctl`` option (linux/prctl.h): the signal the kernel sends a process when its parent dies."""
+
+
+def die_with(pid: int) -> None:
+    """Make this worker process die with the process ``pid`` that started its pool (a pool's
+    initializer). A worker's parent is the forkserver, not that process, and a worker whose
+    pool's owner is gone would wait on its queue forever, so there are two ties:
+
+    - the parent-death signal (SIGKILL): the forkserver exits as soon as its owner is gone,
+      and the kernel then kills the worker at once, whatever it runs (native code included);
+    - a watchdog thread that waits on a pidfd of ``pid`` and kills the worker when it ends,
+      in case the forkserver outlives its owner.
+    """
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
+        raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:  # gone already, before the tie was made
+        os._exit(1)
+    threading.Thread(target=_kill_self_when_done, args=(fd,), name="vctlog-die-with-parent",
+                     daemon=True).start()
+
+
+def _kill_self_when_done(pidfd: int) -> None:
+    select.select([pidfd], [], [])  # readable once the process has ended
+    os.kill(os.getpid(), signal.SIGKILL)

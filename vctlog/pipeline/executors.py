@@ -13,6 +13,7 @@ paths, not data.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -21,7 +22,7 @@ from typing import Any, Generic, Protocol, Self, TypeVar
 
 import vctlog
 from vctlog.errors import UsageError
-from vctlog.forkserver import forkserver_context
+from vctlog.forkserver import die_with, forkserver_context
 
 T = TypeVar("T")
 
@@ -68,7 +69,9 @@ class ProcessExecutor:
     A worker that dies (killed for memory, a crash in native code) breaks the whole pool and
     every item in flight with it, so which item killed it is unknown: the items not finished
     then run one at a time, each on a fresh worker after a death, and only an item that kills
-    its worker while running alone is reported (the others complete).
+    its worker while running alone is reported (the others complete). The workers die with
+    the process that started the pool (:func:`vctlog.forkserver.die_with`): a killed batch
+    leaves none behind.
     """
 
     def __init__(self, workers: int):
@@ -76,7 +79,8 @@ class ProcessExecutor:
         self._pool: ProcessPoolExecutor | None = None
 
     def _new_pool(self, workers: int) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=workers, mp_context=forkserver_context(self.workers))
+        return ProcessPoolExecutor(max_workers=workers, mp_context=forkserver_context(self.workers),
+                                   initializer=die_with, initargs=(os.getpid(),))
 
     def _replace_pool(self, workers: int) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
