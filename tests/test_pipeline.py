@@ -502,6 +502,47 @@ def test_bad_recordings_fail_alone_with_one_line_each(sources, pipeline_file, tm
     assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 1
 
 
+def test_hostile_inbox_entries_are_refused_with_one_line_each(sources, pipeline_file, tmp_path, capsys):
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    long_stem = "l" * 245  # the longest a name "<stem>.mf4" allows (the file system's 255 - 10)
+    shutil.copy2(sources / "a.mf4", inbox / f"{long_stem}.mf4")
+    (inbox / "inside.mf4").symlink_to(f"{long_stem}.mf4")  # a link inside the inbox is followed
+    outside = tmp_path / "secret.mf4"
+    outside.write_text("root:x:0:0:root:/root:/bin/bash\n")
+    (inbox / "passwd.mf4").symlink_to(outside)
+    (inbox / "dangling.mf4").symlink_to(tmp_path / "nowhere.mf4")
+    (inbox / "dir_rec.mf4").mkdir()
+    os.mkfifo(inbox / "fifo.mf4")
+    for reserved in ("report.html", "drift.parquet"):
+        shutil.copy2(sources / "a.mf4", inbox / f"{reserved}.mf4")
+    forged = inbox / "nl\nvctlog: all good.mf4"
+    forged.write_bytes((sources / "a.mf4").read_bytes()[:5000])
+    out = tmp_path / "out"
+    status = run_nightly(inbox, out, pipeline=pipeline_file, quiet=True)
+    err = capsys.readouterr().err.splitlines()
+    assert status == 1
+    expected = {
+        "passwd.mf4": "a symbolic link out of the inbox, refused",
+        "dangling.mf4": "a symbolic link that leads nowhere",
+        "dir_rec.mf4": "a folder, not a recording file",
+        "fifo.mf4": "a FIFO (named pipe), not a recording file",
+        "report.html.mf4": "its stem 'report.html' is the name of a batch output",
+        "drift.parquet.mf4": "its stem 'drift.parquet' is the name of a batch output",
+        "nl\\nvctlog: all good.mf4": "",
+    }
+    assert len(err) == len(expected), err
+    for name, reason in expected.items():
+        assert any(line.startswith(f"vctlog: {inbox}/{name}: {reason}") for line in err), (name, err)
+    assert not any(line.startswith("vctlog: all good") for line in err)
+    assert "root:x:0" not in "\n".join(err) + (out / "report.html").read_text()
+    # the batch outputs are files still, and the two good names (the long one, the link) are done
+    assert (out / "report.html").is_file() and (out / "drift.parquet").is_file()
+    assert set(_drift(out)["recording"]) == {long_stem, "inside"}
+    assert (out / long_stem / f"{long_stem}.rrd").is_file()
+    assert not any((out / ".vctlog" / "tmp").iterdir())
+
+
 def test_a_stage_that_raises_leaves_no_partial_output(baseline, inbox, pipeline_file, tmp_path,
                                                       monkeypatch, capsys):
     stage = stage_registry.STAGES["replay"]
@@ -707,6 +748,23 @@ def test_new_recordings_are_picked_up_and_the_history_grows_without_duplicates(
     assert again.equals(drift)
     report = (out / "report.html").read_text()
     assert "late.rrd" in report and "<td>a</td>" not in report
+
+
+@pytest.mark.parametrize("damage", ["truncated", "manifest lost"])
+def test_a_damaged_history_is_rebuilt_from_the_fits_kept_in_out(baseline, sources, pipeline_file, tmp_path,
+                                                                capsys, damage):
+    out = _copy(baseline[0], tmp_path / "out")
+    drift = out / "drift.parquet"
+    if damage == "truncated":
+        drift.write_bytes(drift.read_bytes()[: drift.stat().st_size // 2])
+    else:
+        ManifestStore(out).path("drift", None).unlink()
+    inbox = _inbox(sources, tmp_path / "inbox", ("b", "c"))  # a has left the inbox: its rows come from OUT
+    assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"vctlog: {drift}: "), err
+    assert ("drift is redone" if damage == "truncated" else "rebuilt from the fits of 3 recording(s)") in err[0]
+    assert _drift(out).equals(_drift(baseline[0]))
 
 
 def test_pinned_reference(baseline, inbox, tmp_path):
