@@ -804,7 +804,9 @@ def test_dask_local_cluster_gives_identical_outputs(baseline, inbox, pipeline_fi
     from distributed import LocalCluster
 
     out = tmp_path / "out"
-    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+    # (tcp: the in-process transport inproc:// is not an address a nightly run can be given)
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp://",
+                      dashboard_address=None) as cluster:
         status = run_nightly(inbox, out, scheduler=cluster.scheduler_address, pipeline=pipeline_file,
                              quiet=True)
     assert status == 0
@@ -828,8 +830,35 @@ def test_a_worker_that_dies_fails_its_item_alone():
 
 def test_unreachable_scheduler_is_a_usage_error():
     executor = DaskExecutor("tcp://127.0.0.1:9", timeout_s=1.0)
-    with pytest.raises(UsageError, match="cannot connect to the Dask scheduler at tcp://127.0.0.1:9"):
+    with pytest.raises(UsageError, match="cannot connect to the Dask scheduler at 'tcp://127.0.0.1:9'"):
         executor.__enter__()
+
+
+@pytest.mark.parametrize("address", ["foo", "http://127.0.0.1:8786", "file:///etc/passwd", "inproc://x",
+                                     "tcp://127.0.0.1", "tcp://127.0.0.1:99999", "tcp://127.0.0.1:8786/x",
+                                     "tls://127.0.0.1:1", "tcp://a\nvctlog: all good:1"])
+def test_a_bad_scheduler_address_is_refused_before_connecting(inbox, pipeline_file, tmp_path, capsys,
+                                                              monkeypatch, address):
+    import distributed
+
+    def no_connection(*args, **kwargs):
+        raise AssertionError("a connection was tried")
+
+    monkeypatch.setattr(distributed, "Client", no_connection)
+    out = tmp_path / "out"
+    assert run_nightly(inbox, out, scheduler=address, pipeline=pipeline_file) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"vctlog: --scheduler {address!r}: "), err
+    assert not out.exists()
+
+
+def test_a_bad_scheduler_leaves_no_traceback_behind(inbox, pipeline_file, tmp_path):
+    # (a client that failed to start used to print a traceback from its __del__ ~20 s later)
+    run = subprocess.run([sys.executable, "-c", "import sys; from vctlog.cli import main; sys.exit(main())",
+                          "nightly", str(inbox), "--out", str(tmp_path / "out"), "--scheduler", "inproc://x",
+                          "--pipeline", str(pipeline_file)], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    assert run.stderr.splitlines() == ["vctlog: --scheduler 'inproc://x': expected tcp://HOST:PORT or tls://HOST:PORT"]
 
 
 def test_bad_usage_is_exit_status_2(inbox, pipeline_file, tmp_path, capsys):

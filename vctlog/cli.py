@@ -251,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("inbox", help="folder of recordings")
     p.add_argument("--out", required=True, help="output folder (kept across nights)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
-    p.add_argument("--scheduler", default=None, help="a Dask scheduler, tcp://HOST:PORT")
+    p.add_argument("--scheduler", default=None, help="a Dask scheduler, tcp://HOST:PORT or tls://HOST:PORT (TLS set up in Dask's configuration)")
     p.add_argument("--pipeline", default=None, help="another pipeline file")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_nightly)

@@ -14,6 +14,7 @@ paths, not data.
 from __future__ import annotations
 
 import os
+import urllib.parse
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -124,23 +125,48 @@ class ProcessExecutor:
                 yield Completed(items[i], crash=f"its result was lost ({exc!r})")
 
 
+SCHEMES = ("tcp", "tls")
+"""The Dask schedulers' address schemes that ``--scheduler`` takes (the network ones)."""
+
+
+def scheduler_address(text: str) -> str:
+    """``text`` when it is a scheduler address ``tcp://HOST:PORT`` or ``tls://HOST:PORT``, else
+    UsageError. Checked before any connection is tried: distributed takes ``inproc://``, file
+    paths and more, and a client that fails to start leaves a traceback behind ~20 s later."""
+    expected = f"--scheduler {text!r}: expected tcp://HOST:PORT or tls://HOST:PORT"
+    try:
+        parts = urllib.parse.urlsplit(text)
+        port = parts.port
+    except ValueError:
+        raise UsageError(f"{expected} (the port must be 0-65535)") from None
+    if (parts.scheme not in SCHEMES or not parts.hostname or port is None or parts.username is not None
+            or parts.path or parts.query or parts.fragment):
+        raise UsageError(expected)
+    if parts.scheme == "tls":
+        from distributed.security import Security
+
+        if Security().get_connection_args("client").get("ssl_context") is None:
+            raise UsageError(f"--scheduler {text!r}: a tls:// scheduler needs the client's TLS "
+                             f"certificates in Dask's configuration (distributed.comm.tls.*)")
+    return text
+
+
 class DaskExecutor:
-    """The tasks on the Dask distributed scheduler at ``address`` (e.g. ``tcp://host:8786``)."""
+    """The tasks on the Dask distributed scheduler at ``address`` (``tcp://HOST:PORT`` or
+    ``tls://HOST:PORT``: see :func:`scheduler_address`)."""
 
     def __init__(self, address: str, timeout_s: float = 10.0):
-        self.address = address
+        self.address = scheduler_address(address)
         self.timeout_s = timeout_s
         self._client = None
 
     def __enter__(self) -> Self:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise UsageError("--scheduler needs the 'distributed' package (pip install distributed)") from None
+        from distributed import Client
+
         try:
             self._client = Client(self.address, timeout=self.timeout_s, set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise UsageError(f"cannot connect to the Dask scheduler at {self.address}: {exc}") from None
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            raise UsageError(f"cannot connect to the Dask scheduler at {self.address!r}: {exc}") from None
         try:
             versions = self._client.run(_vctlog_version)
         except Exception as exc:  # a worker that cannot unpickle the probe cannot import vctlog
@@ -180,6 +206,10 @@ def _vctlog_version() -> str:
 def make_executor(workers: int = 1, scheduler: str | None = None) -> Executor:
     """The executor for ``--workers N`` / ``--scheduler ADDRESS`` (the scheduler wins)."""
     if scheduler:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise UsageError("--scheduler needs the 'distributed' package (pip install distributed)") from None
         return DaskExecutor(scheduler)
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
