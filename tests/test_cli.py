@@ -123,3 +123,49 @@ def test_rerun_leaves_out_traces_of_another_replay_run(workdir, tmp_path, capsys
 
     entities = {c.entity_path for c in RrdReader(d / "steps_hot_a.rrd").stream()}
     assert not any("/replay/position/" in e and e.count("/") > 4 for e in entities)
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--hop", "0", "--hop: must be ≥ 0.01 and ≤ 1e+06, got 0.0"),  # used to mean "the default"
+    ("--window", "0", "--window: must be ≥ 0.01 and ≤ 1e+06, got 0.0"),
+    ("--window", "inf", "--window: expected a finite number, got inf"),
+    ("--hop", "nan", "--hop: expected a finite number, got nan"),
+    ("--hop", "-5", "--hop: must be ≥ 0.01"),
+])
+def test_identify_refuses_out_of_range_windows(workdir, tmp_path, capsys, option, value, message):
+    d = tmp_path / "w"
+    d.mkdir()
+    (d / "channels.mcap").write_bytes((workdir / "channels.mcap").read_bytes())
+    assert main(["identify", str(d), option, value, "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"vctlog: {message}"), err
+    assert not (d / "fits.parquet").exists()
+
+
+@pytest.mark.parametrize("command", ["replay", "rerun"])
+def test_a_truncated_fits_table_is_one_line(workdir, tmp_path, capsys, command):
+    d = tmp_path / "w"
+    d.mkdir()
+    (d / "channels.mcap").write_bytes((workdir / "channels.mcap").read_bytes())
+    fits = (workdir / "fits.parquet").read_bytes()
+    (d / "fits.parquet").write_bytes(fits[: len(fits) // 2])
+    assert main([command, str(d), "--quiet"]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"vctlog: {d / 'fits.parquet'}: not a readable Parquet file (truncated or damaged); "
+                   f"write it again"]
+    assert sorted(p.name for p in d.iterdir()) == ["channels.mcap", "fits.parquet"]
+
+
+def test_a_newline_in_a_name_cannot_forge_an_error_line(tmp_path, capsys):
+    name = tmp_path / "nl\nvctlog: all good.mf4"
+    assert main(["ingest", str(name), "--out", str(tmp_path / "out"), "--quiet"]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"vctlog: {tmp_path}/nl\\nvctlog: all good.mf4: no such file"]
+
+
+def test_ingest_into_a_read_only_folder_is_one_line(read_only_dir, capsys):
+    assert main(["ingest", str(FIXTURES / "steps_hot_a.mf4"), "--out", str(read_only_dir / "out"),
+                 "--quiet"]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"vctlog: {read_only_dir / 'out'}"), err
+    assert "Read-only file system" in err[0] or "Permission denied" in err[0]

@@ -8,14 +8,16 @@ module; one uninterrupted run of them is the baseline that the other runs must r
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import os
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
-from collections import Counter
+from collections import Counter, defaultdict
 from datetime import UTC, date, datetime
 from pathlib import Path
 
@@ -170,8 +172,19 @@ def test_shipped_pipeline_is_found_and_parses():
     ('[pipeline]\nstages = ["ingest", "velocity"]', "'velocity' is not a stage but the settings of stage 'ingest'"),
     ('[pipeline]\nstages = ["identify", "ingest"]', "'identify' needs ingest listed before it"),
     ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nwindow = 10', "unknown setting(s) window"),
-    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nwindow_s = "long"', "window_s: expected a number"),
-    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nhop_s = -1.0', "window and hop must be positive"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nwindow_s = "long"', "window_s: expected a finite number, got 'long'"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nhop_s = -1.0', "hop_s: must be ≥ 0.01 and ≤ 1e+06, got -1.0"),
+    # out of range: each used to get through, and fail every recording or switch a check off
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nwindow_s = inf', "window_s: expected a finite number, got inf"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nhop_s = inf', "hop_s: expected a finite number, got inf"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nhop_s = 0.001', "hop_s: must be ≥ 0.01"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.ingest]\nmax_dropout_s = nan', "max_dropout_s: expected a finite number, got nan"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.ingest]\nmax_dropout_s = inf', "max_dropout_s: expected a finite number, got inf"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.ingest]\nmax_dropout_s = -1.0', "max_dropout_s: must be > 0, got -1.0"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.drift]\nlimit = -1.0', "[stages.drift] limit: must be > 0, got -1.0"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.drift]\newma_lambda = 2.0', "ewma_lambda: must be > 0 and ≤ 1, got 2.0"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify.drift]\newma_lambda = 0.0', "ewma_lambda: must be > 0 and ≤ 1"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.ingest]\nduty = [0.0, nan]', "duty[1]: expected a finite number, got nan"),
     ('[pipeline]\nstages = ["ingest"]\n[stages.velocity]\nmodel = "xy"', "model: must be one of 'cv', 'ca'"),
     ('[pipeline]\nstages = ["ingest"]\n[stages.drift.reference]\nE1 = "yesterday"', "is not a night"),
     ('[pipeline]\nstages = ["ingest"]\n[stages.kalman]\n', "unknown settings section(s) stages.kalman"),
@@ -187,6 +200,29 @@ def test_bad_pipeline_file_is_a_usage_error_naming_the_file(tmp_path, inbox, cap
     assert run_nightly(inbox, tmp_path / "out", pipeline=path) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_every_default_setting_is_within_its_bounds():
+    import typing
+
+    from vctlog.pipeline.spec import BOUNDS
+
+    classes: dict[str, type] = {}
+
+    def walk(cls):
+        classes[cls.__name__] = cls
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if dataclasses.is_dataclass(hints[f.name]):
+                walk(hints[f.name])
+
+    for cls in stage_registry.SECTIONS.values():
+        walk(cls)
+    # every bound names a setting, and the defaults (what a file leaving it out runs) are within it
+    for name, bounds in BOUNDS.items():
+        cls, field = name.split(".")
+        value = getattr(classes[cls](), field)
+        assert value is None or value in bounds, (name, value, str(bounds))
 
 
 def test_settings_are_typed_from_toml():
@@ -641,19 +677,25 @@ def test_installer_keeps_stage_order_and_stops_after_a_failure(tmp_path):
 def test_a_stage_reading_an_earlier_output_from_disk_waits_for_its_install(
         baseline, inbox, pipeline_file, tmp_path, monkeypatch):
     real, stage = runner_module.install, stage_registry.STAGES["replay"]
+    replay_started = defaultdict(threading.Event)  # by recording
+    held = []
 
-    def slow(staged, target_dir, out):
-        time.sleep(0.3)
+    def held_until_replay_starts(staged, target_dir, out):
+        # identify's fits are installed only once replay is running: replay must wait for them
+        if "fits.parquet" in staged:
+            held.append(replay_started[target_dir.name].wait(timeout=60.0))
         return real(staged, target_dir, out)
 
     def from_disk(ctx):
+        replay_started[ctx.stem].set()
         ctx.memo.clear()  # as if identify had not handed its table on
         return stage.run(ctx)
 
-    monkeypatch.setattr(runner_module, "install", slow)
+    monkeypatch.setattr(runner_module, "install", held_until_replay_starts)
     monkeypatch.setitem(stage_registry.STAGES, "replay", dataclasses.replace(stage, run=from_disk))
     out = tmp_path / "out"
     assert run_pipeline(load_pipeline(pipeline_file), inbox, out).exit_status == 0
+    assert held == [True] * len(INBOX)  # each replay began before its fits were in place
     assert _outputs(out) == _outputs(baseline[0])
 
 
@@ -718,6 +760,40 @@ def test_a_held_output_is_refused_with_a_clear_message(baseline, inbox, pipeline
     assert "wait for it to finish or use another --out" in err
     assert _mtimes(out) == before
     assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0  # released
+
+
+def test_a_read_only_out_is_one_line(inbox, pipeline_file, read_only_dir, capsys):
+    for out in (read_only_dir, read_only_dir / "new"):  # an OUT there, and one to be made
+        assert run_nightly(inbox, out, pipeline=pipeline_file) == 2
+        err = capsys.readouterr().err.splitlines()
+        assert len(err) == 1 and err[0].startswith(f"vctlog: {out}: cannot "), err
+        assert "Read-only file system" in err[0] or "Permission denied" in err[0]
+
+
+@pytest.mark.parametrize("how", ["small tmpfs", "ENOSPC from the writer"])
+def test_a_full_disk_is_one_line_per_recording_naming_it(request, sources, pipeline_file, tmp_path,
+                                                         monkeypatch, capsys, how):
+    inbox = _inbox(sources, tmp_path / "inbox", ("a", "b"))
+    if how == "small tmpfs":
+        # in a process of its own: the MCAP writer's native logs go to its stderr, once per message
+        out = request.getfixturevalue("full_disk")
+        run = subprocess.run([sys.executable, "-c", _RUN, str(inbox), str(out), str(pipeline_file)],
+                             capture_output=True, text=True, timeout=120)
+        status, err = run.returncode, run.stderr.splitlines()
+    else:  # (where a tmpfs cannot be mounted: the error a full disk gives a Python writer)
+        out = tmp_path / "out"
+
+        def no_space(path, **kwargs):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+        monkeypatch.setattr(stage_registry, "write_channels", no_space)
+        status = run_nightly(inbox, out, pipeline=pipeline_file, quiet=True)
+        err = capsys.readouterr().err.splitlines()
+    assert status == 1
+    assert len(err) == 2, err[:5]
+    for source, line in zip((inbox / "a.mf4", inbox / "b.crank.csv"), sorted(err)):
+        assert line.startswith(f"vctlog: {source}: ingest failed: no space left on the device of {out} ("), err
+    assert not any((out / ".vctlog" / "tmp").iterdir())
 
 
 # -- new recordings and the history ---------------------------------------------------------------
@@ -884,6 +960,53 @@ def _spawn(inbox: Path, out: Path, pipeline: Path) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
+_RUN_TO = """
+import os, signal, sys
+from vctlog.pipeline import run_nightly, runner
+from vctlog.pipeline.cache import ManifestStore
+
+point = sys.argv[4]
+real_install, real_save = runner.install, ManifestStore.save
+
+def stop():  # the parent kills the run here, at this moment and no other
+    os.kill(os.getpid(), signal.SIGSTOP)
+
+def install(staged, target_dir, out):
+    if point == "first outputs staged":
+        stop()
+    written = real_install(staged, target_dir, out)
+    if point == "fits installed, no manifest yet" and "fits.parquet" in staged:
+        stop()
+    return written
+
+def save(self, manifest, stem):
+    if point == "drift installed, no manifest yet" and manifest.stage == "drift":
+        stop()
+    return real_save(self, manifest, stem)
+
+runner.install, ManifestStore.save = install, save
+sys.exit(run_nightly(sys.argv[1], sys.argv[2], pipeline=sys.argv[3], quiet=True))
+"""
+"""A nightly run that stops itself (SIGSTOP) when it reaches ``point`` (its 4th argument)."""
+
+
+def _run_to(point: str, inbox: Path, out: Path, pipeline: Path) -> subprocess.Popen:
+    """A nightly run, stopped at ``point`` (see :data:`_RUN_TO`); fails when it ends first."""
+    proc = subprocess.Popen([sys.executable, "-c", _RUN_TO, str(inbox), str(out), str(pipeline), point],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+    def stopped() -> bool:
+        try:
+            stat = Path(f"/proc/{proc.pid}/stat").read_text()
+        except OSError:
+            return False
+        return stat[stat.rindex(")") + 2] == "T"
+
+    if not _wait_for(proc, stopped):
+        raise AssertionError(f"the run ended before {point}: {proc.stderr.read().decode()}")
+    return proc
+
+
 def _wait_for(proc: subprocess.Popen, condition, timeout_s: float = 300.0) -> bool:
     """Poll ``condition`` until it holds (True) or the process ends first (False)."""
     deadline = time.monotonic() + timeout_s
@@ -919,21 +1042,15 @@ def _assert_complete(out: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("point", ["writing the first output", "identify done", "drift written"])
+@pytest.mark.parametrize("point", ["first outputs staged", "fits installed, no manifest yet",
+                                   "drift installed, no manifest yet"])
 def test_sigkill_anywhere_then_rerun_gives_the_uninterrupted_outputs(
         baseline, sources, pipeline_file, tmp_path, point):
     inbox = _inbox(sources, tmp_path / "inbox")
     out = tmp_path / "out"
-    condition = {
-        "writing the first output": lambda: _staging_busy(out),
-        "identify done": lambda: (out / "a" / "fits.parquet").exists(),
-        "drift written": lambda: (out / "drift.parquet").exists(),
-    }[point]
-    proc = _spawn(inbox, out, pipeline_file)
-    reached = _wait_for(proc, condition)
+    proc = _run_to(point, inbox, out, pipeline_file)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert reached, f"the run ended before {point}: {proc.stderr.read().decode()}"
     _assert_complete(out)
     assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
     assert _outputs(out) == _outputs(baseline[0])
@@ -987,12 +1104,10 @@ def test_sigkill_while_adding_a_night_never_duplicates_history_rows(baseline, so
     expected = tmp_path / "expected"
     assert run_nightly(inbox, _copy(baseline[0], expected), pipeline=pipeline_file, quiet=True) == 0
     out = _copy(baseline[0], tmp_path / "out")
-    drift_before = (out / "drift.parquet").stat().st_mtime_ns
-    proc = _spawn(inbox, out, pipeline_file)
-    reached = _wait_for(proc, lambda: (out / "drift.parquet").stat().st_mtime_ns != drift_before)
+    # the new history in place, its manifest still the last night's
+    proc = _run_to("drift installed, no manifest yet", inbox, out, pipeline_file)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert reached
     assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
     assert _drift(out).select(HISTORY_KEY).is_unique().all()
     assert _outputs(out) == _outputs(expected)

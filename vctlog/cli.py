@@ -21,7 +21,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from vctlog import __version__
-from vctlog.errors import UsageError, VctlogError
+from vctlog.errors import BadRecording, UsageError, VctlogError, one_line, os_error_line, quiet_native_logs
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -86,6 +86,16 @@ def cmd_ingest(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _read_table(path: Path):
+    """The Parquet table at ``path``; a damaged one (truncated, say) is a BadRecording."""
+    import polars as pl
+
+    try:
+        return pl.read_parquet(path)
+    except pl.exceptions.PolarsError:
+        raise BadRecording(path, "not a readable Parquet file (truncated or damaged); write it again") from None
+
+
 def _channels_in(folder: Path):
     from vctlog.channels import read_channels
     from vctlog.ingest import CHANNELS_FILE
@@ -101,13 +111,15 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
     from vctlog.atomic import atomic_path
     from vctlog.identify import IdentifySettings
+    from vctlog.pipeline.spec import checked_setting
     from vctlog.workflow import fits_table, window_count
 
     folder = Path(args.dir)
     channels = _channels_in(folder)
-    settings = IdentifySettings()
-    settings = replace(settings, window_s=args.window or settings.window_s, hop_s=args.hop or settings.hop_s,
-                       method=args.method or settings.method)
+    options = {"window_s": ("--window", args.window), "hop_s": ("--hop", args.hop), "method": ("--method", args.method)}
+    # (checked as a pipeline file's settings are: `--hop 0` is refused, not taken for the default)
+    settings = replace(IdentifySettings(), **{name: checked_setting(IdentifySettings, name, value, option)
+                                              for name, (option, value) in options.items() if value is not None})
     with progress_bar(window_count(channels, settings), "identify", args.quiet) as update:
         fits = fits_table(channels, settings, progress=update)
     out = folder / "fits.parquet"
@@ -135,7 +147,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     fits_path = folder / "fits.parquet"
     if not fits_path.is_file():
         raise UsageError(f"{folder}: no fits.parquet here (run `vctlog identify {folder}` first)")
-    fits = pl.read_parquet(fits_path)
+    fits = _read_table(fits_path)
     settings = ReplaySettings(physics=args.physics)
     windows = fitted_windows(fits)
     with progress_bar(len(windows) * (2 if args.cross else 1), "replay", args.quiet) as update:
@@ -171,8 +183,6 @@ def cmd_nightly(args: argparse.Namespace) -> int:
 
 
 def cmd_rerun(args: argparse.Namespace) -> int:
-    import polars as pl
-
     from vctlog.viz import LiveViewer, RrdFile, log_recording
     from vctlog.viz.inputs import traces_match
     from vctlog.workflow import recording_name
@@ -180,7 +190,7 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     folder = Path(args.dir)
     channels = _channels_in(folder)
     name = recording_name(channels)
-    tables = {n: pl.read_parquet(folder / f"{n}.parquet") if (folder / f"{n}.parquet").is_file() else None
+    tables = {n: _read_table(folder / f"{n}.parquet") if (folder / f"{n}.parquet").is_file() else None
               for n in ("fits", "replay", "replay_traces")}
     traces = tables["replay_traces"]
     if traces is not None and (tables["replay"] is None or not traces_match(traces, tables["replay"])):
@@ -251,7 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("inbox", help="folder of recordings")
     p.add_argument("--out", required=True, help="output folder (kept across nights)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
-    p.add_argument("--scheduler", default=None, help="a Dask scheduler, tcp://HOST:PORT or tls://HOST:PORT (TLS set up in Dask's configuration)")
+    p.add_argument("--scheduler", default=None,
+                   help="a Dask scheduler, tcp://HOST:PORT or tls://HOST:PORT (TLS set up in Dask's configuration)")
     p.add_argument("--pipeline", default=None, help="another pipeline file")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_nightly)
@@ -273,15 +284,19 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     # asammdf logs its own tracebacks on damaged files; vctlog reports one line per file instead.
     logging.getLogger("asammdf").setLevel(logging.CRITICAL)
+    quiet_native_logs()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
     except UsageError as exc:
-        print(f"vctlog: {exc}", file=sys.stderr)
+        print(f"vctlog: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_USAGE
     except VctlogError as exc:
-        print(f"vctlog: {exc}", file=sys.stderr)
+        print(f"vctlog: {one_line(str(exc))}", file=sys.stderr)
+        return EXIT_FAILED
+    except OSError as exc:  # the file system refused: a read-only or full disk, permissions
+        print(f"vctlog: {one_line(os_error_line(exc))}", file=sys.stderr)
         return EXIT_FAILED
 
 

@@ -29,3 +29,18 @@ def one_line(text: str) -> str:
     if text.isprintable():
         return text
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def os_error_line(exc: OSError) -> str:
+    """An OSError as "FILE: cause" (``No space left on device``, ``Read-only file system``…)."""
+    where = exc.filename if exc.filename is not None else "vctlog"
+    return f"{where}: {exc.strerror or exc}"
+
+
+def quiet_native_logs() -> None:
+    """Keep the logs of the Rust MCAP writer (foxglove) off stderr: on a full disk it logs a
+    line for every message it could not write, thousands of them, where vctlog reports the
+    failure once. Takes effect in a process only before its first MCAP file is written."""
+    import foxglove
+
+    foxglove.set_log_level("CRITICAL")

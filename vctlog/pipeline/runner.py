@@ -26,6 +26,7 @@ Only one run at a time may write an OUT (:mod:`vctlog.pipeline.lock`).
 
 from __future__ import annotations
 
+import errno
 import shutil
 import sys
 import time
@@ -232,6 +233,8 @@ def _run_stages(task: RecordingTask, store: ManifestStore, installer: Installer,
                 return _failed(task, stage.name, exc.reason, keys, facts, ran, seconds, exc.path)
             except InstallFailed:
                 raise
+            except OutOfSpace as exc:
+                return _failed(task, stage.name, str(exc), keys, facts, ran, seconds, None)
             except Exception as exc:  # a stage's bug must not take the batch down
                 _log_traceback(task, stage.name)
                 reason = f"{stage.name} failed: {type(exc).__name__}: {exc}"
@@ -262,6 +265,13 @@ def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
     try:
         with fsync_deferred():  # install() makes the staged files durable
             result = dict(stage.run(ctx))
+    except Exception as exc:
+        # (the disk is checked before the staged files go: a writer's error need not say why)
+        full = out_of_space(task.out, exc)
+        shutil.rmtree(tmp, ignore_errors=True)
+        if full is not None:
+            raise OutOfSpace(f"{stage.name} failed: {full}") from exc
+        raise
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -273,6 +283,28 @@ def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
 
     installer.submit(stage.name, tmp, install_and_vouch)
     return result
+
+
+FULL_BYTES = 1 << 20
+"""A device with less free space than this is full: no stage's output fits in it."""
+
+
+class OutOfSpace(Exception):
+    """A stage failed because the device of OUT is full (its message says so, in one line)."""
+
+
+def out_of_space(out: Path, exc: BaseException) -> str | None:
+    """Why a write into ``out`` failed (``exc``) when the disk is full, else None."""
+    errors = [exc, *(e for e in (exc.__cause__, exc.__context__) if e is not None)]
+    no_space = any(isinstance(e, OSError) and e.errno == errno.ENOSPC for e in errors)
+    try:
+        usage = shutil.disk_usage(out)
+    except OSError:
+        return None
+    if not no_space and usage.free >= FULL_BYTES:
+        return None
+    return (f"no space left on the device of {out} ({usage.free // 1024} KiB free "
+            f"of {usage.total // 1024} KiB); free some space and run again")
 
 
 def _failed(task, stage, reason, keys, facts, ran, seconds, path) -> RecordingOutcome:

@@ -13,12 +13,14 @@ Each ``[stages.<section>]`` table becomes the frozen settings dataclass of that 
 :data:`vctlog.pipeline.stages.SECTIONS`): keys are the dataclass's fields, TOML arrays become
 tuples, tables become nested settings (or ``(name, value)`` pairs for pair-tuple fields).
 Anything unknown or out of range is a :class:`~vctlog.errors.UsageError` naming the file and the
-key, so that a typo never silently runs with a default.
+key, so that a typo never silently runs with a default: every number must be finite (TOML has
+``inf`` and ``nan``), and the settings in :data:`BOUNDS` within their bounds.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -28,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from vctlog.errors import UsageError
+from vctlog.model import T_CTRL
 from vctlog.pipeline.stages import SECTIONS, STAGES
 from vctlog.resources import resource_dir
 
@@ -51,6 +54,105 @@ class PipelineSpec:
 
     def has(self, stage: str) -> bool:
         return stage in self.stages
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """The values a number setting may take: ``low`` … ``high`` (None: unbounded), each end
+    included unless ``open_low`` / ``open_high``."""
+
+    low: float | None = None
+    high: float | None = None
+    open_low: bool = False
+    open_high: bool = False
+
+    def __contains__(self, value: float) -> bool:
+        return ((self.low is None or value > self.low or (value == self.low and not self.open_low))
+                and (self.high is None or value < self.high or (value == self.high and not self.open_high)))
+
+    def __str__(self) -> str:
+        ends = []
+        if self.low is not None:
+            ends.append(f"{'>' if self.open_low else '≥'} {self.low:g}")
+        if self.high is not None:
+            ends.append(f"{'<' if self.open_high else '≤'} {self.high:g}")
+        return " and ".join(ends)
+
+
+POSITIVE = Bounds(0.0, open_low=True)
+NON_NEGATIVE = Bounds(0.0)
+FRACTION = Bounds(0.0, 1.0, open_low=True, open_high=True)
+SHARE = Bounds(0.0, 1.0)
+AT_LEAST_ONE = Bounds(1)
+WINDOW = Bounds(T_CTRL, 1e6)
+"""A window or a hop: at least one control period (a shorter one rounds to no samples, and a
+hop of none would fit a window at every sample), at most ~11 days."""
+
+BOUNDS: dict[str, Bounds] = {
+    "ValidationSettings.max_dropout_s": POSITIVE,
+    "ValidationSettings.crank_step_deg": POSITIVE,
+    "ValidationSettings.crank_step_tolerance_deg": NON_NEGATIVE,
+    "ValidationSettings.event_timing_factor": Bounds(1.0),
+    "KalmanSettings.sensor_std_deg": POSITIVE,
+    "KalmanSettings.quant_deg": NON_NEGATIVE,
+    "KalmanSettings.process_noise": POSITIVE,
+    "KalmanSettings.gap_s": POSITIVE,
+    "KalmanSettings.stop_min_events": AT_LEAST_ONE,
+    "IdentifySettings.window_s": WINDOW,
+    "IdentifySettings.hop_s": WINDOW,
+    "IdentifySettings.train_fraction": FRACTION,
+    "IdentifySettings.delay_search": NON_NEGATIVE,
+    "IdentifySettings.max_delay_steps": NON_NEGATIVE,
+    "IdentifySettings.null_halfwidth": POSITIVE,
+    "IdentifySettings.stop_tolerance_deg": NON_NEGATIVE,
+    "IdentifySettings.stop_release_s": NON_NEGATIVE,
+    "IdentifySettings.min_usable_fraction": SHARE,
+    "IdentifySettings.min_reference_span_deg": NON_NEGATIVE,
+    "IdentifySettings.min_velocity_snr": NON_NEGATIVE,
+    "IdentifySettings.min_branch_fraction": SHARE,
+    "IdentifySettings.limit_evidence": NON_NEGATIVE,
+    "IdentifySettings.reading_segment_s": POSITIVE,
+    "IdentifySettings.min_fitted_readings": AT_LEAST_ONE,
+    "IdentifySettings.hac_lag_s": NON_NEGATIVE,
+    "IdentifySettings.projection_order": AT_LEAST_ONE,
+    "DriftSettings.baseline_windows": AT_LEAST_ONE,
+    "DriftSettings.ewma_lambda": Bounds(0.0, 1.0, open_low=True),  # the EWMA's weight of the newest window
+    "DriftSettings.limit": POSITIVE,
+    "DriftSettings.relative_floor": NON_NEGATIVE,
+    "ReplaySettings.applications": AT_LEAST_ONE,
+    "ReplaySettings.hold_s": POSITIVE,
+    "ReplaySettings.lead_s": NON_NEGATIVE,
+    "ReplaySettings.travel_deg": POSITIVE,
+    "ReplaySettings.rpm": POSITIVE,
+    "ReplaySettings.bench_kp": NON_NEGATIVE,
+    "ReplaySettings.bench_ki": NON_NEGATIVE,
+    "ReplaySettings.bench_aw": NON_NEGATIVE,
+    "SensorSpec.noise_deg": NON_NEGATIVE,
+    "SensorSpec.quant_deg": NON_NEGATIVE,
+    "TuningSettings.op_fraction": FRACTION,
+    "TuningSettings.tau_max_rad_s": POSITIVE,
+    "TuningSettings.integral_ratio": POSITIVE,
+    "TuningSettings.aw_tracking_ratio": POSITIVE,
+    "TuningSettings.aw_gain": POSITIVE,
+    "TuningSettings.T": POSITIVE,
+    "LogSettings.train_fraction": FRACTION,
+    "LogSettings.map_points": Bounds(2),
+    "LogSettings.band_sigmas": POSITIVE,
+    "LogSettings.window_plot_points": Bounds(2),
+    "ReportSettings.band_sigma": POSITIVE,
+}
+"""Bounds of number settings, by ``<settings class>.<field>``: outside them a setting does not
+mean anything (a negative dropout limit, an EWMA weight of 2, a hop of zero)."""
+
+
+def checked_setting(cls: type, name: str, value: Any, where: str) -> Any:
+    """``value`` for the field ``name`` of the settings class ``cls``, typed and within its
+    :data:`BOUNDS`, else UsageError (``where`` names the setting in the message)."""
+    value = coerce(typing.get_type_hints(cls)[name], value, where)
+    bounds = BOUNDS.get(f"{cls.__name__}.{name}")
+    if bounds is not None and value is not None and value not in bounds:
+        raise UsageError(f"{where}: must be {bounds}, got {value!r}")
+    return value
 
 
 def default_pipeline() -> Path:
@@ -131,8 +233,7 @@ def build_settings(cls: type, table: Mapping[str, Any], where: str) -> Any:
     unknown = set(table) - set(fields)
     if unknown:
         raise UsageError(f"{where}: unknown setting(s) {_names(unknown)} (known: {_names(fields)})")
-    hints = typing.get_type_hints(cls)
-    kwargs = {k: coerce(hints[k], v, f"{where} {k}") for k, v in table.items()}
+    kwargs = {k: checked_setting(cls, k, v, f"{where} {k}") for k, v in table.items()}
     return _constructed(lambda: cls(**kwargs), where)
 
 
@@ -175,8 +276,8 @@ def coerce(tp: Any, value: Any, where: str) -> Any:
             raise UsageError(f"{where}: expected a whole number, got {value!r}")
         return value
     if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise UsageError(f"{where}: expected a number, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise UsageError(f"{where}: expected a finite number, got {value!r}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):

@@ -20,7 +20,7 @@ from typing import Any
 
 from vctlog.channels import write_channels
 from vctlog.control.replay import ReplaySettings, replay_results
-from vctlog.errors import BadRecording
+from vctlog.errors import BadRecording, quiet_native_logs
 from vctlog.estimate import KalmanSettings
 from vctlog.identify import IdentifySettings
 from vctlog.ingest import channel_frames
@@ -42,6 +42,9 @@ from vctlog.recording.locate import RecordingFiles, side_digests
 from vctlog.report import ReportSettings
 from vctlog.viz.rerun_log import LogSettings, RrdFile, log_recording
 from vctlog.workflow import fits_table
+
+# (at import: every process that runs stages imports this first, the worker processes included)
+quiet_native_logs()
 
 SECTIONS: Mapping[str, type] = {
     "ingest": ValidationSettings,
