@@ -94,7 +94,16 @@ def test_replay_on_the_physics_and_across_windows(workdir, tmp_path):
     assert crossed.height > 0 and set(crossed["plant"]) == {"model"}
     physics = replay.filter(pl.col("plant") == "physics")
     assert set(physics["controller"]) == {"pid", "nli_pid"}
-    assert physics["settling_s"].is_finite().any()
+    # every controller tuned on a window's model settles on the physical phaser it was fitted
+    # to (the simulator: independent of the model), and the model predicts the NLI-PID loop's
+    # response there, its overshoot within 3 points (measured: ≤ 1.8) and its rise within 25 %
+    assert physics["settling_s"].is_finite().all()
+    keys = ["actuator", "t_start_s", "controller", "step_deg"]
+    own = replay.filter((pl.col("plant") == "model") & (pl.col("tuned_on_t_start_s") == pl.col("t_start_s")))
+    nli = physics.join(own, on=keys, suffix="_model").filter(pl.col("controller") == "nli_pid")
+    assert nli.height == 2 * 2 * 4  # actuators × windows × steps
+    assert ((nli["overshoot_pct"] - nli["overshoot_pct_model"]).abs() <= 3.0).all()
+    assert ((nli["rise_s"] / nli["rise_s_model"] - 1.0).abs() <= 0.25).all()
 
 
 def test_rerun_command_writes_the_recordings_rrd(workdir):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import errno
+import hashlib
 import json
 import os
 import shutil
@@ -66,6 +67,8 @@ RECORDINGS = {
 }
 INBOX = ("a", "b", "c")
 PER_RECORDING = ("ingest", "identify", "replay", "rerun")
+DRIFT_CHART = ["drift_alarm", "drift_params", "drift_score", "drift_reference"]
+"""The history's columns that the drift chart sets (they depend on the other recordings)."""
 
 
 def _simulate(folder: Path, stem: str) -> list[Path]:
@@ -748,6 +751,71 @@ def test_two_recordings_with_one_stem_both_fail(sources, pipeline_file, tmp_path
     assert "more than one recording has the stem 'a'" in summary.recordings[0].reason
 
 
+def test_a_partial_stage_list_runs_those_stages_and_a_fuller_one_adds_the_rest(
+        baseline, inbox, pipeline_file, tmp_path, counted):
+    partial = tmp_path / "partial.toml"
+    partial.write_text(PIPELINE.replace('stages = ["ingest", "identify", "drift", "replay", "rerun", "report"]',
+                                        'stages = ["ingest", "identify"]'))
+    out = tmp_path / "out"
+    summary = run_pipeline(load_pipeline(partial), inbox, out)
+    assert summary.exit_status == 0
+    assert dict(counted) == {"ingest": len(INBOX), "identify": len(INBOX)}
+    assert sorted(_outputs(out)) == sorted(f"{s}/{n}" for s in INBOX for n in ("channels.mcap", "fits.parquet"))
+    for name, data in _outputs(out).items():
+        assert data == _outputs(baseline[0])[name]
+    # the full list then runs only what the partial one did not
+    counted.clear()
+    assert run_pipeline(load_pipeline(pipeline_file), inbox, out).exit_status == 0
+    assert dict(counted) == {"replay": len(INBOX), "rerun": len(INBOX), "drift": 1, "report": 1}
+    assert _outputs(out) == _outputs(baseline[0])
+
+
+def test_a_failing_batch_stage_is_named_and_counted(baseline, inbox, pipeline_file, tmp_path, monkeypatch,
+                                                     capsys):
+    stage = stage_registry.STAGES["drift"]
+
+    def broken(ctx):
+        raise RuntimeError("chart broke")
+
+    monkeypatch.setitem(stage_registry.STAGES, "drift", dataclasses.replace(stage, run=broken))
+    out = _copy(baseline[0], tmp_path / "out")
+    changed = _pipeline(tmp_path, "[stages.drift]\nlimit = 4.5\n")  # so that drift has to run again
+    drift_before = (out / "drift.parquet").read_bytes()
+    assert run_nightly(inbox, out, pipeline=changed) == 1
+    captured = capsys.readouterr()
+    assert captured.err.splitlines() == [f"vctlog: {out}: drift failed: RuntimeError: chart broke"]
+    assert "drift failed: RuntimeError: chart broke" in captured.out.splitlines()
+    assert (out / "drift.parquet").read_bytes() == drift_before  # the last good history stays
+    assert "chart broke" in (out / ".vctlog" / "logs" / "batch.log").read_text()
+    # mended, the next run redoes drift and the report, and nothing else
+    monkeypatch.setitem(stage_registry.STAGES, "drift", stage)
+    summary = run_pipeline(load_pipeline(changed), inbox, out)
+    assert summary.exit_status == 0 and summary.ran == {"drift": 1, "report": 1}
+    assert _drift(out).drop(DRIFT_CHART).equals(_drift(baseline[0]).drop(DRIFT_CHART))
+
+
+def test_a_source_changed_under_the_same_stem_replaces_its_results(baseline, sources, pipeline_file, tmp_path,
+                                                                    counted):
+    inbox = _inbox(sources, tmp_path / "inbox")
+    out = _copy(baseline[0], tmp_path / "out")
+    shutil.copy2(sources / "late.mf4", inbox / "a.mf4")  # another night's recording, the same name
+    assert run_pipeline(load_pipeline(pipeline_file), inbox, out).exit_status == 0
+    assert dict(counted) == {**{s: 1 for s in PER_RECORDING}, "drift": 1, "report": 1}
+    # a's results are those of the new source, as a fresh run of it alone gives them
+    fresh = tmp_path / "fresh"
+    alone = _inbox(sources, tmp_path / "alone", ())
+    shutil.copy2(sources / "late.mf4", alone / "a.mf4")
+    assert run_pipeline(load_pipeline(pipeline_file), alone, fresh).exit_status == 0
+    assert (out / "a" / "fits.parquet").read_bytes() == (fresh / "a" / "fits.parquet").read_bytes()
+    drift = _drift(out)
+    assert drift.select(HISTORY_KEY).is_unique().all()
+    rows = drift.filter(pl.col("recording") == "a")
+    assert rows.height == pl.read_parquet(fresh / "a" / "fits.parquet").height
+    assert set(rows["source_sha256"]) == {hashlib.sha256((sources / "late.mf4").read_bytes()).hexdigest()}
+    assert drift.filter(pl.col("recording") != "a").drop(DRIFT_CHART).equals(
+        _drift(baseline[0]).filter(pl.col("recording") != "a").drop(DRIFT_CHART))
+
+
 # -- the lock -----------------------------------------------------------------------------------
 
 def test_a_held_output_is_refused_with_a_clear_message(baseline, inbox, pipeline_file, tmp_path, capsys):
@@ -902,6 +970,50 @@ def test_a_worker_that_dies_fails_its_item_alone():
     assert done["die"].result is None and "it killed its worker process" in done["die"].crash
     assert {i: (done[i].result, done[i].crash) for i in (1, 2, 3, 4)} == {
         1: (2, None), 2: (4, None), 3: (6, None), 4: (8, None)}
+
+
+_DIE_ON_B = """
+import os
+from dataclasses import replace
+
+from vctlog.pipeline import stages
+
+_identify = stages.STAGES["identify"]
+
+
+def _run(ctx):
+    if ctx.stem == "b":
+        os._exit(9)  # the worker dies mid-run (killed for memory, say)
+    return _identify.run(ctx)
+
+
+stages.STAGES["identify"] = replace(_identify, run=_run)
+"""
+
+
+@pytest.mark.slow
+def test_a_worker_dying_mid_run_fails_its_recording_alone(baseline, inbox, pipeline_file, tmp_path):
+    # the workers' forkserver imports a module that makes b's identify kill its worker
+    (tmp_path / "die_on_b.py").write_text(_DIE_ON_B)
+    out = tmp_path / "out"
+    script = ("import sys; import vctlog.forkserver as f; f.PRELOAD.append('die_on_b'); "
+              "from vctlog.pipeline import run_nightly; "
+              "sys.exit(run_nightly(sys.argv[1], sys.argv[2], workers=2, pipeline=sys.argv[3], quiet=True))")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
+    run = subprocess.run([sys.executable, "-c", script, str(inbox), str(out), str(pipeline_file)],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert run.returncode == 1, run.stderr
+    err = run.stderr.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"vctlog: {inbox / 'b.crank.csv'}: ")
+    assert "it killed its worker process" in err[0]
+    # a and c are complete and as an uninterrupted run left them; b has its ingest only
+    expected = _outputs(baseline[0])
+    done = _outputs(out)
+    for stem in ("a", "c"):
+        mine = {k: v for k, v in done.items() if k.startswith(f"{stem}/")}
+        assert mine == {k: v for k, v in expected.items() if k.startswith(f"{stem}/")}
+    assert set(_drift(out)["recording"]) == {"a", "c"}
+    assert not (out / "b" / "fits.parquet").exists()
 
 
 def test_unreachable_scheduler_is_a_usage_error():

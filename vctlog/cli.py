@@ -258,7 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("nightly", help="every recording in INBOX through pipelines/nightly.toml")
-    p.add_argument("inbox", help="folder of recordings")
+    p.add_argument("inbox", help="folder of recordings (a symbolic link in it is followed only when it "
+                                 "resolves inside the folder; others are refused, one line each)")
     p.add_argument("--out", required=True, help="output folder (kept across nights)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     p.add_argument("--scheduler", default=None,
