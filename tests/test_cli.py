@@ -178,3 +178,14 @@ def test_ingest_into_a_read_only_folder_is_one_line(read_only_dir, capsys):
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith(f"vctlog: {read_only_dir / 'out'}"), err
     assert "Read-only file system" in err[0] or "Permission denied" in err[0]
+
+
+def test_ingest_onto_a_full_disk_is_one_line(full_disk):
+    # in a process of its own: the MCAP writer's native logs would go to its stderr
+    run = subprocess.run([sys.executable, "-c", "import sys; from vctlog.cli import main; sys.exit(main())",
+                          "ingest", str(FIXTURES / "steps_hot_a.mf4"), "--out", str(full_disk / "out"), "--quiet"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1
+    assert len(run.stderr.splitlines()) == 1, run.stderr[:2000]
+    assert run.stderr.startswith(f"vctlog: {FIXTURES / 'steps_hot_a.mf4'}: ingest failed: no space left on the "
+                                 f"device of {full_disk / 'out'} (")

@@ -1,4 +1,4 @@
-"""The ``vctlog`` command line (CONTRACT §4).
+"""The ``vctlog`` command line.
 
 Exit status: 0 all done; 1 some recordings failed (each named on stderr); 2 bad usage or
 configuration (argparse's own status for usage errors).
@@ -21,7 +21,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from vctlog import __version__
-from vctlog.errors import BadRecording, UsageError, VctlogError, one_line, os_error_line, quiet_native_logs
+from vctlog.errors import BadRecording, UsageError, VctlogError, one_line, os_error_line, out_of_space, quiet_native_logs
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -79,8 +79,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_ingest(args: argparse.Namespace) -> int:
     from vctlog.ingest import ingest
 
-    with progress_bar(4, "ingest", args.quiet) as update:
-        out = ingest(args.rec, args.out, progress=update)
+    try:
+        with progress_bar(4, "ingest", args.quiet) as update:
+            out = ingest(args.rec, args.out, progress=update)
+    except VctlogError:
+        raise
+    except Exception as exc:
+        full = out_of_space(Path(args.out), exc)
+        if full is None:
+            raise
+        raise BadRecording(args.rec, f"ingest failed: {full}") from None
     if not args.quiet:
         print(out)
     return EXIT_OK

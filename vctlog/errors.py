@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import shutil
 from pathlib import Path
 
 
@@ -44,3 +46,24 @@ def quiet_native_logs() -> None:
     import foxglove
 
     foxglove.set_log_level("CRITICAL")
+
+
+FULL_BYTES = 1 << 20
+"""A device with less free space than this is full: no output of vctlog fits in it."""
+
+
+def out_of_space(folder: Path, exc: BaseException) -> str | None:
+    """Why a write into ``folder`` failed (``exc``) when its device is full, else None. A
+    writer in native code need not say why it failed (the MCAP writer's error names no
+    cause), so the device is asked too, before the caller removes what it wrote."""
+    errors = [exc, *(e for e in (exc.__cause__, exc.__context__) if e is not None)]
+    no_space = any(isinstance(e, OSError) and e.errno == errno.ENOSPC for e in errors)
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    try:
+        usage = shutil.disk_usage(existing)
+    except (OSError, TypeError):
+        return None
+    if not no_space and usage.free >= FULL_BYTES:
+        return None
+    return (f"no space left on the device of {folder} ({usage.free // 1024} KiB free "
+            f"of {usage.total // 1024} KiB); free some space and run again")

@@ -25,7 +25,7 @@ def fits_table(
     recording: str | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> pl.DataFrame:
-    """Sliding-window fits of every actuator in ``channels``: the fits table (CONTRACT §3)."""
+    """Sliding-window fits of every actuator in ``channels``: the fits table."""
     name = recording_name(channels) if recording is None else recording
     engine_id = channels.metadata.get("engine_id") or None
     parts = [

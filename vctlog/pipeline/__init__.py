@@ -1,6 +1,6 @@
 """The nightly batch: every recording of an inbox through a pipeline file's stages.
 
-``run_nightly`` is what ``vctlog nightly INBOX --out OUT`` runs. Layout of OUT (CONTRACT §4)::
+``run_nightly`` is what ``vctlog nightly INBOX --out OUT`` runs. Layout of OUT::
 
     OUT/<stem>/channels.mcap   ingest (with the Kalman velocity)
     OUT/<stem>/fits.parquet    identify

@@ -26,7 +26,6 @@ Only one run at a time may write an OUT (:mod:`vctlog.pipeline.lock`).
 
 from __future__ import annotations
 
-import errno
 import shutil
 import sys
 import time
@@ -39,7 +38,7 @@ from typing import Any, TextIO
 from tqdm import tqdm
 
 from vctlog.atomic import fsync_deferred
-from vctlog.errors import BadRecording, UsageError, one_line
+from vctlog.errors import BadRecording, UsageError, one_line, out_of_space
 from vctlog.pipeline.cache import (
     STATE_DIR,
     Manifest,
@@ -267,7 +266,7 @@ def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
             result = dict(stage.run(ctx))
     except Exception as exc:
         # (the disk is checked before the staged files go: a writer's error need not say why)
-        full = out_of_space(task.out, exc)
+        full = None if isinstance(exc, BadRecording) else out_of_space(task.out, exc)
         shutil.rmtree(tmp, ignore_errors=True)
         if full is not None:
             raise OutOfSpace(f"{stage.name} failed: {full}") from exc
@@ -285,26 +284,8 @@ def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
     return result
 
 
-FULL_BYTES = 1 << 20
-"""A device with less free space than this is full: no stage's output fits in it."""
-
-
 class OutOfSpace(Exception):
     """A stage failed because the device of OUT is full (its message says so, in one line)."""
-
-
-def out_of_space(out: Path, exc: BaseException) -> str | None:
-    """Why a write into ``out`` failed (``exc``) when the disk is full, else None."""
-    errors = [exc, *(e for e in (exc.__cause__, exc.__context__) if e is not None)]
-    no_space = any(isinstance(e, OSError) and e.errno == errno.ENOSPC for e in errors)
-    try:
-        usage = shutil.disk_usage(out)
-    except OSError:
-        return None
-    if not no_space and usage.free >= FULL_BYTES:
-        return None
-    return (f"no space left on the device of {out} ({usage.free // 1024} KiB free "
-            f"of {usage.total // 1024} KiB); free some space and run again")
 
 
 def _failed(task, stage, reason, keys, facts, ran, seconds, path) -> RecordingOutcome:

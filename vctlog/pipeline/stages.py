@@ -130,14 +130,14 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
 
 
 def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
-    """Channels → ``fits.parquet`` (CONTRACT §3 fits table), every actuator's windows."""
+    """Channels → ``fits.parquet`` (the fits table), every actuator's windows."""
     fits = fits_table(ctx.channels(), ctx.settings("identify"), recording=ctx.stem)
     ctx.write_table(FITS, fits)
     return {"windows": fits.height, "ok": int((fits["status"] == "ok").sum())}
 
 
 def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
-    """Fits + channels → ``replay.parquet`` (CONTRACT §3 replay table) and the time series
+    """Fits + channels → ``replay.parquet`` (the replay table) and the time series
     behind it, ``replay_traces.parquet`` (for the Rerun file)."""
     results = replay_results(ctx.table(FITS), ctx.channels().actuators, settings=ctx.settings("replay"))
     ctx.write_table(REPLAY, results.table)
