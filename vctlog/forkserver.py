@@ -19,6 +19,7 @@ import os
 import select
 import signal
 import threading
+import time
 
 PRELOAD = ["vctlog.pipeline.runner"]
 """What the forkserver imports (and through the runner every stage)."""
@@ -60,17 +61,27 @@ def die_with(pid: int) -> None:
     - a watchdog thread that waits on a pidfd of ``pid`` and kills the worker when it ends,
       in case the forkserver outlives its owner.
     """
-    libc = ctypes.CDLL(None, use_errno=True)
-    if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
-        raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+    prctl = getattr(ctypes.CDLL(None, use_errno=True), "prctl", None)  # Linux only
+    if prctl is not None:
+        prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     try:
-        fd = os.pidfd_open(pid)
+        watch, args = _kill_self_when_done, (os.pidfd_open(pid),)
     except ProcessLookupError:  # gone already, before the tie was made
         os._exit(1)
-    threading.Thread(target=_kill_self_when_done, args=(fd,), name="vctlog-die-with-parent",
-                     daemon=True).start()
+    except (AttributeError, OSError):  # no pidfds (Linux before 5.3, other systems): polled
+        watch, args = _kill_self_when_gone, (pid,)
+    threading.Thread(target=watch, args=args, name="vctlog-die-with-parent", daemon=True).start()
 
 
 def _kill_self_when_done(pidfd: int) -> None:
     select.select([pidfd], [], [])  # readable once the process has ended
     os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _kill_self_when_gone(pid: int, every_s: float = 0.5) -> None:
+    while True:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            os.kill(os.getpid(), signal.SIGKILL)
+        time.sleep(every_s)
