@@ -91,8 +91,8 @@ def content_key(stage: str, settings: Mapping[str, Any], inputs: Mapping[str, An
 
 def file_blake3(path: Path) -> str:
     """BLAKE3 (hex) of the file's bytes. BLAKE3 rather than sha256: outputs run to ~250 MB per
-    recorded hour, and checking them all costs a re-run ~0.12 s per recorded hour with BLAKE3
-    against ~0.4 s with sha256 (``benchmarks/bench_verify.py``)."""
+    recorded hour, and checking them all costs a re-run 0.1-0.3 s per recorded hour with BLAKE3
+    against 0.4-0.65 s with sha256 (``benchmarks/bench_verify.py``, on 2 shared cores)."""
     return blake3.blake3().update_mmap(path).hexdigest()
 
 
