@@ -182,7 +182,7 @@ def test_ingest_into_a_read_only_folder_is_one_line(read_only_dir, capsys):
 
 def test_ingest_onto_a_full_disk_is_one_line(full_disk):
     # in a process of its own: the MCAP writer's native logs would go to its stderr
-    run = subprocess.run([sys.executable, "-c", "import sys; from vctlog.cli import main; sys.exit(main())",
+    run = subprocess.run([sys.executable, "-m", "vctlog",
                           "ingest", str(FIXTURES / "steps_hot_a.mf4"), "--out", str(full_disk / "out"), "--quiet"],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 1

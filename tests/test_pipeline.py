@@ -1042,7 +1042,7 @@ def test_a_bad_scheduler_address_is_refused_before_connecting(inbox, pipeline_fi
 
 def test_a_bad_scheduler_leaves_no_traceback_behind(inbox, pipeline_file, tmp_path):
     # (a client that failed to start used to print a traceback from its __del__ ~20 s later)
-    run = subprocess.run([sys.executable, "-c", "import sys; from vctlog.cli import main; sys.exit(main())",
+    run = subprocess.run([sys.executable, "-m", "vctlog",
                           "nightly", str(inbox), "--out", str(tmp_path / "out"), "--scheduler", "inproc://x",
                           "--pipeline", str(pipeline_file)], capture_output=True, text=True, timeout=60)
     assert run.returncode == 2
@@ -1185,8 +1185,7 @@ def _session(sid: int) -> list[int]:
 def test_sigkill_with_two_workers_leaves_no_process_behind(baseline, sources, pipeline_file, tmp_path):
     inbox = _inbox(sources, tmp_path / "inbox")
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-c", "import sys; from vctlog.cli import main; sys.exit(main())",
-                             "nightly", str(inbox), "--out", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "vctlog", "nightly", str(inbox), "--out", str(out),
                              "--workers", "2", "--pipeline", str(pipeline_file), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     try:
