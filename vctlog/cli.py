@@ -79,6 +79,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_ingest(args: argparse.Namespace) -> int:
     from vctlog.ingest import ingest
 
+    quiet_native_logs()  # (here: the only command that writes MCAP itself; nightly's stages do it)
+
     try:
         with progress_bar(4, "ingest", args.quiet) as update:
             out = ingest(args.rec, args.out, progress=update)
@@ -293,7 +295,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     # asammdf logs its own tracebacks on damaged files; vctlog reports one line per file instead.
     logging.getLogger("asammdf").setLevel(logging.CRITICAL)
-    quiet_native_logs()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
