@@ -94,7 +94,34 @@ def test_replay_on_the_physics_and_across_windows(workdir, tmp_path):
     assert crossed.height > 0 and set(crossed["plant"]) == {"model"}
     physics = replay.filter(pl.col("plant") == "physics")
     assert set(physics["controller"]) == {"pid", "nli_pid"}
-    assert physics["settling_s"].is_finite().any()
+    # every controller tuned on a window's model settles on the physical phaser it was fitted
+    # to (the simulator: independent of the model) — the 40° steps into their 2 % band, every
+    # step within ±1° (test_physics_replays_settle_10deg_steps_into_the_2pct_band: the 2 % band
+    # of a 10° step is ±0.2°, the sensor's noise) — and the model predicts the NLI-PID loop's
+    # response there, its overshoot within 3 points (measured: ≤ 1.8) and its rise within 25 %
+    assert physics.filter(pl.col("step_deg").abs() == 40.0)["settling_s"].is_finite().all()
+    assert physics["settling_1deg_s"].is_finite().all()
+    keys = ["actuator", "t_start_s", "controller", "step_deg"]
+    own = replay.filter((pl.col("plant") == "model") & (pl.col("tuned_on_t_start_s") == pl.col("t_start_s")))
+    nli = physics.join(own, on=keys, suffix="_model").filter(pl.col("controller") == "nli_pid")
+    assert nli.height == 2 * 2 * 4  # actuators × windows × steps
+    assert ((nli["overshoot_pct"] - nli["overshoot_pct_model"]).abs() <= 3.0).all()
+    assert ((nli["rise_s"] / nli["rise_s_model"] - 1.0).abs() <= 0.25).all()
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="measured on steps_hot_a, 50 s windows: 7 of the 16 ±10° replays on the "
+                          "physics (5 of the linear PID's, overshooting 13–18 %) never stay within "
+                          "±0.2° of the target in the 2 s hold, all within ±1°")
+def test_physics_replays_settle_10deg_steps_into_the_2pct_band(workdir, tmp_path):
+    d = tmp_path / "w"
+    d.mkdir()
+    (d / "channels.mcap").write_bytes((workdir / "channels.mcap").read_bytes())
+    assert main(["identify", str(d), "--window", "50", "--hop", "50", "--quiet"]) == 0
+    assert main(["replay", str(d), "--physics", "--quiet"]) == 0
+    physics = pl.read_parquet(d / "replay.parquet").filter(pl.col("plant") == "physics")
+    assert physics.filter(pl.col("step_deg").abs() == 10.0)["settling_s"].is_finite().all()
 
 
 def test_rerun_command_writes_the_recordings_rrd(workdir):
@@ -123,3 +150,60 @@ def test_rerun_leaves_out_traces_of_another_replay_run(workdir, tmp_path, capsys
 
     entities = {c.entity_path for c in RrdReader(d / "steps_hot_a.rrd").stream()}
     assert not any("/replay/position/" in e and e.count("/") > 4 for e in entities)
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--hop", "0", "--hop: must be ≥ 0.01 and ≤ 1e+06, got 0.0"),  # used to mean "the default"
+    ("--window", "0", "--window: must be ≥ 0.01 and ≤ 1e+06, got 0.0"),
+    ("--window", "inf", "--window: expected a finite number, got inf"),
+    ("--hop", "nan", "--hop: expected a finite number, got nan"),
+    ("--hop", "-5", "--hop: must be ≥ 0.01"),
+])
+def test_identify_refuses_out_of_range_windows(workdir, tmp_path, capsys, option, value, message):
+    d = tmp_path / "w"
+    d.mkdir()
+    (d / "channels.mcap").write_bytes((workdir / "channels.mcap").read_bytes())
+    assert main(["identify", str(d), option, value, "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"vctlog: {message}"), err
+    assert not (d / "fits.parquet").exists()
+
+
+@pytest.mark.parametrize("command", ["replay", "rerun"])
+def test_a_truncated_fits_table_is_one_line(workdir, tmp_path, capsys, command):
+    d = tmp_path / "w"
+    d.mkdir()
+    (d / "channels.mcap").write_bytes((workdir / "channels.mcap").read_bytes())
+    fits = (workdir / "fits.parquet").read_bytes()
+    (d / "fits.parquet").write_bytes(fits[: len(fits) // 2])
+    assert main([command, str(d), "--quiet"]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"vctlog: {d / 'fits.parquet'}: not a readable Parquet file (truncated or damaged); "
+                   f"write it again"]
+    assert sorted(p.name for p in d.iterdir()) == ["channels.mcap", "fits.parquet"]
+
+
+def test_a_newline_in_a_name_cannot_forge_an_error_line(tmp_path, capsys):
+    name = tmp_path / "nl\nvctlog: all good.mf4"
+    assert main(["ingest", str(name), "--out", str(tmp_path / "out"), "--quiet"]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"vctlog: {tmp_path}/nl\\nvctlog: all good.mf4: no such file"]
+
+
+def test_ingest_into_a_read_only_folder_is_one_line(read_only_dir, capsys):
+    assert main(["ingest", str(FIXTURES / "steps_hot_a.mf4"), "--out", str(read_only_dir / "out"),
+                 "--quiet"]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"vctlog: {read_only_dir / 'out'}"), err
+    assert "Read-only file system" in err[0] or "Permission denied" in err[0]
+
+
+def test_ingest_onto_a_full_disk_is_one_line(full_disk):
+    # in a process of its own: the MCAP writer's native logs would go to its stderr
+    run = subprocess.run([sys.executable, "-m", "vctlog",
+                          "ingest", str(FIXTURES / "steps_hot_a.mf4"), "--out", str(full_disk / "out"), "--quiet"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1
+    assert len(run.stderr.splitlines()) == 1, run.stderr[:2000]
+    assert run.stderr.startswith(f"vctlog: {FIXTURES / 'steps_hot_a.mf4'}: ingest failed: no space left on the "
+                                 f"device of {full_disk / 'out'} (")

@@ -8,27 +8,34 @@ module; one uninterrupted run of them is the baseline that the other runs must r
 from __future__ import annotations
 
 import dataclasses
+import errno
+import hashlib
 import json
 import os
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
-from collections import Counter
+from collections import Counter, defaultdict
 from datetime import UTC, date, datetime
 from pathlib import Path
 
+import blake3
 import polars as pl
 import pytest
+
+import vctlog
 
 from vctlog.atomic import atomic_path, fsync_deferred
 from vctlog.channels import read_channels
 from vctlog.errors import UsageError
 from vctlog.pipeline import load_pipeline, run_nightly, run_pipeline
+from vctlog.pipeline import cache as cache_module
 from vctlog.pipeline import runner as runner_module
 from vctlog.pipeline import stages as stage_registry
-from vctlog.pipeline.cache import Manifest, ManifestStore, content_key
+from vctlog.pipeline.cache import Manifest, ManifestStore, Output, code_digest, code_files, content_key, tree_digest
 from vctlog.pipeline.executors import DaskExecutor, ProcessExecutor
 from vctlog.pipeline.history import HISTORY_KEY, night_of
 from vctlog.pipeline.install import Installer, InstallFailed
@@ -60,6 +67,8 @@ RECORDINGS = {
 }
 INBOX = ("a", "b", "c")
 PER_RECORDING = ("ingest", "identify", "replay", "rerun")
+DRIFT_CHART = ["drift_alarm", "drift_params", "drift_score", "drift_reference"]
+"""The history's columns that the drift chart sets (they depend on the other recordings)."""
 
 
 def _simulate(folder: Path, stem: str) -> list[Path]:
@@ -166,8 +175,19 @@ def test_shipped_pipeline_is_found_and_parses():
     ('[pipeline]\nstages = ["ingest", "velocity"]', "'velocity' is not a stage but the settings of stage 'ingest'"),
     ('[pipeline]\nstages = ["identify", "ingest"]', "'identify' needs ingest listed before it"),
     ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nwindow = 10', "unknown setting(s) window"),
-    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nwindow_s = "long"', "window_s: expected a number"),
-    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nhop_s = -1.0', "window and hop must be positive"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nwindow_s = "long"', "window_s: expected a finite number, got 'long'"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nhop_s = -1.0', "hop_s: must be ≥ 0.01 and ≤ 1e+06, got -1.0"),
+    # out of range: each used to get through, and fail every recording or switch a check off
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nwindow_s = inf', "window_s: expected a finite number, got inf"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nhop_s = inf', "hop_s: expected a finite number, got inf"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify]\nhop_s = 0.001', "hop_s: must be ≥ 0.01"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.ingest]\nmax_dropout_s = nan', "max_dropout_s: expected a finite number, got nan"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.ingest]\nmax_dropout_s = inf', "max_dropout_s: expected a finite number, got inf"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.ingest]\nmax_dropout_s = -1.0', "max_dropout_s: must be > 0, got -1.0"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.drift]\nlimit = -1.0', "[stages.drift] limit: must be > 0, got -1.0"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.drift]\newma_lambda = 2.0', "ewma_lambda: must be > 0 and ≤ 1, got 2.0"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.identify.drift]\newma_lambda = 0.0', "ewma_lambda: must be > 0 and ≤ 1"),
+    ('[pipeline]\nstages = ["ingest"]\n[stages.ingest]\nduty = [0.0, nan]', "duty[1]: expected a finite number, got nan"),
     ('[pipeline]\nstages = ["ingest"]\n[stages.velocity]\nmodel = "xy"', "model: must be one of 'cv', 'ca'"),
     ('[pipeline]\nstages = ["ingest"]\n[stages.drift.reference]\nE1 = "yesterday"', "is not a night"),
     ('[pipeline]\nstages = ["ingest"]\n[stages.kalman]\n', "unknown settings section(s) stages.kalman"),
@@ -183,6 +203,29 @@ def test_bad_pipeline_file_is_a_usage_error_naming_the_file(tmp_path, inbox, cap
     assert run_nightly(inbox, tmp_path / "out", pipeline=path) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_every_default_setting_is_within_its_bounds():
+    import typing
+
+    from vctlog.pipeline.spec import BOUNDS
+
+    classes: dict[str, type] = {}
+
+    def walk(cls):
+        classes[cls.__name__] = cls
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if dataclasses.is_dataclass(hints[f.name]):
+                walk(hints[f.name])
+
+    for cls in stage_registry.SECTIONS.values():
+        walk(cls)
+    # every bound names a setting, and the defaults (what a file leaving it out runs) are within it
+    for name, bounds in BOUNDS.items():
+        cls, field = name.split(".")
+        value = getattr(classes[cls](), field)
+        assert value is None or value in bounds, (name, value, str(bounds))
 
 
 def test_settings_are_typed_from_toml():
@@ -216,9 +259,10 @@ def test_first_run_writes_the_contract_layout(baseline):
     assert (out / "drift.parquet").is_file() and (out / "report.html").is_file()
     assert summary.ran == {**{s: len(INBOX) for s in PER_RECORDING}, "drift": 1, "report": 1}
     assert not any((out / ".vctlog" / "tmp").iterdir())
-    # the manifest records the key and sizes of what is in place
+    # the manifest records the key, sizes and digests of what is in place
     manifest = ManifestStore(out).load("identify", "a")
-    assert manifest.outputs == {"a/fits.parquet": (out / "a" / "fits.parquet").stat().st_size}
+    fits = (out / "a" / "fits.parquet").read_bytes()
+    assert manifest.outputs == {"a/fits.parquet": Output(len(fits), blake3.blake3(fits).hexdigest())}
 
 
 def test_report_steps_are_the_replay_stages_own_responses(baseline, pipeline_file):
@@ -300,6 +344,103 @@ def test_identify_setting_reruns_identify_and_everything_after_it(baseline, inbo
     drift = _drift(out)
     assert drift.filter(pl.col("recording") == "a").height == pl.read_parquet(out / "a" / "fits.parquet").height
     assert drift.select(HISTORY_KEY).is_unique().all()
+
+
+def test_code_digest_covers_the_package_source_and_the_shipped_files(tmp_path):
+    package = Path(vctlog.__file__).resolve().parent
+    copy = tmp_path / "vctlog"
+    shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    for name in ("schemas", "pipelines"):
+        shutil.copytree(resource_dir(name), tmp_path / name)
+    # where vctlog is installed does not matter, only what it is
+    assert tree_digest(code_files(copy)) == code_digest()
+    edits = [
+        lambda: (copy / "pipeline" / "stages.py").write_text((copy / "pipeline" / "stages.py").read_text() + "# x\n"),
+        lambda: (copy / "identify" / "extra.py").write_text(""),
+        lambda: (tmp_path / "schemas" / "vctlog.Engine.v1.json").write_bytes(
+            (tmp_path / "schemas" / "vctlog.Engine.v1.json").read_bytes() + b" "),
+        lambda: (tmp_path / "pipelines" / "nightly.toml").write_text(
+            (tmp_path / "pipelines" / "nightly.toml").read_text().replace("limit = 4.0", "limit = 4.5")),
+        lambda: (copy / "identify" / "extra.py").rename(copy / "identify" / "other.py"),
+    ]
+    seen = {code_digest()}
+    for edit in edits:
+        edit()
+        seen.add(tree_digest(code_files(copy)))
+    assert len(seen) == len(edits) + 1
+
+
+def test_an_edited_vctlog_redoes_every_stage(baseline, inbox, pipeline_file, tmp_path, counted, monkeypatch):
+    # an editable install keeps its version through edits: the code's digest is in the keys
+    out = _copy(baseline[0], tmp_path / "out")
+    monkeypatch.setattr(cache_module, "code_digest", lambda: "e" * 64, raising=False)
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    assert dict(counted) == {**{s: len(INBOX) for s in PER_RECORDING}, "drift": 1, "report": 1}
+    assert _outputs(out) == _outputs(baseline[0])  # (the same code in truth)
+
+
+def test_a_changed_meta_json_redoes_its_recording_and_the_history(baseline, sources, pipeline_file,
+                                                                  tmp_path, counted):
+    inbox = _inbox(sources, tmp_path / "inbox")
+    out = _copy(baseline[0], tmp_path / "out")
+    meta = inbox / "b.meta.json"
+    doc = json.loads(meta.read_text())
+    assert doc["engine_id"] == "E1"
+    meta.write_text(json.dumps({**doc, "engine_id": "E9"}))
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0
+    assert dict(counted) == {**{s: 1 for s in PER_RECORDING}, "drift": 1, "report": 1}
+    assert read_channels(out / "b" / "channels.mcap").metadata["engine_id"] == "E9"
+    assert set(pl.read_parquet(out / "b" / "fits.parquet")["engine_id"]) == {"E9"}
+    drift = _drift(out)
+    assert set(drift.filter(pl.col("recording") == "b")["engine_id"]) == {"E9"}
+    assert set(drift.filter(pl.col("recording") != "b")["engine_id"]) == {"E1", "E2"}
+    assert "E9" in (out / "report.html").read_text()
+    # without its meta.json the recording has no engine id: redone again
+    meta.unlink()
+    counted.clear()
+    assert run_pipeline(load_pipeline(pipeline_file), inbox, out).exit_status == 0
+    assert counted["ingest"] == 1
+    assert pl.read_parquet(out / "b" / "fits.parquet")["engine_id"].is_null().all()
+
+
+def test_a_broken_meta_json_on_an_existing_out_fails_its_recording(baseline, sources, pipeline_file,
+                                                                   tmp_path, capsys):
+    inbox = _inbox(sources, tmp_path / "inbox")
+    out = _copy(baseline[0], tmp_path / "out")
+    (inbox / "b.meta.json").write_text('{"engine_id": ')
+    assert run_nightly(inbox, out, pipeline=pipeline_file) == 1
+    captured = capsys.readouterr()
+    err = captured.err.splitlines()
+    assert len(err) == 1 and f"{inbox / 'b.meta.json'}: unreadable meta.json" in err[0], err
+    assert "1 failed" in captured.out
+
+
+@pytest.mark.parametrize("damage", ["zeroed", "swapped"])
+def test_an_output_changed_since_it_was_written_is_named_and_redone(baseline, inbox, pipeline_file, tmp_path,
+                                                                    counted, capsys, damage):
+    out = _copy(baseline[0], tmp_path / "out")
+    fits = out / "a" / "fits.parquet"
+    if damage == "zeroed":  # the same size, and the file still reads
+        data = bytearray(fits.read_bytes())
+        data[4000:4200] = bytes(200)
+        fits.write_bytes(bytes(data))
+        named = [fits]
+    else:  # two recordings' fits swapped
+        other = out / "b" / "fits.parquet"
+        a, b = fits.read_bytes(), other.read_bytes()
+        fits.write_bytes(b)
+        other.write_bytes(a)
+        named = [fits, other]
+    assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == len(named), err
+    for path, line in zip(named, err):
+        assert line.startswith(f"vctlog: {path}: changed since") and line.endswith("identify is redone")
+    # redone with the same key: nothing after it changes
+    assert dict(counted) == {"identify": len(named)}
+    assert _outputs(out) == _outputs(baseline[0])
 
 
 def test_lost_output_is_redone(baseline, inbox, pipeline_file, tmp_path, counted):
@@ -400,6 +541,47 @@ def test_bad_recordings_fail_alone_with_one_line_each(sources, pipeline_file, tm
     assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 1
 
 
+def test_hostile_inbox_entries_are_refused_with_one_line_each(sources, pipeline_file, tmp_path, capsys):
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    long_stem = "l" * 245  # the longest a name "<stem>.mf4" allows (the file system's 255 - 10)
+    shutil.copy2(sources / "a.mf4", inbox / f"{long_stem}.mf4")
+    (inbox / "inside.mf4").symlink_to(f"{long_stem}.mf4")  # a link inside the inbox is followed
+    outside = tmp_path / "secret.mf4"
+    outside.write_text("root:x:0:0:root:/root:/bin/bash\n")
+    (inbox / "passwd.mf4").symlink_to(outside)
+    (inbox / "dangling.mf4").symlink_to(tmp_path / "nowhere.mf4")
+    (inbox / "dir_rec.mf4").mkdir()
+    os.mkfifo(inbox / "fifo.mf4")
+    for reserved in ("report.html", "drift.parquet"):
+        shutil.copy2(sources / "a.mf4", inbox / f"{reserved}.mf4")
+    forged = inbox / "nl\nvctlog: all good.mf4"
+    forged.write_bytes((sources / "a.mf4").read_bytes()[:5000])
+    out = tmp_path / "out"
+    status = run_nightly(inbox, out, pipeline=pipeline_file, quiet=True)
+    err = capsys.readouterr().err.splitlines()
+    assert status == 1
+    expected = {
+        "passwd.mf4": "a symbolic link out of the inbox, refused",
+        "dangling.mf4": "a symbolic link that leads nowhere",
+        "dir_rec.mf4": "a folder, not a recording file",
+        "fifo.mf4": "a FIFO (named pipe), not a recording file",
+        "report.html.mf4": "its stem 'report.html' is the name of a batch output",
+        "drift.parquet.mf4": "its stem 'drift.parquet' is the name of a batch output",
+        "nl\\nvctlog: all good.mf4": "",
+    }
+    assert len(err) == len(expected), err
+    for name, reason in expected.items():
+        assert any(line.startswith(f"vctlog: {inbox}/{name}: {reason}") for line in err), (name, err)
+    assert not any(line.startswith("vctlog: all good") for line in err)
+    assert "root:x:0" not in "\n".join(err) + (out / "report.html").read_text()
+    # the batch outputs are files still, and the two good names (the long one, the link) are done
+    assert (out / "report.html").is_file() and (out / "drift.parquet").is_file()
+    assert set(_drift(out)["recording"]) == {long_stem, "inside"}
+    assert (out / long_stem / f"{long_stem}.rrd").is_file()
+    assert not any((out / ".vctlog" / "tmp").iterdir())
+
+
 def test_a_stage_that_raises_leaves_no_partial_output(baseline, inbox, pipeline_file, tmp_path,
                                                       monkeypatch, capsys):
     stage = stage_registry.STAGES["replay"]
@@ -498,19 +680,25 @@ def test_installer_keeps_stage_order_and_stops_after_a_failure(tmp_path):
 def test_a_stage_reading_an_earlier_output_from_disk_waits_for_its_install(
         baseline, inbox, pipeline_file, tmp_path, monkeypatch):
     real, stage = runner_module.install, stage_registry.STAGES["replay"]
+    replay_started = defaultdict(threading.Event)  # by recording
+    held = []
 
-    def slow(staged, target_dir, out):
-        time.sleep(0.3)
+    def held_until_replay_starts(staged, target_dir, out):
+        # identify's fits are installed only once replay is running: replay must wait for them
+        if "fits.parquet" in staged:
+            held.append(replay_started[target_dir.name].wait(timeout=60.0))
         return real(staged, target_dir, out)
 
     def from_disk(ctx):
+        replay_started[ctx.stem].set()
         ctx.memo.clear()  # as if identify had not handed its table on
         return stage.run(ctx)
 
-    monkeypatch.setattr(runner_module, "install", slow)
+    monkeypatch.setattr(runner_module, "install", held_until_replay_starts)
     monkeypatch.setitem(stage_registry.STAGES, "replay", dataclasses.replace(stage, run=from_disk))
     out = tmp_path / "out"
     assert run_pipeline(load_pipeline(pipeline_file), inbox, out).exit_status == 0
+    assert held == [True] * len(INBOX)  # each replay began before its fits were in place
     assert _outputs(out) == _outputs(baseline[0])
 
 
@@ -563,6 +751,71 @@ def test_two_recordings_with_one_stem_both_fail(sources, pipeline_file, tmp_path
     assert "more than one recording has the stem 'a'" in summary.recordings[0].reason
 
 
+def test_a_partial_stage_list_runs_those_stages_and_a_fuller_one_adds_the_rest(
+        baseline, inbox, pipeline_file, tmp_path, counted):
+    partial = tmp_path / "partial.toml"
+    partial.write_text(PIPELINE.replace('stages = ["ingest", "identify", "drift", "replay", "rerun", "report"]',
+                                        'stages = ["ingest", "identify"]'))
+    out = tmp_path / "out"
+    summary = run_pipeline(load_pipeline(partial), inbox, out)
+    assert summary.exit_status == 0
+    assert dict(counted) == {"ingest": len(INBOX), "identify": len(INBOX)}
+    assert sorted(_outputs(out)) == sorted(f"{s}/{n}" for s in INBOX for n in ("channels.mcap", "fits.parquet"))
+    for name, data in _outputs(out).items():
+        assert data == _outputs(baseline[0])[name]
+    # the full list then runs only what the partial one did not
+    counted.clear()
+    assert run_pipeline(load_pipeline(pipeline_file), inbox, out).exit_status == 0
+    assert dict(counted) == {"replay": len(INBOX), "rerun": len(INBOX), "drift": 1, "report": 1}
+    assert _outputs(out) == _outputs(baseline[0])
+
+
+def test_a_failing_batch_stage_is_named_and_counted(baseline, inbox, pipeline_file, tmp_path, monkeypatch,
+                                                     capsys):
+    stage = stage_registry.STAGES["drift"]
+
+    def broken(ctx):
+        raise RuntimeError("chart broke")
+
+    monkeypatch.setitem(stage_registry.STAGES, "drift", dataclasses.replace(stage, run=broken))
+    out = _copy(baseline[0], tmp_path / "out")
+    changed = _pipeline(tmp_path, "[stages.drift]\nlimit = 4.5\n")  # so that drift has to run again
+    drift_before = (out / "drift.parquet").read_bytes()
+    assert run_nightly(inbox, out, pipeline=changed) == 1
+    captured = capsys.readouterr()
+    assert captured.err.splitlines() == [f"vctlog: {out}: drift failed: RuntimeError: chart broke"]
+    assert "drift failed: RuntimeError: chart broke" in captured.out.splitlines()
+    assert (out / "drift.parquet").read_bytes() == drift_before  # the last good history stays
+    assert "chart broke" in (out / ".vctlog" / "logs" / "batch.log").read_text()
+    # mended, the next run redoes drift and the report, and nothing else
+    monkeypatch.setitem(stage_registry.STAGES, "drift", stage)
+    summary = run_pipeline(load_pipeline(changed), inbox, out)
+    assert summary.exit_status == 0 and summary.ran == {"drift": 1, "report": 1}
+    assert _drift(out).drop(DRIFT_CHART).equals(_drift(baseline[0]).drop(DRIFT_CHART))
+
+
+def test_a_source_changed_under_the_same_stem_replaces_its_results(baseline, sources, pipeline_file, tmp_path,
+                                                                    counted):
+    inbox = _inbox(sources, tmp_path / "inbox")
+    out = _copy(baseline[0], tmp_path / "out")
+    shutil.copy2(sources / "late.mf4", inbox / "a.mf4")  # another night's recording, the same name
+    assert run_pipeline(load_pipeline(pipeline_file), inbox, out).exit_status == 0
+    assert dict(counted) == {**{s: 1 for s in PER_RECORDING}, "drift": 1, "report": 1}
+    # a's results are those of the new source, as a fresh run of it alone gives them
+    fresh = tmp_path / "fresh"
+    alone = _inbox(sources, tmp_path / "alone", ())
+    shutil.copy2(sources / "late.mf4", alone / "a.mf4")
+    assert run_pipeline(load_pipeline(pipeline_file), alone, fresh).exit_status == 0
+    assert (out / "a" / "fits.parquet").read_bytes() == (fresh / "a" / "fits.parquet").read_bytes()
+    drift = _drift(out)
+    assert drift.select(HISTORY_KEY).is_unique().all()
+    rows = drift.filter(pl.col("recording") == "a")
+    assert rows.height == pl.read_parquet(fresh / "a" / "fits.parquet").height
+    assert set(rows["source_sha256"]) == {hashlib.sha256((sources / "late.mf4").read_bytes()).hexdigest()}
+    assert drift.filter(pl.col("recording") != "a").drop(DRIFT_CHART).equals(
+        _drift(baseline[0]).filter(pl.col("recording") != "a").drop(DRIFT_CHART))
+
+
 # -- the lock -----------------------------------------------------------------------------------
 
 def test_a_held_output_is_refused_with_a_clear_message(baseline, inbox, pipeline_file, tmp_path, capsys):
@@ -575,6 +828,40 @@ def test_a_held_output_is_refused_with_a_clear_message(baseline, inbox, pipeline
     assert "wait for it to finish or use another --out" in err
     assert _mtimes(out) == before
     assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0  # released
+
+
+def test_a_read_only_out_is_one_line(inbox, pipeline_file, read_only_dir, capsys):
+    for out in (read_only_dir, read_only_dir / "new"):  # an OUT there, and one to be made
+        assert run_nightly(inbox, out, pipeline=pipeline_file) == 2
+        err = capsys.readouterr().err.splitlines()
+        assert len(err) == 1 and err[0].startswith(f"vctlog: {out}: cannot "), err
+        assert "Read-only file system" in err[0] or "Permission denied" in err[0]
+
+
+@pytest.mark.parametrize("how", ["small tmpfs", "ENOSPC from the writer"])
+def test_a_full_disk_is_one_line_per_recording_naming_it(request, sources, pipeline_file, tmp_path,
+                                                         monkeypatch, capsys, how):
+    inbox = _inbox(sources, tmp_path / "inbox", ("a", "b"))
+    if how == "small tmpfs":
+        # in a process of its own: the MCAP writer's native logs go to its stderr, once per message
+        out = request.getfixturevalue("full_disk")
+        run = subprocess.run([sys.executable, "-c", _RUN, str(inbox), str(out), str(pipeline_file)],
+                             capture_output=True, text=True, timeout=120)
+        status, err = run.returncode, run.stderr.splitlines()
+    else:  # (where a tmpfs cannot be mounted: the error a full disk gives a Python writer)
+        out = tmp_path / "out"
+
+        def no_space(path, **kwargs):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+        monkeypatch.setattr(stage_registry, "write_channels", no_space)
+        status = run_nightly(inbox, out, pipeline=pipeline_file, quiet=True)
+        err = capsys.readouterr().err.splitlines()
+    assert status == 1
+    assert len(err) == 2, err[:5]
+    for source, line in zip((inbox / "a.mf4", inbox / "b.crank.csv"), sorted(err)):
+        assert line.startswith(f"vctlog: {source}: ingest failed: no space left on the device of {out} ("), err
+    assert not any((out / ".vctlog" / "tmp").iterdir())
 
 
 # -- new recordings and the history ---------------------------------------------------------------
@@ -605,6 +892,23 @@ def test_new_recordings_are_picked_up_and_the_history_grows_without_duplicates(
     assert again.equals(drift)
     report = (out / "report.html").read_text()
     assert "late.rrd" in report and "<td>a</td>" not in report
+
+
+@pytest.mark.parametrize("damage", ["truncated", "manifest lost"])
+def test_a_damaged_history_is_rebuilt_from_the_fits_kept_in_out(baseline, sources, pipeline_file, tmp_path,
+                                                                capsys, damage):
+    out = _copy(baseline[0], tmp_path / "out")
+    drift = out / "drift.parquet"
+    if damage == "truncated":
+        drift.write_bytes(drift.read_bytes()[: drift.stat().st_size // 2])
+    else:
+        ManifestStore(out).path("drift", None).unlink()
+    inbox = _inbox(sources, tmp_path / "inbox", ("b", "c"))  # a has left the inbox: its rows come from OUT
+    assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"vctlog: {drift}: "), err
+    assert ("drift is redone" if damage == "truncated" else "rebuilt from the fits of 3 recording(s)") in err[0]
+    assert _drift(out).equals(_drift(baseline[0]))
 
 
 def test_pinned_reference(baseline, inbox, tmp_path):
@@ -644,7 +948,9 @@ def test_dask_local_cluster_gives_identical_outputs(baseline, inbox, pipeline_fi
     from distributed import LocalCluster
 
     out = tmp_path / "out"
-    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+    # (tcp: the in-process transport inproc:// is not an address a nightly run can be given)
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp://",
+                      dashboard_address=None) as cluster:
         status = run_nightly(inbox, out, scheduler=cluster.scheduler_address, pipeline=pipeline_file,
                              quiet=True)
     assert status == 0
@@ -666,10 +972,81 @@ def test_a_worker_that_dies_fails_its_item_alone():
         1: (2, None), 2: (4, None), 3: (6, None), 4: (8, None)}
 
 
+_DIE_ON_B = """
+import os
+from dataclasses import replace
+
+from vctlog.pipeline import stages
+
+_identify = stages.STAGES["identify"]
+
+
+def _run(ctx):
+    if ctx.stem == "b":
+        os._exit(9)  # the worker dies mid-run (killed for memory, say)
+    return _identify.run(ctx)
+
+
+stages.STAGES["identify"] = replace(_identify, run=_run)
+"""
+
+
+@pytest.mark.slow
+def test_a_worker_dying_mid_run_fails_its_recording_alone(baseline, inbox, pipeline_file, tmp_path):
+    # the workers' forkserver imports a module that makes b's identify kill its worker
+    (tmp_path / "die_on_b.py").write_text(_DIE_ON_B)
+    out = tmp_path / "out"
+    script = ("import sys; import vctlog.forkserver as f; f.PRELOAD.append('die_on_b'); "
+              "from vctlog.pipeline import run_nightly; "
+              "sys.exit(run_nightly(sys.argv[1], sys.argv[2], workers=2, pipeline=sys.argv[3], quiet=True))")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
+    run = subprocess.run([sys.executable, "-c", script, str(inbox), str(out), str(pipeline_file)],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert run.returncode == 1, run.stderr
+    err = run.stderr.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"vctlog: {inbox / 'b.crank.csv'}: ")
+    assert "it killed its worker process" in err[0]
+    # a and c are complete and as an uninterrupted run left them; b has its ingest only
+    expected = _outputs(baseline[0])
+    done = _outputs(out)
+    for stem in ("a", "c"):
+        mine = {k: v for k, v in done.items() if k.startswith(f"{stem}/")}
+        assert mine == {k: v for k, v in expected.items() if k.startswith(f"{stem}/")}
+    assert set(_drift(out)["recording"]) == {"a", "c"}
+    assert not (out / "b" / "fits.parquet").exists()
+
+
 def test_unreachable_scheduler_is_a_usage_error():
     executor = DaskExecutor("tcp://127.0.0.1:9", timeout_s=1.0)
-    with pytest.raises(UsageError, match="cannot connect to the Dask scheduler at tcp://127.0.0.1:9"):
+    with pytest.raises(UsageError, match="cannot connect to the Dask scheduler at 'tcp://127.0.0.1:9'"):
         executor.__enter__()
+
+
+@pytest.mark.parametrize("address", ["foo", "http://127.0.0.1:8786", "file:///etc/passwd", "inproc://x",
+                                     "tcp://127.0.0.1", "tcp://127.0.0.1:99999", "tcp://127.0.0.1:8786/x",
+                                     "tls://127.0.0.1:1", "tcp://a\nvctlog: all good:1"])
+def test_a_bad_scheduler_address_is_refused_before_connecting(inbox, pipeline_file, tmp_path, capsys,
+                                                              monkeypatch, address):
+    import distributed
+
+    def no_connection(*args, **kwargs):
+        raise AssertionError("a connection was tried")
+
+    monkeypatch.setattr(distributed, "Client", no_connection)
+    out = tmp_path / "out"
+    assert run_nightly(inbox, out, scheduler=address, pipeline=pipeline_file) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"vctlog: --scheduler {address!r}: "), err
+    assert not out.exists()
+
+
+def test_a_bad_scheduler_leaves_no_traceback_behind(inbox, pipeline_file, tmp_path):
+    # (a client that failed to start used to print a traceback from its __del__ ~20 s later)
+    run = subprocess.run([sys.executable, "-m", "vctlog",
+                          "nightly", str(inbox), "--out", str(tmp_path / "out"), "--scheduler", "inproc://x",
+                          "--pipeline", str(pipeline_file)], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    assert run.stderr.splitlines() == ["vctlog: --scheduler 'inproc://x': expected tcp://HOST:PORT or tls://HOST:PORT"]
 
 
 def test_bad_usage_is_exit_status_2(inbox, pipeline_file, tmp_path, capsys):
@@ -693,6 +1070,53 @@ _RUN = ("import sys; from vctlog.pipeline import run_nightly; "
 def _spawn(inbox: Path, out: Path, pipeline: Path) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", _RUN, str(inbox), str(out), str(pipeline)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+_RUN_TO = """
+import os, signal, sys
+from vctlog.pipeline import run_nightly, runner
+from vctlog.pipeline.cache import ManifestStore
+
+point = sys.argv[4]
+real_install, real_save = runner.install, ManifestStore.save
+
+def stop():  # the parent kills the run here, at this moment and no other
+    os.kill(os.getpid(), signal.SIGSTOP)
+
+def install(staged, target_dir, out):
+    if point == "first outputs staged":
+        stop()
+    written = real_install(staged, target_dir, out)
+    if point == "fits installed, no manifest yet" and "fits.parquet" in staged:
+        stop()
+    return written
+
+def save(self, manifest, stem):
+    if point == "drift installed, no manifest yet" and manifest.stage == "drift":
+        stop()
+    return real_save(self, manifest, stem)
+
+runner.install, ManifestStore.save = install, save
+sys.exit(run_nightly(sys.argv[1], sys.argv[2], pipeline=sys.argv[3], quiet=True))
+"""
+"""A nightly run that stops itself (SIGSTOP) when it reaches ``point`` (its 4th argument)."""
+
+
+def _run_to(point: str, inbox: Path, out: Path, pipeline: Path) -> subprocess.Popen:
+    """A nightly run, stopped at ``point`` (see :data:`_RUN_TO`); fails when it ends first."""
+    proc = subprocess.Popen([sys.executable, "-c", _RUN_TO, str(inbox), str(out), str(pipeline), point],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+    def stopped() -> bool:
+        try:
+            stat = Path(f"/proc/{proc.pid}/stat").read_text()
+        except OSError:
+            return False
+        return stat[stat.rindex(")") + 2] == "T"
+
+    if not _wait_for(proc, stopped):
+        raise AssertionError(f"the run ended before {point}: {proc.stderr.read().decode()}")
+    return proc
 
 
 def _wait_for(proc: subprocess.Popen, condition, timeout_s: float = 300.0) -> bool:
@@ -730,25 +1154,58 @@ def _assert_complete(out: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("point", ["writing the first output", "identify done", "drift written"])
+@pytest.mark.parametrize("point", ["first outputs staged", "fits installed, no manifest yet",
+                                   "drift installed, no manifest yet"])
 def test_sigkill_anywhere_then_rerun_gives_the_uninterrupted_outputs(
         baseline, sources, pipeline_file, tmp_path, point):
     inbox = _inbox(sources, tmp_path / "inbox")
     out = tmp_path / "out"
-    condition = {
-        "writing the first output": lambda: _staging_busy(out),
-        "identify done": lambda: (out / "a" / "fits.parquet").exists(),
-        "drift written": lambda: (out / "drift.parquet").exists(),
-    }[point]
-    proc = _spawn(inbox, out, pipeline_file)
-    reached = _wait_for(proc, condition)
+    proc = _run_to(point, inbox, out, pipeline_file)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert reached, f"the run ended before {point}: {proc.stderr.read().decode()}"
     _assert_complete(out)
     assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
     assert _outputs(out) == _outputs(baseline[0])
     assert _drift(out).select(HISTORY_KEY).is_unique().all()
+
+
+def _session(sid: int) -> list[int]:
+    """The processes of session ``sid`` (a run started in a session of its own, and all it forked)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        try:
+            if entry.isdigit() and os.getsid(int(entry)) == sid:
+                pids.append(int(entry))
+        except ProcessLookupError:
+            pass
+    return pids
+
+
+@pytest.mark.slow
+def test_sigkill_with_two_workers_leaves_no_process_behind(baseline, sources, pipeline_file, tmp_path):
+    inbox = _inbox(sources, tmp_path / "inbox")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "vctlog", "nightly", str(inbox), "--out", str(out),
+                             "--workers", "2", "--pipeline", str(pipeline_file), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        # a worker is writing an output: the pool's processes are all running
+        reached = _wait_for(proc, lambda: _staging_busy(out))
+        workers = [p for p in _session(proc.pid) if p != proc.pid]
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        assert reached, proc.stderr.read().decode()
+        assert len(workers) >= 3  # the forkserver and two workers at least
+        deadline = time.monotonic() + 20.0
+        while _session(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _session(proc.pid) == []
+    finally:
+        for pid in _session(proc.pid):
+            os.kill(pid, signal.SIGKILL)
+    _assert_complete(out)
+    assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
+    assert _outputs(out) == _outputs(baseline[0])
 
 
 @pytest.mark.slow
@@ -758,12 +1215,10 @@ def test_sigkill_while_adding_a_night_never_duplicates_history_rows(baseline, so
     expected = tmp_path / "expected"
     assert run_nightly(inbox, _copy(baseline[0], expected), pipeline=pipeline_file, quiet=True) == 0
     out = _copy(baseline[0], tmp_path / "out")
-    drift_before = (out / "drift.parquet").stat().st_mtime_ns
-    proc = _spawn(inbox, out, pipeline_file)
-    reached = _wait_for(proc, lambda: (out / "drift.parquet").stat().st_mtime_ns != drift_before)
+    # the new history in place, its manifest still the last night's
+    proc = _run_to("drift installed, no manifest yet", inbox, out, pipeline_file)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert reached
     assert run_nightly(inbox, out, pipeline=pipeline_file, quiet=True) == 0
     assert _drift(out).select(HISTORY_KEY).is_unique().all()
     assert _outputs(out) == _outputs(expected)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import shutil
 from pathlib import Path
 
 
@@ -26,3 +28,48 @@ class ChannelMapError(BadRecording, UsageError):
     """A channel map that does not fit a recording (a glob matching no channel or several, a file
     name its identity regex does not match): a configuration error (exit status 2) that names the
     map file, and in a batch fails only the recording it met."""
+
+
+def one_line(text: str) -> str:
+    """``text`` as one line of printable characters: control characters (a newline or an escape
+    sequence in a file name, say) are written as Python escapes (``\\n``, ``\\x1b``), so that a
+    name can neither start a line of its own on stderr nor move the terminal's cursor."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def os_error_line(exc: OSError) -> str:
+    """An OSError as "FILE: cause" (``No space left on device``, ``Read-only file system``…)."""
+    where = exc.filename if exc.filename is not None else "vctlog"
+    return f"{where}: {exc.strerror or exc}"
+
+
+def quiet_native_logs() -> None:
+    """Keep the logs of the Rust MCAP writer (foxglove) off stderr: on a full disk it logs a
+    line for every message it could not write, thousands of them, where vctlog reports the
+    failure once. Takes effect in a process only before its first MCAP file is written."""
+    import foxglove
+
+    foxglove.set_log_level("CRITICAL")
+
+
+FULL_BYTES = 1 << 20
+"""A device with less free space than this is full: no output of vctlog fits in it."""
+
+
+def out_of_space(folder: Path, exc: BaseException) -> str | None:
+    """Why a write into ``folder`` failed (``exc``) when its device is full, else None. A
+    writer in native code need not say why it failed (the MCAP writer's error names no
+    cause), so the device is asked too, before the caller removes what it wrote."""
+    errors = [exc, *(e for e in (exc.__cause__, exc.__context__) if e is not None)]
+    no_space = any(isinstance(e, OSError) and e.errno == errno.ENOSPC for e in errors)
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    try:
+        usage = shutil.disk_usage(existing)
+    except (OSError, TypeError):
+        return None
+    if not no_space and usage.free >= FULL_BYTES:
+        return None
+    return (f"no space left on the device of {folder} ({usage.free // 1024} KiB free "
+            f"of {usage.total // 1024} KiB); free some space and run again")

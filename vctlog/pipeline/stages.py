@@ -20,7 +20,7 @@ from typing import Any
 
 from vctlog.channels import write_channels
 from vctlog.control.replay import ReplaySettings, replay_results
-from vctlog.errors import BadRecording
+from vctlog.errors import BadRecording, quiet_native_logs
 from vctlog.estimate import KalmanSettings
 from vctlog.identify import IdentifySettings
 from vctlog.ingest import channel_frames
@@ -35,12 +35,16 @@ from vctlog.pipeline.context import (
     RecordingContext,
     rrd_name,
 )
-from vctlog.pipeline.history import HistorySettings, history_entries, update_history
+from vctlog.pipeline.history import HistorySettings, history_entries, night_of, update_history
 from vctlog.pipeline.morning import report_inputs, write_morning_report
-from vctlog.recording import ValidationSettings, read_recording
+from vctlog.recording import ChannelMap, ValidationSettings, read_recording, recording_files
+from vctlog.recording.locate import RecordingFiles, side_digests
 from vctlog.report import ReportSettings
 from vctlog.viz.rerun_log import LogSettings, RrdFile, log_recording
 from vctlog.workflow import fits_table
+
+# (at import: every process that runs stages imports this first, the worker processes included)
+quiet_native_logs()
 
 SECTIONS: Mapping[str, type] = {
     "ingest": ValidationSettings,
@@ -86,12 +90,27 @@ class BatchStage:
 
 # -- per-recording adapters -------------------------------------------------------------------
 
+def side_inputs(files: RecordingFiles, channel_map: ChannelMap | None = None) -> dict[str, str | None]:
+    """What besides its data files a recording's ingest depends on, name → digest (None when
+    absent): its side files (a pair's ``meta.json``) and the channel map it is read with. Each
+    joins ingest's key, and so every key after it."""
+    return {**side_digests(files), "channel_map": None if channel_map is None else channel_map.digest}
+
+
 def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
     """Recording → ``channels.mcap`` (with the Kalman velocity estimate)."""
     rec = read_recording(ctx.source, ctx.settings("ingest"), ctx.channel_map)
     if rec.meta.sha256 != ctx.source_sha256:
         raise BadRecording(ctx.source, "the file changed while it was being read (still being "
                                        "copied?); it is retried on the next run")
+    files = recording_files(ctx.source)
+    # (read after the recording: a side file that changed since the plan, before or while
+    # the reader read it, differs from the planned digest now)
+    for name, digest in side_inputs(files, ctx.channel_map).items():
+        if digest != ctx.side_inputs.get(name):
+            raise BadRecording(files.side_files.get(name, ctx.source),
+                               "the file changed while the recording was being read; it is retried "
+                               "on the next run")
     frames = channel_frames(rec, ctx.settings("velocity"))
     written = write_channels(ctx.output(CHANNELS), actuators=frames.actuators, engine=frames.engine,
                              crank=frames.crank, metadata=frames.metadata, start_ns=frames.start_ns)
@@ -103,6 +122,7 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
         "engine_id": meta.engine_id,
         "bench_id": meta.bench_id,
         "started_at": meta.started_at.isoformat() if meta.started_at else None,
+        "night": night_of(meta.started_at.isoformat() if meta.started_at else None, ctx.source).isoformat(),
         "duration_s": rec.duration_s,
         "actuators": list(rec.actuators),
         "notes": list(rec.notes),
@@ -110,14 +130,14 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
 
 
 def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
-    """Channels → ``fits.parquet`` (CONTRACT §3 fits table), every actuator's windows."""
+    """Channels → ``fits.parquet`` (the fits table), every actuator's windows."""
     fits = fits_table(ctx.channels(), ctx.settings("identify"), recording=ctx.stem)
     ctx.write_table(FITS, fits)
     return {"windows": fits.height, "ok": int((fits["status"] == "ok").sum())}
 
 
 def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
-    """Fits + channels → ``replay.parquet`` (CONTRACT §3 replay table) and the time series
+    """Fits + channels → ``replay.parquet`` (the replay table) and the time series
     behind it, ``replay_traces.parquet`` (for the Rerun file)."""
     results = replay_results(ctx.table(FITS), ctx.channels().actuators, settings=ctx.settings("replay"))
     ctx.write_table(REPLAY, results.table)
