@@ -6,6 +6,7 @@ reference, the second with two windows drifting in ``u0`` and ``M``; one recordi
 
 from __future__ import annotations
 
+import base64
 import html
 import json
 import re
@@ -18,14 +19,15 @@ from datetime import UTC, date, datetime
 import numpy as np
 import polars as pl
 import pytest
+from plotly.offline import get_plotlyjs
 
 from vctlog.report import (
     PARAMETERS,
+    UNITS,
     RecordingRow,
     ReportData,
     ReportSettings,
     StepCurve,
-    _axis,
     _recording_time,
     render_report,
     write_report,
@@ -113,8 +115,39 @@ def _data(stem: str = "night2") -> ReportData:
                       references={"E1": "first night 2026-03-01"})
 
 
-def _svgs(text: str) -> list[str]:
-    return re.findall(r'<svg class="plot".*?</svg>', text, flags=re.DOTALL)
+def _figures(text: str) -> list[dict]:
+    """Every Plotly figure of the page: its div id, traces and layout, as the page hands them to plotly.js."""
+    decoder = json.JSONDecoder()
+    out = []
+    for m in re.finditer(r'Plotly\.newPlot\(\s*"([^"]+)",\s*', text):
+        data, end = decoder.raw_decode(text, m.end())
+        layout, _ = decoder.raw_decode(text, re.compile(r",\s*").match(text, end).end())
+        out.append({"id": m.group(1), "data": data, "layout": layout})
+    return out
+
+
+def _values(v) -> np.ndarray:
+    """A trace's array as Plotly serialises it: a list, or a typed array (dtype + base64 bytes)."""
+    if isinstance(v, dict):
+        return np.frombuffer(base64.b64decode(v["bdata"]), dtype=np.dtype(v["dtype"]))
+    return np.asarray(v, dtype=float)
+
+
+def _axes(figure: dict) -> dict[str, dict]:
+    return {k: v for k, v in figure["layout"].items() if re.fullmatch(r"[xy]axis\d*", k)}
+
+
+def _axis_titles(figure: dict) -> set[str]:
+    return {a.get("title", {}).get("text", "") for a in _axes(figure).values()}
+
+
+def _find(text: str, axis_title: str) -> dict:
+    return next(f for f in _figures(text) if axis_title in _axis_titles(f))
+
+
+def _traces_on(figure: dict, axis: str) -> list[dict]:
+    """The traces drawn against the x axis ``axis`` (``x``, ``x2``, …)."""
+    return [t for t in figure["data"] if t.get("xaxis", "x") == axis]
 
 
 def test_alarms_come_first_then_the_recordings_then_the_plots():
@@ -132,26 +165,48 @@ def test_alarms_come_first_then_the_recordings_then_the_plots():
     assert "reference: first night 2026-03-01" in text
 
 
-def test_every_plot_is_inline_svg_and_nothing_is_fetched():
+def test_plotly_js_is_inlined_once_and_nothing_is_fetched():
     text = render_report(_data())
-    params = len(PARAMETERS)
-    assert len(_svgs(text)) == 2 * params + 1 + 4 + 2  # against time, oil; maps; steps ±10, ±40; margins
-    assert "<script" not in text and "<link" not in text and "<img" not in text
-    assert re.findall(r'(?:src|href)="(?!\./night2/night2\.rrd)', text) == []
-    assert set(re.findall(r"https?://[^\"' ]+", text)) == {"http://www.w3.org/2000/svg"}
+    figures = _figures(text)
+    # parameters against time, against oil; tonight's maps; steps; margins
+    assert len(figures) == 5 and len({f["id"] for f in figures}) == 5
+    scripts = re.findall(r"<script\b[^>]*>", text)
+    assert text.count(get_plotlyjs()) == 1 and len(scripts) == 1 + len(figures)
+    assert all("src=" not in s for s in scripts) and "<link" not in text and "<img" not in text
+    assert re.findall(r'(?:src|href)="(?!\./night2/night2\.rrd)', text.replace(get_plotlyjs(), "")) == []
+
+
+def test_every_figure_has_axis_titles_with_units_and_a_legend_when_it_has_several_traces():
+    figures = _figures(render_report(_data()))
+    for f in figures:
+        for name, axis in _axes(f).items():
+            title = axis.get("title", {}).get("text", "")
+            assert re.search(r"\(.+\)", title), (name, title)  # a unit in parentheses
+        names = {t["name"] for t in f["data"] if t.get("showlegend", True) is not False and t.get("name")}
+        if len(f["data"]) > 1:
+            assert len(names) >= 2, f["layout"].get("title")
+    steps = _find(render_report(_data()), "position change (deg)")
+    assert {t["name"] for t in steps["data"]} == {"PID", "NLI-PID", "the step"}
 
 
 def test_parameter_panels_draw_every_ok_window_and_flag_the_drifting_ones_in_red():
     text = render_report(_data())
-    u0_time = next(s for s in _svgs(text) if ">u0 (duty)<" in s)
-    dots = re.findall(r'<path class="dots" d="([^"]*)" stroke="(#[0-9a-f]+)"', u0_time)
-    counts = {colour: d.count("M") for d, colour in dots}
+    time = _find(text, "u0 (duty)")
+    u0_axis = next(k for k, v in _axes(time).items() if v.get("title", {}).get("text") == "u0 (duty)")
+    u0 = _traces_on(time, "x" + u0_axis[5:])
+    counts = {t["name"]: len(_values(t["x"])) for t in u0 if t.get("mode") == "markers"}
     # night1: 4 ok reference windows (grey); night2: 5 ok, 2 of them drifting in u0 (red)
-    assert counts == {"#8c8c8c": 4, "#1f77b4": 3, "#d62728": 2}
-    td = next(s for s in _svgs(text) if ">td_s (s)<" in s)
-    assert "#d62728" not in td  # td_s is not among the drifting parameters
-    # the reference band is drawn (one shaded rect besides the plot box)
-    assert u0_time.count('fill-opacity="0.2"') == 1
+    assert counts == {"reference window": 4, "window ±2σ": 3, "drifting": 2}
+    assert {t["name"]: t["marker"]["color"] for t in u0 if t.get("mode") == "markers"} == {
+        "reference window": "#8c8c8c", "window ±2σ": "#1f77b4", "drifting": "#d62728"}
+    # the ±2σ bars: twice each window's σ (0.002)
+    assert np.allclose(_values(next(t for t in u0 if t["name"] == "window ±2σ")["error_y"]["array"]), 0.004)
+    td_axis = next(k for k, v in _axes(time).items() if v.get("title", {}).get("text") == "td_s (s)")
+    assert "drifting" not in {t["name"] for t in _traces_on(time, "x" + td_axis[5:])}  # td_s does not drift
+    # the reference band is drawn: a filled trace around the reference windows' median
+    [band] = [t for t in u0 if t.get("fill") == "toself"]
+    reference = _data().history.filter(pl.col("recording") == "night1", pl.col("status") == "ok")["u0"]
+    assert _values(band["y"]).min() < reference.median() < _values(band["y"]).max()
 
 
 def test_rrd_links_and_how_to_open_them():
@@ -164,7 +219,7 @@ def test_rrd_links_and_how_to_open_them():
 @pytest.mark.parametrize("stem", ["javascript:alert(1)%2f%2f", "data:text,<b>x</b>",
                                   "a b#c?d", "-rf", "it's"])
 def test_hostile_names_give_relative_links_and_quoted_view_hints(stem):
-    text = render_report(_data(stem=stem))
+    text = render_report(_data(stem=stem)).replace(get_plotlyjs(), "")
     rrd = f"{stem}/{stem}.rrd"
     [href] = re.findall(r'<a href="([^"]*)"', text)
     target = urllib.parse.urlsplit(html.unescape(href))
@@ -185,17 +240,8 @@ def test_render_is_deterministic_and_escapes_names():
 
 def test_an_empty_night_renders():
     text = render_report(ReportData(recordings=(), history=pl.DataFrame(), replays=pl.DataFrame()))
-    assert "no drift alarms; every recording processed" in text and "<svg" not in text
-
-
-def test_axes_hold_their_data_with_round_ticks():
-    axis = _axis(np.array([0.512, 0.547, 0.538]), "u0")
-    assert axis.lo < 0.512 and axis.hi > 0.547
-    assert all(axis.lo <= t <= axis.hi for t in axis.ticks) and 3 <= len(axis.ticks) <= 8
-    steps = np.diff(axis.ticks)
-    assert np.allclose(steps, 0.01) and axis.labels == tuple(f"{t:.2f}" for t in axis.ticks)
-    flat = _axis(np.array([2.0, 2.0]), "")
-    assert flat.lo < 2.0 < flat.hi
+    assert "no drift alarms; every recording processed" in text
+    assert _figures(text) == [] and "<script" not in text  # no figure, no plotly.js
 
 
 def test_identification_quality_per_recording_tonight():
@@ -237,16 +283,20 @@ def test_panels_only_where_there_is_data():
     one = data.history.filter((pl.col("recording") == "night2") & (pl.col("t_start_s") == 0.0))
     text = render_report(ReportData(recordings=data.recordings[:1], history=one, replays=pl.DataFrame()))
     assert "too few windows for plots" in text
-    assert [">steady-state velocity f(u)<" in svg for svg in _svgs(text)] == [True]  # tonight's map only
+    [only] = _figures(text)  # tonight's map only
+    assert "steady-state velocity f(u) (deg/s)" in _axis_titles(only)
     # td_s never estimated, one oil temperature: no td_s panel, nothing against the oil temperature
     flat = data.history.with_columns(pl.lit(None, dtype=pl.Float64).alias("td_s"), pl.lit(80.0).alias("oil_temp_c"))
     text = render_report(ReportData(recordings=data.recordings, history=flat, replays=pl.DataFrame()))
-    assert ">td_s (s)<" not in text and "against oil temperature" not in text
-    assert len(_svgs(text)) == len(PARAMETERS) - 1 + 1  # against time; tonight's maps
+    assert "against oil temperature" not in text
+    grid, maps = _figures(text)
+    titles = _axis_titles(grid)
+    assert "td_s (s)" not in titles and {f"{p} ({u})" for p, u in UNITS.items() if p != "td_s"} <= titles
     # designs of one window: their margins in the table, no trend panels of two dots
     first = data.replays.filter(pl.col("t_start_s") == data.replays["t_start_s"].min())
     text = render_report(ReportData(recordings=data.recordings, history=data.history, replays=first))
-    assert "<th>gain margin (dB)</th>" in text and ">gain margin (dB)<" not in "".join(_svgs(text))
+    assert "<th>gain margin (dB)</th>" in text
+    assert not any("gain margin (dB)" in _axis_titles(f) for f in _figures(text))
 
 
 def test_recording_time_puts_recordings_back_to_back_and_each_night_on_its_own_stretch():
@@ -280,20 +330,29 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--no-first-run")
 
-# Measures what the browser laid out: every plot's box and how many shapes it painted.
+# Records every error (script errors and console.error) from the start of the page, then
+# measures what the browser drew: every figure's box, its plotted traces and axis titles.
+_RECORD = """<script>
+window.__errors = [];
+addEventListener("error", e => __errors.push(String(e.message)));
+const __consoleError = console.error;
+console.error = (...a) => { __errors.push(a.join(" ")); __consoleError(...a); };
+</script>"""
 _MEASURE = """<script>
-addEventListener("load", () => {
-  const plots = [...document.querySelectorAll("svg.plot")].map(s => {
-    const r = s.getBoundingClientRect();
-    return {w: r.width, h: r.height, x: r.x, y: r.y + scrollY,
-            shapes: s.querySelectorAll("path, rect").length,
-            data: s.querySelectorAll("path.dots, path.line").length};
+addEventListener("load", () => setTimeout(() => {
+  const plots = [...document.querySelectorAll(".plotly-graph-div")].map(d => {
+    const r = d.getBoundingClientRect();
+    return {id: d.id, w: r.width, h: r.height, x: r.x, y: r.y + scrollY,
+            traces: d.querySelectorAll(".scatterlayer .trace").length,
+            titles: [...d.querySelectorAll("text")].filter(t => /^[xy]\\d*title$/.test(t.getAttribute("class")))
+                                                  .map(t => t.textContent),
+            legend: d.querySelectorAll(".legend .traces").length};
   });
   const out = document.createElement("pre");
   out.id = "measured";
-  out.textContent = JSON.stringify({plots, right: document.body.getBoundingClientRect().right});
+  out.textContent = JSON.stringify({plots, errors: __errors, right: document.body.getBoundingClientRect().right});
   document.body.append(out);
-});
+}, 500));
 </script>"""
 
 
@@ -306,28 +365,37 @@ def _chromium(tmp_path, *args: str) -> str:
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (CI: apt-get install -y chromium)")
-def test_the_report_renders_in_headless_chromium_with_its_plots(tmp_path):
+def test_the_report_renders_in_headless_chromium_with_its_figures(tmp_path):
     report = write_report(tmp_path / "report.html", _data())
+    text = report.read_text()
     probe = tmp_path / "probe.html"
-    probe.write_text(report.read_text().replace("</body>", _MEASURE + "</body>"))
+    probe.write_text(text.replace("<head>", "<head>" + _RECORD, 1).replace("</body>", _MEASURE + "</body>"))
     window = "--window-size=1200,1400"
-    dom = _chromium(tmp_path, window, "--dump-dom", probe.as_uri())
-    measured = json.loads(re.search(r'<pre id="measured">(.*?)</pre>', dom, flags=re.DOTALL).group(1))
+    dom = _chromium(tmp_path, window, "--virtual-time-budget=10000", "--dump-dom", probe.as_uri())
+    measured = json.loads(html.unescape(re.search(r'<pre id="measured">(.*?)</pre>', dom, flags=re.DOTALL).group(1)))
+    assert measured["errors"] == []
     plots = measured["plots"]
-    assert len(plots) == len(_svgs(report.read_text()))
+    figures = {f["id"]: f for f in _figures(text)}
+    assert [p["id"] for p in plots] == list(figures)
     for p in plots:
-        assert p["w"] > 150 and p["h"] > 100 and p["shapes"] > 5 and p["data"] >= 1
+        figure = figures[p["id"]]
+        assert p["w"] > 300 and p["h"] > 200
         assert p["x"] + p["w"] <= measured["right"] + 1  # none sticks out of the page's column
+        assert p["traces"] == len(figure["data"])  # every trace drawn
+        assert set(p["titles"]) == _axis_titles(figure) and all(p["titles"])
+        legend = {t["name"] for t in figure["data"] if t.get("showlegend", True) is not False}
+        assert p["legend"] == (len(legend) if len(figure["data"]) > 1 else 0)
     assert "Alarms" in dom and "night2.rrd" in dom
 
-    # and it paints: the first plot's box holds the blue of its dots and the grey of its band
+    # and it paints: the first figure's box holds the blue of its windows
     from PIL import Image
 
     shot = tmp_path / "shot.png"
-    _chromium(tmp_path, window, f"--screenshot={shot}", "--hide-scrollbars", probe.as_uri())
+    _chromium(tmp_path, window, "--virtual-time-budget=10000", f"--screenshot={shot}", "--hide-scrollbars",
+              probe.as_uri())
     image = np.asarray(Image.open(shot).convert("RGB")).astype(int)
     first = plots[0]
     box = image[int(first["y"]):int(first["y"] + first["h"]), int(first["x"]):int(first["x"] + first["w"])]
-    assert box.size and (box != 255).any(axis=2).mean() > 0.05
+    assert box.size and (box != 255).any(axis=2).mean() > 0.02
     blue = (np.abs(box - np.array([0x1f, 0x77, 0xb4])).sum(axis=2) < 60).sum()
     assert blue > 20

@@ -4,10 +4,11 @@ Alarms first, then the recordings (ok, or failed with the reason), then per engi
 the identified parameters against time and against oil temperature (each window's estimate with
 its ±kσ bar, the engine's reference as a shaded ±kσ band, drifting windows in red), the static
 maps ``f(u)`` of tonight's windows coloured by oil temperature, the replayed step responses of
-the designs on a representative window, and the designs' margins. Plots are inline SVG written
-here (no script, no external file, nothing fetched), so the page opens anywhere, offline, and a
-report of hundreds of windows renders in milliseconds — a plotting library's per-axes layout cost
-would take seconds for the same page.
+the designs on a representative window, and the designs' margins. The figures are Plotly's (zoom, pan, hover on every point): each one a
+div of JSON, drawn by one copy of plotly.js inlined in the page's head, so that the file opens
+anywhere, offline, with nothing fetched. Of the libraries measured for a night of 20 recordings
+(``benchmarks/bench_report.py``), Plotly built the page fastest; its price is the 4.8 MB of
+plotly.js in every page that has a figure.
 
 :func:`render_report` is pure (data in, HTML text out) and deterministic: the same data give the
 same bytes (no dates, no random ids).
@@ -15,18 +16,24 @@ same bytes (no dates, no random ids).
 
 from __future__ import annotations
 
+import hashlib
 import html
-import itertools
 import math
 import shlex
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from functools import lru_cache
 from pathlib import Path, PurePosixPath
 from urllib.parse import quote
 
 import numpy as np
+import plotly.graph_objects as go
+import plotly.io as pio
 import polars as pl
+from plotly.colors import sample_colorscale
+from plotly.offline import get_plotlyjs
+from plotly.subplots import make_subplots
 
 from vctlog import ACTUATORS
 from vctlog.atomic import atomic_path
@@ -60,8 +67,6 @@ MAP_PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi")
 CONTROLLER_NAMES = {"pid": "PID", "nli_pid": "NLI-PID", "bench_pi": "bench PI"}
 CONTROLLER_COLOURS = {"pid": "#1f77b4", "nli_pid": "#ff7f0e"}
 OK_COLOUR, REF_COLOUR, ALARM_COLOUR = "#1f77b4", "#8c8c8c", "#d62728"
-STEP_PANEL_WIDTH = 258.0
-"""Four step panels (±small, ±large) side by side fit the page's 1060 px."""
 
 
 @dataclass(frozen=True)
@@ -160,7 +165,14 @@ def render_report(data: ReportData, settings: ReportSettings = ReportSettings())
         _glossary(data),
         _viewing(data),
     ]
-    return _PAGE.format(title=_e(settings.title), style=_CSS, body="\n".join(b for b in body if b))
+    text = "\n".join(b for b in body if b)
+    script = f"<script>{_plotly_js()}</script>" if "plotly-graph-div" in text else ""
+    return _PAGE.format(title=_e(settings.title), style=_CSS, script=script, body=text)
+
+
+@lru_cache(maxsize=1)
+def _plotly_js() -> str:
+    return get_plotlyjs()
 
 
 # -- sections -----------------------------------------------------------------------------------
@@ -437,38 +449,84 @@ def _margin_table(replays: pl.DataFrame) -> str:
 
 # -- plots --------------------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class Axis:
+    """A plot axis: its data range, tick positions and labels, and title."""
+
+    lo: float
+    hi: float
+    ticks: tuple[float, ...]
+    labels: tuple[str, ...]
+    title: str
+
+
+PLOT_CONFIG = {"displaylogo": False, "responsive": True}
+COLUMNS = 3
+"""Parameter panels per row."""
+
+
+def _figure(fig: go.Figure, height: int) -> str:
+    """The figure as a div that the page's one inline plotly.js draws. Its id is derived from its
+    content, so that the same data give the same page."""
+    fig.update_layout(template="plotly_white", height=height, font_size=11,
+                      margin=dict(l=60, r=20, t=40, b=50),
+                      legend=dict(orientation="h", yanchor="bottom", y=1.02, x=0))
+    div_id = "fig-" + hashlib.sha1(fig.to_json().encode()).hexdigest()[:16]
+    return pio.to_html(fig, full_html=False, include_plotlyjs=False, div_id=div_id, config=PLOT_CONFIG)
+
+
 def _parameter_grid(ok: pl.DataFrame, against: str, settings: ReportSettings) -> str:
     k = settings.band_sigma
     if against == "time":
-        x, x_axis = _recording_time(ok)
+        x, axis = _recording_time(ok)
+        x_axis = dict(title_text=axis.title, range=[axis.lo, axis.hi], tickvals=list(axis.ticks),
+                      ticktext=list(axis.labels))
     else:
         x = ok["oil_temp_c"].cast(pl.Float64).fill_null(np.nan).to_numpy()
-        x_axis = _axis(x, "oil temperature (°C)")
+        x_axis = dict(title_text="oil temperature (°C)")
     ref = (ok["drift_reference"].fill_null(False).to_numpy() if "drift_reference" in ok.columns
            else np.zeros(ok.height, dtype=bool))
     flagged = ok["drift_params"].fill_null("").to_list() if "drift_params" in ok.columns else [""] * ok.height
-    panels = []
-    for p in (p for p in settings.parameters if p in ok.columns):
+    labels = [f"{_e(r)} · {t:.0f} s" for r, t in zip(ok["recording"].to_list(), ok["t_start_s"].to_list())]
+    # not estimated anywhere (e.g. a pinned limit): no empty panel
+    present = [p for p in settings.parameters
+               if p in ok.columns and np.isfinite(ok[p].cast(pl.Float64).fill_null(np.nan).to_numpy()).any()]
+    rows = math.ceil(len(present) / COLUMNS)
+    fig = make_subplots(rows=rows, cols=COLUMNS, horizontal_spacing=0.09, vertical_spacing=0.5 / rows)
+    shown: set[str] = set()
+
+    def add(trace: go.Scatter, row: int, col: int) -> None:
+        trace.update(legendgroup=trace.name, showlegend=trace.name not in shown)
+        shown.add(trace.name)
+        fig.add_trace(trace, row=row, col=col)
+
+    for i, p in enumerate(present):
+        row, col = i // COLUMNS + 1, i % COLUMNS + 1
         y = ok[p].cast(pl.Float64).fill_null(np.nan).to_numpy()
-        if not np.isfinite(y).any():
-            continue  # not estimated anywhere (e.g. a pinned limit): no empty panel
         std = (ok[f"{p}_std"].cast(pl.Float64).fill_null(np.nan).to_numpy() if f"{p}_std" in ok.columns
                else np.full(ok.height, np.nan))
         bar = np.where(np.isfinite(std), k * std, 0.0)
         centre, spread = _reference_band(y[ref], std[ref]) if ref.any() else (math.nan, math.nan)
-        band = (centre - k * spread, centre + k * spread) if math.isfinite(centre) else None
-        y_axis = _axis(np.concatenate((y, band or ())), "")
+        if math.isfinite(centre):
+            lo, hi = float(np.nanmin(x)), float(np.nanmax(x))
+            add(go.Scatter(x=[lo, hi, hi, lo, lo], y=[centre - k * spread] * 2 + [centre + k * spread] * 2
+                           + [centre - k * spread], fill="toself", mode="lines", line_width=0,
+                           fillcolor="rgba(140,140,140,0.2)", name=f"reference ±{k:g}σ", hoverinfo="skip"),
+                row, col)
+            add(go.Scatter(x=[lo, hi], y=[centre, centre], mode="lines", line=dict(color=REF_COLOUR, width=1),
+                           name="reference median"), row, col)
         alarm = np.array([p in f.split(",") for f in flagged], dtype=bool)
-        panel = Panel(x_axis, y_axis, f"{p} ({UNITS[p]})")
-        if band is not None:
-            panel.band(*band, REF_COLOUR)
-            panel.hline(centre, REF_COLOUR)
-        panel.bars(x, y - bar, y + bar, OK_COLOUR)
-        panel.dots(x[~alarm & ~ref], y[~alarm & ~ref], OK_COLOUR)
-        panel.dots(x[ref & ~alarm], y[ref & ~alarm], REF_COLOUR)
-        panel.dots(x[alarm], y[alarm], ALARM_COLOUR, radius=3.2)
-        panels.append(panel)
-    return _grid(panels)
+        for name, sel, colour in ((f"window ±{k:g}σ", ~alarm & ~ref, OK_COLOUR),
+                                  ("reference window", ref & ~alarm, REF_COLOUR), ("drifting", alarm, ALARM_COLOUR)):
+            if sel.any():
+                add(go.Scatter(x=x[sel], y=y[sel], mode="markers", name=name,
+                               text=[lab for lab, s in zip(labels, sel) if s],
+                               marker=dict(color=colour, size=6 if name == "drifting" else 5),
+                               error_y=dict(type="data", array=bar[sel], thickness=1, width=0, color=colour)),
+                    row, col)
+        fig.update_yaxes(title_text=f"{p} ({UNITS[p]})", row=row, col=col)
+        fig.update_xaxes(**x_axis, row=row, col=col)
+    return _figure(fig, 60 + 240 * rows)
 
 
 def _reference_band(values: np.ndarray, stds: np.ndarray) -> tuple[float, float]:
@@ -533,31 +591,35 @@ def _recording_time(frame: pl.DataFrame) -> tuple[np.ndarray, Axis]:
 
 
 def _static_map_plot(now: pl.DataFrame, ok: pl.DataFrame) -> str:
-    maps = [(m, t) for m, t in ((_static_map(r), r.get("oil_temp_c")) for r in now.iter_rows(named=True)) if m]
+    maps = [(m, r) for m, r in ((_static_map(r), r) for r in now.iter_rows(named=True)) if m]
     if not maps:
         return ""
-    lo = min(m.u_lo for m, _ in maps) - 0.03
-    hi = max(m.u_hi for m, _ in maps) + 0.03
-    u = np.linspace(lo, hi, 120)
-    curves = [m(u) for m, _ in maps]
-    reference = None
+    u = np.linspace(min(m.u_lo for m, _ in maps) - 0.03, max(m.u_hi for m, _ in maps) + 0.03, 120)
+    temps = np.array([np.nan if r.get("oil_temp_c") is None else float(r["oil_temp_c"]) for _, r in maps])
+    t_lo, t_hi = (float(np.nanmin(temps)), float(np.nanmax(temps))) if np.isfinite(temps).any() else (0.0, 0.0)
+    shade = np.where(np.isfinite(temps), (temps - t_lo) / (t_hi - t_lo), 0.5) if t_hi > t_lo else np.full(len(maps), 0.5)
+    colours = sample_colorscale("Viridis", list(shade))
+    fig = go.Figure()
+    for i, ((m, r), colour) in enumerate(zip(maps, colours)):
+        fig.add_trace(go.Scatter(x=u, y=m(u), mode="lines", line=dict(color=colour, width=1.1),
+                                 name="tonight's windows", legendgroup="windows", showlegend=i == 0,
+                                 hovertemplate=f"{_e(r['recording'])} · {r['t_start_s']:.0f} s · "
+                                 f"{temps[i]:.0f} °C<br>u %{{x:.3f}}, f %{{y:.1f}} deg/s<extra></extra>"))
+    if t_hi > t_lo:
+        # an invisible trace that carries the colour bar of the oil temperature
+        fig.add_trace(go.Scatter(x=[u[0]], y=[float(maps[0][0](u[:1])[0])], mode="markers", showlegend=False,
+                                 hoverinfo="skip", marker=dict(size=0.1, color=[t_lo], cmin=t_lo, cmax=t_hi,
+                                                               colorscale="Viridis", showscale=True,
+                                                               colorbar=dict(title="oil (°C)", thickness=12))))
     if "drift_reference" in ok.columns:
         ref = ok.filter(pl.col("drift_reference").fill_null(False))
-        if ref.height:
-            reference = _static_map({p: ref[p].cast(pl.Float64).median() for p in MAP_PARAMETERS})
-    temps = np.array([np.nan if t is None else float(t) for _, t in maps])
-    t_lo, t_hi = (float(np.nanmin(temps)), float(np.nanmax(temps))) if np.isfinite(temps).any() else (0.0, 0.0)
-    all_y = np.concatenate([*curves, reference(u) if reference else []])
-    panel = Panel(_axis(u, "duty u"), _axis(all_y, "f(u) (deg/s)"), "steady-state velocity f(u)",
-                  width=560, height=300)
-    for curve, t in zip(curves, temps):
-        panel.line(u, curve, _viridis((t - t_lo) / (t_hi - t_lo) if t_hi > t_lo else 0.5), width=1.1)
-    if reference is not None:
-        panel.line(u, reference(u), "#000000", width=1.6, dash=True)
-    key = (f"colour: window oil temperature, {_swatch(0.0)} {t_lo:.0f} °C → {_swatch(1.0)} {t_hi:.0f} °C"
-           if t_hi > t_lo else f"oil temperature {t_lo:.0f} °C")
-    ref_key = "; dashed: the reference's median map" if reference is not None else ""
-    return f'<p class="legend">{key}{ref_key}</p>{_grid([panel], columns=1)}'
+        reference = _static_map({p: ref[p].cast(pl.Float64).median() for p in MAP_PARAMETERS}) if ref.height else None
+        if reference is not None:
+            fig.add_trace(go.Scatter(x=u, y=reference(u), mode="lines", name="reference's median map",
+                                     line=dict(color="#000000", width=1.6, dash="dash")))
+    fig.update_xaxes(title_text="duty u (0–1)")
+    fig.update_yaxes(title_text="steady-state velocity f(u) (deg/s)")
+    return _figure(fig, 380)
 
 
 def _static_map(row: Mapping) -> StaticMap | None:
@@ -569,185 +631,44 @@ def _static_map(row: Mapping) -> StaticMap | None:
 
 def _step_plots(steps: Sequence[StepCurve]) -> str:
     sizes = sorted({s.step_deg for s in steps}, key=lambda v: (abs(v), -v))
-    panels = []
-    for size in sizes:
+    fig = make_subplots(rows=1, cols=len(sizes), subplot_titles=[f"step {size:+g}°" for size in sizes],
+                        horizontal_spacing=0.06)
+    shown: set[str] = set()
+    for col, size in enumerate(sizes, start=1):
         mine = [s for s in steps if s.step_deg == size]
-        t = np.concatenate([s.t_s for s in mine])
-        y = np.concatenate([s.position_deg - s.start_deg for s in mine] + [np.array([0.0, size])])
-        panel = Panel(_axis(t, "time from the step (s)", pad=0.0), _axis(y, "position change (deg)"),
-                      f"step {size:+g}°", width=STEP_PANEL_WIDTH)
-        panel.hline(size, "#000000", dash=True)
-        for s in mine:
-            panel.line(s.t_s, s.position_deg - s.start_deg, CONTROLLER_COLOURS.get(s.controller, "#000"))
-        panels.append(panel)
-    names = sorted({s.controller for s in steps})
-    key = ", ".join(f"{_swatch_colour(CONTROLLER_COLOURS.get(c, '#000'))} {CONTROLLER_NAMES.get(c, c)}"
-                    for c in names)
-    return f'<p class="legend">{key}</p>{_grid(panels, columns=4)}'
+        t_end = max(float(s.t_s[-1]) for s in mine)
+        traces = [go.Scatter(x=[0.0, t_end], y=[size, size], mode="lines", name="the step",
+                             line=dict(color="#000000", width=1, dash="dash"))]
+        traces += [go.Scatter(x=s.t_s, y=s.position_deg - s.start_deg, mode="lines",
+                              name=CONTROLLER_NAMES.get(s.controller, s.controller),
+                              line=dict(color=CONTROLLER_COLOURS.get(s.controller, "#000000"), width=1.3))
+                   for s in mine]
+        for trace in traces:
+            trace.update(legendgroup=trace.name, showlegend=trace.name not in shown)
+            shown.add(trace.name)
+            fig.add_trace(trace, row=1, col=col)
+        fig.update_xaxes(title_text="time from the step (s)", row=1, col=col)
+        fig.update_yaxes(title_text="position change (deg)", row=1, col=col)
+    return _figure(fig, 320)
 
 
 def _margin_plots(designs: pl.DataFrame) -> str:
     per_design = designs.unique(["recording", "t_start_s", "controller", "plant"], keep="first",
                                 maintain_order=True)
-    x, x_axis = _recording_time(per_design)
-    panels = []
-    for column, title in (("gm_db", "gain margin (dB)"), ("pm_deg", "phase margin (deg)")):
+    x, axis = _recording_time(per_design)
+    fig = make_subplots(rows=1, cols=2, horizontal_spacing=0.1)
+    for col, (column, title) in enumerate((("gm_db", "gain margin (dB)"), ("pm_deg", "phase margin (deg)")), start=1):
         y = per_design[column].cast(pl.Float64).fill_null(np.nan).to_numpy()
-        panel = Panel(x_axis, _axis(y[np.isfinite(y)], ""), title)
         for controller, colour in CONTROLLER_COLOURS.items():
             sel = (per_design["controller"] == controller).to_numpy()
-            panel.dots(x[sel], y[sel], colour)
-        panels.append(panel)
-    key = ", ".join(f"{_swatch_colour(c)} {CONTROLLER_NAMES[n]}" for n, c in CONTROLLER_COLOURS.items())
-    return f'<p class="legend">{key}</p>{_grid(panels, columns=2)}'
-
-
-# -- a small SVG plotter --------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Axis:
-    """A plot axis: its data range, tick positions and labels, and title."""
-
-    lo: float
-    hi: float
-    ticks: tuple[float, ...]
-    labels: tuple[str, ...]
-    title: str
-
-
-def _axis(values: np.ndarray, title: str, pad: float = 0.06) -> Axis:
-    """A numeric axis holding every finite value, with round ticks (1, 2 or 5 × 10ⁿ apart)."""
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    lo, hi = (float(v.min()), float(v.max())) if v.size else (0.0, 1.0)
-    if hi - lo <= 1e-12 * max(1.0, abs(lo), abs(hi)):
-        half = max(abs(lo) * 0.05, 1e-3)
-        lo, hi = lo - half, hi + half
-    span = hi - lo
-    lo, hi = lo - pad * span, hi + pad * span
-    raw = (hi - lo) / 5
-    mag = 10.0 ** math.floor(math.log10(raw))
-    step = mag * next(m for m in (1.0, 2.0, 5.0, 10.0) if m * mag >= raw * (1 - 1e-9))
-    first = math.ceil(lo / step - 1e-9) * step
-    ticks = [first + i * step for i in range(int((hi - first) / step + 1e-9) + 1)]
-    decimals = max(0, -math.floor(math.log10(step) + 1e-9))
-    labels = tuple(f"{0.0 if abs(t) < 1e-9 * step else t:.{decimals}f}" for t in ticks)
-    return Axis(lo, hi, tuple(ticks), labels, title)
-
-
-class Panel:
-    """One plot box drawn into SVG elements: dots, bars, lines, bands in data coordinates.
-
-    Everything is clamped to the box, so a wild value or a huge σ bar stays inside its panel.
-    """
-
-    LEFT, RIGHT, TOP, BOTTOM = 56.0, 10.0, 20.0, 36.0
-
-    def __init__(self, x: Axis, y: Axis, title: str, width: float = 330.0, height: float = 200.0):
-        self.x, self.y, self.title = x, y, title
-        self.width, self.height = width, height
-        self._items: list[str] = []
-
-    @property
-    def _box(self) -> tuple[float, float, float, float]:
-        return self.LEFT, self.TOP, self.width - self.RIGHT, self.height - self.BOTTOM
-
-    def px(self, v: np.ndarray) -> np.ndarray:
-        x0, _, x1, _ = self._box
-        return np.clip(x0 + (np.asarray(v, float) - self.x.lo) / (self.x.hi - self.x.lo) * (x1 - x0), x0, x1)
-
-    def py(self, v: np.ndarray) -> np.ndarray:
-        _, y0, _, y1 = self._box
-        return np.clip(y1 - (np.asarray(v, float) - self.y.lo) / (self.y.hi - self.y.lo) * (y1 - y0), y0, y1)
-
-    def dots(self, x: np.ndarray, y: np.ndarray, colour: str, radius: float = 2.4) -> None:
-        ok = np.isfinite(x) & np.isfinite(y)
-        if ok.any():
-            # Zero-length segments with round caps: one element for any number of dots.
-            d = "".join(f"M{a:.1f} {b:.1f}h0" for a, b in zip(self.px(x[ok]), self.py(y[ok])))
-            self._items.append(f'<path class="dots" d="{d}" stroke="{colour}" '
-                               f'stroke-width="{2 * radius:g}" stroke-linecap="round"/>')
-
-    def bars(self, x: np.ndarray, y0: np.ndarray, y1: np.ndarray, colour: str) -> None:
-        ok = np.isfinite(x) & np.isfinite(y0) & np.isfinite(y1) & (y1 > y0)
-        if ok.any():
-            d = "".join(f"M{a:.1f} {b:.1f}V{c:.1f}"
-                        for a, b, c in zip(self.px(x[ok]), self.py(y0[ok]), self.py(y1[ok])))
-            self._items.append(f'<path d="{d}" stroke="{colour}" stroke-opacity="0.4" stroke-width="1.2"/>')
-
-    def line(self, x: np.ndarray, y: np.ndarray, colour: str, width: float = 1.3, dash: bool = False) -> None:
-        ok = np.isfinite(x) & np.isfinite(y)
-        d, pen = [], "M"
-        for a, b, good in zip(self.px(np.where(ok, x, 0)), self.py(np.where(ok, y, 0)), ok):
-            if good:
-                d.append(f"{pen}{a:.1f} {b:.1f}")
-                pen = "L"
-            else:
-                pen = "M"
-        if d:
-            style = ' stroke-dasharray="5 3"' if dash else ""
-            self._items.append(f'<path class="line" d="{"".join(d)}" fill="none" stroke="{colour}" '
-                               f'stroke-width="{width:g}"{style}/>')
-
-    def band(self, y0: float, y1: float, colour: str) -> None:
-        x0, _, x1, _ = self._box
-        top, bottom = float(self.py(y1)), float(self.py(y0))
-        self._items.append(f'<rect x="{x0:.1f}" y="{top:.1f}" width="{x1 - x0:.1f}" '
-                           f'height="{max(bottom - top, 0.5):.1f}" fill="{colour}" fill-opacity="0.2"/>')
-
-    def hline(self, y: float, colour: str, dash: bool = False) -> None:
-        x0, _, x1, _ = self._box
-        v = float(self.py(y))
-        style = ' stroke-dasharray="5 3"' if dash else ""
-        self._items.append(f'<path d="M{x0:.1f} {v:.1f}H{x1:.1f}" stroke="{colour}" stroke-width="1"{style}/>')
-
-    def svg(self) -> str:
-        x0, y0, x1, y1 = self._box
-        out = [(f'<svg class="plot" xmlns="http://www.w3.org/2000/svg" width="{self.width:g}" '
-                f'height="{self.height:g}" viewBox="0 0 {self.width:g} {self.height:g}">'),
-               f'<rect x="{x0}" y="{y0}" width="{x1 - x0:.1f}" height="{y1 - y0:.1f}" fill="#fff" stroke="#999"/>']
-        for t, label in zip(self.x.ticks, self.x.labels):
-            v = float(self.px(t))
-            out.append(f'<path d="M{v:.1f} {y0}V{y1}" stroke="#e6e6e6"/>'
-                       f'<text x="{v:.1f}" y="{y1 + 12:.1f}" text-anchor="middle">{_e(label)}</text>')
-        for t, label in zip(self.y.ticks, self.y.labels):
-            v = float(self.py(t))
-            out.append(f'<path d="M{x0} {v:.1f}H{x1}" stroke="#e6e6e6"/>'
-                       f'<text x="{x0 - 4}" y="{v + 3:.1f}" text-anchor="end">{_e(label)}</text>')
-        out.extend(self._items)
-        out.append(f'<text x="{(x0 + x1) / 2:.1f}" y="{self.height - 6:.1f}" text-anchor="middle">{_e(self.x.title)}</text>')
-        if self.y.title:
-            out.append(f'<text transform="translate(12 {(y0 + y1) / 2:.1f}) rotate(-90)" '
-                       f'text-anchor="middle">{_e(self.y.title)}</text>')
-        out.append(f'<text class="title" x="{x0}" y="{y0 - 6}">{_e(self.title)}</text></svg>')
-        return "".join(out)
-
-
-def _grid(panels: Sequence[Panel], columns: int = 3) -> str:
-    cells = "".join(p.svg() for p in panels)
-    return f'<div class="grid" style="--columns:{columns}">{cells}</div>'
-
-
-_VIRIDIS = ((0.0, (68, 1, 84)), (0.25, (59, 82, 139)), (0.5, (33, 145, 140)), (0.75, (94, 201, 98)),
-            (1.0, (253, 231, 37)))
-
-
-def _viridis(f: float) -> str:
-    """Colour at ``f`` ∈ [0, 1] on (a five-stop approximation of) the viridis scale."""
-    f = min(max(f if math.isfinite(f) else 0.5, 0.0), 1.0)
-    for (f0, c0), (f1, c1) in itertools.pairwise(_VIRIDIS):
-        if f <= f1:
-            w = (f - f0) / (f1 - f0)
-            return "#" + "".join(f"{round(a + w * (b - a)):02x}" for a, b in zip(c0, c1))
-    return "#fde725"
-
-
-def _swatch(f: float) -> str:
-    return _swatch_colour(_viridis(f))
-
-
-def _swatch_colour(colour: str) -> str:
-    return f'<span class="swatch" style="background:{colour}"></span>'
+            if sel.any():
+                fig.add_trace(go.Scatter(x=x[sel], y=y[sel], mode="markers", name=CONTROLLER_NAMES[controller],
+                                         marker=dict(color=colour, size=6), legendgroup=controller,
+                                         showlegend=col == 1), row=1, col=col)
+        fig.update_xaxes(title_text=axis.title, range=[axis.lo, axis.hi], tickvals=list(axis.ticks),
+                         ticktext=list(axis.labels), row=1, col=col)
+        fig.update_yaxes(title_text=title, row=1, col=col)
+    return _figure(fig, 320)
 
 
 # -- helpers ------------------------------------------------------------------------------------
@@ -781,9 +702,6 @@ table { border-collapse: collapse; font-size: 0.85em; margin: 0.5em 0; }
 td, th { border: 1px solid #ddd; padding: 3px 6px; text-align: left; vertical-align: top; }
 th { background: #f4f4f4; } .bad { color: #b00; font-weight: 600; } .good { color: #070; }
 .notes, .legend { font-size: 0.85em; color: #555; } code { background: #f4f4f4; padding: 0 3px; }
-.grid { display: grid; grid-template-columns: repeat(var(--columns), max-content); gap: 4px; }
-svg.plot { font-size: 10px; } svg.plot text.title { font-weight: 600; font-size: 11px; }
-.swatch { display: inline-block; width: 0.9em; height: 0.9em; vertical-align: middle; }
 """
 
 _PAGE = """<!DOCTYPE html>
@@ -792,6 +710,7 @@ _PAGE = """<!DOCTYPE html>
 <meta charset="utf-8">
 <title>{title}</title>
 <style>{style}</style>
+{script}
 </head>
 <body>
 {body}
