@@ -73,19 +73,24 @@ def _fits(recording: str, night: date, started: datetime, drifting: bool) -> pl.
     return frame
 
 
+PID_GAINS, NLI_GAINS, TAU = (0.05, 0.2, 0.001), (12.0, 30.0, 0.05), 100.0
+"""The designs' kp, ki, kd (the PID's in duty per deg, the NLI-PID's per deg/s) and derivative corner (rad/s)."""
+
+
 def _replays(recording: str, started: datetime) -> pl.DataFrame:
     rows = []
     for k in range(WINDOWS):
-        for controller, gm, pm in (("pid", 3.2, 36.0), ("nli_pid", 8.1, 49.5)):
+        for controller, gm, pm, (kp, ki, kd) in (("pid", 3.2, 36.0, PID_GAINS), ("nli_pid", 8.1, 49.5, NLI_GAINS)):
             for step in (10.0, -10.0):
                 rows.append({"recording": recording, "engine_id": "E1", "actuator": "inlet",
                              "t_start_s": 20.0 * k, "t_end_s": 20.0 * k + 100, "controller": controller,
-                             "plant": "model", "step_deg": step, "kp": 0.05, "ki": 0.2, "kd": 0.001,
+                             "plant": "model", "step_deg": step, "kp": kp, "ki": ki, "kd": kd,
+                             "tau": TAU, "aw_gain": 1.0,
                              "gm_db": gm + 0.1 * k, "pm_deg": pm, "wc_rad_s": 20.0, "overshoot_pct": 5.0,
                              "settling_s": 0.4, "rise_s": 0.1, "fit_closed_loop_pct": None})
         rows.append({"recording": recording, "engine_id": "E1", "actuator": "inlet", "t_start_s": 20.0 * k,
                      "t_end_s": 20.0 * k + 100, "controller": "bench_pi", "plant": "model", "step_deg": None,
-                     "kp": 0.02, "ki": 0.04, "kd": 0.0, "gm_db": 11.0, "pm_deg": 50.0, "wc_rad_s": 8.0,
+                     "kp": 0.02, "ki": 0.04, "kd": 0.0, "tau": None, "aw_gain": None, "gm_db": 11.0, "pm_deg": 50.0, "wc_rad_s": 8.0,
                      "overshoot_pct": None, "settling_s": None, "rise_s": None, "fit_closed_loop_pct": 86.0})
     return pl.DataFrame(rows).with_columns(pl.lit(started).alias("started_at"))
 
@@ -168,8 +173,8 @@ def test_alarms_come_first_then_the_recordings_then_the_plots():
 def test_plotly_js_is_inlined_once_and_nothing_is_fetched():
     text = render_report(_data())
     figures = _figures(text)
-    # parameters against time, against oil; tonight's maps; steps; margins
-    assert len(figures) == 5 and len({f["id"] for f in figures}) == 5
+    # parameters against time, against oil; tonight's maps; steps; Bode; margins
+    assert len(figures) == 6 and len({f["id"] for f in figures}) == 6
     scripts = re.findall(r"<script\b[^>]*>", text)
     assert text.count(get_plotlyjs()) == 1 and len(scripts) == 1 + len(figures)
     assert all("src=" not in s for s in scripts) and "<link" not in text and "<img" not in text
@@ -207,6 +212,43 @@ def test_parameter_panels_draw_every_ok_window_and_flag_the_drifting_ones_in_red
     [band] = [t for t in u0 if t.get("fill") == "toself"]
     reference = _data().history.filter(pl.col("recording") == "night1", pl.col("status") == "ok")["u0"]
     assert _values(band["y"]).min() < reference.median() < _values(band["y"]).max()
+
+
+def test_bode_of_each_design_with_its_margins_where_the_loop_crosses():
+    text = render_report(_data())
+    bode = _find(text, "|L| (dB)")
+    # tonight's best window by validation fit: night2's first (88 %)
+    best = _data().history.filter(pl.col("recording") == "night2", pl.col("t_start_s") == 0.0).row(0, named=True)
+    assert "window from 0 s (validation fit 88.0 %)" in text
+    for controller, (kp, ki, kd) in (("PID", PID_GAINS), ("NLI-PID", NLI_GAINS)):
+        mag, phase = (next(t for t in bode["data"] if t["name"] == controller and t.get("yaxis", "y") == axis)
+                      for axis in ("y", "y2"))
+        w = _values(mag["x"])
+        # the loop by hand: K·e^{−sτd}/(s(Ms + 1)) · (kp + ki/s + kd·s/(s/τ + 1)), at the
+        # linear PID's operating duty (halfway to u_hi on the steeper branch), or K = 1 inverted
+        u0, a1, a2, u_hi, u_lo = best["u0"], best["a1"], best["a2"], best["u_hi"], best["u_lo"]
+        s = 1j * w
+        if controller == "PID":
+            up = (a1 * (u_hi - u0) + a2 * (u_hi - u0) ** 2) / (u_hi - u0)
+            down = (best["b1"] * (u0 - u_lo) - best["b2"] * (u0 - u_lo) ** 2) / (u0 - u_lo)
+            assert up >= down
+            gain = a1 + 2 * a2 * (0.5 * (u0 + u_hi) - u0)
+        else:
+            gain = 1.0
+        loop = (gain / (s * (best["M"] * s + 1)) * (kp + ki / s + kd * s / (s / TAU + 1)))
+        # (the delay only turns the phase; its magnitude is 1)
+        assert np.allclose(_values(mag["y"]), 20 * np.log10(np.abs(loop)), atol=1e-6)
+        gm = next(t for t in bode["data"] if t["name"].startswith(f"{controller} gain margin"))
+        pm = next(t for t in bode["data"] if t["name"].startswith(f"{controller} phase margin"))
+        # the marks stand where the drawn curves cross 0 dB and −180°, as long as the margins
+        w_pc, w_gc = _values(gm["x"])[0], _values(pm["x"])[0]
+        ph = _values(phase["y"])
+        assert np.interp(np.log(w_pc), np.log(w), ph) == pytest.approx(-180.0, abs=1.0)
+        assert np.interp(np.log(w_gc), np.log(w), _values(mag["y"])) == pytest.approx(0.0, abs=0.1)
+        gm_db = -np.interp(np.log(w_pc), np.log(w), _values(mag["y"]))
+        assert _values(gm["y"])[0] == pytest.approx(-gm_db, abs=0.1)
+        assert _values(pm["y"])[1] - _values(pm["y"])[0] == pytest.approx(
+            np.interp(np.log(w_gc), np.log(w), ph) + 180.0, abs=1.0)
 
 
 def test_rrd_links_and_how_to_open_them():
@@ -364,6 +406,7 @@ def _chromium(tmp_path, *args: str) -> str:
     return run.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (CI: apt-get install -y chromium)")
 def test_the_report_renders_in_headless_chromium_with_its_figures(tmp_path):
     report = write_report(tmp_path / "report.html", _data())

@@ -37,7 +37,11 @@ from plotly.subplots import make_subplots
 
 from vctlog import ACTUATORS
 from vctlog.atomic import atomic_path
+from vctlog.control.margins import loop_response
+from vctlog.control.pid import PIDGains
+from vctlog.control.tuning import analyse
 from vctlog.model import StaticMap
+from vctlog.viz.windows import window_model
 
 PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
 UNITS = {"u0": "duty", "a1": "deg/s per duty", "a2": "deg/s per duty²", "b1": "deg/s per duty",
@@ -315,6 +319,8 @@ def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now
     if replays.height:
         parts.append("<h3>Designs and margins</h3>")
         parts.append(_margin_table(replays))
+        parts.append(_bode_plot(replays.filter(pl.col("plant") == "model") if "plant" in replays.columns
+                                else replays, now))
         designs = replays.filter(pl.col("controller").is_in(["pid", "nli_pid"]))
         # a trend of margins needs windows to trend over; the table above has the few
         if designs.unique(["recording", "t_start_s"]).height >= MIN_WINDOWS_FOR_PANELS:
@@ -650,6 +656,64 @@ def _step_plots(steps: Sequence[StepCurve]) -> str:
         fig.update_xaxes(title_text="time from the step (s)", row=1, col=col)
         fig.update_yaxes(title_text="position change (deg)", row=1, col=col)
     return _figure(fig, 320)
+
+
+BODE_POINTS = 400
+
+
+def _bode_plot(designs: pl.DataFrame, fits: pl.DataFrame) -> str:
+    """Bode plot of the loop ``C·P`` of each design of one window (tonight's best-fitting window
+    with designs), the exact delay, the margins marked where :mod:`vctlog.control.margins` finds
+    them. The plant is the window's model linearised as the tuning does (the default settings'
+    loop delay and operating duty)."""
+    designed = designs.filter(pl.col("tau").is_not_null()) if "tau" in designs.columns else designs.clear()
+    windows = fits.filter(pl.col("status") == "ok").join(
+        designed.select("recording", "t_start_s").unique(), on=["recording", "t_start_s"], how="semi")
+    if not windows.height:
+        return ""
+    best = windows.sort(["fit_valid_pct", "t_start_s"], descending=[True, False], nulls_last=True).row(0, named=True)
+    model = window_model(best)
+    if model is None:
+        return ""
+    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08)
+    loops = []
+    for controller, colour in CONTROLLER_COLOURS.items():
+        rows = designed.filter((pl.col("recording") == best["recording"]) & (pl.col("t_start_s") == best["t_start_s"])
+                               & (pl.col("controller") == controller))
+        if rows.height:
+            r = rows.row(0, named=True)
+            gains = PIDGains(r["kp"], r["ki"], r["kd"], r["tau"], r.get("aw_gain") or 0.0)
+            loops.append((controller, colour, analyse(controller, model, gains)))
+    if not loops:
+        return ""
+    crossings = [w for *_, d in loops for w in (d.margins.wgc_rad_s, d.margins.wpc_rad_s) if math.isfinite(w)]
+    lo = 0.1 * min(crossings, default=1.0)
+    omega = np.geomspace(lo, max(100 * lo, 3 * max(crossings, default=10.0)), BODE_POINTS)
+    for controller, colour, d in loops:
+        name = CONTROLLER_NAMES[controller]
+        loop = loop_response(d.gains, d.plant, omega, "exact")
+        fig.add_trace(go.Scatter(x=omega, y=20 * np.log10(np.abs(loop)), mode="lines", name=name, legendgroup=name,
+                                 line=dict(color=colour)), row=1, col=1)
+        fig.add_trace(go.Scatter(x=omega, y=np.degrees(np.unwrap(np.angle(loop))), mode="lines", name=name,
+                                 legendgroup=name, showlegend=False, line=dict(color=colour)), row=2, col=1)
+        m = d.margins
+        if math.isfinite(m.gm_db) and math.isfinite(m.wpc_rad_s):
+            fig.add_trace(go.Scatter(x=[m.wpc_rad_s] * 2, y=[-m.gm_db, 0.0], mode="lines+markers",
+                                     name=f"{name} gain margin {m.gm_db:.1f} dB at {m.wpc_rad_s:.3g} rad/s",
+                                     line=dict(color=colour, width=3, dash="dot")), row=1, col=1)
+        if math.isfinite(m.pm_deg) and math.isfinite(m.wgc_rad_s):
+            fig.add_trace(go.Scatter(x=[m.wgc_rad_s] * 2, y=[-180.0, m.pm_deg - 180.0], mode="lines+markers",
+                                     name=f"{name} phase margin {m.pm_deg:.1f}° at {m.wgc_rad_s:.3g} rad/s",
+                                     line=dict(color=colour, width=3, dash="dash")), row=2, col=1)
+    for row, level, title in ((1, 0.0, "|L| (dB)"), (2, -180.0, "phase of L (deg)")):
+        fig.add_trace(go.Scatter(x=[omega[0], omega[-1]], y=[level, level], mode="lines", hoverinfo="skip",
+                                 name="0 dB and −180°", legendgroup="levels", showlegend=row == 1,
+                                 line=dict(color="#000000", width=1, dash="dash")), row=row, col=1)
+        fig.update_xaxes(type="log", title_text="frequency ω (rad/s)", row=row, col=1)
+        fig.update_yaxes(title_text=title, row=row, col=1)
+    return (f"<p class=\"legend\">the loop L = C·P of each design of {_e(best['recording'])}, window from "
+            f"{best['t_start_s']:.0f} s (validation fit {best['fit_valid_pct']:.1f} %), on its model "
+            "linearised with the loop's delay</p>" + _figure(fig, 560))
 
 
 def _margin_plots(designs: pl.DataFrame) -> str:
