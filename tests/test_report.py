@@ -7,6 +7,7 @@ reference, the second with two windows drifting in ``u0`` and ``M``; one recordi
 from __future__ import annotations
 
 import base64
+import dataclasses
 import html
 import json
 import re
@@ -28,10 +29,14 @@ from vctlog.report import (
     ReportData,
     ReportSettings,
     StepCurve,
+    VelocityOverlay,
     _recording_time,
     render_report,
+    velocity_overlays,
     write_report,
 )
+from vctlog.model import T_CTRL
+from vctlog.viz.windows import window_model
 
 WINDOWS = 5
 ALARMED = (3, 4)
@@ -251,6 +256,46 @@ def test_bode_of_each_design_with_its_margins_where_the_loop_crosses():
             np.interp(np.log(w_gc), np.log(w), ph) + 180.0, abs=1.0)
 
 
+TRAIN_FRACTION = 0.7
+
+
+def _overlays() -> tuple[VelocityOverlay, ...]:
+    """Tonight's best and worst inlet window over channels that night2's best window's model made."""
+    tonight = _data().history.filter(pl.col("recording") == "night2")
+    truth = window_model(tonight.filter(pl.col("t_start_s") == 0.0).row(0, named=True))
+    t = np.arange(0.0, 200.0, T_CTRL)
+    duty = 0.5 + 0.12 * np.sin(2 * np.pi * t / 3.0)
+    frame = pl.DataFrame({"t_s": t, "duty": duty, "velocity_deg_s": truth.simulate_velocity(duty),
+                          "position_deg": np.zeros_like(t)})
+    return velocity_overlays(tonight, lambda recording, actuator: frame if actuator == "inlet" else None,
+                             TRAIN_FRACTION)
+
+
+def test_velocity_overlay_of_the_best_and_the_worst_window():
+    best, worst = _overlays()
+    # validation fits 88, 87, 86, 85, 84 at windows from 0, 20, …, 80 s
+    assert (best.rank, best.window.t_start_s, best.fit_valid_pct) == ("best", 0.0, 88.0)
+    assert (worst.rank, worst.window.t_start_s, worst.fit_valid_pct) == ("worst", 80.0, 84.0)
+    # the data were made by the best window's model: it follows them, the drifted worst one does not
+    def misfit(o: VelocityOverlay) -> float:
+        w = o.window
+        return float(np.abs(w.model_velocity_deg_s - w.velocity_deg_s).max() / np.ptp(w.velocity_deg_s))
+    assert misfit(best) < 0.01 and misfit(worst) > 0.1
+    text = render_report(dataclasses.replace(_data(), overlays=_overlays()))
+    figure = _find(text, "velocity (deg/s)")
+    titles = [a["text"] for a in figure["layout"]["annotations"]]
+    assert titles == ["best: night2, 0 s, validation fit 88.0 %", "worst: night2, 80 s, validation fit 84.0 %"]
+    for o, axis in ((best, "x"), (worst, "x2")):
+        traces = {t["name"]: t for t in _traces_on(figure, axis)}
+        assert set(traces) == {"measured (Kalman)", "model", "end of the identification part"}
+        assert np.allclose(_values(traces["measured (Kalman)"]["y"]), o.window.velocity_deg_s)
+        assert np.allclose(_values(traces["model"]["y"]), o.window.model_velocity_deg_s)
+        n = len(o.window.t_s)
+        assert n == round(100.0 / T_CTRL)
+        split = _values(traces["end of the identification part"]["x"])
+        assert split[0] == pytest.approx(o.window.t_start_s + (round(TRAIN_FRACTION * n) - 1) * T_CTRL, abs=1e-9)
+
+
 def test_rrd_links_and_how_to_open_them():
     text = render_report(_data())
     assert '<a href="./night2/night2.rrd">night2.rrd</a>' in text
@@ -409,7 +454,7 @@ def _chromium(tmp_path, *args: str) -> str:
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (CI: apt-get install -y chromium)")
 def test_the_report_renders_in_headless_chromium_with_its_figures(tmp_path):
-    report = write_report(tmp_path / "report.html", _data())
+    report = write_report(tmp_path / "report.html", dataclasses.replace(_data(), overlays=_overlays()))
     text = report.read_text()
     probe = tmp_path / "probe.html"
     probe.write_text(text.replace("<head>", "<head>" + _RECORD, 1).replace("</body>", _MEASURE + "</body>"))

@@ -20,7 +20,7 @@ import hashlib
 import html
 import math
 import shlex
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from functools import lru_cache
@@ -41,7 +41,7 @@ from vctlog.control.margins import loop_response
 from vctlog.control.pid import PIDGains
 from vctlog.control.tuning import analyse
 from vctlog.model import StaticMap
-from vctlog.viz.windows import window_model
+from vctlog.viz.windows import WindowFit, window_fits, window_model
 
 PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
 UNITS = {"u0": "duty", "a1": "deg/s per duty", "a2": "deg/s per duty²", "b1": "deg/s per duty",
@@ -131,6 +131,20 @@ class StepCurve:
 
 
 @dataclass(frozen=True)
+class VelocityOverlay:
+    """Measured against model velocity over one window: tonight's best or worst of one actuator
+    by validation fit."""
+
+    engine_id: str | None
+    actuator: str
+    recording: str
+    rank: str
+    """``best`` or ``worst``."""
+    fit_valid_pct: float
+    window: WindowFit
+
+
+@dataclass(frozen=True)
 class ReportData:
     """Everything the report shows.
 
@@ -144,8 +158,30 @@ class ReportData:
     history: pl.DataFrame
     replays: pl.DataFrame
     steps: tuple[StepCurve, ...] = ()
+    overlays: tuple[VelocityOverlay, ...] = ()
     references: Mapping[str, str] = field(default_factory=dict)
     problems: tuple[str, ...] = ()
+
+
+def velocity_overlays(tonight: pl.DataFrame, actuator_channels: Callable[[str, str], pl.DataFrame | None],
+                      train_fraction: float) -> tuple[VelocityOverlay, ...]:
+    """Per engine and actuator, tonight's ok windows of the highest and the lowest validation fit
+    (``tonight``: tonight's fits rows), each with its model run over it on the actuator's channels
+    (``actuator_channels(recording, actuator)``, None when not at hand) as the identifier split it."""
+    ok = tonight.filter((pl.col("status") == "ok") & pl.col("fit_valid_pct").is_not_null()
+                        & pl.col("fit_valid_pct").is_finite()) if tonight.height else tonight
+    out = []
+    for (engine, actuator), rows in (ok.group_by(["engine_id", "actuator"], maintain_order=True) if ok.height else ()):
+        ordered = rows.sort(["fit_valid_pct", "recording", "t_start_s"], descending=[True, False, False])
+        picks = [("best", ordered.head(1))] + ([("worst", ordered.tail(1))] if ordered.height > 1 else [])
+        for rank, row in picks:
+            frame = actuator_channels(row["recording"][0], actuator)
+            if frame is None:
+                continue
+            [window] = window_fits(frame, row, train_fraction)
+            out.append(VelocityOverlay(engine, actuator, row["recording"][0], rank,
+                                       float(row["fit_valid_pct"][0]), window))
+    return tuple(out)
 
 
 def write_report(path: Path, data: ReportData, settings: ReportSettings = ReportSettings()) -> Path:
@@ -272,13 +308,15 @@ def _actuator_sections(data: ReportData, history: pl.DataFrame, current: pl.Data
             if replays.height:
                 replays = replays.filter((pl.col("actuator") == actuator) & _is(pl.col("engine_id"), engine))
             steps = [s for s in data.steps if s.actuator == actuator and s.engine_id == engine]
-            out.append(_actuator_section(actuator, engine, rows, now, replays, steps,
+            overlays = [o for o in data.overlays if o.actuator == actuator and o.engine_id == engine]
+            out.append(_actuator_section(actuator, engine, rows, now, replays, steps, overlays,
                                          data.references.get(str(engine), ""), settings))
     return out
 
 
 def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now: pl.DataFrame,
-                      replays: pl.DataFrame, steps: list[StepCurve], reference: str,
+                      replays: pl.DataFrame, steps: list[StepCurve], overlays: list[VelocityOverlay],
+                      reference: str,
                       settings: ReportSettings) -> str:
     ok = rows.filter(pl.col("status") == "ok")
     k = settings.band_sigma
@@ -310,6 +348,12 @@ def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now
     if now_ok.height:
         parts.append("<h3>Static maps of tonight's windows</h3>")
         parts.append(_static_map_plot(now_ok, ok))
+    if overlays:
+        parts.append("<h3>Measured and model velocity, tonight's best and worst window</h3>"
+                     "<p class=\"legend\">the model run free over the window on the applied duty, from "
+                     "the measured (Kalman) velocity at its first tick; the dotted line ends the part "
+                     "that identified it, the validation part follows</p>")
+        parts.append(_overlay_plot(overlays))
     if steps:
         s = steps[0]
         parts.append(f"<h3>Replayed step responses</h3><p class=\"legend\">designs tuned on "
@@ -633,6 +677,32 @@ def _static_map(row: Mapping) -> StaticMap | None:
         return StaticMap(*(float(row[p]) for p in MAP_PARAMETERS))
     except (TypeError, ValueError, KeyError):
         return None
+
+
+def _overlay_plot(overlays: Sequence[VelocityOverlay]) -> str:
+    ranked = sorted(overlays, key=lambda o: o.rank != "best")
+    fig = make_subplots(rows=1, cols=len(ranked), horizontal_spacing=0.08, subplot_titles=[
+        f"{o.rank}: {_e(o.recording)}, {o.window.t_start_s:.0f} s, validation fit {o.fit_valid_pct:.1f} %"
+        for o in ranked])
+    for col, o in enumerate(ranked, start=1):
+        w = o.window
+        traces = [go.Scatter(x=w.t_s, y=w.velocity_deg_s, mode="lines", name="measured (Kalman)",
+                             line=dict(color=REF_COLOUR, width=1))]
+        if w.model_velocity_deg_s is not None:
+            traces.append(go.Scatter(x=w.t_s, y=w.model_velocity_deg_s, mode="lines", name="model",
+                                     line=dict(color=OK_COLOUR, width=1.2)))
+        if 0 < w.n_train < len(w.t_s):
+            v = np.concatenate([w.velocity_deg_s, w.model_velocity_deg_s if w.model_velocity_deg_s is not None else []])
+            split = float(w.t_s[w.n_train - 1])
+            traces.append(go.Scatter(x=[split, split], y=[float(v.min()), float(v.max())], mode="lines",
+                                     name="end of the identification part", hoverinfo="skip",
+                                     line=dict(color="#000000", width=1, dash="dot")))
+        for trace in traces:
+            trace.update(legendgroup=trace.name, showlegend=col == 1)
+            fig.add_trace(trace, row=1, col=col)
+        fig.update_xaxes(title_text="recording time (s)", row=1, col=col)
+        fig.update_yaxes(title_text="velocity (deg/s)", row=1, col=col)
+    return _figure(fig, 340)
 
 
 def _step_plots(steps: Sequence[StepCurve]) -> str:
