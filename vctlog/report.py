@@ -518,11 +518,17 @@ COLUMNS = 3
 def _figure(fig: go.Figure, height: int) -> str:
     """The figure as a div that the page's one inline plotly.js draws. Its id is derived from its
     content, so that the same data give the same page."""
-    fig.update_layout(template="plotly_white", height=height, font_size=11,
-                      margin=dict(l=60, r=20, t=40, b=50),
-                      legend=dict(orientation="h", yanchor="bottom", y=1.02, x=0))
-    div_id = "fig-" + hashlib.sha1(fig.to_json().encode()).hexdigest()[:16]
-    return pio.to_html(fig, full_html=False, include_plotlyjs=False, div_id=div_id, config=PLOT_CONFIG)
+    # a white plot with light grid lines, set directly: applying a whole template costs more than
+    # building the figure
+    fig.update_layout(height=height, font_size=11, plot_bgcolor="#ffffff", margin=dict(l=60, r=20, t=70, b=50),
+                      # the legend at the top of the figure, above the panels' own titles
+                      legend=dict(orientation="h", yref="container", y=1.0, yanchor="top", x=0))
+    fig.update_xaxes(gridcolor="#e6e6e6", linecolor="#999999", zeroline=False)
+    fig.update_yaxes(gridcolor="#e6e6e6", linecolor="#999999", zeroline=False)
+    spec = fig.to_dict()
+    div_id = "fig-" + hashlib.sha1(pio.to_json(spec, validate=False).encode()).hexdigest()[:16]
+    return pio.to_html(spec, validate=False, full_html=False, include_plotlyjs=False, div_id=div_id,
+                       config=PLOT_CONFIG)
 
 
 def _parameter_grid(ok: pl.DataFrame, against: str, settings: ReportSettings) -> str:
@@ -649,18 +655,20 @@ def _static_map_plot(now: pl.DataFrame, ok: pl.DataFrame) -> str:
     t_lo, t_hi = (float(np.nanmin(temps)), float(np.nanmax(temps))) if np.isfinite(temps).any() else (0.0, 0.0)
     shade = np.where(np.isfinite(temps), (temps - t_lo) / (t_hi - t_lo), 0.5) if t_hi > t_lo else np.full(len(maps), 0.5)
     colours = sample_colorscale("Viridis", list(shade))
-    fig = go.Figure()
+    traces = []
     for i, ((m, r), colour) in enumerate(zip(maps, colours)):
-        fig.add_trace(go.Scatter(x=u, y=m(u), mode="lines", line=dict(color=colour, width=1.1),
+        traces.append(go.Scatter(x=u, y=m(u), mode="lines", line=dict(color=colour, width=1.1),
                                  name="tonight's windows", legendgroup="windows", showlegend=i == 0,
                                  hovertemplate=f"{_e(r['recording'])} · {r['t_start_s']:.0f} s · "
                                  f"{temps[i]:.0f} °C<br>u %{{x:.3f}}, f %{{y:.1f}} deg/s<extra></extra>"))
     if t_hi > t_lo:
         # an invisible trace that carries the colour bar of the oil temperature
-        fig.add_trace(go.Scatter(x=[u[0]], y=[float(maps[0][0](u[:1])[0])], mode="markers", showlegend=False,
+        traces.append(go.Scatter(x=[u[0]], y=[float(maps[0][0](u[:1])[0])], mode="markers", showlegend=False,
                                  hoverinfo="skip", marker=dict(size=0.1, color=[t_lo], cmin=t_lo, cmax=t_hi,
                                                                colorscale="Viridis", showscale=True,
                                                                colorbar=dict(title="oil (°C)", thickness=12))))
+    # one figure of all the traces at once: adding them one by one revalidates the figure each time
+    fig = go.Figure(data=traces)
     if "drift_reference" in ok.columns:
         ref = ok.filter(pl.col("drift_reference").fill_null(False))
         reference = _static_map({p: ref[p].cast(pl.Float64).median() for p in MAP_PARAMETERS}) if ref.height else None

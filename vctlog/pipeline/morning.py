@@ -8,13 +8,15 @@ report does not depend on where OUT is.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import polars as pl
 
-from vctlog.pipeline.context import DRIFT, FITS, REPLAY, REPLAY_TRACES, BatchContext, rrd_name
-from vctlog.report import RecordingRow, ReportData, StepCurve, write_report
+from vctlog.channels import read_channels
+from vctlog.pipeline.context import CHANNELS, DRIFT, FITS, REPLAY, REPLAY_TRACES, BatchContext, rrd_name
+from vctlog.report import RecordingRow, ReportData, StepCurve, velocity_overlays, write_report
 
 
 def report_inputs(ctx: BatchContext) -> dict[str, Any]:
@@ -106,11 +108,18 @@ def write_morning_report(ctx: BatchContext, target: Path) -> dict[str, Any]:
     drift = ctx.facts_of("drift")
     replays = replay_frame(ctx, history)
     steps = step_curves(ctx, history, replays) if settings.step_responses and ctx.spec.has("replay") else ()
+    overlays = ()
+    if ctx.spec.has("identify") and history.height:
+        tonight = history.filter(pl.col("recording").is_in([o.stem for o in ctx.recordings if "identify" in o.keys]))
+        channels = lru_cache(maxsize=2)(lambda stem: read_channels(ctx.out / stem / CHANNELS))
+        overlays = velocity_overlays(tonight, lambda stem, actuator: channels(stem).actuators.get(actuator),
+                                     ctx.settings("identify").train_fraction)
     data = ReportData(
         recordings=recording_rows(ctx),
         history=history,
         replays=replays,
         steps=steps,
+        overlays=overlays,
         references=drift.get("references", {}),
         problems=tuple(ctx.problems),
     )
