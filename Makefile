@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-fast fixtures bench browser clean
+.PHONY: demo test test-fast fixtures bench browser docs-images clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,11 @@ test-fast: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/python -m vctlog.demo out
+
+# Screenshots of the demo's morning report for docs/report.md.
+docs-images: $(STAMP) browser
+	$(BIN)/python -m vctlog.demo out
+	$(BIN)/python docs/screenshots.py out/report.html docs
 
 # The bundled fixtures, regenerated exactly from their fixed seeds (tests check they still match).
 fixtures: $(STAMP)
