@@ -12,7 +12,7 @@ it zooms and hovers without a server.
     python benchmarks/bench_report.py          (needs matplotlib, altair + vl-convert-python,
                                                plotly and bokeh; the ones missing are skipped)
 
-The baseline is the report's hand-written inline SVG (``baseline``: the same data as SVG
+The baseline is the report's former hand-written inline SVG (``baseline``: the same data as SVG
 paths, no interactivity), built here in a few lines of the same shape.
 
 Measured 2026-12-22 on the 2-core shared machine (matplotlib 3.11, altair 6.4 + vl-convert 1.9,

@@ -3,8 +3,10 @@
 Alarms first, then the recordings (ok, or failed with the reason), then per engine and actuator
 the identified parameters against time and against oil temperature (each window's estimate with
 its ±kσ bar, the engine's reference as a shaded ±kσ band, drifting windows in red), the static
-maps ``f(u)`` of tonight's windows coloured by oil temperature, the replayed step responses of
-the designs on a representative window, and the designs' margins. The figures are Plotly's (zoom, pan, hover on every point): each one a
+maps ``f(u)`` of tonight's windows coloured by oil temperature, measured against model
+velocity over tonight's best and worst window, the replayed step responses of the designs on a
+representative window, the designs' margins, and a Bode plot of their loops with the margins
+marked. The figures are Plotly's (zoom, pan, hover on every point): each one a
 div of JSON, drawn by one copy of plotly.js inlined in the page's head, so that the file opens
 anywhere, offline, with nothing fetched. Of the libraries measured for a night of 20 recordings
 (``benchmarks/bench_report.py``), Plotly built the page fastest; its price is the 4.8 MB of
