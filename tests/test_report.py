@@ -35,6 +35,7 @@ from vctlog.report import (
     velocity_overlays,
     write_report,
 )
+from vctlog.control.tuning import TuningSettings
 from vctlog.model import T_CTRL
 from vctlog.viz.windows import window_model
 
@@ -294,6 +295,21 @@ def test_velocity_overlay_of_the_best_and_the_worst_window():
         assert n == round(100.0 / T_CTRL)
         split = _values(traces["end of the identification part"]["x"])
         assert split[0] == pytest.approx(o.window.t_start_s + (round(TRAIN_FRACTION * n) - 1) * T_CTRL, abs=1e-9)
+
+
+def test_bode_margins_are_of_the_loop_delay_the_designs_were_tuned_for():
+    def margins(data: ReportData) -> dict[str, tuple[float, float]]:
+        bode = _find(render_report(data), "|L| (dB)")
+        return {t["name"].split(" phase")[0]: (_values(t["x"])[0], _values(t["y"])[1] - _values(t["y"])[0])
+                for t in bode["data"] if " phase margin " in t["name"]}
+    default = TuningSettings()
+    slower = dataclasses.replace(default, reading_period_s=default.reading_period_s + 0.01)
+    before, after = margins(_data()), margins(dataclasses.replace(_data(), tuning=slower))
+    for controller in ("PID", "NLI-PID"):
+        (w_gc, pm), (w_gc2, pm2) = before[controller], after[controller]
+        # 5 ms more delay (half the reading period) leaves |L| as it is and turns the phase by ω·5 ms
+        assert w_gc2 == pytest.approx(w_gc, rel=1e-6)
+        assert pm - pm2 == pytest.approx(np.degrees(w_gc * 0.005), rel=1e-3)
 
 
 def test_rrd_links_and_how_to_open_them():

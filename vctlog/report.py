@@ -41,7 +41,7 @@ from vctlog import ACTUATORS
 from vctlog.atomic import atomic_path
 from vctlog.control.margins import loop_response
 from vctlog.control.pid import PIDGains
-from vctlog.control.tuning import analyse
+from vctlog.control.tuning import TuningSettings, analyse
 from vctlog.model import StaticMap
 from vctlog.viz.windows import WindowFit, window_fits, window_model
 
@@ -161,6 +161,8 @@ class ReportData:
     replays: pl.DataFrame
     steps: tuple[StepCurve, ...] = ()
     overlays: tuple[VelocityOverlay, ...] = ()
+    tuning: TuningSettings = field(default_factory=TuningSettings)
+    """The settings the designs were tuned with (their loop's delay), for the Bode plots."""
     references: Mapping[str, str] = field(default_factory=dict)
     problems: tuple[str, ...] = ()
 
@@ -312,14 +314,13 @@ def _actuator_sections(data: ReportData, history: pl.DataFrame, current: pl.Data
             steps = [s for s in data.steps if s.actuator == actuator and s.engine_id == engine]
             overlays = [o for o in data.overlays if o.actuator == actuator and o.engine_id == engine]
             out.append(_actuator_section(actuator, engine, rows, now, replays, steps, overlays,
-                                         data.references.get(str(engine), ""), settings))
+                                         data.references.get(str(engine), ""), data.tuning, settings))
     return out
 
 
 def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now: pl.DataFrame,
                       replays: pl.DataFrame, steps: list[StepCurve], overlays: list[VelocityOverlay],
-                      reference: str,
-                      settings: ReportSettings) -> str:
+                      reference: str, tuning: TuningSettings, settings: ReportSettings) -> str:
     ok = rows.filter(pl.col("status") == "ok")
     k = settings.band_sigma
     parts = [f'<section class="actuator"><h2>{_e(actuator)} · engine {_e(engine or "unknown")}</h2>',
@@ -366,7 +367,7 @@ def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now
         parts.append("<h3>Designs and margins</h3>")
         parts.append(_margin_table(replays))
         parts.append(_bode_plot(replays.filter(pl.col("plant") == "model") if "plant" in replays.columns
-                                else replays, now))
+                                else replays, now, tuning))
         designs = replays.filter(pl.col("controller").is_in(["pid", "nli_pid"]))
         # a trend of margins needs windows to trend over; the table above has the few
         if designs.unique(["recording", "t_start_s"]).height >= MIN_WINDOWS_FOR_PANELS:
@@ -741,11 +742,11 @@ def _step_plots(steps: Sequence[StepCurve]) -> str:
 BODE_POINTS = 400
 
 
-def _bode_plot(designs: pl.DataFrame, fits: pl.DataFrame) -> str:
+def _bode_plot(designs: pl.DataFrame, fits: pl.DataFrame, tuning: TuningSettings) -> str:
     """Bode plot of the loop ``C·P`` of each design of one window (tonight's best-fitting window
     with designs), the exact delay, the margins marked where :mod:`vctlog.control.margins` finds
-    them. The plant is the window's model linearised as the tuning does (the default settings'
-    loop delay and operating duty)."""
+    them. The plant is the window's model linearised as the tuning did (``tuning``: its loop
+    delay and operating duty)."""
     designed = designs.filter(pl.col("tau").is_not_null()) if "tau" in designs.columns else designs.clear()
     windows = fits.filter(pl.col("status") == "ok").join(
         designed.select("recording", "t_start_s").unique(), on=["recording", "t_start_s"], how="semi")
@@ -763,7 +764,7 @@ def _bode_plot(designs: pl.DataFrame, fits: pl.DataFrame) -> str:
         if rows.height:
             r = rows.row(0, named=True)
             gains = PIDGains(r["kp"], r["ki"], r["kd"], r["tau"], r.get("aw_gain") or 0.0)
-            loops.append((controller, colour, analyse(controller, model, gains)))
+            loops.append((controller, colour, analyse(controller, model, gains, tuning)))
     if not loops:
         return ""
     crossings = [w for *_, d in loops for w in (d.margins.wgc_rad_s, d.margins.wpc_rad_s) if math.isfinite(w)]

@@ -15,6 +15,7 @@ from typing import Any
 import polars as pl
 
 from vctlog.channels import read_channels
+from vctlog.control.tuning import TuningSettings
 from vctlog.pipeline.context import CHANNELS, DRIFT, FITS, REPLAY, REPLAY_TRACES, BatchContext, rrd_name
 from vctlog.report import RecordingRow, ReportData, StepCurve, velocity_overlays, write_report
 
@@ -120,6 +121,7 @@ def write_morning_report(ctx: BatchContext, target: Path) -> dict[str, Any]:
         replays=replays,
         steps=steps,
         overlays=overlays,
+        tuning=ctx.settings("replay").loop_tuning if ctx.spec.has("replay") else TuningSettings(),
         references=drift.get("references", {}),
         problems=tuple(ctx.problems),
     )
