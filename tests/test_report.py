@@ -6,6 +6,8 @@ reference, the second with two windows drifting in ``u0`` and ``M``; one recordi
 
 from __future__ import annotations
 
+import base64
+import dataclasses
 import html
 import json
 import re
@@ -18,18 +20,24 @@ from datetime import UTC, date, datetime
 import numpy as np
 import polars as pl
 import pytest
+from plotly.offline import get_plotlyjs
 
 from vctlog.report import (
     PARAMETERS,
+    UNITS,
     RecordingRow,
     ReportData,
     ReportSettings,
     StepCurve,
-    _axis,
+    VelocityOverlay,
     _recording_time,
     render_report,
+    velocity_overlays,
     write_report,
 )
+from vctlog.control.tuning import TuningSettings
+from vctlog.model import T_CTRL
+from vctlog.viz.windows import window_model
 
 WINDOWS = 5
 ALARMED = (3, 4)
@@ -71,19 +79,24 @@ def _fits(recording: str, night: date, started: datetime, drifting: bool) -> pl.
     return frame
 
 
+PID_GAINS, NLI_GAINS, TAU = (0.05, 0.2, 0.001), (12.0, 30.0, 0.05), 100.0
+"""The designs' kp, ki, kd (the PID's in duty per deg, the NLI-PID's per deg/s) and derivative corner (rad/s)."""
+
+
 def _replays(recording: str, started: datetime) -> pl.DataFrame:
     rows = []
     for k in range(WINDOWS):
-        for controller, gm, pm in (("pid", 3.2, 36.0), ("nli_pid", 8.1, 49.5)):
+        for controller, gm, pm, (kp, ki, kd) in (("pid", 3.2, 36.0, PID_GAINS), ("nli_pid", 8.1, 49.5, NLI_GAINS)):
             for step in (10.0, -10.0):
                 rows.append({"recording": recording, "engine_id": "E1", "actuator": "inlet",
                              "t_start_s": 20.0 * k, "t_end_s": 20.0 * k + 100, "controller": controller,
-                             "plant": "model", "step_deg": step, "kp": 0.05, "ki": 0.2, "kd": 0.001,
+                             "plant": "model", "step_deg": step, "kp": kp, "ki": ki, "kd": kd,
+                             "tau": TAU, "aw_gain": 1.0,
                              "gm_db": gm + 0.1 * k, "pm_deg": pm, "wc_rad_s": 20.0, "overshoot_pct": 5.0,
                              "settling_s": 0.4, "rise_s": 0.1, "fit_closed_loop_pct": None})
         rows.append({"recording": recording, "engine_id": "E1", "actuator": "inlet", "t_start_s": 20.0 * k,
                      "t_end_s": 20.0 * k + 100, "controller": "bench_pi", "plant": "model", "step_deg": None,
-                     "kp": 0.02, "ki": 0.04, "kd": 0.0, "gm_db": 11.0, "pm_deg": 50.0, "wc_rad_s": 8.0,
+                     "kp": 0.02, "ki": 0.04, "kd": 0.0, "tau": None, "aw_gain": None, "gm_db": 11.0, "pm_deg": 50.0, "wc_rad_s": 8.0,
                      "overshoot_pct": None, "settling_s": None, "rise_s": None, "fit_closed_loop_pct": 86.0})
     return pl.DataFrame(rows).with_columns(pl.lit(started).alias("started_at"))
 
@@ -113,8 +126,39 @@ def _data(stem: str = "night2") -> ReportData:
                       references={"E1": "first night 2026-03-01"})
 
 
-def _svgs(text: str) -> list[str]:
-    return re.findall(r'<svg class="plot".*?</svg>', text, flags=re.DOTALL)
+def _figures(text: str) -> list[dict]:
+    """Every Plotly figure of the page: its div id, traces and layout, as the page hands them to plotly.js."""
+    decoder = json.JSONDecoder()
+    out = []
+    for m in re.finditer(r'Plotly\.newPlot\(\s*"([^"]+)",\s*', text):
+        data, end = decoder.raw_decode(text, m.end())
+        layout, _ = decoder.raw_decode(text, re.compile(r",\s*").match(text, end).end())
+        out.append({"id": m.group(1), "data": data, "layout": layout})
+    return out
+
+
+def _values(v) -> np.ndarray:
+    """A trace's array as Plotly serialises it: a list, or a typed array (dtype + base64 bytes)."""
+    if isinstance(v, dict):
+        return np.frombuffer(base64.b64decode(v["bdata"]), dtype=np.dtype(v["dtype"]))
+    return np.asarray(v, dtype=float)
+
+
+def _axes(figure: dict) -> dict[str, dict]:
+    return {k: v for k, v in figure["layout"].items() if re.fullmatch(r"[xy]axis\d*", k)}
+
+
+def _axis_titles(figure: dict) -> set[str]:
+    return {a.get("title", {}).get("text", "") for a in _axes(figure).values()}
+
+
+def _find(text: str, axis_title: str) -> dict:
+    return next(f for f in _figures(text) if axis_title in _axis_titles(f))
+
+
+def _traces_on(figure: dict, axis: str) -> list[dict]:
+    """The traces drawn against the x axis ``axis`` (``x``, ``x2``, …)."""
+    return [t for t in figure["data"] if t.get("xaxis", "x") == axis]
 
 
 def test_alarms_come_first_then_the_recordings_then_the_plots():
@@ -132,26 +176,140 @@ def test_alarms_come_first_then_the_recordings_then_the_plots():
     assert "reference: first night 2026-03-01" in text
 
 
-def test_every_plot_is_inline_svg_and_nothing_is_fetched():
+def test_plotly_js_is_inlined_once_and_nothing_is_fetched():
     text = render_report(_data())
-    params = len(PARAMETERS)
-    assert len(_svgs(text)) == 2 * params + 1 + 4 + 2  # against time, oil; maps; steps ±10, ±40; margins
-    assert "<script" not in text and "<link" not in text and "<img" not in text
-    assert re.findall(r'(?:src|href)="(?!\./night2/night2\.rrd)', text) == []
-    assert set(re.findall(r"https?://[^\"' ]+", text)) == {"http://www.w3.org/2000/svg"}
+    figures = _figures(text)
+    # parameters against time, against oil; tonight's maps; steps; Bode; margins
+    assert len(figures) == 6 and len({f["id"] for f in figures}) == 6
+    scripts = re.findall(r"<script\b[^>]*>", text)
+    assert text.count(get_plotlyjs()) == 1 and len(scripts) == 1 + len(figures)
+    assert all("src=" not in s for s in scripts) and "<link" not in text and "<img" not in text
+    assert re.findall(r'(?:src|href)="(?!\./night2/night2\.rrd)', text.replace(get_plotlyjs(), "")) == []
+
+
+def test_every_figure_has_axis_titles_with_units_and_a_legend_when_it_has_several_traces():
+    figures = _figures(render_report(_data()))
+    for f in figures:
+        for name, axis in _axes(f).items():
+            title = axis.get("title", {}).get("text", "")
+            assert re.search(r"\(.+\)", title), (name, title)  # a unit in parentheses
+        names = {t["name"] for t in f["data"] if t.get("showlegend", True) is not False and t.get("name")}
+        if len(f["data"]) > 1:
+            assert len(names) >= 2, f["layout"].get("title")
+    steps = _find(render_report(_data()), "position change (deg)")
+    assert {t["name"] for t in steps["data"]} == {"PID", "NLI-PID", "the step"}
 
 
 def test_parameter_panels_draw_every_ok_window_and_flag_the_drifting_ones_in_red():
     text = render_report(_data())
-    u0_time = next(s for s in _svgs(text) if ">u0 (duty)<" in s)
-    dots = re.findall(r'<path class="dots" d="([^"]*)" stroke="(#[0-9a-f]+)"', u0_time)
-    counts = {colour: d.count("M") for d, colour in dots}
+    time = _find(text, "u0 (duty)")
+    u0_axis = next(k for k, v in _axes(time).items() if v.get("title", {}).get("text") == "u0 (duty)")
+    u0 = _traces_on(time, "x" + u0_axis[5:])
+    counts = {t["name"]: len(_values(t["x"])) for t in u0 if t.get("mode") == "markers"}
     # night1: 4 ok reference windows (grey); night2: 5 ok, 2 of them drifting in u0 (red)
-    assert counts == {"#8c8c8c": 4, "#1f77b4": 3, "#d62728": 2}
-    td = next(s for s in _svgs(text) if ">td_s (s)<" in s)
-    assert "#d62728" not in td  # td_s is not among the drifting parameters
-    # the reference band is drawn (one shaded rect besides the plot box)
-    assert u0_time.count('fill-opacity="0.2"') == 1
+    assert counts == {"reference window": 4, "window ±2σ": 3, "drifting": 2}
+    assert {t["name"]: t["marker"]["color"] for t in u0 if t.get("mode") == "markers"} == {
+        "reference window": "#8c8c8c", "window ±2σ": "#1f77b4", "drifting": "#d62728"}
+    # the ±2σ bars: twice each window's σ (0.002)
+    assert np.allclose(_values(next(t for t in u0 if t["name"] == "window ±2σ")["error_y"]["array"]), 0.004)
+    td_axis = next(k for k, v in _axes(time).items() if v.get("title", {}).get("text") == "td_s (s)")
+    assert "drifting" not in {t["name"] for t in _traces_on(time, "x" + td_axis[5:])}  # td_s does not drift
+    # the reference band is drawn: a filled trace around the reference windows' median
+    [band] = [t for t in u0 if t.get("fill") == "toself"]
+    reference = _data().history.filter(pl.col("recording") == "night1", pl.col("status") == "ok")["u0"]
+    assert _values(band["y"]).min() < reference.median() < _values(band["y"]).max()
+
+
+def test_bode_of_each_design_with_its_margins_where_the_loop_crosses():
+    text = render_report(_data())
+    bode = _find(text, "|L| (dB)")
+    # tonight's best window by validation fit: night2's first (88 %)
+    best = _data().history.filter(pl.col("recording") == "night2", pl.col("t_start_s") == 0.0).row(0, named=True)
+    assert "window from 0 s (validation fit 88.0 %)" in text
+    for controller, (kp, ki, kd) in (("PID", PID_GAINS), ("NLI-PID", NLI_GAINS)):
+        mag, phase = (next(t for t in bode["data"] if t["name"] == controller and t.get("yaxis", "y") == axis)
+                      for axis in ("y", "y2"))
+        w = _values(mag["x"])
+        # the loop by hand: K·e^{−sτd}/(s(Ms + 1)) · (kp + ki/s + kd·s/(s/τ + 1)), at the
+        # linear PID's operating duty (halfway to u_hi on the steeper branch), or K = 1 inverted
+        u0, a1, a2, u_hi, u_lo = best["u0"], best["a1"], best["a2"], best["u_hi"], best["u_lo"]
+        s = 1j * w
+        if controller == "PID":
+            up = (a1 * (u_hi - u0) + a2 * (u_hi - u0) ** 2) / (u_hi - u0)
+            down = (best["b1"] * (u0 - u_lo) - best["b2"] * (u0 - u_lo) ** 2) / (u0 - u_lo)
+            assert up >= down
+            gain = a1 + 2 * a2 * (0.5 * (u0 + u_hi) - u0)
+        else:
+            gain = 1.0
+        loop = (gain / (s * (best["M"] * s + 1)) * (kp + ki / s + kd * s / (s / TAU + 1)))
+        # (the delay only turns the phase; its magnitude is 1)
+        assert np.allclose(_values(mag["y"]), 20 * np.log10(np.abs(loop)), atol=1e-6)
+        gm = next(t for t in bode["data"] if t["name"].startswith(f"{controller} gain margin"))
+        pm = next(t for t in bode["data"] if t["name"].startswith(f"{controller} phase margin"))
+        # the marks stand where the drawn curves cross 0 dB and −180°, as long as the margins
+        w_pc, w_gc = _values(gm["x"])[0], _values(pm["x"])[0]
+        ph = _values(phase["y"])
+        assert np.interp(np.log(w_pc), np.log(w), ph) == pytest.approx(-180.0, abs=1.0)
+        assert np.interp(np.log(w_gc), np.log(w), _values(mag["y"])) == pytest.approx(0.0, abs=0.1)
+        gm_db = -np.interp(np.log(w_pc), np.log(w), _values(mag["y"]))
+        assert _values(gm["y"])[0] == pytest.approx(-gm_db, abs=0.1)
+        assert _values(pm["y"])[1] - _values(pm["y"])[0] == pytest.approx(
+            np.interp(np.log(w_gc), np.log(w), ph) + 180.0, abs=1.0)
+
+
+TRAIN_FRACTION = 0.7
+
+
+def _overlays() -> tuple[VelocityOverlay, ...]:
+    """Tonight's best and worst inlet window over channels that night2's best window's model made."""
+    tonight = _data().history.filter(pl.col("recording") == "night2")
+    truth = window_model(tonight.filter(pl.col("t_start_s") == 0.0).row(0, named=True))
+    t = np.arange(0.0, 200.0, T_CTRL)
+    duty = 0.5 + 0.12 * np.sin(2 * np.pi * t / 3.0)
+    frame = pl.DataFrame({"t_s": t, "duty": duty, "velocity_deg_s": truth.simulate_velocity(duty),
+                          "position_deg": np.zeros_like(t)})
+    return velocity_overlays(tonight, lambda recording, actuator: frame if actuator == "inlet" else None,
+                             TRAIN_FRACTION)
+
+
+def test_velocity_overlay_of_the_best_and_the_worst_window():
+    best, worst = _overlays()
+    # validation fits 88, 87, 86, 85, 84 at windows from 0, 20, …, 80 s
+    assert (best.rank, best.window.t_start_s, best.fit_valid_pct) == ("best", 0.0, 88.0)
+    assert (worst.rank, worst.window.t_start_s, worst.fit_valid_pct) == ("worst", 80.0, 84.0)
+    # the data were made by the best window's model: it follows them, the drifted worst one does not
+    def misfit(o: VelocityOverlay) -> float:
+        w = o.window
+        return float(np.abs(w.model_velocity_deg_s - w.velocity_deg_s).max() / np.ptp(w.velocity_deg_s))
+    assert misfit(best) < 0.01 and misfit(worst) > 0.1
+    text = render_report(dataclasses.replace(_data(), overlays=_overlays()))
+    figure = _find(text, "velocity (deg/s)")
+    titles = [a["text"] for a in figure["layout"]["annotations"]]
+    assert titles == ["best: night2, 0 s, validation fit 88.0 %", "worst: night2, 80 s, validation fit 84.0 %"]
+    for o, axis in ((best, "x"), (worst, "x2")):
+        traces = {t["name"]: t for t in _traces_on(figure, axis)}
+        assert set(traces) == {"measured (Kalman)", "model", "end of the identification part"}
+        assert np.allclose(_values(traces["measured (Kalman)"]["y"]), o.window.velocity_deg_s)
+        assert np.allclose(_values(traces["model"]["y"]), o.window.model_velocity_deg_s)
+        n = len(o.window.t_s)
+        assert n == round(100.0 / T_CTRL)
+        split = _values(traces["end of the identification part"]["x"])
+        assert split[0] == pytest.approx(o.window.t_start_s + (round(TRAIN_FRACTION * n) - 1) * T_CTRL, abs=1e-9)
+
+
+def test_bode_margins_are_of_the_loop_delay_the_designs_were_tuned_for():
+    def margins(data: ReportData) -> dict[str, tuple[float, float]]:
+        bode = _find(render_report(data), "|L| (dB)")
+        return {t["name"].split(" phase")[0]: (_values(t["x"])[0], _values(t["y"])[1] - _values(t["y"])[0])
+                for t in bode["data"] if " phase margin " in t["name"]}
+    default = TuningSettings()
+    slower = dataclasses.replace(default, reading_period_s=default.reading_period_s + 0.01)
+    before, after = margins(_data()), margins(dataclasses.replace(_data(), tuning=slower))
+    for controller in ("PID", "NLI-PID"):
+        (w_gc, pm), (w_gc2, pm2) = before[controller], after[controller]
+        # 5 ms more delay (half the reading period) leaves |L| as it is and turns the phase by ω·5 ms
+        assert w_gc2 == pytest.approx(w_gc, rel=1e-6)
+        assert pm - pm2 == pytest.approx(np.degrees(w_gc * 0.005), rel=1e-3)
 
 
 def test_rrd_links_and_how_to_open_them():
@@ -164,7 +322,7 @@ def test_rrd_links_and_how_to_open_them():
 @pytest.mark.parametrize("stem", ["javascript:alert(1)%2f%2f", "data:text,<b>x</b>",
                                   "a b#c?d", "-rf", "it's"])
 def test_hostile_names_give_relative_links_and_quoted_view_hints(stem):
-    text = render_report(_data(stem=stem))
+    text = render_report(_data(stem=stem)).replace(get_plotlyjs(), "")
     rrd = f"{stem}/{stem}.rrd"
     [href] = re.findall(r'<a href="([^"]*)"', text)
     target = urllib.parse.urlsplit(html.unescape(href))
@@ -185,17 +343,8 @@ def test_render_is_deterministic_and_escapes_names():
 
 def test_an_empty_night_renders():
     text = render_report(ReportData(recordings=(), history=pl.DataFrame(), replays=pl.DataFrame()))
-    assert "no drift alarms; every recording processed" in text and "<svg" not in text
-
-
-def test_axes_hold_their_data_with_round_ticks():
-    axis = _axis(np.array([0.512, 0.547, 0.538]), "u0")
-    assert axis.lo < 0.512 and axis.hi > 0.547
-    assert all(axis.lo <= t <= axis.hi for t in axis.ticks) and 3 <= len(axis.ticks) <= 8
-    steps = np.diff(axis.ticks)
-    assert np.allclose(steps, 0.01) and axis.labels == tuple(f"{t:.2f}" for t in axis.ticks)
-    flat = _axis(np.array([2.0, 2.0]), "")
-    assert flat.lo < 2.0 < flat.hi
+    assert "no drift alarms; every recording processed" in text
+    assert _figures(text) == [] and "<script" not in text  # no figure, no plotly.js
 
 
 def test_identification_quality_per_recording_tonight():
@@ -237,16 +386,20 @@ def test_panels_only_where_there_is_data():
     one = data.history.filter((pl.col("recording") == "night2") & (pl.col("t_start_s") == 0.0))
     text = render_report(ReportData(recordings=data.recordings[:1], history=one, replays=pl.DataFrame()))
     assert "too few windows for plots" in text
-    assert [">steady-state velocity f(u)<" in svg for svg in _svgs(text)] == [True]  # tonight's map only
+    [only] = _figures(text)  # tonight's map only
+    assert "steady-state velocity f(u) (deg/s)" in _axis_titles(only)
     # td_s never estimated, one oil temperature: no td_s panel, nothing against the oil temperature
     flat = data.history.with_columns(pl.lit(None, dtype=pl.Float64).alias("td_s"), pl.lit(80.0).alias("oil_temp_c"))
     text = render_report(ReportData(recordings=data.recordings, history=flat, replays=pl.DataFrame()))
-    assert ">td_s (s)<" not in text and "against oil temperature" not in text
-    assert len(_svgs(text)) == len(PARAMETERS) - 1 + 1  # against time; tonight's maps
+    assert "against oil temperature" not in text
+    grid, maps = _figures(text)
+    titles = _axis_titles(grid)
+    assert "td_s (s)" not in titles and {f"{p} ({u})" for p, u in UNITS.items() if p != "td_s"} <= titles
     # designs of one window: their margins in the table, no trend panels of two dots
     first = data.replays.filter(pl.col("t_start_s") == data.replays["t_start_s"].min())
     text = render_report(ReportData(recordings=data.recordings, history=data.history, replays=first))
-    assert "<th>gain margin (dB)</th>" in text and ">gain margin (dB)<" not in "".join(_svgs(text))
+    assert "<th>gain margin (dB)</th>" in text
+    assert not any("gain margin (dB)" in _axis_titles(f) for f in _figures(text))
 
 
 def test_recording_time_puts_recordings_back_to_back_and_each_night_on_its_own_stretch():
@@ -280,20 +433,29 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--no-first-run")
 
-# Measures what the browser laid out: every plot's box and how many shapes it painted.
+# Records every error (script errors and console.error) from the start of the page, then
+# measures what the browser drew: every figure's box, its plotted traces and axis titles.
+_RECORD = """<script>
+window.__errors = [];
+addEventListener("error", e => __errors.push(String(e.message)));
+const __consoleError = console.error;
+console.error = (...a) => { __errors.push(a.join(" ")); __consoleError(...a); };
+</script>"""
 _MEASURE = """<script>
-addEventListener("load", () => {
-  const plots = [...document.querySelectorAll("svg.plot")].map(s => {
-    const r = s.getBoundingClientRect();
-    return {w: r.width, h: r.height, x: r.x, y: r.y + scrollY,
-            shapes: s.querySelectorAll("path, rect").length,
-            data: s.querySelectorAll("path.dots, path.line").length};
+addEventListener("load", () => setTimeout(() => {
+  const plots = [...document.querySelectorAll(".plotly-graph-div")].map(d => {
+    const r = d.getBoundingClientRect();
+    return {id: d.id, w: r.width, h: r.height, x: r.x, y: r.y + scrollY,
+            traces: d.querySelectorAll(".scatterlayer .trace").length,
+            titles: [...d.querySelectorAll("text")].filter(t => /^[xy]\\d*title$/.test(t.getAttribute("class")))
+                                                  .map(t => t.textContent),
+            legend: d.querySelectorAll(".legend .traces").length};
   });
   const out = document.createElement("pre");
   out.id = "measured";
-  out.textContent = JSON.stringify({plots, right: document.body.getBoundingClientRect().right});
+  out.textContent = JSON.stringify({plots, errors: __errors, right: document.body.getBoundingClientRect().right});
   document.body.append(out);
-});
+}, 500));
 </script>"""
 
 
@@ -305,29 +467,39 @@ def _chromium(tmp_path, *args: str) -> str:
     return run.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (CI: apt-get install -y chromium)")
-def test_the_report_renders_in_headless_chromium_with_its_plots(tmp_path):
-    report = write_report(tmp_path / "report.html", _data())
+def test_the_report_renders_in_headless_chromium_with_its_figures(tmp_path):
+    report = write_report(tmp_path / "report.html", dataclasses.replace(_data(), overlays=_overlays()))
+    text = report.read_text()
     probe = tmp_path / "probe.html"
-    probe.write_text(report.read_text().replace("</body>", _MEASURE + "</body>"))
+    probe.write_text(text.replace("<head>", "<head>" + _RECORD, 1).replace("</body>", _MEASURE + "</body>"))
     window = "--window-size=1200,1400"
-    dom = _chromium(tmp_path, window, "--dump-dom", probe.as_uri())
-    measured = json.loads(re.search(r'<pre id="measured">(.*?)</pre>', dom, flags=re.DOTALL).group(1))
+    dom = _chromium(tmp_path, window, "--virtual-time-budget=10000", "--dump-dom", probe.as_uri())
+    measured = json.loads(html.unescape(re.search(r'<pre id="measured">(.*?)</pre>', dom, flags=re.DOTALL).group(1)))
+    assert measured["errors"] == []
     plots = measured["plots"]
-    assert len(plots) == len(_svgs(report.read_text()))
+    figures = {f["id"]: f for f in _figures(text)}
+    assert [p["id"] for p in plots] == list(figures)
     for p in plots:
-        assert p["w"] > 150 and p["h"] > 100 and p["shapes"] > 5 and p["data"] >= 1
+        figure = figures[p["id"]]
+        assert p["w"] > 300 and p["h"] > 200
         assert p["x"] + p["w"] <= measured["right"] + 1  # none sticks out of the page's column
+        assert p["traces"] == len(figure["data"])  # every trace drawn
+        assert set(p["titles"]) == _axis_titles(figure) and all(p["titles"])
+        legend = {t["name"] for t in figure["data"] if t.get("showlegend", True) is not False}
+        assert p["legend"] == (len(legend) if len(figure["data"]) > 1 else 0)
     assert "Alarms" in dom and "night2.rrd" in dom
 
-    # and it paints: the first plot's box holds the blue of its dots and the grey of its band
+    # and it paints: the first figure's box holds the blue of its windows
     from PIL import Image
 
     shot = tmp_path / "shot.png"
-    _chromium(tmp_path, window, f"--screenshot={shot}", "--hide-scrollbars", probe.as_uri())
+    _chromium(tmp_path, window, "--virtual-time-budget=10000", f"--screenshot={shot}", "--hide-scrollbars",
+              probe.as_uri())
     image = np.asarray(Image.open(shot).convert("RGB")).astype(int)
     first = plots[0]
     box = image[int(first["y"]):int(first["y"] + first["h"]), int(first["x"]):int(first["x"] + first["w"])]
-    assert box.size and (box != 255).any(axis=2).mean() > 0.05
+    assert box.size and (box != 255).any(axis=2).mean() > 0.02
     blue = (np.abs(box - np.array([0x1f, 0x77, 0xb4])).sum(axis=2) < 60).sum()
     assert blue > 20
