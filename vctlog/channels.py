@@ -56,7 +56,7 @@ TOPIC_EXHAUST = "/vct/exhaust"
 TOPIC_ENGINE = "/engine"
 TOPIC_CRANK = "/crank/events"
 VCT_TOPICS = {"inlet": TOPIC_INLET, "exhaust": TOPIC_EXHAUST}
-"""Actuator name → its topic, in CONTRACT order."""
+"""Actuator name → its topic, inlet first."""
 
 SCHEMA_FILES = {
     TOPIC_INLET: "vctlog.VctState.v1.json",

@@ -14,7 +14,7 @@ REF_CHANNELS = tuple(f"{p}_ref_deg" for p in ACTUATORS.values())
 DUTY_CHANNELS = tuple(f"{p}_duty" for p in ACTUATORS.values())
 
 CTRL_CHANNELS: tuple[str, ...] = REF_CHANNELS + DUTY_CHANNELS + CTRL_COLUMNS[1:]
-"""Ctrl-raster channels besides ``time_s``, in output column order (the CONTRACT's order)."""
+"""Ctrl-raster channels besides ``time_s``, in output column order (the order of docs/formats.md)."""
 
 ACTUATOR_CHANNELS = {
     a: actuator_columns(a)["crank"] + actuator_columns(a)["ctrl"] for a in ACTUATORS

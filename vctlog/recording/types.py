@@ -73,7 +73,7 @@ class Recording:
 
     @property
     def actuators(self) -> tuple[str, ...]:
-        """The actuators this recording holds, in CONTRACT order (inlet, exhaust)."""
+        """The actuators this recording holds, inlet first, then exhaust."""
         return tuple(
             a for a in ACTUATORS if all(c in self.crank.columns for c in actuator_columns(a)["crank"])
         )

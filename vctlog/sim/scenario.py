@@ -89,7 +89,7 @@ class SimConfig:
 
 @dataclass(frozen=True)
 class ActuatorTruth:
-    """What the simulator knows about one actuator (CONTRACT §1 truth)."""
+    """What the simulator knows about one actuator (the truth written beside a simulated recording)."""
 
     transport_delay_s: float
     """Pure delay from the logged duty to the valve (s)."""

@@ -1,8 +1,8 @@
 """The tables a recording's ``.rrd`` is made from, checked before anything is logged.
 
-- channels: :class:`vctlog.channels.Channels` (CONTRACT §2), as read back from ``channels.mcap``;
-- fits: the fits table (CONTRACT §3), one row per (actuator, window) of this recording;
-- replay: the replay table (CONTRACT §3), one row per (actuator, window, controller, plant, step);
+- channels: :class:`vctlog.channels.Channels`, as read back from ``channels.mcap``;
+- fits: the fits table (docs/formats.md), one row per (actuator, window) of this recording;
+- replay: the replay table (docs/formats.md), one row per (actuator, window, controller, plant, step);
 - replay traces: the time series behind the replay table, one row per sample (below).
 
 **Replay traces** (a polars frame; extra columns are ignored, other dtypes are cast):

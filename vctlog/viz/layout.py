@@ -59,7 +59,7 @@ class ActuatorLayout:
 
 @dataclass(frozen=True)
 class Layout:
-    """What is logged of one recording: its actuators (in CONTRACT order) and the ``/engine``
+    """What is logged of one recording: its actuators (inlet first) and the ``/engine``
     frame columns present."""
 
     actuators: tuple[ActuatorLayout, ...]

@@ -143,7 +143,7 @@ def log_recording(
     """Log one recording to ``sink`` and return the layout of what was logged.
 
     ``channels``: the recording's channels (:func:`vctlog.channels.read_channels`); ``fits``,
-    ``replay``: its fits and replay tables (CONTRACT §3) or None; ``replay_traces``: the replay
+    ``replay``: its fits and replay tables (docs/formats.md) or None; ``replay_traces``: the replay
     time series (:mod:`vctlog.viz.inputs`) or None. ``name``: shown in the viewer (default: the
     source file's stem). Tables are checked before anything is written (``ValueError``).
     A live viewer that cannot be reached, or does not take the data within a minute, raises

@@ -1,6 +1,6 @@
 """What the plots show of each identified window: its data, its model's response, its map.
 
-Pure numerics on the fits table (CONTRACT §3) and an actuator's channels; no Rerun here.
+Pure numerics on the fits table (docs/formats.md) and an actuator's channels; no Rerun here.
 """
 
 from __future__ import annotations
