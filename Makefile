@@ -37,7 +37,9 @@ docs-images: $(STAMP) browser
 fixtures: $(STAMP)
 	$(BIN)/python -m vctlog.fixtures fixtures
 
+# benchmarks/bench_report.py compares plotting libraries the package itself does not need.
 bench: $(STAMP)
+	$(BIN)/python -m pip install -q -e '.[dev,bench]'
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
 
 clean:
