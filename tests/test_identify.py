@@ -38,7 +38,7 @@ from vctlog.identify.delay import estimate_delay
 from vctlog.identify.drift import window_overlaps
 from vctlog.identify.errors import FitFailed
 from vctlog.identify.separable import QUADRATIC, OEProblem
-from vctlog.identify.uncertainty import sandwich_covariance
+from vctlog.identify.uncertainty import ParameterCovariance, sandwich_covariance
 from vctlog.model import ActuatorModel, StaticMap
 
 NAMES = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M")
@@ -499,3 +499,13 @@ def test_fit_on_readings_recovers_structure_exact_data(seed):
     assert abs(m.f.u0 - TRUE_MAP.u0) < 0.002
     assert map_error_pct(m.f, TRUE_MAP, data.frame["duty"].to_numpy()) <= 0.5
     assert truth_fit_pct(m, data, start=int(0.8 * data.frame.height)) >= 99.0
+
+
+def test_a_parameter_estimated_apart_joins_the_covariance_uncorrelated():
+    cov = ParameterCovariance(("a1", "M"), np.array([250.0, 0.04]), np.array([[4.0, 0.01], [0.01, 1e-6]]),
+                              1.0, 1.0, 100)
+    both = cov.with_independent("u0", 0.47, 0.002)
+    assert both.names == ("u0", "a1", "M")
+    np.testing.assert_allclose(both.values, [0.47, 250.0, 0.04])
+    np.testing.assert_allclose(both.covariance, [[4e-6, 0, 0], [0, 4.0, 0.01], [0, 0.01, 1e-6]])
+    assert both.std_of("u0") == pytest.approx(0.002, rel=1e-12)

@@ -185,7 +185,8 @@ def _physics_scores(sim, channels, actuator: str, row: dict) -> dict:
 def test_physics_hot_steps_meet_the_floors(recordings, actuator):
     """Delay within ±1 sample of the effective delay, null within ±0.005, map error ≤ 8 %,
     truth fit ≥ 80 %. Measured at seed 0 (inlet/exhaust): dead time −0.18/+0.30 samples,
-    null +0.0018/+0.0030, map error 2.0 %/3.8 %, truth fit 88.3 %/82.8 %.
+    null +0.0001/+0.0020 (+0.0018/+0.0030 on the fitted null alone, before it was combined
+    with the rest duty), map error 2.1 %/3.8 %, truth fit 88.2 %/82.8 %.
 
     The truth's ``effective_delay_s`` is the dead time of a first-order-plus-dead-time fit to
     the phaser's velocity step response, a continuous-time figure, so the identified model's
@@ -231,22 +232,17 @@ def test_physics_speed_sweep_meets_the_hot_steps_floors(recordings, actuator):
 
 # -- warm-up: the null duty moves with the oil temperature --------------------------------------
 
-SWEEP_NULL = ("1000 → 3000 rpm: one inlet window not ok and the null error RMS 0.0056/0.0058 above "
-              "the spread of the null itself (0.0045/0.0049): no better than a constant")
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("speed", [
-    "constant",
-    pytest.param("sweep", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=SWEEP_NULL)),
-])
+@pytest.mark.parametrize("speed", ["constant", "sweep"])
 def test_null_duty_is_tracked_through_a_warm_up(recordings, speed):
     """Oil 20 → 90 °C over 15 minutes (the null rises by ~0.02): the windows' u0 against the
     truth's null averaged over each window, RMS ≤ 0.008 and at most 0.9× the null's own
     standard deviation over the windows (the RMS of the best constant: a fit that does not
     track the null cannot pass). Measured (inlet/exhaust, 17 windows every 50 s): RMS
-    0.0059/0.0041 against 0.0071/0.0059 at 1500 rpm (mean error −0.0023/−0.0021), worst window
-    0.010; in the sweep see ``SWEEP_NULL``."""
+    0.0031/0.0032 against 0.0071/0.0059 at 1500 rpm, worst window 0.0094; in the 1000 → 3000 rpm
+    sweep 0.0024/0.0035 against 0.0052/0.0049, worst 0.0089. Before the fitted null was
+    combined with the rest duty it was 0.0059/0.0041 and, in the sweep, 0.0056/0.0058 with one
+    inlet window not ok — no better than a constant."""
     sim, channels = recordings("physics", speed, scenario="warmup", duration_s=900.0)
     for actuator in ("inlet", "exhaust"):
         truth = sim.truth.actuators[actuator]

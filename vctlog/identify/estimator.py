@@ -17,7 +17,10 @@ one window of channels into a :class:`FitResult`:
    (:mod:`vctlog.identify.readings`) — the delay searched again around the velocity fit's,
    each candidate started from its optimum; a warm start goes to the readings directly. The
    Kalman velocity's smoothing otherwise leaves the delay a sample short and ``M`` long.
-   Steps 6–8 then work on the readings;
+   Steps 6–8 then work on the readings. The fitted null is then combined with the duty the
+   loop rests at, a measurement of the null that does not depend on the map's shape, and the
+   fit repeated with the null held there when that moves it (the note says when the two
+   disagree: the map's shape around the null is not (7)'s);
 6. saturation limits the duty never clearly reached are pinned to the observed duty range
    and reported without σ;
 7. one-σ of every estimated parameter (:mod:`vctlog.identify.uncertainty`), of the delay from
@@ -308,11 +311,27 @@ class ActuatorIdentifier:
                 best, profile = self._delay_search(on_readings, QUADRATIC, best.td, 1, best.outer,
                                                    ranges, fixed_lo, fixed_hi)
         final = on_velocity if on_readings is None else on_readings
-
-        # saturation limits: identified only with clear evidence
         resid = final.residual(best.model)
         lag = final.hac_lag(s.hac_lag_s)
         noise_var = float(resid @ resid) / max(best.n - 8, 1) * long_run_factor(resid, lag)
+
+        # the null: the map's fitted u0 combined with the duty the loop rests at, a measurement
+        # of the null that does not rely on the map's shape
+        null = self._null_from_rest(final, best, report, ranges, fixed_lo, fixed_hi, noise_var)
+        if null is not None:
+            ranges = ((null.u0, null.u0), lo_rng, hi_rng)
+            x_pin = final.problem(best.td, QUADRATIC, fixed_lo, fixed_hi).pack(
+                null.u0, best.model.M, best.model.f.u_lo, best.model.f.u_hi)
+            best, profile = self._delay_search(final, QUADRATIC, best.td, 1, x_pin, ranges,
+                                               fixed_lo, fixed_hi)
+            if null.z > s.null_consistency_z:
+                notes.append(f"the map's branches put the null at {null.u0_fit:.4f}, {null.z:.1f}σ from the "
+                             f"duty the loop rests at ({report.rest_duty:.4f} ± {report.rest_duty_std:.4f}): "
+                             f"(7) does not describe this map's shape around the null")
+            resid = final.residual(best.model)
+            noise_var = float(resid @ resid) / max(best.n - 7, 1) * long_run_factor(resid, lag)
+
+        # saturation limits: identified only with clear evidence
         problem = final.problem(best.td, QUADRATIC, fixed_lo, fixed_hi)
         pin_lo, pin_hi = fixed_lo, fixed_hi
         for which, observed in (("u_lo", dmin), ("u_hi", dmax)):
@@ -349,8 +368,11 @@ class ActuatorIdentifier:
 
         # uncertainty
         names = tuple(n for i, n in enumerate(bound_fixed) if i not in held)
-        names = ("u0", *names, *(("u_lo",) if lo_id else ()), *(("u_hi",) if hi_id else ()), "M")
+        names = (*(("u0",) if null is None else ()), *names, *(("u_lo",) if lo_id else ()),
+                 *(("u_hi",) if hi_id else ()), "M")
         cov = final.covariance(model, names, lag)
+        if null is not None:
+            cov = cov.with_independent("u0", null.u0, null.std)
         td_std = _delay_std(profile, best.td, noise_var) * data.T
 
         # linear model of the same structure: a yardstick for the map, scored on the velocity
@@ -380,6 +402,41 @@ class ActuatorIdentifier:
             (dmin, dmax), (lo_id, hi_id), report,
             0 if on_readings is None else on_readings.data.n_fit,
         )
+
+    def _null_from_rest(self, problems: _Problems, best: OEFit, report: ExcitationReport, ranges,
+                        fixed_lo, fixed_hi, noise_var: float) -> _Null | None:
+        """The null as the inverse-variance mean of the fitted ``u0`` and the loop's rest duty,
+        or None when that moves ``u0`` by less than a quarter of its σ (or there is no rest
+        duty's σ, or ``null_consistency_z`` is None).
+
+        The rest duty measures the null without the map's shape; the fitted ``u0`` is where
+        the map's two quadratic branches meet, and when their shape does not match the
+        phaser's (a map flat or kinked at the null, an underlapped spool) the fit trades the
+        null for the far branches, where the velocities are large — with a cost that hardly
+        changes. The fitted ``u0``'s σ is taken from that cost, holding ``u0`` at the rest
+        duty (the profile likelihood: ``Δχ² = (Δu0/σ)²``), which costs one fit at the best
+        delay; the linearised σ is optimistic along such a valley.
+        """
+        s = self.settings
+        rest, rest_std = report.rest_duty, report.rest_duty_std
+        u0_rng = ranges[0]
+        if s.null_consistency_z is None or not np.isfinite(rest_std) or not u0_rng[0] <= rest <= u0_rng[1]:
+            return None
+        f = best.model.f
+        problem = problems.problem(best.td, QUADRATIC, fixed_lo, fixed_hi)
+        lb, ub = problem.bounds((rest, rest), *ranges[1:])
+        held = problem.optimise(problem.pack(rest, best.model.M, f.u_lo, f.u_hi), lb, ub)
+        dchi2 = (held.ssr - best.ssr) / noise_var
+        if dchi2 <= 0.0:
+            # no worse at the rest duty: the data do not tell the two apart, take the direct one
+            return _Null(rest, rest_std, f.u0, 0.0)
+        var_fit = (f.u0 - rest) ** 2 / dchi2
+        w = rest_std ** 2 / (var_fit + rest_std ** 2)
+        u0 = rest + w * (f.u0 - rest)
+        std = float(np.sqrt(w * var_fit))
+        if abs(u0 - f.u0) < 0.25 * std:
+            return None
+        return _Null(float(u0), std, f.u0, float(abs(f.u0 - rest) / np.sqrt(var_fit + rest_std ** 2)))
 
     def _start(self, problems: _Problems, td: int, warm: ActuatorModel | None, ranges, fixed_lo,
                fixed_hi, u_fit: np.ndarray) -> np.ndarray:
@@ -421,9 +478,15 @@ class ActuatorIdentifier:
 
         Each delay is fitted from the best outer parameters found so far, M shifted by the delay
         change (see below). Returns the best fit and the cost profile ``{td: SSR}``.
+
+        A fit at one delay can stall in a local minimum of the output-error cost (on a map
+        flat at the null the null hardly moves the cost), and then looks worse than its
+        neighbour although it is not: the best delay's neighbours are therefore fitted again
+        from the best delay's optimum until neither improves on it.
         """
         s = self.settings
         fits: dict[int, OEFit] = {}
+        origin: dict[int, int] = {}  # the delay whose optimum each fit started from
         x_best, td_best = x0, td0
 
         def run(td: int) -> None:
@@ -434,7 +497,10 @@ class ActuatorIdentifier:
             # delay + time constant is what the data pin, so start from the same sum.
             u0, M, lo, hi = problem.unpack(x_best)
             M = max(M + (td_best - td) * problem.data.T, 0.5 * M)
-            fits[td] = problem.optimise(problem.pack(u0, M, lo, hi), lb, ub)
+            fit = problem.optimise(problem.pack(u0, M, lo, hi), lb, ub)
+            origin[td] = td_best
+            if td not in fits or fit.ssr < fits[td].ssr:
+                fits[td] = fit
             if fits[td].ssr <= min(f.ssr for f in fits.values()):
                 x_best, td_best = fits[td].outer, td
 
@@ -445,13 +511,25 @@ class ActuatorIdentifier:
                     run(td)
         while True:
             best_td = min(fits, key=lambda t: fits[t].ssr)
-            nxt = [t for t in (best_td - 1, best_td + 1) if 0 <= t <= s.max_delay_steps and t not in fits]
+            nxt = [t for t in (best_td - 1, best_td + 1)
+                   if 0 <= t <= s.max_delay_steps and (t not in fits or origin[t] != best_td)]
             if not nxt:
                 break
             for t in nxt:
                 run(t)
         best_td = min(fits, key=lambda t: fits[t].ssr)
         return fits[best_td], {t: f.ssr for t, f in fits.items()}
+
+
+@dataclass(frozen=True)
+class _Null:
+    """The null combined from the map fit and the rest duty: its value and σ, the fitted
+    ``u0`` it replaces, and how many σ of their difference the two lay apart."""
+
+    u0: float
+    std: float
+    u0_fit: float
+    z: float
 
 
 def _delay_std(profile: dict[int, float], td: int, noise_var: float) -> float:

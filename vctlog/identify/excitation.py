@@ -22,7 +22,8 @@ class ExcitationReport:
     ``stop_fraction``: share at an end stop; ``reference_span_deg``: 1st–99th percentile span
     of the reference; ``velocity_snr``: 99th percentile of |velocity| over the noise level;
     ``duty_range``: min and max applied duty on usable samples; ``rest_duty``: median duty
-    where the actuator rests (the null duty's initial value).
+    where the actuator rests (the null duty's initial value); ``rest_duty_std``: its standard
+    error from the scatter between separate rests (NaN with fewer than three).
     """
 
     identifiable: bool
@@ -33,6 +34,7 @@ class ExcitationReport:
     velocity_snr: float
     duty_range: tuple[float, float]
     rest_duty: float
+    rest_duty_std: float = float("nan")
 
 
 def velocity_noise_level(velocity: np.ndarray, velocity_std: np.ndarray) -> float:
@@ -79,6 +81,7 @@ def check_excitation(
     duty_range = (float(u.min()), float(u.max())) if u.size else (float("nan"), float("nan"))
     calm = np.abs(v) < max(2.0 * noise, 1e-9) if np.isfinite(noise) else np.zeros(len(v), bool)
     rest = float(np.median(u[calm])) if calm.sum() > 10 else (float(np.median(u)) if u.size else float("nan"))
+    rest_std = _rest_duty_std(u, calm)
 
     reasons = []
     if usable_fraction < min_usable_fraction:
@@ -96,7 +99,20 @@ def check_excitation(
             side = "above" if above < below else "below"
             reasons.append(f"duty hardly ever {side} its rest value {rest:.3f}: one branch of the map unseen")
     return ExcitationReport(not reasons, "; ".join(reasons), usable_fraction, stop_fraction, span, snr,
-                            duty_range, rest)
+                            duty_range, rest, rest_std)
+
+
+def _rest_duty_std(u: np.ndarray, calm: np.ndarray, min_samples: int = 5) -> float:
+    """Standard error of the rest duty: the robust scatter of the median duty of each rest
+    (a calm stretch of at least ``min_samples``) over √(number of rests). Within one rest the
+    loop's duty is strongly autocorrelated, so the rests, not the samples, are the independent
+    measurements of the null."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], calm.astype(np.int8), [0]))))
+    rests = [float(np.median(u[a:b])) for a, b in zip(edges[::2], edges[1::2]) if b - a >= min_samples]
+    if len(rests) < 3:
+        return float("nan")
+    r = np.asarray(rests)
+    return float(1.4826 * np.median(np.abs(r - np.median(r))) / np.sqrt(len(r)))
 
 
 def limit_evidence(problem: OEProblem, fit: OEFit, which: str, observed: float,

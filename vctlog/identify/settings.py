@@ -32,6 +32,10 @@ class IdentifySettings:
     null_halfwidth: float = 0.1
     """The null duty is searched within ± this of the duty where the loop rests; the saturation
     limits lie beyond that band."""
+    null_consistency_z: float | None = 3.0
+    """The null is the inverse-variance mean of the fitted ``u0`` and the duty the loop rests
+    at; when the two lie further apart than this many σ of their difference, the fit's note
+    says that the map's shape around the null is not (7)'s. None: the fitted ``u0`` alone."""
     stop_tolerance_deg: float = 0.5
     stop_release_s: float = 0.05
     """Left out after a stop stretch, while the piston breaks away."""
@@ -75,6 +79,8 @@ class IdentifySettings:
             raise UsageError("identify reading_segment_s must be positive seconds")
         if self.max_speed_ratio is not None and not self.max_speed_ratio > 1.0:
             raise UsageError("identify max_speed_ratio must be above 1 (or None)")
+        if self.null_consistency_z is not None and not self.null_consistency_z > 0.0:
+            raise UsageError("identify null_consistency_z must be positive (or None)")
         if self.projection_order not in (1, 2, 3, 4, 5):
             raise UsageError("identify projection_order must be 1…5")
 

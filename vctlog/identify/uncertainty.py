@@ -58,6 +58,19 @@ class ParameterCovariance:
         """One-σ of parameter ``name``; NaN when it was not estimated."""
         return float(self.std[self.names.index(name)]) if name in self.names else float("nan")
 
+    def with_independent(self, name: str, value: float, std: float) -> ParameterCovariance:
+        """These parameters and ``name`` (estimated apart from them, uncorrelated with them:
+        the others' covariance is the one given its value), in :data:`PARAMETERS` order."""
+        names = tuple(n for n in PARAMETERS if n in self.names or n == name)
+        old = [self.names.index(n) if n != name else -1 for n in names]
+        values = np.array([value if i < 0 else self.values[i] for i in old])
+        cov = np.zeros((len(names), len(names)))
+        keep = [j for j, i in enumerate(old) if i >= 0]
+        cov[np.ix_(keep, keep)] = self.covariance[np.ix_([old[j] for j in keep], [old[j] for j in keep])]
+        cov[old.index(-1), old.index(-1)] = std ** 2
+        return ParameterCovariance(names, values, cov, self.residual_variance, self.long_run_factor,
+                                   self.dof)
+
 
 def _bartlett_long_run(g: np.ndarray, max_lag: int) -> np.ndarray:
     """Newey–West long-run sum ``Σ_{|l|≤L} (1 − |l|/(L+1))·Γ_l`` of the rows of ``g`` (n × p).
