@@ -213,14 +213,14 @@ def test_physics_speed_sweep_window_is_reported_unidentifiable(recordings, actua
 
 @pytest.mark.xfail(strict=True, raises=AssertionError,
                    reason="1000 → 3000 rpm doubles the phaser's gain: one map (7) cannot describe the "
-                          "window (truth fit 74.9 %/69.5 %, map error 6.8 %/7.8 % at seed 0)")
+                          "window (truth fit 72.5 %/69.7 %, map error 7.9 %/7.7 % at seed 0)")
 @pytest.mark.parametrize("actuator", ["inlet", "exhaust"])
 def test_physics_speed_sweep_meets_the_hot_steps_floors(recordings, actuator):
     """1000 → 3000 rpm in one 100 s window fitted anyway (the speed check off), scored against
     the truth map at the median speed, with the hot-steps floors. The phaser's gains double
     over the sweep (oil pressure), so no single model (7)–(8) fits the whole window. Measured
-    at seed 0 (inlet/exhaust): dead time −0.17/−0.43 samples, null −0.0106/−0.0035, map error
-    6.8 %/7.8 %, truth fit 74.9 %/69.5 %."""
+    at seed 0 (inlet/exhaust): dead time −0.16/−0.43 samples, null −0.0015/−0.0002 (−0.0106/
+    −0.0035 on the fitted null alone), map error 7.9 %/7.7 %, truth fit 72.5 %/69.7 %."""
     sim, channels = recordings("physics", "sweep")
     row = _fit(channels, actuator, settings=IdentifySettings(max_speed_ratio=None))
     s = _physics_scores(sim, channels, actuator, row)
