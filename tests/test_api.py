@@ -143,26 +143,16 @@ def test_settings_as_keywords_and_as_dataclass_agree():
 
 # -- nothing about how the project is worked on stays in the package ----------------------------
 
-_FORBIDDEN = re.compile(r"CONTRACT §|/work/|/home/|/tmp/")
+# a machine path starts a path: OUT/.vctlog/tmp/ is a folder of the output, not of a machine
+_FORBIDDEN = re.compile(r"CONTRACT §|(?<![\w.])/(?:work|home|tmp)/")
 
 
 def _offending(paths) -> list[str]:
     return sorted(str(p.relative_to(ROOT)) for p in paths if _FORBIDDEN.search(p.read_text(encoding="utf-8")))
 
 
-API_FILES = [ROOT / "vctlog" / "__init__.py", ROOT / "vctlog" / "api.py", ROOT / "docs" / "api.md",
-             *sorted((ROOT / "examples").glob("*.py"))]
+_PACKAGE_AND_DOCS = [*(ROOT / "vctlog").rglob("*.py"), *(ROOT / "docs").glob("*.md"), ROOT / "README.md"]
 
 
-def test_the_api_and_its_docs_are_clean():
-    assert _offending(API_FILES) == []
-
-
-_PACKAGE_AND_DOCS = [*(ROOT / "vctlog").rglob("*.py"), *(ROOT / "docs").glob("*.md")]
-_STILL_CITING = _offending(_PACKAGE_AND_DOCS)
-
-
-@pytest.mark.xfail(bool(_STILL_CITING), strict=True, raises=AssertionError,
-                   reason=f"other modules still cite the contract or a machine path: {_STILL_CITING}")
 def test_no_contract_citation_or_machine_path_remains_in_the_package():
     assert _offending(_PACKAGE_AND_DOCS) == []

@@ -2,7 +2,7 @@
 
 - :class:`ActuatorIdentifier` (+ :class:`IdentifySettings`): one window → :class:`FitResult`,
   refined on the crank-event readings (:class:`CrankReadings`) when given.
-- :func:`identify_windows`: sliding windows over a recording → the fits table (CONTRACT §3);
+- :func:`identify_windows`: sliding windows over a recording → the fits table (docs/formats.md);
   pass the ``/crank/events`` frame as ``crank`` for the fits on the readings.
 - :func:`detect_drift` (+ :class:`DriftSettings`): the EWMA drift chart over a fits table.
 """

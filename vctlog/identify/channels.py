@@ -10,7 +10,7 @@ import polars as pl
 from vctlog.model import T_CTRL
 
 REQUIRED_COLUMNS = ("t_s", "position_deg", "velocity_deg_s", "reference_deg", "duty", "valid")
-"""Columns of an actuator frame (CONTRACT §2 topic fields) that identification needs."""
+"""Columns of an actuator frame (the fields of its channels.mcap topic) that identification needs."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,7 @@ class ActuatorChannels:
 
     @classmethod
     def from_frame(cls, frame: pl.DataFrame) -> ActuatorChannels:
-        """Channels from an actuator frame with the CONTRACT §2 columns (+ optional ``at_stop``)."""
+        """Channels from an actuator frame with the channels.mcap topic columns (+ optional ``at_stop``)."""
         missing = [c for c in REQUIRED_COLUMNS if c not in frame.columns]
         if missing:
             raise ValueError(f"actuator frame lacks column(s) {', '.join(missing)}")

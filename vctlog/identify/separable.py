@@ -8,7 +8,7 @@ bounded least-squares problem, and only ``(u0, M, u_lo, u_hi)`` are searched non
 The quadratic map is written by the slopes of each branch at the null and at its limit
 (:meth:`vctlog.model.StaticMap.from_edge_slopes`): the model is linear in these four slopes and
 the map is monotonic exactly when all four are ≥ 0, so monotonicity is a bound of the inner
-problem (CONTRACT §3), solved exactly by active-set enumeration. The linear map ``K·(u − u0)``
+problem (the fits keep the map monotonic), solved exactly by active-set enumeration. The linear map ``K·(u − u0)``
 is the same model with the four slopes tied to one ``K ≥ 0``.
 
 The outer search is Levenberg–Marquardt on the projected residual with Kaufman's Jacobian

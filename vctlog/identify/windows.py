@@ -1,4 +1,4 @@
-"""Sliding windows over a recording's channels → the fits table (CONTRACT §3)."""
+"""Sliding windows over a recording's channels → the fits table (docs/formats.md)."""
 
 from __future__ import annotations
 
@@ -34,9 +34,9 @@ FITS_SCHEMA: dict[str, pl.DataType] = {
 }
 """Columns of the fits table, in order. Units: duty fractions (u0, limits), deg/s per duty
 (a1, b1) and per duty² (a2, b2), s (M, td_s), °C, %, deg. ``n_samples``: usable identification
-samples; ``n_valid_samples``: usable validation samples. Extra columns beyond CONTRACT §3:
-the linear model's fits, the validation position drift, the note, the drift score and the
-identification diagnostics (:data:`vctlog.identify.diagnostics.DIAGNOSTIC_SCHEMA`)."""
+samples; ``n_valid_samples``: usable validation samples. Extra columns beyond those
+docs/formats.md lists as stable: the linear model's fits, the validation position drift, the
+note, the drift score and the identification diagnostics (:data:`vctlog.identify.diagnostics.DIAGNOSTIC_SCHEMA`)."""
 
 
 def _nan_to_none(x: float) -> float | None:
@@ -130,7 +130,7 @@ def identify_windows(
 ) -> pl.DataFrame:
     """The fits table of one actuator of one recording (schema :data:`FITS_SCHEMA`).
 
-    ``actuator_frame``: the actuator's 10 ms channels (CONTRACT §2 fields, optionally
+    ``actuator_frame``: the actuator's 10 ms channels (the fields of its channels.mcap topic, optionally
     ``at_stop``); ``engine_frame``: the ``/engine`` channels (for the window's mean oil
     temperature; None leaves it null). Windows of ``settings.window_s`` every
     ``settings.hop_s``, each warm-started from the last identified window. Drift
