@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Literal
 
 import foxglove
+import numba
 import numpy as np
 import polars as pl
 import zstandard
@@ -76,10 +77,16 @@ SCHEMA_ENCODING = "jsonschema"
 
 _WRITE_OPTIONS = {
     "compression": MCAPCompression.Zstd,
-    # Level 1 measured faster than zstd's default (3) on these messages and no larger.
-    "compression_level": 1,
+    # Measured on a 15 min recording: level 9 in 4 MiB chunks is 12 % smaller than level 1 in
+    # the default 1 MiB for ~1 s more per recorded hour; level 19 is 10 % smaller still, 40× slower.
+    "compression_level": 9,
+    "chunk_size": 4 << 20,
     # Compress on the calling thread: the ingest budget is one core.
     "compression_threads": 0,
+    # Readers find messages by walking the chunks (see _message_payloads); seeking by time goes
+    # through the chunk indexes. A message index costs 16 uncompressed bytes per message, as
+    # much as the compressed messages themselves.
+    "emit_message_indexes": False,
     "calculate_chunk_crcs": True,
     "calculate_data_section_crc": True,
     "calculate_summary_section_crc": True,
@@ -513,19 +520,14 @@ def _known_channels(summary: Summary) -> dict[int, str]:
 def _message_payloads(buf: bytes, summary: Summary, channel_ids: set[int]) -> dict[int, list[bytes]]:
     """The data of every message on ``channel_ids``, in file order.
 
-    Messages are found through the message indexes and cut out of each decompressed chunk with
-    numpy: the mcap reader builds a Python object per record, ~10 µs a message.
+    Each chunk (found through the chunk indexes) is decompressed, its CRC checked, and its
+    records walked by a compiled loop: the files carry no message indexes (they would be a
+    third of a compressed file), and the mcap reader builds a Python object per record, ~10 µs a
+    message.
     """
     payloads: dict[int, list[bytes]] = {c: [] for c in channel_ids}
     stream = io.BytesIO(buf)
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        offsets = {
-            c: _indexed_offsets(buf, at, c)
-            for c, at in index.message_index_offsets.items()
-            if c in channel_ids
-        }
-        if not offsets:
-            continue
         stream.seek(index.chunk_start_offset)
         records = ReadDataStream(stream)
         if records.read1() != Opcode.CHUNK:
@@ -533,39 +535,42 @@ def _message_payloads(buf: bytes, summary: Summary, channel_ids: set[int]) -> di
         records.read8()
         content, size = get_chunk_data_stream(Chunk.read(records), validate_crc=True)
         raw = content.read(size)
-        for channel_id, at in offsets.items():
-            payloads[channel_id].extend(_message_data(raw, at, channel_id))
+        channel, start, end, ok = _chunk_messages(np.frombuffer(raw, np.uint8), Opcode.MESSAGE, _MESSAGE_HEAD)
+        if not ok:
+            raise _Unreadable(f"corrupt channels file: a record overruns the chunk at offset {index.chunk_start_offset}")
+        for channel_id in channel_ids & set(np.unique(channel).tolist()):
+            mine = channel == channel_id
+            payloads[channel_id].extend(
+                raw[s:e] for s, e in zip(start[mine].tolist(), end[mine].tolist(), strict=True)
+            )
     return payloads
 
 
-def _indexed_offsets(buf: bytes, at: int, channel_id: int) -> np.ndarray:
-    """Offsets into the decompressed chunk of the messages listed by the message index at ``at``."""
-    opcode, _, indexed_channel, size = struct.unpack_from("<BQHI", buf, at)
-    if opcode != Opcode.MESSAGE_INDEX or indexed_channel != channel_id:
-        raise _Unreadable(f"corrupt channels file: no message index of channel {channel_id} at offset {at}")
-    entries = np.frombuffer(buf, dtype="<u8", count=size // 8, offset=at + 15).reshape(-1, 2)
-    return np.sort(entries[:, 1]).astype(np.int64)
-
-
-def _message_data(raw: bytes, offsets: np.ndarray, channel_id: int) -> list[bytes]:
-    if offsets.size == 0:
-        return []
-    if offsets[0] < 0 or offsets[-1] + _MESSAGE_HEAD > len(raw):
-        raise _Unreadable("corrupt channels file: a message index points outside its chunk")
-    view = np.frombuffer(raw, np.uint8)
-    head = view[offsets[:, None] + np.arange(11)]
-    length = head[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
-    channel = head[:, 9:11].copy().view("<u2")[:, 0]
-    ends = offsets + 9 + length
-    if (
-        (head[:, 0] != Opcode.MESSAGE).any()
-        or (channel != channel_id).any()
-        or (length < _MESSAGE_HEAD - 9).any()
-        or ends.max() > len(raw)
-    ):
-        raise _Unreadable("corrupt channels file: a message index does not match its chunk's messages")
-    starts = offsets + _MESSAGE_HEAD
-    return [raw[s:e] for s, e in zip(starts.tolist(), ends.tolist(), strict=True)]
+@numba.njit(cache=True)
+def _chunk_messages(raw, message_opcode, message_head):
+    """Channel id, data start and data end of each Message record in a chunk's records, and
+    whether the records tile the chunk exactly."""
+    n = raw.size
+    channel = np.empty(n // message_head + 1, np.int64)
+    start = np.empty_like(channel)
+    end = np.empty_like(channel)
+    k = 0
+    pos = 0
+    while pos + 9 <= n:
+        length = 0
+        for b in range(8):
+            length |= np.int64(raw[pos + 1 + b]) << (8 * b)
+        if length < 0 or length > n - pos - 9:
+            return channel[:k], start[:k], end[:k], False
+        if raw[pos] == message_opcode:
+            if length < message_head - 9:
+                return channel[:k], start[:k], end[:k], False
+            channel[k] = np.int64(raw[pos + 9]) | (np.int64(raw[pos + 10]) << 8)
+            start[k] = pos + message_head
+            end[k] = pos + 9 + length
+            k += 1
+        pos += 9 + length
+    return channel[:k], start[:k], end[:k], pos == n
 
 
 def _frame(topic: str, payloads: list[bytes]) -> pl.DataFrame:

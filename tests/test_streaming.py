@@ -1,0 +1,75 @@
+"""Ingest at scale: the compact channels file, checked against an independent writer."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from vctlog.channels import SCHEMA_FILES, read_channels
+from vctlog.estimate import estimate_cam
+from vctlog.ingest import ingest
+from vctlog.recording import read_recording
+from vctlog.resources import resource_dir
+from vctlog.sim import SimConfig, simulate, write_simulation
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("rec")
+    write_simulation(simulate(SimConfig(seed=3, duration_s=300.0, plant="simplified")), folder / "r", "parquet")
+    return folder / "r"
+
+
+@pytest.fixture(scope="module")
+def ingested(recording, tmp_path_factory) -> Path:
+    return ingest(recording, tmp_path_factory.mktemp("out"))
+
+
+def test_channels_file_is_at_most_three_times_the_recording(recording, ingested):
+    inputs = sum(p.stat().st_size for p in recording.parent.glob(f"{recording.name}.c*.parquet"))
+    assert ingested.stat().st_size <= 3.0 * inputs
+
+
+def test_every_message_still_validates_and_an_mcap_reader_reads_it(ingested):
+    validators = {
+        topic: jsonschema.Draft202012Validator(json.loads((resource_dir("schemas") / f).read_bytes()))
+        for topic, f in SCHEMA_FILES.items()
+    }
+    counts: dict[str, int] = {}
+    with open(ingested, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            validators[channel.topic].validate(json.loads(message.data))
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    back = read_channels(ingested)
+    assert counts == {
+        "/vct/inlet": back.actuators["inlet"].height,
+        "/vct/exhaust": back.actuators["exhaust"].height,
+        "/engine": back.engine.height,
+        "/crank/events": back.crank.height,
+    }
+
+
+@pytest.mark.parametrize("name", ["inlet", "exhaust"])
+def test_rounding_loses_nothing_against_the_estimates_own_uncertainty(recording, ingested, name):
+    rec = read_recording(recording)
+    prefix = {"inlet": "ivo", "exhaust": "evo"}[name]
+    full = estimate_cam(rec.crank["time_s"].to_numpy(), rec.crank[f"{prefix}_deg"].to_numpy(),
+                        rec.ctrl["time_s"].to_numpy())
+    stored = read_channels(ingested).actuators[name]
+    inside = np.isfinite(full.position_deg)
+    for column, exact, std in [
+        ("position_deg", full.position_deg, full.position_std_deg),
+        ("velocity_deg_s", full.velocity_deg_s, full.velocity_std_deg_s),
+    ]:
+        error = np.abs(stored[column].to_numpy()[inside] - exact[inside])
+        # half a unit of the last decimal kept, and a hundredth of the estimate's own std
+        assert error.max() <= 0.5 * 10.0 ** -{"position_deg": 3, "velocity_deg_s": 2}[column] * (1 + 1e-9)
+        assert np.all(error <= 0.01 * std[inside])
+    # recorded channels keep float32's seven significant digits
+    ref = rec.ctrl[f"{prefix}_ref_deg"].to_numpy()
+    np.testing.assert_allclose(stored["reference_deg"].to_numpy(), ref, rtol=5e-7, atol=0)
