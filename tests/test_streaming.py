@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from vctlog.channels import SCHEMA_FILES, read_channels
+from vctlog import channels
+from vctlog.channels import METADATA_KEYS, SCHEMA_FILES, read_channels, write_channels
 from vctlog.estimate import estimate_cam
 from vctlog.ingest import ingest
 from vctlog.recording import read_recording
@@ -73,3 +74,16 @@ def test_rounding_loses_nothing_against_the_estimates_own_uncertainty(recording,
     # recorded channels keep float32's seven significant digits
     ref = rec.ctrl[f"{prefix}_ref_deg"].to_numpy()
     np.testing.assert_allclose(stored["reference_deg"].to_numpy(), ref, rtol=5e-7, atol=0)
+
+
+def test_messages_written_slab_by_slab_give_the_same_file(ingested, tmp_path, monkeypatch):
+    back = read_channels(ingested)
+    kwargs = dict(actuators=back.actuators, engine=back.engine, crank=back.crank,
+                  metadata={k: v for k, v in back.metadata.items() if k in METADATA_KEYS},
+                  start_ns=back.start_ns)
+    write_channels(tmp_path / "whole.mcap", **kwargs)
+    # a seam every 1000 ticks: every message must still land in the same place, in the same order
+    monkeypatch.setattr(channels, "_SLAB", 4000)
+    write_channels(tmp_path / "slabs.mcap", **kwargs)
+    assert back.engine.height > 20_000
+    assert (tmp_path / "slabs.mcap").read_bytes() == (tmp_path / "whole.mcap").read_bytes()

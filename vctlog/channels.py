@@ -24,7 +24,7 @@ import operator
 import struct
 import zlib
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from functools import cache
@@ -92,7 +92,8 @@ _WRITE_OPTIONS = {
     "calculate_summary_section_crc": True,
 }
 _SLAB = 1 << 16
-"""Messages turned into Python objects at a time while writing, to bound memory."""
+"""Messages (about) encoded as JSON and turned into Python objects at a time while writing: the
+memory this takes does not grow with the recording."""
 
 _MESSAGE_HEAD = 1 + 8 + 2 + 4 + 8 + 8
 """Bytes before a Message record's data: opcode, length, channel id, sequence, two times."""
@@ -252,15 +253,15 @@ def write_channels(
     record = _recording_record(metadata, start_ns)
     topics = list(frames)
     fields = {t: _conformed(t, frames[t], message_schema(SCHEMA_FILES[t])) for t in topics}
-    messages = pl.concat(
-        [_encoded_messages(i, topic, fields[topic], start_ns) for i, topic in enumerate(topics)]
-    ).sort("log_time", maintain_order=True)  # time order across topics, as a recorder writes
-    with atomic_path(path) as tmp:
-        _write_mcap(tmp, topics, messages, record)
+    for topic, f in fields.items():
+        _check_log_times(topic, f, start_ns)
     # The messages' JSON holds each float's shortest round-trip form, so the conformed frames
     # are what a reader decodes — in the file's (log time) order, and a topic without
     # messages as a reader finds it: the next stage can start from them instead of the file.
-    as_read = {t: _in_file_order(f, start_ns) if f.height else _empty(t) for t, f in fields.items()}
+    ordered = [_in_file_order(fields[t], start_ns) for t in topics]
+    with atomic_path(path) as tmp:
+        _write_mcap(tmp, topics, _message_slabs(ordered, start_ns), record)
+    as_read = {t: f if f.height else _empty(t) for t, f in zip(topics, ordered, strict=True)}
     return Channels(
         actuators={a: as_read[t] for a, t in VCT_TOPICS.items() if t in fields and fields[t].height},
         engine=as_read[TOPIC_ENGINE],
@@ -302,19 +303,33 @@ def _recording_record(metadata: Mapping[str, str], start_ns: int) -> dict[str, s
     return {**metadata, "vctlog_version": vctlog.__version__, "start_ns": str(start_ns)}
 
 
-def _encoded_messages(channel: int, topic: str, fields: pl.DataFrame, start_ns: int) -> pl.DataFrame:
-    """One row per message of the conformed ``fields``: ``channel`` (index into the topics),
-    ``log_time`` (ns), ``data`` (JSON)."""
+def _check_log_times(topic: str, fields: pl.DataFrame, start_ns: int) -> None:
     if fields.height and not (
         0 <= round(fields["t_s"].min() * 1e9) + start_ns
         and round(fields["t_s"].max() * 1e9) + start_ns < 2**63
     ):
         raise ValueError(f"{topic}: start_ns + t_s·1e9 must lie in 0 … 2⁶³ ns (MCAP log times are unsigned)")
-    return fields.select(
-        pl.lit(channel, pl.UInt8).alias("channel"),
-        _log_time(start_ns).alias("log_time"),
-        pl.struct(fields.columns).struct.json_encode().cast(pl.Binary).alias("data"),
-    )
+
+
+def _message_slabs(ordered: list[pl.DataFrame], start_ns: int) -> Iterator[pl.DataFrame]:
+    """The messages of the topics' conformed fields (``ordered``: each in log-time order, one
+    per topic) in file order, about :data:`_SLAB` at a time, so that their JSON is never all in
+    memory: one row per message with ``channel`` (index into the topics), ``log_time`` (ns),
+    ``data`` (JSON). Messages at the same log time go in topic order, then in their own order."""
+    times = [f.select(_log_time(start_ns)).to_series().to_numpy() for f in ordered]
+    step = max(_SLAB // len(ordered), 1)
+    edges = max(times, key=len)[step::step]
+    bounds = [np.concatenate([[0], np.searchsorted(t, edges, side="left"), [t.size]]) for t in times]
+    for k in range(edges.size + 1):
+        parts = []
+        for channel, (f, b) in enumerate(zip(ordered, bounds, strict=True)):
+            part = f.slice(int(b[k]), int(b[k + 1] - b[k]))
+            parts.append(part.select(
+                pl.lit(channel, pl.UInt8).alias("channel"),
+                _log_time(start_ns).alias("log_time"),
+                pl.struct(part.columns).struct.json_encode().cast(pl.Binary).alias("data"),
+            ))
+        yield pl.concat(parts).sort("log_time", maintain_order=True)
 
 
 def _conformed(topic: str, frame: pl.DataFrame, schema: MessageSchema) -> pl.DataFrame:
@@ -367,8 +382,8 @@ def _allowed(f: Field) -> str:
     return text + (" or null" if f.nullable else "")
 
 
-def _write_mcap(path: Path, topics: list[str], messages: pl.DataFrame, record: dict[str, str]) -> None:
-    """Write ``messages`` (from :func:`_encoded_messages`, in file order) with the Rust MCAP writer."""
+def _write_mcap(path: Path, topics: list[str], slabs: Iterable[pl.DataFrame], record: dict[str, str]) -> None:
+    """Write the messages of ``slabs`` (from :func:`_message_slabs`) with the Rust MCAP writer."""
     # A context of our own: no other sink in the process sees these channels, nor ours theirs.
     context = foxglove.Context()
     options = MCAPWriteOptions(**_WRITE_OPTIONS)
@@ -388,8 +403,7 @@ def _write_mcap(path: Path, topics: list[str], messages: pl.DataFrame, record: d
         # The bare channel's log takes bytes as they are (the wrapper's type checks cost ~20 %),
         # and map/deque run the per-message calls without a Python-level loop (~2x faster).
         log = [c.base.log for c in channels]
-        for start in range(0, messages.height, _SLAB):
-            slab = messages.slice(start, _SLAB)
+        for slab in slabs:
             calls = map(log.__getitem__, slab["channel"].to_list())
             deque(map(operator.call, calls, slab["data"].to_list(), slab["log_time"].to_list()), maxlen=0)
     # Leaving the block closed the writer, which raises any I/O error that log() could only report.
