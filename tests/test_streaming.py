@@ -12,7 +12,9 @@ from mcap.reader import make_reader
 
 from vctlog import channels
 from vctlog.channels import METADATA_KEYS, SCHEMA_FILES, read_channels, write_channels
-from vctlog.estimate import estimate_cam
+from vctlog.estimate import estimate_cam, kalman
+from vctlog.estimate.cam import KICK_STD, PRIOR_DERIVATIVE_STD
+from vctlog.estimate.kalman import STATE_DIM, NodeSequence, initial_state
 from vctlog.ingest import ingest
 from vctlog.recording import read_recording
 from vctlog.resources import resource_dir
@@ -87,3 +89,42 @@ def test_messages_written_slab_by_slab_give_the_same_file(ingested, tmp_path, mo
     write_channels(tmp_path / "slabs.mcap", **kwargs)
     assert back.engine.height > 20_000
     assert (tmp_path / "slabs.mcap").read_bytes() == (tmp_path / "whole.mcap").read_bytes()
+
+
+@pytest.mark.parametrize("model", ["cv", "ca"])
+def test_chunked_smoother_matches_the_whole_sequence_pass(model):
+    rng = np.random.default_rng(5)
+    n = 1000
+    t = np.cumsum(rng.uniform(0.002, 0.02, n))
+    truth = 10.0 * np.sin(t)
+    z = truth + rng.normal(0.0, 0.05, n)
+    z[rng.random(n) < 0.5] = np.nan  # prediction-only nodes, as the ticks are
+    z[0] = truth[0]
+    kick = rng.random(n) < 0.01
+    d = STATE_DIM[model]
+    x0, P0 = initial_state(model, z[0], 0.05**2, PRIOR_DERIVATIVE_STD)
+    nodes = NodeSequence(model, t, z, kick, x0, P0, 0.05**2, np.square(KICK_STD[:d]))
+    q = rng.uniform(10.0, 1000.0, n)
+    whole = nodes.run(q, smooth=True, chunk_nodes=n)
+    for chunk in (37, 500, n - 1):
+        chunked = nodes.run(q, smooth=True, chunk_nodes=chunk)
+        for name in ("x", "P", "innovation", "innovation_var", "step_energy", "step_mean_energy"):
+            np.testing.assert_allclose(getattr(chunked, name), getattr(whole, name), rtol=1e-12, atol=0,
+                                       equal_nan=True, err_msg=f"{name}, chunks of {chunk}")
+    # the smoother did smooth: closer to the truth than the readings are
+    assert np.sqrt(np.mean((whole.x[:, 0] - truth) ** 2)) < 0.05
+
+
+def test_ingest_in_small_kalman_chunks_gives_the_same_channels(recording, ingested, tmp_path, monkeypatch):
+    monkeypatch.setattr(kalman, "CHUNK_NODES", 1000)
+    chunked = read_channels(ingest(recording, tmp_path))
+    whole = read_channels(ingested)
+    for name, frame in whole.actuators.items():
+        for column in frame.columns:
+            a, b = chunked.actuators[name][column].to_numpy(), frame[column].to_numpy()
+            if a.dtype == bool:
+                assert (a == b).all(), column
+            else:
+                # the chunks do the one pass's arithmetic in its order: the estimates agree before
+                # rounding, so after it too
+                np.testing.assert_allclose(a, b, rtol=1e-12, atol=0, equal_nan=True, err_msg=column)

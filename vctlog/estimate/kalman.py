@@ -33,6 +33,7 @@ tens of nanoseconds.
 from __future__ import annotations
 
 import math
+import tempfile
 from dataclasses import dataclass
 from typing import Literal
 
@@ -44,6 +45,10 @@ STATE_DIM: dict[str, int] = {"cv": 2, "ca": 3}
 """State dimension per model: position + velocity (cv), + acceleration (ca)."""
 
 _LOG_2PI = math.log(2.0 * math.pi)
+
+CHUNK_NODES = 1 << 17
+"""Nodes filtered at a time by a long smoothed run (see :meth:`NodeSequence.run`): its
+filtered states, 8·(d + d²) bytes a node, take ~6 MB (cv) to ~13 MB (ca) at a time."""
 
 
 # --- constant velocity: state (a, b) = (position, velocity), P = [[p00, p01], [p01, p11]] ---
@@ -433,15 +438,28 @@ class NodeSequence:
     def _per_node(self, q: float | np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.broadcast_to(np.asarray(q, dtype=np.float64), self.t.shape))
 
-    def run(self, q: float | np.ndarray, smooth: bool) -> NodeEstimates:
-        """Filter (and, if ``smooth``, RTS-smooth) the nodes."""
+    def run(self, q: float | np.ndarray, smooth: bool, chunk_nodes: int | None = None) -> NodeEstimates:
+        """Filter (and, if ``smooth``, RTS-smooth) the nodes.
+
+        A smoothed run longer than ``chunk_nodes`` (None → :data:`CHUNK_NODES`) filters chunk by
+        chunk, each chunk starting from the last filtered state of the one before, and keeps the
+        filtered states in a temporary file, which the backward pass reads back chunk by chunk,
+        from the end, each chunk ending at the first smoothed state of the next: the same
+        arithmetic in the same order as one pass (the same numbers, bit for bit), without the
+        filtered states of the whole sequence in memory.
+        """
         forward, rts, _ = _KERNELS[self.model]
         q = self._per_node(q)
         n, d = self.t.shape[0], self.x0.shape[0]
-        xf = np.empty((n, d))
-        Pf = np.empty((n, d, d))
+        chunk = CHUNK_NODES if chunk_nodes is None else chunk_nodes
+        if chunk < 2:
+            raise ValueError(f"chunk_nodes must be ≥ 2, got {chunk}")
         nu = np.empty(n)
         s = np.empty(n)
+        if smooth and n > chunk:
+            return self._run_chunked(q, chunk, nu, s)
+        xf = np.empty((n, d))
+        Pf = np.empty((n, d, d))
         forward(self.t, self.z, self.kick, self.x0, self.P0, q, self.R, self.kick_var, xf, Pf, nu, s)
         if not smooth:
             return NodeEstimates(xf, Pf, nu, s, None, None)
@@ -450,6 +468,45 @@ class NodeSequence:
         energy = np.empty(n)
         mean_energy = np.empty(n)
         rts(self.t, self.kick, q, self.kick_var, xf, Pf, xs, Ps, energy, mean_energy)
+        return NodeEstimates(xs, Ps, nu, s, energy, mean_energy)
+
+    def _run_chunked(self, q: np.ndarray, chunk: int, nu: np.ndarray, s: np.ndarray) -> NodeEstimates:
+        forward, rts, _ = _KERNELS[self.model]
+        n, d = self.t.shape[0], self.x0.shape[0]
+        row = d + d * d  # a node's filtered mean and covariance, as stored
+        starts = list(range(0, n, chunk))
+        with tempfile.TemporaryFile() as store:
+            x_prev, P_prev = self.x0, self.P0
+            for i in starts:
+                # node i-1 (its filtered state as the prior) leads the chunk after the first
+                lo, j = max(i - 1, 0), min(i + chunk, n)
+                xf = np.empty((j - lo, d))
+                Pf = np.empty((j - lo, d, d))
+                nu_c, s_c = np.empty(j - lo), np.empty(j - lo)
+                forward(self.t[lo:j], self.z[lo:j], self.kick[lo:j], x_prev, P_prev, q[lo:j], self.R,
+                        self.kick_var, xf, Pf, nu_c, s_c)
+                keep = i - lo
+                nu[i:j], s[i:j] = nu_c[keep:], s_c[keep:]
+                np.hstack([xf[keep:], Pf[keep:].reshape(-1, d * d)]).tofile(store)
+                x_prev, P_prev = xf[-1].copy(), Pf[-1].copy()
+            xs = np.empty((n, d))
+            Ps = np.empty((n, d, d))
+            energy = np.empty(n)
+            mean_energy = np.empty(n)
+            for i in reversed(starts):
+                j = min(i + chunk, n)
+                store.seek(i * row * 8)
+                filtered = np.fromfile(store, dtype=np.float64, count=(j - i) * row).reshape(-1, row)
+                # node j (already smoothed) closes the chunk before the last: RTS starts from it
+                hi = min(j + 1, n)
+                xf = np.vstack([filtered[:, :d], xs[j:hi]])
+                Pf = np.concatenate([filtered[:, d:].reshape(-1, d, d), Ps[j:hi]])
+                xs_c, Ps_c = np.empty_like(xf), np.empty_like(Pf)
+                e_c, me_c = np.empty(hi - i), np.empty(hi - i)
+                rts(self.t[i:hi], self.kick[i:hi], q[i:hi], self.kick_var, xf, Pf, xs_c, Ps_c, e_c, me_c)
+                xs[i:j], Ps[i:j] = xs_c[: j - i], Ps_c[: j - i]
+                energy[i + 1 : hi], mean_energy[i + 1 : hi] = e_c[1:], me_c[1:]
+        energy[0] = mean_energy[0] = np.nan
         return NodeEstimates(xs, Ps, nu, s, energy, mean_energy)
 
     def _innovation_sums(self, q: float | np.ndarray):
