@@ -4,7 +4,8 @@ One MCAP holds, on the bench controller's 10 ms ticks, ``/vct/inlet`` and ``/vct
 (whichever actuators the recording has) and ``/engine``, plus ``/crank/events`` with one message
 per raw crank event, and a metadata record ``recording``. Messages are JSON (``json``) described
 by the JSON Schemas shipped in ``schemas/`` (``jsonschema``); chunks are zstd-compressed and
-CRC-checked, and a summary section (chunk and message indexes, statistics) lets readers seek.
+CRC-checked, and a summary section (chunk indexes with their time spans, statistics) lets
+readers seek.
 
 ``log_time`` (and ``publish_time``) of every message is ``start_ns + round(t_s · 1e9)``: the
 recording's start in ns since the Unix epoch (0 when unknown) plus the message's own ``t_s``.
@@ -478,7 +479,7 @@ def _check_section_crcs(buf: bytes) -> None:
 
     The mcap reader that seeks (the only fast one) checks chunk CRCs but neither of these, and
     the one that streams checks the data section at Python speed per message; yet only these two
-    cover the message indexes and chunk indexes that the fast read relies on.
+    cover the chunk indexes that the fast read relies on.
     """
     truncated = _Unreadable("truncated or not an MCAP file (no footer at its end)")
     if len(buf) < 2 * MAGIC_SIZE + FOOTER_SIZE:

@@ -33,17 +33,14 @@ sensor), and 1 ns is the MCAP log time's resolution. The digits dropped are nois
 would otherwise carry at 17 significant digits (half of the file)."""
 SIGNIFICANT_DIGITS = {"position_std_deg": 3, "velocity_std_deg_s": 3}
 """A standard deviation is known to a few percent at best: three significant digits."""
-RECORDED_DIGITS = 7
-"""Significant digits of the recorded controller and engine channels: float32's, the widest
-a bench controller or an MDF4 logger records them in."""
 
 
-def _at_resolution(frame: pl.DataFrame, recorded: tuple[str, ...]) -> pl.DataFrame:
-    """``frame`` with its estimates and ``recorded`` columns rounded as the constants above say."""
+def _at_resolution(frame: pl.DataFrame) -> pl.DataFrame:
+    """``frame`` with its estimates rounded as the constants above say; the recorded channels
+    (references, duties, engine channels, readings) stay exactly as recorded."""
     return frame.with_columns(
         *(pl.col(c).round(d) for c, d in RESOLUTION_DECIMALS.items() if c in frame.columns and c != "t_s"),
         *(pl.col(c).round_sig_figs(d) for c, d in SIGNIFICANT_DIGITS.items() if c in frame.columns),
-        *(pl.col(c).round_sig_figs(RECORDED_DIGITS) for c in recorded),
     )
 
 
@@ -96,7 +93,7 @@ def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> Ch
                 "at_stop": est.at_stop,
             }
         ).with_columns(pl.col("measured_deg").fill_nan(None))
-        actuators[name] = _at_resolution(actuators[name], ("reference_deg", "duty"))
+        actuators[name] = _at_resolution(actuators[name])
     engine = pl.DataFrame(
         {
             "t_s": tick_t,
@@ -105,10 +102,8 @@ def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> Ch
             "oil_temp_c": ctrl["oil_temp_c"].to_numpy(),
         }
     ).with_columns(pl.col("engine_speed_rpm").fill_nan(None))
-    engine = _at_resolution(engine, ("engine_speed_rpm", "map_kpa", "oil_temp_c"))
     crank_out = crank.rename({"time_s": "t_s"}).drop("bridged")
-    crank_out = _at_resolution(crank_out, ("engine_speed_rpm",)).with_columns(
-        pl.col("t_s").round(RESOLUTION_DECIMALS["t_s"]))
+    crank_out = crank_out.with_columns(pl.col("t_s").round(RESOLUTION_DECIMALS["t_s"]))
     return Channels(
         actuators=actuators,
         engine=engine,
