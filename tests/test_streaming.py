@@ -34,7 +34,7 @@ def ingested(recording, tmp_path_factory) -> Path:
 
 
 @pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="3.3x: the simulator's duty and MAP are float64 noise, kept as recorded")
+                   reason="3.6x: the simulator's duty and MAP are float64 noise, kept as recorded")
 def test_channels_file_is_at_most_three_times_the_recording(recording, ingested):
     inputs = sum(p.stat().st_size for p in recording.parent.glob(f"{recording.name}.c*.parquet"))
     assert ingested.stat().st_size <= 3.0 * inputs, f"{ingested.stat().st_size / inputs:.2f}x"
