@@ -79,7 +79,7 @@ def test_rounding_loses_nothing_against_the_estimates_own_uncertainty(recording,
     ]:
         error = np.abs(stored[column].to_numpy()[inside] - exact[inside])
         # half a unit of the last decimal kept, and a hundredth of the estimate's own std
-        assert error.max() <= 0.5 * 10.0 ** -{"position_deg": 3, "velocity_deg_s": 2}[column] * (1 + 1e-9)
+        assert error.max() <= 0.5 * 10.0 ** -{"position_deg": 4, "velocity_deg_s": 3}[column] * (1 + 1e-9)
         assert np.all(error <= 0.01 * std[inside])
     # recorded channels stay as recorded (JSON carries a float's shortest round-trip form)
     for column, recorded in [("reference_deg", f"{prefix}_ref_deg"), ("duty", f"{prefix}_duty")]:

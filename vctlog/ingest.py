@@ -26,11 +26,11 @@ from vctlog.recording import ChannelMap, Recording, read_recording
 CHANNELS_FILE = "channels.mcap"
 
 
-RESOLUTION_DECIMALS = {"position_deg": 3, "velocity_deg_s": 2, "t_s": 9}
-"""Decimals kept of the estimates and of the crank-event times: 0.001 deg and 0.01 deg/s are
-well below the estimates' own standard deviations (≥ ~0.005 deg and ~1 deg/s with a 0.01 deg
-sensor), and 1 ns is the MCAP log time's resolution. The digits dropped are noise that JSON
-would otherwise carry at 17 significant digits (half of the file)."""
+RESOLUTION_DECIMALS = {"position_deg": 4, "velocity_deg_s": 3, "t_s": 9}
+"""Decimals kept of the estimates and of the crank-event times: 1e-4 deg and 1e-3 deg/s are
+far below the estimates' own standard deviations (~0.06 deg and ~0.8 deg/s at least behind a
+0.2 deg sensor, measured), and 1 ns is the MCAP log time's resolution. The digits dropped
+are noise that JSON would otherwise carry to 17 significant digits."""
 SIGNIFICANT_DIGITS = {"position_std_deg": 3, "velocity_std_deg_s": 3}
 """A standard deviation is known to a few percent at best: three significant digits."""
 
