@@ -24,7 +24,8 @@ from vctlog.sim import SimConfig, simulate, write_simulation
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("rec")
-    write_simulation(simulate(SimConfig(seed=3, duration_s=300.0, plant="simplified")), folder / "r", "parquet")
+    sim = simulate(SimConfig(seed=3, duration_s=300.0, plant="simplified"))
+    write_simulation(sim, folder / "r", "parquet")
     return folder / "r"
 
 
@@ -34,7 +35,8 @@ def ingested(recording, tmp_path_factory) -> Path:
 
 
 @pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="3.6x: the simulator's duty and MAP are float64 noise, kept as recorded")
+                   reason="3.65x (3.8x at 4 h): the simulator's duty and MAP are float64 noise, "
+                          "kept as recorded")
 def test_channels_file_is_at_most_three_times_the_recording(recording, ingested):
     inputs = sum(p.stat().st_size for p in recording.parent.glob(f"{recording.name}.c*.parquet"))
     assert ingested.stat().st_size <= 3.0 * inputs, f"{ingested.stat().st_size / inputs:.2f}x"
@@ -83,7 +85,8 @@ def test_rounding_loses_nothing_against_the_estimates_own_uncertainty(recording,
         assert np.all(error <= 0.01 * std[inside])
     # recorded channels stay as recorded (JSON carries a float's shortest round-trip form)
     for column, recorded in [("reference_deg", f"{prefix}_ref_deg"), ("duty", f"{prefix}_duty")]:
-        np.testing.assert_allclose(stored[column].to_numpy(), rec.ctrl[recorded].to_numpy(), rtol=1e-15, atol=0)
+        np.testing.assert_allclose(stored[column].to_numpy(), rec.ctrl[recorded].to_numpy(),
+                                   rtol=1e-15, atol=0)
 
 
 def test_messages_written_slab_by_slab_give_the_same_file(ingested, tmp_path, monkeypatch):

@@ -551,7 +551,9 @@ def _message_payloads(buf: bytes, summary: Summary, channel_ids: set[int]) -> di
         raw = content.read(size)
         channel, start, end, ok = _chunk_messages(np.frombuffer(raw, np.uint8), Opcode.MESSAGE, _MESSAGE_HEAD)
         if not ok:
-            raise _Unreadable(f"corrupt channels file: a record overruns the chunk at offset {index.chunk_start_offset}")
+            raise _Unreadable(
+                f"corrupt channels file: a record overruns the chunk at offset {index.chunk_start_offset}"
+            )
         for channel_id in channel_ids & set(np.unique(channel).tolist()):
             mine = channel == channel_id
             payloads[channel_id].extend(
