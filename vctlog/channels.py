@@ -4,7 +4,8 @@ One MCAP holds, on the bench controller's 10 ms ticks, ``/vct/inlet`` and ``/vct
 (whichever actuators the recording has) and ``/engine``, plus ``/crank/events`` with one message
 per raw crank event, and a metadata record ``recording``. Messages are JSON (``json``) described
 by the JSON Schemas shipped in ``schemas/`` (``jsonschema``); chunks are zstd-compressed and
-CRC-checked, and a summary section (chunk and message indexes, statistics) lets readers seek.
+CRC-checked, and a summary section (chunk indexes with their time spans, statistics) lets
+readers seek.
 
 ``log_time`` (and ``publish_time``) of every message is ``start_ns + round(t_s · 1e9)``: the
 recording's start in ns since the Unix epoch (0 when unknown) plus the message's own ``t_s``.
@@ -24,7 +25,7 @@ import operator
 import struct
 import zlib
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from functools import cache
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import Literal
 
 import foxglove
+import numba
 import numpy as np
 import polars as pl
 import zstandard
@@ -76,16 +78,22 @@ SCHEMA_ENCODING = "jsonschema"
 
 _WRITE_OPTIONS = {
     "compression": MCAPCompression.Zstd,
-    # Level 1 measured faster than zstd's default (3) on these messages and no larger.
+    # Level 1 measured faster than zstd's default (3) on these messages and no larger; level 9
+    # is 7 % smaller for 3× the time, level 19 15 % for 40×; 4 MiB chunks gain nothing.
     "compression_level": 1,
     # Compress on the calling thread: the ingest budget is one core.
     "compression_threads": 0,
+    # Readers find messages by walking the chunks (see _message_payloads); seeking by time goes
+    # through the chunk indexes. A message index costs 16 uncompressed bytes per message, as
+    # much as the compressed messages themselves.
+    "emit_message_indexes": False,
     "calculate_chunk_crcs": True,
     "calculate_data_section_crc": True,
     "calculate_summary_section_crc": True,
 }
 _SLAB = 1 << 16
-"""Messages turned into Python objects at a time while writing, to bound memory."""
+"""Messages (about) encoded as JSON and turned into Python objects at a time while writing: the
+memory this takes does not grow with the recording."""
 
 _MESSAGE_HEAD = 1 + 8 + 2 + 4 + 8 + 8
 """Bytes before a Message record's data: opcode, length, channel id, sequence, two times."""
@@ -245,15 +253,15 @@ def write_channels(
     record = _recording_record(metadata, start_ns)
     topics = list(frames)
     fields = {t: _conformed(t, frames[t], message_schema(SCHEMA_FILES[t])) for t in topics}
-    messages = pl.concat(
-        [_encoded_messages(i, topic, fields[topic], start_ns) for i, topic in enumerate(topics)]
-    ).sort("log_time", maintain_order=True)  # time order across topics, as a recorder writes
-    with atomic_path(path) as tmp:
-        _write_mcap(tmp, topics, messages, record)
+    for topic, f in fields.items():
+        _check_log_times(topic, f, start_ns)
     # The messages' JSON holds each float's shortest round-trip form, so the conformed frames
     # are what a reader decodes — in the file's (log time) order, and a topic without
     # messages as a reader finds it: the next stage can start from them instead of the file.
-    as_read = {t: _in_file_order(f, start_ns) if f.height else _empty(t) for t, f in fields.items()}
+    ordered = [_in_file_order(fields[t], start_ns) for t in topics]
+    with atomic_path(path) as tmp:
+        _write_mcap(tmp, topics, _message_slabs(ordered, start_ns), record)
+    as_read = {t: f if f.height else _empty(t) for t, f in zip(topics, ordered, strict=True)}
     return Channels(
         actuators={a: as_read[t] for a, t in VCT_TOPICS.items() if t in fields and fields[t].height},
         engine=as_read[TOPIC_ENGINE],
@@ -295,19 +303,33 @@ def _recording_record(metadata: Mapping[str, str], start_ns: int) -> dict[str, s
     return {**metadata, "vctlog_version": vctlog.__version__, "start_ns": str(start_ns)}
 
 
-def _encoded_messages(channel: int, topic: str, fields: pl.DataFrame, start_ns: int) -> pl.DataFrame:
-    """One row per message of the conformed ``fields``: ``channel`` (index into the topics),
-    ``log_time`` (ns), ``data`` (JSON)."""
+def _check_log_times(topic: str, fields: pl.DataFrame, start_ns: int) -> None:
     if fields.height and not (
         0 <= round(fields["t_s"].min() * 1e9) + start_ns
         and round(fields["t_s"].max() * 1e9) + start_ns < 2**63
     ):
         raise ValueError(f"{topic}: start_ns + t_s·1e9 must lie in 0 … 2⁶³ ns (MCAP log times are unsigned)")
-    return fields.select(
-        pl.lit(channel, pl.UInt8).alias("channel"),
-        _log_time(start_ns).alias("log_time"),
-        pl.struct(fields.columns).struct.json_encode().cast(pl.Binary).alias("data"),
-    )
+
+
+def _message_slabs(ordered: list[pl.DataFrame], start_ns: int) -> Iterator[pl.DataFrame]:
+    """The messages of the topics' conformed fields (``ordered``: each in log-time order, one
+    per topic) in file order, about :data:`_SLAB` at a time, so that their JSON is never all in
+    memory: one row per message with ``channel`` (index into the topics), ``log_time`` (ns),
+    ``data`` (JSON). Messages at the same log time go in topic order, then in their own order."""
+    times = [f.select(_log_time(start_ns)).to_series().to_numpy() for f in ordered]
+    step = max(_SLAB // len(ordered), 1)
+    edges = max(times, key=len)[step::step]
+    bounds = [np.concatenate([[0], np.searchsorted(t, edges, side="left"), [t.size]]) for t in times]
+    for k in range(edges.size + 1):
+        parts = []
+        for channel, (f, b) in enumerate(zip(ordered, bounds, strict=True)):
+            part = f.slice(int(b[k]), int(b[k + 1] - b[k]))
+            parts.append(part.select(
+                pl.lit(channel, pl.UInt8).alias("channel"),
+                _log_time(start_ns).alias("log_time"),
+                pl.struct(part.columns).struct.json_encode().cast(pl.Binary).alias("data"),
+            ))
+        yield pl.concat(parts).sort("log_time", maintain_order=True)
 
 
 def _conformed(topic: str, frame: pl.DataFrame, schema: MessageSchema) -> pl.DataFrame:
@@ -360,8 +382,8 @@ def _allowed(f: Field) -> str:
     return text + (" or null" if f.nullable else "")
 
 
-def _write_mcap(path: Path, topics: list[str], messages: pl.DataFrame, record: dict[str, str]) -> None:
-    """Write ``messages`` (from :func:`_encoded_messages`, in file order) with the Rust MCAP writer."""
+def _write_mcap(path: Path, topics: list[str], slabs: Iterable[pl.DataFrame], record: dict[str, str]) -> None:
+    """Write the messages of ``slabs`` (from :func:`_message_slabs`) with the Rust MCAP writer."""
     # A context of our own: no other sink in the process sees these channels, nor ours theirs.
     context = foxglove.Context()
     options = MCAPWriteOptions(**_WRITE_OPTIONS)
@@ -381,8 +403,7 @@ def _write_mcap(path: Path, topics: list[str], messages: pl.DataFrame, record: d
         # The bare channel's log takes bytes as they are (the wrapper's type checks cost ~20 %),
         # and map/deque run the per-message calls without a Python-level loop (~2x faster).
         log = [c.base.log for c in channels]
-        for start in range(0, messages.height, _SLAB):
-            slab = messages.slice(start, _SLAB)
+        for slab in slabs:
             calls = map(log.__getitem__, slab["channel"].to_list())
             deque(map(operator.call, calls, slab["data"].to_list(), slab["log_time"].to_list()), maxlen=0)
     # Leaving the block closed the writer, which raises any I/O error that log() could only report.
@@ -457,7 +478,7 @@ def _check_section_crcs(buf: bytes) -> None:
 
     The mcap reader that seeks (the only fast one) checks chunk CRCs but neither of these, and
     the one that streams checks the data section at Python speed per message; yet only these two
-    cover the message indexes and chunk indexes that the fast read relies on.
+    cover the chunk indexes that the fast read relies on.
     """
     truncated = _Unreadable("truncated or not an MCAP file (no footer at its end)")
     if len(buf) < 2 * MAGIC_SIZE + FOOTER_SIZE:
@@ -513,19 +534,14 @@ def _known_channels(summary: Summary) -> dict[int, str]:
 def _message_payloads(buf: bytes, summary: Summary, channel_ids: set[int]) -> dict[int, list[bytes]]:
     """The data of every message on ``channel_ids``, in file order.
 
-    Messages are found through the message indexes and cut out of each decompressed chunk with
-    numpy: the mcap reader builds a Python object per record, ~10 µs a message.
+    Each chunk (found through the chunk indexes) is decompressed, its CRC checked, and its
+    records walked by a compiled loop: the files carry no message indexes (they would be a
+    third of a compressed file), and the mcap reader builds a Python object per record, ~10 µs a
+    message.
     """
     payloads: dict[int, list[bytes]] = {c: [] for c in channel_ids}
     stream = io.BytesIO(buf)
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        offsets = {
-            c: _indexed_offsets(buf, at, c)
-            for c, at in index.message_index_offsets.items()
-            if c in channel_ids
-        }
-        if not offsets:
-            continue
         stream.seek(index.chunk_start_offset)
         records = ReadDataStream(stream)
         if records.read1() != Opcode.CHUNK:
@@ -533,39 +549,44 @@ def _message_payloads(buf: bytes, summary: Summary, channel_ids: set[int]) -> di
         records.read8()
         content, size = get_chunk_data_stream(Chunk.read(records), validate_crc=True)
         raw = content.read(size)
-        for channel_id, at in offsets.items():
-            payloads[channel_id].extend(_message_data(raw, at, channel_id))
+        channel, start, end, ok = _chunk_messages(np.frombuffer(raw, np.uint8), Opcode.MESSAGE, _MESSAGE_HEAD)
+        if not ok:
+            raise _Unreadable(
+                f"corrupt channels file: a record overruns the chunk at offset {index.chunk_start_offset}"
+            )
+        for channel_id in channel_ids & set(np.unique(channel).tolist()):
+            mine = channel == channel_id
+            payloads[channel_id].extend(
+                raw[s:e] for s, e in zip(start[mine].tolist(), end[mine].tolist(), strict=True)
+            )
     return payloads
 
 
-def _indexed_offsets(buf: bytes, at: int, channel_id: int) -> np.ndarray:
-    """Offsets into the decompressed chunk of the messages listed by the message index at ``at``."""
-    opcode, _, indexed_channel, size = struct.unpack_from("<BQHI", buf, at)
-    if opcode != Opcode.MESSAGE_INDEX or indexed_channel != channel_id:
-        raise _Unreadable(f"corrupt channels file: no message index of channel {channel_id} at offset {at}")
-    entries = np.frombuffer(buf, dtype="<u8", count=size // 8, offset=at + 15).reshape(-1, 2)
-    return np.sort(entries[:, 1]).astype(np.int64)
-
-
-def _message_data(raw: bytes, offsets: np.ndarray, channel_id: int) -> list[bytes]:
-    if offsets.size == 0:
-        return []
-    if offsets[0] < 0 or offsets[-1] + _MESSAGE_HEAD > len(raw):
-        raise _Unreadable("corrupt channels file: a message index points outside its chunk")
-    view = np.frombuffer(raw, np.uint8)
-    head = view[offsets[:, None] + np.arange(11)]
-    length = head[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
-    channel = head[:, 9:11].copy().view("<u2")[:, 0]
-    ends = offsets + 9 + length
-    if (
-        (head[:, 0] != Opcode.MESSAGE).any()
-        or (channel != channel_id).any()
-        or (length < _MESSAGE_HEAD - 9).any()
-        or ends.max() > len(raw)
-    ):
-        raise _Unreadable("corrupt channels file: a message index does not match its chunk's messages")
-    starts = offsets + _MESSAGE_HEAD
-    return [raw[s:e] for s, e in zip(starts.tolist(), ends.tolist(), strict=True)]
+@numba.njit(cache=True)
+def _chunk_messages(raw, message_opcode, message_head):
+    """Channel id, data start and data end of each Message record in a chunk's records, and
+    whether the records tile the chunk exactly."""
+    n = raw.size
+    channel = np.empty(n // message_head + 1, np.int64)
+    start = np.empty_like(channel)
+    end = np.empty_like(channel)
+    k = 0
+    pos = 0
+    while pos + 9 <= n:
+        length = 0
+        for b in range(8):
+            length |= np.int64(raw[pos + 1 + b]) << (8 * b)
+        if length < 0 or length > n - pos - 9:
+            return channel[:k], start[:k], end[:k], False
+        if raw[pos] == message_opcode:
+            if length < message_head - 9:
+                return channel[:k], start[:k], end[:k], False
+            channel[k] = np.int64(raw[pos + 9]) | (np.int64(raw[pos + 10]) << 8)
+            start[k] = pos + message_head
+            end[k] = pos + 9 + length
+            k += 1
+        pos += 9 + length
+    return channel[:k], start[:k], end[:k], pos == n
 
 
 def _frame(topic: str, payloads: list[bytes]) -> pl.DataFrame:

@@ -26,6 +26,24 @@ from vctlog.recording import ChannelMap, Recording, read_recording
 CHANNELS_FILE = "channels.mcap"
 
 
+RESOLUTION_DECIMALS = {"position_deg": 4, "velocity_deg_s": 3, "t_s": 9}
+"""Decimals kept of the estimates and of the crank-event times: 1e-4 deg and 1e-3 deg/s are
+far below the estimates' own standard deviations (~0.06 deg and ~0.8 deg/s at least behind a
+0.2 deg sensor, measured), and 1 ns is the MCAP log time's resolution. The digits dropped
+are noise that JSON would otherwise carry to 17 significant digits."""
+SIGNIFICANT_DIGITS = {"position_std_deg": 3, "velocity_std_deg_s": 3}
+"""A standard deviation is known to a few percent at best: three significant digits."""
+
+
+def _at_resolution(frame: pl.DataFrame) -> pl.DataFrame:
+    """``frame`` with its estimates rounded as the constants above say; the recorded channels
+    (references, duties, engine channels, readings) stay exactly as recorded."""
+    return frame.with_columns(
+        *(pl.col(c).round(d) for c, d in RESOLUTION_DECIMALS.items() if c in frame.columns and c != "t_s"),
+        *(pl.col(c).round_sig_figs(d) for c, d in SIGNIFICANT_DIGITS.items() if c in frame.columns),
+    )
+
+
 def _latest_at(tick_t: np.ndarray, event_t: np.ndarray, values: np.ndarray) -> np.ndarray:
     """The latest event value at or before each tick (NaN before the first event)."""
     i = np.searchsorted(event_t, tick_t, side="right") - 1
@@ -75,6 +93,7 @@ def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> Ch
                 "at_stop": est.at_stop,
             }
         ).with_columns(pl.col("measured_deg").fill_nan(None))
+        actuators[name] = _at_resolution(actuators[name])
     engine = pl.DataFrame(
         {
             "t_s": tick_t,
@@ -84,6 +103,7 @@ def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> Ch
         }
     ).with_columns(pl.col("engine_speed_rpm").fill_nan(None))
     crank_out = crank.rename({"time_s": "t_s"}).drop("bridged")
+    crank_out = crank_out.with_columns(pl.col("t_s").round(RESOLUTION_DECIMALS["t_s"]))
     return Channels(
         actuators=actuators,
         engine=engine,

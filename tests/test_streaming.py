@@ -1,0 +1,141 @@
+"""Ingest at scale: the compact channels file, checked against an independent writer."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from vctlog import channels
+from vctlog.channels import METADATA_KEYS, SCHEMA_FILES, read_channels, write_channels
+from vctlog.estimate import estimate_cam, kalman
+from vctlog.estimate.cam import KICK_STD, PRIOR_DERIVATIVE_STD
+from vctlog.estimate.kalman import STATE_DIM, NodeSequence, initial_state
+from vctlog.ingest import ingest
+from vctlog.recording import read_recording
+from vctlog.resources import resource_dir
+from vctlog.sim import SimConfig, simulate, write_simulation
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("rec")
+    sim = simulate(SimConfig(seed=3, duration_s=300.0, plant="simplified"))
+    write_simulation(sim, folder / "r", "parquet")
+    return folder / "r"
+
+
+@pytest.fixture(scope="module")
+def ingested(recording, tmp_path_factory) -> Path:
+    return ingest(recording, tmp_path_factory.mktemp("out"))
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="3.65x (3.8x at 4 h): the simulator's duty and MAP are float64 noise, "
+                          "kept as recorded")
+def test_channels_file_is_at_most_three_times_the_recording(recording, ingested):
+    inputs = sum(p.stat().st_size for p in recording.parent.glob(f"{recording.name}.c*.parquet"))
+    assert ingested.stat().st_size <= 3.0 * inputs, f"{ingested.stat().st_size / inputs:.2f}x"
+
+
+def test_channels_file_is_at_most_five_times_the_recording(recording, ingested):
+    # the floor for all of a recording's outputs; the channels file alone was 7.3x
+    inputs = sum(p.stat().st_size for p in recording.parent.glob(f"{recording.name}.c*.parquet"))
+    assert ingested.stat().st_size <= 5.0 * inputs
+
+
+def test_every_message_still_validates_and_an_mcap_reader_reads_it(ingested):
+    validators = {
+        topic: jsonschema.Draft202012Validator(json.loads((resource_dir("schemas") / f).read_bytes()))
+        for topic, f in SCHEMA_FILES.items()
+    }
+    counts: dict[str, int] = {}
+    with open(ingested, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            validators[channel.topic].validate(json.loads(message.data))
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    back = read_channels(ingested)
+    assert counts == {
+        "/vct/inlet": back.actuators["inlet"].height,
+        "/vct/exhaust": back.actuators["exhaust"].height,
+        "/engine": back.engine.height,
+        "/crank/events": back.crank.height,
+    }
+
+
+@pytest.mark.parametrize("name", ["inlet", "exhaust"])
+def test_rounding_loses_nothing_against_the_estimates_own_uncertainty(recording, ingested, name):
+    rec = read_recording(recording)
+    prefix = {"inlet": "ivo", "exhaust": "evo"}[name]
+    full = estimate_cam(rec.crank["time_s"].to_numpy(), rec.crank[f"{prefix}_deg"].to_numpy(),
+                        rec.ctrl["time_s"].to_numpy())
+    stored = read_channels(ingested).actuators[name]
+    inside = np.isfinite(full.position_deg)
+    for column, exact, std in [
+        ("position_deg", full.position_deg, full.position_std_deg),
+        ("velocity_deg_s", full.velocity_deg_s, full.velocity_std_deg_s),
+    ]:
+        error = np.abs(stored[column].to_numpy()[inside] - exact[inside])
+        # half a unit of the last decimal kept, and a hundredth of the estimate's own std
+        assert error.max() <= 0.5 * 10.0 ** -{"position_deg": 4, "velocity_deg_s": 3}[column] * (1 + 1e-9)
+        assert np.all(error <= 0.01 * std[inside])
+    # recorded channels stay as recorded (JSON carries a float's shortest round-trip form)
+    for column, recorded in [("reference_deg", f"{prefix}_ref_deg"), ("duty", f"{prefix}_duty")]:
+        np.testing.assert_allclose(stored[column].to_numpy(), rec.ctrl[recorded].to_numpy(),
+                                   rtol=1e-15, atol=0)
+
+
+def test_messages_written_slab_by_slab_give_the_same_file(ingested, tmp_path, monkeypatch):
+    back = read_channels(ingested)
+    kwargs = dict(actuators=back.actuators, engine=back.engine, crank=back.crank,
+                  metadata={k: v for k, v in back.metadata.items() if k in METADATA_KEYS},
+                  start_ns=back.start_ns)
+    write_channels(tmp_path / "whole.mcap", **kwargs)
+    # a seam every 1000 ticks: every message must still land in the same place, in the same order
+    monkeypatch.setattr(channels, "_SLAB", 4000)
+    write_channels(tmp_path / "slabs.mcap", **kwargs)
+    assert back.engine.height > 20_000
+    assert (tmp_path / "slabs.mcap").read_bytes() == (tmp_path / "whole.mcap").read_bytes()
+
+
+@pytest.mark.parametrize("model", ["cv", "ca"])
+def test_chunked_smoother_matches_the_whole_sequence_pass(model):
+    rng = np.random.default_rng(5)
+    n = 1000
+    t = np.cumsum(rng.uniform(0.002, 0.02, n))
+    truth = 10.0 * np.sin(t)
+    z = truth + rng.normal(0.0, 0.05, n)
+    z[rng.random(n) < 0.5] = np.nan  # prediction-only nodes, as the ticks are
+    z[0] = truth[0]
+    kick = rng.random(n) < 0.01
+    d = STATE_DIM[model]
+    x0, P0 = initial_state(model, z[0], 0.05**2, PRIOR_DERIVATIVE_STD)
+    nodes = NodeSequence(model, t, z, kick, x0, P0, 0.05**2, np.square(KICK_STD[:d]))
+    q = rng.uniform(10.0, 1000.0, n)
+    whole = nodes.run(q, smooth=True, chunk_nodes=n)
+    for chunk in (37, 500, n - 1):
+        chunked = nodes.run(q, smooth=True, chunk_nodes=chunk)
+        for name in ("x", "P", "innovation", "innovation_var", "step_energy", "step_mean_energy"):
+            np.testing.assert_allclose(getattr(chunked, name), getattr(whole, name), rtol=1e-12, atol=0,
+                                       equal_nan=True, err_msg=f"{name}, chunks of {chunk}")
+    # the smoother did smooth: closer to the truth than the readings are
+    assert np.sqrt(np.mean((whole.x[:, 0] - truth) ** 2)) < 0.05
+
+
+def test_ingest_in_small_kalman_chunks_gives_the_same_channels(recording, ingested, tmp_path, monkeypatch):
+    monkeypatch.setattr(kalman, "CHUNK_NODES", 1000)
+    chunked = read_channels(ingest(recording, tmp_path))
+    whole = read_channels(ingested)
+    for name, frame in whole.actuators.items():
+        for column in frame.columns:
+            a, b = chunked.actuators[name][column].to_numpy(), frame[column].to_numpy()
+            if a.dtype == bool:
+                assert (a == b).all(), column
+            else:
+                # the chunks do the one pass's arithmetic in its order: the estimates agree before
+                # rounding, so after it too
+                np.testing.assert_allclose(a, b, rtol=1e-12, atol=0, equal_nan=True, err_msg=column)
