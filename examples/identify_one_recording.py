@@ -28,6 +28,7 @@ import numpy as np
 import polars as pl
 
 import vctlog
+from vctlog.sim.truth import model_step_fit
 
 try:
     HERE = Path(__file__).resolve().parent
@@ -61,9 +62,10 @@ print(comparison)
 # ## Against the simulator's truth
 # The recording's `.truth.json` holds the null duty over time and the true static map at a
 # few oil temperatures. The identified map is compared with it over the duties the test
-# applied. On 10 ms samples the split of the response's lag between delay and time constant
-# is poorly determined (the model's `td` counts whole ticks, the truth's is a continuous
-# dead-time fit), but their sum, the step response's mean lag, is: that is what is compared.
+# applied. The truth's delay and time constant are a first-order-plus-dead-time fit to the
+# physics' velocity step response; the identified model's step response is fitted the same way
+# (`model_step_fit`), so the two compare like for like, and so does their sum, the response's
+# mean lag. (On 10 ms samples the split between delay and time constant is the less certain.)
 
 # %%
 truth = json.loads(FIXTURE.with_suffix(".truth.json").read_text())
@@ -86,12 +88,13 @@ for row in ident.fits.iter_rows(named=True):
     actuator = row["actuator"]
     model = ident.model(actuator, row["t_start_s"])
     null = truth["actuators"][actuator]["null_duty"]
+    step = model_step_fit(model)
     results[actuator] = {
         "u0": model.f.u0,
         "true_null_duty": float(np.mean(null["duty"])),
         "td_s": model.td_s,
         "M_s": model.M,
-        "lag_s": model.td_s + model.M,
+        "lag_s": step.delay_s + step.tau_s,
         "true_lag_s": (truth["actuators"][actuator]["effective_delay_s"]
                        + truth["actuators"][actuator]["time_constant_s"]),
         "map_error_pct": map_error_pct(model, actuator, row["oil_temp_c"]),
