@@ -139,3 +139,30 @@ def test_identify_method_projection_is_used_and_finds_the_null(tmp_path):
         null = float(np.interp(0.5 * (row["t_start_s"] + row["t_end_s"]), t.null_t_s, t.null_duty))
         assert abs(row["u0"] - null) <= 0.01, (row["actuator"], row["u0"], null)
     assert fits.filter(pl.col("status") == "ok").height >= 1
+
+
+@pytest.mark.slow
+def test_nightly_with_the_shipped_pipeline_end_to_end(tmp_path, capsys):
+    """`vctlog nightly INBOX --out OUT` as a user first runs it: the shipped pipeline, every stage,
+    on the two bundled recordings (an MDF4 and a CSV pair), then a second night that redoes
+    nothing."""
+    inbox, out = tmp_path / "inbox", tmp_path / "out"
+    inbox.mkdir()
+    for path in FIXTURES.glob("steps_hot_*"):
+        if ".truth." not in path.name:
+            (inbox / path.name).write_bytes(path.read_bytes())
+    assert main(["nightly", str(inbox), "--out", str(out)]) == 0
+    capsys.readouterr()
+    for stem in ("steps_hot_a", "steps_hot_b"):
+        for name in ("channels.mcap", "fits.parquet", "replay.parquet", f"{stem}.rrd"):
+            assert (out / stem / name).stat().st_size > 0, (stem, name)
+        fits = pl.read_parquet(out / stem / "fits.parquet")
+        assert set(fits["actuator"]) == {"inlet", "exhaust"} and set(fits["status"]) == {"ok"}
+    drift = pl.read_parquet(out / "drift.parquet")
+    assert set(drift["recording"]) == {"steps_hot_a", "steps_hot_b"}
+    report = (out / "report.html").read_text(encoding="utf-8")
+    assert "steps_hot_a" in report and "steps_hot_b" in report
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file() and ".vctlog" not in p.parts}
+    assert main(["nightly", str(inbox), "--out", str(out)]) == 0
+    assert "all up to date" in capsys.readouterr().out
+    assert {p: p.stat().st_mtime_ns for p in before} == before

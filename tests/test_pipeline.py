@@ -957,6 +957,44 @@ def test_dask_local_cluster_gives_identical_outputs(baseline, inbox, pipeline_fi
     assert _outputs(out) == _outputs(baseline[0])
 
 
+def _local_dask_cluster():
+    from distributed import LocalCluster
+
+    return LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp://",
+                        dashboard_address=None)
+
+
+def _halve_or_raise(item):
+    if item == "boom":
+        raise RuntimeError("boom")
+    return item / 2
+
+
+@pytest.mark.slow
+def test_a_dask_task_that_fails_fails_its_item_alone():
+    from vctlog.pipeline.executors import DaskExecutor
+
+    with _local_dask_cluster() as cluster, DaskExecutor(cluster.scheduler_address) as executor:
+        done = {c.item: c for c in executor.map_unordered(_halve_or_raise, [2, "boom", 4])}
+    assert done[2].result == 1 and done[4].result == 2 and done[2].crash is None
+    assert done["boom"].result is None and "could not run it" in done["boom"].crash and "boom" in done["boom"].crash
+
+
+@pytest.mark.slow
+def test_dask_workers_running_other_vctlog_code_are_refused(inbox, pipeline_file, tmp_path, monkeypatch, capsys):
+    import vctlog.pipeline.executors as executors
+
+    with _local_dask_cluster() as cluster:
+        # the workers share this process: the probe they run is told to report other code
+        monkeypatch.setattr(executors, "worker_code", lambda: "0" * 64)
+        status = run_nightly(inbox, tmp_path / "out", scheduler=cluster.scheduler_address,
+                             pipeline=pipeline_file, quiet=True)
+    assert status == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "other vctlog code" in err[0]
+    assert not any(p.is_dir() and p.name != ".vctlog" for p in (tmp_path / "out").glob("*"))
+
+
 def _double_or_die(item):
     if item == "die":
         os._exit(3)

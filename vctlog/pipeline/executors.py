@@ -168,15 +168,20 @@ class DaskExecutor:
         except (OSError, TimeoutError, ValueError, TypeError) as exc:
             raise UsageError(f"cannot connect to the Dask scheduler at {self.address!r}: {exc}") from None
         try:
-            versions = self._client.run(_vctlog_version)
+            codes = self._client.run(worker_code)
         except Exception as exc:  # a worker that cannot unpickle the probe cannot import vctlog
             self.__exit__()
             raise UsageError(f"the Dask workers at {self.address} cannot run vctlog: {exc}") from None
-        wrong = {w: v for w, v in versions.items() if v != vctlog.__version__}
+        # the code's digest, not the version: an editable install keeps its version through every
+        # edit, and outputs made by other code would be cached under this code's keys
+        from vctlog.pipeline.cache import code_digest
+
+        ours = code_digest()
+        wrong = sorted(w for w, c in codes.items() if c != ours)
         if wrong:
             self.__exit__()
-            raise UsageError(f"Dask workers run another vctlog than this one ({vctlog.__version__}): "
-                             + ", ".join(f"{w}: {v}" for w, v in sorted(wrong.items())))
+            raise UsageError(f"Dask workers run other vctlog code than this one ({vctlog.__version__}, "
+                             f"code {ours[:12]}): " + ", ".join(f"{w}: {codes[w][:12]}" for w in wrong))
         return self
 
     def __exit__(self, *exc) -> None:
@@ -199,8 +204,11 @@ class DaskExecutor:
             fut.release()
 
 
-def _vctlog_version() -> str:
-    return vctlog.__version__
+def worker_code() -> str:
+    """The digest of the vctlog code this process runs (:func:`vctlog.pipeline.cache.code_digest`)."""
+    from vctlog.pipeline.cache import code_digest
+
+    return code_digest()
 
 
 def make_executor(workers: int = 1, scheduler: str | None = None) -> Executor:
