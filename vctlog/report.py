@@ -792,8 +792,10 @@ def _bode_plot(designs: pl.DataFrame, fits: pl.DataFrame, tuning: TuningSettings
                                  line=dict(color="#000000", width=1, dash="dash")), row=row, col=1)
         fig.update_xaxes(type="log", title_text="frequency ω (rad/s)", row=row, col=1)
         fig.update_yaxes(title_text=title, row=row, col=1)
+    fit = best["fit_valid_pct"]
+    quality = f" (validation fit {fit:.1f} %)" if fit is not None and math.isfinite(fit) else ""
     return (f"<p class=\"legend\">the loop L = C·P of each design of {_e(best['recording'])}, window from "
-            f"{best['t_start_s']:.0f} s (validation fit {best['fit_valid_pct']:.1f} %), on its model "
+            f"{best['t_start_s']:.0f} s{quality}, on its model "
             "linearised with the loop's delay</p>" + _figure(fig, 560))
 
 
