@@ -858,9 +858,14 @@ def test_a_full_disk_is_one_line_per_recording_naming_it(request, sources, pipel
         status = run_nightly(inbox, out, pipeline=pipeline_file, quiet=True)
         err = capsys.readouterr().err.splitlines()
     assert status == 1
-    assert len(err) == 2, err[:5]
-    for source, line in zip((inbox / "a.mf4", inbox / "b.crank.csv"), sorted(err)):
-        assert line.startswith(f"vctlog: {source}: ingest failed: no space left on the device of {out} ("), err
+    # one line per recording, and at most one per batch stage (those that no longer fit either),
+    # each naming the full device; whichever stage the disk filled up in
+    batch = [line for line in err if line.startswith(f"vctlog: {out}: ")]
+    per_recording = sorted(line for line in err if line not in batch)
+    assert len(per_recording) == 2 and len(batch) <= 2, err[:5]
+    for source, line in zip((inbox / "a.mf4", inbox / "b.crank.csv"), per_recording):
+        assert line.startswith(f"vctlog: {source}: "), err
+    assert all(f"failed: no space left on the device of {out} (" in line for line in err), err
     assert not any((out / ".vctlog" / "tmp").iterdir())
 
 

@@ -453,7 +453,8 @@ def _run_batch(spec: PipelineSpec, out: Path, recordings: tuple[RecordingOutcome
                 ran, facts[name] = True, _run_batch_stage(stage, ctx, key, store)
         except Exception as exc:  # a batch stage's bug: reported, the run goes on without it
             _log_batch_traceback(out, name)
-            reason = f"{name} failed: {type(exc).__name__}: {exc}"
+            full = out_of_space(out, exc)
+            reason = f"{name} failed: {full or f'{type(exc).__name__}: {exc}'}"
             _say(f"{out}: {reason}", err)
             problems.append(reason)
             results.append(BatchOutcome(name, None, False, reason, time.perf_counter() - start))
