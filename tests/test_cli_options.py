@@ -124,10 +124,6 @@ def test_too_short_a_simulation_is_a_usage_error(tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="the projection method puts the inlet's null 0.020 above the truth on "
-                          "steps_hot_a, where the direct method lands within 0.01; why is not yet "
-                          "known")
 def test_identify_method_projection_is_used_and_finds_the_null(tmp_path):
     assert main(["ingest", str(FIXTURES / "steps_hot_a.mf4"), "--out", str(tmp_path), "--quiet"]) == 0
     assert main(["identify", str(tmp_path), "--method", "projection", "--quiet"]) == 0
