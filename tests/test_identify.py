@@ -255,22 +255,17 @@ def test_numerical_failure_is_reported_as_failed(runs, monkeypatch):
     assert r.status == "failed" and "rank-deficient" in r.note and r.model is None
 
 
-def test_singular_linear_algebra_inside_the_optimiser_is_a_fit_failure(runs, monkeypatch):
+@pytest.mark.parametrize("module, name, message, note", [
+    (separable_module, "_lm_step", "Matrix is singular to machine precision.", "singular"),
+    (estimator_module, "estimate_delay", "Singular matrix", "window fit: Singular matrix"),
+], ids=["inside the optimiser", "in the delay estimate"])
+def test_singular_linear_algebra_is_a_fit_failure(runs, monkeypatch, module, name, message, note):
     def singular(*args, **kwargs):
-        raise np.linalg.LinAlgError("Matrix is singular to machine precision.")
+        raise np.linalg.LinAlgError(message)
 
-    monkeypatch.setattr(separable_module, "_lm_step", singular)
+    monkeypatch.setattr(module, name, singular)
     r = ActuatorIdentifier().fit(runs[0][0].frame)
-    assert r.status == "failed" and "singular" in r.note and r.model is None
-
-
-def test_singular_delay_estimate_is_a_fit_failure(runs, monkeypatch):
-    def singular(*args, **kwargs):
-        raise np.linalg.LinAlgError("Singular matrix")
-
-    monkeypatch.setattr(estimator_module, "estimate_delay", singular)
-    r = ActuatorIdentifier().fit(runs[0][0].frame)
-    assert r.status == "failed" and "window fit: Singular matrix" in r.note
+    assert r.status == "failed" and note in r.note and r.model is None
 
 
 def test_an_error_that_is_not_numerical_propagates(runs, monkeypatch):

@@ -296,11 +296,15 @@ def _failed(task, stage, reason, keys, facts, ran, seconds, path) -> RecordingOu
 
 
 def _log_traceback(task: RecordingTask, stage: str) -> None:
-    log = task.out / STATE_DIR / "logs" / f"{task.stem}.log"
+    _append_traceback(task.out / STATE_DIR / "logs" / f"{task.stem}.log", f"{task.source} · stage {stage}")
+
+
+def _append_traceback(log: Path, header: str) -> None:
+    """The exception being handled, under ``--- header``, appended to the file ``log``."""
     try:
         log.parent.mkdir(parents=True, exist_ok=True)
         with open(log, "a", encoding="utf-8") as fh:
-            fh.write(f"--- {task.source} · stage {stage}\n{traceback.format_exc()}\n")
+            fh.write(f"--- {header}\n{traceback.format_exc()}\n")
     except OSError:
         pass  # the error line still reaches stderr and the report
 
@@ -465,13 +469,7 @@ def _run_batch(spec: PipelineSpec, out: Path, recordings: tuple[RecordingOutcome
 
 
 def _log_batch_traceback(out: Path, stage: str) -> None:
-    log = out / STATE_DIR / "logs" / "batch.log"
-    try:
-        log.parent.mkdir(parents=True, exist_ok=True)
-        with open(log, "a", encoding="utf-8") as fh:
-            fh.write(f"--- stage {stage}\n{traceback.format_exc()}\n")
-    except OSError:
-        pass  # the error line still reaches stderr and the report
+    _append_traceback(out / STATE_DIR / "logs" / "batch.log", f"stage {stage}")
 
 
 def _run_batch_stage(stage: BatchStage, probe: BatchContext, key: str,
