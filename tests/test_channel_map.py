@@ -538,14 +538,6 @@ def _fits(source: Path, out: Path, *channels: str) -> pl.DataFrame:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="the channels read from the CSV equal the twin's to 4e-15 (its time went through ms), "
-    "yet the identifier lands the exhaust window at 10 s on another optimum of a nearly flat "
-    "objective: u0 0.530426 vs 0.530550 (0.074 sd), a1 50.71 vs 51.32, training fit 87.7746 vs "
-    "87.7737 %; the other windows agree to 3e-11",
-)
 def test_puma_csv_pair_identifies_as_its_contract_named_twin(twin, tmp_path):
     files = write_puma_csv(twin, tmp_path / "P7-warmup")
     theirs = _fits(write_recording(twin, tmp_path / "twin", "mf4")[0], tmp_path / "o_twin")

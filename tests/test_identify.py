@@ -509,3 +509,30 @@ def test_a_parameter_estimated_apart_joins_the_covariance_uncorrelated():
     np.testing.assert_allclose(both.values, [0.47, 250.0, 0.04])
     np.testing.assert_allclose(both.covariance, [[4e-6, 0, 0], [0, 4.0, 0.01], [0, 0.01, 1e-6]])
     assert both.std_of("u0") == pytest.approx(0.002, rel=1e-12)
+
+
+
+def test_limits_started_at_the_duty_extremes_find_the_saturation_whatever_the_last_bits(runs):
+    """A limit at the duty's extreme clips nothing, so its derivative is one-sided: the inward
+    one must be computed, not the expansion's rounding — which once set the first step, so that
+    inputs equal to 1e-14 ended on optima Δχ² ≈ 3 apart (or stalled at the extremes)."""
+    data, _ = runs[0]
+    w = ActuatorIdentifier()._window(ActuatorChannels.from_frame(data.frame))
+    fits = []
+    for scale in (1.0, 1.0 + 1e-14, 1.0 - 1e-14):
+        problem = OEProblem(dataclasses.replace(w.data, duty=w.data.duty * scale), 4, QUADRATIC)
+        ud = problem.ud[w.data.fit]
+        lo, hi = float(ud.min()), float(ud.max())  # the start grid's extreme quantiles
+        x = problem.pack(0.46, 0.04, lo, hi)
+        _, g = problem.gauss_newton(x)
+        h = 1e-7
+        for i, inward in ((2, 1.0), (3, -1.0)):
+            e = inward * h * np.eye(len(x))[i]
+            assert g[i] == pytest.approx(inward * (problem.cost(x + e) - problem.cost(x)) / (2 * h), rel=1e-3)
+        fits.append(problem.optimise(x, *problem.bounds((0.40, 0.54), (lo, 0.44), (0.56, hi))))
+        fitted = problem.unpack(fits[-1].outer)
+        assert fitted[2] == pytest.approx(TRUE_MAP.u_lo, abs=0.01)
+        assert fitted[3] == pytest.approx(TRUE_MAP.u_hi, abs=0.01)
+    for fit in fits[1:]:
+        assert fit.ssr == pytest.approx(fits[0].ssr, rel=1e-9)
+        np.testing.assert_allclose(fit.outer, fits[0].outer, rtol=1e-6)

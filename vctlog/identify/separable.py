@@ -52,6 +52,10 @@ M_BOUNDS_S = (1.0e-3, 2.0)
 MIN_BRANCH = 0.02
 """Smallest duty span between the null and a saturation limit."""
 
+_RESOLVED = 1e-10
+"""Smallest projected curvature ``(JᵀJ)ᵢᵢ``, relative to the unprojected ``(DᵀD)ᵢᵢ``, that the
+cross-product expansion resolves (its rounding is ~1e-16 of it; a clipped sample gives ~1e-3)."""
+
 _TIES = {QUADRATIC: np.eye(4), LINEAR: np.ones((4, 1))}
 """Edge slopes = tie @ inner coefficients: four free slopes, or one gain K for all four."""
 
@@ -151,8 +155,10 @@ def map_terms(u, u0, lo, hi, s0, r0, kap, mu, idh, idl):
     qh = kap * dp * dp * idh
     ql = mu * dm * dm * idl
     fu = -(up * s0 + (1.0 - up) * r0) - 2.0 * kap * dp + qh - 2.0 * mu * dm - ql
-    fl = (r0 + 2.0 * mu * dm if u < lo else 0.0) + ql
-    fh = (s0 + 2.0 * kap * dp if u > hi else 0.0) - qh
+    # a duty exactly at a limit counts as clipped: the inward derivative, the only one a limit
+    # started at the duty's extreme (its box bound) may follow — the outward one is 0 there
+    fl = (r0 + 2.0 * mu * dm if u <= lo else 0.0) + ql
+    fh = (s0 + 2.0 * kap * dp if u >= hi else 0.0) - qh
     return f, fu, fl, fh
 
 
@@ -430,6 +436,16 @@ def _gauss_newton_terms(G, c, slopes, tf, DD, DY, Dz, cols):
         for jj in range(p):
             j = cols[jj]
             H[ii, jj] = DD[i, j] - DYW[i, j] - DYW[j, i] + WGW[i, j]
+    # A column the inner columns span (a limit no duty reaches: the edge slopes absorb its
+    # shape change) is left with the expansion's rounding, ~1e-16 of DᵀD, of either sign;
+    # as a direction it would move the parameter by noise, so that input bits decide the path.
+    for ii in range(p):
+        i = cols[ii]
+        if H[ii, ii] <= _RESOLVED * DD[i, i]:
+            g[ii] = 0.0
+            for jj in range(p):
+                H[ii, jj] = 0.0
+                H[jj, ii] = 0.0
     return H, g
 
 
@@ -606,7 +622,9 @@ class OEProblem:
         (``ftol·SSR/N``: a change of Δχ² = 0.01 means nothing statistically, and near the
         optimum the cost is only piecewise smooth — samples cross u0 and the limits — so
         Gauss–Newton steps stop paying), or moves no parameter by more than ``xtol``, or after
-        four rejected steps in a row. Raises :class:`~vctlog.identify.errors.FitFailed` when
+        eight rejected steps in a row (damping ×10⁸: a limit started at the duty's extreme sits
+        on a kink of the cost — the samples held there are all clipped at once as it moves in —
+        and its first step pays only heavily damped). Raises :class:`~vctlog.identify.errors.FitFailed` when
         a step's linear algebra breaks down or the cost is not finite.
         """
         with numerical_failure(f"{self.kind} fit at delay {self.td}"):
@@ -637,7 +655,7 @@ class OEProblem:
             else:
                 lam *= 10.0
                 rejected += 1
-                if rejected >= 4:
+                if rejected >= 8:
                     break
         return OEFit(self.kind, self.td, x, f, self.n_fit, self.nfev - before, self.model_at(x))
 
