@@ -622,10 +622,11 @@ class OEProblem:
         (``ftol·SSR/N``: a change of Δχ² = 0.01 means nothing statistically, and near the
         optimum the cost is only piecewise smooth — samples cross u0 and the limits — so
         Gauss–Newton steps stop paying), or moves no parameter by more than ``xtol``, or after
-        eight rejected steps in a row (damping ×10⁸: a limit started at the duty's extreme sits
-        on a kink of the cost — the samples held there are all clipped at once as it moves in —
-        and its first step pays only heavily damped). Raises :class:`~vctlog.identify.errors.FitFailed` when
-        a step's linear algebra breaks down or the cost is not finite.
+        eight rejected steps in a row (damping up to ×10⁷: a limit started at the duty's extreme
+        sits on a kink of the cost — the samples held there are all clipped at once as it moves
+        in — and its first step pays only heavily damped). Raises
+        :class:`~vctlog.identify.errors.FitFailed` when a step's linear algebra breaks down or the
+        cost is not finite.
         """
         with numerical_failure(f"{self.kind} fit at delay {self.td}"):
             return self._optimise(x0, lb, ub, max_iter, ftol, xtol)
