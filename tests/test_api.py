@@ -156,3 +156,37 @@ _PACKAGE_AND_DOCS = [*(ROOT / "vctlog").rglob("*.py"), *(ROOT / "docs").glob("*.
 
 def test_no_contract_citation_or_machine_path_remains_in_the_package():
     assert _offending(_PACKAGE_AND_DOCS) == []
+
+
+@pytest.mark.slow
+def test_the_units_a_user_sees_come_from_the_models_parameter_table(tmp_path, monkeypatch):
+    """The report's parameter table and glossary and the .rrd's parameter plots show the units
+    of :data:`vctlog.model.PARAMETER_TABLE`; one changed there changes in both."""
+    from rerun.chunk import RrdReader
+
+    from vctlog.model import PARAMETERS, UNITS
+    from vctlog.report import RecordingRow, ReportData, render_report
+    from vctlog.viz import paths
+
+    assert UNITS["a1"] == UNITS["b1"] == "deg/s per duty" and UNITS["a2"] == UNITS["b2"] == "deg/s per duty²"
+    monkeypatch.setitem(UNITS, "M", "s (per table)")
+    rec = vctlog.simulate(duration_s=30.0, seed=2, plant="simplified", actuators=("inlet",)).recording
+    ident = vctlog.identify_recording(rec, window_s=20.0, hop_s=10.0)
+    rrd = vctlog.log_rerun(ident, tmp_path / "b.rrd")
+
+    shown = {}
+    for chunk in RrdReader(rrd).stream():
+        name = chunk.entity_path.rsplit("/", 1)[-1]
+        if chunk.is_static and chunk.entity_path == paths.param("inlet", name):
+            batch = chunk.to_record_batch()
+            units = [c for c in batch.schema.names if c.endswith(":units")]
+            shown[name] = batch.column(units[0]).to_pylist()[-1][0]
+    assert shown == {p: UNITS[p] for p in PARAMETERS}
+
+    page = render_report(ReportData(recordings=(RecordingRow("b", "b.parquet", "ok", engine_id="E1"),),
+                                    history=ident.fits, replays=vctlog.replay(ident).table))
+    glossary = page[page.index('id="glossary"'):]
+    for p in PARAMETERS:
+        assert f"<tr><td>{p}</td><td>{UNITS[p]}</td>" in glossary
+    # Two windows: the parameters are tabled, headed by their units.
+    assert "<th>M (s (per table))</th>" in page and "<th>a2 (deg/s per duty²)</th>" in page

@@ -146,3 +146,16 @@ def test_model_rejects_bad_parameters():
         ActuatorModel(F, M=0.0, td_steps=1)
     with pytest.raises(ValueError):
         ActuatorModel(F, M=0.04, td_steps=-1)
+
+
+def test_the_parameter_table_names_the_maps_fields_and_the_dynamics():
+    import dataclasses
+
+    from vctlog.model import MAP_PARAMETERS, PARAMETER_TABLE, PARAMETERS, UNITS
+
+    assert MAP_PARAMETERS == tuple(f.name for f in dataclasses.fields(StaticMap))
+    assert PARAMETERS == (*MAP_PARAMETERS, "M", "td_s")
+    m = ActuatorModel(F, M=0.02, td_steps=2)
+    assert {p: UNITS[p] for p in ("u0", "u_lo", "u_hi")} == dict.fromkeys(("u0", "u_lo", "u_hi"), "duty")
+    assert UNITS["M"] == UNITS["td_s"] == "s" and m.td_s == pytest.approx(0.02)
+    assert all(p.meaning for p in PARAMETER_TABLE)

@@ -38,6 +38,41 @@ T_CTRL = 0.01
 """Sampling period of the controller task and of the model (s)."""
 
 
+@dataclass(frozen=True)
+class Parameter:
+    """One parameter of the model as the fits table, the report and the viewers show it."""
+
+    name: str
+    unit: str
+    meaning: str
+
+
+PARAMETER_TABLE: tuple[Parameter, ...] = (
+    Parameter("u0", "duty", "null duty: the duty that holds the cam still"),
+    Parameter("a1", "deg/s per duty", "steady-state velocity per duty above the null (linear term)"),
+    Parameter("a2", "deg/s per duty²", "steady-state velocity per duty² above the null (quadratic term)"),
+    Parameter("b1", "deg/s per duty", "steady-state velocity per duty below the null (linear term)"),
+    Parameter("b2", "deg/s per duty²", "steady-state velocity per duty² below the null (quadratic term)"),
+    Parameter("u_lo", "duty",
+              "duty below which the velocity no longer changes (the valve is fully open one way)"),
+    Parameter("u_hi", "duty",
+              "duty above which the velocity no longer changes (fully open the other way)"),
+    Parameter("M", "s", "time constant of the velocity's response to the duty"),
+    Parameter("td_s", "s", "dead time between a duty change and the first movement"),
+)
+"""The identified parameters, in the fits table's order: the static map ``f`` (duty as a
+fraction 0–1), then the dynamics. ``b`` is left out: the normalisation fixes it to 1."""
+
+PARAMETERS: tuple[str, ...] = tuple(p.name for p in PARAMETER_TABLE)
+"""Names of :data:`PARAMETER_TABLE`, in order."""
+MAP_PARAMETERS: tuple[str, ...] = PARAMETERS[:7]
+"""The coefficients of :class:`StaticMap`, in its constructor's order."""
+CONTINUOUS_PARAMETERS: tuple[str, ...] = PARAMETERS[:8]
+"""The parameters estimated on a continuum (the delay is a whole number of ticks)."""
+UNITS: dict[str, str] = {p.name: p.unit for p in PARAMETER_TABLE}
+MEANINGS: dict[str, str] = {p.name: p.meaning for p in PARAMETER_TABLE}
+
+
 @numba.njit(cache=True)
 def velocity_pole(M, T):
     """The velocity pole ``α = exp(−T/M)`` of the exactly sampled (8): ``M`` and ``T`` in s."""

@@ -42,24 +42,9 @@ from vctlog.atomic import atomic_path
 from vctlog.control.margins import loop_response
 from vctlog.control.pid import PIDGains
 from vctlog.control.tuning import TuningSettings, analyse
-from vctlog.model import StaticMap
+from vctlog.model import MAP_PARAMETERS, MEANINGS, PARAMETERS, UNITS, StaticMap
 from vctlog.viz.windows import WindowFit, window_fits, window_model
 
-PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
-UNITS = {"u0": "duty", "a1": "deg/s per duty", "a2": "deg/s per duty²", "b1": "deg/s per duty",
-         "b2": "deg/s per duty²", "u_lo": "duty", "u_hi": "duty", "M": "s", "td_s": "s"}
-MEANINGS = {
-    "u0": "null duty: the duty that holds the cam still",
-    "a1": "steady-state velocity per duty above the null (linear term)",
-    "a2": "steady-state velocity per duty² above the null (quadratic term)",
-    "b1": "steady-state velocity per duty below the null (linear term)",
-    "b2": "steady-state velocity per duty² below the null (quadratic term)",
-    "u_lo": "duty below which the velocity no longer changes (the valve is fully open one way)",
-    "u_hi": "duty above which the velocity no longer changes (fully open the other way)",
-    "M": "time constant of the velocity's response to the duty",
-    "td_s": "dead time between a duty change and the first movement",
-}
-"""The glossary of the parameters of the identified model (the static map f and the dynamics)."""
 GAIN_UNITS = {
     "pid": {"kp": "duty/deg", "ki": "duty/(deg·s)", "kd": "duty·s/deg"},
     "bench_pi": {"kp": "duty/deg", "ki": "duty/(deg·s)", "kd": "duty·s/deg"},
@@ -69,7 +54,6 @@ GAIN_UNITS = {
 error), which the inverted map turns into duty — so its gains are not comparable to the PID's."""
 MIN_WINDOWS_FOR_PANELS = 3
 """Fewer ok windows than this: the parameters are listed in a table, not drawn as near-empty panels."""
-MAP_PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi")
 CONTROLLER_NAMES = {"pid": "PID", "nli_pid": "NLI-PID", "bench_pi": "bench PI"}
 CONTROLLER_COLOURS = {"pid": "#1f77b4", "nli_pid": "#ff7f0e"}
 OK_COLOUR, REF_COLOUR, ALARM_COLOUR = "#1f77b4", "#8c8c8c", "#d62728"

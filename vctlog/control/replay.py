@@ -48,7 +48,7 @@ from vctlog.control.tuning import (
 )
 from vctlog.errors import UsageError
 from vctlog.identify.scores import nrmse_fit_pct
-from vctlog.model import ActuatorModel, StaticMap
+from vctlog.model import MAP_PARAMETERS, PARAMETERS, ActuatorModel, StaticMap
 from vctlog.sim.bench import (
     TICK_S,
     BenchPI,
@@ -65,8 +65,6 @@ from vctlog.sim.scenario import PHASERS
 
 WINDOW_KEYS = ("recording", "engine_id", "actuator", "t_start_s", "t_end_s")
 """The fits table's keys of a window, carried into every replay row."""
-
-MODEL_COLUMNS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
 
 
 class PlantSpec(Protocol):
@@ -328,12 +326,12 @@ class FittedWindow:
 
 def fitted_windows(fits: pl.DataFrame, T: float = TICK_S) -> list[FittedWindow]:
     """The windows of a fits table whose status is ``ok``, with their models."""
-    missing = [c for c in (*WINDOW_KEYS, *MODEL_COLUMNS, "status") if c not in fits.columns]
+    missing = [c for c in (*WINDOW_KEYS, *PARAMETERS, "status") if c not in fits.columns]
     if missing:
         raise UsageError(f"fits table lacks column(s) {', '.join(missing)}")
     out = []
     for row in fits.filter(pl.col("status") == "ok").iter_rows(named=True):
-        f = StaticMap(row["u0"], row["a1"], row["a2"], row["b1"], row["b2"], row["u_lo"], row["u_hi"])
+        f = StaticMap(*(row[p] for p in MAP_PARAMETERS))
         model = ActuatorModel(f, M=row["M"], td_steps=round(row["td_s"] / T), T=T)
         oil = row.get("oil_temp_c")
         out.append(FittedWindow(tuple(row[k] for k in WINDOW_KEYS),

@@ -36,7 +36,10 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
-CHARTED = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M")
+from vctlog.model import CONTINUOUS_PARAMETERS
+
+CHARTED = CONTINUOUS_PARAMETERS
+"""Charted by default: every parameter but the delay, whose whole ticks an EWMA cannot chart."""
 
 
 @dataclass(frozen=True)

@@ -28,10 +28,10 @@ from vctlog.identify.separable import (
     pole_sensitivity,
     simulate_oe,
 )
-from vctlog.model import ActuatorModel, pole_log_sensitivity
+from vctlog.model import CONTINUOUS_PARAMETERS, ActuatorModel, pole_log_sensitivity
 
-PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M")
-"""All continuous parameters of the model, in covariance order (``b`` is fixed, ``td`` discrete)."""
+PARAMETERS = CONTINUOUS_PARAMETERS
+"""Covariance order: the model's continuous parameters (``b`` is fixed, ``td`` discrete)."""
 
 
 @dataclass(frozen=True)

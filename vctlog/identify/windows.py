@@ -13,16 +13,12 @@ from vctlog.identify.drift import detect_drift
 from vctlog.identify.estimator import OK, UNIDENTIFIABLE, ActuatorIdentifier, FitResult
 from vctlog.identify.readings import CrankReadings
 from vctlog.identify.settings import DEFAULT_SETTINGS, IdentifySettings
-from vctlog.model import ActuatorModel
-
-PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
-"""Estimated parameters, each with a ``<name>_std`` column (``b`` is the normalisation, 1)."""
+from vctlog.model import CONTINUOUS_PARAMETERS, MAP_PARAMETERS, PARAMETERS, ActuatorModel
 
 FITS_SCHEMA: dict[str, pl.DataType] = {
     "recording": pl.Utf8, "engine_id": pl.Utf8, "actuator": pl.Utf8,
     "t_start_s": pl.Float64, "t_end_s": pl.Float64, "oil_temp_c": pl.Float64,
-    "u0": pl.Float64, "a1": pl.Float64, "a2": pl.Float64, "b1": pl.Float64, "b2": pl.Float64,
-    "u_lo": pl.Float64, "u_hi": pl.Float64, "M": pl.Float64, "b": pl.Float64, "td_s": pl.Float64,
+    **{p: pl.Float64 for p in CONTINUOUS_PARAMETERS}, "b": pl.Float64, "td_s": pl.Float64,
     **{f"{p}_std": pl.Float64 for p in PARAMETERS},
     "fit_train_pct": pl.Float64, "fit_valid_pct": pl.Float64,
     "fit_train_linear_pct": pl.Float64, "fit_valid_linear_pct": pl.Float64,
@@ -53,8 +49,7 @@ def fit_row(result: FitResult, *, recording: str, engine_id: str | None, actuato
     m = result.model
     if result.status == OK and m is not None:
         f = m.f
-        values = {"u0": f.u0, "a1": f.a1, "a2": f.a2, "b1": f.b1, "b2": f.b2, "u_lo": f.u_lo,
-                  "u_hi": f.u_hi, "M": m.M, "td_s": m.td_s}
+        values = {**{p: getattr(f, p) for p in MAP_PARAMETERS}, "M": m.M, "td_s": m.td_s}
         row.update({k: float(v) for k, v in values.items()})
         row.update({f"{k}_std": _nan_to_none(result.std(k)) for k in PARAMETERS})
         row.update({

@@ -53,6 +53,8 @@ drawn under its canvas entity (``/<a>/model/velocity``, ``/<a>/map``, ``/<a>/rep
 
 from __future__ import annotations
 
+from vctlog.model import PARAMETERS  # charted per window under /<a>/params, in this order
+
 RECORDING_TIME = "recording_time"
 WALL_CLOCK = "wall_clock"
 WINDOW = "window"
@@ -64,9 +66,6 @@ ENGINE_SERIES = {
     "oil_temp_c": "oil_temp_c",
 }
 """``/engine`` frame column → entity name under ``/engine``."""
-
-PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
-"""Fits-table parameters charted per window (``b`` is fixed to 1 and left out)."""
 
 METRICS = ("overshoot_pct", "settling_s", "settling_1deg_s", "rise_s", "gm_db", "pm_deg",
            "fit_closed_loop_pct")

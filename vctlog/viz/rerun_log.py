@@ -47,6 +47,7 @@ from rerun.error_utils import catch_and_log_exceptions
 from vctlog import ACTUATORS
 from vctlog.atomic import atomic_path
 from vctlog.channels import Channels
+from vctlog.model import UNITS
 from vctlog.viz import paths
 from vctlog.viz.blueprint import default_blueprint
 from vctlog.viz.canvas import Canvas, padded_range, thinned
@@ -85,8 +86,6 @@ HIGHLIGHT = (250, 225, 60)
 CONTROLLER_COLORS = {"pid": (100, 180, 255), "nli_pid": (255, 120, 60), CLOSED_LOOP: CLOSED}
 OTHER_CONTROLLER = (200, 200, 120)
 
-PARAMETER_UNITS = {"u0": "duty", "u_lo": "duty", "u_hi": "duty", "a1": "deg/s", "a2": "deg/s",
-                   "b1": "deg/s", "b2": "deg/s", "M": "s", "td_s": "s"}
 ENGINE_NAMES = {"engine_speed_rpm": ("engine speed", "rpm", (230, 230, 90)),
                 "map_kpa": ("manifold pressure", "kPa", (120, 200, 255)),
                 "oil_temp_c": ("oil temperature", "°C", (255, 140, 90))}
@@ -305,7 +304,7 @@ def _log_window_table(stream: rr.RecordingStream, a: ActuatorLayout, windows: pl
     for p in a.parameters:
         path = paths.param(a.name, p)
         stream.log(path, rr.Measurements.from_fields(names=[f"{p} ±{settings.band_sigmas:g}σ"],
-                                                     colors=[KALMAN], units=[PARAMETER_UNITS[p]]),
+                                                     colors=[KALMAN], units=[UNITS[p]]),
                    static=True)
         values = _column(windows, p)
         sigma = _column(windows, f"{p}_std") if f"{p}_std" in windows.columns else None
