@@ -217,3 +217,63 @@ def test_ingest_onto_a_full_disk_is_one_line(full_disk):
     assert len(run.stderr.splitlines()) == 1, run.stderr[:2000]
     assert run.stderr.startswith(f"vctlog: {FIXTURES / 'steps_hot_a.mf4'}: ingest failed: no space left on the "
                                  f"device of {full_disk / 'out'} (")
+
+
+# -- BLAS threads: limited where the numerics run, never process-wide ---------------------------
+
+def test_importing_the_command_line_leaves_the_blas_settings_alone():
+    code = "import os, vctlog.cli; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    env = {k: v for k, v in __import__("os").environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    assert out.stdout.strip() == "None"
+
+
+def _blas_threads() -> set[int]:
+    from threadpoolctl import threadpool_info
+
+    return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+
+
+def test_commands_and_stages_run_their_numerics_on_one_blas_thread(workdir, tmp_path, monkeypatch):
+    """Under a caller's two BLAS threads, every command's and stage's numerics see one, and the
+    caller's two are back afterwards."""
+    from types import SimpleNamespace
+
+    from threadpoolctl import threadpool_limits
+
+    import vctlog.ingest
+    from vctlog.control.replay import ReplayResults
+    from vctlog.identify import IdentifySettings
+    from vctlog.pipeline import stages
+
+    seen: dict[str, set[int]] = {}
+
+    def spy(name, result):
+        def run(*args, **kwargs):
+            seen[name] = _blas_threads()
+            return result(*args, **kwargs)
+        return run
+
+    fits = pl.read_parquet(workdir / "fits.parquet")
+    replays = ReplayResults(pl.read_parquet(workdir / "replay.parquet"),
+                            pl.read_parquet(workdir / "replay_traces.parquet"))
+    monkeypatch.setattr("vctlog.ingest.channel_frames", spy("ingest", vctlog.ingest.channel_frames))
+    monkeypatch.setattr("vctlog.workflow.fits_table", spy("identify", lambda *a, **k: fits))
+    monkeypatch.setattr("vctlog.control.replay.replay_results", spy("replay", lambda *a, **k: replays))
+    monkeypatch.setattr("vctlog.viz.log_recording", spy("rerun", lambda *a, **k: None))
+    monkeypatch.setattr(stages, "fits_table", spy("identify stage", lambda *a, **k: fits))
+    monkeypatch.setattr(stages, "replay_results", spy("replay stage", lambda *a, **k: replays))
+    np.linalg.solve(np.eye(2), np.ones(2))  # BLAS loaded
+    with threadpool_limits(limits=2, user_api="blas"):
+        assert _blas_threads() == {2}
+        d = str(tmp_path)
+        assert main(["ingest", str(FIXTURES / "steps_hot_a.mf4"), "--out", d, "--quiet"]) == 0
+        for command in ("identify", "replay", "rerun"):
+            assert main([command, d, "--quiet"]) == 0
+        ctx = SimpleNamespace(channels=lambda: SimpleNamespace(actuators={}), stem="s",
+                              settings=lambda name: IdentifySettings(), table=lambda name: fits,
+                              write_table=lambda name, table: None)
+        stages.run_identify(ctx)
+        stages.run_replay(ctx)
+        assert _blas_threads() == {2}
+    assert seen == dict.fromkeys(("ingest", "identify", "replay", "rerun", "identify stage", "replay stage"), {1})

@@ -356,8 +356,9 @@ class Identification:
         ``(actuator, t_start_s)`` → the window's model, for the windows whose status is ``ok``.
     channels : vctlog.channels.Channels
         The channels the windows were fitted on.
-    settings : IdentifySettings
-        The settings used.
+    settings : IdentifySettings or None
+        The settings used; None for a fits table read back from a file, which does not keep
+        them.
 
     Examples
     --------
@@ -374,7 +375,44 @@ class Identification:
     fits: pl.DataFrame
     models: Mapping[tuple[str, float], ActuatorModel]
     channels: Channels
-    settings: IdentifySettings
+    settings: IdentifySettings | None
+
+    @classmethod
+    def from_fits(cls, fits: pl.DataFrame, channels: Channels,
+                  settings: IdentifySettings | None = None) -> Identification:
+        """The identification a fits table describes, with a model per ``ok`` window.
+
+        Parameters
+        ----------
+        fits : polars.DataFrame
+            A fits table, e.g. ``fits.parquet`` as ``vctlog identify`` wrote it.
+        channels : vctlog.channels.Channels
+            The channels it was fitted on.
+        settings : IdentifySettings, optional
+            The settings it was fitted with, when known.
+
+        Returns
+        -------
+        Identification
+
+        Raises
+        ------
+        vctlog.errors.UsageError
+            When the table lacks a column a model needs.
+
+        Examples
+        --------
+        >>> import vctlog
+        >>> rec = vctlog.simulate(duration_s=30.0, seed=2, plant="simplified", actuators=("inlet",)).recording
+        >>> ident = vctlog.identify_recording(rec, window_s=20.0, hop_s=10.0)
+        >>> again = vctlog.Identification.from_fits(ident.fits, ident.channels)
+        >>> again.model("inlet", 10.0) == ident.model("inlet", 10.0), again.settings
+        (True, None)
+        """
+        from vctlog.control.replay import fitted_windows
+
+        models = {(w.actuator, float(w.t_start_s)): w.model for w in fitted_windows(fits)}
+        return cls(fits=fits, models=models, channels=channels, settings=settings)
 
     def model(self, actuator: str = "inlet", t_start_s: float | None = None) -> ActuatorModel:
         """The model of one window.
@@ -416,15 +454,10 @@ class Identification:
                            f"(identified: {starts})") from None
 
 
-def _models(fits: pl.DataFrame) -> dict[tuple[str, float], ActuatorModel]:
-    from vctlog.control.replay import fitted_windows
-
-    return {(w.actuator, float(w.t_start_s)): w.model for w in fitted_windows(fits)}
-
-
 @single_blas_thread
 def identify_recording(data: Recording | Channels, settings: IdentifySettings | None = None, *,
-             kalman: KalmanSettings | None = None, **kwargs: Any) -> Identification:
+                       kalman: KalmanSettings | None = None, progress: Callable[[int], None] | None = None,
+                       **kwargs: Any) -> Identification:
     """Identify the simplified actuator model on sliding windows of a recording.
 
     Parameters
@@ -436,6 +469,8 @@ def identify_recording(data: Recording | Channels, settings: IdentifySettings | 
         The identifier's settings; defaults when None.
     kalman : KalmanSettings, optional
         The estimator's settings when ``data`` is a recording.
+    progress : callable, optional
+        Called with 1 after each window is fitted.
     **kwargs
         Fields of :class:`vctlog.identify.IdentifySettings` to override, e.g. ``window_s``,
         ``hop_s`` (s), ``method`` (``"direct"`` or ``"projection"``).
@@ -463,8 +498,7 @@ def identify_recording(data: Recording | Channels, settings: IdentifySettings | 
 
     settings = _settings(IdentifySettings, settings, kwargs)
     channels = estimate_channels(data, kalman) if isinstance(data, Recording) else data
-    fits = fits_table(channels, settings)
-    return Identification(fits=fits, models=_models(fits), channels=channels, settings=settings)
+    return Identification.from_fits(fits_table(channels, settings, progress=progress), channels, settings)
 
 
 # -- controllers --------------------------------------------------------------------------------
@@ -553,7 +587,8 @@ def step_responses(design: TunedController, settings: ReplaySettings | None = No
 
 
 @single_blas_thread
-def replay(identification: Identification, settings: ReplaySettings | None = None,
+def replay(identification: Identification, settings: ReplaySettings | None = None, *,
+           cross: bool = False, progress: Callable[[int], None] | None = None,
            **kwargs: Any) -> ReplayResults:
     """The replay table of an identification: both designs per window, replayed.
 
@@ -567,6 +602,12 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
         From :func:`identify_recording`.
     settings : ReplaySettings, optional
         How replays run; defaults when None.
+    cross : bool, default False
+        Also replay every window's designs on every other window's model of the same
+        actuator (rows keyed by the plant's window, the design's in ``tuned_on_*``).
+    progress : callable, optional
+        Called with the number of identified windows after the replays, and again after the
+        cross replays.
     **kwargs
         Fields of :class:`vctlog.control.replay.ReplaySettings` to override.
 
@@ -574,7 +615,8 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
     -------
     vctlog.control.replay.ReplayResults
         ``.table`` (one row per window, controller, plant and step: gains, margins, rise and
-        settling times, overshoot) and ``.traces`` (the time series behind it).
+        settling times, overshoot) and ``.traces`` (the time series behind the table's own
+        replays, not the cross ones).
 
     Examples
     --------
@@ -585,14 +627,25 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
     >>> sorted(set(table["controller"]))
     ['bench_pi', 'nli_pid', 'pid']
     """
-    from vctlog.control.replay import ReplaySettings, replay_results
+    import polars as pl
+
+    from vctlog.control.replay import ReplayResults, ReplaySettings, cross_replays, fitted_windows, replay_results
 
     settings = _settings(ReplaySettings, settings, kwargs)
-    return replay_results(identification.fits, identification.channels.actuators, settings=settings)
+    tick = progress or (lambda n: None)
+    windows = fitted_windows(identification.fits)
+    results = replay_results(identification.fits, identification.channels.actuators, settings=settings)
+    tick(len(windows))
+    if not cross:
+        return results
+    table = pl.concat([results.table, cross_replays(windows, settings=settings)])
+    tick(len(windows))
+    return ReplayResults(table=table, traces=results.traces)
 
 
 # -- output -----------------------------------------------------------------------------------
 
+@single_blas_thread
 def log_rerun(identification: Identification | Channels, path: str | Path | None = None, *,
               replay: ReplayResults | None = None, connect: str | None = None,
               name: str | None = None) -> Path | str:
@@ -605,7 +658,8 @@ def log_rerun(identification: Identification | Channels, path: str | Path | None
     path : str or Path, optional
         The ``.rrd`` file to write (it appears complete or not at all).
     replay : ReplayResults, optional
-        From :func:`replay`: adds the replay table and the step responses.
+        From :func:`replay`: adds the replay table and the step responses (left out when its
+        ``.traces`` is None).
     connect : str, optional
         A viewer's URL (``rerun+http://127.0.0.1:9876/proxy``) to stream to instead of ``path``.
     name : str, optional
@@ -634,8 +688,10 @@ def log_rerun(identification: Identification | Channels, path: str | Path | None
         channels, fits = identification, None
     else:
         channels, fits = identification.channels, identification.fits
-        # The split of each window into identification and validation is the identifier's.
-        settings = replace(settings, train_fraction=identification.settings.train_fraction)
+        # The split of each window into identification and validation is the identifier's
+        # (a table read back does not say it: the default split then).
+        if identification.settings is not None:
+            settings = replace(settings, train_fraction=identification.settings.train_fraction)
     sink = LiveViewer(connect) if connect else RrdFile(Path(path))
     log_recording(sink, channels, fits, replay.table if replay else None,
                   replay.traces if replay else None, name=name, settings=settings)

@@ -8,13 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import sys
-
-# Batch numerics here are many small solves: a multi-threaded BLAS on a shared machine made
-# them ~100x slower (measured), and nightly parallelism is by processes anyway. Set before
-# numpy loads; an explicit setting by the user wins.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -49,6 +43,7 @@ def _rpm(text: str) -> float | tuple[float, float]:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from vctlog.api import single_blas_thread
     from vctlog.sim import SimConfig, simulate, write_simulation
 
     stem = Path(args.out)
@@ -68,7 +63,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be at least 5 s, got {config.duration:g}")
     n_ticks = int(round(config.duration / 0.01)) * len(config.actuators)
     with progress_bar(n_ticks, f"simulate {stem.name}", args.quiet) as update:
-        sim = simulate(config, progress=update)
+        sim = single_blas_thread(simulate)(config, progress=update)
     written = write_simulation(sim, stem, args.format)
     if not args.quiet:
         for path in written:
@@ -77,15 +72,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_ingest(args: argparse.Namespace) -> int:
-    from vctlog.ingest import ingest
+    from vctlog.api import estimate_channels, read_recording
+    from vctlog.channels import write_channels
+    from vctlog.ingest import CHANNELS_FILE
     from vctlog.recording import load_channel_map
 
     channel_map = load_channel_map(args.channels) if args.channels else None
     quiet_native_logs()  # (here: the only command that writes MCAP itself; nightly's stages do it)
 
+    out = Path(args.out) / CHANNELS_FILE
     try:
         with progress_bar(4, "ingest", args.quiet) as update:
-            out = ingest(args.rec, args.out, progress=update, channel_map=channel_map)
+            rec = read_recording(args.rec, channel_map=channel_map)
+            update(1)
+            ch = estimate_channels(rec)
+            update(2)
+            write_channels(out, actuators=ch.actuators, engine=ch.engine, crank=ch.crank,
+                           metadata=ch.metadata, start_ns=ch.start_ns)
+            update(1)
     except VctlogError:
         raise
     except Exception as exc:
@@ -121,10 +125,11 @@ def _channels_in(folder: Path):
 def cmd_identify(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from vctlog.api import identify_recording
     from vctlog.atomic import atomic_path
     from vctlog.identify import IdentifySettings
     from vctlog.pipeline.spec import checked_setting
-    from vctlog.workflow import fits_table, window_count
+    from vctlog.workflow import window_count
 
     folder = Path(args.dir)
     channels = _channels_in(folder)
@@ -133,7 +138,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     settings = replace(IdentifySettings(), **{name: checked_setting(IdentifySettings, name, value, option)
                                               for name, (option, value) in options.items() if value is not None})
     with progress_bar(window_count(channels, settings), "identify", args.quiet) as update:
-        fits = fits_table(channels, settings, progress=update)
+        fits = identify_recording(channels, settings, progress=update).fits
     out = folder / "fits.parquet"
     with atomic_path(out) as tmp:
         fits.write_parquet(tmp)
@@ -144,39 +149,25 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    import polars as pl
-
+    from vctlog.api import Identification, replay
     from vctlog.atomic import atomic_path
-    from vctlog.control.replay import (
-        ReplaySettings,
-        cross_replays,
-        fitted_windows,
-        replay_results,
-    )
 
     folder = Path(args.dir)
     channels = _channels_in(folder)
     fits_path = folder / "fits.parquet"
     if not fits_path.is_file():
         raise UsageError(f"{folder}: no fits.parquet here (run `vctlog identify {folder}` first)")
-    fits = _read_table(fits_path)
-    settings = ReplaySettings(physics=args.physics)
-    windows = fitted_windows(fits)
-    with progress_bar(len(windows) * (2 if args.cross else 1), "replay", args.quiet) as update:
-        results = replay_results(fits, channels.actuators, settings=settings)
-        replay = results.table
-        update(len(windows))
-        if args.cross:
-            replay = pl.concat([replay, cross_replays(windows, settings=settings)])
-            update(len(windows))
+    ident = Identification.from_fits(_read_table(fits_path), channels)
+    with progress_bar(len(ident.models) * (2 if args.cross else 1), "replay", args.quiet) as update:
+        results = replay(ident, physics=args.physics, cross=args.cross, progress=update)
     out = folder / "replay.parquet"
     # The time series behind the table's own replays (not the cross ones), for `vctlog rerun`.
     with atomic_path(folder / "replay_traces.parquet") as tmp:
         results.traces.write_parquet(tmp)
     with atomic_path(out) as tmp:
-        replay.write_parquet(tmp)
+        results.table.write_parquet(tmp)
     if not args.quiet:
-        print(f"{out}: {replay.height} replays")
+        print(f"{out}: {results.table.height} replays")
     return EXIT_OK
 
 
@@ -196,7 +187,8 @@ def cmd_nightly(args: argparse.Namespace) -> int:
 
 
 def cmd_rerun(args: argparse.Namespace) -> int:
-    from vctlog.viz import LiveViewer, RrdFile, log_recording
+    from vctlog.api import Identification, log_rerun
+    from vctlog.control.replay import ReplayResults
     from vctlog.viz.inputs import traces_match
     from vctlog.workflow import recording_name
 
@@ -212,10 +204,12 @@ def cmd_rerun(args: argparse.Namespace) -> int:
         print(f"vctlog: {folder / 'replay_traces.parquet'}: not the replays of replay.parquet "
               f"(run `vctlog replay {folder}` again); the .rrd leaves the step responses out", file=sys.stderr)
         traces = None
-    sink = LiveViewer(args.connect) if args.connect else RrdFile(folder / f"{name}.rrd")
-    log_recording(sink, channels, tables["fits"], tables["replay"], traces, name=name)
+    fits, table = tables["fits"], tables["replay"]
+    target = log_rerun(channels if fits is None else Identification.from_fits(fits, channels),
+                       None if args.connect else folder / f"{name}.rrd", connect=args.connect, name=name,
+                       replay=None if table is None else ReplayResults(table=table, traces=traces))
     if not args.quiet:
-        print(args.connect or folder / f"{name}.rrd")
+        print(target)
     return EXIT_OK
 
 

@@ -435,10 +435,11 @@ class ReplayResults:
     """A recording's replays: the replay ``table`` (:data:`REPLAY_SCHEMA`) and the ``traces``
     behind it, one row per sample (:data:`vctlog.viz.inputs.REPLAY_TRACE_SCHEMA`): the averaged
     step responses of each design and plant, and the bench PI's closed-loop replay of each
-    window (``step_deg`` null, ``t_s`` from the window's start)."""
+    window (``step_deg`` null, ``t_s`` from the window's start). ``traces`` is None for a table
+    read back without them."""
 
     table: pl.DataFrame
-    traces: pl.DataFrame
+    traces: pl.DataFrame | None
 
 
 def replay_results(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,

@@ -18,6 +18,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
+from vctlog.api import single_blas_thread
 from vctlog.channels import write_channels
 from vctlog.control.replay import ReplaySettings, replay_results
 from vctlog.errors import BadRecording, quiet_native_logs
@@ -97,6 +98,7 @@ def side_inputs(files: RecordingFiles, channel_map: ChannelMap | None = None) ->
     return {**side_digests(files), "channel_map": None if channel_map is None else channel_map.digest}
 
 
+@single_blas_thread
 def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
     """Recording → ``channels.mcap`` (with the Kalman velocity estimate)."""
     rec = read_recording(ctx.source, ctx.settings("ingest"), ctx.channel_map)
@@ -129,6 +131,7 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
     }
 
 
+@single_blas_thread
 def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
     """Channels → ``fits.parquet`` (the fits table), every actuator's windows."""
     fits = fits_table(ctx.channels(), ctx.settings("identify"), recording=ctx.stem)
@@ -136,6 +139,7 @@ def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
     return {"windows": fits.height, "ok": int((fits["status"] == "ok").sum())}
 
 
+@single_blas_thread
 def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
     """Fits + channels → ``replay.parquet`` (the replay table) and the time series
     behind it, ``replay_traces.parquet`` (for the Rerun file)."""
@@ -145,6 +149,7 @@ def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
     return {"rows": results.table.height}
 
 
+@single_blas_thread
 def run_rerun(ctx: RecordingContext) -> Mapping[str, Any]:
     """Channels (+ fits, replays and their traces when the pipeline has them) → ``<stem>.rrd``."""
     settings = ctx.settings("rerun")
