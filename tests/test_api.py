@@ -190,3 +190,19 @@ def test_the_units_a_user_sees_come_from_the_models_parameter_table(tmp_path, mo
         assert f"<tr><td>{p}</td><td>{UNITS[p]}</td>" in glossary
     # Two windows: the parameters are tabled, headed by their units.
     assert "<th>M (s (per table))</th>" in page and "<th>a2 (deg/s per duty²)</th>" in page
+
+
+def test_fit_statuses_are_the_fits_tables_strings():
+    from vctlog.identify import FitStatus, status
+
+    result = doctest.testmod(status)
+    assert result.attempted >= 3 and result.failed == 0
+    assert [s.value for s in FitStatus] == ["ok", "unidentifiable", "failed"]
+    assert all(isinstance(s, str) and f"{s}" == str(s) == s.value for s in FitStatus)
+    # a speed sweep is unidentifiable: the status windows.py writes itself, not the estimator's
+    rec = vctlog.simulate(duration_s=30.0, seed=2, plant="simplified", actuators=("inlet",),
+                          rpm=(1000.0, 4000.0)).recording
+    fits = vctlog.identify_recording(rec, window_s=20.0, hop_s=10.0).fits
+    assert fits["status"].dtype == pl.String
+    assert fits["status"].to_list() == [FitStatus.UNIDENTIFIABLE] * 2 == ["unidentifiable"] * 2
+    assert all("speed" in note for note in fits["note"])

@@ -127,7 +127,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
     from vctlog.api import identify_recording
     from vctlog.atomic import atomic_path
-    from vctlog.identify import IdentifySettings
+    from vctlog.identify import FitStatus, IdentifySettings
     from vctlog.pipeline.spec import checked_setting
     from vctlog.workflow import window_count
 
@@ -143,7 +143,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     with atomic_path(out) as tmp:
         fits.write_parquet(tmp)
     if not args.quiet:
-        ok = int((fits["status"] == "ok").sum())
+        ok = int((fits["status"] == FitStatus.OK).sum())
         print(f"{out}: {fits.height} windows, {ok} ok, {int(fits['drift_alarm'].sum())} drift alarms")
     return EXIT_OK
 

@@ -42,6 +42,7 @@ from vctlog.atomic import atomic_path
 from vctlog.control.margins import loop_response
 from vctlog.control.pid import PIDGains
 from vctlog.control.tuning import TuningSettings, analyse
+from vctlog.identify.status import FitStatus
 from vctlog.model import MAP_PARAMETERS, MEANINGS, PARAMETERS, UNITS, StaticMap
 from vctlog.viz.windows import WindowFit, window_fits, window_model
 
@@ -156,7 +157,7 @@ def velocity_overlays(tonight: pl.DataFrame, actuator_channels: Callable[[str, s
     """Per engine and actuator, tonight's ok windows of the highest and the lowest validation fit
     (``tonight``: tonight's fits rows), each with its model run over it on the actuator's channels
     (``actuator_channels(recording, actuator)``, None when not at hand) as the identifier split it."""
-    ok = tonight.filter((pl.col("status") == "ok") & pl.col("fit_valid_pct").is_not_null()
+    ok = tonight.filter((pl.col("status") == FitStatus.OK) & pl.col("fit_valid_pct").is_not_null()
                         & pl.col("fit_valid_pct").is_finite()) if tonight.height else tonight
     out = []
     for (engine, actuator), rows in (ok.group_by(["engine_id", "actuator"], maintain_order=True) if ok.height else ()):
@@ -263,7 +264,7 @@ def _recordings(data: ReportData, current: pl.DataFrame) -> str:
     lines = []
     for r in data.recordings:
         mine = current.filter(pl.col("recording") == r.stem) if current.height else current
-        windows = f"{int((mine['status'] == 'ok').sum())}/{mine.height}" if mine.height else "–"
+        windows = f"{int((mine['status'] == FitStatus.OK).sum())}/{mine.height}" if mine.height else "–"
         alarms = (int(mine["drift_alarm"].fill_null(False).sum())
                   if mine.height and "drift_alarm" in mine.columns else 0)
         status = ('<span class="good">ok</span>' if r.status == "ok"
@@ -305,7 +306,7 @@ def _actuator_sections(data: ReportData, history: pl.DataFrame, current: pl.Data
 def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now: pl.DataFrame,
                       replays: pl.DataFrame, steps: list[StepCurve], overlays: list[VelocityOverlay],
                       reference: str, tuning: TuningSettings, settings: ReportSettings) -> str:
-    ok = rows.filter(pl.col("status") == "ok")
+    ok = rows.filter(pl.col("status") == FitStatus.OK)
     k = settings.band_sigma
     parts = [f'<section class="actuator"><h2>{_e(actuator)} · engine {_e(engine or "unknown")}</h2>',
              f"<p>{ok.height} ok window(s) of {rows.height} in the history"
@@ -331,7 +332,7 @@ def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now
         if oil.len() and float(oil.max()) - float(oil.min()) >= MIN_OIL_SPAN_C:
             parts.append(f"<h3>Parameters against oil temperature</h3><p class=\"legend\">{legend}</p>")
             parts.append(_parameter_grid(ok, "oil", settings))
-    now_ok = now.filter(pl.col("status") == "ok")
+    now_ok = now.filter(pl.col("status") == FitStatus.OK)
     if now_ok.height:
         parts.append("<h3>Static maps of tonight's windows</h3>")
         parts.append(_static_map_plot(now_ok, ok))
@@ -374,7 +375,7 @@ def _quality_table(now: pl.DataFrame) -> str:
     nonlinear one must beat), and the residual tests of the validation part."""
     lines = []
     for (rec,), g in now.group_by(["recording"], maintain_order=True):
-        ok = g.filter(pl.col("status") == "ok")
+        ok = g.filter(pl.col("status") == FitStatus.OK)
         cells = [f"<td>{_e(rec)}</td><td>{ok.height}/{g.height}</td>"]
         for c, _ in QUALITY_COLUMNS:
             v = ok[c].cast(pl.Float64).drop_nulls() if c in ok.columns else pl.Series([], dtype=pl.Float64)
@@ -732,7 +733,7 @@ def _bode_plot(designs: pl.DataFrame, fits: pl.DataFrame, tuning: TuningSettings
     them. The plant is the window's model linearised as the tuning did (``tuning``: its loop
     delay and operating duty)."""
     designed = designs.filter(pl.col("tau").is_not_null()) if "tau" in designs.columns else designs.clear()
-    windows = fits.filter(pl.col("status") == "ok").join(
+    windows = fits.filter(pl.col("status") == FitStatus.OK).join(
         designed.select("recording", "t_start_s").unique(), on=["recording", "t_start_s"], how="semi")
     if not windows.height:
         return ""

@@ -48,6 +48,7 @@ from vctlog.control.tuning import (
 )
 from vctlog.errors import UsageError
 from vctlog.identify.scores import nrmse_fit_pct
+from vctlog.identify.status import FitStatus
 from vctlog.model import MAP_PARAMETERS, PARAMETERS, ActuatorModel, StaticMap
 from vctlog.sim.bench import (
     TICK_S,
@@ -330,7 +331,7 @@ def fitted_windows(fits: pl.DataFrame, T: float = TICK_S) -> list[FittedWindow]:
     if missing:
         raise UsageError(f"fits table lacks column(s) {', '.join(missing)}")
     out = []
-    for row in fits.filter(pl.col("status") == "ok").iter_rows(named=True):
+    for row in fits.filter(pl.col("status") == FitStatus.OK).iter_rows(named=True):
         f = StaticMap(*(row[p] for p in MAP_PARAMETERS))
         model = ActuatorModel(f, M=row["M"], td_steps=round(row["td_s"] / T), T=T)
         oil = row.get("oil_temp_c")

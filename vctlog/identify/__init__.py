@@ -18,6 +18,7 @@ from vctlog.identify.estimator import (
 )
 from vctlog.identify.readings import CrankReadings
 from vctlog.identify.settings import METHODS, IdentifySettings
+from vctlog.identify.status import FitStatus
 from vctlog.identify.windows import FITS_SCHEMA, identify_windows
 
 __all__ = [
@@ -31,6 +32,7 @@ __all__ = [
     "CrankReadings",
     "DriftSettings",
     "FitResult",
+    "FitStatus",
     "IdentifySettings",
     "detect_drift",
     "identify_windows",

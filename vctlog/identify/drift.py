@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
+from vctlog.identify.status import FitStatus
 from vctlog.model import CONTINUOUS_PARAMETERS
 
 CHARTED = CONTINUOUS_PARAMETERS
@@ -120,7 +121,7 @@ def window_overlaps(frame: pl.DataFrame) -> np.ndarray:
     at 0) do not overlap each other."""
     out = np.zeros(frame.height)
     recording = frame["recording"].to_numpy()
-    ok = (frame["status"] == "ok").to_numpy()
+    ok = (frame["status"] == FitStatus.OK).to_numpy()
     start, end = frame["t_start_s"].to_numpy(), frame["t_end_s"].to_numpy()
     for name in np.unique(recording):
         rows = recording == name
@@ -134,7 +135,7 @@ def window_overlaps(frame: pl.DataFrame) -> np.ndarray:
 
 
 def _ok(frame: pl.DataFrame) -> pl.DataFrame:
-    return frame.filter(pl.col("status") == "ok")
+    return frame.filter(pl.col("status") == FitStatus.OK)
 
 
 @dataclass(frozen=True)
@@ -183,7 +184,7 @@ def detect_drift(fits: pl.DataFrame, reference: pl.DataFrame | None = None,
     score = np.full(n, np.nan)
     keys = [k for k in ("engine_id", "actuator") if k in fits.columns]
     for _, group in fits.with_row_index("_row").group_by(keys, maintain_order=True):
-        ok = (group["status"] == "ok").to_numpy()
+        ok = (group["status"] == FitStatus.OK).to_numpy()
         ref_frame, baseline = _reference_rows(group, reference, settings)
         if not ok.any() or ref_frame.height == 0:
             continue
@@ -259,6 +260,6 @@ def _reference_rows(group: pl.DataFrame, reference: pl.DataFrame | None,
             ref = same if same.height else ref
         if ref.height:
             return ref, baseline
-    ok_rows = np.flatnonzero((group["status"] == "ok").to_numpy())[: settings.baseline_windows]
+    ok_rows = np.flatnonzero((group["status"] == FitStatus.OK).to_numpy())[: settings.baseline_windows]
     baseline[ok_rows] = True
     return group[ok_rows.tolist()], baseline

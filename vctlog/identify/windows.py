@@ -10,9 +10,10 @@ from vctlog.channels import window_slicer
 from vctlog.identify.channels import ActuatorChannels
 from vctlog.identify.diagnostics import DIAGNOSTIC_SCHEMA, parameter_correlation
 from vctlog.identify.drift import detect_drift
-from vctlog.identify.estimator import OK, UNIDENTIFIABLE, ActuatorIdentifier, FitResult
+from vctlog.identify.estimator import ActuatorIdentifier, FitResult
 from vctlog.identify.readings import CrankReadings
 from vctlog.identify.settings import DEFAULT_SETTINGS, IdentifySettings
+from vctlog.identify.status import FitStatus
 from vctlog.model import CONTINUOUS_PARAMETERS, MAP_PARAMETERS, PARAMETERS, ActuatorModel
 
 FITS_SCHEMA: dict[str, pl.DataType] = {
@@ -47,7 +48,7 @@ def fit_row(result: FitResult, *, recording: str, engine_id: str | None, actuato
            "b": 1.0, "status": result.status, "method": result.method, "note": result.note,
            "n_samples": result.n_train, "n_valid_samples": result.n_valid}
     m = result.model
-    if result.status == OK and m is not None:
+    if result.status == FitStatus.OK and m is not None:
         f = m.f
         values = {**{p: getattr(f, p) for p in MAP_PARAMETERS}, "M": m.M, "td_s": m.td_s}
         row.update({k: float(v) for k, v in values.items()})
@@ -155,10 +156,10 @@ def identify_windows(
             window_readings = None if readings is None else readings.between(t0 - T, t1 - T)
             swept = None if speed is None else _speed_sweep_note(speed(t0, t1), settings.max_speed_ratio)
             if swept is not None:
-                result = FitResult(UNIDENTIFIABLE, settings.method, swept)
+                result = FitResult(FitStatus.UNIDENTIFIABLE, settings.method, swept)
             else:
                 result = identifier.fit(ch.slice(i0, i1), warm_start=warm, readings=window_readings)
-            if result.status == OK:
+            if result.status == FitStatus.OK:
                 warm = result.model
             temp = None
             if oil is not None:

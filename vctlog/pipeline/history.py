@@ -29,6 +29,7 @@ import polars as pl
 
 from vctlog.errors import UsageError
 from vctlog.identify.drift import DriftSettings, detect_drift
+from vctlog.identify.status import FitStatus
 from vctlog.pipeline.cache import ManifestStore
 from vctlog.pipeline.context import DRIFT, FITS, BatchContext
 
@@ -171,7 +172,7 @@ def reference_mask(rows: pl.DataFrame, engine_id: str | None,
     if mask is None:
         first = rows["night"].min()
         mask, how = rows["night"] == first, f"{how}first night {first}"
-    return mask & (rows["status"] == "ok"), how
+    return mask & (rows["status"] == FitStatus.OK), how
 
 
 def chart_history(history: pl.DataFrame, settings: HistorySettings) -> tuple[pl.DataFrame, dict[str, str]]:

@@ -16,6 +16,7 @@ import polars as pl
 
 from vctlog.channels import read_channels
 from vctlog.control.tuning import TuningSettings
+from vctlog.identify.status import FitStatus
 from vctlog.pipeline.context import CHANNELS, DRIFT, FITS, REPLAY, REPLAY_TRACES, BatchContext, rrd_name
 from vctlog.report import RecordingRow, ReportData, StepCurve, velocity_overlays, write_report
 
@@ -79,7 +80,7 @@ def step_curves(ctx: BatchContext, history: pl.DataFrame, replays: pl.DataFrame)
     tonight = [o.stem for o in ctx.recordings if "replay" in o.keys]
     if not tonight or not history.height or not replays.height:
         return ()
-    ok = history.filter(pl.col("recording").is_in(tonight) & (pl.col("status") == "ok"))
+    ok = history.filter(pl.col("recording").is_in(tonight) & (pl.col("status") == FitStatus.OK))
     model_steps = (pl.col("plant") == "model") & pl.col("step_deg").is_not_null()
     on_model = replays.filter(model_steps)
     curves: list[StepCurve] = []

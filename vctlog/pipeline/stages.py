@@ -23,7 +23,7 @@ from vctlog.channels import write_channels
 from vctlog.control.replay import ReplaySettings, replay_results
 from vctlog.errors import BadRecording, quiet_native_logs
 from vctlog.estimate import KalmanSettings
-from vctlog.identify import IdentifySettings
+from vctlog.identify import FitStatus, IdentifySettings
 from vctlog.ingest import channel_frames
 from vctlog.pipeline.context import (
     CHANNELS,
@@ -136,7 +136,7 @@ def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
     """Channels → ``fits.parquet`` (the fits table), every actuator's windows."""
     fits = fits_table(ctx.channels(), ctx.settings("identify"), recording=ctx.stem)
     ctx.write_table(FITS, fits)
-    return {"windows": fits.height, "ok": int((fits["status"] == "ok").sum())}
+    return {"windows": fits.height, "ok": int((fits["status"] == FitStatus.OK).sum())}
 
 
 @single_blas_thread
