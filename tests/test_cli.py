@@ -11,7 +11,7 @@ import polars as pl
 import pytest
 
 from vctlog.cli import main
-from vctlog.model import ActuatorModel, StaticMap
+from vctlog.model import MAP_PARAMETERS, ActuatorModel, StaticMap
 from vctlog.sim import Truth
 from vctlog.sim.truth import model_step_fit
 
@@ -26,7 +26,7 @@ REPLAY_COLUMNS = ["recording", "engine_id", "actuator", "t_start_s", "t_end_s", 
 
 
 def model_of(row: dict) -> ActuatorModel:
-    f = StaticMap(*(row[k] for k in ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi")))
+    f = StaticMap(*(row[k] for k in MAP_PARAMETERS))
     return ActuatorModel(f, M=row["M"], td_steps=int(round(row["td_s"] / 0.01)))
 
 
