@@ -42,24 +42,10 @@ from vctlog.atomic import atomic_path
 from vctlog.control.margins import loop_response
 from vctlog.control.pid import PIDGains
 from vctlog.control.tuning import TuningSettings, analyse
-from vctlog.model import StaticMap
+from vctlog.identify.status import FitStatus
+from vctlog.model import MAP_PARAMETERS, MEANINGS, PARAMETERS, UNITS, StaticMap
 from vctlog.viz.windows import WindowFit, window_fits, window_model
 
-PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
-UNITS = {"u0": "duty", "a1": "deg/s per duty", "a2": "deg/s per duty²", "b1": "deg/s per duty",
-         "b2": "deg/s per duty²", "u_lo": "duty", "u_hi": "duty", "M": "s", "td_s": "s"}
-MEANINGS = {
-    "u0": "null duty: the duty that holds the cam still",
-    "a1": "steady-state velocity per duty above the null (linear term)",
-    "a2": "steady-state velocity per duty² above the null (quadratic term)",
-    "b1": "steady-state velocity per duty below the null (linear term)",
-    "b2": "steady-state velocity per duty² below the null (quadratic term)",
-    "u_lo": "duty below which the velocity no longer changes (the valve is fully open one way)",
-    "u_hi": "duty above which the velocity no longer changes (fully open the other way)",
-    "M": "time constant of the velocity's response to the duty",
-    "td_s": "dead time between a duty change and the first movement",
-}
-"""The glossary of the parameters of the identified model (the static map f and the dynamics)."""
 GAIN_UNITS = {
     "pid": {"kp": "duty/deg", "ki": "duty/(deg·s)", "kd": "duty·s/deg"},
     "bench_pi": {"kp": "duty/deg", "ki": "duty/(deg·s)", "kd": "duty·s/deg"},
@@ -69,7 +55,6 @@ GAIN_UNITS = {
 error), which the inverted map turns into duty — so its gains are not comparable to the PID's."""
 MIN_WINDOWS_FOR_PANELS = 3
 """Fewer ok windows than this: the parameters are listed in a table, not drawn as near-empty panels."""
-MAP_PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi")
 CONTROLLER_NAMES = {"pid": "PID", "nli_pid": "NLI-PID", "bench_pi": "bench PI"}
 CONTROLLER_COLOURS = {"pid": "#1f77b4", "nli_pid": "#ff7f0e"}
 OK_COLOUR, REF_COLOUR, ALARM_COLOUR = "#1f77b4", "#8c8c8c", "#d62728"
@@ -172,7 +157,7 @@ def velocity_overlays(tonight: pl.DataFrame, actuator_channels: Callable[[str, s
     """Per engine and actuator, tonight's ok windows of the highest and the lowest validation fit
     (``tonight``: tonight's fits rows), each with its model run over it on the actuator's channels
     (``actuator_channels(recording, actuator)``, None when not at hand) as the identifier split it."""
-    ok = tonight.filter((pl.col("status") == "ok") & pl.col("fit_valid_pct").is_not_null()
+    ok = tonight.filter((pl.col("status") == FitStatus.OK) & pl.col("fit_valid_pct").is_not_null()
                         & pl.col("fit_valid_pct").is_finite()) if tonight.height else tonight
     out = []
     for (engine, actuator), rows in (ok.group_by(["engine_id", "actuator"], maintain_order=True) if ok.height else ()):
@@ -279,7 +264,7 @@ def _recordings(data: ReportData, current: pl.DataFrame) -> str:
     lines = []
     for r in data.recordings:
         mine = current.filter(pl.col("recording") == r.stem) if current.height else current
-        windows = f"{int((mine['status'] == 'ok').sum())}/{mine.height}" if mine.height else "–"
+        windows = f"{int((mine['status'] == FitStatus.OK).sum())}/{mine.height}" if mine.height else "–"
         alarms = (int(mine["drift_alarm"].fill_null(False).sum())
                   if mine.height and "drift_alarm" in mine.columns else 0)
         status = ('<span class="good">ok</span>' if r.status == "ok"
@@ -321,7 +306,7 @@ def _actuator_sections(data: ReportData, history: pl.DataFrame, current: pl.Data
 def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now: pl.DataFrame,
                       replays: pl.DataFrame, steps: list[StepCurve], overlays: list[VelocityOverlay],
                       reference: str, tuning: TuningSettings, settings: ReportSettings) -> str:
-    ok = rows.filter(pl.col("status") == "ok")
+    ok = rows.filter(pl.col("status") == FitStatus.OK)
     k = settings.band_sigma
     parts = [f'<section class="actuator"><h2>{_e(actuator)} · engine {_e(engine or "unknown")}</h2>',
              f"<p>{ok.height} ok window(s) of {rows.height} in the history"
@@ -347,7 +332,7 @@ def _actuator_section(actuator: str, engine: str | None, rows: pl.DataFrame, now
         if oil.len() and float(oil.max()) - float(oil.min()) >= MIN_OIL_SPAN_C:
             parts.append(f"<h3>Parameters against oil temperature</h3><p class=\"legend\">{legend}</p>")
             parts.append(_parameter_grid(ok, "oil", settings))
-    now_ok = now.filter(pl.col("status") == "ok")
+    now_ok = now.filter(pl.col("status") == FitStatus.OK)
     if now_ok.height:
         parts.append("<h3>Static maps of tonight's windows</h3>")
         parts.append(_static_map_plot(now_ok, ok))
@@ -390,7 +375,7 @@ def _quality_table(now: pl.DataFrame) -> str:
     nonlinear one must beat), and the residual tests of the validation part."""
     lines = []
     for (rec,), g in now.group_by(["recording"], maintain_order=True):
-        ok = g.filter(pl.col("status") == "ok")
+        ok = g.filter(pl.col("status") == FitStatus.OK)
         cells = [f"<td>{_e(rec)}</td><td>{ok.height}/{g.height}</td>"]
         for c, _ in QUALITY_COLUMNS:
             v = ok[c].cast(pl.Float64).drop_nulls() if c in ok.columns else pl.Series([], dtype=pl.Float64)
@@ -748,7 +733,7 @@ def _bode_plot(designs: pl.DataFrame, fits: pl.DataFrame, tuning: TuningSettings
     them. The plant is the window's model linearised as the tuning did (``tuning``: its loop
     delay and operating duty)."""
     designed = designs.filter(pl.col("tau").is_not_null()) if "tau" in designs.columns else designs.clear()
-    windows = fits.filter(pl.col("status") == "ok").join(
+    windows = fits.filter(pl.col("status") == FitStatus.OK).join(
         designed.select("recording", "t_start_s").unique(), on=["recording", "t_start_s"], how="semi")
     if not windows.height:
         return ""
