@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import jsonschema
@@ -32,6 +34,16 @@ def recording(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def ingested(recording, tmp_path_factory) -> Path:
     return ingest(recording, tmp_path_factory.mktemp("out"))
+
+
+def test_parquet_ingest_never_imports_asammdf_or_pandas(recording, tmp_path):
+    # together ~1 s and ~120 MB of every worker's start-up, for a format the recording is not in
+    code = ("import sys; from vctlog.ingest import ingest; ingest(sys.argv[1], sys.argv[2]);"
+            "print(sorted({'asammdf', 'pandas'} & set(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code, str(recording), str(tmp_path)], check=True,
+                         capture_output=True, text=True).stdout
+    assert out.strip() == "[]"
+    assert (tmp_path / "channels.mcap").stat().st_size > 0
 
 
 @pytest.mark.xfail(strict=True, raises=AssertionError,

@@ -8,7 +8,6 @@ from pathlib import Path
 from vctlog.errors import BadRecording
 from vctlog.recording.channel_map import NO_MAP, ChannelMap
 from vctlog.recording.locate import recording_files, source_digest
-from vctlog.recording.mdf import read_mdf
 from vctlog.recording.raw import exception_summary
 from vctlog.recording.tables import read_pair
 from vctlog.recording.types import Recording, RecordingMeta, recording_stem
@@ -34,6 +33,9 @@ def read_recording(
     files = recording_files(path)
     contents = tuple(_read_bytes(p) for p in files.data_files)
     if files.form == "mf4":
+        # asammdf (and the pandas it imports) costs ~1 s and ~150 MB: only MDF4 input pays it.
+        from vctlog.recording.mdf import read_mdf
+
         raw = read_mdf(files.source, contents[0], channel_map)
     else:
         raw = read_pair(files, *contents, channel_map)

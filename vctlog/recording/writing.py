@@ -11,13 +11,15 @@ import os
 import secrets
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO, Literal
+from typing import TYPE_CHECKING, BinaryIO, Literal
 
 from vctlog.recording.locate import mdf_file, pair_files
-from vctlog.recording.mdf import DutyUnit, write_mdf
 from vctlog.recording.raw import Header
 from vctlog.recording.tables import meta_json_bytes, write_table
 from vctlog.recording.types import Recording
+
+if TYPE_CHECKING:
+    from vctlog.recording.mdf import DutyUnit
 
 Writer = Callable[[BinaryIO], None]
 
@@ -40,6 +42,9 @@ def write_recording(
     """
     out = Path(out)
     if fmt == "mf4":
+        # asammdf is imported only where an MDF4 file is written (see reading.py).
+        from vctlog.recording.mdf import write_mdf
+
         targets: list[tuple[Path, Writer]] = [
             (mdf_file(out).source, lambda f: write_mdf(rec, f, duty_unit))
         ]
