@@ -138,6 +138,29 @@ def test_chunked_smoother_matches_the_whole_sequence_pass(model):
     assert np.sqrt(np.mean((whole.x[:, 0] - truth) ** 2)) < 0.05
 
 
+@pytest.mark.parametrize("smooth", [True, False])
+def test_kept_nodes_are_those_of_the_whole_result(smooth):
+    rng = np.random.default_rng(7)
+    n = 1000
+    t = np.cumsum(rng.uniform(0.002, 0.02, n))
+    z = 10.0 * np.sin(t) + rng.normal(0.0, 0.05, n)
+    z[rng.random(n) < 0.5] = np.nan
+    z[0] = 0.0
+    x0, P0 = initial_state("cv", z[0], 0.05**2, PRIOR_DERIVATIVE_STD)
+    nodes = NodeSequence("cv", t, z, rng.random(n) < 0.01, x0, P0, 0.05**2, np.square(KICK_STD[:2]))
+    q = rng.uniform(10.0, 1000.0, n)
+    keep = np.flatnonzero(np.isnan(z))  # the prediction-only nodes, as ingest keeps the ticks'
+    assert keep.size > 400
+    for chunk in (37, 500, n):
+        whole = nodes.run(q, smooth=smooth, chunk_nodes=chunk)
+        kept = nodes.run(q, smooth=smooth, chunk_nodes=chunk, keep=keep)
+        # the same pass, only fewer of its states stored: the same numbers, bit for bit
+        np.testing.assert_array_equal(kept.x, whole.x[keep], err_msg=f"chunks of {chunk}")
+        np.testing.assert_array_equal(kept.P, whole.P[keep], err_msg=f"chunks of {chunk}")
+        np.testing.assert_array_equal(kept.innovation, whole.innovation)
+        assert kept.step_energy is None and kept.step_mean_energy is None
+
+
 def test_ingest_in_small_kalman_chunks_gives_the_same_channels(recording, ingested, tmp_path, monkeypatch):
     monkeypatch.setattr(kalman, "CHUNK_NODES", 1000)
     chunked = read_channels(ingest(recording, tmp_path))

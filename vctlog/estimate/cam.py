@@ -277,17 +277,20 @@ def estimate_cam(
     node_z = np.concatenate([ev_z, np.full(tick_in.size, np.nan)])[order]
     node_kick = np.concatenate([impact, np.zeros(tick_in.size, dtype=bool)])[order]
     node_q = q * np.concatenate([factors, factors[nxt]])[order]
-    nodes = NodeSequence(model, node_t[order], node_z, node_kick, x0, P0, R, kick_var).run(node_q, settings.smoother)
-
     where = np.empty(order.size, dtype=np.int64)
     where[order] = np.arange(order.size)
     ev_node, tick_node = where[: ev_t.size], where[ev_t.size :]
+    # only the ticks' states are kept: every node's covariance would be the largest array of a
+    # long recording's ingest
+    nodes = NodeSequence(model, node_t[order], node_z, node_kick, x0, P0, R, kick_var).run(
+        node_q, settings.smoother, keep=tick_node
+    )
 
     n_tick = tick_t.size
     est = np.full((n_tick, d), np.nan)
     var = np.full((n_tick, d), np.nan)
-    est[inside] = nodes.x[tick_node]
-    var[inside] = np.diagonal(nodes.P[tick_node], axis1=1, axis2=2)
+    est[inside] = nodes.x
+    var[inside] = np.diagonal(nodes.P, axis1=1, axis2=2)
 
     prev = np.maximum(nxt - 1, 0)
     in_gap = (ev_t[nxt] - ev_t[prev] > settings.gap_s) & (tick_in < ev_t[nxt])

@@ -438,8 +438,13 @@ class NodeSequence:
     def _per_node(self, q: float | np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.broadcast_to(np.asarray(q, dtype=np.float64), self.t.shape))
 
-    def run(self, q: float | np.ndarray, smooth: bool, chunk_nodes: int | None = None) -> NodeEstimates:
+    def run(self, q: float | np.ndarray, smooth: bool, chunk_nodes: int | None = None,
+            keep: np.ndarray | None = None) -> NodeEstimates:
         """Filter (and, if ``smooth``, RTS-smooth) the nodes.
+
+        ``keep`` (increasing node indices), when given: ``x`` and ``P`` hold those nodes alone
+        (the innovations stay at every node) and no step energies are returned, so a smoothed
+        pass over readings and ticks holds the ticks' states only, not every node's.
 
         A smoothed run longer than ``chunk_nodes`` (None → :data:`CHUNK_NODES`) filters chunk by
         chunk, each chunk starting from the last filtered state of the one before, and keeps the
@@ -457,20 +462,25 @@ class NodeSequence:
         nu = np.empty(n)
         s = np.empty(n)
         if smooth and n > chunk:
-            return self._run_chunked(q, chunk, nu, s)
+            return self._run_chunked(q, chunk, nu, s, keep)
         xf = np.empty((n, d))
         Pf = np.empty((n, d, d))
         forward(self.t, self.z, self.kick, self.x0, self.P0, q, self.R, self.kick_var, xf, Pf, nu, s)
         if not smooth:
+            if keep is not None:
+                return NodeEstimates(xf[keep], Pf[keep], nu, s, None, None)
             return NodeEstimates(xf, Pf, nu, s, None, None)
         xs = np.empty_like(xf)
         Ps = np.empty_like(Pf)
         energy = np.empty(n)
         mean_energy = np.empty(n)
         rts(self.t, self.kick, q, self.kick_var, xf, Pf, xs, Ps, energy, mean_energy)
+        if keep is not None:
+            return NodeEstimates(xs[keep], Ps[keep], nu, s, None, None)
         return NodeEstimates(xs, Ps, nu, s, energy, mean_energy)
 
-    def _run_chunked(self, q: np.ndarray, chunk: int, nu: np.ndarray, s: np.ndarray) -> NodeEstimates:
+    def _run_chunked(self, q: np.ndarray, chunk: int, nu: np.ndarray, s: np.ndarray,
+                     keep: np.ndarray | None) -> NodeEstimates:
         forward, rts, _ = _KERNELS[self.model]
         n, d = self.t.shape[0], self.x0.shape[0]
         row = d + d * d  # a node's filtered mean and covariance, as stored
@@ -485,28 +495,36 @@ class NodeSequence:
                 nu_c, s_c = np.empty(j - lo), np.empty(j - lo)
                 forward(self.t[lo:j], self.z[lo:j], self.kick[lo:j], x_prev, P_prev, q[lo:j], self.R,
                         self.kick_var, xf, Pf, nu_c, s_c)
-                keep = i - lo
-                nu[i:j], s[i:j] = nu_c[keep:], s_c[keep:]
-                np.hstack([xf[keep:], Pf[keep:].reshape(-1, d * d)]).tofile(store)
+                own = i - lo
+                nu[i:j], s[i:j] = nu_c[own:], s_c[own:]
+                np.hstack([xf[own:], Pf[own:].reshape(-1, d * d)]).tofile(store)
                 x_prev, P_prev = xf[-1].copy(), Pf[-1].copy()
-            xs = np.empty((n, d))
-            Ps = np.empty((n, d, d))
-            energy = np.empty(n)
-            mean_energy = np.empty(n)
+            m = n if keep is None else keep.shape[0]
+            xs = np.empty((m, d))
+            Ps = np.empty((m, d, d))
+            energy = np.empty(n) if keep is None else None
+            mean_energy = np.empty(n) if keep is None else None
+            x_next, P_next = np.empty((0, d)), np.empty((0, d, d))
             for i in reversed(starts):
                 j = min(i + chunk, n)
                 store.seek(i * row * 8)
                 filtered = np.fromfile(store, dtype=np.float64, count=(j - i) * row).reshape(-1, row)
                 # node j (already smoothed) closes the chunk before the last: RTS starts from it
                 hi = min(j + 1, n)
-                xf = np.vstack([filtered[:, :d], xs[j:hi]])
-                Pf = np.concatenate([filtered[:, d:].reshape(-1, d, d), Ps[j:hi]])
+                xf = np.vstack([filtered[:, :d], x_next])
+                Pf = np.concatenate([filtered[:, d:].reshape(-1, d, d), P_next])
                 xs_c, Ps_c = np.empty_like(xf), np.empty_like(Pf)
                 e_c, me_c = np.empty(hi - i), np.empty(hi - i)
                 rts(self.t[i:hi], self.kick[i:hi], q[i:hi], self.kick_var, xf, Pf, xs_c, Ps_c, e_c, me_c)
-                xs[i:j], Ps[i:j] = xs_c[: j - i], Ps_c[: j - i]
-                energy[i + 1 : hi], mean_energy[i + 1 : hi] = e_c[1:], me_c[1:]
-        energy[0] = mean_energy[0] = np.nan
+                x_next, P_next = xs_c[:1].copy(), Ps_c[:1].copy()
+                if keep is None:
+                    xs[i:j], Ps[i:j] = xs_c[: j - i], Ps_c[: j - i]
+                    energy[i + 1 : hi], mean_energy[i + 1 : hi] = e_c[1:], me_c[1:]
+                else:
+                    a, b = np.searchsorted(keep, (i, j))
+                    xs[a:b], Ps[a:b] = xs_c[keep[a:b] - i], Ps_c[keep[a:b] - i]
+        if energy is not None:
+            energy[0] = mean_energy[0] = np.nan
         return NodeEstimates(xs, Ps, nu, s, energy, mean_energy)
 
     def _innovation_sums(self, q: float | np.ndarray):
