@@ -272,17 +272,20 @@ def estimate_cam(
     # the reading at or after each tick closes the interval (previous reading, that reading]
     # the tick lies in: its step's process noise, its gap and its stop flag are that interval's
     nxt = np.searchsorted(ev_t, tick_in, side="left")
-    node_t = np.concatenate([ev_t, tick_in])
-    order = np.argsort(node_t, kind="stable")
+    # every node array is as long as readings and ticks together: the unsorted times and the
+    # order are dropped as soon as the sorted arrays are built, before the pass allocates its own
+    order = np.argsort(np.concatenate([ev_t, tick_in]), kind="stable")
+    node_t = np.concatenate([ev_t, tick_in])[order]
     node_z = np.concatenate([ev_z, np.full(tick_in.size, np.nan)])[order]
     node_kick = np.concatenate([impact, np.zeros(tick_in.size, dtype=bool)])[order]
     node_q = q * np.concatenate([factors, factors[nxt]])[order]
     where = np.empty(order.size, dtype=np.int64)
     where[order] = np.arange(order.size)
+    del order
     ev_node, tick_node = where[: ev_t.size], where[ev_t.size :]
     # only the ticks' states are kept: every node's covariance would be the largest array of a
     # long recording's ingest
-    nodes = NodeSequence(model, node_t[order], node_z, node_kick, x0, P0, R, kick_var).run(
+    nodes = NodeSequence(model, node_t, node_z, node_kick, x0, P0, R, kick_var).run(
         node_q, settings.smoother, keep=tick_node
     )
 
