@@ -40,7 +40,7 @@ from vctlog.viz import (
 )
 from vctlog.viz import paths as P
 from vctlog.viz import viewer as view_module
-from vctlog.viz.canvas import Canvas, nice_ticks, thinned
+from vctlog.viz.canvas import HEIGHT, WIDTH, Canvas, nice_ticks, thinned
 from vctlog.viz.viewer import rerun_executable, web_command
 from vctlog.viz.windows import temperature_colors
 
@@ -348,11 +348,22 @@ def expected_window(frame: pl.DataFrame, row: dict, train_fraction: float = 0.8)
     return t, v, y, model.simulate_velocity(u, v[0]), model.simulate_position(u, y[0], v[0]), n_train
 
 
+def box(rrd: Rrd, canvas: str) -> tuple[float, float, float, float]:
+    """The data box ``x0, x1, y0, y1`` of a canvas, from the transform in the file (its corners
+    go to the screen box's: ``x0 ↦ 0``, ``x1 ↦ WIDTH``, ``y1 ↦ 0``, ``y0 ↦ HEIGHT``)."""
+    static = rrd.static[canvas]
+    [(sx, sy, _)], [(tx, ty, _)] = static["Transform3D:scale"], static["Transform3D:translation"]
+    return -tx / sx, (WIDTH - tx) / sx, (HEIGHT - ty) / sy, -ty / sy
+
+
 def test_window_plots_show_kalman_and_model_over_each_window(full, data):
     _, rrd = full
     a = "inlet"
     windows = ordered_windows(data[1], a)
     frame = data[0].actuators[a]
+    # a model run free can leave the plot's range: it is drawn along the border there
+    _, _, p0, p1 = box(rrd, P.model_canvas(a, "position"))
+    _, _, r0, r1 = box(rrd, P.model_canvas(a, "residual"))
     velocity = {s: rrd.strips(P.model_series(a, "velocity", s)) for s in ("kalman", "train", "valid")}
     position = {s: rrd.strips(P.model_series(a, "position", s)) for s in ("kalman", "train", "valid")}
     residual = {s: rrd.strips(P.model_series(a, "residual", s)) for s in ("train", "valid")}
@@ -369,12 +380,14 @@ def test_window_plots_show_kalman_and_model_over_each_window(full, data):
         f32 = np.float32
         assert np.allclose(velocity["train"][i][0], np.column_stack((t[:k], mv[:k])).astype(f32), rtol=1e-6)
         assert np.allclose(velocity["valid"][i][0], np.column_stack((t[k - 1:], mv[k - 1:])).astype(f32), rtol=1e-6)
-        assert np.allclose(position["train"][i][0], np.column_stack((t[:k], my[:k])).astype(f32), rtol=1e-6)
+        assert np.allclose(position["train"][i][0], np.column_stack((t[:k], np.clip(my[:k], p0, p1))).astype(f32),
+                           rtol=1e-6, atol=1e-4)
         # the validation part restarts from the Kalman position at its first tick
-        anchored = my[k - 1:] - my[k - 1] + y[k - 1]
-        assert np.allclose(position["valid"][i][0], np.column_stack((t[k - 1:], anchored)).astype(f32), rtol=1e-6)
-        assert np.allclose(residual["train"][i][0][:, 1], (v - mv)[:k], atol=1e-4)
-        assert np.allclose(residual["valid"][i][0][:, 1], (v - mv)[k - 1:], atol=1e-4)
+        anchored = np.clip(my[k - 1:] - my[k - 1] + y[k - 1], p0, p1)
+        assert np.allclose(position["valid"][i][0], np.column_stack((t[k - 1:], anchored)).astype(f32),
+                           rtol=1e-6, atol=1e-4)
+        assert np.allclose(residual["train"][i][0][:, 1], np.clip(v - mv, r0, r1)[:k], atol=1e-4)
+        assert np.allclose(residual["valid"][i][0][:, 1], np.clip(v - mv, r0, r1)[k - 1:], atol=1e-4)
 
 
 def test_thinned_window_plots_keep_exact_samples(thin, full):
@@ -520,6 +533,92 @@ def test_every_entity_in_the_file_is_in_a_view(thin):
     shown = [e for e in rrd.entities() if not e.startswith("/__properties")]
     missing = [e for e in shown if not any(e == p or e.startswith(p.rstrip("/") + "/") for p in prefixes if p)]
     assert not missing
+
+
+# -- names, legends, units, readable plots ----------------------------------------------------
+
+SERIES_NAMES = ("SeriesLines:names", "SeriesPoints:names", "Measurements:names")
+
+
+def canvases(rrd: Rrd) -> list[str]:
+    """The 2D plots: the entities that hold a data → screen transform."""
+    return sorted(e for e, c in rrd.static.items() if "Transform3D:scale" in c)
+
+
+def curves(rrd: Rrd, canvas: str) -> list[str]:
+    """The line-strip entities drawn on ``canvas`` (not its axes and grid)."""
+    return sorted(e for e in rrd.entities() if e.startswith(canvas + "/") and e != P.axes(canvas)
+                  and ("LineStrips2D:strips" in rrd.static.get(e, {})
+                       or (e in rrd.rows and "LineStrips2D:strips" in rrd.rows[e].column_names)))
+
+
+def rgb(packed: list[int]) -> list[tuple[int, int, int]]:
+    return [((c >> 24) & 0xFF, (c >> 16) & 0xFF, (c >> 8) & 0xFF) for c in packed]
+
+
+def test_every_series_and_curve_is_named_and_every_colour_is_in_a_legend(thin):
+    _, rrd = thin
+    series = [e for e, t in rrd.rows.items() if any(n.startswith(("Scalars:", "Measurements:")) for n in t.column_names)]
+    assert len(series) > 40
+    for e in series:
+        [names] = [v for n, v in rrd.static.get(e, {}).items() if n in SERIES_NAMES] or [None]
+        assert names and all(names), e
+    plots = canvases(rrd)
+    assert len(plots) == 2 * 6  # per actuator: window velocity, position, residual; maps; replay position, duty
+    for canvas in plots:
+        legend = rrd.static[P.legend(canvas)]
+        keys = dict(zip(rgb(legend["Points2D:colors"]), legend["Points2D:labels"], strict=True))
+        assert len(keys) == len(legend["Points2D:labels"]) and all(keys.values()), canvas  # one name per colour
+        drawn = curves(rrd, canvas)
+        assert drawn, canvas
+        for e in drawn:
+            static = rrd.static[e]
+            labels, colors = static["LineStrips2D:labels"], rgb(static["LineStrips2D:colors"])
+            assert len(labels) == len(colors) and all(labels), e
+            if e == P.map_windows(e.split("/")[1]):
+                # coloured on the oil-temperature scale, each window named with its temperature
+                assert all(re.fullmatch(r"window \d+, -?\d+ °C", label) for label in labels)
+                assert sum(name.endswith("°C") for name in keys.values()) == 5
+            else:
+                assert set(colors) <= set(keys), (e, colors, keys)
+
+
+def test_every_view_name_carries_units(thin):
+    _, rrd = thin
+    views = []
+    for batch in rrd.blueprint_batches:
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            views += [(c[0], n[0]) for c, n in zip(batch.column("ViewBlueprint:class_identifier").to_pylist(),
+                                                   batch.column("ViewBlueprint:display_name").to_pylist(), strict=True)]
+    assert len(views) > 40
+    for cls, name in views:
+        if cls == "2D":
+            # what, then y and x, each with its unit
+            y, x = name.split(": ", 1)[1].split(" vs ")
+            assert re.search(r"\(\S+\)$", y) and re.search(r"\(\S+\)$", x), name
+        elif cls == "TimeSeries":  # the x axis is the timeline, in its own units
+            assert re.search(r"\([^()]+\)$", name), name
+
+
+def test_curves_stay_inside_their_plot_and_text_does_not_overlap(thin):
+    _, rrd = thin
+    for canvas in canvases(rrd):
+        x0, x1, y0, y1 = box(rrd, canvas)
+        slack_x, slack_y = 1e-4 * (x1 - x0), 1e-4 * (y1 - y0)
+        for e in curves(rrd, canvas):
+            rows = rrd.strips(e) if e in rrd.rows else [[np.asarray(s) for s in rrd.static[e]["LineStrips2D:strips"]]]
+            points = np.concatenate([s for row in rows for s in row])
+            assert points[:, 0].min() >= x0 - slack_x and points[:, 0].max() <= x1 + slack_x, e
+            assert points[:, 1].min() >= y0 - slack_y and points[:, 1].max() <= y1 + slack_y, e
+        axes = rrd.static[P.axes(canvas)]
+        where = np.asarray(axes["Points2D:positions"], dtype=float)
+        labels = axes["Points2D:labels"]
+        ticks = np.array([bool(re.fullmatch(r"-?\d+(\.\d+)?", t)) for t in labels])
+        below = where[:, 1] < y0
+        # under the box only the x tick labels; the y title above it; the legend row under the ticks
+        assert ticks[below].all() and (where[~ticks, 1] > y1).all(), labels
+        legend_y = np.asarray(rrd.static[P.legend(canvas)]["Points2D:positions"], dtype=float)[:, 1]
+        assert np.ptp(legend_y) == 0 and legend_y[0] < where[below, 1].min() - 0.05 * (y1 - y0)
 
 
 # -- several recordings, sinks, failures ------------------------------------------------------

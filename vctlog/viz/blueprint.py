@@ -3,8 +3,8 @@
 One set of tabs per actuator, then the engine:
 
 - ``<a> · signals & window fit``: on the left, time series over the recording — position
-  (crank-event readings, Kalman ±2σ, reference), velocity (Kalman ±2σ), duty; on the right, the current window (the latest one ending at or before the time
-  cursor): Kalman vs model velocity and position over the window, identification part and
+  (crank-event readings, Kalman ±2σ, reference), velocity (Kalman ±2σ), duty; on the right,
+  the current window (the latest one ending at or before the time cursor): Kalman vs model velocity and position over the window, identification part and
   validation part in two colours (with the closed-loop replay on the position), and the
   velocity residual.
 - ``<a> · model & drift``: the static maps of all windows over duty, coloured by oil
@@ -14,6 +14,9 @@ One set of tabs per actuator, then the engine:
   of replay metrics per window.
 - ``engine``: speed, manifold pressure, oil temperature.
 
+Every view's name gives its units (for the 2D plots: y vs x); every colour of a 2D plot is in
+its legend, under the x axis.
+
 The time panel opens on ``recording_time`` with the cursor at the end (the last window shown);
 scrub it, or switch to ``window`` to step through the windows. Time series open on all the
 data. Side panels start collapsed.
@@ -21,12 +24,14 @@ data. Side panels start collapsed.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import rerun as rr
 import rerun.blueprint as rrb
 
 from vctlog.viz import paths
-from vctlog.viz.canvas import view_bounds
-from vctlog.viz.layout import ActuatorLayout, Layout
+from vctlog.viz.canvas import view_bounds, view_name
+from vctlog.viz.layout import ENGINE_NAMES, METRIC_NAMES, PLOT_AXES, ActuatorLayout, Layout
 
 FULL = rrb.TimeAxis(view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                                             end=rrb.TimeRangeBoundary.infinite()))
@@ -34,14 +39,16 @@ FULL = rrb.TimeAxis(view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.infinite
 minute around the cursor; axes linked across views would get that default back)."""
 
 
-def default_blueprint(layout: Layout) -> rrb.Blueprint:
-    """The layout above for what ``layout`` says the file holds."""
+def default_blueprint(layout: Layout, parameter_units: Mapping[str, str]) -> rrb.Blueprint:
+    """The layout above for what ``layout`` says the file holds; every view's name says its
+    units (``parameter_units``: each parameter's)."""
     tabs: list[rrb.Container] = []
     for a in layout.actuators:
-        tabs.extend(_actuator_tabs(a))
+        tabs.extend(_actuator_tabs(a, parameter_units))
     if layout.engine:
         tabs.append(rrb.Vertical(
-            *(rrb.TimeSeriesView(origin=paths.engine(paths.ENGINE_SERIES[c]), name=c, axis_x=FULL)
+            *(rrb.TimeSeriesView(origin=paths.engine(paths.ENGINE_SERIES[c]),
+                                 name="{} ({})".format(*ENGINE_NAMES[c][:2]), axis_x=FULL)
               for c in layout.engine),
             name="engine",
         ))
@@ -55,36 +62,40 @@ def default_blueprint(layout: Layout) -> rrb.Blueprint:
     )
 
 
-def _plot(canvas: str, name: str) -> rrb.Spatial2DView:
-    """A 2D plot of the canvas entity ``canvas`` (its series, axes and transform)."""
+def _plot(canvas: str, what: str, plot: str) -> rrb.Spatial2DView:
+    """A 2D plot of the canvas entity ``canvas`` (its series, axes and transform), named
+    ``what`` and its axes :data:`~vctlog.viz.layout.PLOT_AXES` ``[plot]``."""
     parent = canvas.rsplit("/", 1)[0] or "/"
-    return rrb.Spatial2DView(origin=parent, contents=f"{canvas}/**", name=name, visual_bounds=view_bounds())
+    return rrb.Spatial2DView(origin=parent, contents=f"{canvas}/**", name=view_name(what, PLOT_AXES[plot]),
+                             visual_bounds=view_bounds())
 
 
-def _actuator_tabs(a: ActuatorLayout) -> list[rrb.Container]:
+def _actuator_tabs(a: ActuatorLayout, parameter_units: Mapping[str, str]) -> list[rrb.Container]:
     n = a.name
     signals = rrb.Vertical(
         rrb.TimeSeriesView(origin=f"/{n}/position", name=f"{n} position (deg)", axis_x=FULL),
         rrb.TimeSeriesView(origin=f"/{n}/velocity", name=f"{n} velocity (deg/s)", axis_x=FULL),
-        rrb.TimeSeriesView(origin=paths.duty(n), name=f"{n} duty", axis_x=FULL),
+        rrb.TimeSeriesView(origin=paths.duty(n), name=f"{n} duty (fraction)", axis_x=FULL),
         row_shares=[2.0, 2.0, 1.0],
     )
     if not a.windows:
         return [rrb.Horizontal(signals, name=f"{n} · signals")]
     window = rrb.Vertical(
-        _plot(paths.model_canvas(n, "velocity"), "window: velocity, Kalman vs model"),
-        _plot(paths.model_canvas(n, "position"), "window: position, Kalman vs model"),
-        _plot(paths.model_canvas(n, "residual"), "window: velocity residual"),
+        _plot(paths.model_canvas(n, "velocity"), "window fit", "velocity"),
+        _plot(paths.model_canvas(n, "position"), "window fit", "position"),
+        _plot(paths.model_canvas(n, "residual"), "window residual", "residual"),
     )
     tabs: list[rrb.Container] = [rrb.Horizontal(signals, window, column_shares=[3.0, 2.0],
                                                 name=f"{n} · signals & window fit")]
-    trends = [rrb.TimeSeriesView(origin=paths.param(n, p), name=p, axis_x=FULL) for p in a.parameters]
+    trends = [rrb.TimeSeriesView(origin=paths.param(n, p), name=f"{p} ({parameter_units[p]})", axis_x=FULL)
+              for p in a.parameters]
     if a.fit:
         trends.append(rrb.TimeSeriesView(origin=f"/{n}/fit", name="fit (%)", axis_x=FULL))
     if a.drift:
-        trends.append(rrb.TimeSeriesView(origin=f"/{n}/drift", name="drift alarm", axis_x=FULL))
+        trends.append(rrb.TimeSeriesView(origin=f"/{n}/drift", name="drift alarm (1: alarm, 0: none)", axis_x=FULL))
     log = rrb.TextLogView(origin=paths.text_log(n), name="status & drift log")
-    left = (rrb.Vertical(_plot(paths.map_canvas(n), "static maps f(u) by oil temperature"), log, row_shares=[3.0, 1.0])
+    left = (rrb.Vertical(_plot(paths.map_canvas(n), "static maps by oil temperature", "map"), log,
+                         row_shares=[3.0, 1.0])
             if a.models else log)
     tabs.append(rrb.Horizontal(left, rrb.Grid(*trends, grid_columns=3), column_shares=[2.0, 3.0],
                                name=f"{n} · model & drift") if trends else
@@ -93,12 +104,12 @@ def _actuator_tabs(a: ActuatorLayout) -> list[rrb.Container]:
         replays: list[rrb.View | rrb.Container] = []
         if a.traces:
             replays.append(rrb.Vertical(
-                _plot(paths.replay_canvas(n, "position"), "window: step replays, position"),
-                _plot(paths.replay_canvas(n, "duty"), "window: step replays, duty"),
+                _plot(paths.replay_canvas(n, "position"), "window's step replays", "replay_position"),
+                _plot(paths.replay_canvas(n, "duty"), "window's step replays", "replay_duty"),
             ))
         if a.metrics:
             replays.append(rrb.Grid(
-                *(rrb.TimeSeriesView(origin=f"/{n}/replay/metrics/{metric}", name=metric, axis_x=FULL)
+                *(rrb.TimeSeriesView(origin=f"/{n}/replay/metrics/{metric}", name=METRIC_NAMES[metric], axis_x=FULL)
                   for metric in a.metrics),
                 grid_columns=2,
             ))

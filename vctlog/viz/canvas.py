@@ -6,10 +6,18 @@ its y axis pointing down and one scale for both axes, so a :class:`Canvas` maps 
 ``x_range × y_range`` onto the :data:`WIDTH` × :data:`HEIGHT` screen box with y up: the series keep their
 data coordinates (in the file and in the viewer's hover) under a canvas entity that carries
 the transform, and the canvas draws its own axes, grid and tick labels in data coordinates.
+
+The viewer draws labels at a fixed font size whatever the zoom, so in a small view text placed
+close together overlaps: the canvas keeps its text apart. The y title sits on the caption line
+above the box, the tick labels beside and below it, and a legend row (a dot of each colour
+with its name) below the x tick labels; the x title, which had to sit there too, is in the
+view's name (:func:`view_name`). Curves are clipped to the box (:meth:`Canvas.clip`):
+nothing is drawn over the tick labels, and a curve beyond the range runs along the border.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,22 +76,44 @@ class Canvas:
         lines = rr.LineStrips2D(strips, colors=colors, radii=rr.Radius.ui_points(0.5), draw_order=0.0)
         points = [(x, y0 - 2.5 * dy) for x in xt] + [(x0 - 4 * dx, y) for y in yt]
         labels = [tick_label(x, xt) for x in xt] + [tick_label(y, yt) for y in yt]
-        points += [(0.5 * (x0 + x1), y0 - 7.0 * dy), (x0 + 0.15 * (x1 - x0), self.header[1])]
-        labels += [self.x_title, self.y_title]
+        points.append((x0 + 0.15 * (x1 - x0), self.header[1]))
+        labels.append(self.y_title)
         marks = rr.Points2D(points, labels=labels, show_labels=True, colors=[AXIS_COLOR],
                             radii=rr.Radius.ui_points(0.1), draw_order=0.0)
         return lines, marks
 
-    def log(self, stream: rr.RecordingStream, canvas_path: str) -> None:
-        """Log the transform and the axes of this canvas at ``canvas_path`` (static)."""
+    def clip(self, y: np.ndarray) -> np.ndarray:
+        """``y`` limited to the box's y range (x ranges are the curves' own spans)."""
+        return np.clip(y, *self.y_range)
+
+    def legend(self, entries: Sequence[tuple[str, tuple[int, int, int]]]) -> rr.Points2D:
+        """A dot of each colour with its name, spread over the row below the x tick labels."""
+        (x0, x1), (y0, y1) = self.x_range, self.y_range
+        n = len(entries)
+        xs = x0 + (x1 - x0) * (np.arange(n) + 0.5) / n
+        return rr.Points2D(np.column_stack((xs, np.full(n, y0 - 0.14 * (y1 - y0)))),
+                           colors=[c for _, c in entries], labels=[name for name, _ in entries],
+                           show_labels=True, radii=rr.Radius.ui_points(4.0), draw_order=0.0)
+
+    def log(self, stream: rr.RecordingStream, canvas_path: str,
+            legend: Sequence[tuple[str, tuple[int, int, int]]] = ()) -> None:
+        """Log the transform, the axes and the ``legend`` (name, colour) of this canvas at
+        ``canvas_path`` (static)."""
         lines, marks = self.axes()
         stream.log(canvas_path, self.transform(), static=True)
         stream.log(paths.axes(canvas_path), lines, marks, static=True)
+        if legend:
+            stream.log(paths.legend(canvas_path), self.legend(legend), static=True)
+
+
+def view_name(what: str, axes: tuple[str, str]) -> str:
+    """The name of a view of a canvas: ``what``, then its y and x titles ``axes`` = (x, y)."""
+    return f"{what}: {axes[1]} vs {axes[0]}"
 
 
 def view_bounds() -> rrb.VisualBounds2D:
     """What a 2D view of a canvas shows: the box and its labels, whatever the data does outside."""
-    return rrb.VisualBounds2D(x_range=(-0.1 * WIDTH, 1.04 * WIDTH), y_range=(-0.12 * HEIGHT, 1.25 * HEIGHT))
+    return rrb.VisualBounds2D(x_range=(-0.1 * WIDTH, 1.04 * WIDTH), y_range=(-0.12 * HEIGHT, 1.3 * HEIGHT))
 
 
 def padded_range(values: np.ndarray, margin: float = 0.05) -> tuple[float, float]:

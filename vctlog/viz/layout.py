@@ -21,6 +21,25 @@ CLOSED_LOOP = "bench_pi"
 STEP_METRICS = ("overshoot_pct", "settling_s", "settling_1deg_s", "rise_s")
 """Replay metrics of one step; the others (margins, closed-loop fit) are one per controller."""
 
+METRIC_NAMES = {"overshoot_pct": "overshoot (%)", "settling_s": "settling time, 2 % band (s)",
+                "settling_1deg_s": "settling time, ±1° (s)", "rise_s": "rise time, 10–90 % (s)",
+                "gm_db": "gain margin (dB)", "pm_deg": "phase margin (deg)",
+                "fit_closed_loop_pct": "closed-loop fit (%)"}
+"""Replay metric → its name with its unit, as the viewer shows it."""
+
+ENGINE_NAMES = {"engine_speed_rpm": ("engine speed", "rpm", (230, 230, 90)),
+                "map_kpa": ("manifold pressure", "kPa", (120, 200, 255)),
+                "oil_temp_c": ("oil temperature", "°C", (255, 140, 90))}
+"""``/engine`` frame column → its name, unit and colour."""
+
+PLOT_AXES = {"velocity": ("time in window (s)", "velocity (deg/s)"),
+             "position": ("time in window (s)", "position (deg)"),
+             "residual": ("time in window (s)", "Kalman − model velocity (deg/s)"),
+             "map": ("duty (fraction)", "f(u): steady-state velocity (deg/s)"),
+             "replay_position": ("time since step (s)", "position (deg)"),
+             "replay_duty": ("time since step (s)", "duty (fraction)")}
+"""Each 2D plot's x and y titles, with their units."""
+
 
 @dataclass(frozen=True)
 class ReplayTrace:

@@ -43,7 +43,8 @@ Static::
 
     /<a>/map/windows                the map f of every window with a model over duty, coloured
                                     by its oil temperature (strip k: window ``window_index[k]``)
-    /<a>/map/legend                 the temperature colour scale
+    <canvas>/legend                 each colour of the plot with its name (the map's: the
+                                    current window and the temperature colour scale)
 
 ``<c>`` controller (``pid``, ``nli_pid``, ``bench_pi``), ``<p>`` plant (``model``, ``physics``),
 ``<s>`` step: ``advance_40`` for ``step_deg`` +40, ``retard_40`` for −40. Each 2D plot is
@@ -160,8 +161,8 @@ def caption(canvas: str) -> str:
     return f"{canvas}/caption"
 
 
-def map_legend(a: str) -> str:
-    return f"/{a}/map/legend"
+def legend(canvas: str) -> str:
+    return f"{canvas}/legend"
 
 
 def engine(series: str) -> str:

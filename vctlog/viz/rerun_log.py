@@ -22,6 +22,11 @@ What is drawn, and from what:
 - the static map ``f`` of every window over duty, coloured by the window's oil temperature
   (blue cold → red hot), the current window's map highlighted.
 
+Rerun's plots draw scalars against a timeline only, so the curves over the time within a
+window or a step and over duty are line strips on a :class:`~vctlog.viz.canvas.Canvas`. Each of
+them has a legend (a dot of every colour it uses with its name), each strip its name (shown on
+hover), each view its units in its name; a curve leaving the plot's range runs along its border.
+
 The window plots are the one place where samples are dropped, for display only: each of their
 curves keeps at most ``window_plot_points`` samples, every k-th one and the last
 (:func:`vctlog.viz.canvas.thinned`; 1500 of a 100 s window's 10 000 ticks: every 7th, 70 ms
@@ -54,6 +59,8 @@ from vctlog.viz.columns import Times, line_strips, send_measurements, send_scala
 from vctlog.viz.inputs import checked_fits, checked_replay, checked_traces, trace_blocks
 from vctlog.viz.layout import (
     CLOSED_LOOP,
+    ENGINE_NAMES,
+    PLOT_AXES,
     STEP_METRICS,
     ActuatorLayout,
     Layout,
@@ -87,9 +94,6 @@ OTHER_CONTROLLER = (200, 200, 120)
 
 PARAMETER_UNITS = {"u0": "duty", "u_lo": "duty", "u_hi": "duty", "a1": "deg/s", "a2": "deg/s",
                    "b1": "deg/s", "b2": "deg/s", "M": "s", "td_s": "s"}
-ENGINE_NAMES = {"engine_speed_rpm": ("engine speed", "rpm", (230, 230, 90)),
-                "map_kpa": ("manifold pressure", "kPa", (120, 200, 255)),
-                "oil_temp_c": ("oil temperature", "°C", (255, 140, 90))}
 
 
 @dataclass(frozen=True)
@@ -205,7 +209,7 @@ def _log(stream: rr.RecordingStream, layout: Layout, title: str, rec: _Recording
 
 def _log_all(stream: rr.RecordingStream, layout: Layout, title: str, rec: _Recording) -> None:
     channels = rec.channels
-    stream.send_blueprint(default_blueprint(layout), make_active=True, make_default=True)
+    stream.send_blueprint(default_blueprint(layout, PARAMETER_UNITS), make_active=True, make_default=True)
     stream.send_recording_name(title)
     if channels.start_ns:
         stream.send_recording_start_time_nanos(channels.start_ns)
@@ -222,11 +226,11 @@ def _log_all(stream: rr.RecordingStream, layout: Layout, title: str, rec: _Recor
         rows = Times(_column(windows, "t_end_s"), channels.start_ns, np.arange(windows.height))
         fitted = window_fits(channels.actuators[a.name], windows, rec.settings.train_fraction)
         _log_window_table(stream, a, windows, rows, rec.settings)
-        _log_window_plots(stream, a, channels.actuators[a.name], fitted, rows, rec.settings)
+        window_position = _log_window_plots(stream, a, channels.actuators[a.name], fitted, rows, rec.settings)
         _log_maps(stream, a, windows, rows, rec.settings)
         index = {t: i for i, t in enumerate(windows["t_start_s"].to_list())}
         if rec.traces is not None:
-            _log_traces(stream, a, rec, index, rows)
+            _log_traces(stream, a, rec, index, rows, window_position)
         if rec.replay is not None:
             _log_metrics(stream, a, rec.replay.filter(pl.col("actuator") == a.name), index, rows)
 
@@ -348,62 +352,71 @@ def _log_window_table(stream: rr.RecordingStream, a: ActuatorLayout, windows: pl
 
 def _send_strips(stream: rr.RecordingStream, path: str, rows: Times,
                  per_row: list[list[tuple[np.ndarray, np.ndarray]]],
-                 colors: Sequence[tuple[int, int, int]], width_pt: float = 1.0, draw_order: float = 10.0) -> None:
+                 colors: Sequence[tuple[int, int, int]], labels: Sequence[str], width_pt: float = 1.0,
+                 draw_order: float = 10.0) -> None:
     """Line strips, ``per_row[i]`` being row i's strips (none: the row clears the previous
-    window's, so a window without them shows none); colours per strip of a row."""
+    window's, so a window without them shows none); colours and names per strip of a row (the
+    names show on hover: drawn, they would sit in the middle of the plot)."""
     if not any(per_row):
         return
-    stream.log(path, rr.LineStrips2D.from_fields(colors=list(colors), radii=rr.Radius.ui_points(width_pt),
-                                                 draw_order=draw_order), static=True)
+    stream.log(path, rr.LineStrips2D.from_fields(colors=list(colors), labels=list(labels), show_labels=False,
+                                                 radii=rr.Radius.ui_points(width_pt), draw_order=draw_order),
+               static=True)
     stream.send_columns(path, indexes=rows.indexes(), columns=[line_strips(per_row)])
 
 
 def _log_window_plots(stream: rr.RecordingStream, a: ActuatorLayout, frame: pl.DataFrame,
-                      fitted: tuple[WindowFit, ...], rows: Times, settings: LogSettings) -> None:
+                      fitted: tuple[WindowFit, ...], rows: Times, settings: LogSettings) -> Canvas:
+    """Log the window plots; return the position plot's canvas (the closed-loop replay joins it)."""
     points = settings.window_plot_points
-
-    def strip(x: np.ndarray, y: np.ndarray | None) -> list[tuple[np.ndarray, np.ndarray]]:
-        return [] if y is None or y.size < 2 else [thinned(x, y, points)]
 
     length = max(w.t_end_s - w.t_start_s for w in fitted)
     x = [w.t_s - w.t_start_s for w in fitted]
-    velocity = Canvas((0.0, length), padded_range(frame["velocity_deg_s"].to_numpy()),
-                      "time in window (s)", "velocity (deg/s)")
-    position = Canvas((0.0, length), padded_range(frame["position_deg"].to_numpy()),
-                      "time in window (s)", "position (deg)")
+    velocity = Canvas((0.0, length), padded_range(frame["velocity_deg_s"].to_numpy()), *PLOT_AXES["velocity"])
+    position = Canvas((0.0, length), padded_range(frame["position_deg"].to_numpy()), *PLOT_AXES["position"])
     residuals = [w.residual_deg_s for w in fitted]
     sample = [r[::10] for r in residuals if r is not None]
     scale = float(np.percentile(np.abs(np.concatenate(sample)), 99.5)) if sample else 1.0
     scale = scale if np.isfinite(scale) and scale > 0.0 else 1.0
-    residual = Canvas((0.0, length), (-1.2 * scale, 1.2 * scale), "time in window (s)",
-                      "Kalman − model velocity (deg/s)")
+    residual = Canvas((0.0, length), (-1.2 * scale, 1.2 * scale), *PLOT_AXES["residual"])
 
-    def model(w: WindowFit, xs: np.ndarray, train: np.ndarray | None,
-              valid: np.ndarray | None) -> tuple[list[tuple], list[tuple]]:
-        if train is None:
-            return [], []
-        return strip(xs[w.train], train), strip(xs[w.valid], valid)
+    def velocity_parts(w: WindowFit, _: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        m = w.model_velocity_deg_s
+        return (None, None) if m is None else (m[w.train], m[w.valid])
 
-    for plot, canvas, kalman, parts in (
-        ("velocity", velocity, [w.velocity_deg_s for w in fitted],
-         [model(w, xs, None if w.model_velocity_deg_s is None else w.model_velocity_deg_s[w.train],
-                None if w.model_velocity_deg_s is None else w.model_velocity_deg_s[w.valid])
-          for w, xs in zip(fitted, x, strict=True)]),
-        ("position", position, [w.position_deg for w in fitted],
-         [model(w, xs, None if w.model_position_deg is None else w.model_position_deg[w.train],
-                w.validation_position_deg) for w, xs in zip(fitted, x, strict=True)]),
-        ("residual", residual, None,
-         [model(w, xs, None if r is None else r[w.train], None if r is None else r[w.valid])
-          for w, xs, r in zip(fitted, x, residuals, strict=True)]),
+    def position_parts(w: WindowFit, _: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        m = w.model_position_deg
+        return (None, None) if m is None else (m[w.train], w.validation_position_deg)
+
+    def residual_parts(w: WindowFit, r: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        return (None, None) if r is None else (r[w.train], r[w.valid])
+
+    train, valid = ("model: identification part", TRAIN), ("model: validation part", VALID)
+    closed = [("closed-loop replay", CLOSED)] if a.closed_loop else []
+    for plot, canvas, kalman, model, legend in (
+        ("velocity", velocity, [w.velocity_deg_s for w in fitted], velocity_parts,
+         [("Kalman", KALMAN), train, valid]),
+        ("position", position, [w.position_deg for w in fitted], position_parts,
+         [("Kalman", KALMAN), train, valid, *closed]),
+        ("residual", residual, None, residual_parts, [("identification part", TRAIN), ("validation part", VALID)]),
     ):
-        canvas.log(stream, paths.model_canvas(a.name, plot))
+        def strip(xs: np.ndarray, y: np.ndarray | None, canvas: Canvas = canvas) -> list[tuple[np.ndarray, np.ndarray]]:
+            return [] if y is None or y.size < 2 else [thinned(xs, canvas.clip(y), points)]
+
+        canvas.log(stream, paths.model_canvas(a.name, plot), legend)
+        names = {color: name for name, color in legend}
         if kalman is not None:
             _send_strips(stream, paths.model_series(a.name, plot, "kalman"), rows,
-                         [strip(xs, ys) for xs, ys in zip(x, kalman, strict=True)], [KALMAN])
-        _send_strips(stream, paths.model_series(a.name, plot, "train"), rows, [p[0] for p in parts], [TRAIN], 1.5)
-        _send_strips(stream, paths.model_series(a.name, plot, "valid"), rows, [p[1] for p in parts], [VALID], 1.5)
+                         [strip(xs, ys) for xs, ys in zip(x, kalman, strict=True)], [KALMAN], [names[KALMAN]])
+        parts = [model(w, r) for w, r in zip(fitted, residuals, strict=True)]
+        for k, (series, color) in enumerate((("train", TRAIN), ("valid", VALID))):
+            _send_strips(stream, paths.model_series(a.name, plot, series), rows,
+                         [strip(xs[w.train if k == 0 else w.valid], ys[k])
+                          for w, xs, ys in zip(fitted, x, parts, strict=True)],
+                         [color], [names[color]], 1.5)
     _send_captions(stream, paths.model_canvas(a.name, "velocity"), rows, velocity,
                    [f"window {w.index}: {w.t_start_s:g}–{w.t_end_s:g} s, {w.status}" for w in fitted])
+    return position
 
 
 def _send_captions(stream: rr.RecordingStream, canvas_path: str, rows: Times, canvas: Canvas,
@@ -427,25 +440,21 @@ def _log_maps(stream: rr.RecordingStream, a: ActuatorLayout, windows: pl.DataFra
     known = temp[np.isfinite(temp)]
     lo, hi = (float(known.min()), float(known.max())) if known.size else (0.0, 0.0)
     colors = temperature_colors(temp, lo, hi)
-    canvas = Canvas((float(grid[0]), float(grid[-1])), padded_range(np.concatenate(drawn)),
-                    "duty", "f(u): steady-state velocity (deg/s)")
-    canvas.log(stream, paths.map_canvas(a.name))
+    canvas = Canvas((float(grid[0]), float(grid[-1])), padded_range(np.concatenate(drawn)), *PLOT_AXES["map"])
+    # the windows' colours run over a scale: the legend shows five points of it
+    scale = np.linspace(lo, hi, 5) if hi > lo else np.array([lo])
+    canvas.log(stream, paths.map_canvas(a.name),
+               [("current window", HIGHLIGHT),
+                *zip([f"{t:.0f} °C" for t in scale], map(tuple, temperature_colors(scale, lo, hi).tolist()))])
     shown = [i for i, m in enumerate(maps) if m is not None]
     # one entity, one strip per window: its instance number is the window's index
     stream.log(paths.map_windows(a.name),
                rr.LineStrips2D([np.column_stack((grid, maps[i])) for i in shown], colors=colors[shown],
+                               labels=[f"window {i}, {temp[i]:.0f} °C" for i in shown], show_labels=False,
                                radii=rr.Radius.ui_points(1.0)),
                rr.AnyValues(window_index=np.array(shown, dtype=np.int64)), static=True)
-    scale = np.linspace(lo, hi, 5) if hi > lo else np.array([lo])
-    (x0, x1), y_header = canvas.x_range, canvas.header[1]
-    stream.log(paths.map_legend(a.name),
-               rr.Points2D(np.column_stack((np.linspace(x0 + 0.55 * (x1 - x0), x0 + 0.95 * (x1 - x0), scale.size),
-                                            np.full(scale.size, y_header))),
-                           colors=temperature_colors(scale, lo, hi), radii=rr.Radius.ui_points(5.0),
-                           labels=[f"{t:.0f} °C" for t in scale], show_labels=True),
-               static=True)
     _send_strips(stream, paths.map_current(a.name), rows,
-                 [[(grid, m)] if m is not None else [] for m in maps], [HIGHLIGHT], 2.5, 20.0)
+                 [[(grid, m)] if m is not None else [] for m in maps], [HIGHLIGHT], ["current window"], 2.5, 20.0)
 
 
 # -- replays ---------------------------------------------------------------------------------
@@ -456,6 +465,11 @@ def _replay_color(controller: str, step_deg: float | None) -> tuple[int, int, in
     return tuple(round(0.6 * c) for c in base) if step_deg is not None and step_deg < 0 else base
 
 
+def _replay_name(controller: str, step_deg: float) -> str:
+    """The legend's name of :func:`_replay_color`'s colour."""
+    return f"{controller}, {'advance' if step_deg > 0 else 'retard'} steps"
+
+
 def _window_of(index: dict[float, int], actuator: str, t_start_s: float) -> int:
     try:
         return index[t_start_s]
@@ -464,7 +478,7 @@ def _window_of(index: dict[float, int], actuator: str, t_start_s: float) -> int:
 
 
 def _log_traces(stream: rr.RecordingStream, a: ActuatorLayout, rec: _Recording, index: dict[float, int],
-                rows: Times) -> None:
+                rows: Times, window_position: Canvas) -> None:
     t, ref, pos, duty = rec.trace_arrays
     points = rec.settings.window_plot_points
     by_key: dict[tuple[str, str, float | None], dict[int, slice]] = {}
@@ -472,30 +486,37 @@ def _log_traces(stream: rr.RecordingStream, a: ActuatorLayout, rec: _Recording, 
         if actuator == a.name:
             by_key.setdefault((controller, plant, step), {})[_window_of(index, a.name, t_start)] = block
 
-    def strip(b: slice, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return thinned(t[b], y[b], points)
+    def strip(b: slice, y: np.ndarray, canvas: Canvas) -> tuple[np.ndarray, np.ndarray]:
+        return thinned(t[b], canvas.clip(y[b]), points)
 
     n = len(rows)
     if a.traces:
         steps = np.concatenate([np.arange(b.start, b.stop) for (c, _, _), per in by_key.items()
                                 if c != CLOSED_LOOP for b in per.values()])
         t_max = max(float(t[steps].max()), 1e-3)
-        Canvas((0.0, t_max), padded_range(np.concatenate((ref[steps], pos[steps]))),
-               "time since step (s)", "position (deg)").log(stream, paths.replay_canvas(a.name, "position"))
-        Canvas((0.0, t_max), padded_range(duty[steps]), "time since step (s)",
-               "duty").log(stream, paths.replay_canvas(a.name, "duty"))
+        position = Canvas((0.0, t_max), padded_range(np.concatenate((ref[steps], pos[steps]))),
+                          *PLOT_AXES["replay_position"])
+        duties = Canvas((0.0, t_max), padded_range(duty[steps]), *PLOT_AXES["replay_duty"])
+        # one entry per colour: the plants share their controller's
+        legend = dict.fromkeys((_replay_name(tr.controller, tr.step_deg), _replay_color(tr.controller, tr.step_deg))
+                               for tr in a.traces)
+        position.log(stream, paths.replay_canvas(a.name, "position"), [("reference", REFERENCE), *legend])
+        duties.log(stream, paths.replay_canvas(a.name, "duty"), list(legend))
     for trace in a.traces:
         blocks = [by_key.get((trace.controller, trace.plant, trace.step_deg), {}).get(i) for i in range(n)]
         color = _replay_color(trace.controller, trace.step_deg)
         key = (trace.controller, trace.plant, trace.step)
+        name = " ".join(key)
         _send_strips(stream, paths.replay_trace(a.name, "position", *key), rows,
-                     [[strip(b, ref), strip(b, pos)] if b else [] for b in blocks], [REFERENCE, color])
+                     [[strip(b, ref, position), strip(b, pos, position)] if b else [] for b in blocks],
+                     [REFERENCE, color], [f"reference of {name}", name])
         _send_strips(stream, paths.replay_trace(a.name, "duty", *key), rows,
-                     [[strip(b, duty)] if b else [] for b in blocks], [color])
+                     [[strip(b, duty, duties)] if b else [] for b in blocks], [color], [name])
     for plant in a.closed_loop:
         blocks = [by_key.get((CLOSED_LOOP, plant, None), {}).get(i) for i in range(n)]
         _send_strips(stream, paths.model_series(a.name, "position", f"closed_loop_{plant}"), rows,
-                     [[strip(b, pos)] if b else [] for b in blocks], [CLOSED], 1.5)
+                     [[strip(b, pos, window_position)] if b else [] for b in blocks], [CLOSED], [f"closed-loop replay ({plant})"],
+                     1.5)
 
 
 def _log_metrics(stream: rr.RecordingStream, a: ActuatorLayout, replay: pl.DataFrame, index: dict[float, int],
