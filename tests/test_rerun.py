@@ -613,10 +613,10 @@ def test_curves_stay_inside_their_plot_and_text_does_not_overlap(thin):
         axes = rrd.static[P.axes(canvas)]
         where = np.asarray(axes["Points2D:positions"], dtype=float)
         labels = axes["Points2D:labels"]
-        ticks = np.array([bool(re.fullmatch(r"-?\d+(\.\d+)?", t)) for t in labels])
+        # tick labels only (the titles are in the view's name), the legend row under the x ticks
+        assert all(re.fullmatch(r"-?\d+(\.\d+)?", t) for t in labels), labels
         below = where[:, 1] < y0
-        # under the box only the x tick labels; the y title above it; the legend row under the ticks
-        assert ticks[below].all() and (where[~ticks, 1] > y1).all(), labels
+        assert below.sum() >= 3 and (where[~below, 0] < x0).all()
         legend_y = np.asarray(rrd.static[P.legend(canvas)]["Points2D:positions"], dtype=float)[:, 1]
         assert np.ptp(legend_y) == 0 and legend_y[0] < where[below, 1].min() - 0.05 * (y1 - y0)
 
@@ -984,13 +984,13 @@ def test_a_killed_view_serve_takes_the_viewer_with_it(thin):
 # -- plot helpers ----------------------------------------------------------------------------
 
 def test_canvas_maps_the_data_box_onto_the_screen_box_with_y_up():
-    c = Canvas((0.2, 0.8), (-300.0, 300.0), "duty", "f")
+    c = Canvas((0.2, 0.8), (-300.0, 300.0))
     tr = c.transform()
     (sx, sy, _), (tx, ty, _) = tr.scale.as_arrow_array().to_pylist()[0], tr.translation.as_arrow_array().to_pylist()[0]
     corner = lambda x, y: (sx * x + tx, sy * y + ty)
     # the transform is float32: a few thousandths of a screen unit
     assert np.allclose(corner(0.2, 300.0), (0.0, 0.0), atol=1e-3)
-    assert np.allclose(corner(0.8, -300.0), (1000.0, 600.0), atol=1e-3)
+    assert np.allclose(corner(0.8, -300.0), (WIDTH, HEIGHT), atol=1e-3)
 
 
 def test_nice_ticks_and_thinning():

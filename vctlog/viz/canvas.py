@@ -8,11 +8,12 @@ data coordinates (in the file and in the viewer's hover) under a canvas entity t
 the transform, and the canvas draws its own axes, grid and tick labels in data coordinates.
 
 The viewer draws labels at a fixed font size whatever the zoom, so in a small view text placed
-close together overlaps: the canvas keeps its text apart. The y title sits on the caption line
-above the box, the tick labels beside and below it, and a legend row (a dot of each colour
-with its name) below the x tick labels; the x title, which had to sit there too, is in the
-view's name (:func:`view_name`). Curves are clipped to the box (:meth:`Canvas.clip`):
-nothing is drawn over the tick labels, and a curve beyond the range runs along the border.
+close together overlaps: the canvas keeps its text apart. The tick labels sit beside and below
+the box, a legend row (a dot of each colour with its name, spaced by the names' lengths) below
+them, a caption line above the box; the axis titles, with their units, are in the view's name
+(:func:`view_name`), where they cannot collide with a tick label. The box is wide (the views
+are), with few y ticks. Curves are clipped to the box (:meth:`Canvas.clip`): nothing is drawn
+over the tick labels, and a curve beyond the range runs along the border.
 """
 
 from __future__ import annotations
@@ -28,18 +29,16 @@ from vctlog.viz import paths
 
 AXIS_COLOR = (170, 170, 170)
 GRID_COLOR = (60, 60, 60)
-WIDTH, HEIGHT = 1000.0, 600.0
+WIDTH, HEIGHT = 1600.0, 400.0
 """Screen box every canvas is drawn in (2D view units; y down)."""
 
 
 @dataclass(frozen=True)
 class Canvas:
-    """A plot box: data ranges and axis titles, drawn in the :data:`WIDTH` × :data:`HEIGHT` box."""
+    """A plot box: data ranges, drawn in the :data:`WIDTH` × :data:`HEIGHT` box."""
 
     x_range: tuple[float, float]
     y_range: tuple[float, float]
-    x_title: str
-    y_title: str
 
     def __post_init__(self) -> None:
         (x0, x1), (y0, y1) = self.x_range, self.y_range
@@ -55,14 +54,15 @@ class Canvas:
 
     @property
     def header(self) -> tuple[float, float]:
-        """Data point of the caption line above the box, right of the y title."""
+        """Data point of the caption line above the box, towards its right end."""
         (x0, x1), (_, y1) = self.x_range, self.y_range
-        return x0 + 0.7 * (x1 - x0), y1 + 0.07 * (y1 - self.y_range[0])
+        return x0 + 0.85 * (x1 - x0), y1 + 0.15 * (y1 - self.y_range[0])
 
     def axes(self) -> tuple[rr.LineStrips2D, rr.Points2D]:
-        """Axis lines, grid and zero line (strips), tick and axis labels (points), in data units."""
+        """Axis lines, grid and zero line (strips), tick labels (points), in data units."""
         (x0, x1), (y0, y1) = self.x_range, self.y_range
-        xt, yt = nice_ticks(x0, x1), nice_ticks(y0, y1)
+        # the box is four times wider than high: fewer ticks on y keep their labels apart
+        xt, yt = nice_ticks(x0, x1), nice_ticks(y0, y1, target=4)
         dx, dy = 0.012 * (x1 - x0), 0.02 * (y1 - y0)
         strips = [[(x0, y0), (x1, y0)], [(x0, y0), (x0, y1)]]
         colors = [AXIS_COLOR, AXIS_COLOR]
@@ -76,8 +76,6 @@ class Canvas:
         lines = rr.LineStrips2D(strips, colors=colors, radii=rr.Radius.ui_points(0.5), draw_order=0.0)
         points = [(x, y0 - 2.5 * dy) for x in xt] + [(x0 - 4 * dx, y) for y in yt]
         labels = [tick_label(x, xt) for x in xt] + [tick_label(y, yt) for y in yt]
-        points.append((x0 + 0.15 * (x1 - x0), self.header[1]))
-        labels.append(self.y_title)
         marks = rr.Points2D(points, labels=labels, show_labels=True, colors=[AXIS_COLOR],
                             radii=rr.Radius.ui_points(0.1), draw_order=0.0)
         return lines, marks
@@ -87,11 +85,13 @@ class Canvas:
         return np.clip(y, *self.y_range)
 
     def legend(self, entries: Sequence[tuple[str, tuple[int, int, int]]]) -> rr.Points2D:
-        """A dot of each colour with its name, spread over the row below the x tick labels."""
+        """A dot of each colour with its name, in the row below the x tick labels: each entry
+        gets a share of the width as its name's share of the names' length (the names are
+        centred under their dots)."""
         (x0, x1), (y0, y1) = self.x_range, self.y_range
-        n = len(entries)
-        xs = x0 + (x1 - x0) * (np.arange(n) + 0.5) / n
-        return rr.Points2D(np.column_stack((xs, np.full(n, y0 - 0.14 * (y1 - y0)))),
+        widths = np.array([len(name) + 4.0 for name, _ in entries])
+        centres = (np.cumsum(widths) - 0.5 * widths) / widths.sum()
+        return rr.Points2D(np.column_stack((x0 + (x1 - x0) * centres, np.full(len(entries), y0 - 0.25 * (y1 - y0)))),
                            colors=[c for _, c in entries], labels=[name for name, _ in entries],
                            show_labels=True, radii=rr.Radius.ui_points(4.0), draw_order=0.0)
 
@@ -113,7 +113,7 @@ def view_name(what: str, axes: tuple[str, str]) -> str:
 
 def view_bounds() -> rrb.VisualBounds2D:
     """What a 2D view of a canvas shows: the box and its labels, whatever the data does outside."""
-    return rrb.VisualBounds2D(x_range=(-0.1 * WIDTH, 1.04 * WIDTH), y_range=(-0.12 * HEIGHT, 1.3 * HEIGHT))
+    return rrb.VisualBounds2D(x_range=(-0.1 * WIDTH, 1.03 * WIDTH), y_range=(-0.22 * HEIGHT, 1.45 * HEIGHT))
 
 
 def padded_range(values: np.ndarray, margin: float = 0.05) -> tuple[float, float]:

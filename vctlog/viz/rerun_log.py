@@ -60,7 +60,6 @@ from vctlog.viz.inputs import checked_fits, checked_replay, checked_traces, trac
 from vctlog.viz.layout import (
     CLOSED_LOOP,
     ENGINE_NAMES,
-    PLOT_AXES,
     STEP_METRICS,
     ActuatorLayout,
     Layout,
@@ -372,13 +371,13 @@ def _log_window_plots(stream: rr.RecordingStream, a: ActuatorLayout, frame: pl.D
 
     length = max(w.t_end_s - w.t_start_s for w in fitted)
     x = [w.t_s - w.t_start_s for w in fitted]
-    velocity = Canvas((0.0, length), padded_range(frame["velocity_deg_s"].to_numpy()), *PLOT_AXES["velocity"])
-    position = Canvas((0.0, length), padded_range(frame["position_deg"].to_numpy()), *PLOT_AXES["position"])
+    velocity = Canvas((0.0, length), padded_range(frame["velocity_deg_s"].to_numpy()))
+    position = Canvas((0.0, length), padded_range(frame["position_deg"].to_numpy()))
     residuals = [w.residual_deg_s for w in fitted]
     sample = [r[::10] for r in residuals if r is not None]
     scale = float(np.percentile(np.abs(np.concatenate(sample)), 99.5)) if sample else 1.0
     scale = scale if np.isfinite(scale) and scale > 0.0 else 1.0
-    residual = Canvas((0.0, length), (-1.2 * scale, 1.2 * scale), *PLOT_AXES["residual"])
+    residual = Canvas((0.0, length), (-1.2 * scale, 1.2 * scale))
 
     def velocity_parts(w: WindowFit, _: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
         m = w.model_velocity_deg_s
@@ -391,14 +390,14 @@ def _log_window_plots(stream: rr.RecordingStream, a: ActuatorLayout, frame: pl.D
     def residual_parts(w: WindowFit, r: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
         return (None, None) if r is None else (r[w.train], r[w.valid])
 
-    train, valid = ("model: identification part", TRAIN), ("model: validation part", VALID)
+    train, valid = ("model, training", TRAIN), ("model, validation", VALID)
     closed = [("closed-loop replay", CLOSED)] if a.closed_loop else []
     for plot, canvas, kalman, model, legend in (
         ("velocity", velocity, [w.velocity_deg_s for w in fitted], velocity_parts,
          [("Kalman", KALMAN), train, valid]),
         ("position", position, [w.position_deg for w in fitted], position_parts,
          [("Kalman", KALMAN), train, valid, *closed]),
-        ("residual", residual, None, residual_parts, [("identification part", TRAIN), ("validation part", VALID)]),
+        ("residual", residual, None, residual_parts, [("training part", TRAIN), ("validation part", VALID)]),
     ):
         def strip(xs: np.ndarray, y: np.ndarray | None, canvas: Canvas = canvas) -> list[tuple[np.ndarray, np.ndarray]]:
             return [] if y is None or y.size < 2 else [thinned(xs, canvas.clip(y), points)]
@@ -440,7 +439,7 @@ def _log_maps(stream: rr.RecordingStream, a: ActuatorLayout, windows: pl.DataFra
     known = temp[np.isfinite(temp)]
     lo, hi = (float(known.min()), float(known.max())) if known.size else (0.0, 0.0)
     colors = temperature_colors(temp, lo, hi)
-    canvas = Canvas((float(grid[0]), float(grid[-1])), padded_range(np.concatenate(drawn)), *PLOT_AXES["map"])
+    canvas = Canvas((float(grid[0]), float(grid[-1])), padded_range(np.concatenate(drawn)))
     # the windows' colours run over a scale: the legend shows five points of it
     scale = np.linspace(lo, hi, 5) if hi > lo else np.array([lo])
     canvas.log(stream, paths.map_canvas(a.name),
@@ -494,9 +493,8 @@ def _log_traces(stream: rr.RecordingStream, a: ActuatorLayout, rec: _Recording, 
         steps = np.concatenate([np.arange(b.start, b.stop) for (c, _, _), per in by_key.items()
                                 if c != CLOSED_LOOP for b in per.values()])
         t_max = max(float(t[steps].max()), 1e-3)
-        position = Canvas((0.0, t_max), padded_range(np.concatenate((ref[steps], pos[steps]))),
-                          *PLOT_AXES["replay_position"])
-        duties = Canvas((0.0, t_max), padded_range(duty[steps]), *PLOT_AXES["replay_duty"])
+        position = Canvas((0.0, t_max), padded_range(np.concatenate((ref[steps], pos[steps]))))
+        duties = Canvas((0.0, t_max), padded_range(duty[steps]))
         # one entry per colour: the plants share their controller's
         legend = dict.fromkeys((_replay_name(tr.controller, tr.step_deg), _replay_color(tr.controller, tr.step_deg))
                                for tr in a.traces)
