@@ -558,7 +558,8 @@ def rgb(packed: list[int]) -> list[tuple[int, int, int]]:
 
 def test_every_series_and_curve_is_named_and_every_colour_is_in_a_legend(thin):
     _, rrd = thin
-    series = [e for e, t in rrd.rows.items() if any(n.startswith(("Scalars:", "Measurements:")) for n in t.column_names)]
+    series = [e for e, t in rrd.rows.items()
+              if any(n.startswith(("Scalars:", "Measurements:")) for n in t.column_names)]
     assert len(series) > 40
     for e in series:
         [names] = [v for n, v in rrd.static.get(e, {}).items() if n in SERIES_NAMES] or [None]

@@ -4,9 +4,9 @@ One set of tabs per actuator, then the engine:
 
 - ``<a> · signals & window fit``: on the left, time series over the recording — position
   (crank-event readings, Kalman ±2σ, reference), velocity (Kalman ±2σ), duty; on the right,
-  the current window (the latest one ending at or before the time cursor): Kalman vs model velocity and position over the window, identification part and
-  validation part in two colours (with the closed-loop replay on the position), and the
-  velocity residual.
+  the current window (the latest one ending at or before the time cursor): Kalman vs model
+  velocity and position over the window, training (identification) part and validation part
+  in two colours (with the closed-loop replay on the position), and the velocity residual.
 - ``<a> · model & drift``: the static maps of all windows over duty, coloured by oil
   temperature, the current one highlighted; a grid of parameter trajectories (±2σ, drift
   markers), the fits and the drift alarm; the log of status notes and alarms.

@@ -513,8 +513,8 @@ def _log_traces(stream: rr.RecordingStream, a: ActuatorLayout, rec: _Recording, 
     for plant in a.closed_loop:
         blocks = [by_key.get((CLOSED_LOOP, plant, None), {}).get(i) for i in range(n)]
         _send_strips(stream, paths.model_series(a.name, "position", f"closed_loop_{plant}"), rows,
-                     [[strip(b, pos, window_position)] if b else [] for b in blocks], [CLOSED], [f"closed-loop replay ({plant})"],
-                     1.5)
+                     [[strip(b, pos, window_position)] if b else [] for b in blocks], [CLOSED],
+                     [f"closed-loop replay ({plant})"], 1.5)
 
 
 def _log_metrics(stream: rr.RecordingStream, a: ActuatorLayout, replay: pl.DataFrame, index: dict[float, int],
