@@ -9,24 +9,15 @@
 
 from vctlog.identify.channels import ActuatorChannels
 from vctlog.identify.drift import DriftSettings, detect_drift
-from vctlog.identify.estimator import (
-    FAILED,
-    OK,
-    UNIDENTIFIABLE,
-    ActuatorIdentifier,
-    FitResult,
-)
+from vctlog.identify.estimator import ActuatorIdentifier, FitResult
 from vctlog.identify.readings import CrankReadings
 from vctlog.identify.settings import METHODS, IdentifySettings
 from vctlog.identify.status import FitStatus
 from vctlog.identify.windows import FITS_SCHEMA, identify_windows
 
 __all__ = [
-    "FAILED",
     "FITS_SCHEMA",
     "METHODS",
-    "OK",
-    "UNIDENTIFIABLE",
     "ActuatorChannels",
     "ActuatorIdentifier",
     "CrankReadings",

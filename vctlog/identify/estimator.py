@@ -67,6 +67,7 @@ from vctlog.identify.separable import (
     simulate_oe,
 )
 from vctlog.identify.settings import DEFAULT_SETTINGS, IdentifySettings
+from vctlog.identify.status import FitStatus
 from vctlog.identify.uncertainty import (
     ParameterCovariance,
     long_run_factor,
@@ -74,10 +75,7 @@ from vctlog.identify.uncertainty import (
 )
 from vctlog.model import ActuatorModel
 
-OK, UNIDENTIFIABLE, FAILED = "ok", "unidentifiable", "failed"
-
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class FitResult:
     """One window's identification.
 
@@ -93,7 +91,7 @@ class FitResult:
     made on them; ``n_readings``: the crank-event readings it was made on (0: on the velocity).
     """
 
-    status: str
+    status: FitStatus
     method: str
     note: str
     model: ActuatorModel | None = None
@@ -176,6 +174,54 @@ class _ReadingProblems:
 
 
 _Problems = _VelocityProblems | _ReadingProblems
+_Ranges = tuple[tuple[float, float], tuple[float, float], tuple[float, float]]
+"""The searched ranges of ``(u0, u_lo, u_hi)``."""
+
+
+class _Unidentifiable(Exception):
+    """A step found that the window's data cannot determine the model; the message says why."""
+
+
+@dataclass(frozen=True)
+class _Bounds:
+    """The searched ranges, the limits held at the input's extreme where
+    there is no room to search them, and the fitted input over the identification rows."""
+
+    ranges: _Ranges
+    fixed_lo: float | None
+    fixed_hi: float | None
+    duty_range: tuple[float, float]
+    u_fit: np.ndarray
+
+
+@dataclass(frozen=True)
+class _MapFit:
+    """The nonlinear fit at its best delay with the null settled: the delay's cost profile,
+    the ranges searched (the null's collapsed when it is held), the null combined with the
+    rest duty (None: the fitted ``u0`` stands), the residual's long-run variance and HAC lag."""
+
+    best: OEFit
+    profile: dict[int, float]
+    ranges: _Ranges
+    null: _Null | None
+    noise_var: float
+    lag: int
+    notes: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class _Pinned:
+    """The fit with the limits lacking evidence pinned (``pin_lo``/``pin_hi``; None: identified)."""
+
+    best: OEFit
+    pin_lo: float | None
+    pin_hi: float | None
+    duty_range: tuple[float, float]
+    notes: tuple[str, ...]
+
+    @property
+    def limits_identified(self) -> tuple[bool, bool]:
+        return self.pin_lo is None, self.pin_hi is None
 
 
 class ActuatorIdentifier:
@@ -195,31 +241,28 @@ class ActuatorIdentifier:
         crank-event readings over the window; with them the fit is refined on the readings
         (:mod:`vctlog.identify.readings`), which removes the velocity estimate's delay bias.
         """
-        s = self.settings
         ch = channels if isinstance(channels, ActuatorChannels) else ActuatorChannels.from_frame(channels)
         w = self._window(ch)
-        train = slice(0, w.n_train)
-        report = check_excitation(
-            ch.velocity_deg_s[train], ch.velocity_std_deg_s[train], ch.reference_deg[train],
-            ch.duty[train], w.usable[train], w.at_stop[train],
-            min_usable_fraction=s.min_usable_fraction, min_reference_span_deg=s.min_reference_span_deg,
-            min_velocity_snr=s.min_velocity_snr, min_branch_fraction=s.min_branch_fraction,
-        )
+        report = self._excitation(ch, w)
         if not report.identifiable:
-            return FitResult(UNIDENTIFIABLE, s.method, report.note, duty_range=report.duty_range,
-                             n_train=int(w.data.fit.sum()), n_valid=int(w.valid_rows.sum()),
-                             excitation=report)
+            return self._not_fitted(FitStatus.UNIDENTIFIABLE, report.note, w, report)
         try:
             # the delay estimate and the duty projection solve their own small systems
             with numerical_failure("window fit"):
                 return self._identify(ch, w, report, warm_start, readings)
+        except _Unidentifiable as exc:
+            return self._not_fitted(FitStatus.UNIDENTIFIABLE, str(exc), w, report)
         except FitFailed as exc:
-            return FitResult(FAILED, s.method, f"numerical failure: {exc}", duty_range=report.duty_range,
-                             n_train=int(w.data.fit.sum()), n_valid=int(w.valid_rows.sum()),
-                             excitation=report)
+            return self._not_fitted(FitStatus.FAILED, f"numerical failure: {exc}", w, report)
+
+    def _not_fitted(self, status: FitStatus, note: str, w: _Window, report: ExcitationReport) -> FitResult:
+        return FitResult(status=status, method=self.settings.method, note=note,
+                         duty_range=report.duty_range, n_train=int(w.data.fit.sum()),
+                         n_valid=int(w.valid_rows.sum()), excitation=report)
 
     # -- steps --------------------------------------------------------------------------------
     def _window(self, ch: ActuatorChannels) -> _Window:
+        """Step 1: the usable samples, split into identification and validation rows."""
         s = self.settings
         T = ch.sample_period_s
         n = len(ch)
@@ -239,21 +282,51 @@ class ActuatorIdentifier:
         data = OEData(duty, np.where(np.isfinite(v), v, 0.0), fit, reset, v_init, T)
         return _Window(data, valid_rows, stop, usable, n_train)
 
+    def _excitation(self, ch: ActuatorChannels, w: _Window) -> ExcitationReport:
+        """Step 2: whether the identification rows carry the information for a fit."""
+        s = self.settings
+        train = slice(0, w.n_train)
+        return check_excitation(
+            ch.velocity_deg_s[train], ch.velocity_std_deg_s[train], ch.reference_deg[train],
+            ch.duty[train], w.usable[train], w.at_stop[train],
+            min_usable_fraction=s.min_usable_fraction, min_reference_span_deg=s.min_reference_span_deg,
+            min_velocity_snr=s.min_velocity_snr, min_branch_fraction=s.min_branch_fraction,
+        )
+
     def _identify(self, ch: ActuatorChannels, w: _Window, report: ExcitationReport,
                   warm: ActuatorModel | None, readings: CrankReadings | None) -> FitResult:
+        """Steps 3–8 of the module's recipe on a window that passed the excitation checks."""
+        data = self._input(ch, w)
+        td0, width = self._delay_start(ch, w, warm)
+        bounds = self._bounds(data, report)
+        on_velocity = _VelocityProblems(data)
+        on_readings, readings_notes = self._reading_problems(ch, w, data, readings)
+        final = on_velocity if on_readings is None else on_readings
+        best, profile = self._search_map(on_velocity, on_readings, td0, width, warm, bounds)
+        fit = self._hold_null(final, best, profile, report, bounds)
+        pinned = self._pin_limits(final, data, fit, bounds)
+        cov, td_std, bound_notes = self._uncertainty(final, data, fit, pinned)
+        lin = self._linear(on_velocity, on_readings, pinned, fit.ranges)
+        return self._scored(w, report, pinned, lin, cov, td_std,
+                            n_readings=0 if on_readings is None else on_readings.data.n_fit,
+                            notes=(*readings_notes, *fit.notes, *pinned.notes, *bound_notes))
+
+    def _input(self, ch: ActuatorChannels, w: _Window) -> OEData:
+        """Step 3: the window's data with the fitted input — the applied duty, or its projection."""
         s = self.settings
         applied = w.data
-        data = applied
-        if s.method == "projection":
-            T = applied.T
-            u_hat = project_duty(ch.reference_deg, applied.duty, applied.fit,
-                                 lags_before=round(s.projection_lags_s[0] / T),
-                                 lags_after=round(s.projection_lags_s[1] / T),
-                                 order=s.projection_order)
-            data = replace(applied, duty=u_hat)
-        notes: list[str] = []
+        if s.method != "projection":
+            return applied
+        T = applied.T
+        u_hat = project_duty(ch.reference_deg, applied.duty, applied.fit,
+                             lags_before=round(s.projection_lags_s[0] / T),
+                             lags_after=round(s.projection_lags_s[1] / T),
+                             order=s.projection_order)
+        return replace(applied, duty=u_hat)
 
-        # delay candidates
+    def _delay_start(self, ch: ActuatorChannels, w: _Window, warm: ActuatorModel | None) -> tuple[int, int]:
+        """Step 4's start: the integer delay the search starts from and its half-width."""
+        s = self.settings
         if warm is not None:
             td0, width = warm.td_steps, 1
         else:
@@ -265,76 +338,96 @@ class ActuatorIdentifier:
                 est = estimate_delay(ch.duty, ch.velocity_deg_s, w.usable, increments=False,
                                      max_lag=s.max_delay_steps)
             if est.steps is None:
-                return FitResult(UNIDENTIFIABLE, s.method,
-                                 "no velocity response to the reference or the duty above the noise "
-                                 "(impulse-response estimate)",
-                                 duty_range=report.duty_range, n_train=int(applied.fit.sum()),
-                                 n_valid=int(w.valid_rows.sum()), excitation=report)
+                raise _Unidentifiable("no velocity response to the reference or the duty above the noise "
+                                      "(impulse-response estimate)")
             # the duty of tick j first drives the velocity at tick j + 1 + td
             td0, width = est.steps - 1, s.delay_search
-        td0 = int(np.clip(td0, 0, s.max_delay_steps))
+        return int(np.clip(td0, 0, s.max_delay_steps)), width
 
-        # ranges of the searched parameters
+    def _bounds(self, data: OEData, report: ExcitationReport) -> _Bounds:
+        """The ranges of the searched null and limits, from the fitted input's range."""
+        s = self.settings
         u_fit = data.duty[data.fit]
         dmin, dmax = float(u_fit.min()), float(u_fit.max())
         rest = report.rest_duty
         u0_rng = (max(rest - s.null_halfwidth, dmin + MIN_BRANCH),
                   min(rest + s.null_halfwidth, dmax - MIN_BRANCH))
         if not u0_rng[0] < u0_rng[1]:
-            return FitResult(UNIDENTIFIABLE, s.method, "duty range too narrow around its rest value",
-                             duty_range=report.duty_range, n_train=int(applied.fit.sum()),
-                             n_valid=int(w.valid_rows.sum()), excitation=report)
+            raise _Unidentifiable("duty range too narrow around its rest value")
         lo_rng = (dmin, u0_rng[0] - MIN_BRANCH)
         hi_rng = (u0_rng[1] + MIN_BRANCH, dmax)
-        fixed_lo = None if lo_rng[0] < lo_rng[1] else dmin
-        fixed_hi = None if hi_rng[0] < hi_rng[1] else dmax
-        ranges = (u0_rng, lo_rng, hi_rng)
+        return _Bounds(ranges=(u0_rng, lo_rng, hi_rng),
+                       fixed_lo=None if lo_rng[0] < lo_rng[1] else dmin,
+                       fixed_hi=None if hi_rng[0] < hi_rng[1] else dmax,
+                       duty_range=(dmin, dmax), u_fit=u_fit)
 
-        # nonlinear model: delay search, each delay by variable projection — on the velocity
-        # estimate, then (when there are readings) on the readings from its optimum
-        on_velocity = _VelocityProblems(data)
-        on_readings = None
-        if readings is not None and s.fit_readings:
-            rd = reading_data(data, w.usable, ch.t_s, ch.velocity_deg_s, readings, s.reading_segment_s)
-            if rd.n_fit >= s.min_fitted_readings:
-                on_readings = _ReadingProblems(rd, float(np.median(np.diff(readings.t_s))))
-            else:
-                notes.append(f"only {rd.n_fit} crank-event readings to fit on: fitted on the velocity "
-                             f"estimate")
+    def _reading_problems(self, ch: ActuatorChannels, w: _Window, data: OEData,
+                          readings: CrankReadings | None) -> tuple[_ReadingProblems | None, tuple[str, ...]]:
+        """Step 5's data: the fits on the readings, None (with a note when too few) to stay on the velocity."""
+        s = self.settings
+        if readings is None or not s.fit_readings:
+            return None, ()
+        rd = reading_data(data, w.usable, ch.t_s, ch.velocity_deg_s, readings, s.reading_segment_s)
+        if rd.n_fit < s.min_fitted_readings:
+            return None, (f"only {rd.n_fit} crank-event readings to fit on: fitted on the velocity "
+                          f"estimate",)
+        return _ReadingProblems(rd, float(np.median(np.diff(readings.t_s)))), ()
+
+    def _search_map(self, on_velocity: _VelocityProblems, on_readings: _ReadingProblems | None,
+                    td0: int, width: int, warm: ActuatorModel | None,
+                    bounds: _Bounds) -> tuple[OEFit, dict[int, float]]:
+        """Steps 4–5: the nonlinear model's delay search, each delay by variable projection — on
+        the velocity estimate, then (when there are readings) on the readings from its optimum."""
+        ranges, fixed_lo, fixed_hi = bounds.ranges, bounds.fixed_lo, bounds.fixed_hi
         if warm is not None and on_readings is not None:
             # the warm start is a readings fit (its delay theirs): no need to pass by the velocity
-            x_start = self._start(on_readings, td0, warm, ranges, fixed_lo, fixed_hi, u_fit)
-            best, profile = self._delay_search(on_readings, QUADRATIC, td0, width, x_start, ranges,
-                                               fixed_lo, fixed_hi)
-        else:
-            x_start = self._start(on_velocity, td0, warm, ranges, fixed_lo, fixed_hi, u_fit)
-            best, profile = self._delay_search(on_velocity, QUADRATIC, td0, width, x_start, ranges,
-                                               fixed_lo, fixed_hi)
-            if on_readings is not None:
-                best, profile = self._delay_search(on_readings, QUADRATIC, best.td, 1, best.outer,
-                                                   ranges, fixed_lo, fixed_hi)
-        final = on_velocity if on_readings is None else on_readings
+            x_start = self._start(on_readings, td0, warm, ranges, fixed_lo, fixed_hi, bounds.u_fit)
+            return self._delay_search(on_readings, QUADRATIC, td0, width, x_start, ranges,
+                                      fixed_lo, fixed_hi)
+        x_start = self._start(on_velocity, td0, warm, ranges, fixed_lo, fixed_hi, bounds.u_fit)
+        best, profile = self._delay_search(on_velocity, QUADRATIC, td0, width, x_start, ranges,
+                                           fixed_lo, fixed_hi)
+        if on_readings is None:
+            return best, profile
+        return self._delay_search(on_readings, QUADRATIC, best.td, 1, best.outer, ranges,
+                                  fixed_lo, fixed_hi)
+
+    def _hold_null(self, final: _Problems, best: OEFit, profile: dict[int, float],
+                   report: ExcitationReport, bounds: _Bounds) -> _MapFit:
+        """Step 5's end: the map's fitted u0 combined with the duty the loop rests at, a
+        measurement of the null that does not rely on the map's shape, and the fit repeated
+        with the null held there when that moves it."""
+        s = self.settings
+        ranges, fixed_lo, fixed_hi = bounds.ranges, bounds.fixed_lo, bounds.fixed_hi
         resid = final.residual(best.model)
         lag = final.hac_lag(s.hac_lag_s)
         noise_var = float(resid @ resid) / max(best.n - 8, 1) * long_run_factor(resid, lag)
-
-        # the null: the map's fitted u0 combined with the duty the loop rests at, a measurement
-        # of the null that does not rely on the map's shape
         null = self._null_from_rest(final, best, report, ranges, fixed_lo, fixed_hi, noise_var)
-        if null is not None:
-            ranges = ((null.u0, null.u0), lo_rng, hi_rng)
-            x_pin = final.problem(best.td, QUADRATIC, fixed_lo, fixed_hi).pack(
-                null.u0, best.model.M, best.model.f.u_lo, best.model.f.u_hi)
-            best, profile = self._delay_search(final, QUADRATIC, best.td, 1, x_pin, ranges,
-                                               fixed_lo, fixed_hi)
-            if null.z > s.null_consistency_z:
-                notes.append(f"the map's branches put the null at {null.u0_fit:.4f}, {null.z:.1f}σ from the "
-                             f"duty the loop rests at ({report.rest_duty:.4f} ± {report.rest_duty_std:.4f}): "
-                             f"(7) does not describe this map's shape around the null")
-            resid = final.residual(best.model)
-            noise_var = float(resid @ resid) / max(best.n - 7, 1) * long_run_factor(resid, lag)
+        if null is None:
+            return _MapFit(best=best, profile=profile, ranges=ranges, null=None, noise_var=noise_var,
+                           lag=lag, notes=())
+        ranges = ((null.u0, null.u0), ranges[1], ranges[2])
+        x_pin = final.problem(best.td, QUADRATIC, fixed_lo, fixed_hi).pack(
+            null.u0, best.model.M, best.model.f.u_lo, best.model.f.u_hi)
+        best, profile = self._delay_search(final, QUADRATIC, best.td, 1, x_pin, ranges,
+                                           fixed_lo, fixed_hi)
+        notes: tuple[str, ...] = ()
+        if null.z > s.null_consistency_z:
+            notes = (f"the map's branches put the null at {null.u0_fit:.4f}, {null.z:.1f}σ from the "
+                     f"duty the loop rests at ({report.rest_duty:.4f} ± {report.rest_duty_std:.4f}): "
+                     f"(7) does not describe this map's shape around the null",)
+        resid = final.residual(best.model)
+        noise_var = float(resid @ resid) / max(best.n - 7, 1) * long_run_factor(resid, lag)
+        return _MapFit(best=best, profile=profile, ranges=ranges, null=null, noise_var=noise_var,
+                       lag=lag, notes=notes)
 
-        # saturation limits: identified only with clear evidence
+    def _pin_limits(self, final: _Problems, data: OEData, fit: _MapFit, bounds: _Bounds) -> _Pinned:
+        """Step 6: saturation limits identified only with clear evidence, the others pinned to
+        the observed duty range and the fit repeated."""
+        s = self.settings
+        best, ranges = fit.best, fit.ranges
+        fixed_lo, fixed_hi = bounds.fixed_lo, bounds.fixed_hi
+        dmin, dmax = bounds.duty_range
         problem = final.problem(best.td, QUADRATIC, fixed_lo, fixed_hi)
         pin_lo, pin_hi = fixed_lo, fixed_hi
         for which, observed in (("u_lo", dmin), ("u_hi", dmax)):
@@ -343,7 +436,7 @@ class ActuatorIdentifier:
             limit = getattr(best.model.f, which)
             ud = problem.ud[data.fit]
             beyond = int(np.sum(ud < limit)) if which == "u_lo" else int(np.sum(ud > limit))
-            ev = limit_evidence(problem, best, which, observed, noise_var) if beyond >= 3 else 0.0
+            ev = limit_evidence(problem, best, which, observed, fit.noise_var) if beyond >= 3 else 0.0
             if ev < s.limit_evidence:
                 if which == "u_lo":
                     pin_lo = dmin
@@ -354,57 +447,75 @@ class ActuatorIdentifier:
             f = best.model.f
             lb, ub = problem.bounds(*ranges)
             best = problem.optimise(problem.pack(f.u0, best.model.M, f.u_lo, f.u_hi), lb, ub)
-        lo_id, hi_id = pin_lo is None, pin_hi is None
-        for ident, which in ((lo_id, "lower"), (hi_id, "upper")):
-            if not ident:
-                notes.append(f"{which} saturation limit not reached by the duty: set to the observed duty "
-                             f"range, no σ")
-        model = best.model
+        notes = tuple(f"{which} saturation limit not reached by the duty: set to the observed duty "
+                      f"range, no σ" for pin, which in ((pin_lo, "lower"), (pin_hi, "upper"))
+                      if pin is not None)
+        return _Pinned(best=best, pin_lo=pin_lo, pin_hi=pin_hi, duty_range=(dmin, dmax), notes=notes)
+
+    def _uncertainty(self, final: _Problems, data: OEData, fit: _MapFit,
+                     pinned: _Pinned) -> tuple[ParameterCovariance, float, tuple[str, ...]]:
+        """Step 7: the estimated parameters' covariance, the delay's σ (s), and a note naming
+        the coefficients a monotonicity bound fixed."""
+        model = pinned.best.model
         # an edge slope held at 0 by the monotonicity bound fixes one coefficient (a1 or b1 at
         # the null, a2 or b2 given the rest at a limit): it is no longer estimated, has no σ
         edge = ("slope at u0+", "slope at u_hi", "slope at u0-", "slope at u_lo")
         bound_fixed = ("a1", "a2", "b1", "b2")
         held = [i for i, v in enumerate(model.f.edge_slopes) if v <= 0.0]
+        notes: tuple[str, ...] = ()
         if held:
-            notes.append(f"monotonicity bound active: {', '.join(edge[i] for i in held)} = 0, no σ for "
-                         f"{', '.join(bound_fixed[i] for i in held)}")
-
-        # uncertainty
+            notes = (f"monotonicity bound active: {', '.join(edge[i] for i in held)} = 0, no σ for "
+                     f"{', '.join(bound_fixed[i] for i in held)}",)
+        lo_id, hi_id = pinned.limits_identified
         names = tuple(n for i, n in enumerate(bound_fixed) if i not in held)
-        names = (*(("u0",) if null is None else ()), *names, *(("u_lo",) if lo_id else ()),
+        names = (*(("u0",) if fit.null is None else ()), *names, *(("u_lo",) if lo_id else ()),
                  *(("u_hi",) if hi_id else ()), "M")
-        cov = final.covariance(model, names, lag)
-        if null is not None:
-            cov = cov.with_independent("u0", null.u0, null.std)
-        td_std = _delay_std(profile, best.td, noise_var) * data.T
+        cov = final.covariance(model, names, fit.lag)
+        if fit.null is not None:
+            cov = cov.with_independent("u0", fit.null.u0, fit.null.std)
+        td_std = _delay_std(fit.profile, pinned.best.td, fit.noise_var) * data.T
+        return cov, td_std, notes
 
-        # linear model of the same structure: a yardstick for the map, scored on the velocity
-        # as the paper compares the two, so fitted there, by output error on the velocity
-        # (10). With readings, at the nonlinear model's delay only (the delay the readings pin
-        # is the one the better model finds). On the readings themselves its cost is nearly
-        # flat along M and Levenberg–Marquardt crawls (20–40 steps, as long as the model's
-        # own fit, moving its fit scores by points); on the velocity it converges in ~5. Its
-        # training score is then the one it minimised, which favours it in the comparison.
-        lin_problem = on_velocity.problem(best.td, LINEAR, pin_lo, pin_hi)
+    def _linear(self, on_velocity: _VelocityProblems, on_readings: _ReadingProblems | None,
+                pinned: _Pinned, ranges: _Ranges) -> ActuatorModel:
+        """Step 8's yardstick: the linear model of the same structure.
+
+        Scored on the velocity as the paper compares the two, so fitted there, by output error
+        on the velocity (10). With readings, at the nonlinear model's delay only (the delay the
+        readings pin is the one the better model finds). On the readings themselves its cost is
+        nearly flat along M and Levenberg–Marquardt crawls (20–40 steps, as long as the model's
+        own fit, moving its fit scores by points); on the velocity it converges in ~5. Its
+        training score is then the one it minimised, which favours it in the comparison.
+        """
+        model, td = pinned.best.model, pinned.best.td
+        lin_problem = on_velocity.problem(td, LINEAR, pinned.pin_lo, pinned.pin_hi)
         lin_start = lin_problem.pack(model.f.u0, model.M, model.f.u_lo, model.f.u_hi)
         if on_readings is None:
-            lin, _ = self._delay_search(on_velocity, LINEAR, best.td, 1, lin_start, ranges, pin_lo, pin_hi)
+            lin, _ = self._delay_search(on_velocity, LINEAR, td, 1, lin_start, ranges,
+                                        pinned.pin_lo, pinned.pin_hi)
         else:
             lin = lin_problem.optimise(lin_start, *lin_problem.bounds(*ranges))
+        return lin.model
 
-        # scores, always from the applied duty
+    def _scored(self, w: _Window, report: ExcitationReport, pinned: _Pinned, linear: ActuatorModel,
+                cov: ParameterCovariance, td_std: float, n_readings: int,
+                notes: tuple[str, ...]) -> FitResult:
+        """Step 8's scores, always simulated from the applied duty, and the window's result."""
+        applied, model = w.data, pinned.best.model
         v = applied.velocity
         v_hat = simulate_oe(model, applied)
-        v_lin = simulate_oe(lin.model, applied)
+        v_lin = simulate_oe(linear, applied)
         tr, va = applied.fit, w.valid_rows
         return FitResult(
-            OK, s.method, "; ".join(notes), model, lin.model, cov, td_std,
-            nrmse_fit_pct(v[tr], v_hat[tr]), nrmse_fit_pct(v[va], v_hat[va]),
-            nrmse_fit_pct(v[tr], v_lin[tr]), nrmse_fit_pct(v[va], v_lin[va]),
-            float(applied.T * np.sum(v_hat[va] - v[va])), best.ssr, int(tr.sum()), int(va.sum()),
-            (dmin, dmax), (lo_id, hi_id), report,
-            0 if on_readings is None else on_readings.data.n_fit,
-            residual_diagnostics(applied.duty[va], v[va] - v_hat[va]),
+            status=FitStatus.OK, method=self.settings.method, note="; ".join(notes), model=model, linear_model=linear,
+            parameters=cov, td_std_s=td_std,
+            fit_train_pct=nrmse_fit_pct(v[tr], v_hat[tr]), fit_valid_pct=nrmse_fit_pct(v[va], v_hat[va]),
+            fit_train_linear_pct=nrmse_fit_pct(v[tr], v_lin[tr]),
+            fit_valid_linear_pct=nrmse_fit_pct(v[va], v_lin[va]),
+            position_drift_deg=float(applied.T * np.sum(v_hat[va] - v[va])), cost=pinned.best.ssr,
+            n_train=int(tr.sum()), n_valid=int(va.sum()), duty_range=pinned.duty_range,
+            limits_identified=pinned.limits_identified, excitation=report, n_readings=n_readings,
+            diagnostics=residual_diagnostics(applied.duty[va], v[va] - v_hat[va]),
         )
 
     def _null_from_rest(self, problems: _Problems, best: OEFit, report: ExcitationReport, ranges,

@@ -156,7 +156,7 @@ def identify_windows(
             window_readings = None if readings is None else readings.between(t0 - T, t1 - T)
             swept = None if speed is None else _speed_sweep_note(speed(t0, t1), settings.max_speed_ratio)
             if swept is not None:
-                result = FitResult(FitStatus.UNIDENTIFIABLE, settings.method, swept)
+                result = FitResult(status=FitStatus.UNIDENTIFIABLE, method=settings.method, note=swept)
             else:
                 result = identifier.fit(ch.slice(i0, i1), warm_start=warm, readings=window_readings)
             if result.status == FitStatus.OK:
