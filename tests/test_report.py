@@ -471,7 +471,27 @@ def _chromium(tmp_path, *args: str) -> str:
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (CI: apt-get install -y chromium)")
 def test_the_report_renders_in_headless_chromium_with_its_figures(tmp_path):
     report = write_report(tmp_path / "report.html", dataclasses.replace(_data(), overlays=_overlays()))
-    text = report.read_text()
+    # the first figure is tonight's windows: they are drawn in plotly's first colour
+    _check_rendered(tmp_path, report.read_text(), painted=(0x1f, 0x77, 0xb4))
+    assert "night2.rrd" in report.read_text()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (CI: apt-get install -y chromium)")
+def test_the_demos_report_renders_in_headless_chromium(tmp_path, capsys):
+    from vctlog import demo
+
+    assert demo.main([str(tmp_path / "out")]) == 0
+    capsys.readouterr()
+    text = (tmp_path / "out" / "report.html").read_text()
+    assert "steps_hot_a.rrd" in text and "steps_hot_b.rrd" in text
+    _check_rendered(tmp_path, text)
+
+
+def _check_rendered(tmp_path, text: str, painted: tuple[int, int, int] | None = None) -> None:
+    """The page drawn by headless Chromium: no script error, every figure drawn with all its
+    traces, axis titles and legend, none outside the page's column, and the first one painted
+    (in the colour ``painted``, when given)."""
     probe = tmp_path / "probe.html"
     probe.write_text(text.replace("<head>", "<head>" + _RECORD, 1).replace("</body>", _MEASURE + "</body>"))
     window = "--window-size=1200,1400"
@@ -489,9 +509,9 @@ def test_the_report_renders_in_headless_chromium_with_its_figures(tmp_path):
         assert set(p["titles"]) == _axis_titles(figure) and all(p["titles"])
         legend = {t["name"] for t in figure["data"] if t.get("showlegend", True) is not False}
         assert p["legend"] == (len(legend) if len(figure["data"]) > 1 else 0)
-    assert "Alarms" in dom and "night2.rrd" in dom
+    assert "Alarms" in dom
 
-    # and it paints: the first figure's box holds the blue of its windows
+    # and it paints: the first figure's box is drawn in
     from PIL import Image
 
     shot = tmp_path / "shot.png"
@@ -501,5 +521,5 @@ def test_the_report_renders_in_headless_chromium_with_its_figures(tmp_path):
     first = plots[0]
     box = image[int(first["y"]):int(first["y"] + first["h"]), int(first["x"]):int(first["x"] + first["w"])]
     assert box.size and (box != 255).any(axis=2).mean() > 0.02
-    blue = (np.abs(box - np.array([0x1f, 0x77, 0xb4])).sum(axis=2) < 60).sum()
-    assert blue > 20
+    if painted is not None:
+        assert (np.abs(box - np.array(painted)).sum(axis=2) < 60).sum() > 20
