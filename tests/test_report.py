@@ -511,7 +511,7 @@ def _check_rendered(tmp_path, text: str, painted: tuple[int, int, int] | None = 
         assert p["legend"] == (len(legend) if len(figure["data"]) > 1 else 0)
     assert "Alarms" in dom
 
-    # and it paints: the first figure's box is drawn in
+    # and it paints: the first figure's box is not blank
     from PIL import Image
 
     shot = tmp_path / "shot.png"
