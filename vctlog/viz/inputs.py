@@ -36,6 +36,7 @@ import numpy as np
 import polars as pl
 
 from vctlog import ACTUATORS
+from vctlog.model import PARAMETERS
 
 REPLAY_TRACE_SCHEMA: dict[str, pl.DataType] = {
     "actuator": pl.Enum(list(ACTUATORS)),
@@ -51,9 +52,8 @@ REPLAY_TRACE_SCHEMA: dict[str, pl.DataType] = {
 TRACE_KEYS = ("actuator", "t_start_s", "controller", "plant", "step_deg")
 """Columns that name one trace — and one row of the replay table."""
 
-FITS_COLUMNS = ("actuator", "t_start_s", "t_end_s", "oil_temp_c", "u0", "a1", "a2", "b1", "b2",
-                "u_lo", "u_hi", "M", "td_s", "fit_train_pct", "fit_valid_pct", "status",
-                "drift_alarm", "drift_params")
+FITS_COLUMNS = ("actuator", "t_start_s", "t_end_s", "oil_temp_c", *PARAMETERS, "fit_train_pct",
+                "fit_valid_pct", "status", "drift_alarm", "drift_params")
 """Fits-table columns the ``.rrd`` draws from (the ``<name>_std`` columns are used when present)."""
 
 def checked_fits(fits: pl.DataFrame) -> pl.DataFrame:

@@ -10,10 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
-from vctlog.model import T_CTRL, ActuatorModel, StaticMap, position_from_velocity
-
-MAP_COEFFICIENTS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi")
-MODEL_PARAMETERS = (*MAP_COEFFICIENTS, "M", "td_s")
+from vctlog.model import MAP_PARAMETERS, PARAMETERS, T_CTRL, ActuatorModel, StaticMap, position_from_velocity
 
 
 @dataclass(frozen=True)
@@ -78,11 +75,11 @@ def window_model(row: dict[str, object], sample_period_s: float = T_CTRL) -> Act
     """The model of a fits row, or None when its status is not ``ok`` or a parameter is missing."""
     if row.get("status") != "ok":
         return None
-    values = [row.get(name) for name in MODEL_PARAMETERS]
+    values = [row.get(name) for name in PARAMETERS]
     if any(v is None or not np.isfinite(v) for v in values):
         return None
-    p = dict(zip(MODEL_PARAMETERS, (float(v) for v in values), strict=True))
-    f = StaticMap(*(p[name] for name in MAP_COEFFICIENTS))
+    p = dict(zip(PARAMETERS, (float(v) for v in values), strict=True))
+    f = StaticMap(*(p[name] for name in MAP_PARAMETERS))
     return ActuatorModel(f, p["M"], round(p["td_s"] / sample_period_s), sample_period_s)
 
 
