@@ -136,8 +136,37 @@ class StaticMap:
     """Steady-state velocity map ``f``: duty (fraction 0–1) → velocity (deg/s), equation (7).
 
     ``f(u) = a1·d + a2·d²`` for ``d = clip(u, u_lo, u_hi) − u0 ≥ 0`` and ``b1·d + b2·d²`` below,
-    so ``f(u0) = 0`` and ``f`` is flat outside ``[u_lo, u_hi]``. Coefficients are in deg/s per
-    unit duty (``a1``, ``b1``) and per unit duty squared (``a2``, ``b2``).
+    so ``f(u0) = 0`` and ``f`` is flat outside ``[u_lo, u_hi]``. Calling the map gives the
+    velocity at a duty (float or array); the NLI-PID uses :meth:`inverse` to turn a velocity
+    command into a duty. Names, units and meanings of the coefficients are those of
+    :data:`PARAMETER_TABLE`, in the order of :data:`MAP_PARAMETERS`.
+
+    Parameters
+    ----------
+    u0 : float
+        Null duty (fraction 0–1): the duty that holds the cam still, ``f(u0) = 0``.
+    a1 : float
+        Linear coefficient above the null, deg/s per unit duty (the slope at ``u0⁺``).
+    a2 : float
+        Quadratic coefficient above the null, deg/s per unit duty².
+    b1 : float
+        Linear coefficient below the null, deg/s per unit duty (the slope at ``u0⁻``).
+    b2 : float
+        Quadratic coefficient below the null, deg/s per unit duty².
+    u_lo, u_hi : float
+        Saturation limits (duty): ``f`` is constant below ``u_lo`` and above ``u_hi``. The
+        constructor raises ValueError unless ``u_lo <= u0 <= u_hi`` and ``u_lo < u_hi``.
+
+    Examples
+    --------
+    >>> from vctlog.model import StaticMap
+    >>> f = StaticMap(u0=0.5, a1=400.0, a2=200.0, b1=300.0, b2=-100.0, u_lo=0.2, u_hi=0.8)
+    >>> round(f(0.6), 4), round(f(0.4), 4), round(f(0.5), 4)
+    (42.0, -31.0, 0.0)
+    >>> round(f(0.95), 4) == round(f(0.8), 4)  # flat beyond the limit
+    True
+    >>> round(f.inverse(42.0), 4), f.is_monotonic()
+    (0.6, True)
     """
 
     u0: float
@@ -170,6 +199,32 @@ class StaticMap:
 
         A quadratic's slope is linear in ``u``, so a branch is monotonic exactly when both its
         edge slopes are ≥ 0: this is the parametrisation the identifier constrains.
+
+        Parameters
+        ----------
+        u0 : float
+            Null duty.
+        slope_hi_null, slope_hi_limit : float
+            Slopes of the upper branch at ``u0⁺`` and at ``u_hi`` (deg/s per unit duty).
+        slope_lo_null, slope_lo_limit : float
+            Slopes of the lower branch at ``u0⁻`` and at ``u_lo`` (deg/s per unit duty).
+        u_lo, u_hi : float
+            Saturation limits (duty).
+
+        Returns
+        -------
+        StaticMap
+            Its :attr:`edge_slopes` are the four slopes given (a branch of zero width gets
+            ``a2`` or ``b2`` = 0).
+
+        Examples
+        --------
+        >>> from vctlog.model import StaticMap
+        >>> f = StaticMap.from_edge_slopes(0.5, 400.0, 520.0, 300.0, 360.0, u_lo=0.2, u_hi=0.8)
+        >>> round(f.a2, 4), round(f.b2, 4)
+        (200.0, -100.0)
+        >>> [round(s, 4) for s in f.edge_slopes]
+        [400.0, 520.0, 300.0, 360.0]
         """
         d_hi = u_hi - u0
         d_lo = u0 - u_lo
@@ -179,7 +234,13 @@ class StaticMap:
 
     @property
     def edge_slopes(self) -> tuple[float, float, float, float]:
-        """Slopes (deg/s per duty) at ``u0⁺``, at ``u_hi``, at ``u0⁻`` and at ``u_lo``."""
+        """Slopes (deg/s per unit duty) at ``u0⁺``, at ``u_hi``, at ``u0⁻`` and at ``u_lo``.
+
+        Returns
+        -------
+        tuple of 4 float
+            The arguments of :meth:`from_edge_slopes` that give this map.
+        """
         return (
             self.a1,
             self.a1 + 2.0 * self.a2 * (self.u_hi - self.u0),
@@ -201,6 +262,23 @@ class StaticMap:
         """df/du (deg/s per unit duty): the branch slope on ``[u_lo, u_hi]``, 0 outside.
 
         At ``u0`` itself the upper branch's slope ``a1`` is returned (right derivative).
+
+        Parameters
+        ----------
+        u : float or numpy.ndarray
+            Duty (fraction 0–1).
+
+        Returns
+        -------
+        float or numpy.ndarray
+            The slope at each duty, a float for a scalar ``u``.
+
+        Examples
+        --------
+        >>> from vctlog.model import StaticMap
+        >>> f = StaticMap(u0=0.5, a1=400.0, a2=200.0, b1=300.0, b2=-100.0, u_lo=0.2, u_hi=0.8)
+        >>> round(f.slope(0.6), 4), round(f.slope(0.4), 4), f.slope(0.9)
+        (440.0, 320.0, 0.0)
         """
         u = np.asarray(u, dtype=float)
         d = u - self.u0
@@ -217,6 +295,24 @@ class StaticMap:
         the cancellation-free root ``d = 2w / (s0 + sqrt(s0² + 4·c·w))``, which stays finite
         where the slope at ``u0`` vanishes (the flat overlap band) and needs the map to be
         monotonic (see :meth:`is_monotonic`).
+
+        Parameters
+        ----------
+        v : float or numpy.ndarray
+            Velocity (deg/s).
+
+        Returns
+        -------
+        float or numpy.ndarray
+            Duty (fraction 0–1) in ``[u_lo, u_hi]``, a float for a scalar ``v``; NaN stays NaN.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from vctlog.model import StaticMap
+        >>> f = StaticMap(u0=0.5, a1=400.0, a2=200.0, b1=300.0, b2=-100.0, u_lo=0.2, u_hi=0.8)
+        >>> np.round(f.inverse(np.array([-31.0, 0.0, 42.0, 1e4])), 4)
+        array([0.4, 0.5, 0.6, 0.8])
         """
         v_lo, v_hi = self(self.u_lo), self(self.u_hi)
         if isinstance(v, (float, int)):
@@ -253,7 +349,13 @@ class StaticMap:
         return float(min(max(self.u0 + mag if v > 0.0 else self.u0 - mag, self.u_lo), self.u_hi))
 
     def is_monotonic(self) -> bool:
-        """True when ``f`` never decreases over ``[u_lo, u_hi]`` (all four edge slopes ≥ 0)."""
+        """True when ``f`` never decreases over ``[u_lo, u_hi]`` (all four edge slopes ≥ 0).
+
+        Returns
+        -------
+        bool
+            Whether :meth:`inverse` is well defined for this map.
+        """
         return all(s >= 0.0 for s in self.edge_slopes)
 
 
@@ -276,7 +378,42 @@ class LinearisedPlant:
 
 @dataclass(frozen=True)
 class ActuatorModel:
-    """The simplified actuator: map ``f``, time constant ``M`` (s), delay ``td_steps`` samples of ``T``."""
+    """The simplified actuator: map ``f``, time constant ``M`` (s), delay ``td_steps`` samples of ``T``.
+
+    The model of equations (7)–(9) as the module docstring samples it: the velocity relaxes with
+    time constant ``M`` towards ``f`` of the duty applied ``td_steps`` ticks earlier, and the
+    position is its integral. Identification gives one per window
+    (:meth:`vctlog.api.Identification.model`); the controllers are designed on it
+    (:func:`vctlog.design_controllers`). Units and meanings of the identified parameters:
+    :data:`PARAMETER_TABLE`.
+
+    Parameters
+    ----------
+    f : StaticMap
+        Steady-state velocity (deg/s) as a function of the duty (fraction 0–1).
+    M : float
+        Time constant of the velocity's response to the duty (s), > 0.
+    td_steps : int
+        Transport delay in whole ticks of ``T`` (≥ 0); :attr:`td_s` gives it in seconds.
+    T : float, default ``T_CTRL`` (0.01)
+        Sampling period (s): the controller's tick.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from vctlog.model import ActuatorModel, StaticMap
+    >>> f = StaticMap(u0=0.5, a1=400.0, a2=200.0, b1=300.0, b2=-100.0, u_lo=0.2, u_hi=0.8)
+    >>> model = ActuatorModel(f, M=0.05, td_steps=3)
+    >>> round(model.td_s, 4), round(model.pole, 4)
+    (0.03, 0.8187)
+    >>> round(model.step_velocity(0.0, 0.6), 4)  # one tick towards f(0.6) = 42 deg/s
+    7.6133
+    >>> u = np.r_[0.5, 0.5, np.full(8, 0.6)]  # a duty step at tick 2
+    >>> np.round(model.simulate_velocity(u), 2)  # moves 1 + td ticks after the step
+    array([ 0.  ,  0.  ,  0.  ,  0.  ,  0.  ,  0.  ,  7.61, 13.85, 18.95, 23.13])
+    >>> round(model.linearise(0.6).gain, 4)
+    440.0
+    """
 
     f: StaticMap
     M: float
@@ -289,26 +426,76 @@ class ActuatorModel:
 
     @property
     def b(self) -> float:
-        """Damping, fixed to 1 by the normalisation that makes ``f`` a velocity (module docstring)."""
+        """Damping, fixed to 1 by the normalisation that makes ``f`` a velocity (module docstring).
+
+        Returns
+        -------
+        float
+            Always 1.0.
+        """
         return 1.0
 
     @property
     def td_s(self) -> float:
-        """Transport delay (s)."""
+        """Transport delay (s): ``td_steps · T``.
+
+        Returns
+        -------
+        float
+            The delay in seconds, as the fits table's ``td_s``.
+        """
         return self.td_steps * self.T
 
     @property
     def pole(self) -> float:
-        """Velocity pole ``α = exp(−T/M)`` (module docstring)."""
+        """Velocity pole ``α = exp(−T/M)`` (module docstring).
+
+        Returns
+        -------
+        float
+            The factor in (0, 1) by which the velocity's distance to ``f`` shrinks each tick.
+        """
         return velocity_pole(self.M, self.T)
 
     def delayed(self, u: np.ndarray) -> np.ndarray:
-        """The duty that drives each ``v[k]``: ``u[k − 1 − td]`` (:func:`delayed_duty`)."""
+        """The duty that drives each ``v[k]``: ``u[k − 1 − td]`` (:func:`delayed_duty`).
+
+        Parameters
+        ----------
+        u : numpy.ndarray
+            Duty (fraction 0–1) at each tick.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``u`` shifted by ``1 + td_steps`` ticks, the start padded with ``u[0]``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from vctlog.model import ActuatorModel, StaticMap
+        >>> f = StaticMap(u0=0.5, a1=400.0, a2=200.0, b1=300.0, b2=-100.0, u_lo=0.2, u_hi=0.8)
+        >>> ActuatorModel(f, M=0.05, td_steps=1).delayed(np.array([0.5, 0.6, 0.7, 0.8]))
+        array([0.5, 0.5, 0.5, 0.6])
+        """
         return delayed_duty(u, self.td_steps)
 
     def step_velocity(self, v_prev: float, u_delayed: float) -> float:
         """Velocity (deg/s) one tick on from ``v_prev``, the valve holding ``u_delayed`` over
-        that tick (the duty logged ``1 + td`` ticks before its end)."""
+        that tick (the duty logged ``1 + td`` ticks before its end).
+
+        Parameters
+        ----------
+        v_prev : float
+            Velocity at the start of the tick (deg/s).
+        u_delayed : float
+            Duty (fraction 0–1) the valve holds over the tick, already delayed.
+
+        Returns
+        -------
+        float
+            ``α·v_prev + (1 − α)·f(u_delayed)`` (deg/s), ``α`` the :attr:`pole`.
+        """
         a = self.pole
         return a * v_prev + (1.0 - a) * float(self.f(u_delayed))
 
@@ -317,6 +504,18 @@ class ActuatorModel:
 
         ``v[k] = α·v[k−1] + (1 − α)·f(u[k − 1 − td])`` with ``v[−1] = v0``; duty before the
         start is the first value ``u[0]`` (the loop was resting there).
+
+        Parameters
+        ----------
+        u : numpy.ndarray
+            Duty (fraction 0–1) at each tick.
+        v0 : float, default 0.0
+            Velocity before the first tick (deg/s).
+
+        Returns
+        -------
+        numpy.ndarray
+            Velocity (deg/s) at each tick, as long as ``u``.
         """
         x = np.atleast_1d(np.asarray(self.f(self.delayed(u)), dtype=float))
         return velocity_recursion(x, self.pole, np.zeros(x.size, dtype=np.bool_), np.full(x.size, float(v0)))
@@ -325,9 +524,44 @@ class ActuatorModel:
         """Position (deg) at each tick: ``y[0] = y0`` and the trapezoid
         ``y[k] = y[k−1] + T·(v[k−1] + v[k])/2`` (:func:`position_from_velocity`), ``v`` from
         :meth:`simulate_velocity` with ``v0``. No end stops: this is the free-running model.
+
+        Parameters
+        ----------
+        u : numpy.ndarray
+            Duty (fraction 0–1) at each tick.
+        y0 : float, default 0.0
+            Position at the first tick (deg).
+        v0 : float, default 0.0
+            Velocity before the first tick (deg/s).
+
+        Returns
+        -------
+        numpy.ndarray
+            Position (deg) at each tick, as long as ``u``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from vctlog.model import ActuatorModel, StaticMap
+        >>> f = StaticMap(u0=0.5, a1=400.0, a2=200.0, b1=300.0, b2=-100.0, u_lo=0.2, u_hi=0.8)
+        >>> y = ActuatorModel(f, M=0.05, td_steps=3).simulate_position(np.full(200, 0.6), y0=10.0)
+        >>> round(float(y[-1] - y[-2]) / 0.01, 2)  # the velocity has settled at f(0.6)
+        42.0
         """
         return position_from_velocity(self.simulate_velocity(u, v0), y0, self.T)
 
     def linearise(self, u_op: float) -> LinearisedPlant:
-        """Small-signal plant at duty ``u_op``: gain ``K = f'(u_op)`` (deg/s per unit duty)."""
+        """Small-signal plant at duty ``u_op``: gain ``K = f'(u_op)`` (deg/s per unit duty).
+
+        Parameters
+        ----------
+        u_op : float
+            Operating duty (fraction 0–1).
+
+        Returns
+        -------
+        LinearisedPlant
+            ``K·e^{−s·td}/(s·(M·s + 1))`` with this model's ``M`` and :attr:`td_s`; ``K`` is 0
+            outside ``[u_lo, u_hi]`` (see :meth:`StaticMap.slope`).
+        """
         return LinearisedPlant(gain=float(self.f.slope(u_op)), M=self.M, td_s=self.td_s)
