@@ -8,11 +8,60 @@ from pathlib import Path
 
 
 class VctlogError(Exception):
-    """Base class of the errors that the command line turns into one clear line."""
+    """Base class of the errors that the command line turns into one clear line.
+
+    Catch it to handle every problem vctlog reports about its inputs (a bad recording, a bad
+    channel map or pipeline file, an output folder in use) while letting programming errors
+    through. The message is one line that names the file and the reason.
+
+    Attributes
+    ----------
+    args : tuple
+        As for any exception: ``str(error)`` is the one-line message.
+
+    Examples
+    --------
+    >>> import vctlog
+    >>> issubclass(vctlog.BadRecording, vctlog.VctlogError), issubclass(vctlog.UsageError, vctlog.VctlogError)
+    (True, True)
+    >>> try:
+    ...     vctlog.read_recording("no_such_bench_file.mf4")
+    ... except vctlog.VctlogError as err:
+    ...     print(type(err).__name__)
+    BadRecording
+    """
 
 
 class BadRecording(VctlogError):
-    """A recording (or a channels file) that cannot be used, with the file and the reason."""
+    """A recording (or a channels file) that cannot be used, with the file and the reason.
+
+    Raised by :func:`vctlog.read_recording`, :func:`vctlog.recording_from_frames` and
+    :func:`vctlog.read_channels` for a file that is missing, corrupt, implausible or lacks a
+    channel; the message is ``"<path>: <reason>"``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file at fault.
+    reason : str
+        Why it cannot be used, in one line.
+
+    Attributes
+    ----------
+    path : Path
+        The file at fault.
+    reason : str
+        Why it cannot be used.
+
+    Examples
+    --------
+    >>> import vctlog
+    >>> err = vctlog.BadRecording("bench_01.mf4", "ctrl raster: time_s not increasing")
+    >>> str(err)
+    'bench_01.mf4: ctrl raster: time_s not increasing'
+    >>> err.path.name, err.reason
+    ('bench_01.mf4', 'ctrl raster: time_s not increasing')
+    """
 
     def __init__(self, path: str | Path, reason: str):
         self.path = Path(path)
@@ -21,7 +70,26 @@ class BadRecording(VctlogError):
 
 
 class UsageError(VctlogError):
-    """Bad command-line usage or configuration (exit status 2)."""
+    """Bad command-line usage or configuration (exit status 2).
+
+    Raised for settings out of range (the settings dataclasses check themselves when built), a
+    bad pipeline file or channel map, an inbox that is not a folder, or an output folder
+    another run holds. The command line prints the message and exits with status 2.
+
+    Attributes
+    ----------
+    args : tuple
+        As for any exception: ``str(error)`` is the one-line message.
+
+    Examples
+    --------
+    >>> import vctlog
+    >>> try:
+    ...     vctlog.IdentifySettings(method="guess")
+    ... except vctlog.UsageError as err:
+    ...     print(err)
+    identify method must be one of direct, projection, not 'guess'
+    """
 
 
 class ChannelMapError(BadRecording, UsageError):

@@ -92,7 +92,44 @@ class Identity:
 
 @dataclass(frozen=True)
 class ChannelMap:
-    """A parsed channel map (the empty map when nothing is given: vctlog's own names)."""
+    """A parsed channel map (the empty map when nothing is given: vctlog's own names).
+
+    Says how one test cell's files name, scale and identify vctlog's channels (the module
+    docstring shows the TOML file). Read one with
+    :func:`vctlog.recording.load_channel_map` and pass it (or the file's path) to
+    :func:`vctlog.read_recording` as ``channel_map``.
+
+    Parameters
+    ----------
+    path : Path or None, default None
+        The map file, named in every error about it (None for the empty map).
+    channels : tuple of (str, str), default ()
+        vctlog name → name or glob in the file, sorted by vctlog name.
+    units : tuple of (str, str), default ()
+        vctlog name → the unit to read it in, whatever the file states.
+    csv : CsvDialect, default vctlog's own
+        Separator, decimal mark, units row and encoding of the cell's CSV files.
+    identity : Identity, default no rules
+        Engine and bench ids (fixed, or regexes on the file name) for files whose header
+        has none.
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> from vctlog.recording.channel_map import parse_channel_map
+    >>> cell = parse_channel_map('''
+    ... [channels]
+    ... ivo_duty = "VCT_In_PWM"
+    ... [units]
+    ... oil_temp_c = "degF"
+    ... [identity]
+    ... engine_id_from_filename = '^(?P<engine_id>[^_]+)_'
+    ... ''', Path("cell.toml"))
+    >>> cell.pattern("ivo_duty"), cell.pattern("map_kpa"), cell.is_mapped("map_kpa")
+    ('VCT_In_PWM', 'map_kpa', False)
+    >>> cell.stated_unit("oil_temp_c", "degC"), cell.stated_unit("map_kpa", "kPa")
+    ('degF', 'kPa')
+    """
 
     path: Path | None = None
     """The map file, named in every error about it (None for the empty map)."""
@@ -104,20 +141,71 @@ class ChannelMap:
     identity: Identity = field(default_factory=Identity)
 
     def pattern(self, name: str) -> str:
-        """The name or glob the file uses for the channel ``name``."""
+        """The name or glob the file uses for the channel ``name``.
+
+        Parameters
+        ----------
+        name : str
+            One of vctlog's channel names.
+
+        Returns
+        -------
+        str
+            The map's name or glob for it, else ``name`` itself.
+        """
         return dict(self.channels).get(name, name)
 
     def is_mapped(self, name: str) -> bool:
+        """Whether ``[channels]`` gives a name for vctlog's channel ``name``.
+
+        Parameters
+        ----------
+        name : str
+            One of vctlog's channel names.
+
+        Returns
+        -------
+        bool
+            False for a channel the file names as vctlog does.
+        """
         return name in dict(self.channels)
 
     def stated_unit(self, name: str, file_unit: str) -> str:
-        """The unit to read ``name`` in: the map's override, else what the file states."""
+        """The unit to read ``name`` in: the map's override, else what the file states.
+
+        Parameters
+        ----------
+        name : str
+            One of vctlog's channel names.
+        file_unit : str
+            The unit the file states for it ("" when none).
+
+        Returns
+        -------
+        str
+            The ``[units]`` entry for ``name``, else ``file_unit``.
+        """
         return dict(self.units).get(name, file_unit)
 
     @property
     def digest(self) -> str:
         """sha256 (hex) of the map's content, not its layout: comments, order and spacing of the
-        file change nothing, a changed name, unit, dialect or identity rule changes it."""
+        file change nothing, a changed name, unit, dialect or identity rule changes it.
+
+        Returns
+        -------
+        str
+            64 hex digits; the nightly's cache keys include it.
+
+        Examples
+        --------
+        >>> from pathlib import Path
+        >>> from vctlog.recording.channel_map import parse_channel_map
+        >>> a = parse_channel_map('[channels]\\nivo_duty = "PWM"  # the inlet valve', Path("a.toml"))
+        >>> b = parse_channel_map('[channels]\\n\\nivo_duty="PWM"', Path("b.toml"))
+        >>> a.digest == b.digest, len(a.digest)
+        (True, 64)
+        """
         doc = {
             "channels": sorted(self.channels),
             "units": sorted(self.units),
@@ -128,14 +216,53 @@ class ChannelMap:
         return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
     def error(self, reason: str) -> ChannelMapError:
-        """The configuration error ``reason`` about this map (only for a map read from a file)."""
+        """The configuration error ``reason`` about this map (only for a map read from a file).
+
+        Parameters
+        ----------
+        reason : str
+            What is wrong, in one line.
+
+        Returns
+        -------
+        vctlog.errors.ChannelMapError
+            A :class:`vctlog.BadRecording` and :class:`vctlog.UsageError` naming :attr:`path`.
+        """
         assert self.path is not None
         return ChannelMapError(self.path, reason)
 
     def identified(self, header: Header, stem: str) -> tuple[Header, tuple[str, ...]]:
         """``header`` with the ids it lacks taken from the identity rules for the file ``stem``,
-        and a note per id so taken. Raises ChannelMapError when a regex does not match the
-        stem and no fixed id stands in."""
+        and a note per id so taken.
+
+        Parameters
+        ----------
+        header : vctlog.recording.raw.Header
+            The ids (and start) the file itself states.
+        stem : str
+            The recording's name, which the ``*_from_filename`` regexes search.
+
+        Returns
+        -------
+        (Header, tuple of str)
+            The completed header and the notes (``"engine_id 'E17' from the file name"``).
+
+        Raises
+        ------
+        vctlog.errors.ChannelMapError
+            When a regex does not match the stem and no fixed id stands in.
+
+        Examples
+        --------
+        >>> from pathlib import Path
+        >>> from vctlog.recording.channel_map import parse_channel_map
+        >>> from vctlog.recording.raw import Header
+        >>> cell = parse_channel_map("[identity]\\nengine_id_from_filename = '^(?P<engine_id>[^_]+)_'",
+        ...                          Path("cell.toml"))
+        >>> header, notes = cell.identified(Header(), "E17_steps_001")
+        >>> header.engine_id, notes
+        ('E17', ("engine_id 'E17' from the file name",))
+        """
         ids: dict[str, str | None] = {}
         notes = []
         for name in _ID_FIELDS:

@@ -63,6 +63,35 @@ class Recording:
     Both frames carry a boolean ``bridged`` column: true on rows where a short dropout
     (< 100 ms) was bridged by the reader (values held from the last good row on the ctrl
     raster; readings left null on the crank raster so the estimator skips them).
+
+    A Recording is what :func:`vctlog.read_recording`, :func:`vctlog.recording_from_frames`
+    and :func:`vctlog.simulate` give, already validated; building one directly skips the
+    validation.
+
+    Parameters
+    ----------
+    crank : polars.DataFrame
+        The crank raster, columns as above.
+    ctrl : polars.DataFrame
+        The ctrl raster, columns as above.
+    meta : RecordingMeta
+        The header: ``source`` file, ``sha256``, ``engine_id``, ``bench_id``, ``started_at``
+        (timezone-aware, or None); ``meta.stem`` is the recording's name.
+    notes : tuple of str, default ()
+        Human-readable remarks from validation (bridged dropouts, converted units).
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> import polars as pl
+    >>> from vctlog.recording import Recording, RecordingMeta
+    >>> crank = pl.DataFrame({"time_s": [0.0, 0.02, 0.04], "crank_deg": [0.0, 180.0, 360.0],
+    ...                       "engine_speed_rpm": [1500.0] * 3, "ivo_deg": [10.0, 10.5, 11.0]})
+    >>> ctrl = pl.DataFrame({"time_s": [0.0, 0.01, 0.02, 0.03, 0.04], "ivo_ref_deg": [12.0] * 5,
+    ...                      "ivo_duty": [0.55] * 5, "map_kpa": [60.0] * 5, "oil_temp_c": [90.0] * 5})
+    >>> rec = Recording(crank, ctrl, RecordingMeta(source=Path("bench_01.mf4"), sha256=""))
+    >>> rec.actuators, round(rec.duration_s, 4), rec.meta.stem
+    (('inlet',), 0.04, 'bench_01')
     """
 
     crank: pl.DataFrame
@@ -73,11 +102,25 @@ class Recording:
 
     @property
     def actuators(self) -> tuple[str, ...]:
-        """The actuators this recording holds, inlet first, then exhaust."""
+        """The actuators this recording holds, inlet first, then exhaust.
+
+        Returns
+        -------
+        tuple of str
+            ``"inlet"`` when the crank raster has ``ivo_deg``, ``"exhaust"`` when it has
+            ``evo_deg``.
+        """
         return tuple(
             a for a in ACTUATORS if all(c in self.crank.columns for c in actuator_columns(a)["crank"])
         )
 
     @property
     def duration_s(self) -> float:
+        """Time from the first to the last ctrl tick.
+
+        Returns
+        -------
+        float
+            Duration in seconds.
+        """
         return float(self.ctrl["time_s"][-1] - self.ctrl["time_s"][0])

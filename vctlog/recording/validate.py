@@ -42,7 +42,46 @@ _EPS_S = 1e-9
 
 @dataclass(frozen=True)
 class ValidationSettings:
-    """Limits a recording must respect; values outside them are taken as corruption."""
+    """Limits a recording must respect; values outside them are taken as corruption.
+
+    Uncompressed MDF4 has no checksum, so every value read is range-checked against these
+    limits, and a recording outside them is refused with :class:`vctlog.BadRecording` rather
+    than passed on. The defaults suit a passenger-car engine on a bench; widen a limit for an
+    engine that really goes beyond it. Pass them to :func:`vctlog.read_recording` or
+    :func:`vctlog.recording_from_frames` (``validation=``).
+
+    Parameters
+    ----------
+    max_dropout_s : float, default 0.1
+        Dropouts (and ctrl-raster gaps) this long or longer make a recording bad (s); shorter
+        ones are bridged and flagged in ``bridged``.
+    crank_step_deg : float, default 180.0
+        Crank angle between consecutive crank events (deg).
+    crank_step_tolerance_deg : float, default 10.0
+        Allowed deviation of a ``crank_deg`` step from a whole number of events (deg).
+    event_timing_factor : float, default 2.0
+        How far an event interval may differ from what ``engine_speed_rpm`` implies
+        (a factor, either way).
+    engine_speed_rpm : (float, float), default (100.0, 10000.0)
+        Plausible engine speed (rpm).
+    cam_deg : (float, float), default (-100.0, 200.0)
+        Plausible cam timing, measured and reference (crank deg).
+    duty : (float, float), default (0.0, 1.0)
+        Plausible duty (fraction).
+    map_kpa : (float, float), default (0.0, 400.0)
+        Plausible manifold pressure (kPa).
+    oil_temp_c : (float, float), default (-50.0, 200.0)
+        Plausible oil temperature (°C).
+
+    Examples
+    --------
+    >>> from vctlog import ValidationSettings
+    >>> settings = ValidationSettings(max_dropout_s=0.2, oil_temp_c=(-40.0, 160.0))
+    >>> settings.range_of("oil_temp_c")
+    ((-40.0, 160.0), ' °C')
+    >>> settings.range_of("ivo_duty")
+    ((0.0, 1.0), ' (duty is a fraction)')
+    """
 
     max_dropout_s: float = 0.1
     """Dropouts (and ctrl-raster gaps) this long or longer make a recording bad, s."""
@@ -60,7 +99,19 @@ class ValidationSettings:
     oil_temp_c: tuple[float, float] = (-50.0, 200.0)
 
     def range_of(self, channel: str) -> tuple[tuple[float, float], str] | None:
-        """(lo, hi) and unit text for a channel's plausible values; None for crank_deg."""
+        """(lo, hi) and unit text for a channel's plausible values; None for crank_deg.
+
+        Parameters
+        ----------
+        channel : str
+            One of vctlog's channel names (``engine_speed_rpm``, ``ivo_duty``, ``evo_deg``…).
+
+        Returns
+        -------
+        ((float, float), str) or None
+            The limits and the unit as error messages write it after a value; None for a
+            channel without a range check (``crank_deg``, ``time_s``).
+        """
         if channel == "engine_speed_rpm":
             return self.engine_speed_rpm, " rpm"
         if channel.endswith("_duty"):
