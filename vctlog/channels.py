@@ -137,7 +137,42 @@ class MessageSchema:
 
 @dataclass(frozen=True)
 class Channels:
-    """A channels file read back: one polars frame per topic, columns named as the message fields."""
+    """A channels file read back: one polars frame per topic, columns named as the message fields.
+
+    What :func:`vctlog.estimate_channels` returns and :func:`vctlog.read_channels` reads back
+    from a ``channels.mcap``: the Kalman estimates of each actuator on the controller's 10 ms
+    ticks, the engine channels on the same ticks and the raw crank events. Every frame's time
+    column is ``t_s`` (s since the recording's start).
+
+    Parameters
+    ----------
+    actuators : dict of str to polars.DataFrame
+        ``inlet``/``exhaust`` → its ``/vct/*`` frame, for the actuators the file holds:
+        ``t_s``, ``position_deg`` and ``position_std_deg`` (deg), ``velocity_deg_s`` and
+        ``velocity_std_deg_s`` (deg/s), ``measured_deg``, ``reference_deg`` (deg), ``duty``
+        (fraction 0–1), ``valid`` and ``at_stop`` (bool).
+    engine : polars.DataFrame
+        ``/engine`` on the ticks: ``t_s``, ``engine_speed_rpm``, ``map_kpa``, ``oil_temp_c`` (°C).
+    crank : polars.DataFrame
+        ``/crank/events``, one row per crank event: ``t_s``, ``crank_deg``,
+        ``engine_speed_rpm`` and the readings ``ivo_deg``/``evo_deg`` (deg).
+    metadata : dict of str to str
+        The ``recording`` metadata record: source, sha256, ids, start and the estimator's
+        settings (JSON).
+    start_ns : int
+        Recording start, ns since the Unix epoch (0 when unknown): ``log_time − t_s·1e9``.
+
+    Examples
+    --------
+    >>> import polars as pl
+    >>> from vctlog.channels import Channels
+    >>> inlet = pl.DataFrame({"t_s": [0.0, 0.01, 0.02], "position_deg": [10.0, 10.2, 10.4]})
+    >>> ch = Channels(actuators={"inlet": inlet}, engine=pl.DataFrame({"t_s": [0.0, 0.01, 0.02]}),
+    ...               crank=pl.DataFrame({"t_s": [0.0, 0.02]}), metadata={"source": "bench_01.mf4"},
+    ...               start_ns=0)
+    >>> list(ch.actuators), ch.actuators["inlet"].height
+    (['inlet'], 3)
+    """
 
     actuators: dict[str, pl.DataFrame]
     """``inlet``/``exhaust`` → its ``/vct/*`` frame, for the actuators the file holds."""

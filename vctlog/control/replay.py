@@ -111,7 +111,50 @@ class PhysicsPlant:
 
 @dataclass(frozen=True)
 class ReplaySettings:
-    """How replays run. Angles in deg, times in s, speed in rpm."""
+    """How replays run. Angles in deg, times in s, speed in rpm.
+
+    The settings of :func:`vctlog.replay` and :func:`vctlog.step_responses`: the step tests
+    (the paper's ±10° and ±40°, each applied four times per direction), the engine speed and
+    sensor of the simulated bench loop, the designs' targets, and the bench PI replayed
+    against each window's data. The constructor raises :class:`vctlog.UsageError` for a value
+    out of range.
+
+    Parameters
+    ----------
+    steps_deg : tuple of float, default (10.0, 40.0)
+        Step sizes (deg, > 0); each is replayed up and down.
+    applications : int, default 4
+        Steps of each size in each direction, averaged per direction (the paper's 4).
+    hold_s : float, default 2.0
+        Time at each level of the step reference (s).
+    lead_s : float, default 1.0
+        Settling time at the lower level before the first step (s).
+    centre_deg : float, optional
+        Mid position the steps alternate around (deg); None: the middle of the travel.
+    travel_deg : float, default 60.0
+        End stop of the identified models' replays (deg; the fits table does not carry it).
+    rpm : float, default 1500.0
+        Engine speed of the replays: one position reading per 180° of crank.
+    sensor : vctlog.sim.bench.SensorSpec, default 0.2 deg noise, 0.1 deg quantisation
+        The cam-timing sensor of the replays.
+    seed : int, default 0
+        Seed of the replays' engine and sensor noise, so replays are repeatable.
+    tuning : TuningSettings, default TuningSettings()
+        The designs' targets; their reading period is the replays' (:attr:`loop_tuning`).
+    physics : bool, default False
+        Also replay on the physical simulator (the window's actuator at its mean oil temperature).
+    bench_kp, bench_ki, bench_aw : float, default the bench's PI
+        The bench PI replayed by the closed-loop validation (duty/deg, duty/(deg·s), 1/s).
+
+    Examples
+    --------
+    >>> from vctlog import ReplaySettings
+    >>> settings = ReplaySettings(steps_deg=(10.0,), rpm=3000.0)
+    >>> settings.loop_tuning.reading_period_s  # one reading per 180° of crank at 3000 rpm
+    0.01
+    >>> settings.centre(60.0), ReplaySettings(centre_deg=20.0).centre(60.0)
+    (30.0, 20.0)
+    """
 
     steps_deg: tuple[float, ...] = (10.0, 40.0)
     applications: int = 4
@@ -146,10 +189,28 @@ class ReplaySettings:
 
     @property
     def loop_tuning(self) -> TuningSettings:
-        """:attr:`tuning` with the reading period of the replays' engine speed."""
+        """:attr:`tuning` with the reading period of the replays' engine speed.
+
+        Returns
+        -------
+        TuningSettings
+            ``tuning`` with ``reading_period_s`` for :attr:`rpm`.
+        """
         return replace(self.tuning, reading_period_s=reading_period_s(self.rpm))
 
     def centre(self, travel_deg: float) -> float:
+        """Mid position of the step tests on an actuator of travel ``travel_deg``.
+
+        Parameters
+        ----------
+        travel_deg : float
+            The actuator's travel (deg).
+
+        Returns
+        -------
+        float
+            :attr:`centre_deg`, or half the travel when it is None (deg).
+        """
         return 0.5 * travel_deg if self.centre_deg is None else self.centre_deg
 
 
@@ -437,7 +498,28 @@ class ReplayResults:
     behind it, one row per sample (:data:`vctlog.viz.inputs.REPLAY_TRACE_SCHEMA`): the averaged
     step responses of each design and plant, and the bench PI's closed-loop replay of each
     window (``step_deg`` null, ``t_s`` from the window's start). ``traces`` is None for a table
-    read back without them."""
+    read back without them.
+
+    What :func:`vctlog.replay` returns; :func:`vctlog.log_rerun` draws both parts.
+
+    Attributes
+    ----------
+    table : polars.DataFrame
+        One row per window, controller (``pid``, ``nli_pid``, ``bench_pi``), plant (``model``,
+        ``physics``) and step: gains, margins (dB, deg), crossover (rad/s), rise and settling
+        times (s), overshoot (%) and the closed-loop fit (%); what ``vctlog replay`` writes.
+    traces : polars.DataFrame or None
+        The time series behind the table's own replays (not the cross ones).
+
+    Examples
+    --------
+    >>> import polars as pl
+    >>> from vctlog import ReplayResults
+    >>> from vctlog.control.replay import REPLAY_SCHEMA
+    >>> results = ReplayResults(table=pl.DataFrame(schema=REPLAY_SCHEMA), traces=None)
+    >>> results.table.height, "overshoot_pct" in results.table.columns, results.traces is None
+    (0, True, True)
+    """
 
     table: pl.DataFrame
     traces: pl.DataFrame | None

@@ -93,7 +93,50 @@ def reading_period_s(rpm: float) -> float:
 @dataclass(frozen=True)
 class TuningSettings:
     """Design targets and search ranges. Margins in dB and deg, frequencies in rad/s, duty 0–1,
-    times in s."""
+    times in s.
+
+    The settings of :func:`vctlog.design_controllers`: the margins each design must keep (the
+    paper's by default), where the linear PID is linearised, the integral corners and the
+    anti-windup, and the loop's timing, which sets the delay the designs are counted with
+    (:meth:`loop_delay_s`). The constructor raises :class:`vctlog.UsageError` for a value out
+    of range.
+
+    Parameters
+    ----------
+    pid_gm_min_db, pid_pm_min_deg : float, default 3.35, 34.9
+        Least gain margin (dB) and phase margin (deg) of the linear PID.
+    nli_gm_min_db, nli_pm_min_deg : float, default 8.0, 49.0
+        The same for the NLI-PID.
+    u_op : float, optional
+        Linearisation duty (fraction 0–1) of the linear PID; None: halfway from ``u0`` to the
+        limit on the branch of larger mean slope.
+    tau_max_rad_s : float, default 1/T (100.0)
+        Highest corner of the derivative filter (rad/s), at most ``2/T``.
+    pid_integral_ratio : float, default 7.56
+        Gain crossover over integral corner, ``ω_c/(ki/kp)``, of the linear PID (> 1).
+    nli_integral_ratio : float, default 33.0
+        The same for the NLI-PID.
+    aw_tracking_ratio : float, default 0.5
+        Back-calculation tracking time over integral time, ``T_t/T_i`` (``k_aw = 1/T_t``).
+    aw_gain : float, optional
+        A fixed back-calculation gain (1/s) for both designs instead of ``aw_tracking_ratio``;
+        None: the linear PID back-calculates and the NLI-PID holds its integrator in saturation.
+    reading_period_s : float, default 0.02
+        Time between the position readings the controller acts on (s): one per 180° of crank,
+        20 ms at 1500 rpm; replays set it from their engine speed.
+    T : float, default 0.01
+        The controller's tick (s).
+
+    Examples
+    --------
+    >>> from vctlog import ActuatorModel, StaticMap, TuningSettings
+    >>> settings = TuningSettings()
+    >>> settings.targets("pid"), settings.targets("nli_pid")
+    ((3.35, 34.9, 7.56), (8.0, 49.0, 33.0))
+    >>> f = StaticMap(u0=0.5, a1=400.0, a2=200.0, b1=300.0, b2=-100.0, u_lo=0.2, u_hi=0.8)
+    >>> round(settings.loop_delay_s(ActuatorModel(f, M=0.05, td_steps=3)), 4)  # 0.03 + T/2 + 0.02/2
+    0.045
+    """
 
     pid_gm_min_db: float = 3.35
     pid_pm_min_deg: float = 34.9
@@ -132,14 +175,36 @@ class TuningSettings:
             raise UsageError("tuning reading_period_s must be a finite time >= 0")
 
     def targets(self, controller: str) -> tuple[float, float, float]:
-        """``controller``'s gain margin (dB), phase margin (deg) and integral ratio."""
+        """``controller``'s gain margin (dB), phase margin (deg) and integral ratio.
+
+        Parameters
+        ----------
+        controller : {"pid", "nli_pid"}
+            The design.
+
+        Returns
+        -------
+        (float, float, float)
+            Least gain margin (dB), least phase margin (deg), ``ω_c/(ki/kp)``.
+        """
         if controller == "pid":
             return self.pid_gm_min_db, self.pid_pm_min_deg, self.pid_integral_ratio
         return self.nli_gm_min_db, self.nli_pm_min_deg, self.nli_integral_ratio
 
     def loop_delay_s(self, model: ActuatorModel) -> float:
         """The loop's delay (s) on ``model``: its transport delay, half a tick of hold, and the
-        mean age of the reading (half the reading period)."""
+        mean age of the reading (half the reading period).
+
+        Parameters
+        ----------
+        model : ActuatorModel
+            The model designed on.
+
+        Returns
+        -------
+        float
+            ``model.td_s + T/2 + reading_period_s/2`` (s).
+        """
         return model.td_s + 0.5 * self.T + 0.5 * self.reading_period_s
 
 

@@ -64,22 +64,50 @@ NIS_CONFIDENCE = 0.95
 class KalmanSettings:
     """Configuration of :func:`estimate_cam`; ``None`` fields are estimated from the data.
 
-    ``model``: ``"cv"`` (position, velocity; white acceleration) or ``"ca"`` (adds
-    acceleration; white jerk). ``smoother``: RTS-smoothed estimates (batch logs can look
-    ahead) or the causal forward filter. ``sensor_std_deg``: white noise of the sensor
-    before quantisation (deg). ``quant_deg``: quantisation step of the readings (deg; 0 for
-    none). ``process_noise``: spectral density of the driving noise (deg²/s³ for cv, deg²/s⁵
-    for ca); None → from the data: maximum likelihood for a constant q, or, with
-    ``adaptive_noise``, the base level of the adaptive profile (rule steps 5–6 in
-    :mod:`vctlog.estimate.noise`: a heavy-tailed per-step factor, the level set so that the
-    forward filter's mean NIS is 1). ``adaptive_noise``: with ``process_noise`` None, scale
-    the process noise step by step to the motion; a given ``process_noise`` is always
-    constant. ``gap_s``: a
-    stretch without readings longer than this makes the ticks inside it invalid (s).
-    ``end_stops``: detect end stops and kick the state at impacts. ``end_stop_levels_deg``:
-    (low, high) travel limits (deg) when known; None → from the readings.
-    ``stop_min_events``: readings in a row at a level that make a stop. Settings taken from
-    the data come from the whole recording, for the filter as for the smoother.
+    The settings of the Kalman filter and smoother that turn the crank-event readings into
+    position and velocity on the 10 ms ticks (:func:`vctlog.estimate_channels`). The defaults
+    take every noise setting from the recording itself, by the rule in
+    :mod:`vctlog.estimate.noise`; settings taken from the data come from the whole recording,
+    for the filter as for the smoother. The constructor raises ValueError for a value out of
+    range.
+
+    Parameters
+    ----------
+    model : {"cv", "ca"}, default "cv"
+        ``"cv"``: position and velocity, driven by white acceleration; ``"ca"``: adds the
+        acceleration, driven by white jerk.
+    smoother : bool, default True
+        RTS-smoothed estimates (batch logs can look ahead); False: the causal forward filter.
+    sensor_std_deg : float, optional
+        White noise of the sensor before quantisation (deg, 1σ); None: from the data.
+    quant_deg : float, optional
+        Quantisation step of the readings (deg; 0 for none); None: from the data.
+    process_noise : float, optional
+        Spectral density of the driving noise (deg²/s³ for cv, deg²/s⁵ for ca), then constant.
+        None: from the data, by maximum likelihood for a constant q or, with
+        ``adaptive_noise``, as the base level of the adaptive profile (rule steps 5–6 of
+        :mod:`vctlog.estimate.noise`).
+    adaptive_noise : bool, default True
+        With ``process_noise`` None, scale the process noise step by step to the motion.
+    gap_s : float, default 0.1
+        A stretch without readings longer than this makes the ticks inside it invalid (s).
+    end_stops : bool, default True
+        Detect end stops and kick the state at impacts (:mod:`vctlog.estimate.stops`).
+    end_stop_levels_deg : (float, float), optional
+        (low, high) travel limits (deg) when known; None: from the readings.
+    stop_min_events : int, default 5
+        Readings in a row at a level that make a stop (≥ 2).
+
+    Examples
+    --------
+    >>> from vctlog import KalmanSettings
+    >>> settings = KalmanSettings(sensor_std_deg=0.2, quant_deg=0.1)
+    >>> round(settings.meas_var_deg2, 6), round(settings.meas_std_deg, 4)  # 0.2² + 0.1²/12
+    (0.040833, 0.2021)
+    >>> KalmanSettings().meas_var_deg2
+    Traceback (most recent call last):
+        ...
+    ValueError: sensor_std_deg and quant_deg must be set (see estimate_cam)
     """
 
     model: Model = "cv"
@@ -113,15 +141,26 @@ class KalmanSettings:
 
     @property
     def meas_var_deg2(self) -> float:
-        """Reading variance R = max(σ_sensor² + q_step²/12, MEAS_STD_FLOOR_DEG²) (deg²);
-        needs both set."""
+        """Reading variance R = max(σ_sensor² + q_step²/12, MEAS_STD_FLOOR_DEG²) (deg²).
+
+        Returns
+        -------
+        float
+            R in deg²; raises ValueError unless ``sensor_std_deg`` and ``quant_deg`` are set.
+        """
         if self.sensor_std_deg is None or self.quant_deg is None:
             raise ValueError("sensor_std_deg and quant_deg must be set (see estimate_cam)")
         return max(measurement_variance(self.sensor_std_deg, self.quant_deg), MEAS_STD_FLOOR_DEG**2)
 
     @property
     def meas_std_deg(self) -> float:
-        """Reading std sqrt(R) (deg)."""
+        """Reading std sqrt(R) (deg).
+
+        Returns
+        -------
+        float
+            The square root of :attr:`meas_var_deg2`, in deg.
+        """
         return math.sqrt(self.meas_var_deg2)
 
 

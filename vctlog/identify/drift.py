@@ -47,22 +47,37 @@ CHARTED = CONTINUOUS_PARAMETERS
 class DriftSettings:
     """EWMA chart settings.
 
-    ``parameters``: the charted parameters. ``baseline_windows``: ok windows that form the
-    reference when the caller passes none, and the reference windows nearest in oil
-    temperature each window is compared with. ``ewma_lambda`` (0–1) and ``limit`` (``h``, in σ_E).
-    ``absolute_floor``: per-parameter σ floors in the parameter's unit (duty for ``u0`` and
-    the limits); ``relative_floor``: σ floor of gains and ``M`` as a fraction of the reference
-    value (for ``a2``/``b2``: of the branch's slope scale ``|a2| + |a1|/(u_hi − u0)``).
+    How :func:`detect_drift` charts each window's parameters against a reference at matching
+    oil temperature (the module docstring gives the chart; ``docs/design.md`` how the defaults
+    were calibrated). Pass them as :attr:`IdentifySettings.drift`.
 
-    Calibrated on simplified-model recordings (``test_drift_chart_calibration``), with 100 s
-    windows every 50 s: over six stationary 15-minute recordings no chart came closer than
-    0.77 of its limit, while a warm-up moving the null by 0.02 and the gains by −15 % over
-    15 minutes was flagged (on u0) in all six, from 10–13 minutes on (mean 11.2). A 20 s hop
-    gives 0.86 and 10–13 minutes (mean 11.7) on the same recordings: the chart accounts for
-    the overlap, so the finer hop adds rows, not evidence. Per recording the first alarm
-    moves by up to 2.5 minutes either way between the two: the alarms fall on a coarser grid,
-    and the baseline's five windows span 300 s instead of 180 s. A 100 s hop puts half of such
-    a recording into the baseline and missed four of the six.
+    Parameters
+    ----------
+    parameters : tuple of str, default every parameter but ``td_s``
+        The charted parameters, names of :data:`vctlog.model.PARAMETER_TABLE`.
+    baseline_windows : int, default 5
+        Ok windows that form the reference when the caller passes none, and the number of
+        reference windows nearest in oil temperature each window is compared with.
+    ewma_lambda : float, default 0.25
+        EWMA weight λ of the newest window (0–1).
+    limit : float, default 4.0
+        Alarm limit ``h``, in σ of the EWMA (σ_E).
+    absolute_floor : tuple of (str, float), default u0 0.003, u_lo and u_hi 0.01, M 0.002
+        Per-parameter σ floors in the parameter's unit (duty for ``u0`` and the limits, s
+        for ``M``).
+    relative_floor : float, default 0.08
+        σ floor of ``a1``, ``b1`` and ``M`` as a fraction of the reference value (for
+        ``a2``/``b2``: of the branch's slope scale ``|a2| + |a1|/(u_hi − u0)``).
+
+    Examples
+    --------
+    >>> from vctlog import DriftSettings
+    >>> settings = DriftSettings(limit=3.0)
+    >>> "td_s" in settings.parameters, settings.baseline_windows
+    (False, 5)
+    >>> ref = {"u0": 0.5, "a1": 400.0, "M": 0.05}
+    >>> settings.floor("u0", ref), round(settings.floor("a1", ref), 4), settings.floor("M", ref)
+    (0.003, 32.0, 0.004)
     """
 
     parameters: tuple[str, ...] = CHARTED
@@ -74,7 +89,20 @@ class DriftSettings:
     relative_floor: float = 0.08
 
     def floor(self, name: str, ref: dict[str, float]) -> float:
-        """σ floor of parameter ``name`` given the reference values ``ref``."""
+        """σ floor of parameter ``name`` given the reference values ``ref``.
+
+        Parameters
+        ----------
+        name : str
+            A charted parameter.
+        ref : dict of str to float
+            Reference values of the parameters (those of ``name``'s branch at least).
+
+        Returns
+        -------
+        float
+            The floor, in the parameter's unit: the larger of its absolute and its relative floor.
+        """
         absolute = dict(self.absolute_floor).get(name, 0.0)
         if name in ("a1", "b1", "M"):
             return max(absolute, self.relative_floor * abs(ref[name]))
@@ -177,6 +205,42 @@ def detect_drift(fits: pl.DataFrame, reference: pl.DataFrame | None = None,
     ``ok`` carry the chart over and never alarm; nor do the baseline windows themselves. A
     reference table needs the fits-table columns; its ok rows of the same actuator (and
     engine, when it has rows of it) form ``θ_ref``.
+
+    Parameters
+    ----------
+    fits : polars.DataFrame
+        A fits table (:attr:`vctlog.api.Identification.fits`, or several nights of them): at
+        least ``recording``, ``actuator``, ``status``, ``t_start_s``, ``t_end_s`` and each
+        charted parameter with its ``<name>_std``; ``oil_temp_c`` and ``engine_id`` when known.
+    reference : polars.DataFrame, optional
+        Earlier fits of the same engines to compare with; None: each actuator's first
+        ``settings.baseline_windows`` ok windows in ``fits``.
+    settings : DriftSettings, default DriftSettings()
+        The chart's settings.
+
+    Returns
+    -------
+    polars.DataFrame
+        ``fits`` with the three drift columns replaced or added; ``drift_score`` is NaN on
+        rows no chart reached.
+
+    Examples
+    --------
+    >>> import polars as pl
+    >>> from vctlog import detect_drift
+    >>> base = {"u0": 0.5, "a1": 400.0, "a2": 200.0, "b1": 300.0, "b2": -100.0,
+    ...         "u_lo": 0.2, "u_hi": 0.8, "M": 0.05}
+    >>> n = 10
+    >>> cols = {"recording": ["night_1"] * n, "actuator": ["inlet"] * n, "status": ["ok"] * n,
+    ...         "t_start_s": [50.0 * k for k in range(n)], "t_end_s": [50.0 * k + 100.0 for k in range(n)]}
+    >>> for p, v in base.items():
+    ...     cols[p], cols[f"{p}_std"] = [v] * n, [0.01 * abs(v)] * n
+    >>> cols["u0"] = [0.5] * 6 + [0.53] * 4  # the null moves at window 6
+    >>> out = detect_drift(pl.DataFrame(cols))
+    >>> out["drift_alarm"].to_list()
+    [False, False, False, False, False, False, False, True, True, True]
+    >>> out["drift_params"][-1], out["drift_score"][-1] > 1.0
+    ('u0', True)
     """
     n = fits.height
     alarm = np.zeros(n, dtype=bool)

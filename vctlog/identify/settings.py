@@ -15,7 +15,86 @@ projected, noise-free duty)."""
 
 @dataclass(frozen=True)
 class IdentifySettings:
-    """How windows are cut and fitted. Times in seconds, duty as a fraction, angles in deg."""
+    """How windows are cut and fitted. Times in seconds, duty as a fraction, angles in deg.
+
+    The settings of :func:`vctlog.identify_recording` (and of ``vctlog identify`` and the
+    nightly's ``[identify]`` section): how a recording is cut into sliding windows, which
+    windows carry enough information to fit, and how each is fitted. Frozen, and recorded with
+    the results (:attr:`vctlog.api.Identification.settings`). The constructor raises
+    :class:`vctlog.UsageError` for a value out of range.
+
+    Parameters
+    ----------
+    window_s : float, default 100.0
+        Length of each window (s).
+    hop_s : float, default 50.0
+        Time between the starts of consecutive windows (s): half the window, so each sample
+        is fitted twice; a finer hop fits the same data again and, on the drift chart's
+        calibration recordings, did not flag warm-ups sooner on average.
+    train_fraction : float, default 0.8
+        First part of each window that fits the model; the rest validates it (paper: 80 s / 20 s).
+    method : {"direct", "projection"}, default "direct"
+        The paper's output-error fit with the applied duty, or Forssell & Ljung's projection
+        method (:data:`vctlog.identify.settings.METHODS`).
+    delay_search : int, default 2
+        Delays tried: ± this many ticks around the impulse-response estimate (± 1 around a warm
+        start's delay).
+    max_delay_steps : int, default 30
+        Longest delay considered (ticks); a window's first ``max_delay_steps + 1`` samples,
+        whose delayed duty lies before it, are not fitted.
+    null_halfwidth : float, default 0.1
+        The null duty ``u0`` is searched within ± this (duty) of the duty where the loop rests.
+    null_consistency_z : float or None, default 3.0
+        The null is the inverse-variance mean of the fitted ``u0`` and the rest duty; when
+        they lie further apart than this many σ, the fit's note says the map's shape around
+        the null is not (7)'s. None: the fitted ``u0`` alone.
+    stop_tolerance_deg : float, default 0.5
+        Without the estimator's ``at_stop`` flag, samples within this (deg) of the window's
+        extreme positions count as at an end stop and are left out.
+    stop_release_s : float, default 0.05
+        Left out after a stop stretch, while the piston breaks away (s).
+    min_usable_fraction : float, default 0.3
+        Fewest share of valid samples off the end stops for a window to be fitted.
+    min_reference_span_deg : float, default 2.0
+        Least span of the reference over the window (deg).
+    min_velocity_snr : float, default 4.0
+        Least ratio of the velocity's 99th percentile to its noise.
+    min_branch_fraction : float, default 0.01
+        Least share of samples with the duty on each side of its rest value (both branches of
+        the map seen).
+    limit_evidence : float, default 25.0
+        Δχ² (long-run variance units) a saturation limit needs to count as identified; below
+        it the limit is pinned to the observed duty range and reported without σ.
+    fit_readings : bool, default True
+        Refine each fit on the crank-event readings when they are at hand
+        (:mod:`vctlog.identify.readings`).
+    reading_segment_s : float, default 10.0
+        Length of the segments over which model and readings are compared (s).
+    min_fitted_readings : int, default 200
+        With fewer readings in a window, its fit stays on the velocity estimate.
+    hac_lag_s : float, default 0.5
+        Last lag of the Newey–West window for the parameter covariance (s).
+    projection_lags_s : (float, float), default (0.3, 1.5)
+        Non-causal and causal FIR length of the projection method's first stage (s).
+    projection_order : int, default 3
+        Channels of reference increments the projection's FIR regresses on (1–5).
+    max_speed_ratio : float or None, default 1.5
+        A window whose engine speed (95th over 5th percentile) spans more than this is reported
+        ``unidentifiable``, not fitted. None: fit every window.
+    drift : DriftSettings, default DriftSettings()
+        The drift chart run over the fits table.
+
+    Examples
+    --------
+    >>> from vctlog import IdentifySettings
+    >>> settings = IdentifySettings(window_s=20.0, hop_s=10.0, method="projection")
+    >>> settings.train_fraction, settings.drift.limit
+    (0.8, 4.0)
+    >>> IdentifySettings(train_fraction=1.0)
+    Traceback (most recent call last):
+        ...
+    vctlog.errors.UsageError: identify train_fraction must lie strictly between 0 and 1
+    """
 
     window_s: float = 100.0
     hop_s: float = 50.0
