@@ -1,79 +1,24 @@
 """Noise settings of the cam-position Kalman filter, taken from the recording itself.
 
-The rule (applied by :func:`vctlog.estimate.estimate_cam` to every setting left ``None``):
+The rule, applied by :func:`vctlog.estimate.estimate_cam` to every setting left ``None`` (why
+it is this rule, and what it gives on the simulators: ``docs/design.md``, "The Kalman noise
+settings"):
 
-1. **Quantisation step** ``q_step`` (deg): the smallest spacing between distinct readings,
-   kept only if (nearly) every reading sits on that lattice; otherwise the sensor is taken
-   as unquantised (``q_step = 0``). See :func:`quantisation_step`.
-2. **Sensor noise** ``σ_sensor`` (deg), by a robust difference estimator. Each reading is
-   compared with the cubic through its two neighbours on either side (exact for irregular
-   event times); normalised by ``sqrt(1 + Σw²)`` (``w`` the interpolation weights) the
-   residuals have the std ``σ_total`` of the reading noise. ``σ_total`` is their RMS trimmed
-   at ±3σ_total (iterated from the median absolute residual, corrected for the trimming of a
-   Gaussian): the trimming drops the few events at the fastest transients, which a cubic
-   over ±2 events cannot follow, and unlike a median it is not locked to the lattice of
-   values that quantised readings at a constant speed produce. A difference estimator is
-   blind to slowly varying offsets such as cam-torque ripple, which the 180° crank sampling
-   aliases to near DC: that ripple belongs to the position, not to the noise.
-   ``σ_total²`` includes the rounding error, so ``σ_sensor² = max(σ_total² − q_step²/12, 0)``.
-   See :func:`sensor_noise_std`.
-3. **Measurement variance** ``R = σ_sensor² + q_step²/12`` (deg²): the sensor floor plus the
-   variance of a uniform rounding error. When the sensor noise is far below one step and the
-   readings stop dithering, the floor ``q_step²/12`` still applies (and readings that never
-   change at all get ``vctlog.estimate.cam.MEAS_STD_FLOOR_DEG``).
-4. **Process noise**, spectral density ``q`` of the white acceleration (cv, deg²/s³) or white
-   jerk (ca, deg²/s⁵): the maximiser of the innovations log-likelihood of the readings, by a
-   scan of log q over 12 decades around the natural scale ``R / dt^(2d-1)`` and a bounded
-   Brent search (``scipy.optimize.minimize_scalar``) around the best point. See
-   :func:`process_noise_ml`.
-5. **Adaptive process noise** (on by default): an actuator sits still most of the time and
-   moves in short, sharp transients, so one constant ``q`` is too large in the holds and too
-   small at the steps. The process noise of each step between readings is ``q·f_k``, the
-   factors ``f_k`` following a heavy-tailed (Student-t) model: the step's precision factor
-   ``1/f_k`` has a Gamma prior with ``ν = 0.5`` degrees of freedom and mean 1. Variational
-   Bayes alternates (6 rounds) an RTS smoothing pass, the factor update, and the
-   maximum-likelihood ``q`` for the new factors (step 4, one Newton step in log q per round,
-   converging along with the factors). The factor update is
-   ``f_k = (ν + m_k) / (ν + γ_k)``: ``m_k`` the process-noise energy of the smoothed mean
-   over the step, in units of ``q`` (:class:`vctlog.estimate.kalman.NodeEstimates`), and
-   ``γ_k`` the degrees of freedom of the step that the readings determine — its ``d`` less
-   the posterior covariance's share of the energy in units of the step's prior ``q·f_k`` —
-   each pooled with the two neighbouring steps (weights 1 for cv, 1/2 for ca: 6 nominal
-   degrees of freedom behind a factor in both). This is MacKay's effective-degrees-of-freedom
-   form of the update ``f_k = (ν + e_k) / (ν + n_k)`` (``e_k`` the total expected energy,
-   ``n_k`` the nominal degrees of freedom, both pooled): the same fixed points, but where the
-   readings hardly inform a step (a hold: ``γ ≈ 0.08`` of a step's 2) the plain form returns
-   nearly the old factor every round and the rounds end long before the holds reach their
-   level. Measured on the physical simulator (100 s at 1500 rpm): the hold process noise
-   ``q·f`` falls from 2.2e4 deg²/s³ (the constant ML q) to 252 after 6 rounds of the plain
-   form, to 55 after 6 rounds of this one. A factor rests on a few steps only, so it can
-   follow a transient of a few crank events. On a process that really is homogeneous the
-   factors scatter around 1 (the velocity error is then ~4 % above that of the constant
-   maximum-likelihood q); ``adaptive_noise=False`` keeps one constant ``q``. See
-   :func:`adaptive_process_noise`.
-6. **Level of the adaptive process noise**, by moment matching: after the rounds, ``q`` is
-   rescaled (the factors kept) so that the forward filter's mean normalised innovation
-   squared over the readings is 1 (:func:`process_noise_moment_matched`). The profile
-   ``f`` is an estimate, off in opposite directions in the holds (still above what the
-   readings there support: a hold factor falls back on its prior, the shared level) and at
-   the transients (a one-step burst is spread over three pooled factors), and the ML ``q``
-   for a fixed profile balances the two by the likelihood's own weights: a reading counts by
-   how much ``q`` moves its prediction, ``∂ln S/∂ln q`` ≈ 0.1 in a hold (there the
-   innovation variance ``S`` is mostly ``R``) against 0.2–0.25 in motion. At that ``q`` the
-   physical simulator's still readings have a mean NIS of 0.82–0.93 and the moving ones
-   1.16–1.25, and the mean over the recording — three quarters of it still — 0.90–0.99,
-   outside its band; the error of ``R`` (step 2: a standard deviation of about 3.5 % of
-   ``R`` at 3000 readings relative to the recording's realised noise, and on the inlet some
-   motion the cubic cannot follow, +4 % on average) and the part of the noise the fitted
-   factors absorb add to it. With a correct model both estimators of ``q`` agree; with an
-   estimated profile the moment condition is the one that makes the predicted innovation
-   variance — and with it the stated uncertainties — right on average over the recording.
-   Measured: the rescale is 0.64–0.93 and the velocity error falls by a further 3 %. The
-   consequence: the mean NIS of a default estimate is 1 by construction, so it no longer
-   tests ``R`` (an error of ``R`` moves the rescale instead; ``R`` stays from step 2,
-   independent of the fit). What still tests the noise model is a second noise draw on the
-   same motion: the fitted model predicts its innovations with a mean NIS 0–9 % above 1 on
-   the physical simulator (the part of the first draw's noise the factors absorbed).
+1. **Quantisation step** ``q_step`` (deg): the smallest spacing between distinct readings, if
+   (nearly) every reading sits on that lattice, else 0 (:func:`quantisation_step`).
+2. **Sensor noise** ``σ_sensor`` (deg): the RMS, trimmed at ±3σ, of each reading's residual
+   against the cubic through its two neighbours on either side, less the rounding share
+   ``q_step²/12`` (:func:`sensor_noise_std`).
+3. **Measurement variance** ``R = σ_sensor² + q_step²/12`` (deg²), at least
+   ``vctlog.estimate.cam.MEAS_STD_FLOOR_DEG`` squared (:func:`measurement_variance`).
+4. **Process noise** ``q`` (deg²/s³ for cv, deg²/s⁵ for ca): the maximiser of the innovations
+   log-likelihood, by a scan of log q and a bounded Brent search (:func:`process_noise_ml`).
+5. **Adaptive process noise** (the default): each step between readings gets ``q·f_k``, the
+   factors from a Student-t model (``ν = 0.5``) by 6 rounds of variational Bayes with MacKay's
+   effective-degrees-of-freedom update, pooled over neighbouring steps
+   (:func:`adaptive_process_noise`).
+6. **Level of the adaptive process noise**: ``q`` rescaled, the factors kept, so that the
+   forward filter's mean normalised innovation squared is 1 (:func:`process_noise_moment_matched`).
 """
 
 from __future__ import annotations
