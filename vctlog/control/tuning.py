@@ -9,47 +9,28 @@ crossing must keep them, :meth:`Margins.meets`):
 - the NLI-PID on the inverted plant ``e^{−s·θ}/(s(Ms + 1))``: GM ≥ 8 dB, PM ≥ 49° (the
   paper's: the map's uncertainty wants the larger margins).
 
-The delay. ``θ`` is the loop's, in seconds: the model's transport delay ``td``, half a tick for
-the duty held over the tick, and half the time between position readings for the age of the
-reading the controller acts on (one reading per 180° of crank: 20 ms at 1500 rpm,
-``reading_period_s``). Designed on ``td`` alone, a loop tuned to a 3 dB gain margin has none
-left once it runs: on the sampled model the PID rings on every small step.
+``θ`` is the loop's delay in seconds (:meth:`TuningSettings.loop_delay_s`): the model's
+transport delay ``td``, half a tick for the duty held over the tick, and half the time between
+position readings (``reading_period_s``) for the age of the reading the controller acts on.
+``u_op``, unless given, lies halfway between the null and the limit on the branch of larger
+mean slope, where a quadratic's slope is the branch's mean slope ``f(limit)/(limit − u0)``
+(:func:`operating_duty`).
 
-Where to linearise the linear PID. The paper linearised its inlet at ``u = 0.82``, away from the
-null where the map is steep, and explains its result by it: the PID tracks well while the duty
-is far from ``u0``, where its design gain holds, and settles slowly, overshooting, once it
-returns to the null, where the plant's gain is a fraction of it. Our maps' equivalent: halfway
-between the null and the limit on the branch of larger mean slope — there a quadratic's slope
-is the branch's mean slope, ``f(limit)/(limit − u0)``, the gain a large step sees on average (5
-to 25 times the null's on the maps of the simulator's phasers). A fixed duty can be given
-(``u_op``).
+The integral corner sits a fixed ratio below crossover, ``ki/kp = ω_c/r`` (``r`` = 7.56 for the
+PID, 33 for the NLI-PID: the paper's). The derivative time ``kd/kp`` and the filter corner
+``τ ≤ τ_max`` are searched on a grid, all shapes at once on one frequency grid; the best shape
+is scaled exactly (Brent's method on the phase, the gain margin in closed form) and checked with
+:func:`vctlog.control.margins.loop_margins`. The corner is then set from the crossover found and
+the design repeated until it stays put or cycles between grid shapes, when the cycle's design
+with the highest crossover is taken, deterministically.
 
-Structure. The integral corner sits a fixed ratio below crossover, ``ki/kp = ω_c/r``, the
-paper's for each design: ``r`` = 7.56 for the PID (its 18.067 rad/s over 0.0385/0.0161) and 33
-for the NLI-PID (8.25 rad/s over 0.015/0.06). Left free, maximising ``ω_c`` drives ``ki`` to
-nothing (the integrator only costs phase); the linear PID needs it to find the null duty, the
-inversion finds it by itself (``f⁻¹(0) = u0``) and its integrator only trims the map's error: a
-corner near crossover would make the inverted loop a double integrator that overshoots small
-steps by a quarter and more. The derivative time ``kd/kp`` and filter corner ``τ ≤ τ_max``
-(the Tustin filter's pole stays non-negative) are searched on a grid, all shapes at once on one
-frequency grid: for a shape the phase does not depend on the scale ``kp``, so its largest
-admissible crossover follows from its phase and magnitude curves. The best shape is scaled
-exactly (Brent's method on the phase, the gain margin in closed form) and checked with
-:func:`vctlog.control.margins.loop_margins`; the corner is then set from the crossover found
-and the design repeated until it stays put (2–4 rounds) or, on some plants, cycles between grid
-shapes (each best at the corner another sets): the cycle's design with the highest crossover is
-taken, deterministically. What does not depend on the corner is computed once per plant and the
-shape search runs compiled: a few milliseconds per model.
+Anti-windup: the linear PID back-calculates with ``k_aw = 1/T_t``, ``T_t = T_i/2``
+(``aw_tracking_ratio``; ``T_i = kp/ki``); the NLI-PID has no back-calculation gain
+(``aw_gain`` 0) and holds its integrator while the command is beyond the map's reach
+(:mod:`vctlog.control.inversion`). A fixed ``aw_gain`` makes both designs back-calculate.
 
-Anti-windup. The linear PID back-calculates with ``k_aw = 1/T_t``, the tracking time ``T_t`` a
-fixed fraction of the integral time, ``T_t = T_i/2`` (``aw_tracking_ratio``; ``T_i = kp/ki``),
-inside Åström and Hägglund's ``T_d < T_t < T_i``: the paper's 4.5 s⁻¹ is ``T_t = 0.53·T_i``.
-The NLI-PID's design has no back-calculation gain (``aw_gain`` 0): its integrator holds while
-the command is beyond the map's reach (:mod:`vctlog.control.inversion`). Back-calculating, at
-the paper's 0.2 s⁻¹ (``T_t = 1.25·T_i``) or at ``T_i/2``, winds that slow integrator against the
-motion during a saturated 40° slew, and the actuator creeps onto the target for a second and
-more. A fixed ``aw_gain`` can be given instead (for both designs: an NLI-PID with one
-back-calculates).
+Why these choices, and the paper's figures behind the defaults: ``docs/design.md``,
+"Controller design".
 """
 
 from __future__ import annotations
