@@ -16,10 +16,7 @@ usable stretches are cut at every restart after an excluded stretch and once in 
 Segments cost something too: their nuisance parameters (below) are estimated from the
 segment's own readings, and short segments bias the fit, falling off with their length (as
 fixed effects do in a dynamic panel model, whose regressors — here the duty, through the
-closed loop — depend on earlier noise). Measured on the simplified plant (40 windows), the
-mean standardised error of ``a2`` was −1.5 with 1 s segments, −0.3 with 8 s and none
-unsegmented; on the physical phaser the results did not depend on the length from 1 s to
-unsegmented — hence 10 s by default.
+closed loop — depend on earlier noise); hence 10 s by default (``docs/design.md``).
 In each segment the model starts from rest in its own forced response, and the segment's position
 offset and initial velocity are free nuisance parameters — the readings alone determine them,
 so no smeared velocity estimate enters the fit. They are eliminated exactly: every column of the
