@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import doctest
+import importlib
+import inspect
 import re
 import subprocess
 import sys
@@ -43,13 +45,40 @@ def test_doctests_of_the_api_run():
     assert result.failed == 0
 
 
+def _sections(value) -> set[str]:
+    """The numpydoc section headings of ``value``'s docstring."""
+    lines = inspect.getdoc(value).splitlines()
+    return {a for a, b in zip(lines, lines[1:]) if a and b == "-" * len(a)}
+
+
 def test_every_public_name_resolves_and_is_documented():
     for name in vctlog.__all__:
         value = getattr(vctlog, name)
-        if callable(value) and getattr(value, "__module__", "") == "vctlog.api":
-            doc = value.__doc__ or ""
-            assert "Examples\n    --------" in doc, name
-            assert "Parameters\n    ----------" in doc or isinstance(value, type), name
+        if not callable(value):  # ACTUATORS, __version__
+            continue
+        sections = _sections(value)
+        assert "Examples" in sections, name
+        if isinstance(value, type):
+            assert sections & {"Parameters", "Attributes"}, name
+        else:
+            assert "Parameters" in sections, name
+
+
+# The modules of the exported classes, whose docstrings hold their Examples.
+_CLASS_MODULES = ("vctlog.model", "vctlog.errors", "vctlog.channels", "vctlog.recording.types",
+                  "vctlog.recording.validate", "vctlog.recording.channel_map", "vctlog.estimate.cam",
+                  "vctlog.identify.settings", "vctlog.identify.drift", "vctlog.control.tuning",
+                  "vctlog.control.replay")
+
+
+def test_doctests_of_the_exported_classes_run():
+    attempted = 0
+    for name in _CLASS_MODULES:
+        result = doctest.testmod(importlib.import_module(name),
+                                 optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+        assert result.failed == 0, name
+        attempted += result.attempted
+    assert attempted >= 110  # the Examples of every exported class, not empty modules
 
 
 def test_import_vctlog_leaves_the_heavy_modules_unloaded():
