@@ -38,11 +38,16 @@ from collections.abc import Callable
 
 import numpy as np
 
+from vctlog.model import PARAMETERS, UNITS
+
 RECORDINGS, WINDOWS = 20, 17
 REPEATS, BUDGET_S = 3, 10.0
 """Best of up to REPEATS builds, fewer once a library has used BUDGET_S (the slowest takes ~20 s
 a build here, and the whole comparison should stay near a minute)."""
-PARAMETERS = ("u0", "a1", "a2", "b1", "b2", "u_lo", "u_hi", "M", "td_s")
+PANEL_LABELS = {p: f"{p} ({UNITS[p]})" for p in PARAMETERS}
+"""Each parameter panel's label, as the report heads its panels: name and unit from the model's table."""
+MAP_LABEL = f"f(u) ({UNITS['a1'].removesuffix(' per duty')})"
+"""The maps' axis: ``f = a1·(u − u0)`` near the null, so its unit is ``a1``'s times a duty."""
 DUTIES = np.linspace(0.2, 0.8, 101)
 
 
@@ -83,12 +88,12 @@ def with_matplotlib(d: dict) -> str:
         ok = ~d["alarm"]
         ax.errorbar(d["t"][ok], d["values"][p][ok], 2 * d["stds"][p][ok], fmt="o", ms=2, lw=0.5)
         ax.plot(d["t"][~ok], d["values"][p][~ok], "o", color="red", ms=3)
-        ax.set(xlabel="time (s)", ylabel=p)
+        ax.set(xlabel="time (s)", ylabel=PANEL_LABELS[p])
     emit(fig)
     fig, ax = plt.subplots(figsize=(7, 4))
     for m in d["maps"]:
         ax.plot(DUTIES, m, lw=0.5)
-    ax.set(xlabel="duty", ylabel="f(u) (deg/s)")
+    ax.set(xlabel="duty", ylabel=MAP_LABEL)
     emit(fig)
     fig, axes = plt.subplots(1, 2, figsize=(11, 3))
     for ax, (v, vm) in zip(axes, d["velocity"], strict=True):
@@ -109,7 +114,7 @@ def with_altair(d: dict) -> str:
     import vl_convert
 
     alt.data_transformers.disable_max_rows()
-    rows = [{"t": float(t), "p": p, "v": float(d["values"][p][i]), "lo": float(d["values"][p][i] - 2 * d["stds"][p][i]),
+    rows = [{"t": float(t), "p": PANEL_LABELS[p], "v": float(d["values"][p][i]), "lo": float(d["values"][p][i] - 2 * d["stds"][p][i]),
              "hi": float(d["values"][p][i] + 2 * d["stds"][p][i]), "alarm": bool(d["alarm"][i])}
             for p in PARAMETERS for i, t in enumerate(d["t"])]
     base = alt.Chart(alt.Data(values=rows))
@@ -119,7 +124,7 @@ def with_altair(d: dict) -> str:
                      ).properties(width=220, height=130).facet(facet="p:N", columns=3).resolve_scale(y="independent")
     maps = alt.Chart(alt.Data(values=[{"u": float(u), "f": float(f), "w": k} for k, m in enumerate(d["maps"])
                                       for u, f in zip(DUTIES, m, strict=True)])).mark_line(strokeWidth=0.7).encode(
-        x=alt.X("u:Q", title="duty"), y=alt.Y("f:Q", title="f(u) (deg/s)"), detail="w:N").interactive()
+        x=alt.X("u:Q", title="duty"), y=alt.Y("f:Q", title=MAP_LABEL), detail="w:N").interactive()
     vel = alt.Chart(alt.Data(values=[{"t": float(t), "v": float(a), "m": float(b), "w": k}
                                      for k, (v, vm) in enumerate(d["velocity"])
                                      for t, a, b in zip(d["tw"], v, vm, strict=True)])).transform_fold(
@@ -144,7 +149,7 @@ def with_plotly(d: dict) -> str:
     from plotly.subplots import make_subplots
 
     figs = []
-    fig = make_subplots(3, 3, subplot_titles=PARAMETERS)
+    fig = make_subplots(3, 3, subplot_titles=[PANEL_LABELS[p] for p in PARAMETERS])
     for k, p in enumerate(PARAMETERS):
         ok = ~d["alarm"]
         r, c = divmod(k, 3)
@@ -179,14 +184,14 @@ def with_bokeh(d: dict) -> str:
 
     panels = []
     for p in PARAMETERS:
-        f = figure(width=260, height=170, title=p, x_axis_label="time (s)", tools="pan,wheel_zoom,box_zoom,reset,hover")
+        f = figure(width=260, height=170, title=PANEL_LABELS[p], x_axis_label="time (s)", tools="pan,wheel_zoom,box_zoom,reset,hover")
         src = ColumnDataSource({"t": d["t"], "v": d["values"][p], "lo": d["values"][p] - 2 * d["stds"][p],
                                 "hi": d["values"][p] + 2 * d["stds"][p]})
         f.scatter("t", "v", source=src, size=3)
         f.add_layout(Whisker(source=src, base="t", lower="lo", upper="hi"))
         panels.append(f)
     grid = gridplot(panels, ncols=3)
-    maps = figure(width=600, height=350, x_axis_label="duty", y_axis_label="f(u) (deg/s)")
+    maps = figure(width=600, height=350, x_axis_label="duty", y_axis_label=MAP_LABEL)
     maps.multi_line([DUTIES] * len(d["maps"]), d["maps"], line_width=0.7)
     vel = []
     for v, vm in d["velocity"]:
