@@ -211,16 +211,20 @@ def test_physics_speed_sweep_window_is_reported_unidentifiable(recordings, actua
     assert row["note"].startswith("engine speed 1100–2900 rpm in the window"), row["note"]
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="1000 → 3000 rpm doubles the phaser's gain: one map (7) cannot describe the "
-                          "window (truth fit 72.5 %/69.7 %, map error 7.9 %/7.7 % at seed 0)")
-@pytest.mark.parametrize("actuator", ["inlet", "exhaust"])
+@pytest.mark.parametrize("actuator", [
+    "inlet",
+    pytest.param("exhaust", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+        "1000 → 3000 rpm doubles the phaser's gain: one map (7) cannot describe the window "
+        "(truth fit 73.1 %, map error 5.6 % at seed 0)"))),
+])
 def test_physics_speed_sweep_meets_the_hot_steps_floors(recordings, actuator):
     """1000 → 3000 rpm in one 100 s window fitted anyway (the speed check off), scored against
     the truth map at the median speed, with the hot-steps floors. The phaser's gains double
-    over the sweep (oil pressure), so no single model (7)–(8) fits the whole window. Measured
-    at seed 0 (inlet/exhaust): dead time −0.16/−0.43 samples, null −0.0015/−0.0002 (−0.0106/
-    −0.0035 on the fitted null alone), map error 7.9 %/7.7 %, truth fit 72.5 %/69.7 %."""
+    over the sweep (oil pressure), so no single model (7)–(8) fits the whole window well.
+    Measured at seed 0 (inlet/exhaust), both kept on the velocity fit (the readings fit
+    predicts the validation velocity 1.9/4.0 points worse): dead time −0.11/−0.41 samples,
+    null −0.0015/+0.0002, map error 5.4 %/5.6 %, truth fit 75.6 %/73.1 % (on the readings
+    72.1 %/69.7 %, map error 8.1 %/7.7 %)."""
     sim, channels = recordings("physics", "sweep")
     row = _fit(channels, actuator, settings=IdentifySettings(max_speed_ratio=None))
     s = _physics_scores(sim, channels, actuator, row)

@@ -18,10 +18,14 @@ static map, with the delay and M that maximise the truth fit itself, reaches 77.
 sample more and M 4.7 ms, that runs worse against the truth).
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
-from test_identify_e2e import _fit, _physics_scores
+from test_identify_e2e import _fit, _model, _physics_scores
 
+from vctlog.control.replay import PhysicsPlant, ReplaySettings, replay_steps
+from vctlog.control.tuning import tune
 from vctlog.identify import IdentifySettings
 from vctlog.ingest import channel_frames
 from vctlog.sim.family import draw_phaser
@@ -29,13 +33,38 @@ from vctlog.sim.family import draw_phaser
 SEEDS = range(20)
 
 
-def _score(seed: int, settings: IdentifySettings = IdentifySettings()) -> dict:
+def _score(seed: int, settings: IdentifySettings = IdentifySettings(), *, replays: bool = False) -> dict:
     d = draw_phaser(seed)
     sim = d.simulate()
     channels = channel_frames(sim.recording)
     row = _fit(channels, d.actuator, settings=settings)
     s = _physics_scores(sim, channels, d.actuator, row)
+    if replays:
+        s |= _replay_scores(d, _model(row), row["oil_temp_c"])
     return {"seed": seed, "actuator": d.actuator, "kind": d.kind, "note": row["note"], **s}
+
+
+CENTRES_DEG = (25.0, 30.0, 35.0)
+
+
+def _replay_scores(d, model, oil_temp_c: float) -> dict:
+    """Both controllers designed on the identified model, replayed on the draw's own phaser
+    at its speed: the NLI/PID ratio of the mean 2 % settling time of ±40° steps from three
+    mid positions, and the mean overshoot (%) of ±10° steps around the middle."""
+    plant = PhysicsPlant(d.params, oil_temp_c)
+    settling, overshoot = {}, {}
+    for kind in ("pid", "nli_pid"):
+        design = tune(kind, model)
+
+        def steps(size, centre):
+            settings = ReplaySettings(steps_deg=(size,), centre_deg=centre, rpm=d.rpm,
+                                      travel_deg=d.params.travel_deg)
+            return [r.metrics for r in replay_steps(design.build, plant, duty0=model.f.u0, settings=settings)]
+
+        settling[kind] = np.mean([m.settling_s for c in CENTRES_DEG for m in steps(40.0, c)])
+        overshoot[kind] = np.mean([m.overshoot_pct for m in steps(10.0, None)])
+    return {"settling_ratio": settling["nli_pid"] / settling["pid"],
+            "overshoot_pid_pct": overshoot["pid"], "overshoot_nli_pct": overshoot["nli_pid"]}
 
 
 def test_a_delay_whose_fit_stalled_is_fitted_again_from_its_neighbours_optimum():
@@ -43,38 +72,54 @@ def test_a_delay_whose_fit_stalled_is_fitted_again_from_its_neighbours_optimum()
     the velocity fit's optimum, stalled at an SSR of 2214 deg² against 1280 at 2 samples, and
     the window came out at 2 samples with M 18 ms — dead time −1.10 samples against the
     effective delay. Fitted again from the 2-sample optimum it reaches 1190: 3 samples,
-    M 8 ms, dead time −0.25 samples, truth fit 89.3 % (88.3 % before)."""
-    s = _score(0)
+    M 8 ms, dead time −0.25 samples, truth fit 89.3 % (88.3 % before). (By default this
+    window now keeps its velocity fit, which predicts the validation velocity better.)"""
+    s = _score(0, IdentifySettings(readings_max_loss_pct=None))
     assert abs(s["delay_samples"]) <= 0.5, s
     assert s["truth_fit_pct"] >= 80.0, s
 
 
 def test_the_null_combines_the_map_fit_with_the_rest_duty_and_says_when_they_disagree():
-    """Seed 3 (exhaust, underlapped spool): the quadratic branches put the null 0.0177 off
-    the true null, 4.9σ from the duty the loop rests at (0.0002 off); combined, the null is
-    within 0.0015 and the note names the misfit. Its truth fit stays below 80 % either way
-    (69.8 % combined, 74.9 % on the fitted null alone): (7) does not describe this phaser."""
-    alone = _score(3, IdentifySettings(null_consistency_z=None))
-    combined = _score(3)
+    """Seed 3 (exhaust, underlapped spool) fitted on the readings alone: the quadratic branches
+    put the null 0.0177 off the true null, 4.9σ from the duty the loop rests at (0.0002 off);
+    combined, the null is within 0.0015 and the note names the misfit."""
+    on_readings = IdentifySettings(readings_max_loss_pct=None)
+    alone = _score(3, replace(on_readings, null_consistency_z=None))
+    combined = _score(3, on_readings)
     assert abs(alone["null"]) > 0.01, alone
     assert abs(combined["null"]) <= 0.005, combined
     assert "does not describe this map's shape around the null" in combined["note"]
     assert "around the null" not in alone["note"]
 
 
+@pytest.mark.parametrize("seed", [3, 21])
+def test_a_readings_fit_that_predicts_the_velocity_worse_gives_way_to_the_velocity_fit(seed):
+    """Underlapped spools (seed 21 is held out of the floors' draws): on the readings the fit
+    finds a short ``M`` (2–4 ms) and a map with a third of the true slope at the null, truth
+    fit 69.8 %/80.4 %; it predicts the validation velocity 13.5/10.4 points worse than the fit
+    on the velocity, which is kept: truth fit 83.8 %/91.9 %, map error 0.7 %/0.5 %."""
+    on_readings = _score(seed, IdentifySettings(readings_max_loss_pct=None))
+    kept = _score(seed)
+    assert "kept the fit on the velocity" in kept["note"]
+    assert kept["truth_fit_pct"] >= on_readings["truth_fit_pct"] + 3.0, (kept, on_readings)
+    assert kept["map_pct"] < on_readings["map_pct"]
+    assert abs(kept["delay_samples"]) <= 1.0 and abs(kept["null"]) <= 0.005, kept
+
+
 @pytest.fixture(scope="module")
 def scores():
-    rows = [_score(seed) for seed in SEEDS]
-    print("\nseed actuator kind        delay(samples) null     map %  truth fit %")
+    rows = [_score(seed, replays=True) for seed in SEEDS]
+    print("\nseed actuator kind        delay(samples) null     map %  truth fit %  NLI/PID 40°  10° overshoot PID/NLI %")
     for r in rows:
         print(f"{r['seed']:4d} {r['actuator']:8s} {r['kind']:11s} {r['delay_samples']:+8.2f}     "
-              f"{r['null']:+.4f}  {r['map_pct']:5.1f}  {r['truth_fit_pct']:5.1f}")
+              f"{r['null']:+.4f}  {r['map_pct']:5.1f}  {r['truth_fit_pct']:5.1f}        {r['settling_ratio']:5.2f}"
+              f"        {r['overshoot_pid_pct']:5.1f} / {r['overshoot_nli_pct']:5.1f}")
     return rows
 
 
 def _failing(rows, ok) -> list:
     return [(r["seed"], r["kind"], round(r["delay_samples"], 2), round(r["null"], 4),
-             round(r["truth_fit_pct"], 1)) for r in rows if not ok(r)]
+             round(r["truth_fit_pct"], 1), round(r["settling_ratio"], 2)) for r in rows if not ok(r)]
 
 
 @pytest.mark.slow
@@ -83,17 +128,25 @@ def test_family_delay_within_one_sample_of_the_effective_delay(scores):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="seed 6 (flat null): −0.0059, the rest duty itself scatters by ±0.0038")
 def test_family_null_within_0_005(scores):
     assert not _failing(scores, lambda r: abs(r["null"]) <= 0.005)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="seed 3 (underlap): truth fit 69.8 %, 77.9 % with the true map: beyond (7)–(9)")
 def test_family_truth_fit_at_least_80_pct_hot_at_constant_speed(scores):
     assert not _failing(scores, lambda r: r["truth_fit_pct"] >= 80.0)
+
+
+@pytest.mark.slow
+def test_family_nli_settles_40pct_faster_on_40deg_steps_on_each_phaser(scores):
+    """The paper's result on every draw, controllers designed on the identified model and run
+    on the phaser itself (a PID that never settles counts as infinitely slow: ratio 0)."""
+    assert not _failing(scores, lambda r: r["settling_ratio"] <= 0.6)
+
+
+@pytest.mark.slow
+def test_family_nli_overshoots_less_on_10deg_steps_on_each_phaser(scores):
+    assert not _failing(scores, lambda r: r["overshoot_nli_pct"] < r["overshoot_pid_pct"])
 
 
 def test_family_draws_are_fixed_and_span_the_ranges():

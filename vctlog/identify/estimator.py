@@ -15,9 +15,10 @@ one window of channels into a :class:`FitResult`:
    a cold start first scans a coarse grid of ``(u0, M)`` and of the limits;
 5. with the actuator's crank-event readings (``readings``): the fit is refined on them
    (:mod:`vctlog.identify.readings`) — the delay searched again around the velocity fit's,
-   each candidate started from its optimum; a warm start goes to the readings directly. The
-   Kalman velocity's smoothing otherwise leaves the delay a sample short and ``M`` long.
-   Steps 6–8 then work on the readings. The fitted null is then combined with the duty the
+   each candidate started from its optimum. The Kalman velocity's smoothing otherwise leaves
+   the delay a sample short and ``M`` long. When the readings fit predicts the validation
+   velocity clearly worse than the velocity fit (``readings_max_loss_pct``), the velocity fit
+   is kept; otherwise steps 6–8 work on the readings. The fitted null is then combined with the duty the
    loop rests at, a measurement of the null that does not depend on the map's shape, and the
    fit repeated with the null held there when that moves it (the note says when the two
    disagree: the map's shape around the null is not (7)'s);
@@ -301,8 +302,10 @@ class ActuatorIdentifier:
         bounds = self._bounds(data, report)
         on_velocity = _VelocityProblems(data)
         on_readings, readings_notes = self._reading_problems(ch, w, data, readings)
+        best, profile, on_readings, kept_note = self._search_map(w, on_velocity, on_readings, td0, width,
+                                                                 warm, bounds)
+        readings_notes += kept_note
         final = on_velocity if on_readings is None else on_readings
-        best, profile = self._search_map(on_velocity, on_readings, td0, width, warm, bounds)
         fit = self._hold_null(final, best, profile, report, bounds)
         pinned = self._pin_limits(final, data, fit, bounds)
         cov, td_std, bound_notes = self._uncertainty(final, data, fit, pinned)
@@ -373,24 +376,36 @@ class ActuatorIdentifier:
                           f"estimate",)
         return _ReadingProblems(rd, float(np.median(np.diff(readings.t_s)))), ()
 
-    def _search_map(self, on_velocity: _VelocityProblems, on_readings: _ReadingProblems | None,
-                    td0: int, width: int, warm: ActuatorModel | None,
-                    bounds: _Bounds) -> tuple[OEFit, dict[int, float]]:
+    def _search_map(self, w: _Window, on_velocity: _VelocityProblems, on_readings: _ReadingProblems | None,
+                    td0: int, width: int, warm: ActuatorModel | None, bounds: _Bounds
+                    ) -> tuple[OEFit, dict[int, float], _ReadingProblems | None, tuple[str, ...]]:
         """Steps 4–5: the nonlinear model's delay search, each delay by variable projection — on
-        the velocity estimate, then (when there are readings) on the readings from its optimum."""
+        the velocity estimate, then (when there are readings) on the readings from its optimum.
+
+        Returns the fit, its delay profile, the readings' problems (None when the fit stays on
+        the velocity) and a note when the readings fit was set aside: one that predicts the
+        validation velocity more than ``readings_max_loss_pct`` points worse than the velocity
+        fit, the paper's criterion, has traded the map for dynamics the model does not have
+        (measured on the phaser family: an underlapped spool's slope at the null a third of the
+        truth's, the inverting controller then oscillating)."""
         ranges, fixed_lo, fixed_hi = bounds.ranges, bounds.fixed_lo, bounds.fixed_hi
-        if warm is not None and on_readings is not None:
-            # the warm start is a readings fit (its delay theirs): no need to pass by the velocity
-            x_start = self._start(on_readings, td0, warm, ranges, fixed_lo, fixed_hi, bounds.u_fit)
-            return self._delay_search(on_readings, QUADRATIC, td0, width, x_start, ranges,
-                                      fixed_lo, fixed_hi)
         x_start = self._start(on_velocity, td0, warm, ranges, fixed_lo, fixed_hi, bounds.u_fit)
         best, profile = self._delay_search(on_velocity, QUADRATIC, td0, width, x_start, ranges,
                                            fixed_lo, fixed_hi)
         if on_readings is None:
-            return best, profile
-        return self._delay_search(on_readings, QUADRATIC, best.td, 1, best.outer, ranges,
-                                  fixed_lo, fixed_hi)
+            return best, profile, None, ()
+        refined, refined_profile = self._delay_search(on_readings, QUADRATIC, best.td, 1, best.outer, ranges,
+                                                      fixed_lo, fixed_hi)
+        max_loss = self.settings.readings_max_loss_pct
+        if max_loss is None:
+            return refined, refined_profile, on_readings, ()
+        v, va = w.data.velocity, w.valid_rows
+        on_v, on_r = (nrmse_fit_pct(v[va], simulate_oe(f.model, w.data)[va]) for f in (best, refined))
+        if not on_r < on_v - max_loss:
+            return refined, refined_profile, on_readings, ()
+        return best, profile, None, (
+            f"the fit on the readings predicted the validation velocity {on_v - on_r:.1f} points worse "
+            f"({on_r:.1f} % against {on_v:.1f} %): kept the fit on the velocity",)
 
     def _hold_null(self, final: _Problems, best: OEFit, profile: dict[int, float],
                    report: ExcitationReport, bounds: _Bounds) -> _MapFit:

@@ -68,6 +68,9 @@ class IdentifySettings:
     fit_readings : bool, default True
         Refine each fit on the crank-event readings when they are at hand
         (:mod:`vctlog.identify.readings`).
+    readings_max_loss_pct : float or None, default 1.0
+        Points of validation fit on the velocity the fit on the readings may lose against the
+        fit on the velocity before the velocity fit is kept instead. None: always the readings.
     reading_segment_s : float, default 10.0
         Length of the segments over which model and readings are compared (s).
     min_fitted_readings : int, default 200
@@ -128,6 +131,12 @@ class IdentifySettings:
     fit_readings: bool = True
     """Refine each fit on the crank-event readings when the caller passes them (the velocity
     estimate's smoothing biases a fit on it: :mod:`vctlog.identify.readings`)."""
+    readings_max_loss_pct: float | None = 1.0
+    """The readings remove the velocity estimate's smear, which costs a fit on the velocity
+    a fraction of a point of validation fit (at most 0.3 on the simplified plant); a readings
+    fit that predicts the validation velocity worse than that by more than this (points) has
+    traded the map for dynamics (8)–(9) do not have, and the velocity fit — the paper's
+    criterion — is kept, with a note. None: always keep the readings fit."""
     reading_segment_s: float = 10.0
     """Length of the segments over which model and readings are compared (s): each has its own
     position offset and initial velocity, so the model's drift never builds up for longer;
@@ -158,6 +167,8 @@ class IdentifySettings:
             raise UsageError("identify reading_segment_s must be positive seconds")
         if self.max_speed_ratio is not None and not self.max_speed_ratio > 1.0:
             raise UsageError("identify max_speed_ratio must be above 1 (or None)")
+        if self.readings_max_loss_pct is not None and not self.readings_max_loss_pct >= 0.0:
+            raise UsageError("identify readings_max_loss_pct must be >= 0 (or None)")
         if self.null_consistency_z is not None and not self.null_consistency_z > 0.0:
             raise UsageError("identify null_consistency_z must be positive (or None)")
         if self.projection_order not in (1, 2, 3, 4, 5):

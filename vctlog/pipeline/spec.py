@@ -111,6 +111,7 @@ BOUNDS: dict[str, Bounds] = {
     "IdentifySettings.min_velocity_snr": NON_NEGATIVE,
     "IdentifySettings.min_branch_fraction": SHARE,
     "IdentifySettings.limit_evidence": NON_NEGATIVE,
+    "IdentifySettings.readings_max_loss_pct": NON_NEGATIVE,
     "IdentifySettings.reading_segment_s": POSITIVE,
     "IdentifySettings.min_fitted_readings": AT_LEAST_ONE,
     "IdentifySettings.hac_lag_s": NON_NEGATIVE,
