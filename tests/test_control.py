@@ -36,6 +36,7 @@ from vctlog.control.replay import (
 from vctlog.control.stepinfo import step_metrics
 from vctlog.control.truth_model import physics_model
 from vctlog.control.tuning import TuningSettings, analyse, tune
+from vctlog.errors import UsageError
 from vctlog.model import ActuatorModel, LinearisedPlant, StaticMap
 from vctlog.sim import PHASERS, SIMPLIFIED, SimConfig, simulate
 from vctlog.sim.bench import (
@@ -353,6 +354,14 @@ def test_linear_pid_is_linearised_off_the_flat_null():
     assert fixed.plant == dataclasses.replace(model.linearise(0.7), td_s=loop_delay)
     assert s.reading_period_s == pytest.approx(0.02)  # one reading per 180° of crank at 1500 rpm
     assert fixed.margins == loop_margins(PAPER_PID, fixed.plant, "exact")
+
+
+def test_targets_refuse_a_controller_they_do_not_know():
+    s = TuningSettings()
+    assert s.targets("nli_pid") == (s.nli_gm_min_db, s.nli_pm_min_deg, s.nli_integral_ratio)
+    for name in ("PID", "nli", ""):
+        with pytest.raises(UsageError, match=r"controller must be one of \('pid', 'nli_pid'\)"):
+            s.targets(name)
 
 
 # -- step metrics --------------------------------------------------------------------------------

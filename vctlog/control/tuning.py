@@ -167,10 +167,17 @@ class TuningSettings:
         -------
         (float, float, float)
             Least gain margin (dB), least phase margin (deg), ``ω_c/(ki/kp)``.
+
+        Raises
+        ------
+        vctlog.UsageError
+            For a name not in :data:`CONTROLLERS` (``"PID"`` too: no design is a default).
         """
         if controller == "pid":
             return self.pid_gm_min_db, self.pid_pm_min_deg, self.pid_integral_ratio
-        return self.nli_gm_min_db, self.nli_pm_min_deg, self.nli_integral_ratio
+        if controller == "nli_pid":
+            return self.nli_gm_min_db, self.nli_pm_min_deg, self.nli_integral_ratio
+        raise UsageError(f"controller must be one of {CONTROLLERS}, not {controller!r}")
 
     def loop_delay_s(self, model: ActuatorModel) -> float:
         """The loop's delay (s) on ``model``: its transport delay, half a tick of hold, and the
