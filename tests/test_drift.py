@@ -9,7 +9,8 @@ import polars as pl
 import pytest
 
 from vctlog.control.truth_model import physics_model
-from vctlog.identify.drift import CHARTED, detect_drift
+from vctlog.errors import UsageError
+from vctlog.identify.drift import CHARTED, DriftSettings, detect_drift
 from vctlog.sim.physics import EXHAUST, INLET
 
 WINDOW_S, HOP_S = 100.0, 50.0
@@ -108,3 +109,25 @@ def test_recordings_without_an_engine_id_match_their_own_reference_quietly(truth
     assert not charted["drift_alarm"].any()
     # against E2's null alone, 0.03 away, the same night alarms: the match above was the null engine's
     assert detect_drift(hot, reference.filter(pl.col("engine_id") == "E2"))["drift_alarm"].any()
+
+
+@pytest.mark.parametrize(("kwargs", "problem"), [
+    ({"ewma_lambda": 5.0}, "ewma_lambda"),
+    ({"ewma_lambda": 0.0}, "ewma_lambda"),
+    ({"ewma_lambda": float("nan")}, "ewma_lambda"),
+    ({"limit": -1.0}, "limit"),
+    ({"limit": float("inf")}, "limit"),
+    ({"baseline_windows": 0}, "baseline_windows"),
+    ({"relative_floor": -0.1}, "relative_floor"),
+    ({"parameters": ("u0", "U_HI")}, "U_HI"),
+    ({"absolute_floor": (("uo", 0.003),)}, "uo"),
+    ({"absolute_floor": (("u0", -0.003),)}, "absolute_floor"),
+])
+def test_settings_out_of_range_are_refused_when_built(kwargs, problem):
+    with pytest.raises(UsageError, match=problem):
+        DriftSettings(**kwargs)
+
+
+def test_settings_at_the_ends_of_their_ranges_are_taken():
+    DriftSettings(ewma_lambda=1.0, baseline_windows=1, relative_floor=0.0, parameters=("td_s",),
+                  absolute_floor=(("td_s", 0.0),))

@@ -33,11 +33,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 import polars as pl
 
+from vctlog.errors import UsageError
 from vctlog.identify.status import FitStatus
-from vctlog.model import CONTINUOUS_PARAMETERS
+from vctlog.model import CONTINUOUS_PARAMETERS, PARAMETERS
 
 CHARTED = CONTINUOUS_PARAMETERS
 """Charted by default: every parameter but the delay, whose whole ticks an EWMA cannot chart."""
@@ -49,7 +52,8 @@ class DriftSettings:
 
     How :func:`detect_drift` charts each window's parameters against a reference at matching
     oil temperature (the module docstring gives the chart; ``docs/design.md`` how the defaults
-    were calibrated). Pass them as :attr:`IdentifySettings.drift`.
+    were calibrated). Pass them as :attr:`IdentifySettings.drift`. The constructor raises
+    :class:`vctlog.UsageError` for a value out of range or a name that is no parameter.
 
     Parameters
     ----------
@@ -59,9 +63,9 @@ class DriftSettings:
         Ok windows that form the reference when the caller passes none, and the number of
         reference windows nearest in oil temperature each window is compared with.
     ewma_lambda : float, default 0.25
-        EWMA weight λ of the newest window (0–1).
+        EWMA weight λ of the newest window (0 < λ ≤ 1).
     limit : float, default 4.0
-        Alarm limit ``h``, in σ of the EWMA (σ_E).
+        Alarm limit ``h``, in σ of the EWMA (σ_E, > 0).
     absolute_floor : tuple of (str, float), default u0 0.003, u_lo and u_hi 0.01, M 0.002
         Per-parameter σ floors in the parameter's unit (duty for ``u0`` and the limits, s
         for ``M``).
@@ -87,6 +91,26 @@ class DriftSettings:
     absolute_floor: tuple[tuple[str, float], ...] = (("u0", 0.003), ("u_lo", 0.01), ("u_hi", 0.01),
                                                      ("M", 0.002))
     relative_floor: float = 0.08
+
+    def __post_init__(self) -> None:
+        # The chart looks each name up as a fits-table column (and its ``_std``): a typo would
+        # fail only when the first chart runs, a floor's typo never.
+        for what, names in (("parameters", self.parameters),
+                            ("absolute_floor", [name for name, _ in self.absolute_floor])):
+            unknown = [n for n in names if n not in PARAMETERS]
+            if unknown:
+                raise UsageError(f"drift {what}: {', '.join(map(repr, unknown))} not among the "
+                                 f"parameters {', '.join(PARAMETERS)}")
+        if self.baseline_windows < 1:
+            raise UsageError("drift baseline_windows must be >= 1 (the reference needs a window)")
+        # λ = 0 never moves the EWMA off 0 and gives σ_E = 0, which the limit is a multiple of.
+        if not 0.0 < self.ewma_lambda <= 1.0:
+            raise UsageError(f"drift ewma_lambda must lie in (0, 1], not {self.ewma_lambda}")
+        if not (math.isfinite(self.limit) and self.limit > 0.0):
+            raise UsageError(f"drift limit must be a positive finite number of σ_E, not {self.limit}")
+        floors = [self.relative_floor, *(value for _, value in self.absolute_floor)]
+        if not all(math.isfinite(v) and v >= 0.0 for v in floors):
+            raise UsageError("drift relative_floor and absolute_floor values must be finite and >= 0")
 
     def floor(self, name: str, ref: dict[str, float]) -> float:
         """σ floor of parameter ``name`` given the reference values ``ref``.
