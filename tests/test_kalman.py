@@ -32,6 +32,7 @@ from vctlog.estimate.noise import (
     quantisation_step,
 )
 from vctlog.estimate.stops import detect_end_stops
+from vctlog.errors import UsageError
 from vctlog.sim import SimConfig, simulate
 
 FINE_DT = 1e-4
@@ -481,8 +482,21 @@ def test_bad_inputs_are_refused():
         estimate_cam(t[::-1], np.zeros(10), t)
     with pytest.raises(ValueError, match="valid readings"):
         estimate_cam(t, np.full(10, np.nan), t)
-    with pytest.raises(ValueError, match="model"):
+    with pytest.raises(UsageError, match="model"):
         KalmanSettings(model="xyz")
+
+
+@pytest.mark.parametrize(("kwargs", "problem"), [
+    ({"sensor_std_deg": -0.1}, "sensor_std_deg"),
+    ({"quant_deg": float("nan")}, "quant_deg"),
+    ({"process_noise": 0.0}, "process_noise"),
+    ({"gap_s": 0.0}, "gap_s"),
+    ({"stop_min_events": 1}, "stop_min_events"),
+    ({"end_stop_levels_deg": (60.0, 0.0)}, "end_stop_levels_deg"),
+])
+def test_settings_out_of_range_are_usage_errors_like_the_other_settings(kwargs, problem):
+    with pytest.raises(UsageError, match=problem):
+        KalmanSettings(**kwargs)
 
 
 def test_readings_that_never_change_still_give_an_estimate():

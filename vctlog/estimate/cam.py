@@ -40,6 +40,7 @@ from vctlog.estimate.noise import (
     sensor_noise_std,
 )
 from vctlog.estimate.stops import detect_end_stops
+from vctlog.errors import UsageError
 
 PRIOR_DERIVATIVE_STD = (500.0, 1.0e4)
 """Prior std of velocity (deg/s) and acceleration (deg/s²) at the first reading: wider than
@@ -68,8 +69,8 @@ class KalmanSettings:
     position and velocity on the 10 ms ticks (:func:`vctlog.estimate_channels`). The defaults
     take every noise setting from the recording itself, by the rule in
     :mod:`vctlog.estimate.noise`; settings taken from the data come from the whole recording,
-    for the filter as for the smoother. The constructor raises ValueError for a value out of
-    range.
+    for the filter as for the smoother. The constructor raises :class:`vctlog.UsageError` for
+    a value out of range.
 
     Parameters
     ----------
@@ -123,21 +124,21 @@ class KalmanSettings:
 
     def __post_init__(self):
         if self.model not in STATE_DIM:
-            raise ValueError(f"model must be one of {sorted(STATE_DIM)}, got {self.model!r}")
+            raise UsageError(f"kalman model must be one of {sorted(STATE_DIM)}, got {self.model!r}")
         for name in ("sensor_std_deg", "quant_deg"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} must be finite and ≥ 0, got {value}")
+                raise UsageError(f"kalman {name} must be finite and ≥ 0, got {value}")
         if self.process_noise is not None and not (math.isfinite(self.process_noise) and self.process_noise > 0):
-            raise ValueError(f"process_noise must be finite and > 0, got {self.process_noise}")
+            raise UsageError(f"kalman process_noise must be finite and > 0, got {self.process_noise}")
         if not self.gap_s > 0:
-            raise ValueError(f"gap_s must be > 0, got {self.gap_s}")
+            raise UsageError(f"kalman gap_s must be > 0, got {self.gap_s}")
         if self.stop_min_events < 2:
-            raise ValueError(f"stop_min_events must be ≥ 2, got {self.stop_min_events}")
+            raise UsageError(f"kalman stop_min_events must be ≥ 2, got {self.stop_min_events}")
         if self.end_stop_levels_deg is not None:
             lo, hi = self.end_stop_levels_deg
             if not lo < hi:
-                raise ValueError(f"end_stop_levels_deg must be (low, high), got {self.end_stop_levels_deg}")
+                raise UsageError(f"kalman end_stop_levels_deg must be (low, high), got {self.end_stop_levels_deg}")
 
     @property
     def meas_var_deg2(self) -> float:
