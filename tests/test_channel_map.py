@@ -32,8 +32,9 @@ from bench_exports import (  # noqa: E402
 from vctlog.cli import main  # noqa: E402
 from vctlog.errors import BadRecording, ChannelMapError, UsageError  # noqa: E402
 from vctlog.recording import load_channel_map, read_recording, write_recording  # noqa: E402
-from vctlog.recording.channel_map import parse_channel_map  # noqa: E402
+from vctlog.recording.channel_map import ChannelMap, Identity, parse_channel_map  # noqa: E402
 from vctlog.recording.names import matching_names  # noqa: E402
+from vctlog.recording.raw import Header  # noqa: E402
 from vctlog.recording.units import UnitError, conversion, converted  # noqa: E402
 from vctlog.sim import SimConfig, simulate  # noqa: E402
 
@@ -365,6 +366,16 @@ def test_file_name_the_regex_does_not_match_is_refused(sim, tmp_path):
     assert info.value.reason == (
         "engine_id_from_filename '^(?P<engine_id>E\\\\d+)_' does not match the file name 'steps_0412'"
     )
+
+
+def test_a_map_built_in_code_without_a_file_still_refuses_with_its_own_error():
+    cell = ChannelMap(identity=Identity(engine_id_from_filename=r"^(?P<engine_id>E\d+)_"))
+    with pytest.raises(ChannelMapError) as info:
+        cell.identified(Header(), "steps_0412")
+    assert info.value.reason == (
+        "engine_id_from_filename '^(?P<engine_id>E\\\\d+)_' does not match the file name 'steps_0412'"
+    )
+    assert str(info.value).startswith("<channel map>: ")
 
 
 # ------------------------------------------------------------------------------------ CSV dialects

@@ -65,6 +65,9 @@ MAPPABLE = ("time_s",) + CRANK_CHANNELS + CTRL_CHANNELS
 
 _ID_FIELDS = ("engine_id", "bench_id")
 
+UNFILED_MAP = Path("<channel map>")
+"""What the errors of a map built in code (no :attr:`ChannelMap.path`) name instead of its file."""
+
 
 @dataclass(frozen=True)
 class CsvDialect:
@@ -216,7 +219,7 @@ class ChannelMap:
         return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
     def error(self, reason: str) -> ChannelMapError:
-        """The configuration error ``reason`` about this map (only for a map read from a file).
+        """The configuration error ``reason`` about this map.
 
         Parameters
         ----------
@@ -226,10 +229,12 @@ class ChannelMap:
         Returns
         -------
         vctlog.errors.ChannelMapError
-            A :class:`vctlog.BadRecording` and :class:`vctlog.UsageError` naming :attr:`path`.
+            A :class:`vctlog.BadRecording` and :class:`vctlog.UsageError` naming :attr:`path`,
+            or ``<channel map>`` for a map built in code without a file.
         """
-        assert self.path is not None
-        return ChannelMapError(self.path, reason)
+        # A map built in code has no file to name, but its misfit is still the map's: a
+        # ChannelMapError, so that a batch fails only the recording it met.
+        return ChannelMapError(self.path if self.path is not None else UNFILED_MAP, reason)
 
     def identified(self, header: Header, stem: str) -> tuple[Header, tuple[str, ...]]:
         """``header`` with the ids it lacks taken from the identity rules for the file ``stem``,
