@@ -21,6 +21,7 @@ from vctlog.errors import BadRecording, UsageError
 from vctlog.recording import (
     Recording,
     RecordingMeta,
+    ValidationSettings,
     find_recordings,
     read_recording,
     recording_sha256,
@@ -628,6 +629,14 @@ def test_implausible_value_is_refused(tmp_path):
     rec = with_frames(rec, ctrl=with_values(rec.ctrl, "oil_temp_c", [123], 250.0))
     err = bad_reason(write_recording(rec, tmp_path / "r", "parquet")[0])
     assert err.reason == "oil_temp_c = 250 at t=1.23 s is outside -50…200 °C"
+
+
+
+@pytest.mark.parametrize("name", ["engine_speed_rpm", "cam_deg", "duty", "map_kpa", "oil_temp_c"])
+@pytest.mark.parametrize("bounds", [(160.0, -40.0), (1.0, 1.0), (float("nan"), 1.0)])
+def test_a_plausible_range_must_run_from_low_to_high(name, bounds):
+    with pytest.raises(UsageError, match=f"validation {name} must be"):
+        ValidationSettings(**{name: bounds})
 
 
 @pytest.mark.parametrize("fmt", FORMS)

@@ -23,7 +23,7 @@ import numpy as np
 import polars as pl
 
 from vctlog import ACTUATORS
-from vctlog.errors import BadRecording
+from vctlog.errors import BadRecording, UsageError
 from vctlog.recording.channel_map import (
     MAPPABLE,
     NO_MAP,
@@ -48,7 +48,8 @@ class ValidationSettings:
     limits, and a recording outside them is refused with :class:`vctlog.BadRecording` rather
     than passed on. The defaults suit a passenger-car engine on a bench; widen a limit for an
     engine that really goes beyond it. Pass them to :func:`vctlog.read_recording` or
-    :func:`vctlog.recording_from_frames` (``validation=``).
+    :func:`vctlog.recording_from_frames` (``validation=``). The constructor raises
+    :class:`vctlog.UsageError` for a range whose low end is not below its high end.
 
     Parameters
     ----------
@@ -97,6 +98,14 @@ class ValidationSettings:
     duty: tuple[float, float] = (0.0, 1.0)
     map_kpa: tuple[float, float] = (0.0, 400.0)
     oil_temp_c: tuple[float, float] = (-50.0, 200.0)
+
+    def __post_init__(self) -> None:
+        # A range the wrong way round (or of one value) would refuse every recording as corrupt,
+        # each naming the file rather than the setting at fault.
+        for name in ("engine_speed_rpm", "cam_deg", "duty", "map_kpa", "oil_temp_c"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise UsageError(f"validation {name} must be (low, high) with low < high, got ({lo:g}, {hi:g})")
 
     def range_of(self, channel: str) -> tuple[tuple[float, float], str] | None:
         """(lo, hi) and unit text for a channel's plausible values; None for crank_deg.
