@@ -364,6 +364,13 @@ def test_targets_refuse_a_controller_they_do_not_know():
             s.targets(name)
 
 
+@pytest.mark.parametrize("field", ["pid_gm_min_db", "nli_gm_min_db"])
+@pytest.mark.parametrize("value", [0.0, -3.0, float("nan"), float("inf")])
+def test_gain_margins_must_be_positive_finite_decibels(field, value):
+    with pytest.raises(UsageError, match="tuning gain margins"):
+        TuningSettings(**{field: value})
+
+
 # -- step metrics --------------------------------------------------------------------------------
 
 def test_step_metrics_on_a_hand_made_upward_response_from_a_non_zero_start():

@@ -85,7 +85,7 @@ class TuningSettings:
     Parameters
     ----------
     pid_gm_min_db, pid_pm_min_deg : float, default 3.35, 34.9
-        Least gain margin (dB) and phase margin (deg) of the linear PID.
+        Least gain margin (dB, > 0) and phase margin (deg, > 0) of the linear PID.
     nli_gm_min_db, nli_pm_min_deg : float, default 8.0, 49.0
         The same for the NLI-PID.
     u_op : float, optional
@@ -140,6 +140,9 @@ class TuningSettings:
     T: float = T_CTRL
 
     def __post_init__(self) -> None:
+        # 0 dB or less admits a loop at or past instability; an infinite margin admits no gain.
+        if not all(math.isfinite(g) and g > 0.0 for g in (self.pid_gm_min_db, self.nli_gm_min_db)):
+            raise UsageError("tuning gain margins must be positive, finite decibels")
         if not (self.pid_pm_min_deg > 0.0 and self.nli_pm_min_deg > 0.0):
             raise UsageError("tuning phase margins must be positive degrees")
         if not (self.pid_integral_ratio > 1.0 and self.nli_integral_ratio > 1.0):
