@@ -45,6 +45,20 @@ def test_slope_matches_finite_differences_and_is_zero_when_clipped():
     assert F.slope(0.47) == 250.0  # right derivative at the null
 
 
+
+def test_slope_at_a_null_on_a_limit_is_that_of_the_branch_the_map_has():
+    h = 1e-7
+    # null at the upper limit: flat above it, so the slope there is the lower branch's b1
+    top = StaticMap(0.85, 250.0, 900.0, 220.0, -700.0, 0.15, 0.85)
+    assert top.slope(0.85) == 220.0 and top.slope(np.array([0.85, 0.9])).tolist() == [220.0, 0.0]
+    assert top.slope(0.85) == pytest.approx((top(0.85) - top(0.85 - h)) / h, rel=1e-5)
+    assert ActuatorModel(top, M=0.05, td_steps=3).linearise(0.85).gain == 220.0
+    # null at the lower limit: the upper branch's a1, as at any null
+    bottom = StaticMap(0.15, 250.0, 900.0, 220.0, -700.0, 0.15, 0.85)
+    assert bottom.slope(0.15) == 250.0 and bottom.slope(np.array([0.1, 0.15])).tolist() == [0.0, 250.0]
+    assert bottom.slope(0.15) == pytest.approx((bottom(0.15 + h) - bottom(0.15)) / h, rel=1e-5)
+
+
 def test_inverse_both_branches_clips_and_survives_a_flat_null():
     v = np.linspace(F(0.15), F(0.85), 501)
     assert F(F.inverse(v)) == pytest.approx(v, abs=1e-9)

@@ -261,7 +261,10 @@ class StaticMap:
     def slope(self, u: np.ndarray | float) -> np.ndarray | float:
         """df/du (deg/s per unit duty): the branch slope on ``[u_lo, u_hi]``, 0 outside.
 
-        At ``u0`` itself the upper branch's slope ``a1`` is returned (right derivative).
+        At ``u0`` itself the upper branch's slope ``a1`` is returned (right derivative), unless
+        that branch has no width (``u0 == u_hi``, the map flat above the null): then the lower
+        branch's ``b1``. At the limits, as at such a null, the slope is the one inside
+        ``[u_lo, u_hi]``.
 
         Parameters
         ----------
@@ -283,7 +286,8 @@ class StaticMap:
         u = np.asarray(u, dtype=float)
         d = u - self.u0
         inside = (u >= self.u_lo) & (u <= self.u_hi)
-        s = np.where(d >= 0.0, self.a1 + 2.0 * self.a2 * d, self.b1 + 2.0 * self.b2 * d)
+        upper = d >= 0.0 if self.u_hi > self.u0 else d > 0.0
+        s = np.where(upper, self.a1 + 2.0 * self.a2 * d, self.b1 + 2.0 * self.b2 * d)
         out = np.where(inside, s, 0.0)
         return out if out.ndim else float(out)
 
