@@ -6,16 +6,18 @@ Floors per draw: the identified model's dead time within one sample of the physi
 delay (both measured by the same step-response fit), the null within 0.005 of the true null,
 the truth fit (free-run velocity against the true velocity, last 20 %) ≥ 80 %. The map error
 (RMS of identified − true map over the applied duty, % of its range) is reported alongside
-(``pytest -s`` prints the table). Measured over seeds 0–19: every draw's dead time within
-0.83 samples (seed 0 was −1.10 before a stalled delay fit was retried); the null within
-0.0024 except seed 6 (inlet, map flat at the null: −0.0059, the loop's own rest duty scatters
-by ±0.0038 there and the true null itself ranges over 0.010 within the window); truth fit
-81–90 % except seed 3 (exhaust, underlapped spool: 69.8 %; a model (7)–(9) built on the true
-static map, with the delay and M that maximise the truth fit itself, reaches 77.9 %); map error
-0.9–4.5 %. Seeds 20–39 (not asserted): dead time within 0.84 samples, null within 0.0047
-(0.0111 before the rest duty entered it), truth fit 76–93 % with seeds 26, 32 and 38 below
-80 % (seed 38 from 83.9 %: with its null held the readings' cost found a lower optimum, at one
-sample more and M 4.7 ms, that runs worse against the truth).
+(``pytest -s`` prints the table). The controllers are designed on the identified model and
+run on the draw's own phaser: the NLI-PID's mean 2 % settling on ±40° steps at most 0.6× the
+linear PID's, and its ±10° overshoot below the PID's, on every draw.
+
+Measured over seeds 0–19 (17 keep the velocity fit, the readings fit predicting the validation
+velocity worse): dead time within 0.89 samples, null within 0.0030, truth fit 84.0–90.9 %, map
+error 0.7–3.1 %, NLI/PID settling 0.25–0.44 (0 on seeds 6 and 16, whose PID never stays in the
+2 % band), ±10° overshoot PID 13.9–32.4 % against NLI 7.6–16.0 %. Seeds 20–39 (not asserted):
+every draw within the identification floors (dead time within 0.84 samples, null within
+0.0046, truth fit 80.6–92.8 %); the settling ratio above 0.6 on seed 20 (0.80, an
+underlapped inlet) and the NLI overshooting more on
+seeds 24 and 33 (17.7 % against 16.8 %, 14.5 % against 10.6 %).
 """
 
 from dataclasses import replace
