@@ -94,8 +94,8 @@ def engine_frame(rng: np.random.Generator, n: int) -> pl.DataFrame:
     ).with_columns(pl.col("engine_speed_rpm").fill_nan(None))
 
 
-def crank_frame(rng: np.random.Generator, actuators: tuple[str, ...]) -> pl.DataFrame:
-    t = np.cumsum(rng.uniform(0.015, 0.025, int(DURATION_S / 0.02) - 5))  # irregular in time
+def crank_frame(rng: np.random.Generator, actuators: tuple[str, ...], duration_s: float = DURATION_S) -> pl.DataFrame:
+    t = np.cumsum(rng.uniform(0.015, 0.025, int(duration_s / 0.02) - 5))  # irregular in time
     frame = {
         "t_s": t,
         "crank_deg": np.arange(t.size) * 180.0,
@@ -108,13 +108,13 @@ def crank_frame(rng: np.random.Generator, actuators: tuple[str, ...]) -> pl.Data
     return pl.DataFrame(frame).fill_nan(None)
 
 
-def synthetic(seed: int, actuators: tuple[str, ...], extras: bool = False):
+def synthetic(seed: int, actuators: tuple[str, ...], extras: bool = False, duration_s: float = DURATION_S):
     rng = np.random.default_rng(seed)
-    n = round(DURATION_S * 100)
+    n = round(duration_s * 100)
     return (
         {a: actuator_frame(rng, n, extras) for a in actuators},
         engine_frame(rng, n),
-        crank_frame(rng, actuators),
+        crank_frame(rng, actuators, duration_s),
     )
 
 
@@ -172,6 +172,20 @@ def test_read_back_equals_what_was_written(both):
     assert back.actuators["inlet"]["position_deg"].head(len(AWKWARD)).to_list() == AWKWARD
     # -0.0 == 0.0 for ==; the sign must survive too
     assert np.signbit(back.actuators["inlet"]["position_deg"].to_numpy()[AWKWARD.index(-0.0)])
+
+
+@pytest.mark.parametrize("span", [(0.0, 0.5), (3.3, 17.01), (None, 9.0), (12.0, None), (40.0, 50.0)])
+def test_a_stretch_reads_back_the_whole_files_rows_in_it(tmp_path_factory, span):
+    """Across chunk seams (the file has several chunks) and at the ends of the recording."""
+    path = written(tmp_path_factory.mktemp("long"), *synthetic(3, ("inlet", "exhaust"), extras=True, duration_s=45.0))
+    assert len(_summary(path).chunk_indexes) > 3
+    whole, part = read_channels(path), read_channels(path, start_s=span[0], end_s=span[1])
+    lo, hi = (-np.inf if span[0] is None else span[0]), (np.inf if span[1] is None else span[1])
+    for get in (lambda c: c.actuators["inlet"], lambda c: c.actuators["exhaust"], lambda c: c.engine,
+                lambda c: c.crank):
+        expected = get(whole).filter((pl.col("t_s") >= lo) & (pl.col("t_s") < hi))
+        assert_frame_equal(get(part), expected, check_exact=True)
+    assert part.metadata == whole.metadata and part.start_ns == whole.start_ns
 
 
 def test_one_actuator_recording(inlet_only):

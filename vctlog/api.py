@@ -307,13 +307,17 @@ def estimate_channels(recording: Recording, settings: KalmanSettings | None = No
     return channel_frames(recording, _settings(KalmanSettings, settings, kwargs))
 
 
-def read_channels(path: str | Path) -> Channels:
-    """Read a ``channels.mcap`` that ``vctlog ingest`` or the nightly wrote.
+def read_channels(path: str | Path, *, start_s: float | None = None, end_s: float | None = None) -> Channels:
+    """Read a ``channels.mcap`` that ``vctlog ingest`` or the nightly wrote, whole or a stretch.
 
     Parameters
     ----------
     path : str or Path
         The ``channels.mcap`` file, or the folder holding it.
+    start_s, end_s : float, optional
+        Only the messages with ``start_s <= t_s < end_s`` (s since the recording's start;
+        None: open). Only the file's chunks that hold the stretch are read, so that memory
+        follows the stretch, not the file.
 
     Returns
     -------
@@ -331,12 +335,14 @@ def read_channels(path: str | Path) -> Channels:
     ...                    crank=ch.crank, metadata=ch.metadata, start_ns=ch.start_ns)
     >>> list(vctlog.read_channels(folder).actuators)
     ['inlet']
+    >>> vctlog.read_channels(folder, start_s=2.0, end_s=3.0).actuators["inlet"]["t_s"].min()
+    2.0
     """
     from vctlog.channels import read_channels as _read
     from vctlog.ingest import CHANNELS_FILE
 
     path = Path(path)
-    return _read(path / CHANNELS_FILE if path.is_dir() else path)
+    return _read(path / CHANNELS_FILE if path.is_dir() else path, start_s=start_s, end_s=end_s)
 
 
 # -- identification -----------------------------------------------------------------------------

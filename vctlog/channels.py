@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from functools import cache
 from pathlib import Path
-from typing import Literal
+from typing import BinaryIO, Literal
 
 import foxglove
 import numba
@@ -450,21 +450,28 @@ class _Unreadable(Exception):
     """Why a channels file cannot be read (turned into BadRecording with its path)."""
 
 
-def read_channels(path: Path) -> Channels:
-    """Read a channels file written by :func:`write_channels`.
+def read_channels(path: Path, *, start_s: float | None = None, end_s: float | None = None) -> Channels:
+    """Read a channels file written by :func:`write_channels`, whole or a stretch of it.
+
+    ``start_s``/``end_s`` (s since the recording's start, None: open): only the messages with
+    ``start_s <= t_s < end_s``, found through the chunk indexes, so that reading a stretch
+    touches only the chunks that hold it and memory follows the stretch, not the file.
 
     Every CRC is checked (chunks, data section, summary section): a corrupt, truncated or
     foreign file raises :class:`~vctlog.errors.BadRecording` naming it.
     """
     path = Path(path)
     try:
-        buf = path.read_bytes()
+        f = path.open("rb")
     except OSError as e:
         raise BadRecording(path, f"cannot read the channels file: {e.strerror or e}") from e
     try:
-        return _decoded(buf)
+        with f:
+            return _decoded(f, start_s, end_s)
     except _Unreadable as e:
         raise BadRecording(path, str(e)) from None
+    except OSError as e:
+        raise BadRecording(path, f"cannot read the channels file: {e.strerror or e}") from e
     except (
         McapError,
         ValueError,
@@ -477,9 +484,9 @@ def read_channels(path: Path) -> Channels:
         raise BadRecording(path, f"corrupt channels file ({type(e).__name__}: {e})") from e
 
 
-def _decoded(buf: bytes) -> Channels:
-    _check_section_crcs(buf)
-    reader = make_reader(io.BytesIO(buf), validate_crcs=True)
+def _decoded(f: BinaryIO, start_s: float | None, end_s: float | None) -> Channels:
+    _check_section_crcs(f)
+    reader = make_reader(f, validate_crcs=True)
     summary = reader.get_summary()
     if summary is None or summary.statistics is None:
         raise _Unreadable("not a channels file: no summary section with statistics")
@@ -488,11 +495,17 @@ def _decoded(buf: bytes) -> Channels:
         raise _Unreadable(f"not a channels file: no {METADATA_NAME!r} metadata record")
     if "start_ns" not in record:
         raise _Unreadable(f"not a channels file: its {METADATA_NAME!r} metadata record has no start_ns")
+    start_ns = int(record["start_ns"])
     topics = _known_channels(summary)
-    payloads = _message_payloads(buf, summary, set(topics))
+    whole = start_s is None and end_s is None
+    span = (-np.inf if start_s is None else start_s, np.inf if end_s is None else end_s)
+    parts = _message_frames(f, summary, topics, start_ns, span)
     frames: dict[str, pl.DataFrame] = {}
     for channel_id, topic in topics.items():
-        frames[topic] = _frame(topic, payloads[channel_id])
+        frames[topic] = _joined(topic, parts[channel_id])
+        if not whole:
+            frames[topic] = frames[topic].filter((pl.col("t_s") >= span[0]) & (pl.col("t_s") < span[1]))
+            continue
         expected = summary.statistics.channel_message_counts.get(channel_id, 0)
         if frames[topic].height != expected:
             raise _Unreadable(
@@ -504,11 +517,23 @@ def _decoded(buf: bytes) -> Channels:
         engine=frames.get(TOPIC_ENGINE, _empty(TOPIC_ENGINE)),
         crank=frames.get(TOPIC_CRANK, _empty(TOPIC_CRANK)),
         metadata=dict(record),
-        start_ns=int(record["start_ns"]),
+        start_ns=start_ns,
     )
 
 
-def _check_section_crcs(buf: bytes) -> None:
+_CRC_BLOCK = 1 << 23
+"""Bytes read at a time while checking the section CRCs."""
+
+
+def _crc32(f: BinaryIO, start: int, stop: int) -> int:
+    crc = 0
+    f.seek(start)
+    for at in range(start, stop, _CRC_BLOCK):
+        crc = zlib.crc32(f.read(min(_CRC_BLOCK, stop - at)), crc)
+    return crc
+
+
+def _check_section_crcs(f: BinaryIO) -> None:
     """Check the footer, the summary CRC and the data section CRC.
 
     The mcap reader that seeks (the only fast one) checks chunk CRCs but neither of these, and
@@ -516,25 +541,28 @@ def _check_section_crcs(buf: bytes) -> None:
     cover the chunk indexes that the fast read relies on.
     """
     truncated = _Unreadable("truncated or not an MCAP file (no footer at its end)")
-    if len(buf) < 2 * MAGIC_SIZE + FOOTER_SIZE:
+    size = f.seek(0, io.SEEK_END)
+    if size < 2 * MAGIC_SIZE + FOOTER_SIZE:
         raise truncated
-    tail = ReadDataStream(io.BytesIO(buf[-(FOOTER_SIZE + MAGIC_SIZE) :]))
+    f.seek(size - (FOOTER_SIZE + MAGIC_SIZE))
+    tail = ReadDataStream(io.BytesIO(f.read(FOOTER_SIZE + MAGIC_SIZE)))
     if tail.read1() != Opcode.FOOTER:
         raise truncated
     tail.read8()
     footer = Footer.read(tail)
     read_magic(tail)
     start = footer.summary_start
-    if start == 0 or start > len(buf) - FOOTER_SIZE - MAGIC_SIZE or start < _DATA_END_SIZE:
+    if start == 0 or start > size - FOOTER_SIZE - MAGIC_SIZE or start < _DATA_END_SIZE:
         raise _Unreadable("not a channels file: no summary section")
-    view = memoryview(buf)
-    if footer.summary_crc and zlib.crc32(view[start : -(MAGIC_SIZE + 4)]) != footer.summary_crc:
+    if footer.summary_crc and _crc32(f, start, size - (MAGIC_SIZE + 4)) != footer.summary_crc:
         raise _Unreadable("corrupt channels file: summary section CRC mismatch")
-    opcode, length, data_crc = struct.unpack_from("<BQI", buf, start - _DATA_END_SIZE)
+    f.seek(start - _DATA_END_SIZE)
+    opcode, length, data_crc = struct.unpack("<BQI", f.read(_DATA_END_SIZE))
     if opcode != Opcode.DATA_END or length != 4:
         raise _Unreadable("corrupt channels file: no data-end record before the summary section")
-    if data_crc and zlib.crc32(view[: start - _DATA_END_SIZE]) != data_crc:
+    if data_crc and _crc32(f, 0, start - _DATA_END_SIZE) != data_crc:
         raise _Unreadable("corrupt channels file: data section CRC mismatch")
+    f.seek(0)
 
 
 def _known_channels(summary: Summary) -> dict[int, str]:
@@ -566,19 +594,25 @@ def _known_channels(summary: Summary) -> dict[int, str]:
     return topics
 
 
-def _message_payloads(buf: bytes, summary: Summary, channel_ids: set[int]) -> dict[int, list[bytes]]:
-    """The data of every message on ``channel_ids``, in file order.
+def _message_frames(f: BinaryIO, summary: Summary, topics: Mapping[int, str], start_ns: int,
+                    span: tuple[float, float]) -> dict[int, list[pl.DataFrame]]:
+    """The messages on ``topics``' channels, one frame per chunk each, in file order, from the
+    chunks whose time span meets ``span`` (s since the start; the chunk's own bounds included).
 
-    Each chunk (found through the chunk indexes) is decompressed, its CRC checked, and its
+    Each chunk (found through the chunk indexes) is read, decompressed, its CRC checked, and its
     records walked by a compiled loop: the files carry no message indexes (they would be a
     third of a compressed file), and the mcap reader builds a Python object per record, ~10 µs a
-    message.
+    message. A chunk's messages are parsed at once and dropped, so that the raw JSON of the
+    whole file is never held.
     """
-    payloads: dict[int, list[bytes]] = {c: [] for c in channel_ids}
-    stream = io.BytesIO(buf)
+    parts: dict[int, list[pl.DataFrame]] = {c: [] for c in topics}
+    lo = -np.inf if not np.isfinite(span[0]) else start_ns + span[0] * 1e9
+    hi = np.inf if not np.isfinite(span[1]) else start_ns + span[1] * 1e9
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        stream.seek(index.chunk_start_offset)
-        records = ReadDataStream(stream)
+        if index.message_end_time < lo or index.message_start_time >= hi:
+            continue
+        f.seek(index.chunk_start_offset)
+        records = ReadDataStream(f)
         if records.read1() != Opcode.CHUNK:
             raise _Unreadable(f"corrupt channels file: no chunk at offset {index.chunk_start_offset}")
         records.read8()
@@ -589,12 +623,11 @@ def _message_payloads(buf: bytes, summary: Summary, channel_ids: set[int]) -> di
             raise _Unreadable(
                 f"corrupt channels file: a record overruns the chunk at offset {index.chunk_start_offset}"
             )
-        for channel_id in channel_ids & set(np.unique(channel).tolist()):
+        for channel_id in set(topics) & set(np.unique(channel).tolist()):
             mine = channel == channel_id
-            payloads[channel_id].extend(
-                raw[s:e] for s, e in zip(start[mine].tolist(), end[mine].tolist(), strict=True)
-            )
-    return payloads
+            lines = b"\n".join(raw[s:e] for s, e in zip(start[mine].tolist(), end[mine].tolist(), strict=True))
+            parts[channel_id].append(_frame(topics[channel_id], lines))
+    return parts
 
 
 @numba.njit(cache=True)
@@ -624,15 +657,23 @@ def _chunk_messages(raw, message_opcode, message_head):
     return channel[:k], start[:k], end[:k], pos == n
 
 
-def _frame(topic: str, payloads: list[bytes]) -> pl.DataFrame:
-    """The messages' fields as a frame, with the columns the writer wrote (its first message's keys)."""
+def _frame(topic: str, lines: bytes) -> pl.DataFrame:
+    """One chunk's messages of ``topic`` (newline-separated JSON) as a frame, with the columns
+    the writer wrote (its first message's keys)."""
     schema = message_schema(SCHEMA_FILES[topic])
-    if not payloads:
-        return _empty(topic)
-    keys = list(json.loads(payloads[0]))
+    keys = list(json.loads(lines[: lines.find(b"\n")] if b"\n" in lines else lines))
     if any(k not in schema.polars_schema for k in keys) or any(k not in keys for k in schema.required):
         raise _Unreadable(f"not a channels file: {topic} messages do not have the fields of {schema.name}")
-    return pl.read_ndjson(b"\n".join(payloads), schema=schema.polars_schema).select(keys)
+    return pl.read_ndjson(lines, schema=schema.polars_schema).select(keys)
+
+
+def _joined(topic: str, parts: list[pl.DataFrame]) -> pl.DataFrame:
+    """A topic's chunk frames as one (all chunks of a file carry the same fields)."""
+    if not parts:
+        return _empty(topic)
+    if any(p.columns != parts[0].columns for p in parts):
+        raise _Unreadable(f"not a channels file: {topic} messages change their fields within the file")
+    return pl.concat(parts, rechunk=False)
 
 
 def _empty(topic: str) -> pl.DataFrame:
