@@ -1,13 +1,17 @@
-"""Ingest against the recording's length: peak RSS, channels.mcap bytes per hour, real-time factor.
+"""Every stage against the recording's length: peak RSS, bytes per hour of each output, real-time factor.
 
-Each case is simulated (simplified plant, Parquet) and ingested in a subprocess of its own, so
-that each peak RSS is that of ingest alone (imports included). Figures are printed as ratios
-against the 30 min case of the same run, never asserted. ``--long`` adds a 24 h recording.
-``--baseline REV`` also ingests every recording with the package as it was at the git revision
-REV, and prints this code's figures over that one's, start-up included (``vctlog --help``, and
-the import of ingest, which a worker pays before its first recording).
+Each case is simulated (simplified plant, Parquet) and then put through ``vctlog ingest``,
+``identify``, ``replay`` and ``rerun``, each stage in a process of its own, so that each peak RSS
+is that stage's alone (imports included) and each wall time includes the stage's start-up, as a
+command pays it. Figures are printed as ratios against the shortest case of the same run, never
+asserted: peak RSS per stage, each output's bytes per recorded hour and over the input's, and the
+real-time factor of the four commands together. ``--long`` adds an 8 h and a 24 h recording.
+``--stages ingest`` measures ingest alone. ``--baseline REV`` also runs every recording with the
+package as it was at the git revision REV, and prints this code's figures over that one's,
+start-up included (``vctlog --help``, and the import of ingest, which a worker pays before its
+first recording).
 
-    PYTHONPATH=. python benchmarks/bench_scale.py [--long] [--baseline REV]
+    PYTHONPATH=. python benchmarks/bench_scale.py [--long] [--durations S ...] [--baseline REV]
 """
 
 from __future__ import annotations
@@ -34,15 +38,19 @@ write_simulation(simulate(SimConfig(duration_s=float(sys.argv[1]), seed=1, plant
                  Path(sys.argv[2]), "parquet")
 """
 
-_INGEST = """
+_STAGE = """
 import json, resource, sys, time
-from pathlib import Path
-from vctlog.ingest import ingest
+from vctlog.cli import main
 t0 = time.perf_counter()
-out = ingest(Path(sys.argv[1]), Path(sys.argv[2]))
-print(json.dumps({"wall_s": time.perf_counter() - t0, "mcap_bytes": out.stat().st_size,
+status = main(sys.argv[1:])
+print(json.dumps({"status": status, "wall_s": time.perf_counter() - t0,
                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
+
+STAGES = ("ingest", "identify", "replay", "rerun")
+OUTPUTS = {"channels.mcap": "mcap", "fits.parquet": "fits", "replay.parquet": "replay",
+           "replay_traces.parquet": "traces", ".rrd": "rrd"}
+"""Output file (or suffix) → its short name in the table."""
 
 
 _IMPORT = """
@@ -89,40 +97,73 @@ def simulated(duration_s: float, folder: Path) -> Path:
     return stem
 
 
-def measure(duration_s: float, stem: Path, package: Path = _REPO) -> dict[str, float]:
+def _stage_args(stage: str, stem: Path, out: Path) -> list[str]:
+    return ["ingest", str(stem), "--out", str(out), "--quiet"] if stage == "ingest" else [stage, str(out), "--quiet"]
+
+
+def _output_bytes(out: Path) -> dict[str, int]:
+    sizes = {}
+    for f in out.iterdir():
+        key = next((name for pattern, name in OUTPUTS.items() if f.name == pattern or f.name.endswith(pattern)), None)
+        if key is not None:
+            sizes[key] = f.stat().st_size
+    return sizes
+
+
+def measure(duration_s: float, stem: Path, stages: tuple[str, ...], package: Path = _REPO) -> dict:
     inputs = sum(p.stat().st_size for p in stem.parent.glob(f"{stem.name}.c*.parquet"))
     out = stem.parent / f"out_{int(duration_s)}_{package.name}"
-    figures = json.loads(_run(_INGEST, str(stem), str(out), package=package))
-    (out / "channels.mcap").unlink()
+    per_stage = {}
+    for stage in stages:
+        figures = json.loads(_run(_STAGE, *_stage_args(stage, stem, out), package=package))
+        if figures["status"] != 0:
+            raise SystemExit(f"bench_scale: {stage} exited with {figures['status']} on {stem}")
+        per_stage[stage] = figures
+    sizes = _output_bytes(out)
+    for f in out.iterdir():
+        f.unlink()
+    out.rmdir()
     hours = duration_s / 3600.0
+    wall = sum(f["wall_s"] for f in per_stage.values())
     return {
-        **figures,
+        "stages": per_stage,
         "input_bytes": inputs,
-        "mcap_mb_per_h": figures["mcap_bytes"] / 1e6 / hours,
-        "mcap_over_input": figures["mcap_bytes"] / inputs,
-        "real_time_factor": duration_s / figures["wall_s"],
+        "mb_per_h": {k: v / 1e6 / hours for k, v in sizes.items()},
+        "over_input": {k: v / inputs for k, v in sizes.items()},
+        "all_over_input": sum(sizes.values()) / inputs,
+        "wall_s": wall,
+        "real_time_factor": duration_s / wall,
+        "peak_rss_mb": max(f["peak_rss_mb"] for f in per_stage.values()),
     }
 
 
-def _table(rows: dict[float, dict[str, float]]) -> None:
+def _table(rows: dict[float, dict]) -> None:
     base = rows[min(rows)]
-    print(f"{'recording':>9} {'peak RSS':>9} {'×30min':>7} {'wall':>7} {'RTF':>6} {'×30min':>7}"
-          f" {'mcap MB/h':>9} {'mcap/input':>10}")
+    stages = list(base["stages"])
+    outputs = [k for k in OUTPUTS.values() if k in base["mb_per_h"]]
+    print(f"{'recording':>9} " + " ".join(f"{s + ' MB':>12}" for s in stages)
+          + f" {'peak ×first':>11} {'wall':>7} {'RTF':>6}")
     for d, r in rows.items():
-        print(f"{d / 3600:8.1f}h {r['peak_rss_mb']:7.0f}MB {r['peak_rss_mb'] / base['peak_rss_mb']:7.2f}"
-              f" {r['wall_s']:6.1f}s {r['real_time_factor']:5.0f}× "
-              f"{r['real_time_factor'] / base['real_time_factor']:7.2f} {r['mcap_mb_per_h']:9.1f}"
-              f" {r['mcap_over_input']:9.2f}×")
+        print(f"{d / 3600:8.2f}h " + " ".join(f"{r['stages'][s]['peak_rss_mb']:12.0f}" for s in stages)
+              + f" {r['peak_rss_mb'] / base['peak_rss_mb']:11.2f} {r['wall_s']:6.1f}s {r['real_time_factor']:5.0f}×")
+    print(f"{'recording':>9} {'input MB/h':>10} " + " ".join(f"{o + ' MB/h':>12}" for o in outputs)
+          + f" {'all/input':>9}")
+    for d, r in rows.items():
+        print(f"{d / 3600:8.2f}h {r['input_bytes'] / 1e6 / (d / 3600):10.1f} "
+              + " ".join(f"{r['mb_per_h'].get(o, 0.0):12.1f}" for o in outputs) + f" {r['all_over_input']:8.2f}×")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--long", action="store_true", help="add a 24 h recording (minutes, GBs of disk)")
-    parser.add_argument("--durations", type=float, nargs="+", metavar="S", default=[1800.0, 4 * 3600.0],
-                        help="recording lengths in seconds (default 30 min and 4 h)")
+    parser.add_argument("--long", action="store_true", help="add 8 h and 24 h recordings (many minutes, GBs of disk)")
+    parser.add_argument("--durations", type=float, nargs="+", metavar="S", default=[900.0, 3600.0, 4 * 3600.0],
+                        help="recording lengths in seconds (default 15 min, 1 h and 4 h)")
+    parser.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES),
+                        help="the stages to run, in order (each needs the ones before it)")
     parser.add_argument("--baseline", metavar="REV", help="also run the package as it was at this git revision")
     args = parser.parse_args()
-    durations = sorted(args.durations + ([24 * 3600.0] if args.long else []))
+    stages = tuple(s for s in STAGES if s in args.stages)
+    durations = sorted(args.durations + ([8 * 3600.0, 24 * 3600.0] if args.long else []))
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         packages = {"this": _REPO}
@@ -130,13 +171,13 @@ def main() -> None:
             packages[args.baseline] = _package_at(args.baseline, folder)
         warm = simulated(60.0, folder)
         for package in packages.values():  # fills each code's compiled-kernel cache
-            measure(60.0, warm, package)
+            measure(60.0, warm, stages, package)
         starts = {name: startup(package) for name, package in packages.items()}
-        rows: dict[str, dict[float, dict[str, float]]] = {name: {} for name in packages}
+        rows: dict[str, dict[float, dict]] = {name: {} for name in packages}
         for d in durations:
             stem = simulated(d, folder)
             for name, package in packages.items():
-                rows[name][d] = measure(d, stem, package)
+                rows[name][d] = measure(d, stem, stages, package)
             for p in folder.glob(f"{stem.name}.*"):
                 p.unlink()
     for name in packages:
@@ -149,12 +190,13 @@ def main() -> None:
         s, b = starts["this"], starts[args.baseline]
         print(f"\nthis / {args.baseline}: --help {s['help_s'] / b['help_s']:.2f}, import"
               f" {s['import_s'] / b['import_s']:.2f} (RSS {s['import_rss_mb'] / b['import_rss_mb']:.2f})")
-        print(f"{'recording':>9} {'peak RSS':>9} {'RTF':>6} {'mcap bytes':>10}")
+        print(f"{'recording':>9} " + " ".join(f"{st + ' RSS':>12}" for st in stages) + f" {'RTF':>6} {'all bytes':>9}")
         for d in durations:
-            print(f"{d / 3600:8.1f}h {this[d]['peak_rss_mb'] / before[d]['peak_rss_mb']:9.2f}"
-                  f" {this[d]['real_time_factor'] / before[d]['real_time_factor']:6.2f}"
-                  f" {this[d]['mcap_bytes'] / before[d]['mcap_bytes']:10.3f}")
-
+            print(f"{d / 3600:8.2f}h " + " ".join(
+                f"{this[d]['stages'][st]['peak_rss_mb'] / before[d]['stages'][st]['peak_rss_mb']:12.2f}"
+                for st in stages)
+                + f" {this[d]['real_time_factor'] / before[d]['real_time_factor']:6.2f}"
+                + f" {this[d]['all_over_input'] / before[d]['all_over_input']:9.3f}")
 
 if __name__ == "__main__":
     main()

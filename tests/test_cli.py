@@ -242,7 +242,7 @@ def test_commands_and_stages_run_their_numerics_on_one_blas_thread(workdir, tmp_
     from threadpoolctl import threadpool_limits
 
     import vctlog.ingest
-    from vctlog.control.replay import ReplayResults
+    from vctlog.control.replay import ReplayResults, ReplaySettings
     from vctlog.identify import IdentifySettings
     from vctlog.pipeline import stages
 
@@ -261,8 +261,6 @@ def test_commands_and_stages_run_their_numerics_on_one_blas_thread(workdir, tmp_
     monkeypatch.setattr("vctlog.workflow.fits_table", spy("identify", lambda *a, **k: fits))
     monkeypatch.setattr("vctlog.control.replay.replay_results", spy("replay", lambda *a, **k: replays))
     monkeypatch.setattr("vctlog.viz.log_recording", spy("rerun", lambda *a, **k: None))
-    monkeypatch.setattr(stages, "fits_table", spy("identify stage", lambda *a, **k: fits))
-    monkeypatch.setattr(stages, "replay_results", spy("replay stage", lambda *a, **k: replays))
     np.linalg.solve(np.eye(2), np.ones(2))  # BLAS loaded
     with threadpool_limits(limits=2, user_api="blas"):
         assert _blas_threads() == {2}
@@ -271,9 +269,13 @@ def test_commands_and_stages_run_their_numerics_on_one_blas_thread(workdir, tmp_
         for command in ("identify", "replay", "rerun"):
             assert main([command, d, "--quiet"]) == 0
         ctx = SimpleNamespace(channels=lambda: SimpleNamespace(actuators={}), stem="s",
-                              settings=lambda name: IdentifySettings(), table=lambda name: fits,
+                              settings={"identify": IdentifySettings(), "replay": ReplaySettings()}.get,
+                              table=lambda name: fits,
                               write_table=lambda name, table: None)
+        assert seen == dict.fromkeys(("ingest", "identify", "replay", "rerun"), {1})
+        seen.clear()
+        # the stages call the same API as the commands: the same spies see them
         stages.run_identify(ctx)
         stages.run_replay(ctx)
         assert _blas_threads() == {2}
-    assert seen == dict.fromkeys(("ingest", "identify", "replay", "rerun", "identify stage", "replay stage"), {1})
+    assert seen == dict.fromkeys(("identify", "replay"), {1})

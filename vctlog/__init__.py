@@ -31,6 +31,7 @@ _EXPORTS = {
     "simulate": "vctlog.api",
     "estimate_channels": "vctlog.api",
     "read_channels": "vctlog.api",
+    "write_channels": "vctlog.api",
     "identify_recording": "vctlog.api",
     "Identification": "vctlog.api",
     "design_controllers": "vctlog.api",

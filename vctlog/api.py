@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from vctlog.pipeline.runner import RunSummary
     from vctlog.recording import ChannelMap, Recording, ValidationSettings
     from vctlog.sim import Simulation
+    from vctlog.viz import LogSettings
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 
@@ -339,10 +340,47 @@ def read_channels(path: str | Path, *, start_s: float | None = None, end_s: floa
     2.0
     """
     from vctlog.channels import read_channels as _read
-    from vctlog.ingest import CHANNELS_FILE
+    from vctlog.outputs import CHANNELS
 
     path = Path(path)
-    return _read(path / CHANNELS_FILE if path.is_dir() else path, start_s=start_s, end_s=end_s)
+    return _read(path / CHANNELS if path.is_dir() else path, start_s=start_s, end_s=end_s)
+
+
+def write_channels(channels: Channels, path: str | Path) -> Channels:
+    """Write channels to a ``channels.mcap`` (what ``vctlog ingest`` writes).
+
+    Parameters
+    ----------
+    channels : vctlog.channels.Channels
+        From :func:`estimate_channels` (or :func:`read_channels`).
+    path : str or Path
+        The file to write, or a folder to write its ``channels.mcap`` into. The file appears
+        complete or not at all.
+
+    Returns
+    -------
+    vctlog.channels.Channels
+        The channels as :func:`read_channels` will read them back from the file (conformed to
+        its schemas: NaN in nullable fields as null, rows in the file's order), so that what
+        follows can go on without reading the file.
+
+    Examples
+    --------
+    >>> import tempfile, vctlog
+    >>> sim = vctlog.simulate(duration_s=5.0, plant="simplified", actuators=("exhaust",))
+    >>> folder = tempfile.mkdtemp()
+    >>> written = vctlog.write_channels(vctlog.estimate_channels(sim.recording), folder)
+    >>> back = vctlog.read_channels(folder)
+    >>> list(back.actuators), back.actuators["exhaust"].equals(written.actuators["exhaust"])
+    (['exhaust'], True)
+    """
+    from vctlog.channels import write_channels as _write
+    from vctlog.outputs import CHANNELS
+
+    path = Path(path)
+    return _write(path / CHANNELS if path.is_dir() else path, actuators=channels.actuators,
+                  engine=channels.engine, crank=channels.crank, metadata=channels.metadata,
+                  start_ns=channels.start_ns)
 
 
 # -- identification -----------------------------------------------------------------------------
@@ -462,8 +500,8 @@ class Identification:
 
 @single_blas_thread
 def identify_recording(data: Recording | Channels, settings: IdentifySettings | None = None, *,
-                       kalman: KalmanSettings | None = None, progress: Callable[[int], None] | None = None,
-                       **kwargs: Any) -> Identification:
+                       kalman: KalmanSettings | None = None, name: str | None = None,
+                       progress: Callable[[int], None] | None = None, **kwargs: Any) -> Identification:
     """Identify the simplified actuator model on sliding windows of a recording.
 
     Parameters
@@ -475,6 +513,8 @@ def identify_recording(data: Recording | Channels, settings: IdentifySettings | 
         The identifier's settings; defaults when None.
     kalman : KalmanSettings, optional
         The estimator's settings when ``data`` is a recording.
+    name : str, optional
+        The ``recording`` column of the fits table; default the recording's source file stem.
     progress : callable, optional
         Called with 1 after each window is fitted.
     **kwargs
@@ -504,7 +544,8 @@ def identify_recording(data: Recording | Channels, settings: IdentifySettings | 
 
     settings = _settings(IdentifySettings, settings, kwargs)
     channels = estimate_channels(data, kalman) if isinstance(data, Recording) else data
-    return Identification.from_fits(fits_table(channels, settings, progress=progress), channels, settings)
+    return Identification.from_fits(fits_table(channels, settings, recording=name, progress=progress),
+                                    channels, settings)
 
 
 # -- controllers --------------------------------------------------------------------------------
@@ -654,7 +695,7 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
 @single_blas_thread
 def log_rerun(identification: Identification | Channels, path: str | Path | None = None, *,
               replay: ReplayResults | None = None, connect: str | None = None,
-              name: str | None = None) -> Path | str:
+              name: str | None = None, settings: LogSettings | None = None) -> Path | str:
     """Log a recording's channels, fits and replays to an ``.rrd`` file or a running viewer.
 
     Parameters
@@ -670,6 +711,9 @@ def log_rerun(identification: Identification | Channels, path: str | Path | None
         A viewer's URL (``rerun+http://127.0.0.1:9876/proxy``) to stream to instead of ``path``.
     name : str, optional
         Shown in the viewer; default the recording's name.
+    settings : vctlog.viz.LogSettings, optional
+        What is drawn and how (bands, window plots); defaults when None. Its ``train_fraction``
+        is replaced by the identification's when that is known.
 
     Returns
     -------
@@ -689,7 +733,7 @@ def log_rerun(identification: Identification | Channels, path: str | Path | None
 
     if (path is None) == (connect is None):
         raise ValueError("give either path (an .rrd file) or connect (a viewer's URL)")
-    settings = LogSettings()
+    settings = settings or LogSettings()
     if isinstance(identification, Channels):
         channels, fits = identification, None
     else:

@@ -16,6 +16,7 @@ from tqdm import tqdm
 
 from vctlog import __version__
 from vctlog.errors import BadRecording, UsageError, VctlogError, one_line, os_error_line, out_of_space, quiet_native_logs
+from vctlog.outputs import CHANNELS, FITS, REPLAY, REPLAY_TRACES, rrd_name
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -72,23 +73,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_ingest(args: argparse.Namespace) -> int:
-    from vctlog.api import estimate_channels, read_recording
-    from vctlog.channels import write_channels
-    from vctlog.ingest import CHANNELS_FILE
+    from vctlog.api import estimate_channels, read_recording, write_channels
     from vctlog.recording import load_channel_map
 
     channel_map = load_channel_map(args.channels) if args.channels else None
     quiet_native_logs()  # (here: the only command that writes MCAP itself; nightly's stages do it)
 
-    out = Path(args.out) / CHANNELS_FILE
+    out = Path(args.out) / CHANNELS
     try:
         with progress_bar(4, "ingest", args.quiet) as update:
             rec = read_recording(args.rec, channel_map=channel_map)
             update(1)
             ch = estimate_channels(rec)
             update(2)
-            write_channels(out, actuators=ch.actuators, engine=ch.engine, crank=ch.crank,
-                           metadata=ch.metadata, start_ns=ch.start_ns)
+            write_channels(ch, out)
             update(1)
     except VctlogError:
         raise
@@ -113,12 +111,11 @@ def _read_table(path: Path):
 
 
 def _channels_in(folder: Path):
-    from vctlog.channels import read_channels
-    from vctlog.ingest import CHANNELS_FILE
+    from vctlog.api import read_channels
 
-    path = folder / CHANNELS_FILE
+    path = folder / CHANNELS
     if not path.is_file():
-        raise UsageError(f"{folder}: no {CHANNELS_FILE} here (run `vctlog ingest REC --out {folder}` first)")
+        raise UsageError(f"{folder}: no {CHANNELS} here (run `vctlog ingest REC --out {folder}` first)")
     return read_channels(path)
 
 
@@ -139,7 +136,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
                                               for name, (option, value) in options.items() if value is not None})
     with progress_bar(window_count(channels, settings), "identify", args.quiet) as update:
         fits = identify_recording(channels, settings, progress=update).fits
-    out = folder / "fits.parquet"
+    out = folder / FITS
     with atomic_path(out) as tmp:
         fits.write_parquet(tmp)
     if not args.quiet:
@@ -154,15 +151,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     folder = Path(args.dir)
     channels = _channels_in(folder)
-    fits_path = folder / "fits.parquet"
+    fits_path = folder / FITS
     if not fits_path.is_file():
-        raise UsageError(f"{folder}: no fits.parquet here (run `vctlog identify {folder}` first)")
+        raise UsageError(f"{folder}: no {FITS} here (run `vctlog identify {folder}` first)")
     ident = Identification.from_fits(_read_table(fits_path), channels)
     with progress_bar(len(ident.models) * (2 if args.cross else 1), "replay", args.quiet) as update:
         results = replay(ident, physics=args.physics, cross=args.cross, progress=update)
-    out = folder / "replay.parquet"
+    out = folder / REPLAY
     # The time series behind the table's own replays (not the cross ones), for `vctlog rerun`.
-    with atomic_path(folder / "replay_traces.parquet") as tmp:
+    with atomic_path(folder / REPLAY_TRACES) as tmp:
         results.traces.write_parquet(tmp)
     with atomic_path(out) as tmp:
         results.table.write_parquet(tmp)
@@ -195,18 +192,17 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     folder = Path(args.dir)
     channels = _channels_in(folder)
     name = recording_name(channels)
-    tables = {n: _read_table(folder / f"{n}.parquet") if (folder / f"{n}.parquet").is_file() else None
-              for n in ("fits", "replay", "replay_traces")}
-    traces = tables["replay_traces"]
-    if traces is not None and (tables["replay"] is None or not traces_match(traces, tables["replay"])):
+    tables = {n: _read_table(folder / n) if (folder / n).is_file() else None for n in (FITS, REPLAY, REPLAY_TRACES)}
+    traces = tables[REPLAY_TRACES]
+    if traces is not None and (tables[REPLAY] is None or not traces_match(traces, tables[REPLAY])):
         # `vctlog replay` writes the two files one after the other: one run's traces beside
         # another run's table (or none) would put the wrong responses under its figures
-        print(f"vctlog: {folder / 'replay_traces.parquet'}: not the replays of replay.parquet "
+        print(f"vctlog: {folder / REPLAY_TRACES}: not the replays of {REPLAY} "
               f"(run `vctlog replay {folder}` again); the .rrd leaves the step responses out", file=sys.stderr)
         traces = None
-    fits, table = tables["fits"], tables["replay"]
+    fits, table = tables[FITS], tables[REPLAY]
     target = log_rerun(channels if fits is None else Identification.from_fits(fits, channels),
-                       None if args.connect else folder / f"{name}.rrd", connect=args.connect, name=name,
+                       None if args.connect else folder / rrd_name(name), connect=args.connect, name=name,
                        replay=None if table is None else ReplayResults(table=table, traces=traces))
     if not args.quiet:
         print(target)

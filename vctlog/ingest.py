@@ -21,9 +21,9 @@ from vctlog.channels import (
     write_channels,
 )
 from vctlog.estimate import KalmanSettings, estimate_cam
+from vctlog.outputs import CHANNELS
 from vctlog.recording import ChannelMap, Recording, read_recording
 
-CHANNELS_FILE = "channels.mcap"
 
 
 RESOLUTION_DECIMALS = {"position_deg": 4, "velocity_deg_s": 3, "t_s": 9}
@@ -123,7 +123,7 @@ def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | N
     tick(1)
     frames = channel_frames(rec, settings)
     tick(2)
-    path = Path(out_dir) / CHANNELS_FILE
+    path = Path(out_dir) / CHANNELS
     write_channels(
         path,
         actuators=frames.actuators,

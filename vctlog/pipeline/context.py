@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import polars as pl
 
 from vctlog.channels import Channels, read_channels
+from vctlog.outputs import CHANNELS
 from vctlog.recording import ChannelMap
 
 if TYPE_CHECKING:
@@ -21,16 +22,6 @@ if TYPE_CHECKING:
     from vctlog.pipeline.runner import RecordingOutcome
     from vctlog.pipeline.spec import PipelineSpec
 
-CHANNELS = "channels.mcap"
-FITS = "fits.parquet"
-REPLAY = "replay.parquet"
-REPLAY_TRACES = "replay_traces.parquet"
-DRIFT = "drift.parquet"
-REPORT = "report.html"
-
-
-def rrd_name(stem: str) -> str:
-    return f"{stem}.rrd"
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,8 @@ from vctlog.errors import UsageError
 from vctlog.identify.drift import DriftSettings, detect_drift
 from vctlog.identify.status import FitStatus
 from vctlog.pipeline.cache import ManifestStore
-from vctlog.pipeline.context import DRIFT, FITS, BatchContext
+from vctlog.outputs import DRIFT, FITS
+from vctlog.pipeline.context import BatchContext
 
 HISTORY_KEY = ("recording", "actuator", "t_start_s")
 ORDER = ("engine_id", "actuator", "night", "started_at", "recording", "t_start_s")

@@ -17,7 +17,8 @@ import polars as pl
 from vctlog.channels import read_channels
 from vctlog.control.tuning import TuningSettings
 from vctlog.identify.status import FitStatus
-from vctlog.pipeline.context import CHANNELS, DRIFT, FITS, REPLAY, REPLAY_TRACES, BatchContext, rrd_name
+from vctlog.outputs import CHANNELS, DRIFT, FITS, REPLAY, REPLAY_TRACES, rrd_name
+from vctlog.pipeline.context import BatchContext
 from vctlog.report import RecordingRow, ReportData, StepCurve, velocity_overlays, write_report
 
 

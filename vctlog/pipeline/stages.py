@@ -15,34 +15,23 @@ The Kalman velocity estimate is computed by ``ingest`` as it writes the channels
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
+from vctlog import api
 from vctlog.api import single_blas_thread
-from vctlog.channels import write_channels
-from vctlog.control.replay import ReplaySettings, replay_results
+from vctlog.control.replay import ReplayResults, ReplaySettings
 from vctlog.errors import BadRecording, quiet_native_logs
 from vctlog.estimate import KalmanSettings
 from vctlog.identify import FitStatus, IdentifySettings
-from vctlog.ingest import channel_frames
-from vctlog.pipeline.context import (
-    CHANNELS,
-    DRIFT,
-    FITS,
-    REPLAY,
-    REPLAY_TRACES,
-    REPORT,
-    BatchContext,
-    RecordingContext,
-    rrd_name,
-)
+from vctlog.outputs import CHANNELS, DRIFT, FITS, REPLAY, REPLAY_TRACES, REPORT, rrd_name
+from vctlog.pipeline.context import BatchContext, RecordingContext
 from vctlog.pipeline.history import HistorySettings, history_entries, night_of, update_history
 from vctlog.pipeline.morning import report_inputs, write_morning_report
-from vctlog.recording import ChannelMap, ValidationSettings, read_recording, recording_files
+from vctlog.recording import ChannelMap, ValidationSettings, recording_files
 from vctlog.recording.locate import RecordingFiles, side_digests
 from vctlog.report import ReportSettings
-from vctlog.viz.rerun_log import LogSettings, RrdFile, log_recording
-from vctlog.workflow import fits_table
+from vctlog.viz.rerun_log import LogSettings
 
 # (at import: every process that runs stages imports this first, the worker processes included)
 quiet_native_logs()
@@ -101,7 +90,7 @@ def side_inputs(files: RecordingFiles, channel_map: ChannelMap | None = None) ->
 @single_blas_thread
 def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
     """Recording → ``channels.mcap`` (with the Kalman velocity estimate)."""
-    rec = read_recording(ctx.source, ctx.settings("ingest"), ctx.channel_map)
+    rec = api.read_recording(ctx.source, channel_map=ctx.channel_map, validation=ctx.settings("ingest"))
     if rec.meta.sha256 != ctx.source_sha256:
         raise BadRecording(ctx.source, "the file changed while it was being read (still being "
                                        "copied?); it is retried on the next run")
@@ -113,10 +102,9 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
             raise BadRecording(files.side_files.get(name, ctx.source),
                                "the file changed while the recording was being read; it is retried "
                                "on the next run")
-    frames = channel_frames(rec, ctx.settings("velocity"))
-    written = write_channels(ctx.output(CHANNELS), actuators=frames.actuators, engine=frames.engine,
-                             crank=frames.crank, metadata=frames.metadata, start_ns=frames.start_ns)
-    ctx.loaded(CHANNELS, written)  # identical to the file read back: the next stages skip reading it
+    frames = api.estimate_channels(rec, ctx.settings("velocity"))
+    # (what the file holds: the next stages skip reading it)
+    ctx.loaded(CHANNELS, api.write_channels(frames, ctx.output(CHANNELS)))  # identical to the file read back: the next stages skip reading it
     meta = rec.meta
     return {
         "source": meta.source.name,
@@ -134,7 +122,7 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
 @single_blas_thread
 def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
     """Channels → ``fits.parquet`` (the fits table), every actuator's windows."""
-    fits = fits_table(ctx.channels(), ctx.settings("identify"), recording=ctx.stem)
+    fits = api.identify_recording(ctx.channels(), ctx.settings("identify"), name=ctx.stem).fits
     ctx.write_table(FITS, fits)
     return {"windows": fits.height, "ok": int((fits["status"] == FitStatus.OK).sum())}
 
@@ -143,7 +131,7 @@ def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
 def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
     """Fits + channels → ``replay.parquet`` (the replay table) and the time series
     behind it, ``replay_traces.parquet`` (for the Rerun file)."""
-    results = replay_results(ctx.table(FITS), ctx.channels().actuators, settings=ctx.settings("replay"))
+    results = api.replay(api.Identification.from_fits(ctx.table(FITS), ctx.channels()), ctx.settings("replay"))
     ctx.write_table(REPLAY, results.table)
     ctx.write_table(REPLAY_TRACES, results.traces)
     return {"rows": results.table.height}
@@ -152,15 +140,11 @@ def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
 @single_blas_thread
 def run_rerun(ctx: RecordingContext) -> Mapping[str, Any]:
     """Channels (+ fits, replays and their traces when the pipeline has them) → ``<stem>.rrd``."""
-    settings = ctx.settings("rerun")
-    if ctx.spec.has("identify"):
-        # The split of each window into identification and validation is the identifier's.
-        settings = replace(settings, train_fraction=ctx.settings("identify").train_fraction)
-    fits = ctx.table(FITS) if ctx.spec.has("identify") else None
-    replay, traces = ((ctx.table(REPLAY), ctx.table(REPLAY_TRACES)) if ctx.spec.has("replay")
-                      else (None, None))
-    log_recording(RrdFile(ctx.output(rrd_name(ctx.stem))), ctx.channels(), fits, replay, traces,
-                  name=ctx.stem, settings=settings)
+    channels = ctx.channels()
+    what = (api.Identification.from_fits(ctx.table(FITS), channels, ctx.settings("identify"))
+            if ctx.spec.has("identify") else channels)
+    replay = (ReplayResults(ctx.table(REPLAY), ctx.table(REPLAY_TRACES)) if ctx.spec.has("replay") else None)
+    api.log_rerun(what, ctx.output(rrd_name(ctx.stem)), replay=replay, name=ctx.stem, settings=ctx.settings("rerun"))
     return {}
 
 
