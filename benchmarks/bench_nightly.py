@@ -2,15 +2,15 @@
 
 1. A 1 h two-actuator recording (physical simulator, steps scenario) through the shipped
    ``pipelines/nightly.toml`` on one worker: real-time factor = recording seconds per
-   processing second (floor 300×, goal 1000×), with each stage's share. A warm-up run on a
+   processing second (floor 600×, goal 1000×), with each stage's share. A warm-up run on a
    short recording first loads every module and the JIT caches in this process, so that the
    figure is the pipeline's, not a first start's.
 2. 20 recordings (one recording under 20 names: equal work each) on 2 workers vs 1
-   (target ≥ 1.7× on a 2-core machine), each run the way a nightly job runs it: ``vctlog
+   (target ≥ 1.8× on a 2-core machine), each run the way a nightly job runs it: ``vctlog
    nightly`` in a fresh process, its start-up (imports, JIT caches, worker processes)
-   included. By default with 1 h recordings (part 1's length, a night of a bench's logs: the
-   target's case), 15 min ones, and 60 s ones, where the fixed ~3 s of start-up and finish
-   that no worker count shortens weighs most. About nine minutes in all.
+   included. By default with 1 h recordings (part 1's length, a night of a bench's logs) and
+   15 min ones, the target's two cases; ``--lengths 60`` shows short ones, where the fixed ~3 s
+   of start-up and finish that no worker count shortens weighs most.
 
 ``--hours H`` shortens or lengthens part 1 (e.g. ``--hours 0.1`` for a quick look);
 ``--lengths 60,300`` sets part 2's recording lengths in seconds.
@@ -32,9 +32,9 @@ from vctlog.pipeline import load_pipeline, run_pipeline
 from vctlog.pipeline.executors import make_executor
 from vctlog.sim import SimConfig, simulate, write_simulation
 
-FLOOR, GOAL = 300.0, 1000.0
-SPEEDUP_TARGET = 1.7
-MANY_LENGTHS_S = (3600.0, 900.0, 60.0)
+FLOOR, GOAL = 600.0, 1000.0
+SPEEDUP_TARGET = 1.8
+MANY_LENGTHS_S = (3600.0, 900.0)
 
 
 def recording(folder: Path, stem: str, duration_s: float, seed: int) -> Path:

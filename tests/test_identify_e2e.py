@@ -242,9 +242,10 @@ def test_null_duty_is_tracked_through_a_warm_up(recordings, speed):
     """Oil 20 → 90 °C over 15 minutes (the null rises by ~0.02): the windows' u0 against the
     truth's null averaged over each window, RMS ≤ 0.008 and at most 0.9× the null's own
     standard deviation over the windows (the RMS of the best constant: a fit that does not
-    track the null cannot pass). Measured (inlet/exhaust, 17 windows every 50 s): RMS
-    0.0031/0.0032 against 0.0071/0.0059 at 1500 rpm, worst window 0.0094; in the 1000 → 3000 rpm
-    sweep 0.0024/0.0035 against 0.0052/0.0049, worst 0.0089. Before the fitted null was
+    track the null cannot pass). Measured (inlet/exhaust, 17 windows every 50 s, 14–16 of
+    them keeping the velocity fit): RMS 0.0027/0.0038 against 0.0071/0.0059 at 1500 rpm, worst
+    window 0.0093; in the 1000 → 3000 rpm sweep 0.0021/0.0028 against 0.0052/0.0049, worst
+    0.0093 (on the readings fits alone 0.0031/0.0032 and 0.0024/0.0035). Before the fitted null was
     combined with the rest duty it was 0.0059/0.0041 and, in the sweep, 0.0056/0.0058 with one
     inlet window not ok — no better than a constant."""
     sim, channels = recordings("physics", speed, scenario="warmup", duration_s=900.0)
