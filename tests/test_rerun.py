@@ -41,6 +41,7 @@ from vctlog.viz import (
 from vctlog.viz import paths as P
 from vctlog.viz import viewer as view_module
 from vctlog.viz.canvas import HEIGHT, WIDTH, Canvas, nice_ticks, thinned
+from vctlog.viz.columns import CHANNEL_BITS, significant
 from vctlog.viz.viewer import rerun_executable, web_command
 from vctlog.viz.windows import temperature_colors
 
@@ -252,23 +253,42 @@ def test_one_recording_with_its_blueprint_and_properties(thin, data):
 
 # -- channels -------------------------------------------------------------------------------
 
+def to_channel_bits(values: np.ndarray) -> np.ndarray:
+    """``values`` as the channels are sent: :data:`CHANNEL_BITS` significant bits, checked to be
+    within the stated relative error of the frame's values."""
+    rounded = significant(values, CHANNEL_BITS)
+    assert np.allclose(rounded, values, rtol=2.0 ** -CHANNEL_BITS, atol=0)
+    return rounded
+
+
+def test_significant_zeroes_the_low_mantissa_bits():
+    x = np.array([0.0, -0.1, 1.0 / 3.0, 59.99, 6000.123, np.nan, np.inf])
+    r = significant(x, 16)
+    assert r[0] == 0.0 and np.array_equal(np.sign(r[:5]), np.sign(x[:5])) and np.isnan(r[5]) and r[6] == np.inf
+    assert np.all(np.abs(r[:5] - x[:5]) <= np.abs(x[:5]) * 2.0 ** -16)
+    assert not np.any(r[:5].view(np.uint64) & np.uint64(2**36 - 1))  # 52 − 16 low bits are zero
+    assert np.array_equal(significant(r, 16), r, equal_nan=True)
+
+
 @pytest.mark.parametrize("a", ["inlet", "exhaust"])
-def test_channels_equal_the_frames_on_both_timelines(thin, data, a):
+def test_channels_equal_the_frames_on_recording_time(thin, data, a):
     _, rrd = thin
     frame = data[0].actuators[a]
     t = ns(frame["t_s"].to_numpy())
     for entity in (P.position(a, "kalman"), P.position(a, "reference"), P.velocity(a), P.duty(a)):
         assert np.array_equal(rrd.times_ns(entity), t), entity
-        assert np.array_equal(rrd.times_ns(entity, P.WALL_CLOCK), t + START_NS), entity
+        # the start is known, but wall_clock is on the per-window rows only
+        assert P.WALL_CLOCK not in rrd.rows[entity].column_names, entity
     kalman = P.position(a, "kalman")
-    assert np.array_equal(rrd.scalars(kalman, "Measurements:values"), frame["position_deg"].to_numpy())
-    assert np.allclose(rrd.scalars(kalman, "Measurements:variances"), (2 * frame["position_std_deg"].to_numpy()) ** 2,
-                       rtol=1e-12, atol=0)
-    assert np.array_equal(rrd.scalars(P.velocity(a), "Measurements:values"), frame["velocity_deg_s"].to_numpy())
-    assert np.allclose(rrd.scalars(P.velocity(a), "Measurements:variances"),
-                       (2 * frame["velocity_std_deg_s"].to_numpy()) ** 2, rtol=1e-12, atol=0)
-    assert np.array_equal(rrd.scalars(P.position(a, "reference")), frame["reference_deg"].to_numpy())
-    assert np.array_equal(rrd.scalars(P.duty(a)), frame["duty"].to_numpy())
+    assert np.array_equal(rrd.scalars(kalman, "Measurements:values"), to_channel_bits(frame["position_deg"].to_numpy()))
+    assert np.array_equal(rrd.scalars(kalman, "Measurements:variances"),
+                          to_channel_bits((2 * frame["position_std_deg"].to_numpy()) ** 2))
+    assert np.array_equal(rrd.scalars(P.velocity(a), "Measurements:values"),
+                          to_channel_bits(frame["velocity_deg_s"].to_numpy()))
+    assert np.array_equal(rrd.scalars(P.velocity(a), "Measurements:variances"),
+                          to_channel_bits((2 * frame["velocity_std_deg_s"].to_numpy()) ** 2))
+    assert np.array_equal(rrd.scalars(P.position(a, "reference")), to_channel_bits(frame["reference_deg"].to_numpy()))
+    assert np.array_equal(rrd.scalars(P.duty(a)), to_channel_bits(frame["duty"].to_numpy()))
     assert rrd.static[kalman]["Measurements:names"] == ["Kalman ±2σ"]
 
 
@@ -278,7 +298,7 @@ def test_crank_readings_are_the_raw_events_without_dropouts(thin, data):
     entity = P.position("inlet", "measured")
     assert len(crank) < data[0].crank.height  # the fixture has dropouts
     assert np.array_equal(rrd.times_ns(entity), ns(crank["t_s"].to_numpy()))
-    assert np.array_equal(rrd.scalars(entity), crank["ivo_deg"].to_numpy())
+    assert np.array_equal(rrd.scalars(entity), to_channel_bits(crank["ivo_deg"].to_numpy()))
 
 
 def test_engine_channels(thin, data):
@@ -286,7 +306,7 @@ def test_engine_channels(thin, data):
     engine = data[0].engine
     for column, name in P.ENGINE_SERIES.items():
         entity = P.engine(name)
-        assert np.array_equal(rrd.scalars(entity), engine[column].to_numpy())
+        assert np.array_equal(rrd.scalars(entity), to_channel_bits(engine[column].to_numpy()))
         assert np.array_equal(rrd.times_ns(entity), ns(engine["t_s"].to_numpy()))
 
 
@@ -632,7 +652,7 @@ def test_several_recordings_in_one_process_stay_apart(tmp_path):
     assert ra.recordings[0].recording_id != rb.recordings[0].recording_id
     assert P.duty("inlet") in ra.entities() and P.duty("exhaust") not in ra.entities()
     assert P.duty("exhaust") in rb.entities() and not any("/params/" in e for e in rb.entities())
-    assert np.array_equal(rb.scalars(P.duty("exhaust")), b.actuators["exhaust"]["duty"].to_numpy())
+    assert np.array_equal(rb.scalars(P.duty("exhaust")), to_channel_bits(b.actuators["exhaust"]["duty"].to_numpy()))
 
 
 def test_a_failure_while_writing_leaves_nothing_behind(data, tmp_path):
@@ -781,7 +801,7 @@ def arrived(received: Path, actuator: str) -> int:
 def test_streaming_to_a_running_viewer(tmp_path):
     received, log = tmp_path / "received.rrd", tmp_path / "server.log"
     channels = make_channels(("inlet",))
-    sent = channels.actuators["inlet"]["duty"].to_numpy()
+    sent = to_channel_bits(channels.actuators["inlet"]["duty"].to_numpy())
     with log.open("w") as out:
         server = subprocess.Popen([str(rerun_executable()), "--serve-grpc", "--bind", "127.0.0.1", "--port", "0",
                                    "--save", str(received)], stdout=out, stderr=subprocess.STDOUT)

@@ -2,6 +2,11 @@
 
 Everything is sent as whole columns (one ``send_columns`` call per entity): per-sample
 ``log`` calls are two orders of magnitude slower on hour-long channels.
+
+Rerun stores every scalar as a float64 and compresses each chunk with LZ4, which finds
+nothing to remove in the noisy low bytes of a measured value. The hour-long series are
+therefore sent rounded to :data:`CHANNEL_BITS` significant bits (:func:`significant`): the
+bytes below are zero, and LZ4 halves the values' share of the file.
 """
 
 from __future__ import annotations
@@ -15,6 +20,18 @@ import rerun as rr
 
 from vctlog.viz.paths import RECORDING_TIME, WALL_CLOCK, WINDOW
 
+CHANNEL_BITS = 16
+"""Significant bits the channels keep: a relative error of at most 2⁻¹⁶ (1.5·10⁻⁵), 0.0005° at 60°,
+0.06 rpm at 6000 rpm — far below every sensor's resolution and noise (0.1° for positions)."""
+
+
+def significant(values: np.ndarray, bits: int) -> np.ndarray:
+    """``values`` (float64) rounded to ``bits`` significant bits (ties to even; zero,
+    non-finite values as they are)."""
+    mantissa, exponent = np.frexp(np.asarray(values, dtype=np.float64))
+    scale = float(2**bits)
+    return np.ldexp(np.round(mantissa * scale) / scale, exponent)
+
 
 def time_ns(t_s: np.ndarray) -> np.ndarray:
     """Seconds → whole nanoseconds, rounded (a plain float → int cast truncates 0.29 s to 289999999 ns)."""
@@ -24,8 +41,8 @@ def time_ns(t_s: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Times:
     """Where rows go: ``recording_time`` at ``t_s`` (s); ``wall_clock`` at ``start_ns + t_s``
-    when the start is known (``start_ns`` ≠ 0: it is then the channels' MCAP ``log_time``);
-    ``window`` at ``window`` (per-window rows, else None)."""
+    when ``start_ns`` ≠ 0 (the channels' MCAP ``log_time``; 0: the start is unknown, or the
+    rows are not wanted on that timeline); ``window`` at ``window`` (per-window rows, else None)."""
 
     t_s: np.ndarray
     start_ns: int
@@ -55,10 +72,12 @@ class Times:
         return out
 
 
-def send_scalars(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray) -> None:
+def send_scalars(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray,
+                 bits: int | None = None) -> None:
     """One scalar per row; rows with a non-finite value are left out (the line joins their
-    neighbours: the viewer would draw a gap but also stretch its y axis to 0 for it)."""
-    values = np.asarray(values, dtype=np.float64)
+    neighbours: the viewer would draw a gap but also stretch its y axis to 0 for it).
+    ``bits``: significant bits sent (:func:`significant`; None: as they are)."""
+    values = np.asarray(values, dtype=np.float64) if bits is None else significant(values, bits)
     keep = np.isfinite(values)
     if keep.any():
         stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep),
@@ -66,18 +85,20 @@ def send_scalars(stream: rr.RecordingStream, path: str, times: Times, values: np
 
 
 def send_measurements(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray,
-                      sigma: np.ndarray | None, band_sigmas: float) -> None:
+                      sigma: np.ndarray | None, band_sigmas: float, bits: int | None = None) -> None:
     """Values with a band of ±``band_sigmas``·σ. Rerun draws ±√variance, so the variance
     logged is ``(band_sigmas·σ)²``; a non-finite σ logs 0 (no band there), ``sigma`` None no
-    variance at all. Rows with a non-finite value are left out, as in :func:`send_scalars`."""
-    values = np.asarray(values, dtype=np.float64)
+    variance at all. Rows with a non-finite value are left out, ``bits`` applies to values
+    and variances, as in :func:`send_scalars`."""
+    values = np.asarray(values, dtype=np.float64) if bits is None else significant(values, bits)
     keep = np.isfinite(values)
     if not keep.any():
         return
     kwargs = {}
     if sigma is not None:
         half = band_sigmas * np.asarray(sigma, dtype=np.float64)
-        kwargs["variances"] = np.where(np.isfinite(half), half * half, 0.0)[keep]
+        variances = np.where(np.isfinite(half), half * half, 0.0)[keep]
+        kwargs["variances"] = variances if bits is None else significant(variances, bits)
     stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep),
                         columns=rr.Measurements.columns(values=values[keep], **kwargs))
 

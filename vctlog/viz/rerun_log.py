@@ -9,10 +9,12 @@ from several threads. Names of timelines and entities: :mod:`vctlog.viz.paths`.
 
 What is drawn, and from what:
 
-- time series over ``recording_time`` (and ``wall_clock``): the crank-event readings, the
-  Kalman position and velocity with bands of ±``band_sigmas``·σ, the reference, the duty, the
-  engine channels — every tick and every crank event, as recorded;
-- per window (at its end ``t_end_s``, and at its index on ``window``): the parameter estimates
+- time series over ``recording_time``: the crank-event readings, the Kalman position and
+  velocity with bands of ±``band_sigmas``·σ, the reference, the duty, the engine channels —
+  every tick and every crank event, to :data:`~vctlog.viz.columns.CHANNEL_BITS` significant
+  bits (far below any sensor's resolution; see :mod:`vctlog.viz.columns`);
+- per window (at its end ``t_end_s``, on ``wall_clock`` too, and at its index on ``window``):
+  the parameter estimates
   with ±``band_sigmas``·σ bands and drift markers, the fits, the drift alarm, a text log of
   status notes and drift alarms, the replay metrics;
 - 2D plots of the *current* window (the latest one ending at or before the time cursor),
@@ -56,7 +58,7 @@ from vctlog.model import UNITS
 from vctlog.viz import paths
 from vctlog.viz.blueprint import default_blueprint
 from vctlog.viz.canvas import Canvas, padded_range, thinned
-from vctlog.viz.columns import Times, line_strips, send_measurements, send_scalars
+from vctlog.viz.columns import CHANNEL_BITS, Times, line_strips, send_measurements, send_scalars
 from vctlog.viz.inputs import checked_fits, checked_replay, checked_traces, trace_blocks
 from vctlog.viz.layout import (
     CLOSED_LOOP,
@@ -216,7 +218,7 @@ def _log_all(stream: rr.RecordingStream, layout: Layout, title: str, rec: _Recor
     # models below are simulated
     for a in layout.actuators:
         _log_channels(stream, a, channels, rec.settings)
-    _log_engine(stream, layout, channels.engine, channels.start_ns)
+    _log_engine(stream, layout, channels.engine)
     for a in layout.actuators:
         if rec.fits is None or not a.windows:
             continue
@@ -239,45 +241,48 @@ def _log_channels(stream: rr.RecordingStream, a: ActuatorLayout, channels: Chann
                   settings: LogSettings) -> None:
     frame = channels.actuators[a.name]
     band = f" ±{settings.band_sigmas:g}σ"
-    ticks = Times(frame["t_s"].to_numpy(), channels.start_ns)
+    # recording_time only: a second timeline would double the index bytes, a third of the file;
+    # wall_clock is on the per-window rows, where it tells when a window was recorded
+    ticks = Times(frame["t_s"].to_numpy(), 0)
 
     if a.measured:
         crank = channels.crank.select("t_s", pl.col(f"{ACTUATORS[a.name]}_deg").alias("v")).drop_nulls()
         path = paths.position(a.name, "measured")
         stream.log(path, rr.SeriesPoints(names="crank-event reading", colors=[MEASURED], marker_sizes=1.5),
                    static=True)
-        send_scalars(stream, path, Times(crank["t_s"].to_numpy(), channels.start_ns), crank["v"].to_numpy())
+        send_scalars(stream, path, Times(crank["t_s"].to_numpy(), 0), crank["v"].to_numpy(), CHANNEL_BITS)
 
     path = paths.position(a.name, "kalman")
     stream.log(path, rr.Measurements.from_fields(names=["Kalman" + (band if a.position_band else "")],
                                                  colors=[KALMAN], units=["deg"]), static=True)
     sigma = frame["position_std_deg"].to_numpy() if a.position_band else None
-    send_measurements(stream, path, ticks, frame["position_deg"].to_numpy(), sigma, settings.band_sigmas)
+    send_measurements(stream, path, ticks, frame["position_deg"].to_numpy(), sigma, settings.band_sigmas,
+                      CHANNEL_BITS)
 
     path = paths.position(a.name, "reference")
     stream.log(path, rr.SeriesLines(names="reference", colors=[REFERENCE]), static=True)
-    send_scalars(stream, path, ticks, frame["reference_deg"].to_numpy())
+    send_scalars(stream, path, ticks, frame["reference_deg"].to_numpy(), CHANNEL_BITS)
 
     path = paths.velocity(a.name)
     stream.log(path, rr.Measurements.from_fields(names=["Kalman" + band], colors=[KALMAN], units=["deg/s"]),
                static=True)
     send_measurements(stream, path, ticks, frame["velocity_deg_s"].to_numpy(),
-                      frame["velocity_std_deg_s"].to_numpy(), settings.band_sigmas)
+                      frame["velocity_std_deg_s"].to_numpy(), settings.band_sigmas, CHANNEL_BITS)
 
     path = paths.duty(a.name)
     stream.log(path, rr.SeriesLines(names="duty", colors=[DUTY]), static=True)
-    send_scalars(stream, path, ticks, frame["duty"].to_numpy())
+    send_scalars(stream, path, ticks, frame["duty"].to_numpy(), CHANNEL_BITS)
 
 
-def _log_engine(stream: rr.RecordingStream, layout: Layout, engine: pl.DataFrame, start_ns: int) -> None:
+def _log_engine(stream: rr.RecordingStream, layout: Layout, engine: pl.DataFrame) -> None:
     if not layout.engine:
         return
-    ticks = Times(engine["t_s"].to_numpy(), start_ns)
+    ticks = Times(engine["t_s"].to_numpy(), 0)  # recording_time only, as the actuators' channels
     for column in layout.engine:
         label, unit, color = ENGINE_NAMES[column]
         path = paths.engine(paths.ENGINE_SERIES[column])
         stream.log(path, rr.SeriesLines(names=f"{label} ({unit})", colors=[color]), static=True)
-        send_scalars(stream, path, ticks, _column(engine, column))
+        send_scalars(stream, path, ticks, _column(engine, column), CHANNEL_BITS)
 
 
 # -- per-window table values ----------------------------------------------------------------
