@@ -802,7 +802,13 @@ def test_trace_keys_name_every_controller_and_plant_and_refuse_others():
 def test_replay_traces_are_the_responses_behind_the_table_and_go_into_the_rrd(simplified_recording, tmp_path):
     from vctlog.channels import Channels
     from vctlog.viz import RrdFile, log_recording
-    from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA, checked_traces, trace_blocks
+    from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA, TRACE_BITS, checked_traces, significant, trace_blocks
+
+    def stored(values: np.ndarray) -> np.ndarray:
+        """``values`` as the traces keep them, checked to be within their stated resolution."""
+        kept = significant(values, TRACE_BITS).astype(np.float32)
+        np.testing.assert_allclose(kept, values, rtol=2.0 ** -TRACE_BITS, atol=0)
+        return kept
 
     true = SIMPLIFIED["inlet"]
     extra = {"fit_train_pct": 95.0, "fit_valid_pct": 90.0, "drift_alarm": False, "drift_params": ""}
@@ -823,9 +829,9 @@ def test_replay_traces_are_the_responses_behind_the_table_and_go_into_the_rrd(si
     for r in replay_steps(design.build, ModelPlant(true), duty0=true.f.u0, settings=settings):
         tr = traces[blocks[("inlet", 0.0, "nli_pid", "model", r.step_deg)]]
         assert tr.height == hold and tr["t_s"][0] == 0.0
-        # in single precision, what the .rrd draws
-        np.testing.assert_array_equal(tr["position_deg"].to_numpy(), r.position_deg.astype(np.float32))
-        np.testing.assert_array_equal(tr["duty"].to_numpy(), r.duty.astype(np.float32))
+        # to TRACE_BITS significant bits: far finer than the .rrd draws
+        np.testing.assert_array_equal(tr["position_deg"].to_numpy(), stored(r.position_deg))
+        np.testing.assert_array_equal(tr["duty"].to_numpy(), stored(r.duty))
         # the step's target throughout, and the duty saturates open in the direction of a 40° step
         assert (tr["reference_deg"].to_numpy() == np.float32(r.start_deg + r.step_deg)).all()
         if abs(r.step_deg) == 40.0:
@@ -835,7 +841,7 @@ def test_replay_traces_are_the_responses_behind_the_table_and_go_into_the_rrd(si
     assert bench.height == window.height and bench["t_s"][0] == 0.0
     np.testing.assert_array_equal(bench["reference_deg"].to_numpy(), window["reference_deg"].to_numpy().astype(np.float32))
     fit = closed_loop_fit(true, window, settings=settings)
-    np.testing.assert_array_equal(bench["position_deg"].to_numpy(), fit.replayed_deg.astype(np.float32))
+    np.testing.assert_array_equal(bench["position_deg"].to_numpy(), stored(fit.replayed_deg))
     assert np.corrcoef(bench["duty"].to_numpy(), window["duty"].to_numpy())[0, 1] > 0.9  # the bench's own PI
 
     zeros = pl.DataFrame({"t_s": window["t_s"], "engine_speed_rpm": 1500.0, "map_kpa": 60.0, "oil_temp_c": 90.0})

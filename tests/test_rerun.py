@@ -41,7 +41,8 @@ from vctlog.viz import (
 from vctlog.viz import paths as P
 from vctlog.viz import viewer as view_module
 from vctlog.viz.canvas import HEIGHT, WIDTH, Canvas, nice_ticks, thinned
-from vctlog.viz.columns import CHANNEL_BITS, significant
+from vctlog.viz.columns import CHANNEL_BITS
+from vctlog.viz.inputs import significant
 from vctlog.viz.viewer import rerun_executable, web_command
 from vctlog.viz.windows import temperature_colors
 

@@ -590,7 +590,7 @@ def _trace(window: FittedWindow, controller: str, plant: str, step_deg: float, t
 def trace_frame(traces: Sequence[Trace]) -> pl.DataFrame:
     """Traces, one after the other, as a frame of the replay-trace schema."""
     # Imported here: vctlog.viz loads the Rerun SDK, which the replays themselves do not need.
-    from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA, TRACE_KEYS
+    from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA, TRACE_BITS, TRACE_KEYS, significant
 
     # The keys are repeated by index rather than as per-sample object arrays, which polars
     # would convert one Python string at a time.
@@ -599,9 +599,11 @@ def trace_frame(traces: Sequence[Trace]) -> pl.DataFrame:
                         orient="row").with_columns(pl.col("step_deg").fill_nan(None))
     frame = keys[np.repeat(np.arange(len(traces)), lengths)] if traces else keys
     sample_cols = [k for k in REPLAY_TRACE_SCHEMA if k not in TRACE_KEYS]
-    samples = {k: pl.Series(k, np.concatenate([t.samples[i] for t in traces]) if traces else np.empty(0),
-                            dtype=REPLAY_TRACE_SCHEMA[k])
+    samples = {k: np.concatenate([t.samples[i] for t in traces]) if traces else np.empty(0)
                for i, k in enumerate(sample_cols)}
+    samples = {k: pl.Series(k, significant(v, TRACE_BITS) if k in ("position_deg", "duty") else v,
+                            dtype=REPLAY_TRACE_SCHEMA[k])
+               for k, v in samples.items()}
     return frame.with_columns(**samples).select(list(REPLAY_TRACE_SCHEMA))
 
 

@@ -5,8 +5,9 @@ Everything is sent as whole columns (one ``send_columns`` call per entity): per-
 
 Rerun stores every scalar as a float64 and compresses each chunk with LZ4, which finds
 nothing to remove in the noisy low bytes of a measured value. The hour-long series are
-therefore sent rounded to :data:`CHANNEL_BITS` significant bits (:func:`significant`): the
-bytes below are zero, and LZ4 halves the values' share of the file.
+therefore sent rounded to :data:`CHANNEL_BITS` significant bits
+(:func:`~vctlog.viz.inputs.significant`): the bytes below are zero, and LZ4 halves the
+values' share of the file.
 """
 
 from __future__ import annotations
@@ -18,19 +19,12 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
+from vctlog.viz.inputs import significant
 from vctlog.viz.paths import RECORDING_TIME, WALL_CLOCK, WINDOW
 
 CHANNEL_BITS = 16
 """Significant bits the channels keep: a relative error of at most 2⁻¹⁶ (1.5·10⁻⁵), 0.0005° at 60°,
 0.06 rpm at 6000 rpm — far below every sensor's resolution and noise (0.1° for positions)."""
-
-
-def significant(values: np.ndarray, bits: int) -> np.ndarray:
-    """``values`` (float64) rounded to ``bits`` significant bits (ties to even; zero,
-    non-finite values as they are)."""
-    mantissa, exponent = np.frexp(np.asarray(values, dtype=np.float64))
-    scale = float(2**bits)
-    return np.ldexp(np.round(mantissa * scale) / scale, exponent)
 
 
 def time_ns(t_s: np.ndarray) -> np.ndarray:

@@ -25,7 +25,9 @@ The samples of one trace (one actuator, window, controller, plant, step) are con
 in increasing ``t_s``. They are single precision because they are drawn, and Rerun's line
 strips keep no more (the replay table's figures are worked out from the replays themselves);
 with the keys as enums, that halves the file and the time to write and read it (an hour of
-recording has 4 million samples).
+recording has 1.6 million samples). ``position_deg`` and ``duty`` are moreover rounded to
+:data:`TRACE_BITS` significant bits (:func:`significant`): the noisy low bits of a float32 are
+what zstd cannot compress, and without them the file is a third as large.
 """
 
 from __future__ import annotations
@@ -49,12 +51,25 @@ REPLAY_TRACE_SCHEMA: dict[str, pl.DataType] = {
     "position_deg": pl.Float32(),
     "duty": pl.Float32(),
 }
+TRACE_BITS = 12
+"""Significant bits of the traces' ``position_deg`` and ``duty``: at most 2⁻¹² relative, 0.008°
+at 64°, a twelfth of the position sensor's 0.1° noise and a fraction of a pixel in any plot."""
+
 TRACE_KEYS = ("actuator", "t_start_s", "controller", "plant", "step_deg")
 """Columns that name one trace — and one row of the replay table."""
 
 FITS_COLUMNS = ("actuator", "t_start_s", "t_end_s", "oil_temp_c", *PARAMETERS, "fit_train_pct",
                 "fit_valid_pct", "status", "drift_alarm", "drift_params")
 """Fits-table columns the ``.rrd`` draws from (the ``<name>_std`` columns are used when present)."""
+
+def significant(values: np.ndarray, bits: int) -> np.ndarray:
+    """``values`` rounded to ``bits`` significant bits (ties to even; zero and non-finite
+    values as they are), as float64: a relative error of at most 2⁻``bits``, and every bit of
+    the mantissa below them zero."""
+    mantissa, exponent = np.frexp(np.asarray(values, dtype=np.float64))
+    scale = float(2**bits)
+    return np.ldexp(np.round(mantissa * scale) / scale, exponent)
+
 
 def checked_fits(fits: pl.DataFrame) -> pl.DataFrame:
     """``fits`` after checking it has the columns drawn and holds one recording."""
