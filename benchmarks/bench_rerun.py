@@ -9,6 +9,12 @@ rows sent. Baselines in the same process: the same channels sent with one ``send
 per series and nothing else (the floor for the time series), and 2 000 ticks of one series
 logged with per-sample ``rr.log`` (extrapolated to the hour: what batching saves).
 
+Sizes: the ``.rrd`` and ``replay_traces.parquet`` per recorded hour, as written now and as
+before they were made compact (the channels at full float64 precision on both
+``recording_time`` and ``wall_clock``, the traces' float32 at full precision: the previous
+representation, restored here by :func:`previous_representation`), with the ratio; and where
+the ``.rrd``'s bytes go, per group of entities and per column (:func:`rrd_breakdown`).
+
 The first ``log_recording`` of a process also pays one-off imports (pyarrow loads pandas on its
 first conversion, ~0.6 s here): it is printed on its own, then the best and the median of
 ``REPEAT`` more runs, and the floor's best of as many — the machine is shared, and the best run
@@ -17,15 +23,24 @@ is the one least disturbed by others.
 
 from __future__ import annotations
 
+import collections
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import polars as pl
+import pyarrow as pa
 import rerun as rr
+import rerun.chunk as rrc
 
+import vctlog.viz.inputs
+import vctlog.viz.rerun_log
 from vctlog.channels import Channels
+from vctlog.control.replay import Trace, trace_frame
 from vctlog.identify import IdentifySettings
 from vctlog.model import ActuatorModel, StaticMap
 from vctlog.viz import LogSettings, RrdFile, log_recording
@@ -88,26 +103,94 @@ def synthetic_hour(seed: int = 0) -> tuple[Channels, pl.DataFrame, pl.DataFrame,
     steps = np.arange(150) * TICK_S
     response = 20.0 * (1.0 - np.exp(-steps / 0.2))
     keys = [(a, s, c, st) for a in frames for s in starts for c in ("pid", "nli_pid") for st in (20.0, -20.0)]
-    n = steps.size
-    traces = pl.DataFrame({
-        "actuator": np.repeat([k[0] for k in keys], n), "t_start_s": np.repeat([k[1] for k in keys], n),
-        "controller": np.repeat([k[2] for k in keys], n), "plant": "model",
-        "step_deg": np.repeat([k[3] for k in keys], n), "t_s": np.tile(steps, len(keys)),
-        "reference_deg": np.repeat([k[3] for k in keys], n),
-        "position_deg": np.concatenate([np.sign(k[3]) * response for k in keys]),
-        "duty": np.tile(0.5 + 0.1 * np.exp(-steps / 0.2), len(keys)),
-    })
-    closed = [frames[a].filter((pl.col("t_s") >= s) & (pl.col("t_s") < s + WINDOW_S))
-              .select(pl.lit(a).alias("actuator"), pl.lit(s).alias("t_start_s"), pl.lit("bench_pi").alias("controller"),
-                      pl.lit("model").alias("plant"), pl.lit(None, pl.Float64).alias("step_deg"),
-                      (pl.col("t_s") - s).alias("t_s"), "reference_deg", "position_deg", "duty")
-              for a in frames for s in starts]
-    traces = pl.concat([traces, *closed], how="vertical_relaxed")
+    # what the replay stage writes: its traces go through trace_frame, which sets their precision
+    traces = [Trace((a, s, c, "model", st), (steps, np.full(steps.size, st), np.sign(st) * response,
+                                             0.5 + 0.1 * np.exp(-steps / 0.2)))
+              for a, s, c, st in keys]
+    for a, frame in frames.items():
+        for s in starts:
+            w = frame.filter((pl.col("t_s") >= s) & (pl.col("t_s") < s + WINDOW_S))
+            traces.append(Trace((a, s, "bench_pi", "model", np.nan),
+                                (w["t_s"].to_numpy() - s, *(w[c].to_numpy() for c in ("reference_deg", "position_deg",
+                                                                                       "duty")))))
     metrics = [{"recording": "hour", "actuator": a, "t_start_s": s, "controller": c, "plant": "model",
                 "step_deg": st, "overshoot_pct": 2.0, "settling_s": 0.6, "settling_1deg_s": 0.5, "rise_s": 0.3,
                 "gm_db": 10.0, "pm_deg": 60.0}
                for a, s, c, st in keys]
-    return channels, fits, pl.DataFrame(metrics), traces
+    return channels, fits, pl.DataFrame(metrics), trace_frame(traces)
+
+
+@contextmanager
+def previous_representation() -> Iterator[None]:
+    """The channels and traces as written before they were made compact: full precision, and
+    the channels on ``wall_clock`` too."""
+    def times(t_s: np.ndarray, start_ns: int, window: np.ndarray | None = None) -> Times:
+        return Times(t_s, start_ns or START_NS, window)
+
+    with (mock.patch.object(vctlog.viz.rerun_log, "CHANNEL_BITS", None),
+          mock.patch.object(vctlog.viz.rerun_log, "Times", times),
+          mock.patch.object(vctlog.viz.inputs, "TRACE_BITS", 24)):  # float32 keeps 24
+        yield
+
+
+def rrd_breakdown(path: Path) -> tuple[list[tuple[str, float]], list[tuple[str, float]]]:
+    """Where an ``.rrd``'s bytes go: MB per group of entities (each group's chunks written
+    alone, less an empty file) and MB per column kind, LZ4-compressed as the file compresses them."""
+    chunks = list(rrc.RrdReader(path).stream().to_chunks())
+    frames_of_hour = ("inlet", "exhaust")
+
+    def group(entity: str) -> str:
+        """The actuators' entities together, as ``/<a>/…``, two levels deep (three under the
+        position and the window plots, which hold several series)."""
+        first, *rest = entity.strip("/").split("/")
+        if first not in frames_of_hour or not rest:
+            return f"/{first}" + ("/*" if rest else "")
+        return "/".join(["", "<a>", *rest[: 2 if rest[0] in ("position", "model") else 1]])
+
+    by_group = collections.defaultdict(list)
+    for c in chunks:
+        by_group[group(c.entity_path)].append(c)
+    with tempfile.TemporaryDirectory() as tmp:
+        def size(cs: list) -> int:
+            out = Path(tmp) / "part.rrd"
+            rrc.ChunkStore.from_chunks(cs).write_rrd(out, application_id="bench", recording_id="part")
+            return out.stat().st_size
+        empty = size([])
+        groups = sorted(((g, (size(cs) - empty) / 1e6) for g, cs in by_group.items()), key=lambda x: -x[1])
+    columns: dict[str, float] = collections.Counter()
+    for c in chunks:
+        batch = c.to_record_batch()
+        kind = "hour-long" if c.num_rows > 10_000 else "other"
+        for field, column in zip(batch.schema, batch.columns, strict=True):
+            for i, b in enumerate(column.buffers()):
+                if b is not None and b.size:
+                    # a component is a list per row: its offsets (0, 1, 2, … for one value a
+                    # row) are a cost of their own, and one LZ4 cannot shrink
+                    part = " offsets" if i == 1 and pa.types.is_list(field.type) else ""
+                    columns[f"{kind} {field.name}{part}"] += len(pa.compress(b, codec="lz4", asbytes=True)) / 1e6
+    return groups, sorted(columns.items(), key=lambda x: -x[1])
+
+
+def sizes(tmp: Path, channels: Channels, fits: pl.DataFrame, replay: pl.DataFrame, traces: pl.DataFrame,
+          name: str) -> tuple[Path, float, float]:
+    """The ``.rrd`` and the traces' Parquet file, written as the rerun and replay stages do; MB of each."""
+    rrd, parquet = tmp / f"{name}.rrd", tmp / f"{name}_traces.parquet"
+    log_recording(RrdFile(rrd), channels, fits, replay, traces, name="hour")
+    traces.write_parquet(parquet)
+    return rrd, rrd.stat().st_size / 1e6, parquet.stat().st_size / 1e6
+
+
+def print_sizes(tmp: Path, channels: Channels, fits: pl.DataFrame, replay: pl.DataFrame) -> None:
+    hours = HOUR_S / 3600.0
+    with previous_representation():
+        _, old_rrd, old_traces = sizes(tmp, channels, fits, replay, synthetic_hour()[3], "previous")
+    rrd, new_rrd, new_traces = sizes(tmp, channels, fits, replay, synthetic_hour()[3], "now")
+    print(f"sizes per recorded hour: .rrd {old_rrd / hours:.1f} → {new_rrd / hours:.1f} MB "
+          f"({old_rrd / new_rrd:.2f}× smaller); replay_traces.parquet {old_traces / hours:.1f} → "
+          f"{new_traces / hours:.1f} MB ({old_traces / new_traces:.2f}× smaller)")
+    groups, columns = rrd_breakdown(rrd)
+    print("  .rrd by entity group (MB): " + ", ".join(f"{g} {mb:.1f}" for g, mb in groups if mb >= 0.05))
+    print("  .rrd by column (MB, LZ4): " + ", ".join(f"{c} {mb:.1f}" for c, mb in columns if mb >= 0.05))
 
 
 def floor_series(path: Path, channels: Channels) -> tuple[float, int]:
@@ -172,6 +255,7 @@ def main() -> None:
         hour = one * rows
         print(f"per-sample rr.log: {one * 1e6:.0f} µs a row → {hour:.0f} s for those rows, "
               f"{hour / floor:.0f}× the columns")
+        print_sizes(Path(tmp), channels, fits, replay)
 
 
 if __name__ == "__main__":
