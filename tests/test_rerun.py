@@ -182,11 +182,13 @@ class Rrd:
     def windows(self, entity: str) -> np.ndarray:
         return self.rows[entity].column("window").to_numpy()
 
-    def scalars(self, entity: str, component: str = "Scalars:scalars") -> np.ndarray:
-        """One value per row (every row of these entities holds exactly one)."""
+    def scalars(self, entity: str, component: str = "Scalars:scalars", series: int = 1) -> np.ndarray:
+        """``series`` values per row (every row of these entities holds exactly as many): one
+        array, or a column per series."""
         col = self.rows[entity].column(component).combine_chunks()
-        assert np.all(np.diff(col.offsets.to_numpy()) == 1), f"{entity}: a row without exactly one value"
-        return col.flatten().to_numpy()
+        assert np.all(np.diff(col.offsets.to_numpy()) == series), f"{entity}: a row without {series} value(s)"
+        values = col.flatten().to_numpy()
+        return values if series == 1 else values.reshape(-1, series)
 
     def strips(self, entity: str) -> list[list[np.ndarray]]:
         """Per row, its line strips as (n, 2) arrays."""
@@ -276,21 +278,25 @@ def test_channels_equal_the_frames_on_recording_time(thin, data, a):
     _, rrd = thin
     frame = data[0].actuators[a]
     t = ns(frame["t_s"].to_numpy())
-    for entity in (P.position(a, "kalman"), P.position(a, "reference"), P.velocity(a), P.duty(a)):
+    for entity in (P.position(a, "tracking"), P.velocity(a), P.duty(a)):
         assert np.array_equal(rrd.times_ns(entity), t), entity
         # the start is known, but wall_clock is on the per-window rows only
         assert P.WALL_CLOCK not in rrd.rows[entity].column_names, entity
-    kalman = P.position(a, "kalman")
-    assert np.array_equal(rrd.scalars(kalman, "Measurements:values"), to_channel_bits(frame["position_deg"].to_numpy()))
-    assert np.array_equal(rrd.scalars(kalman, "Measurements:variances"),
-                          to_channel_bits((2 * frame["position_std_deg"].to_numpy()) ** 2))
+    # the Kalman position and the reference share the ticks: two series of one entity
+    tracking = P.position(a, "tracking")
+    position, reference = rrd.scalars(tracking, "Measurements:values", series=2).T
+    assert np.array_equal(position, to_channel_bits(frame["position_deg"].to_numpy()))
+    assert np.array_equal(reference, to_channel_bits(frame["reference_deg"].to_numpy()))
+    band, none = rrd.scalars(tracking, "Measurements:variances", series=2).T
+    assert np.array_equal(band, to_channel_bits((2 * frame["position_std_deg"].to_numpy()) ** 2))
+    assert not none.any()  # the reference has no band
     assert np.array_equal(rrd.scalars(P.velocity(a), "Measurements:values"),
                           to_channel_bits(frame["velocity_deg_s"].to_numpy()))
     assert np.array_equal(rrd.scalars(P.velocity(a), "Measurements:variances"),
                           to_channel_bits((2 * frame["velocity_std_deg_s"].to_numpy()) ** 2))
-    assert np.array_equal(rrd.scalars(P.position(a, "reference")), to_channel_bits(frame["reference_deg"].to_numpy()))
     assert np.array_equal(rrd.scalars(P.duty(a)), to_channel_bits(frame["duty"].to_numpy()))
-    assert rrd.static[kalman]["Measurements:names"] == ["Kalman ±2σ"]
+    assert rrd.static[tracking]["Measurements:names"] == ["Kalman ±2σ", "reference"]
+    assert P.position(a, "reference") not in rrd.entities() and P.position(a, "kalman") not in rrd.entities()
 
 
 def test_crank_readings_are_the_raw_events_without_dropouts(thin, data):

@@ -80,21 +80,24 @@ def send_scalars(stream: rr.RecordingStream, path: str, times: Times, values: np
 
 def send_measurements(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray,
                       sigma: np.ndarray | None, band_sigmas: float, bits: int | None = None) -> None:
-    """Values with a band of ±``band_sigmas``·σ. Rerun draws ±√variance, so the variance
-    logged is ``(band_sigmas·σ)²``; a non-finite σ logs 0 (no band there), ``sigma`` None no
-    variance at all. Rows with a non-finite value are left out, ``bits`` applies to values
-    and variances, as in :func:`send_scalars`."""
+    """Values with a band of ±``band_sigmas``·σ: one series (``values`` of one value a row) or
+    several on the same rows (a column each), ``sigma`` shaped alike. Rerun draws ±√variance,
+    so the variance logged is ``(band_sigmas·σ)²``; a non-finite σ logs 0 (no band there),
+    ``sigma`` None no variance at all. Rows with a non-finite value (in any series) are left
+    out, ``bits`` applies to values and variances, as in :func:`send_scalars`."""
     values = np.asarray(values, dtype=np.float64) if bits is None else significant(values, bits)
-    keep = np.isfinite(values)
+    keep = np.isfinite(values).reshape(len(values), -1).all(axis=1)
     if not keep.any():
         return
     kwargs = {}
     if sigma is not None:
         half = band_sigmas * np.asarray(sigma, dtype=np.float64)
-        variances = np.where(np.isfinite(half), half * half, 0.0)[keep]
+        variances = np.where(np.isfinite(half), half * half, 0.0)[keep].ravel()
         kwargs["variances"] = variances if bits is None else significant(variances, bits)
-    stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep),
-                        columns=rr.Measurements.columns(values=values[keep], **kwargs))
+    columns = rr.Measurements.columns(values=values[keep].ravel(), **kwargs)
+    if values.ndim == 2:
+        columns = columns.partition(np.full(int(keep.sum()), values.shape[1]))
+    stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep), columns=columns)
 
 
 _STRIPS_TYPE = rr.components.LineStrip2DBatch([[(0.0, 0.0)]]).as_arrow_array().type

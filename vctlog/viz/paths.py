@@ -12,8 +12,8 @@ Entity tree (``<a>`` is ``inlet`` or ``exhaust``). Time series, on ``recording_t
 ``wall_clock``::
 
     /<a>/position/measured          crank-event readings (``ivo_deg``/``evo_deg``, nulls left out)
-    /<a>/position/kalman            Kalman position; band ±2σ when ``position_std_deg`` is known
-    /<a>/position/reference         timing reference
+    /<a>/position/tracking          two series: the Kalman position (band ±2σ when
+                                    ``position_std_deg`` is known) and the timing reference
     /<a>/velocity/kalman            Kalman velocity, band ±2σ
     /<a>/duty                       PWM duty (fraction)
     /engine/speed_rpm, map_kpa, oil_temp_c
@@ -78,7 +78,7 @@ def actuator(a: str) -> str:
 
 
 def position(a: str, series: str) -> str:
-    """``series``: ``measured``, ``kalman`` or ``reference``."""
+    """``series``: ``measured`` or ``tracking`` (the Kalman position and the reference)."""
     return f"/{a}/position/{series}"
 
 

@@ -252,16 +252,15 @@ def _log_channels(stream: rr.RecordingStream, a: ActuatorLayout, channels: Chann
                    static=True)
         send_scalars(stream, path, Times(crank["t_s"].to_numpy(), 0), crank["v"].to_numpy(), CHANNEL_BITS)
 
-    path = paths.position(a.name, "kalman")
-    stream.log(path, rr.Measurements.from_fields(names=["Kalman" + (band if a.position_band else "")],
-                                                 colors=[KALMAN], units=["deg"]), static=True)
-    sigma = frame["position_std_deg"].to_numpy() if a.position_band else None
-    send_measurements(stream, path, ticks, frame["position_deg"].to_numpy(), sigma, settings.band_sigmas,
-                      CHANNEL_BITS)
-
-    path = paths.position(a.name, "reference")
-    stream.log(path, rr.SeriesLines(names="reference", colors=[REFERENCE]), static=True)
-    send_scalars(stream, path, ticks, frame["reference_deg"].to_numpy(), CHANNEL_BITS)
+    # the Kalman position and the reference as two series of one entity: they share the ticks,
+    # whose time, row id and list offset are most of a row's bytes (a tenth of the file)
+    path = paths.position(a.name, "tracking")
+    stream.log(path, rr.Measurements.from_fields(names=["Kalman" + (band if a.position_band else ""), "reference"],
+                                                 colors=[KALMAN, REFERENCE], units=["deg", "deg"]), static=True)
+    tracking = np.column_stack((frame["position_deg"].to_numpy(), frame["reference_deg"].to_numpy()))
+    sigma = (np.column_stack((frame["position_std_deg"].to_numpy(), np.full(frame.height, np.nan)))
+             if a.position_band else None)
+    send_measurements(stream, path, ticks, tracking, sigma, settings.band_sigmas, CHANNEL_BITS)
 
     path = paths.velocity(a.name)
     stream.log(path, rr.Measurements.from_fields(names=["Kalman" + band], colors=[KALMAN], units=["deg/s"]),
