@@ -11,7 +11,7 @@ logged with per-sample ``rr.log`` (extrapolated to the hour: what batching saves
 
 Sizes: the ``.rrd`` and ``replay_traces.parquet`` per recorded hour, as written now and as
 before they were made compact (the channels at full float64 precision on both
-``recording_time`` and ``wall_clock``, the traces' float32 at full precision: the previous
+``recording_time`` and ``wall_clock``, an entity per series; the traces' float32 at full precision: the previous
 representation, restored here by :func:`previous_representation`), with the ratio; and where
 the ``.rrd``'s bytes go, per group of entities and per column (:func:`rrd_breakdown`).
 
@@ -39,12 +39,14 @@ import rerun.chunk as rrc
 
 import vctlog.viz.inputs
 import vctlog.viz.rerun_log
+from vctlog import ACTUATORS
 from vctlog.channels import Channels
 from vctlog.control.replay import Trace, trace_frame
 from vctlog.identify import IdentifySettings
 from vctlog.model import ActuatorModel, StaticMap
-from vctlog.viz import LogSettings, RrdFile, log_recording
-from vctlog.viz.columns import Times, send_scalars
+from vctlog.viz import LogSettings, RrdFile, log_recording, paths
+from vctlog.viz.columns import Times, send_measurements, send_scalars
+from vctlog.viz.layout import ActuatorLayout
 
 HOUR_S = 3600.0
 TICK_S = 0.01
@@ -120,15 +122,42 @@ def synthetic_hour(seed: int = 0) -> tuple[Channels, pl.DataFrame, pl.DataFrame,
     return channels, fits, pl.DataFrame(metrics), trace_frame(traces)
 
 
+def previous_channels(stream: rr.RecordingStream, a: ActuatorLayout, channels: Channels,
+                      settings: LogSettings) -> None:
+    """An actuator's channels as ``log_recording`` wrote them before they were made compact:
+    an entity per series, at full precision, on ``wall_clock`` too."""
+    frame, r = channels.actuators[a.name], vctlog.viz.rerun_log
+    ticks = Times(frame["t_s"].to_numpy(), channels.start_ns)
+    band = f" ±{settings.band_sigmas:g}σ"
+    if a.measured:
+        crank = channels.crank.select("t_s", pl.col(f"{ACTUATORS[a.name]}_deg").alias("v")).drop_nulls()
+        stream.log(paths.position(a.name, "measured"), rr.SeriesPoints(names="crank-event reading"), static=True)
+        send_scalars(stream, paths.position(a.name, "measured"), Times(crank["t_s"].to_numpy(), channels.start_ns),
+                     crank["v"].to_numpy())
+    for path, name, column, std, unit in (
+        (paths.position(a.name, "kalman"), "Kalman", "position_deg", "position_std_deg", "deg"),
+        (paths.velocity(a.name), "Kalman", "velocity_deg_s", "velocity_std_deg_s", "deg/s"),
+    ):
+        stream.log(path, rr.Measurements.from_fields(names=[name + band], colors=[r.KALMAN], units=[unit]),
+                   static=True)
+        send_measurements(stream, path, ticks, frame[column].to_numpy(), frame[std].to_numpy(), settings.band_sigmas)
+    for path, name, column in ((paths.position(a.name, "reference"), "reference", "reference_deg"),
+                               (paths.duty(a.name), "duty", "duty")):
+        stream.log(path, rr.SeriesLines(names=name), static=True)
+        send_scalars(stream, path, ticks, frame[column].to_numpy())
+
+
 @contextmanager
 def previous_representation() -> Iterator[None]:
-    """The channels and traces as written before they were made compact: full precision, and
-    the channels on ``wall_clock`` too."""
+    """The channels and traces as written before they were made compact: the engine's at full
+    precision on ``wall_clock`` too, the actuators' as :func:`previous_channels`, the traces'
+    float32 at full precision."""
     def times(t_s: np.ndarray, start_ns: int, window: np.ndarray | None = None) -> Times:
         return Times(t_s, start_ns or START_NS, window)
 
     with (mock.patch.object(vctlog.viz.rerun_log, "CHANNEL_BITS", None),
           mock.patch.object(vctlog.viz.rerun_log, "Times", times),
+          mock.patch.object(vctlog.viz.rerun_log, "_log_channels", previous_channels),
           mock.patch.object(vctlog.viz.inputs, "TRACE_BITS", 24)):  # float32 keeps 24
         yield
 
