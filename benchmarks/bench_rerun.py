@@ -10,10 +10,10 @@ per series and nothing else (the floor for the time series), and 2 000 ticks of 
 logged with per-sample ``rr.log`` (extrapolated to the hour: what batching saves).
 
 Sizes: the ``.rrd`` and ``replay_traces.parquet`` per recorded hour, as written now and as
-before they were made compact (the channels at full float64 precision on both
-``recording_time`` and ``wall_clock``, an entity per series; the traces' float32 at full precision: the previous
-representation, restored here by :func:`previous_representation`), with the ratio; and where
-the ``.rrd``'s bytes go, per group of entities and per column (:func:`rrd_breakdown`).
+before they were made compact (the channels at full float64 precision, an entity per series,
+on both ``recording_time`` and ``wall_clock``; the traces' float32 at full precision: the
+previous representation, restored here by :func:`previous_representation`), with the ratio;
+and where the ``.rrd``'s bytes go, per group of entities and per column (:func:`rrd_breakdown`).
 
 The first ``log_recording`` of a process also pays one-off imports (pyarrow loads pandas on its
 first conversion, ~0.6 s here): it is printed on its own, then the best and the median of
