@@ -271,6 +271,7 @@ def test_report_steps_are_the_replay_stages_own_responses(baseline, pipeline_fil
     from vctlog.control.replay import ModelPlant, fitted_windows, replay_steps, tune_window
     from vctlog.pipeline.context import BatchContext
     from vctlog.pipeline.morning import history_frame, replay_frame, step_curves
+    from vctlog.viz.inputs import TRACE_BITS, significant
 
     out, summary = baseline
     spec = load_pipeline(pipeline_file)
@@ -292,7 +293,10 @@ def test_report_steps_are_the_replay_stages_own_responses(baseline, pipeline_fil
                                         duty0=design.model.f.u0, settings=settings) if r.step_deg == c.step_deg]
         assert c.start_deg == pytest.approx(r.start_deg, abs=1e-5)
         assert (c.t_s == r.t_s.astype("float32")).all()
-        assert (c.position_deg == r.position_deg.astype("float32")).all()
+        # as the traces keep them: TRACE_BITS significant bits
+        kept = significant(r.position_deg, TRACE_BITS).astype("float32")
+        assert (c.position_deg == kept).all()
+        assert (abs(kept - r.position_deg) <= abs(r.position_deg) * 2.0 ** -TRACE_BITS).all()
     # a window without replays (no design admitted) is passed over for the next best
     first = curves[0]
     replays = replay_frame(ctx, history)
