@@ -2,6 +2,12 @@
 
 Everything is sent as whole columns (one ``send_columns`` call per entity): per-sample
 ``log`` calls are two orders of magnitude slower on hour-long channels.
+
+Rerun stores every scalar as a float64 and compresses each chunk with LZ4, which finds
+nothing to remove in the noisy low bytes of a measured value. The hour-long series are
+therefore sent rounded to :data:`CHANNEL_BITS` significant bits
+(:func:`~vctlog.viz.inputs.significant`): the bytes below are zero, and LZ4 halves the
+values' share of the file.
 """
 
 from __future__ import annotations
@@ -13,7 +19,12 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
+from vctlog.viz.inputs import significant
 from vctlog.viz.paths import RECORDING_TIME, WALL_CLOCK, WINDOW
+
+CHANNEL_BITS = 16
+"""Significant bits the channels keep: a relative error of at most 2⁻¹⁶ (1.5·10⁻⁵), 0.0005° at 60°,
+0.06 rpm at 6000 rpm — far below every sensor's resolution and noise (0.1° for positions)."""
 
 
 def time_ns(t_s: np.ndarray) -> np.ndarray:
@@ -24,8 +35,8 @@ def time_ns(t_s: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Times:
     """Where rows go: ``recording_time`` at ``t_s`` (s); ``wall_clock`` at ``start_ns + t_s``
-    when the start is known (``start_ns`` ≠ 0: it is then the channels' MCAP ``log_time``);
-    ``window`` at ``window`` (per-window rows, else None)."""
+    when ``start_ns`` ≠ 0 (the channels' MCAP ``log_time``; 0: the start is unknown, or the
+    rows are not wanted on that timeline); ``window`` at ``window`` (per-window rows, else None)."""
 
     t_s: np.ndarray
     start_ns: int
@@ -55,10 +66,12 @@ class Times:
         return out
 
 
-def send_scalars(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray) -> None:
+def send_scalars(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray,
+                 bits: int | None = None) -> None:
     """One scalar per row; rows with a non-finite value are left out (the line joins their
-    neighbours: the viewer would draw a gap but also stretch its y axis to 0 for it)."""
-    values = np.asarray(values, dtype=np.float64)
+    neighbours: the viewer would draw a gap but also stretch its y axis to 0 for it).
+    ``bits``: significant bits sent (:func:`significant`; None: as they are)."""
+    values = np.asarray(values, dtype=np.float64) if bits is None else significant(values, bits)
     keep = np.isfinite(values)
     if keep.any():
         stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep),
@@ -66,20 +79,25 @@ def send_scalars(stream: rr.RecordingStream, path: str, times: Times, values: np
 
 
 def send_measurements(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray,
-                      sigma: np.ndarray | None, band_sigmas: float) -> None:
-    """Values with a band of ±``band_sigmas``·σ. Rerun draws ±√variance, so the variance
-    logged is ``(band_sigmas·σ)²``; a non-finite σ logs 0 (no band there), ``sigma`` None no
-    variance at all. Rows with a non-finite value are left out, as in :func:`send_scalars`."""
-    values = np.asarray(values, dtype=np.float64)
-    keep = np.isfinite(values)
+                      sigma: np.ndarray | None, band_sigmas: float, bits: int | None = None) -> None:
+    """Values with a band of ±``band_sigmas``·σ: one series (``values`` of one value a row) or
+    several on the same rows (a column each), ``sigma`` shaped alike. Rerun draws ±√variance,
+    so the variance logged is ``(band_sigmas·σ)²``; a non-finite σ logs 0 (no band there),
+    ``sigma`` None no variance at all. Rows with a non-finite value (in any series) are left
+    out, ``bits`` applies to values and variances, as in :func:`send_scalars`."""
+    values = np.asarray(values, dtype=np.float64) if bits is None else significant(values, bits)
+    keep = np.isfinite(values).reshape(len(values), -1).all(axis=1)
     if not keep.any():
         return
     kwargs = {}
     if sigma is not None:
         half = band_sigmas * np.asarray(sigma, dtype=np.float64)
-        kwargs["variances"] = np.where(np.isfinite(half), half * half, 0.0)[keep]
-    stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep),
-                        columns=rr.Measurements.columns(values=values[keep], **kwargs))
+        variances = np.where(np.isfinite(half), half * half, 0.0)[keep].ravel()
+        kwargs["variances"] = variances if bits is None else significant(variances, bits)
+    columns = rr.Measurements.columns(values=values[keep].ravel(), **kwargs)
+    if values.ndim == 2:
+        columns = columns.partition(np.full(int(keep.sum()), values.shape[1]))
+    stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep), columns=columns)
 
 
 _STRIPS_TYPE = rr.components.LineStrip2DBatch([[(0.0, 0.0)]]).as_arrow_array().type
