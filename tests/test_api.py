@@ -235,3 +235,15 @@ def test_fit_statuses_are_the_fits_tables_strings():
     assert fits["status"].dtype == pl.String
     assert fits["status"].to_list() == [FitStatus.UNIDENTIFIABLE] * 2 == ["unidentifiable"] * 2
     assert all("speed" in note for note in fits["note"])
+
+
+def test_every_link_of_the_docs_resolves_inside_the_repository():
+    pages = [ROOT / "README.md", ROOT / "layouts" / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    assert len(pages) > 10
+    broken = []
+    for page in pages:
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+            if re.match(r"[a-z]+:", target) or not (page.parent / target).resolve().is_relative_to(ROOT) \
+                    or not (page.parent / target).exists():
+                broken.append((page.relative_to(ROOT).as_posix(), target))
+    assert not broken
