@@ -62,6 +62,7 @@ FITS_COLUMNS = ("actuator", "t_start_s", "t_end_s", "oil_temp_c", *PARAMETERS, "
                 "fit_valid_pct", "status", "drift_alarm", "drift_params")
 """Fits-table columns the ``.rrd`` draws from (the ``<name>_std`` columns are used when present)."""
 
+
 def significant(values: np.ndarray, bits: int) -> np.ndarray:
     """``values`` rounded to ``bits`` significant bits (ties to even; zero and non-finite
     values as they are), as float64: a relative error of at most 2⁻``bits``, and every bit of
