@@ -574,7 +574,8 @@ def replay_windows(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
 @dataclass(frozen=True)
 class Trace:
     """One replayed time series: its keys (:data:`vctlog.viz.inputs.TRACE_KEYS`) and its
-    sample columns (``t_s``, ``reference_deg``, ``position_deg``, ``duty``), equally long."""
+    sample columns (``t_s``, ``reference_deg``, ``position_deg``, ``duty``), equally long, in
+    the precision the traces file keeps."""
 
     keys: tuple[str, float, str, str, float]
     samples: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
@@ -582,15 +583,20 @@ class Trace:
 
 def _trace(window: FittedWindow, controller: str, plant: str, step_deg: float, t_s: np.ndarray,
            reference_deg: np.ndarray, position_deg: np.ndarray, duty: np.ndarray) -> Trace:
-    """One trace (``step_deg`` NaN: null)."""
+    """One trace (``step_deg`` NaN: null), made single precision at once: an hour's traces
+    held and joined in double precision were the replay stage's largest allocation."""
+    # Imported here: vctlog.viz loads the Rerun SDK, which the replays themselves do not need.
+    from vctlog.viz.inputs import TRACE_BITS, significant
+
+    single = np.float32
     return Trace((window.actuator, window.t_start_s, controller, plant, step_deg),
-                 (t_s, reference_deg, position_deg, duty))
+                 (np.asarray(t_s, single), np.asarray(reference_deg, single),
+                  significant(position_deg, TRACE_BITS).astype(single), significant(duty, TRACE_BITS).astype(single)))
 
 
 def trace_frame(traces: Sequence[Trace]) -> pl.DataFrame:
     """Traces, one after the other, as a frame of the replay-trace schema."""
-    # Imported here: vctlog.viz loads the Rerun SDK, which the replays themselves do not need.
-    from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA, TRACE_BITS, TRACE_KEYS, significant
+    from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA, TRACE_KEYS
 
     # The keys are repeated by index rather than as per-sample object arrays, which polars
     # would convert one Python string at a time.
@@ -599,11 +605,9 @@ def trace_frame(traces: Sequence[Trace]) -> pl.DataFrame:
                         orient="row").with_columns(pl.col("step_deg").fill_nan(None))
     frame = keys[np.repeat(np.arange(len(traces)), lengths)] if traces else keys
     sample_cols = [k for k in REPLAY_TRACE_SCHEMA if k not in TRACE_KEYS]
-    samples = {k: np.concatenate([t.samples[i] for t in traces]) if traces else np.empty(0)
-               for i, k in enumerate(sample_cols)}
-    samples = {k: pl.Series(k, significant(v, TRACE_BITS) if k in ("position_deg", "duty") else v,
+    samples = {k: pl.Series(k, np.concatenate([t.samples[i] for t in traces]) if traces else np.empty(0, np.float32),
                             dtype=REPLAY_TRACE_SCHEMA[k])
-               for k, v in samples.items()}
+               for i, k in enumerate(sample_cols)}
     return frame.with_columns(**samples).select(list(REPLAY_TRACE_SCHEMA))
 
 
