@@ -83,7 +83,7 @@ _WRITE_OPTIONS = {
     "compression_level": 1,
     # Compress on the calling thread: the ingest budget is one core.
     "compression_threads": 0,
-    # Readers find messages by walking the chunks (see _message_payloads); seeking by time goes
+    # Readers find messages by walking the chunks (see _message_frames); seeking by time goes
     # through the chunk indexes. A message index costs 16 uncompressed bytes per message, as
     # much as the compressed messages themselves.
     "emit_message_indexes": False,
