@@ -27,6 +27,7 @@ from vctlog.channels import (
     TOPIC_EXHAUST,
     TOPIC_INLET,
     message_schema,
+    open_channels,
     read_channels,
     recording_metadata,
     recording_start_ns,
@@ -186,6 +187,49 @@ def test_a_stretch_reads_back_the_whole_files_rows_in_it(tmp_path_factory, span)
         expected = get(whole).filter((pl.col("t_s") >= lo) & (pl.col("t_s") < hi))
         assert_frame_equal(get(part), expected, check_exact=True)
     assert part.metadata == whole.metadata and part.start_ns == whole.start_ns
+
+
+@pytest.mark.parametrize("piece_s", [7.3, 10.0, 45.0, 600.0])
+def test_pieces_of_a_file_are_the_whole_files_rows_in_consecutive_stretches(tmp_path_factory, piece_s):
+    """Read in one pass across chunk seams (pieces smaller and larger than a chunk), the
+    pieces tile the file: joined they are what reading it whole gives, and each holds exactly
+    its stretch, as the pieces of the channels in memory do."""
+    path = written(tmp_path_factory.mktemp("long"), *synthetic(3, ("inlet", "exhaust"), extras=True, duration_s=45.0))
+    assert len(_summary(path).chunk_indexes) > 3
+    whole, opened = read_channels(path), open_channels(path)
+    assert opened.actuators == ("inlet", "exhaust")
+    assert opened.metadata == whole.metadata and opened.start_ns == whole.start_ns
+    pieces = list(opened.pieces(piece_s))
+    assert len(pieces) == int(np.ceil(whole.crank["t_s"].max() / piece_s))
+    in_memory = list(whole.pieces(piece_s))
+    assert len(in_memory) == len(pieces)
+    for get in (lambda c: c.actuators["inlet"], lambda c: c.actuators["exhaust"], lambda c: c.engine,
+                lambda c: c.crank):
+        assert_frame_equal(pl.concat([get(p) for p in pieces]), get(whole), check_exact=True)
+        for k, (piece, same) in enumerate(zip(pieces, in_memory, strict=True)):
+            t = get(piece)["t_s"]
+            assert t.is_empty() or (t.min() >= k * piece_s and t.max() < (k + 1) * piece_s)
+            assert_frame_equal(get(piece), get(same), check_exact=True)
+
+
+def test_a_stretch_without_messages_is_no_piece(tmp_path):
+    actuators, engine, crank = synthetic(5, ("inlet",), duration_s=30.0)
+    gap = lambda f: f.filter((pl.col("t_s") < 8.0) | (pl.col("t_s") >= 21.0))  # noqa: E731
+    path = written(tmp_path, {"inlet": gap(actuators["inlet"])}, gap(engine), gap(crank))
+    starts = [p.actuators["inlet"]["t_s"].min() for p in open_channels(path).pieces(5.0)]
+    assert starts == pytest.approx([0.0, 5.0, 21.0, 25.0])
+
+
+def test_a_corrupt_file_read_in_pieces_gives_bad_recording_naming_it(inlet_only, tmp_path):
+    path, _ = inlet_only
+    data = bytearray(path.read_bytes())
+    chunk = _summary(path).chunk_indexes[-1]
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
+    (tmp_path / "bad.mcap").write_bytes(bytes(data))
+    with pytest.raises(BadRecording, match="bad.mcap"):
+        list(open_channels(tmp_path / "bad.mcap").pieces(1.0))
+    with pytest.raises(BadRecording, match="nothing.mcap"):
+        open_channels(tmp_path / "nothing.mcap")
 
 
 def test_one_actuator_recording(inlet_only):

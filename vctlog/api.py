@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 if TYPE_CHECKING:
     import polars as pl
 
-    from vctlog.channels import Channels
+    from vctlog.channels import Channels, ChannelsFile
     from vctlog.control.replay import ReplayResults, ReplaySettings, StepResponse
     from vctlog.control.tuning import TunedController, TuningSettings
     from vctlog.estimate import KalmanSettings
@@ -344,6 +344,37 @@ def read_channels(path: str | Path, *, start_s: float | None = None, end_s: floa
 
     path = Path(path)
     return _read(path / CHANNELS if path.is_dir() else path, start_s=start_s, end_s=end_s)
+
+
+def open_channels(path: str | Path) -> ChannelsFile:
+    """Open a ``channels.mcap`` to go through it piece by piece, in memory that does not grow
+    with the recording (what the nightly's stages do with long recordings).
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``channels.mcap`` file, or the folder holding it.
+
+    Returns
+    -------
+    vctlog.channels.ChannelsFile
+        Its actuators, metadata and start at once; :meth:`~vctlog.channels.ChannelsFile.pieces`
+        reads consecutive stretches of it in one pass.
+
+    Examples
+    --------
+    >>> import tempfile, vctlog
+    >>> sim = vctlog.simulate(duration_s=25.0, plant="simplified", actuators=("inlet",))
+    >>> folder = tempfile.mkdtemp()
+    >>> _ = vctlog.write_channels(vctlog.estimate_channels(sim.recording), folder)
+    >>> [p.actuators["inlet"]["t_s"].min() for p in vctlog.open_channels(folder).pieces(10.0)]
+    [0.0, 10.0, 20.0]
+    """
+    from vctlog.channels import open_channels as _open
+    from vctlog.outputs import CHANNELS
+
+    path = Path(path)
+    return _open(path / CHANNELS if path.is_dir() else path)
 
 
 def write_channels(channels: Channels, path: str | Path) -> Channels:

@@ -26,6 +26,7 @@ import struct
 import zlib
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from functools import cache
@@ -42,7 +43,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import FOOTER_SIZE, make_reader
-from mcap.records import Chunk, Footer
+from mcap.records import Chunk, ChunkIndex, Footer
 from mcap.stream_reader import MAGIC_SIZE, get_chunk_data_stream, read_magic
 from mcap.summary import Summary
 
@@ -83,7 +84,7 @@ _WRITE_OPTIONS = {
     "compression_level": 1,
     # Compress on the calling thread: the ingest budget is one core.
     "compression_threads": 0,
-    # Readers find messages by walking the chunks (see _message_frames); seeking by time goes
+    # Readers find messages by walking the chunks (see _chunk_frames); seeking by time goes
     # through the chunk indexes. A message index costs 16 uncompressed bytes per message, as
     # much as the compressed messages themselves.
     "emit_message_indexes": False,
@@ -94,6 +95,12 @@ _WRITE_OPTIONS = {
 _SLAB = 1 << 16
 """Messages (about) encoded as JSON and turned into Python objects at a time while writing: the
 memory this takes does not grow with the recording."""
+
+PIECE_S = 600.0
+"""Seconds of recording in a piece (:meth:`Channels.pieces`): about 11 MB of channels for two
+actuators, so that a stage going through a recording piece by piece holds a few tens of MB
+whatever the recording's length."""
+
 
 _MESSAGE_HEAD = 1 + 8 + 2 + 4 + 8 + 8
 """Bytes before a Message record's data: opcode, length, channel id, sequence, two times."""
@@ -182,6 +189,35 @@ class Channels:
     """The ``recording`` metadata record."""
     start_ns: int
     """Recording start, ns since the Unix epoch (0 when unknown): ``log_time − t_s·1e9``."""
+
+    def pieces(self, piece_s: float = PIECE_S) -> Iterator[Channels]:
+        """These channels in consecutive stretches of ``piece_s`` (s), as
+        :meth:`ChannelsFile.pieces` reads them from a file: see there."""
+        frames = [*self.actuators.values(), self.engine, self.crank]
+        times = [f["t_s"].to_numpy() for f in frames]
+        yield from _cut(frames, times, piece_s, lambda parts: self._with(parts))
+
+    def _with(self, parts: list[pl.DataFrame]) -> Channels:
+        """These channels' metadata with ``parts`` (one per actuator, then engine and crank)."""
+        *actuators, engine, crank = parts
+        return Channels(actuators=dict(zip(self.actuators, actuators, strict=True)), engine=engine,
+                        crank=crank, metadata=self.metadata, start_ns=self.start_ns)
+
+
+def _cut(frames: list[pl.DataFrame], times: list[np.ndarray], piece_s: float,
+         make: Callable[[list[pl.DataFrame]], Channels]) -> Iterator[Channels]:
+    """The pieces of ``frames`` (each sorted by its ``times``, s): piece k holds every frame's
+    rows with ``k·piece_s <= t_s < (k+1)·piece_s``; pieces without any rows are skipped."""
+    if not piece_s > 0:
+        raise ValueError(f"piece_s must be > 0 s, got {piece_s}")
+    firsts = [t[0] for t in times if t.size]
+    if not firsts:
+        return
+    last = max(t[-1] for t in times if t.size)
+    for k in range(int(np.floor(min(firsts) / piece_s)), int(np.floor(last / piece_s)) + 1):
+        bounds = [np.searchsorted(t, [k * piece_s, (k + 1) * piece_s], side="left") for t in times]
+        if any(j > i for i, j in bounds):
+            yield make([f.slice(int(i), int(j - i)) for f, (i, j) in zip(frames, bounds, strict=True)])
 
 
 def window_slicer(frame: pl.DataFrame) -> Callable[[float, float], pl.DataFrame]:
@@ -461,13 +497,136 @@ def read_channels(path: Path, *, start_s: float | None = None, end_s: float | No
     foreign file raises :class:`~vctlog.errors.BadRecording` naming it.
     """
     path = Path(path)
+    with _reading(path), path.open("rb") as f:
+        head = _head(f)
+        whole = start_s is None and end_s is None
+        span = (-np.inf if start_s is None else start_s, np.inf if end_s is None else end_s)
+        parts: dict[int, list[pl.DataFrame]] = {c: [] for c in head.topics}
+        for _, frames in _chunk_frames(f, head, span):
+            for channel_id, frame in frames.items():
+                parts[channel_id].append(frame)
+        joined = {c: _joined(t, parts[c]) for c, t in head.topics.items()}
+        if whole:
+            _check_counts(head, {c: p.height for c, p in joined.items()})
+        else:
+            joined = {c: p.filter((pl.col("t_s") >= span[0]) & (pl.col("t_s") < span[1]))
+                      for c, p in joined.items()}
+        return head.channels(joined)
+
+
+@dataclass(frozen=True)
+class ChannelsFile:
+    """A channels file opened for reading piece by piece (:func:`open_channels`): its metadata
+    at once, its messages as they are needed.
+
+    Parameters
+    ----------
+    path : Path
+        The ``channels.mcap``.
+    actuators : tuple of str
+        The actuators it has ticks of, inlet first.
+    metadata : dict of str to str
+        The ``recording`` metadata record.
+    start_ns : int
+        Recording start, ns since the Unix epoch (0 when unknown).
+
+    Examples
+    --------
+    >>> import tempfile, vctlog
+    >>> from vctlog.channels import open_channels
+    >>> sim = vctlog.simulate(duration_s=25.0, plant="simplified", actuators=("inlet",))
+    >>> folder = tempfile.mkdtemp()
+    >>> _ = vctlog.write_channels(vctlog.estimate_channels(sim.recording), folder)
+    >>> opened = open_channels(f"{folder}/channels.mcap")
+    >>> opened.actuators, [p.actuators["inlet"].height for p in opened.pieces(10.0)]
+    (('inlet',), [1000, 1000, 500])
+    """
+
+    path: Path
+    actuators: tuple[str, ...]
+    metadata: dict[str, str]
+    start_ns: int
+
+    def pieces(self, piece_s: float = PIECE_S) -> Iterator[Channels]:
+        """The file's channels in consecutive stretches of ``piece_s`` (s), read in one pass.
+
+        Piece k holds every topic's messages with ``k·piece_s <= t_s < (k+1)·piece_s``; every
+        message is in exactly one piece, in the file's order, and a stretch without any is
+        skipped. Each piece is a :class:`Channels` with this file's actuators (a frame without
+        rows where an actuator has no ticks), metadata and start; joined, the pieces are what
+        :func:`read_channels` reads. Only the chunks of one piece (and the one that straddles
+        its end) are held at a time. CRCs are checked as :func:`read_channels` does, the
+        messages' count against the summary at the end: a bad file raises
+        :class:`~vctlog.errors.BadRecording` naming it, possibly after some pieces.
+        """
+        if not piece_s > 0:
+            raise ValueError(f"piece_s must be > 0 s, got {piece_s}")
+        with _reading(self.path), self._open() as (f, head):
+            held: dict[int, list[pl.DataFrame]] = {c: [] for c in head.topics}
+            counts = dict.fromkeys(head.topics, 0)
+            seen: dict[int, pl.DataFrame] = {}
+            """Channel id → its messages' columns, without rows (a piece without any has them)."""
+            k = None
+
+            def cut(end_s: float) -> Channels:
+                # the rows before end_s leave; the rest (a straddling chunk's) stay held
+                out = {}
+                for c, topic in head.topics.items():
+                    joined = _joined(topic, held[c]) if held[c] else seen.get(c, _empty(topic))
+                    n = int(np.searchsorted(joined["t_s"].to_numpy(), end_s, side="left"))
+                    out[c] = joined.slice(0, n)
+                    held[c] = [joined.slice(n)] if n < joined.height else []
+                return head.channels(out)
+
+            for index, frames in _chunk_frames(f, head, (-np.inf, np.inf)):
+                first_s = (index.message_start_time - head.start_ns) / 1e9
+                if k is None:
+                    k = int(np.floor(first_s / piece_s))
+                # a chunk that starts (a µs margin for the ns rounding of log times) past the
+                # piece's end holds none of it: every piece before it is complete
+                while first_s > (k + 1) * piece_s + 1e-6:
+                    piece = cut((k + 1) * piece_s)
+                    if _has_rows(piece):
+                        yield piece
+                    k += 1
+                for c, frame in frames.items():
+                    seen.setdefault(c, frame.clear())
+                    held[c].append(frame)
+                    counts[c] += frame.height
+            _check_counts(head, counts)
+            while any(held.values()):
+                piece = cut((k + 1) * piece_s)
+                if _has_rows(piece):
+                    yield piece
+                k += 1
+
+    @contextmanager
+    def _open(self) -> Iterator[tuple[BinaryIO, _Head]]:
+        """The file open, its section CRCs checked, and what its summary says."""
+        with self.path.open("rb") as f:
+            yield f, _head(f)
+
+
+def open_channels(path: str | Path) -> ChannelsFile:
+    """Open a channels file for reading piece by piece (:meth:`ChannelsFile.pieces`): its
+    summary, metadata and CRCs are checked now, a bad file raises
+    :class:`~vctlog.errors.BadRecording` naming it."""
+    path = Path(path)
+    with _reading(path), path.open("rb") as f:
+        head = _head(f)
+    return ChannelsFile(path=path, actuators=tuple(a for a, t in VCT_TOPICS.items() if t in head.topics.values()),
+                        metadata=head.record, start_ns=head.start_ns)
+
+
+def _has_rows(channels: Channels) -> bool:
+    return any(f.height for f in (*channels.actuators.values(), channels.engine, channels.crank))
+
+
+@contextmanager
+def _reading(path: Path) -> Iterator[None]:
+    """Every way reading a channels file fails, as :class:`BadRecording` naming it."""
     try:
-        f = path.open("rb")
-    except OSError as e:
-        raise BadRecording(path, f"cannot read the channels file: {e.strerror or e}") from e
-    try:
-        with f:
-            return _decoded(f, start_s, end_s)
+        yield
     except _Unreadable as e:
         raise BadRecording(path, str(e)) from None
     except OSError as e:
@@ -484,7 +643,29 @@ def read_channels(path: Path, *, start_s: float | None = None, end_s: float | No
         raise BadRecording(path, f"corrupt channels file ({type(e).__name__}: {e})") from e
 
 
-def _decoded(f: BinaryIO, start_s: float | None, end_s: float | None) -> Channels:
+@dataclass(frozen=True)
+class _Head:
+    """What a channels file's summary and metadata say."""
+
+    summary: Summary
+    record: dict[str, str]
+    start_ns: int
+    topics: dict[int, str]
+    """Channel id → topic, for the channels of our topics."""
+
+    def channels(self, frames: Mapping[int, pl.DataFrame]) -> Channels:
+        """``frames`` (channel id → its messages) as :class:`Channels`."""
+        by_topic = {t: frames[c] for c, t in self.topics.items()}
+        return Channels(
+            actuators={a: by_topic[t] for a, t in VCT_TOPICS.items() if t in by_topic},
+            engine=by_topic.get(TOPIC_ENGINE, _empty(TOPIC_ENGINE)),
+            crank=by_topic.get(TOPIC_CRANK, _empty(TOPIC_CRANK)),
+            metadata=dict(self.record),
+            start_ns=self.start_ns,
+        )
+
+
+def _head(f: BinaryIO) -> _Head:
     _check_section_crcs(f)
     reader = make_reader(f, validate_crcs=True)
     summary = reader.get_summary()
@@ -495,30 +676,18 @@ def _decoded(f: BinaryIO, start_s: float | None, end_s: float | None) -> Channel
         raise _Unreadable(f"not a channels file: no {METADATA_NAME!r} metadata record")
     if "start_ns" not in record:
         raise _Unreadable(f"not a channels file: its {METADATA_NAME!r} metadata record has no start_ns")
-    start_ns = int(record["start_ns"])
-    topics = _known_channels(summary)
-    whole = start_s is None and end_s is None
-    span = (-np.inf if start_s is None else start_s, np.inf if end_s is None else end_s)
-    parts = _message_frames(f, summary, topics, start_ns, span)
-    frames: dict[str, pl.DataFrame] = {}
-    for channel_id, topic in topics.items():
-        frames[topic] = _joined(topic, parts[channel_id])
-        if not whole:
-            frames[topic] = frames[topic].filter((pl.col("t_s") >= span[0]) & (pl.col("t_s") < span[1]))
-            continue
-        expected = summary.statistics.channel_message_counts.get(channel_id, 0)
-        if frames[topic].height != expected:
+    return _Head(summary=summary, record=dict(record), start_ns=int(record["start_ns"]),
+                 topics=_known_channels(summary))
+
+
+def _check_counts(head: _Head, counts: Mapping[int, int]) -> None:
+    for channel_id, topic in head.topics.items():
+        expected = head.summary.statistics.channel_message_counts.get(channel_id, 0)
+        if counts[channel_id] != expected:
             raise _Unreadable(
-                f"corrupt channels file: {topic} has {frames[topic].height} messages,"
+                f"corrupt channels file: {topic} has {counts[channel_id]} messages,"
                 f" its summary says {expected}"
             )
-    return Channels(
-        actuators={a: frames[t] for a, t in VCT_TOPICS.items() if t in frames},
-        engine=frames.get(TOPIC_ENGINE, _empty(TOPIC_ENGINE)),
-        crank=frames.get(TOPIC_CRANK, _empty(TOPIC_CRANK)),
-        metadata=dict(record),
-        start_ns=start_ns,
-    )
 
 
 _CRC_BLOCK = 1 << 23
@@ -594,10 +763,11 @@ def _known_channels(summary: Summary) -> dict[int, str]:
     return topics
 
 
-def _message_frames(f: BinaryIO, summary: Summary, topics: Mapping[int, str], start_ns: int,
-                    span: tuple[float, float]) -> dict[int, list[pl.DataFrame]]:
-    """The messages on ``topics``' channels, one frame per chunk each, in file order, from the
-    chunks whose time span meets ``span`` (s since the start; the chunk's own bounds included).
+def _chunk_frames(f: BinaryIO, head: _Head, span: tuple[float, float]
+                 ) -> Iterator[tuple[ChunkIndex, dict[int, pl.DataFrame]]]:
+    """Each chunk whose time span meets ``span`` (s since the start; the chunk's own bounds
+    included), in file order, with its messages on our topics' channels (channel id → frame;
+    channels without messages in the chunk left out).
 
     Each chunk (found through the chunk indexes) is read, decompressed, its CRC checked, and its
     records walked by a compiled loop: the files carry no message indexes (they would be a
@@ -605,10 +775,9 @@ def _message_frames(f: BinaryIO, summary: Summary, topics: Mapping[int, str], st
     message. A chunk's messages are parsed at once and dropped, so that the raw JSON of the
     whole file is never held.
     """
-    parts: dict[int, list[pl.DataFrame]] = {c: [] for c in topics}
-    lo = -np.inf if not np.isfinite(span[0]) else start_ns + span[0] * 1e9
-    hi = np.inf if not np.isfinite(span[1]) else start_ns + span[1] * 1e9
-    for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+    lo = -np.inf if not np.isfinite(span[0]) else head.start_ns + span[0] * 1e9
+    hi = np.inf if not np.isfinite(span[1]) else head.start_ns + span[1] * 1e9
+    for index in sorted(head.summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         if index.message_end_time < lo or index.message_start_time >= hi:
             continue
         f.seek(index.chunk_start_offset)
@@ -623,11 +792,12 @@ def _message_frames(f: BinaryIO, summary: Summary, topics: Mapping[int, str], st
             raise _Unreadable(
                 f"corrupt channels file: a record overruns the chunk at offset {index.chunk_start_offset}"
             )
-        for channel_id in set(topics) & set(np.unique(channel).tolist()):
+        frames = {}
+        for channel_id in sorted(set(head.topics) & set(np.unique(channel).tolist())):
             mine = channel == channel_id
             lines = b"\n".join(raw[s:e] for s, e in zip(start[mine].tolist(), end[mine].tolist(), strict=True))
-            parts[channel_id].append(_frame(topics[channel_id], lines))
-    return parts
+            frames[channel_id] = _frame(head.topics[channel_id], lines)
+        yield index, frames
 
 
 @numba.njit(cache=True)
