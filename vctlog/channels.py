@@ -607,6 +607,11 @@ class ChannelsFile:
             yield f, _head(f)
 
 
+ChannelSource = Channels | ChannelsFile
+"""Channels in memory or in a file: what the stages go through piece by piece (both have
+``pieces(piece_s)``, ``metadata``, ``start_ns`` and the names of their ``actuators``)."""
+
+
 def open_channels(path: str | Path) -> ChannelsFile:
     """Open a channels file for reading piece by piece (:meth:`ChannelsFile.pieces`): its
     summary, metadata and CRCs are checked now, a bad file raises
