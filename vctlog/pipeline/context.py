@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import polars as pl
 
-from vctlog.channels import Channels, read_channels
+from vctlog.channels import Channels, ChannelSource, open_channels, read_channels
 from vctlog.outputs import CHANNELS
 from vctlog.recording import ChannelMap
 
@@ -78,6 +78,11 @@ class RecordingContext:
         if CHANNELS not in self.memo:
             self.memo[CHANNELS] = read_channels(self.input(CHANNELS))
         return self.memo[CHANNELS]
+
+    def channel_source(self) -> ChannelSource:
+        """The recording's channels as an earlier stage of this task left them in memory, else
+        the channels file opened to go through piece by piece."""
+        return self.memo[CHANNELS] if CHANNELS in self.memo else open_channels(self.input(CHANNELS))
 
     def table(self, name: str) -> pl.DataFrame:
         """A Parquet output of an earlier stage, read once per task."""
