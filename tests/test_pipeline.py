@@ -33,6 +33,7 @@ from vctlog.channels import read_channels
 from vctlog.errors import UsageError
 from vctlog.pipeline import load_pipeline, run_nightly, run_pipeline
 from vctlog.pipeline import cache as cache_module
+from vctlog.pipeline import context as context_module
 from vctlog.pipeline import runner as runner_module
 from vctlog.pipeline import stages as stage_registry
 from vctlog.pipeline.cache import Manifest, ManifestStore, Output, code_digest, code_files, content_key, tree_digest
@@ -937,6 +938,21 @@ def test_night_of_a_recording(tmp_path):
     path.write_bytes(b"")
     os.utime(path, (0, datetime(2025, 7, 4, 12, tzinfo=UTC).timestamp()))
     assert night_of(None, path) == date(2025, 7, 4)  # no start time: the file's date
+
+
+def test_channels_read_back_from_their_file_give_the_outputs_of_channels_handed_over(
+        baseline, inbox, pipeline_file, tmp_path, monkeypatch):
+    """A recording longer than HANDOVER_S is not handed from ingest to the later stages in
+    memory: they read its channels file, and make the same outputs."""
+    monkeypatch.setattr(stage_registry, "HANDOVER_S", 0.0)
+    opened = []
+    monkeypatch.setattr(context_module, "open_channels",
+                        lambda path, _open=context_module.open_channels: opened.append(path) or _open(path))
+    out = tmp_path / "out"
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0, [r.error_line for r in summary.recordings if not r.ok]
+    assert len(opened) == 3 * len(INBOX)  # identify, replay and rerun read each file
+    assert _outputs(out) == _outputs(baseline[0])
 
 
 # -- executors ------------------------------------------------------------------------------------

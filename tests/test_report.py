@@ -268,7 +268,7 @@ def _overlays() -> tuple[VelocityOverlay, ...]:
     duty = 0.5 + 0.12 * np.sin(2 * np.pi * t / 3.0)
     frame = pl.DataFrame({"t_s": t, "duty": duty, "velocity_deg_s": truth.simulate_velocity(duty),
                           "position_deg": np.zeros_like(t)})
-    return velocity_overlays(tonight, lambda recording, actuator: frame if actuator == "inlet" else None,
+    return velocity_overlays(tonight, lambda recording, actuator, t0, t1: frame if actuator == "inlet" else None,
                              TRAIN_FRACTION)
 
 

@@ -152,11 +152,13 @@ class ReportData:
     problems: tuple[str, ...] = ()
 
 
-def velocity_overlays(tonight: pl.DataFrame, actuator_channels: Callable[[str, str], pl.DataFrame | None],
+def velocity_overlays(tonight: pl.DataFrame,
+                      actuator_channels: Callable[[str, str, float, float], pl.DataFrame | None],
                       train_fraction: float) -> tuple[VelocityOverlay, ...]:
     """Per engine and actuator, tonight's ok windows of the highest and the lowest validation fit
     (``tonight``: tonight's fits rows), each with its model run over it on the actuator's channels
-    (``actuator_channels(recording, actuator)``, None when not at hand) as the identifier split it."""
+    (``actuator_channels(recording, actuator, t_start_s, t_end_s)``: at least the ticks of that
+    stretch, None when not at hand) as the identifier split it."""
     ok = tonight.filter((pl.col("status") == FitStatus.OK) & pl.col("fit_valid_pct").is_not_null()
                         & pl.col("fit_valid_pct").is_finite()) if tonight.height else tonight
     out = []
@@ -164,7 +166,7 @@ def velocity_overlays(tonight: pl.DataFrame, actuator_channels: Callable[[str, s
         ordered = rows.sort(["fit_valid_pct", "recording", "t_start_s"], descending=[True, False, False])
         picks = [("best", ordered.head(1))] + ([("worst", ordered.tail(1))] if ordered.height > 1 else [])
         for rank, row in picks:
-            frame = actuator_channels(row["recording"][0], actuator)
+            frame = actuator_channels(row["recording"][0], actuator, row["t_start_s"][0], row["t_end_s"][0])
             if frame is None:
                 continue
             [window] = window_fits(frame, row, train_fraction)

@@ -8,7 +8,6 @@ report does not depend on where OUT is.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -114,9 +113,12 @@ def write_morning_report(ctx: BatchContext, target: Path) -> dict[str, Any]:
     overlays = ()
     if ctx.spec.has("identify") and history.height:
         tonight = history.filter(pl.col("recording").is_in([o.stem for o in ctx.recordings if "identify" in o.keys]))
-        channels = lru_cache(maxsize=2)(lambda stem: read_channels(ctx.out / stem / CHANNELS))
-        overlays = velocity_overlays(tonight, lambda stem, actuator: channels(stem).actuators.get(actuator),
-                                     ctx.settings("identify").train_fraction)
+        # each window's stretch alone: a night of long recordings is never read whole here
+        overlays = velocity_overlays(
+            tonight,
+            lambda stem, actuator, t0, t1: read_channels(ctx.out / stem / CHANNELS, start_s=t0, end_s=t1)
+            .actuators.get(actuator),
+            ctx.settings("identify").train_fraction)
     data = ReportData(
         recordings=recording_rows(ctx),
         history=history,

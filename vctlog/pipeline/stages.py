@@ -87,6 +87,12 @@ def side_inputs(files: RecordingFiles, channel_map: ChannelMap | None = None) ->
     return {**side_digests(files), "channel_map": None if channel_map is None else channel_map.digest}
 
 
+HANDOVER_S = 3600.0
+"""Recordings up to this long (s) go from ingest to the next stages of the same task in memory
+(~70 MB an hour); longer ones are read back from the file piece by piece, so that the memory
+the later stages hold does not grow with the recording."""
+
+
 @single_blas_thread
 def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
     """Recording → ``channels.mcap`` (with the Kalman velocity estimate)."""
@@ -103,8 +109,10 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
                                "the file changed while the recording was being read; it is retried "
                                "on the next run")
     frames = api.estimate_channels(rec, ctx.settings("velocity"))
-    # (what the file holds: the next stages skip reading it)
-    ctx.loaded(CHANNELS, api.write_channels(frames, ctx.output(CHANNELS)))  # identical to the file read back: the next stages skip reading it
+    written = api.write_channels(frames, ctx.output(CHANNELS))
+    if rec.duration_s <= HANDOVER_S:
+        # what the file holds, so that the next stages skip reading it
+        ctx.loaded(CHANNELS, written)
     meta = rec.meta
     return {
         "source": meta.source.name,
