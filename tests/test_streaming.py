@@ -36,10 +36,11 @@ def ingested(recording, tmp_path_factory) -> Path:
     return ingest(recording, tmp_path_factory.mktemp("out"))
 
 
-def test_parquet_ingest_never_imports_asammdf_or_pandas(recording, tmp_path):
-    # together ~1 s and ~120 MB of every worker's start-up, for a format the recording is not in
+def test_parquet_ingest_never_imports_asammdf_pandas_or_pint(recording, tmp_path):
+    # together ~1.6 s and ~120 MB of every worker's start-up, for a format the recording is not
+    # in and units it does not have
     code = ("import sys; from vctlog.ingest import ingest; ingest(sys.argv[1], sys.argv[2]);"
-            "print(sorted({'asammdf', 'pandas'} & set(sys.modules)))")
+            "print(sorted({'asammdf', 'pandas', 'pint'} & set(sys.modules)))")
     out = subprocess.run([sys.executable, "-c", code, str(recording), str(tmp_path)], check=True,
                          capture_output=True, text=True).stdout
     assert out.strip() == "[]"

@@ -18,9 +18,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cache
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pint
+
+if TYPE_CHECKING:
+    import pint
 
 CONTRACT_UNITS = ("s", "deg", "rpm", "kPa", "degC", "1")
 """The units vctlog's channels are in (duty: ``1``, a fraction)."""
@@ -57,8 +60,9 @@ class Conversion:
     source: str
     """The unit text as the file (or the channel map) states it."""
     target: str
-    from_unit: pint.Unit
-    to_unit: pint.Unit
+    from_unit: pint.Unit | None = None
+    """None (and ``to_unit`` None): the text is the target's own, nothing to convert."""
+    to_unit: pint.Unit | None = None
 
     @property
     def identity(self) -> bool:
@@ -75,6 +79,10 @@ class Conversion:
 @cache
 def registry() -> pint.UnitRegistry:
     """The one pint registry (building one takes a while, so it is built once, on first use)."""
+    # imported here: pint takes longer to import (~0.6 s) than the rest of a worker's start-up,
+    # and files in vctlog's own units never need it
+    import pint
+
     return pint.UnitRegistry()
 
 
@@ -84,9 +92,10 @@ def parsed_unit(text: str) -> pint.Unit:
     Raises UnitError for a text that names no unit.
     """
     spelled = BENCH_SPELLINGS.get(text.strip().lower(), text.strip())
+    ureg = registry()
     try:
-        return registry().parse_units(spelled or "dimensionless")
-    except (pint.errors.PintError, ValueError, TypeError, AttributeError, AssertionError):
+        return ureg.parse_units(spelled or "dimensionless")
+    except (_pint_error(), ValueError, TypeError, AttributeError, AssertionError):
         # pint's parser rejects malformed texts with whatever its tokenizer meets
         raise UnitError(f"{text!r} is not a unit") from None
 
@@ -103,6 +112,8 @@ def conversion(text: str, target: str) -> Conversion:
 
     Raises UnitError when ``text`` is no unit or measures another quantity than ``target``.
     """
+    if text.strip() == target:
+        return Conversion(source=text, target=target)
     ureg = registry()
     source, wanted = parsed_unit(text), parsed_unit(target)
     try:
@@ -112,7 +123,7 @@ def conversion(text: str, target: str) -> Conversion:
         fits = is_angle(source) == is_angle(wanted)
         if fits:
             ureg.Quantity(1.0, source).to(wanted)
-    except (pint.errors.PintError, ValueError, TypeError):
+    except (_pint_error(), ValueError, TypeError):
         fits = False  # pint refuses e.g. offset units in products: no conversion either
     if not fits:
         raise UnitError(f"{text!r} does not convert to {target}")
@@ -122,3 +133,9 @@ def conversion(text: str, target: str) -> Conversion:
 def converted(values: np.ndarray, text: str, target: str) -> np.ndarray:
     """``values`` stated in ``text`` as values in ``target`` (see :func:`conversion`)."""
     return conversion(text, target).apply(values)
+
+
+def _pint_error() -> type[Exception]:
+    import pint
+
+    return pint.errors.PintError
