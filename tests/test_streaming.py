@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import jsonschema
+import fastjsonschema
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -62,14 +62,18 @@ def test_channels_file_is_at_most_five_times_the_recording(recording, ingested):
 
 
 def test_every_message_still_validates_and_an_mcap_reader_reads_it(ingested):
+    # compiled validators: jsonschema's took 20 s for these 100 000 messages. The schemas use
+    # only keywords that mean the same in draft 7, which fastjsonschema implements, as in the
+    # 2020-12 draft they declare (test_channels checks a small file with jsonschema's validator
+    # of that draft)
     validators = {
-        topic: jsonschema.Draft202012Validator(json.loads((resource_dir("schemas") / f).read_bytes()))
+        topic: fastjsonschema.compile(json.loads((resource_dir("schemas") / f).read_bytes()))
         for topic, f in SCHEMA_FILES.items()
     }
     counts: dict[str, int] = {}
     with open(ingested, "rb") as f:
         for _, channel, message in make_reader(f).iter_messages():
-            validators[channel.topic].validate(json.loads(message.data))
+            validators[channel.topic](json.loads(message.data))
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     back = read_channels(ingested)
     assert counts == {
