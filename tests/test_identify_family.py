@@ -20,7 +20,10 @@ underlapped inlet) and the NLI overshooting more on
 seeds 24 and 33 (17.7 % against 16.8 %, 14.5 % against 10.6 %).
 """
 
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 import pytest
@@ -110,7 +113,9 @@ def test_a_readings_fit_that_predicts_the_velocity_worse_gives_way_to_the_veloci
 
 @pytest.fixture(scope="module")
 def scores():
-    rows = [_score(seed, replays=True) for seed in SEEDS]
+    # the draws are independent: one process per core halves the suite's longest fixture
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("forkserver")) as pool:
+        rows = list(pool.map(partial(_score, replays=True), SEEDS))
     print("\nseed actuator kind        delay(samples) null     map %  truth fit %  NLI/PID 40°  10° overshoot PID/NLI %")
     for r in rows:
         print(f"{r['seed']:4d} {r['actuator']:8s} {r['kind']:11s} {r['delay_samples']:+8.2f}     "
