@@ -612,9 +612,11 @@ def _recording_time(frame: pl.DataFrame) -> tuple[np.ndarray, Axis]:
     nights = (frame["night"].to_list() if "night" in frame.columns else [None] * frame.height)
     recordings = frame["recording"].to_list()
     ends = frame["t_end_s"].cast(pl.Float64).to_numpy()
-    order = sorted({(str(n), st, r) for n, st, r in zip(nights, starts, recordings)})
-    length = {key: float(np.nanmax(ends[[(str(n), st, r) == key for n, st, r in zip(nights, starts, recordings)]]))
-              for key in order}
+    keys = list(zip(map(str, nights), starts.tolist(), recordings))
+    length: dict[tuple, float] = {}
+    for key, end in zip(keys, ends.tolist()):
+        length[key] = float(np.fmax(length.get(key, np.nan), end))
+    order = sorted(length)
     total = sum(length.values())
     gap = 0.04 * total
     offset, ticks, labels, at, previous = {}, [], [], 0.0, None
@@ -629,8 +631,7 @@ def _recording_time(frame: pl.DataFrame) -> tuple[np.ndarray, Axis]:
             previous = night
         offset[key] = at
         at += length[key]
-    x = np.array([(offset[(str(n), st, r)] + (t - st)) / 3600.0
-                  for n, st, r, t in zip(nights, starts, recordings, times)])
+    x = np.array([(offset[key] + (t - key[1])) / 3600.0 for key, t in zip(keys, times.tolist())])
     span = max(at / 3600.0, 1e-3)
     axis = Axis(-0.03 * span, 1.03 * span, tuple(ticks), tuple(labels), "recording time (h), gaps left out")
     return x, axis
