@@ -190,6 +190,11 @@ class Channels:
     start_ns: int
     """Recording start, ns since the Unix epoch (0 when unknown): ``log_time − t_s·1e9``."""
 
+    @property
+    def ticks(self) -> dict[str, int]:
+        """Actuator → its number of ticks (as :attr:`ChannelsFile.ticks`)."""
+        return {a: f.height for a, f in self.actuators.items()}
+
     def pieces(self, piece_s: float = PIECE_S) -> Iterator[Channels]:
         """These channels in consecutive stretches of ``piece_s`` (s), as
         :meth:`ChannelsFile.pieces` reads them from a file: see there."""
@@ -529,6 +534,8 @@ class ChannelsFile:
         The ``recording`` metadata record.
     start_ns : int
         Recording start, ns since the Unix epoch (0 when unknown).
+    ticks : dict of str to int
+        Actuator → its number of ticks (messages), from the summary's statistics.
 
     Examples
     --------
@@ -546,6 +553,7 @@ class ChannelsFile:
     actuators: tuple[str, ...]
     metadata: dict[str, str]
     start_ns: int
+    ticks: dict[str, int]
 
     def pieces(self, piece_s: float = PIECE_S) -> Iterator[Channels]:
         """The file's channels in consecutive stretches of ``piece_s`` (s), read in one pass.
@@ -609,7 +617,8 @@ class ChannelsFile:
 
 ChannelSource = Channels | ChannelsFile
 """Channels in memory or in a file: what the stages go through piece by piece (both have
-``pieces(piece_s)``, ``metadata``, ``start_ns`` and the names of their ``actuators``)."""
+``pieces(piece_s)``, ``metadata``, ``start_ns``, the names of their ``actuators`` and their
+``ticks`` counts)."""
 
 
 def open_channels(path: str | Path) -> ChannelsFile:
@@ -619,8 +628,10 @@ def open_channels(path: str | Path) -> ChannelsFile:
     path = Path(path)
     with _reading(path), path.open("rb") as f:
         head = _head(f)
-    return ChannelsFile(path=path, actuators=tuple(a for a, t in VCT_TOPICS.items() if t in head.topics.values()),
-                        metadata=head.record, start_ns=head.start_ns)
+    counts = {t: head.summary.statistics.channel_message_counts.get(c, 0) for c, t in head.topics.items()}
+    actuators = tuple(a for a, t in VCT_TOPICS.items() if t in counts)
+    return ChannelsFile(path=path, actuators=actuators, metadata=head.record, start_ns=head.start_ns,
+                        ticks={a: counts[VCT_TOPICS[a]] for a in actuators})
 
 
 def _has_rows(channels: Channels) -> bool:
