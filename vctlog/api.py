@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 if TYPE_CHECKING:
     import polars as pl
 
-    from vctlog.channels import Channels, ChannelsFile
+    from vctlog.channels import ChannelSource, Channels, ChannelsFile
     from vctlog.control.replay import ReplayResults, ReplaySettings, StepResponse
     from vctlog.control.tuning import TunedController, TuningSettings
     from vctlog.estimate import KalmanSettings
@@ -429,8 +429,9 @@ class Identification:
         ``fit_valid_linear_pct``), ``status`` and the drift columns.
     models : Mapping[tuple[str, float], ActuatorModel]
         ``(actuator, t_start_s)`` → the window's model, for the windows whose status is ``ok``.
-    channels : vctlog.channels.Channels
-        The channels the windows were fitted on.
+    channels : vctlog.channels.Channels or vctlog.channels.ChannelsFile
+        The channels the windows were fitted on: in memory, or their file opened
+        (:func:`open_channels`) to be gone through piece by piece.
     settings : IdentifySettings or None
         The settings used; None for a fits table read back from a file, which does not keep
         them.
@@ -449,11 +450,11 @@ class Identification:
 
     fits: pl.DataFrame
     models: Mapping[tuple[str, float], ActuatorModel]
-    channels: Channels
+    channels: ChannelSource
     settings: IdentifySettings | None
 
     @classmethod
-    def from_fits(cls, fits: pl.DataFrame, channels: Channels,
+    def from_fits(cls, fits: pl.DataFrame, channels: ChannelSource,
                   settings: IdentifySettings | None = None) -> Identification:
         """The identification a fits table describes, with a model per ``ok`` window.
 
@@ -461,8 +462,9 @@ class Identification:
         ----------
         fits : polars.DataFrame
             A fits table, e.g. ``fits.parquet`` as ``vctlog identify`` wrote it.
-        channels : vctlog.channels.Channels
-            The channels it was fitted on.
+        channels : vctlog.channels.Channels or vctlog.channels.ChannelsFile
+            The channels it was fitted on, in memory or their file opened
+            (:func:`open_channels`).
         settings : IdentifySettings, optional
             The settings it was fitted with, when known.
 
@@ -530,16 +532,18 @@ class Identification:
 
 
 @single_blas_thread
-def identify_recording(data: Recording | Channels, settings: IdentifySettings | None = None, *,
+def identify_recording(data: Recording | ChannelSource, settings: IdentifySettings | None = None, *,
                        kalman: KalmanSettings | None = None, name: str | None = None,
                        progress: Callable[[int], None] | None = None, **kwargs: Any) -> Identification:
     """Identify the simplified actuator model on sliding windows of a recording.
 
     Parameters
     ----------
-    data : Recording or vctlog.channels.Channels
+    data : Recording, vctlog.channels.Channels or vctlog.channels.ChannelsFile
         A recording (its channels are estimated first, with ``kalman``) or channels already
-        estimated.
+        estimated, in memory or their file opened (:func:`open_channels`): they are gone
+        through once, piece by piece, each window fitted as its piece comes in, with the same
+        fits either way.
     settings : IdentifySettings, optional
         The identifier's settings; defaults when None.
     kalman : KalmanSettings, optional

@@ -110,13 +110,14 @@ def _read_table(path: Path):
         raise BadRecording(path, "not a readable Parquet file (truncated or damaged); write it again") from None
 
 
-def _channels_in(folder: Path):
-    from vctlog.api import read_channels
+def _channels_in(folder: Path, *, opened: bool = False):
+    """The folder's channels: read whole, or ``opened`` to be gone through piece by piece."""
+    from vctlog.api import open_channels, read_channels
 
     path = folder / CHANNELS
     if not path.is_file():
         raise UsageError(f"{folder}: no {CHANNELS} here (run `vctlog ingest REC --out {folder}` first)")
-    return read_channels(path)
+    return open_channels(path) if opened else read_channels(path)
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
@@ -129,7 +130,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from vctlog.workflow import window_count
 
     folder = Path(args.dir)
-    channels = _channels_in(folder)
+    channels = _channels_in(folder, opened=True)
     options = {"window_s": ("--window", args.window), "hop_s": ("--hop", args.hop), "method": ("--method", args.method)}
     # (checked as a pipeline file's settings are: `--hop 0` is refused, not taken for the default)
     settings = replace(IdentifySettings(), **{name: checked_setting(IdentifySettings, name, value, option)

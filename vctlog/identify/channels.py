@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,6 +73,17 @@ class ActuatorChannels:
             col("t_s"), col("position_deg"), col("velocity_deg_s"), col("reference_deg"),
             col("duty"), frame["valid"].fill_null(False).to_numpy(), std, stop,
         )
+
+    @classmethod
+    def joined(cls, parts: Sequence[ActuatorChannels]) -> ActuatorChannels:
+        """``parts`` one after the other, copied (so that a part's arrays can be let go); at
+        least one part, all with ``at_stop`` or all without."""
+        def cat(name: str) -> np.ndarray:
+            return np.concatenate([getattr(p, name) for p in parts])
+
+        return cls(cat("t_s"), cat("position_deg"), cat("velocity_deg_s"), cat("reference_deg"),
+                   cat("duty"), cat("valid"), cat("velocity_std_deg_s"),
+                   None if parts[0].at_stop is None else cat("at_stop"))
 
     def __len__(self) -> int:
         return len(self.t_s)

@@ -122,7 +122,7 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
 @single_blas_thread
 def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
     """Channels → ``fits.parquet`` (the fits table), every actuator's windows."""
-    fits = api.identify_recording(ctx.channels(), ctx.settings("identify"), name=ctx.stem).fits
+    fits = api.identify_recording(ctx.channel_source(), ctx.settings("identify"), name=ctx.stem).fits
     ctx.write_table(FITS, fits)
     return {"windows": fits.height, "ok": int((fits["status"] == FitStatus.OK).sum())}
 

@@ -1,0 +1,66 @@
+"""Identify going through a recording piece by piece: the same tables, bit for bit,
+whether the channels are in memory or in their file, and however they are cut."""
+
+from __future__ import annotations
+
+import polars as pl
+import pytest
+
+import vctlog
+from vctlog.channels import PIECE_S, open_channels, read_channels
+from vctlog.identify import IdentifySettings, identify_windows
+from vctlog.identify.windows import PERIOD_TICKS
+from vctlog.workflow import fits_table, window_count
+
+SETTINGS = IdentifySettings()
+SHORT_PIECE_S = 37.0
+"""Shorter than a window (100 s), and no divisor of the hop: windows straddle pieces."""
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """A 330 s recording of both actuators (5 windows each, more ticks than PERIOD_TICKS), its
+    channels as read back from their file, and the file."""
+    sim = vctlog.simulate(duration_s=330.0, seed=3, plant="simplified")
+    folder = tmp_path_factory.mktemp("pieces")
+    vctlog.write_channels(vctlog.estimate_channels(sim.recording), folder)
+    path = folder / "channels.mcap"
+    channels = read_channels(path)
+    assert all(f.height > PERIOD_TICKS for f in channels.actuators.values())
+    return channels, path
+
+
+@pytest.fixture(scope="module")
+def whole(recording):
+    """Each actuator's fits on its whole channels at once, the ``identify_windows`` of one
+    frame, joined as the fits table joins them."""
+    channels, _ = recording
+    engine_id = channels.metadata["engine_id"]
+    return pl.concat([
+        identify_windows(frame, channels.engine, recording="r", engine_id=engine_id, actuator=actuator,
+                         settings=SETTINGS, crank=channels.crank)
+        for actuator, frame in channels.actuators.items()
+    ])
+
+
+def test_the_recording_has_both_actuators_and_several_windows_each(whole):
+    assert sorted(set(whole["actuator"])) == ["exhaust", "inlet"]
+    assert whole.group_by("actuator").len()["len"].min() >= 4
+    assert (whole["status"] == "ok").sum() >= 8
+
+
+@pytest.mark.parametrize("in_file", [False, True], ids=["memory", "file"])
+@pytest.mark.parametrize("piece_s", [SHORT_PIECE_S, PIECE_S], ids=["37s", "default"])
+def test_fits_are_the_same_however_the_channels_come(recording, whole, in_file, piece_s):
+    channels, path = recording
+    source = open_channels(path) if in_file else channels
+    done = []
+    fits = fits_table(source, SETTINGS, recording="r", progress=done.append, piece_s=piece_s)
+    assert fits.equals(whole)
+    assert sum(done) == fits.height == window_count(source, SETTINGS)
+
+
+def test_a_file_counts_its_windows_without_reading_its_messages(recording):
+    channels, path = recording
+    opened = open_channels(path)
+    assert opened.ticks == channels.ticks == {a: f.height for a, f in channels.actuators.items()}
