@@ -268,8 +268,7 @@ def test_commands_and_stages_run_their_numerics_on_one_blas_thread(workdir, tmp_
         assert main(["ingest", str(FIXTURES / "steps_hot_a.mf4"), "--out", d, "--quiet"]) == 0
         for command in ("identify", "replay", "rerun"):
             assert main([command, d, "--quiet"]) == 0
-        ctx = SimpleNamespace(channels=lambda: SimpleNamespace(actuators={}),
-                              channel_source=lambda: SimpleNamespace(actuators=(), pieces=lambda *a: iter(())), stem="s",
+        ctx = SimpleNamespace(channel_source=lambda: SimpleNamespace(actuators=(), pieces=lambda *a: iter(())), stem="s",
                               settings={"identify": IdentifySettings(), "replay": ReplaySettings()}.get,
                               table=lambda name: fits,
                               write_table=lambda name, table: None)

@@ -745,7 +745,7 @@ def test_replay_windows_builds_the_replay_table(simplified_recording):
     true = SIMPLIFIED["inlet"]
     fits = pl.DataFrame([_fits_row(true, 0.0, 20.0), _fits_row(true, 20.0, 40.0, "unidentifiable")])
     settings = ReplaySettings(applications=1, hold_s=1.5)
-    table = replay_windows(fits, {"inlet": simplified_recording}, settings=settings)
+    table = replay_windows(fits, [{"inlet": simplified_recording}], settings=settings)
     assert table.schema == pl.Schema(REPLAY_SCHEMA)
     assert table.height == 2 * 4 + 1  # one window: 2 controllers × ±10°/±40°, and the bench PI
     steps = table.filter(pl.col("controller") != "bench_pi")
@@ -815,9 +815,9 @@ def test_replay_traces_are_the_responses_behind_the_table_and_go_into_the_rrd(si
     fits = pl.DataFrame([{**_fits_row(true, 0.0, 20.0), **extra},
                          {**_fits_row(true, 20.0, 40.0, "unidentifiable"), **extra}])
     settings = ReplaySettings(applications=1, hold_s=1.5)
-    results = replay_results(fits, {"inlet": simplified_recording}, settings=settings)
+    results = replay_results(fits, [{"inlet": simplified_recording}], settings=settings)
     traces = results.traces
-    assert results.table.equals(replay_windows(fits, {"inlet": simplified_recording}, settings=settings))
+    assert results.table.equals(replay_windows(fits, [{"inlet": simplified_recording}], settings=settings))
     assert traces.schema == pl.Schema(REPLAY_TRACE_SCHEMA)
     blocks = dict(trace_blocks(checked_traces(traces)))
     hold = round(1.5 / TICK_S)

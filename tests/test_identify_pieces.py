@@ -1,4 +1,4 @@
-"""Identify going through a recording piece by piece: the same tables, bit for bit,
+"""Identify and replay going through a recording piece by piece: the same tables, bit for bit,
 whether the channels are in memory or in their file, and however they are cut."""
 
 from __future__ import annotations
@@ -8,6 +8,7 @@ import pytest
 
 import vctlog
 from vctlog.channels import PIECE_S, open_channels, read_channels
+from vctlog.control.replay import replay_results
 from vctlog.identify import IdentifySettings, identify_windows
 from vctlog.identify.windows import PERIOD_TICKS
 from vctlog.workflow import fits_table, window_count
@@ -64,3 +65,37 @@ def test_a_file_counts_its_windows_without_reading_its_messages(recording):
     channels, path = recording
     opened = open_channels(path)
     assert opened.ticks == channels.ticks == {a: f.height for a, f in channels.actuators.items()}
+
+
+@pytest.fixture(scope="module")
+def replays(recording, whole):
+    """The replays of every fitted window, on the channels in memory as a single piece."""
+    channels, _ = recording
+    return replay_results(whole, [channels.actuators])
+
+
+def test_the_replays_cover_every_window_with_the_bench_validation(replays, whole):
+    ok = whole.filter(pl.col("status") == "ok")
+    bench = replays.table.filter(pl.col("controller") == "bench_pi")
+    assert bench.select("actuator", "t_start_s").sort(["actuator", "t_start_s"]).equals(
+        ok.select("actuator", "t_start_s").sort(["actuator", "t_start_s"]))
+    assert replays.traces.height > 0
+
+
+@pytest.mark.parametrize("in_file", [False, True], ids=["memory", "file"])
+@pytest.mark.parametrize("piece_s", [SHORT_PIECE_S, PIECE_S], ids=["37s", "default"])
+def test_replays_are_the_same_however_the_channels_come(recording, whole, replays, in_file, piece_s):
+    channels, path = recording
+    source = open_channels(path) if in_file else channels
+    results = replay_results(whole, (piece.actuators for piece in source.pieces(piece_s)))
+    assert results.table.equals(replays.table)
+    assert results.traces.equals(replays.traces)
+
+
+def test_the_api_replays_an_identification_of_the_file_as_of_the_channels(recording, replays):
+    channels, path = recording
+    ident = vctlog.identify_recording(open_channels(path), SETTINGS, name="r")
+    assert ident.fits.equals(vctlog.identify_recording(channels, SETTINGS, name="r").fits)
+    results = vctlog.replay(ident)
+    assert results.table.equals(replays.table)
+    assert results.traces.equals(replays.traces)

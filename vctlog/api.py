@@ -464,7 +464,7 @@ class Identification:
             A fits table, e.g. ``fits.parquet`` as ``vctlog identify`` wrote it.
         channels : vctlog.channels.Channels or vctlog.channels.ChannelsFile
             The channels it was fitted on, in memory or their file opened
-            (:func:`open_channels`).
+            (:func:`open_channels`): :func:`replay` goes through them piece by piece.
         settings : IdentifySettings, optional
             The settings it was fitted with, when known.
 
@@ -676,7 +676,9 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
 
     Per identified window: the PID and the NLI-PID tuned on its model and replayed on it (and
     on the physical simulator with ``physics=True``), and the bench PI's closed-loop replay
-    against the window's data. This is what ``vctlog replay`` writes.
+    against the window's data. This is what ``vctlog replay`` writes. The identification's
+    channels are gone through once, piece by piece, each window replayed as its piece comes
+    in: the results are the same for channels in memory and for their file.
 
     Parameters
     ----------
@@ -716,7 +718,8 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
     settings = _settings(ReplaySettings, settings, kwargs)
     tick = progress or (lambda n: None)
     windows = fitted_windows(identification.fits)
-    results = replay_results(identification.fits, identification.channels.actuators, settings=settings)
+    pieces = (piece.actuators for piece in identification.channels.pieces())
+    results = replay_results(identification.fits, pieces, settings=settings)
     tick(len(windows))
     if not cross:
         return results

@@ -151,7 +151,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from vctlog.atomic import atomic_path
 
     folder = Path(args.dir)
-    channels = _channels_in(folder)
+    channels = _channels_in(folder, opened=True)
     fits_path = folder / FITS
     if not fits_path.is_file():
         raise UsageError(f"{folder}: no {FITS} here (run `vctlog identify {folder}` first)")

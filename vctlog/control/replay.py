@@ -525,50 +525,89 @@ class ReplayResults:
     traces: pl.DataFrame | None
 
 
-def replay_results(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
+def replay_results(fits: pl.DataFrame, pieces: Iterable[Mapping[str, pl.DataFrame]], *,
                    settings: ReplaySettings = ReplaySettings(),
                    fixed: Mapping[str, PIDGains] | None = None) -> ReplayResults:
     """The replay table of one recording's fits, and its traces.
 
-    ``fits``: the fits table (rows with a status other than ``ok`` are skipped); ``channels``:
+    ``fits``: the fits table (rows with a status other than ``ok`` are skipped); ``pieces``:
     the recording's 10 ms channels per actuator name (``t_s``, ``position_deg``,
-    ``reference_deg``, ``duty``, ``valid``), sliced to each window for the closed-loop
-    validation. Per window: the PID and the NLI-PID tuned on its model (or ``fixed`` gains)
-    replayed on the model (and on the simulator with ``settings.physics``), and the bench PI's
-    closed-loop validation when the actuator's channels are given. What a window's model cannot
-    support yields no rows: a design it admits none for, replays on a model without a sample of
-    delay (the sampled plant needs one), a validation without valid ticks.
+    ``reference_deg``, ``duty``, ``valid``), in consecutive stretches of time as
+    :meth:`vctlog.channels.Channels.pieces` cuts them (channels in memory may come as a single
+    piece: ``[{"inlet": frame}]``), sliced to each window for the closed-loop validation.
+    Per window: the PID and the NLI-PID tuned on its model (or ``fixed`` gains) replayed on the
+    model (and on the simulator with ``settings.physics``), and the bench PI's closed-loop
+    validation when the actuator's channels are given. What a window's model cannot support
+    yields no rows: a design it admits none for, replays on a model without a sample of delay
+    (the sampled plant needs one), a validation without valid ticks.
+
+    Each window is replayed once the pieces have reached its end, and only the ticks from the
+    earliest window still to replay are kept: rows and traces are the same, in the fits
+    table's order, however the channels are cut.
     """
-    rows: list[dict] = []
-    traces: list[Trace] = []
-    slicers = {name: window_slicer(frame) for name, frame in channels.items()}
-    for w in fitted_windows(fits):
-        for design in tune_window(w, settings, fixed):
-            for plant in window_plants(w, settings):
-                try:
-                    responses = replay_steps(design.build, plant, duty0=design.model.f.u0, settings=settings)
-                except ValueError:
-                    continue
-                rows.extend(design_rows(w, design, plant, settings, responses=responses))
-                traces.extend(_trace(w, design.controller, plant.kind, r.step_deg, r.t_s, r.reference_deg,
-                                     r.position_deg, r.duty) for r in responses)
-        if w.actuator in slicers:
-            frame = slicers[w.actuator](w.t_start_s, w.t_end_s)
-            try:
-                fit = closed_loop_fit(w.model, frame, settings=settings)
-            except ValueError:
-                continue
-            rows.append(bench_row(w, frame, settings, fit))
-            traces.append(_trace(w, "bench_pi", "model", np.nan, fit.t_s - fit.t_s[0], fit.reference_deg,
-                                 fit.replayed_deg, fit.duty))
+    windows = fitted_windows(fits)
+    done: dict[int, tuple[list[dict], list[Trace]]] = {}
+    held: dict[str, pl.DataFrame] = {}
+    seen_s = -np.inf
+    """Every tick up to this time (s) has come in: pieces cut all actuators at the same times."""
+
+    def replay_due(finished: bool) -> None:
+        slicers = {name: window_slicer(frame) for name, frame in held.items()}
+        for j, w in enumerate(windows):
+            if j not in done and (finished or w.t_end_s <= seen_s):
+                done[j] = _window_replays(w, slicers.get(w.actuator), settings, fixed)
+
+    for piece in pieces:
+        for name, frame in piece.items():
+            if name not in held or not held[name].height:
+                held[name] = frame
+            elif frame.height:
+                held[name] = pl.concat([held[name], frame])
+            if frame.height:
+                seen_s = max(seen_s, frame["t_s"].max())
+        replay_due(finished=False)
+        for name, frame in held.items():
+            starts = [w.t_start_s for j, w in enumerate(windows) if j not in done and w.actuator == name]
+            held[name] = frame.filter(pl.col("t_s") >= min(starts)) if starts else frame.clear()
+    replay_due(finished=True)
+    rows = [row for j in range(len(windows)) for row in done[j][0]]
+    traces = [trace for j in range(len(windows)) for trace in done[j][1]]
     return ReplayResults(replay_frame(rows), trace_frame(traces))
 
 
-def replay_windows(fits: pl.DataFrame, channels: Mapping[str, pl.DataFrame], *,
+def _window_replays(w: FittedWindow, slicer: Callable[[float, float], pl.DataFrame] | None,
+                    settings: ReplaySettings, fixed: Mapping[str, PIDGains] | None
+                    ) -> tuple[list[dict], list[Trace]]:
+    """One window's rows of :func:`replay_results` and their traces; ``slicer``: the window's
+    actuator's channels by time, None when there are none."""
+    rows: list[dict] = []
+    traces: list[Trace] = []
+    for design in tune_window(w, settings, fixed):
+        for plant in window_plants(w, settings):
+            try:
+                responses = replay_steps(design.build, plant, duty0=design.model.f.u0, settings=settings)
+            except ValueError:
+                continue
+            rows.extend(design_rows(w, design, plant, settings, responses=responses))
+            traces.extend(_trace(w, design.controller, plant.kind, r.step_deg, r.t_s, r.reference_deg,
+                                 r.position_deg, r.duty) for r in responses)
+    if slicer is not None:
+        frame = slicer(w.t_start_s, w.t_end_s)
+        try:
+            fit = closed_loop_fit(w.model, frame, settings=settings)
+        except ValueError:
+            return rows, traces
+        rows.append(bench_row(w, frame, settings, fit))
+        traces.append(_trace(w, "bench_pi", "model", np.nan, fit.t_s - fit.t_s[0], fit.reference_deg,
+                             fit.replayed_deg, fit.duty))
+    return rows, traces
+
+
+def replay_windows(fits: pl.DataFrame, pieces: Iterable[Mapping[str, pl.DataFrame]], *,
                    settings: ReplaySettings = ReplaySettings(),
                    fixed: Mapping[str, PIDGains] | None = None) -> pl.DataFrame:
     """The replay table of :func:`replay_results`."""
-    return replay_results(fits, channels, settings=settings, fixed=fixed).table
+    return replay_results(fits, pieces, settings=settings, fixed=fixed).table
 
 
 @dataclass(frozen=True)

@@ -131,7 +131,7 @@ def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
 def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
     """Fits + channels → ``replay.parquet`` (the replay table) and the time series
     behind it, ``replay_traces.parquet`` (for the Rerun file)."""
-    results = api.replay(api.Identification.from_fits(ctx.table(FITS), ctx.channels()), ctx.settings("replay"))
+    results = api.replay(api.Identification.from_fits(ctx.table(FITS), ctx.channel_source()), ctx.settings("replay"))
     ctx.write_table(REPLAY, results.table)
     ctx.write_table(REPLAY_TRACES, results.traces)
     return {"rows": results.table.height}
