@@ -7,7 +7,7 @@ import polars as pl
 import pytest
 
 import vctlog
-from vctlog.channels import PIECE_S, open_channels, read_channels
+from vctlog.channels import PIECE_S, Channels, open_channels, read_channels
 from vctlog.control.replay import replay_results
 from vctlog.identify import IdentifySettings, identify_windows
 from vctlog.identify.windows import PERIOD_TICKS
@@ -52,7 +52,12 @@ def test_the_recording_has_both_actuators_and_several_windows_each(whole):
 
 @pytest.mark.parametrize("in_file", [False, True], ids=["memory", "file"])
 @pytest.mark.parametrize("piece_s", [SHORT_PIECE_S, PIECE_S], ids=["37s", "default"])
-def test_fits_are_the_same_however_the_channels_come(recording, whole, in_file, piece_s):
+@pytest.mark.parametrize("period_ticks", [PERIOD_TICKS, 1000], ids=["5min", "10s"])
+def test_fits_are_the_same_however_the_channels_come(recording, whole, in_file, piece_s, period_ticks,
+                                                    monkeypatch):
+    # with the tick period known after 10 s, windows are fitted (and what they read let go) as
+    # the pieces come, not all at the period's 300 s
+    monkeypatch.setattr("vctlog.identify.windows.PERIOD_TICKS", period_ticks)
     channels, path = recording
     source = open_channels(path) if in_file else channels
     done = []
@@ -99,3 +104,22 @@ def test_the_api_replays_an_identification_of_the_file_as_of_the_channels(record
     results = vctlog.replay(ident)
     assert results.table.equals(replays.table)
     assert results.traces.equals(replays.traces)
+
+
+def test_windows_before_an_actuators_first_reading_wait_for_it(recording, monkeypatch):
+    # whether an actuator has readings at all is known only once one comes in: the inlet's
+    # first windows, before it, are fitted as on the whole recording (on readings, none of them
+    # in the window), not on the velocity alone. (The tick period known after 10 s, so that
+    # the windows are due before the first reading.)
+    monkeypatch.setattr("vctlog.identify.windows.PERIOD_TICKS", 1000)
+    channels, _ = recording
+    late = pl.when(pl.col("t_s") >= 160.0).then(pl.col("ivo_deg"))
+    cut = Channels(actuators=channels.actuators, engine=channels.engine,
+                   crank=channels.crank.with_columns(late.alias("ivo_deg")),
+                   metadata=channels.metadata, start_ns=channels.start_ns)
+    expected = identify_windows(cut.actuators["inlet"], cut.engine, recording="r",
+                                engine_id=cut.metadata["engine_id"], actuator="inlet",
+                                settings=SETTINGS, crank=cut.crank)
+    assert "crank-event readings" in (expected.row(0, named=True)["note"] or "")
+    fits = fits_table(cut, SETTINGS, recording="r", piece_s=SHORT_PIECE_S)
+    assert fits.filter(pl.col("actuator") == "inlet").equals(expected)
