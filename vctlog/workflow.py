@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import polars as pl
 
-from vctlog.channels import PIECE_S, ChannelSource, Channels
+from vctlog.channels import PIECE_S, ChannelSource
 from vctlog.identify import FITS_SCHEMA, IdentifySettings
 from vctlog.identify.windows import RecordingWindows
 from vctlog.model import T_CTRL

@@ -91,7 +91,11 @@ def _readings(crank: pl.DataFrame, column: str) -> CrankReadings:
     return CrankReadings(t, deg)
 
 
-def _engine_channel(engine_frame: pl.DataFrame | None, name: str):
+Slicer = Callable[[float, float], pl.DataFrame]
+"""A frame's rows with ``t0 <= t_s < t1``, as :func:`vctlog.channels.window_slicer` gives them."""
+
+
+def _engine_channel(engine_frame: pl.DataFrame | None, name: str) -> Slicer | None:
     """A window slicer over one ``/engine`` channel, None when the recording has none."""
     if engine_frame is None or name not in engine_frame.columns or not engine_frame.height:
         return None
@@ -135,7 +139,8 @@ class RecordingWindows:
     :meth:`add` takes the pieces in order; :meth:`tables` fits the windows left and returns the
     fits tables. Between pieces only what the windows still to fit may read is kept: each
     actuator's ticks from its next window's first, and the ``/engine`` and ``/crank/events``
-    rows from (a tick before) the earliest of them. A window is fitted once all of a piece's
+    rows from two ticks before the earliest of them (a window reads the readings from a tick
+    before its start). A window is fitted once all of a piece's
     topics have reached its end: pieces cut every topic at the same times, so every row up to
     the latest time seen is in. The fits are those of :func:`identify_windows` on the whole
     recording, however it is cut.
@@ -301,8 +306,10 @@ class _ActuatorWindows:
             due.append((i0, i1))
         return due
 
-    def fit(self, i0: int, i1: int, oil, speed, readings: CrankReadings | None) -> None:
-        """Fit the window of ticks ``i0:i1`` (the recording's indices)."""
+    def fit(self, i0: int, i1: int, oil: Slicer | None, speed: Slicer | None,
+            readings: CrankReadings | None) -> None:
+        """Fit the window of ticks ``i0:i1`` (the recording's indices), with the ``/engine``
+        channels' slicers (:func:`_engine_channel`) and the actuator's readings."""
         settings, T = self.settings, self.period
         ch = self.held.slice(i0 - self.first, i1 - self.first)
         t0, t1 = float(ch.t_s[0]), float(ch.t_s[-1] + T)
