@@ -130,7 +130,7 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
 @single_blas_thread
 def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
     """Channels → ``fits.parquet`` (the fits table), every actuator's windows."""
-    fits = api.identify_recording(ctx.channels(), ctx.settings("identify"), name=ctx.stem).fits
+    fits = api.identify_recording(ctx.channel_source(), ctx.settings("identify"), name=ctx.stem).fits
     ctx.write_table(FITS, fits)
     return {"windows": fits.height, "ok": int((fits["status"] == FitStatus.OK).sum())}
 
@@ -139,7 +139,7 @@ def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
 def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
     """Fits + channels → ``replay.parquet`` (the replay table) and the time series
     behind it, ``replay_traces.parquet`` (for the Rerun file)."""
-    results = api.replay(api.Identification.from_fits(ctx.table(FITS), ctx.channels()), ctx.settings("replay"))
+    results = api.replay(api.Identification.from_fits(ctx.table(FITS), ctx.channel_source()), ctx.settings("replay"))
     ctx.write_table(REPLAY, results.table)
     ctx.write_table(REPLAY_TRACES, results.traces)
     return {"rows": results.table.height}
