@@ -9,9 +9,9 @@ real-time factor of the four commands together. ``--long`` adds an 8 h and a 24 
 ``--stages ingest`` measures ingest alone. ``--baseline REV`` also runs every recording with the
 package as it was at the git revision REV, and prints this code's figures over that one's,
 start-up included (``vctlog --help``, and the import of ingest, which a worker pays before its
-first recording).
+first recording). ``--recordings DIR`` keeps the simulated recordings for the next run.
 
-    PYTHONPATH=. python benchmarks/bench_scale.py [--long] [--durations S ...] [--baseline REV]
+    PYTHONPATH=. python benchmarks/bench_scale.py [--long] [--durations S ...] [--baseline REV] [--recordings DIR]
 """
 
 from __future__ import annotations
@@ -92,8 +92,10 @@ def startup(package: Path) -> dict[str, float]:
 
 
 def simulated(duration_s: float, folder: Path) -> Path:
+    """The recording of ``duration_s`` in ``folder``, simulated unless it is there already."""
     stem = folder / f"rec_{int(duration_s)}"
-    _run(_SIMULATE, str(duration_s), str(stem))
+    if not all((folder / f"{stem.name}.{part}.parquet").exists() for part in ("ctrl", "crank")):
+        _run(_SIMULATE, str(duration_s), str(stem))
     return stem
 
 
@@ -110,9 +112,10 @@ def _output_bytes(out: Path) -> dict[str, int]:
     return sizes
 
 
-def measure(duration_s: float, stem: Path, stages: tuple[str, ...], package: Path = _REPO) -> dict:
+def measure(duration_s: float, stem: Path, stages: tuple[str, ...], package: Path = _REPO,
+            work: Path | None = None) -> dict:
     inputs = sum(p.stat().st_size for p in stem.parent.glob(f"{stem.name}.c*.parquet"))
-    out = stem.parent / f"out_{int(duration_s)}_{package.name}"
+    out = (stem.parent if work is None else work) / f"out_{int(duration_s)}_{package.name}"
     per_stage = {}
     for stage in stages:
         figures = json.loads(_run(_STAGE, *_stage_args(stage, stem, out), package=package))
@@ -161,6 +164,9 @@ def main() -> None:
     parser.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES),
                         help="the stages to run, in order (each needs the ones before it)")
     parser.add_argument("--baseline", metavar="REV", help="also run the package as it was at this git revision")
+    parser.add_argument("--recordings", metavar="DIR", type=Path,
+                        help="keep the simulated recordings in DIR and reuse those already there (a 24 h "
+                             "one takes ~10 min to simulate)")
     args = parser.parse_args()
     stages = tuple(s for s in STAGES if s in args.stages)
     durations = sorted(args.durations + ([8 * 3600.0, 24 * 3600.0] if args.long else []))
@@ -174,12 +180,16 @@ def main() -> None:
             measure(60.0, warm, stages, package)
         starts = {name: startup(package) for name, package in packages.items()}
         rows: dict[str, dict[float, dict]] = {name: {} for name in packages}
+        kept = args.recordings
+        if kept is not None:
+            kept.mkdir(parents=True, exist_ok=True)
         for d in durations:
-            stem = simulated(d, folder)
+            stem = simulated(d, folder if kept is None else kept)
             for name, package in packages.items():
-                rows[name][d] = measure(d, stem, stages, package)
-            for p in folder.glob(f"{stem.name}.*"):
-                p.unlink()
+                rows[name][d] = measure(d, stem, stages, package, folder)
+            if kept is None:
+                for p in folder.glob(f"{stem.name}.*"):
+                    p.unlink()
     for name in packages:
         s = starts[name]
         print(f"\n{name}: vctlog --help {s['help_s']:.2f} s; import of ingest {s['import_s']:.2f} s,"
