@@ -1063,6 +1063,116 @@ def test_a_worker_dying_mid_run_fails_its_recording_alone(baseline, inbox, pipel
     assert not (out / "b" / "fits.parquet").exists()
 
 
+_FLEET_DEATHS = """
+import os
+import time
+from pathlib import Path
+
+DEATHS = Path({deaths!r})
+
+
+def take_a_death(item):
+    # DEATHS/<item> holds how many more attempts at the item kill their worker
+    marker = DEATHS / str(item)
+    if not marker.exists():
+        return False
+    left = int(marker.read_text()) - 1
+    if left:
+        marker.write_text(str(left))
+    else:
+        marker.unlink()
+    return True
+
+
+def double_or_die(item):
+    if take_a_death(item):
+        os._exit(9)
+    time.sleep(0.5)  # long enough for others to be queued behind it on its worker
+    return 2 * item
+"""
+_FLEET_HOOK = """
+import os
+from dataclasses import replace
+
+from fleet_deaths import take_a_death
+from vctlog.pipeline import stages
+
+_replay = stages.STAGES["replay"]
+
+
+def _run(ctx):
+    facts = _replay.run(ctx)  # its outputs staged, the earlier stages' installed or on their way
+    if take_a_death(ctx.stem):
+        os._exit(9)  # the node dies half-way through the recording
+    return facts
+
+
+stages.STAGES["replay"] = replace(_replay, run=_run)
+"""
+_FLEET = {"bench0": ("B0", "mf4"), "bench1": ("B1", "csv"), "bench2": ("B2", "parquet"), "bench3": ("B3", "mf4")}
+
+
+def _fleet_cluster(tmp_path: Path, deaths: dict, monkeypatch):
+    """A LocalCluster of two worker processes (standing in for two nodes) whose replay stage
+    kills its worker on the attempts that ``deaths`` (item → count) says; ``fleet_deaths``
+    importable here and on the workers."""
+    from distributed import LocalCluster
+
+    folder = tmp_path / "deaths"
+    folder.mkdir()
+    for item, count in deaths.items():
+        (folder / str(item)).write_text(str(count))
+    (tmp_path / "fleet_deaths.py").write_text(_FLEET_DEATHS.format(deaths=str(folder)))
+    (tmp_path / "fleet_hook.py").write_text(_FLEET_HOOK)
+    monkeypatch.syspath_prepend(str(tmp_path))  # the spawned workers inherit sys.path
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, protocol="tcp://",
+                           dashboard_address=None, preload=["fleet_hook"])
+    return cluster, folder
+
+
+@pytest.mark.slow
+def test_a_fleet_night_redoes_a_dead_nodes_recording_elsewhere(pipeline_file, tmp_path, monkeypatch):
+    inbox = tmp_path / "inbox"
+    for i, (stem, (engine, form)) in enumerate(_FLEET.items()):
+        config = SimConfig(duration_s=60.0, seed=10 + i, plant="simplified", engine_id=engine, actuators=("inlet",))
+        write_simulation(simulate(config), inbox / stem, form)
+    spec = load_pipeline(pipeline_file)
+    inline = run_pipeline(spec, inbox, tmp_path / "inline")
+    assert inline.exit_status == 0
+    cluster, deaths = _fleet_cluster(tmp_path, {"bench1": 1}, monkeypatch)
+    with cluster:
+        summary = run_pipeline(spec, inbox, tmp_path / "out", DaskExecutor(cluster.scheduler_address))
+    out = tmp_path / "out"
+    assert not any(deaths.iterdir())  # bench1's first attempt killed its worker
+    assert summary.exit_status == 0, [r.error_line for r in summary.recordings if not r.ok]
+    assert _outputs(out) == _outputs(tmp_path / "inline")
+    # each stage's outcome counted once: the dead attempt's replay never reported
+    assert summary.ran == {**{s: len(_FLEET) for s in PER_RECORDING}, "drift": 1, "report": 1}
+    windows = {stem: pl.read_parquet(out / stem / "fits.parquet").height for stem in _FLEET}
+    assert dict(_drift(out)["recording"].value_counts().iter_rows()) == windows
+    # what the dead worker left half-way (its staged replay, an install it had not finished) is
+    # in the staging folder only, which the next run clears
+    left = {p.relative_to(out / ".vctlog" / "tmp").parts[0].rsplit(".", 1)[0]
+            for p in (out / ".vctlog" / "tmp").rglob("*") if p.is_file()}
+    assert "bench1.replay" in left and all(name.startswith("bench1.") for name in left)
+
+
+@pytest.mark.slow
+def test_a_dask_item_that_kills_every_worker_is_reported_and_the_others_done(tmp_path, monkeypatch):
+    import dask
+
+    # with one failure allowed the scheduler gives up on a task after two deaths, those of the
+    # tasks queued behind it on the dying workers included: they must still come back done
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        cluster, _ = _fleet_cluster(tmp_path, {"die": 99}, monkeypatch)
+        from fleet_deaths import double_or_die
+
+        with cluster, DaskExecutor(cluster.scheduler_address) as executor:
+            done = {c.item: c for c in executor.map_unordered(double_or_die, ["die", 1, 2, 3, 4, 5])}
+    assert done["die"].result is None and "KilledWorker" in done["die"].crash
+    assert {i: (done[i].result, done[i].crash) for i in range(1, 6)} == {i: (2 * i, None) for i in range(1, 6)}
+
+
 def test_unreachable_scheduler_is_a_usage_error():
     executor = DaskExecutor("tcp://127.0.0.1:9", timeout_s=1.0)
     with pytest.raises(UsageError, match="cannot connect to the Dask scheduler at 'tcp://127.0.0.1:9'"):

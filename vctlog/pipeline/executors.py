@@ -153,7 +153,14 @@ def scheduler_address(text: str) -> str:
 
 class DaskExecutor:
     """The tasks on the Dask distributed scheduler at ``address`` (``tcp://HOST:PORT`` or
-    ``tls://HOST:PORT``: see :func:`scheduler_address`)."""
+    ``tls://HOST:PORT``: see :func:`scheduler_address`).
+
+    A task whose worker dies is run again on another worker by the scheduler itself, until
+    ``distributed.scheduler.allowed-failures`` workers have died while it was on them; it then
+    gives the task up (``KilledWorker``). The scheduler blames every task the dead worker held,
+    also those only queued there, so an item given up is tried once more alone, after the
+    others, and only one that kills its workers while running alone is reported.
+    """
 
     def __init__(self, address: str, timeout_s: float = 10.0):
         self.address = scheduler_address(address)
@@ -190,17 +197,42 @@ class DaskExecutor:
             self._client = None
 
     def map_unordered(self, fn, items):
+        given_up = []
+        for item, fut in self._run(fn, items):
+            done = self._completed(item, fut, retry_killed=True)
+            if done is None:
+                given_up.append(item)
+            else:
+                yield done
+        for item in given_up:
+            for _, fut in self._run(fn, [item]):
+                yield self._completed(item, fut, retry_killed=False)
+
+    def _run(self, fn, items):
+        """Each item with its finished future, as they finish."""
         from distributed import as_completed
 
+        # (pure=False: a new key each time, so an item tried again starts with a clean record)
         futures = {self._client.submit(fn, item, pure=False): item for item in items}
         for fut in as_completed(list(futures), loop=self._client.loop):
-            item = futures[fut]
-            if fut.status == "error":
-                # Task errors are caught inside fn, so this is the cluster giving up on the
-                # task (e.g. KilledWorker after its workers died).
-                yield Completed(item, crash=f"the Dask cluster could not run it ({fut.exception()!r})")
-            else:
-                yield Completed(item, fut.result())
+            yield futures[fut], fut
+
+    @staticmethod
+    def _completed(item, fut, retry_killed: bool) -> Completed | None:
+        """The item's outcome; None when ``retry_killed`` and the cluster gave the item up."""
+        from distributed import KilledWorker
+
+        try:
+            # (the result stays on its worker until fetched: a worker dying first takes it
+            # along, and the task is run again, or given up)
+            return Completed(item, fut.result())
+        except Exception as exc:
+            if retry_killed and isinstance(exc, KilledWorker):
+                return None
+            # Task errors are caught inside fn, so this is the cluster failing the task
+            # (KilledWorker after its workers died).
+            return Completed(item, crash=f"the Dask cluster could not run it ({exc!r})")
+        finally:
             fut.release()
 
 
