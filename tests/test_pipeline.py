@@ -1085,9 +1085,9 @@ def take_a_death(item):
 
 
 def double_or_die(item):
+    time.sleep(0.5)  # long enough for others to be queued behind it on its worker
     if take_a_death(item):
         os._exit(9)
-    time.sleep(0.5)  # long enough for others to be queued behind it on its worker
     return 2 * item
 """
 _FLEET_HOOK = """
@@ -1171,6 +1171,23 @@ def test_a_dask_item_that_kills_every_worker_is_reported_and_the_others_done(tmp
             done = {c.item: c for c in executor.map_unordered(double_or_die, ["die", 1, 2, 3, 4, 5])}
     assert done["die"].result is None and "KilledWorker" in done["die"].crash
     assert {i: (done[i].result, done[i].crash) for i in range(1, 6)} == {i: (2 * i, None) for i in range(1, 6)}
+
+
+@pytest.mark.slow
+def test_a_dask_cluster_left_without_workers_fails_the_items_it_holds():
+    from distributed import LocalCluster
+
+    done = {}
+    with LocalCluster(n_workers=0, processes=False, protocol="tcp://", dashboard_address=None) as cluster, \
+            DaskExecutor(cluster.scheduler_address, no_workers_s=1.0) as executor:
+        # (in a thread: without the guard the items wait for a worker for ever)
+        thread = threading.Thread(target=lambda: done.update((c.item, c) for c in executor.map_unordered(
+            _halve_or_raise, [2, 4])), daemon=True)
+        thread.start()
+        thread.join(timeout=30)
+        assert not thread.is_alive()
+    assert {i: (c.result, c.crash) for i, c in done.items()} == {
+        i: (None, "the Dask cluster had no worker left to run it for 1 s") for i in (2, 4)}
 
 
 def test_unreachable_scheduler_is_a_usage_error():

@@ -14,6 +14,7 @@ paths, not data.
 from __future__ import annotations
 
 import os
+import time
 import urllib.parse
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -125,6 +126,9 @@ class ProcessExecutor:
                 yield Completed(items[i], crash=f"its result was lost ({exc!r})")
 
 
+POLL_S = 0.25
+"""How often a Dask run looks for finished tasks, and for workers when none finished."""
+
 SCHEMES = ("tcp", "tls")
 """The Dask schedulers' address schemes that ``--scheduler`` takes (the network ones)."""
 
@@ -159,12 +163,15 @@ class DaskExecutor:
     ``distributed.scheduler.allowed-failures`` workers have died while it was on them; it then
     gives the task up (``KilledWorker``). The scheduler blames every task the dead worker held,
     also those only queued there, so an item given up is tried once more alone, after the
-    others, and only one that kills its workers while running alone is reported.
+    others, and only one that kills its workers while running alone is reported. When the
+    cluster has had no worker at all for ``no_workers_s`` (they died and none came back), the
+    items not finished are reported and the run goes on to its batch stages.
     """
 
-    def __init__(self, address: str, timeout_s: float = 10.0):
+    def __init__(self, address: str, timeout_s: float = 10.0, no_workers_s: float = 300.0):
         self.address = scheduler_address(address)
         self.timeout_s = timeout_s
+        self.no_workers_s = no_workers_s
         self._client = None
 
     def __enter__(self) -> Self:
@@ -198,28 +205,44 @@ class DaskExecutor:
 
     def map_unordered(self, fn, items):
         given_up = []
-        for item, fut in self._run(fn, items):
-            done = self._completed(item, fut, retry_killed=True)
+        for item, done in self._run(fn, items, retry_killed=True):
             if done is None:
                 given_up.append(item)
             else:
                 yield done
         for item in given_up:
-            for _, fut in self._run(fn, [item]):
-                yield self._completed(item, fut, retry_killed=False)
+            for _, done in self._run(fn, [item], retry_killed=False):
+                yield done
 
-    def _run(self, fn, items):
-        """Each item with its finished future, as they finish."""
+    def _run(self, fn, items, retry_killed: bool):
+        """Each item with its :class:`Completed` as it finishes (None for an item the cluster
+        gave up, when ``retry_killed``)."""
         from distributed import as_completed
 
         # (pure=False: a new key each time, so an item tried again starts with a clean record)
         futures = {self._client.submit(fn, item, pure=False): item for item in items}
-        for fut in as_completed(list(futures), loop=self._client.loop):
-            yield futures[fut], fut
+        finished = as_completed(list(futures), loop=self._client.loop)
+        workers_seen = time.monotonic()
+        while not finished.is_empty():
+            if finished.has_ready():
+                for fut in finished.next_batch(block=False):
+                    item = futures.pop(fut)
+                    yield item, self._completed(item, fut, retry_killed)
+                continue
+            # the scheduler keeps tasks that no worker can run waiting for one, for ever by
+            # default: a cluster whose workers all died and stay dead would hold the night
+            if self._client.nthreads():
+                workers_seen = time.monotonic()
+            elif time.monotonic() - workers_seen > self.no_workers_s:
+                self._client.cancel(list(futures))
+                for item in futures.values():
+                    yield item, Completed(item, crash=f"the Dask cluster had no worker left to run it "
+                                                      f"for {self.no_workers_s:g} s")
+                return
+            time.sleep(POLL_S)
 
     @staticmethod
     def _completed(item, fut, retry_killed: bool) -> Completed | None:
-        """The item's outcome; None when ``retry_killed`` and the cluster gave the item up."""
         from distributed import KilledWorker
 
         try:
