@@ -270,7 +270,7 @@ def test_commands_and_stages_run_their_numerics_on_one_blas_thread(workdir, tmp_
             assert main([command, d, "--quiet"]) == 0
         ctx = SimpleNamespace(channel_source=lambda: SimpleNamespace(actuators=(), pieces=lambda *a: iter(())), stem="s",
                               settings={"identify": IdentifySettings(), "replay": ReplaySettings()}.get,
-                              table=lambda name: fits,
+                              table=lambda name: fits, output=lambda name: tmp_path / f"staged-{name}",
                               write_table=lambda name, table: None)
         assert seen == dict.fromkeys(("ingest", "identify", "replay", "rerun"), {1})
         seen.clear()

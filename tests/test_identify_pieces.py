@@ -1,14 +1,29 @@
 """Identify and replay going through a recording piece by piece: the same tables, bit for bit,
-whether the channels are in memory or in their file, and however they are cut."""
+whether the channels are in memory or in their file, and however they are cut; the replays'
+traces written to their file as they are made, in the fits table's order."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import polars as pl
+import pyarrow.parquet as pq
 import pytest
+from polars.testing import assert_frame_equal
 
 import vctlog
-from vctlog.channels import PIECE_S, Channels, open_channels, read_channels
-from vctlog.control.replay import replay_results
+from vctlog.channels import PIECE_S, Channels, open_channels, read_channels, window_slicer
+from vctlog.control.replay import (
+    ReplaySettings,
+    _window_replays,
+    fitted_windows,
+    replay_results,
+    trace_frame,
+    traces_file,
+)
+from vctlog.outputs import CHANNELS, FITS, REPLAY, REPLAY_TRACES
+from vctlog.pipeline.context import RecordingContext
+from vctlog.pipeline.stages import run_replay
 from vctlog.identify import IdentifySettings, identify_windows
 from vctlog.identify.windows import PERIOD_TICKS
 from vctlog.workflow import fits_table, window_count
@@ -104,6 +119,66 @@ def test_the_api_replays_an_identification_of_the_file_as_of_the_channels(record
     results = vctlog.replay(ident)
     assert results.table.equals(replays.table)
     assert results.traces.equals(replays.traces)
+
+
+@pytest.fixture(scope="module")
+def all_at_once(recording, whole):
+    """The traces as the replays had joined them before they were written as they come: every
+    window's, on its actuator's whole channels, in the fits table's order, as one frame."""
+    channels, _ = recording
+    slicers = {name: window_slicer(frame) for name, frame in channels.actuators.items()}
+    return trace_frame([t for w in fitted_windows(whole)
+                        for t in _window_replays(w, slicers[w.actuator], ReplaySettings(), None)[1]])
+
+
+def test_the_collected_traces_are_those_joined_at_once(replays, all_at_once):
+    assert_frame_equal(replays.traces, all_at_once, check_exact=True)
+
+
+@pytest.mark.parametrize("in_file", [False, True], ids=["memory", "file"])
+@pytest.mark.parametrize("piece_s", [SHORT_PIECE_S, PIECE_S], ids=["37s", "default"])
+def test_the_traces_file_holds_the_traces_in_the_fits_order(recording, whole, replays, all_at_once, in_file,
+                                                            piece_s, tmp_path, monkeypatch):
+    # batches of ~2 windows: several row groups, and the exhaust's windows (replayed between
+    # the inlet's, listed after them) wait in the spill file
+    monkeypatch.setattr("vctlog.control.replay.TRACE_BATCH_ROWS", 20_000)
+    channels, path = recording
+    source = open_channels(path) if in_file else channels
+    with traces_file(tmp_path / REPLAY_TRACES) as sink:
+        results = replay_results(whole, (piece.actuators for piece in source.pieces(piece_s)), traces=sink,
+                                 spill_dir=tmp_path)
+    assert results.traces is None
+    assert results.table.equals(replays.table)
+    back = pl.read_parquet(tmp_path / REPLAY_TRACES)
+    assert_frame_equal(back, replays.traces, check_exact=True)
+    assert_frame_equal(back, all_at_once, check_exact=True)
+    assert pq.ParquetFile(tmp_path / REPLAY_TRACES).metadata.num_row_groups >= 4
+    assert sorted(p.name for p in tmp_path.iterdir()) == [REPLAY_TRACES]  # the spill file is gone
+
+
+def test_a_traces_file_without_windows_has_the_schema(recording, whole, tmp_path):
+    channels, _ = recording
+    with traces_file(tmp_path / REPLAY_TRACES) as sink:
+        replay_results(whole.clear(), [channels.actuators], traces=sink)
+    back = pl.read_parquet(tmp_path / REPLAY_TRACES)
+    assert back.height == 0 and back.schema == trace_frame([]).schema
+
+
+def test_the_stage_writes_the_traces_the_api_returns_and_leaves_them_out_of_memory(recording, whole, tmp_path):
+    channels, path = recording
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / CHANNELS).write_bytes(path.read_bytes())
+    whole.write_parquet(out / FITS)
+    staged = {name: tmp_path / f"staged-{name}" for name in (REPLAY, REPLAY_TRACES)}
+    ctx = RecordingContext(stem="r", source=path, source_sha256="", side_inputs={}, facts={},
+                           spec=SimpleNamespace(section=lambda name: ReplaySettings()), out_dir=out, staged=staged)
+    facts = run_replay(ctx)
+    api = vctlog.replay(vctlog.Identification.from_fits(whole, channels))
+    assert_frame_equal(pl.read_parquet(staged[REPLAY_TRACES]), api.traces, check_exact=True)
+    assert_frame_equal(pl.read_parquet(staged[REPLAY]), api.table, check_exact=True)
+    assert facts == {"rows": api.table.height}
+    assert REPLAY_TRACES not in ctx.memo  # the rerun stage reads them from the file
 
 
 def test_windows_before_an_actuators_first_reading_wait_for_it(recording, monkeypatch):

@@ -671,7 +671,7 @@ def step_responses(design: TunedController, settings: ReplaySettings | None = No
 @single_blas_thread
 def replay(identification: Identification, settings: ReplaySettings | None = None, *,
            cross: bool = False, progress: Callable[[int], None] | None = None,
-           **kwargs: Any) -> ReplayResults:
+           traces_path: str | Path | None = None, **kwargs: Any) -> ReplayResults:
     """The replay table of an identification: both designs per window, replayed.
 
     Per identified window: the PID and the NLI-PID tuned on its model and replayed on it (and
@@ -692,6 +692,11 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
     progress : callable, optional
         Called with the number of identified windows after the replays, and again after the
         cross replays.
+    traces_path : str or Path, optional
+        Write the traces to this Parquet file (as ``replay_traces.parquet``) as the windows are
+        replayed, instead of keeping them: ``.traces`` is then None. Their memory does not grow
+        with the recording; a temporary file beside it holds the windows that wait for their
+        turn in the fits table's order.
     **kwargs
         Fields of :class:`vctlog.control.replay.ReplaySettings` to override.
 
@@ -700,7 +705,7 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
     vctlog.control.replay.ReplayResults
         ``.table`` (one row per window, controller, plant and step: gains, margins, rise and
         settling times, overshoot) and ``.traces`` (the time series behind the table's own
-        replays, not the cross ones).
+        replays, not the cross ones; None with ``traces_path``).
 
     Examples
     --------
@@ -713,13 +718,25 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
     """
     import polars as pl
 
-    from vctlog.control.replay import ReplayResults, ReplaySettings, cross_replays, fitted_windows, replay_results
+    from vctlog.control.replay import (
+        ReplayResults,
+        ReplaySettings,
+        cross_replays,
+        fitted_windows,
+        replay_results,
+        traces_file,
+    )
 
     settings = _settings(ReplaySettings, settings, kwargs)
     tick = progress or (lambda n: None)
     windows = fitted_windows(identification.fits)
     pieces = (piece.actuators for piece in identification.channels.pieces())
-    results = replay_results(identification.fits, pieces, settings=settings)
+    if traces_path is None:
+        results = replay_results(identification.fits, pieces, settings=settings)
+    else:
+        with traces_file(traces_path) as sink:
+            results = replay_results(identification.fits, pieces, settings=settings, traces=sink,
+                                     spill_dir=Path(traces_path).parent)
     tick(len(windows))
     if not cross:
         return results

@@ -156,12 +156,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if not fits_path.is_file():
         raise UsageError(f"{folder}: no {FITS} here (run `vctlog identify {folder}` first)")
     ident = Identification.from_fits(_read_table(fits_path), channels)
-    with progress_bar(len(ident.models) * (2 if args.cross else 1), "replay", args.quiet) as update:
-        results = replay(ident, physics=args.physics, cross=args.cross, progress=update)
     out = folder / REPLAY
-    # The time series behind the table's own replays (not the cross ones), for `vctlog rerun`.
-    with atomic_path(folder / REPLAY_TRACES) as tmp:
-        results.traces.write_parquet(tmp)
+    # The time series behind the table's own replays (not the cross ones), for `vctlog rerun`,
+    # written as they are made.
+    with (atomic_path(folder / REPLAY_TRACES) as traces,
+          progress_bar(len(ident.models) * (2 if args.cross else 1), "replay", args.quiet) as update):
+        results = replay(ident, physics=args.physics, cross=args.cross, progress=update, traces_path=traces)
     with atomic_path(out) as tmp:
         results.table.write_parquet(tmp)
     if not args.quiet:

@@ -25,13 +25,17 @@ estimate (``position_deg``) over the window's valid ticks.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping, Sequence
+import tempfile
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields, replace
 from functools import lru_cache
-from typing import Protocol
+from pathlib import Path
+from typing import IO, Protocol
 
 import numpy as np
 import polars as pl
+import pyarrow as pa
 
 from vctlog.channels import window_slicer
 from vctlog.control.margins import Margins
@@ -525,9 +529,19 @@ class ReplayResults:
     traces: pl.DataFrame | None
 
 
+TRACE_BATCH_ROWS = 1 << 17
+"""Traces (rows, about) handed to a sink at once: whole windows' (~12 000 rows each), so a
+row group of the traces file holds about ten windows, as large as the file's had been."""
+
+TraceSink = Callable[[pl.DataFrame], None]
+"""Where :func:`replay_results` puts the traces: called with consecutive frames of them
+(:data:`vctlog.viz.inputs.REPLAY_TRACE_SCHEMA`), whole windows each, in the fits table's order."""
+
+
 def replay_results(fits: pl.DataFrame, pieces: Iterable[Mapping[str, pl.DataFrame]], *,
                    settings: ReplaySettings = ReplaySettings(),
-                   fixed: Mapping[str, PIDGains] | None = None) -> ReplayResults:
+                   fixed: Mapping[str, PIDGains] | None = None,
+                   traces: TraceSink | None = None, spill_dir: str | Path | None = None) -> ReplayResults:
     """The replay table of one recording's fits, and its traces.
 
     ``fits``: the fits table (rows with a status other than ``ok`` are skipped); ``pieces``:
@@ -543,36 +557,117 @@ def replay_results(fits: pl.DataFrame, pieces: Iterable[Mapping[str, pl.DataFram
 
     Each window is replayed once the pieces have reached its end, and only the ticks from the
     earliest window still to replay are kept: rows and traces are the same, in the fits
-    table's order, however the channels are cut.
+    table's order, however the channels are cut. The traces go to ``traces`` (a
+    :data:`TraceSink`, e.g. :func:`traces_file`'s) as they are made, and the results' ``traces``
+    is then None; without a sink they are collected into the results. A window replayed before
+    one that comes earlier in the fits table (windows are replayed in time order, the table
+    lists an actuator's after another's) waits in a temporary file in ``spill_dir`` (None: the
+    system's), not in memory.
     """
     windows = fitted_windows(fits)
-    done: dict[int, tuple[list[dict], list[Trace]]] = {}
+    collected: list[pl.DataFrame] = []
+    done: dict[int, list[dict]] = {}
     held: dict[str, pl.DataFrame] = {}
     seen_s = -np.inf
     """Every tick up to this time (s) has come in: pieces cut all actuators at the same times."""
 
-    def replay_due(finished: bool) -> None:
-        slicers = {name: window_slicer(frame) for name, frame in held.items()}
-        for j, w in enumerate(windows):
-            if j not in done and (finished or w.t_end_s <= seen_s):
-                done[j] = _window_replays(w, slicers.get(w.actuator), settings, fixed)
+    with _TracesInOrder(collected.append if traces is None else traces, spill_dir) as ordered:
+        def replay_due(finished: bool) -> None:
+            slicers = {name: window_slicer(frame) for name, frame in held.items()}
+            for j, w in enumerate(windows):
+                if j not in done and (finished or w.t_end_s <= seen_s):
+                    done[j], made = _window_replays(w, slicers.get(w.actuator), settings, fixed)
+                    ordered.add(j, made)
 
-    for piece in pieces:
-        for name, frame in piece.items():
-            if name not in held or not held[name].height:
-                held[name] = frame
-            elif frame.height:
-                held[name] = pl.concat([held[name], frame])
-            if frame.height:
-                seen_s = max(seen_s, frame["t_s"].max())
-        replay_due(finished=False)
-        for name, frame in held.items():
-            starts = [w.t_start_s for j, w in enumerate(windows) if j not in done and w.actuator == name]
-            held[name] = frame.filter(pl.col("t_s") >= min(starts)) if starts else frame.clear()
-    replay_due(finished=True)
-    rows = [row for j in range(len(windows)) for row in done[j][0]]
-    traces = [trace for j in range(len(windows)) for trace in done[j][1]]
-    return ReplayResults(replay_frame(rows), trace_frame(traces))
+        for piece in pieces:
+            for name, frame in piece.items():
+                if name not in held or not held[name].height:
+                    held[name] = frame
+                elif frame.height:
+                    held[name] = pl.concat([held[name], frame])
+                if frame.height:
+                    seen_s = max(seen_s, frame["t_s"].max())
+            replay_due(finished=False)
+            for name, frame in held.items():
+                starts = [w.t_start_s for j, w in enumerate(windows) if j not in done and w.actuator == name]
+                held[name] = frame.filter(pl.col("t_s") >= min(starts)) if starts else frame.clear()
+        replay_due(finished=True)
+    rows = [row for j in range(len(windows)) for row in done[j]]
+    if traces is not None:
+        return ReplayResults(replay_frame(rows), None)
+    return ReplayResults(replay_frame(rows), pl.concat(collected) if collected else trace_frame([]))
+
+
+class _TracesInOrder:
+    """Windows' traces handed to a sink in the fits table's order, :data:`TRACE_BATCH_ROWS` at a
+    time, from windows added in any order (a context manager: the rest are handed on at its end).
+
+    A window added when every earlier one has been handed on goes to the sink; any other
+    waits, its samples in an Arrow IPC file (unlinked from the start: nothing is left behind)
+    and only its traces' keys and lengths in memory, until the end."""
+
+    def __init__(self, sink: TraceSink, spill_dir: str | Path | None) -> None:
+        self._sink = sink
+        self._spill_dir = spill_dir
+        self._next = 0
+        """The first window not handed on."""
+        self._batch: list[Trace] = []
+        self._rows = 0
+        self._waiting: dict[int, tuple[list[tuple[tuple, int]], int]] = {}
+        """Window → its traces' keys and lengths, and its record batch in the spill file."""
+        self._file: IO[bytes] | None = None
+        self._writer: pa.ipc.RecordBatchFileWriter | None = None
+
+    def __enter__(self) -> _TracesInOrder:
+        return self
+
+    def __exit__(self, kind: type | None, *exc: object) -> None:
+        try:
+            if kind is None:
+                self._finish()
+        finally:
+            if self._file is not None:
+                self._file.close()  # (unlinked already: the spill goes with it)
+
+    def add(self, j: int, traces: Sequence[Trace]) -> None:
+        """Window ``j``'s traces (the fits table's ``j``-th fitted window)."""
+        if j == self._next:
+            self._pass(traces)
+            self._next += 1
+            return
+        if self._writer is None:
+            self._file = tempfile.TemporaryFile(dir=self._spill_dir)
+            self._writer = pa.ipc.new_file(self._file, _SPILL_SCHEMA)
+        self._waiting[j] = ([(t.keys, len(t.samples[0])) for t in traces], self._writer.stats.num_record_batches)
+        columns = [np.concatenate([t.samples[i] for t in traces]) if traces else np.empty(0, np.float32)
+                   for i in range(len(_SPILL_SCHEMA))]
+        self._writer.write_batch(pa.record_batch(columns, schema=_SPILL_SCHEMA))
+
+    def _pass(self, traces: Sequence[Trace]) -> None:
+        self._batch.extend(traces)
+        self._rows += sum(len(t.samples[0]) for t in traces)
+        if self._rows >= TRACE_BATCH_ROWS:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._batch:
+            self._sink(trace_frame(self._batch))
+        self._batch, self._rows = [], 0
+
+    def _finish(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._file.seek(0)
+            # read a window at a time: a memory-mapped spill would stay resident as it is read
+            reader = pa.ipc.open_file(self._file)
+            for j in sorted(self._waiting):
+                keys, at = self._waiting.pop(j)
+                batch = reader.get_batch(at)
+                columns = [batch.column(i).to_numpy() for i in range(batch.num_columns)]
+                bounds = np.cumsum([0, *(n for _, n in keys)])
+                self._pass([Trace(k, tuple(c[a:b] for c in columns))
+                            for (k, _), a, b in zip(keys, bounds[:-1], bounds[1:])])
+        self._flush()
 
 
 def _window_replays(w: FittedWindow, slicer: Callable[[float, float], pl.DataFrame] | None,
@@ -648,6 +743,30 @@ def trace_frame(traces: Sequence[Trace]) -> pl.DataFrame:
                             dtype=REPLAY_TRACE_SCHEMA[k])
                for i, k in enumerate(sample_cols)}
     return frame.with_columns(**samples).select(list(REPLAY_TRACE_SCHEMA))
+
+
+_SPILL_SCHEMA = pa.schema([(name, pa.float32()) for name in ("t_s", "reference_deg", "position_deg", "duty")])
+"""A waiting window's samples in the spill file of :func:`replay_results`: :class:`Trace`'s."""
+
+
+@contextmanager
+def traces_file(path: str | Path) -> Iterator[TraceSink]:
+    """A :data:`TraceSink` that writes the traces to the Parquet file ``path`` (the traces file,
+    ``replay_traces.parquet``), one row group per frame handed to it.
+
+    The file holds what ``trace_frame(...).write_parquet(path)`` would have written, as polars
+    reads it back: the same schema (the keys as enums), zstd-compressed, about as large. It is
+    complete when the block ends, with no rows when no frame came.
+    """
+    import pyarrow.parquet as pq
+
+    empty = trace_frame([])
+    enums = [name for name, dtype in empty.schema.items() if isinstance(dtype, pl.Enum)]
+    # As polars writes: dictionaries for the enums only, one data page per column of a row
+    # group (pyarrow's 20 000-row pages compress the repeating sample times ~6 times worse).
+    with pq.ParquetWriter(path, empty.to_arrow().schema, compression="zstd", compression_level=3,
+                          use_dictionary=enums, data_page_size=1 << 26, max_rows_per_page=1 << 20) as writer:
+        yield lambda frame: writer.write_table(frame.to_arrow(), row_group_size=frame.height)
 
 
 def cross_replays(windows: Sequence[FittedWindow], *, settings: ReplaySettings = ReplaySettings(),

@@ -138,10 +138,11 @@ def run_identify(ctx: RecordingContext) -> Mapping[str, Any]:
 @single_blas_thread
 def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
     """Fits + channels → ``replay.parquet`` (the replay table) and the time series
-    behind it, ``replay_traces.parquet`` (for the Rerun file)."""
-    results = api.replay(api.Identification.from_fits(ctx.table(FITS), ctx.channel_source()), ctx.settings("replay"))
+    behind it, ``replay_traces.parquet`` (for the Rerun file), written as the windows are
+    replayed: the rerun stage reads them back from the file."""
+    results = api.replay(api.Identification.from_fits(ctx.table(FITS), ctx.channel_source()), ctx.settings("replay"),
+                         traces_path=ctx.output(REPLAY_TRACES))
     ctx.write_table(REPLAY, results.table)
-    ctx.write_table(REPLAY_TRACES, results.traces)
     return {"rows": results.table.height}
 
 
