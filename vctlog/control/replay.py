@@ -530,8 +530,8 @@ class ReplayResults:
 
 
 TRACE_BATCH_ROWS = 1 << 17
-"""Traces (rows, about) handed to a sink at once: whole windows' (~12 000 rows each), so a
-row group of the traces file holds about ten windows, as large as the file's had been."""
+"""Traces (rows, at least) handed to a sink at once, of whole windows (~11 600 rows each): a row
+group of the traces file holds a dozen windows, about as many rows as polars' had."""
 
 TraceSink = Callable[[pl.DataFrame], None]
 """Where :func:`replay_results` puts the traces: called with consecutive frames of them
