@@ -502,7 +502,7 @@ class ReplayResults:
     behind it, one row per sample (:data:`vctlog.viz.inputs.REPLAY_TRACE_SCHEMA`): the averaged
     step responses of each design and plant, and the bench PI's closed-loop replay of each
     window (``step_deg`` null, ``t_s`` from the window's start). ``traces`` is None for a table
-    read back without them.
+    read back without them, or replayed with its traces written to a file as they were made.
 
     What :func:`vctlog.replay` returns; :func:`vctlog.log_rerun` draws both parts.
 
