@@ -26,7 +26,7 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
-from vctlog.channels import Channels
+from vctlog.channels import PIECE_S, Channels, open_channels, write_channels
 from vctlog.errors import UsageError
 from vctlog.model import ActuatorModel, StaticMap
 from vctlog.viz import (
@@ -38,9 +38,10 @@ from vctlog.viz import (
     serve_web,
     view,
 )
+from vctlog.viz import inputs as inputs_module
 from vctlog.viz import paths as P
 from vctlog.viz import viewer as view_module
-from vctlog.viz.canvas import HEIGHT, WIDTH, Canvas, nice_ticks, thinned
+from vctlog.viz.canvas import HEIGHT, WIDTH, Canvas, nice_ticks, padded_range, thinned
 from vctlog.viz.columns import CHANNEL_BITS
 from vctlog.viz.inputs import significant
 from vctlog.viz.viewer import rerun_executable, web_command
@@ -175,6 +176,20 @@ class Rrd:
 
     def entities(self) -> set[str]:
         return set(self.rows) | set(self.static)
+
+    def at(self, entity: str, window: int | None = None) -> dict[str, list]:
+        """The components of ``entity``: its static ones and those of its row of ``window`` (the
+        window plots have a range per window, their canvases a row per window)."""
+        out = dict(self.static.get(entity, {}))
+        if window is not None and entity in self.rows:
+            table = self.rows[entity]
+            [r] = np.flatnonzero(table.column("window").to_numpy() == window)
+            out.update({n: table.column(n)[int(r)].as_py() for n in table.column_names if ":" in n})
+        return out
+
+    def windows_drawn(self, canvas: str) -> list[int | None]:
+        """The windows a canvas has a row of; [None] for a canvas drawn once (static)."""
+        return [None] if canvas in self.static else self.windows(canvas).tolist()
 
     def times_ns(self, entity: str, timeline: str = P.RECORDING_TIME) -> np.ndarray:
         return self.rows[entity].column(timeline).cast(pa.int64()).to_numpy()
@@ -375,11 +390,12 @@ def expected_window(frame: pl.DataFrame, row: dict, train_fraction: float = 0.8)
     return t, v, y, model.simulate_velocity(u, v[0]), model.simulate_position(u, y[0], v[0]), n_train
 
 
-def box(rrd: Rrd, canvas: str) -> tuple[float, float, float, float]:
-    """The data box ``x0, x1, y0, y1`` of a canvas, from the transform in the file (its corners
-    go to the screen box's: ``x0 ↦ 0``, ``x1 ↦ WIDTH``, ``y1 ↦ 0``, ``y0 ↦ HEIGHT``)."""
-    static = rrd.static[canvas]
-    [(sx, sy, _)], [(tx, ty, _)] = static["Transform3D:scale"], static["Transform3D:translation"]
+def box(rrd: Rrd, canvas: str, window: int | None = None) -> tuple[float, float, float, float]:
+    """The data box ``x0, x1, y0, y1`` of a canvas (at ``window``: see :meth:`Rrd.at`), from the
+    transform in the file (its corners go to the screen box's: ``x0 ↦ 0``, ``x1 ↦ WIDTH``,
+    ``y1 ↦ 0``, ``y0 ↦ HEIGHT``)."""
+    found = rrd.at(canvas, window)
+    [(sx, sy, _)], [(tx, ty, _)] = found["Transform3D:scale"], found["Transform3D:translation"]
     return -tx / sx, (WIDTH - tx) / sx, (HEIGHT - ty) / sy, -ty / sy
 
 
@@ -388,15 +404,19 @@ def test_window_plots_show_kalman_and_model_over_each_window(full, data):
     a = "inlet"
     windows = ordered_windows(data[1], a)
     frame = data[0].actuators[a]
-    # a model run free can leave the plot's range: it is drawn along the border there
-    _, _, p0, p1 = box(rrd, P.model_canvas(a, "position"))
-    _, _, r0, r1 = box(rrd, P.model_canvas(a, "residual"))
     velocity = {s: rrd.strips(P.model_series(a, "velocity", s)) for s in ("kalman", "train", "valid")}
     position = {s: rrd.strips(P.model_series(a, "position", s)) for s in ("kalman", "train", "valid")}
     residual = {s: rrd.strips(P.model_series(a, "residual", s)) for s in ("train", "valid")}
     assert np.array_equal(rrd.windows(P.model_series(a, "velocity", "train")), np.arange(windows.height))
     for i, row in enumerate(windows.iter_rows(named=True)):
         t, v, y, mv, my, k = expected_window(frame, row)
+        # each window's plots span its own Kalman curves, with a margin; a model run free can
+        # leave that range: it is drawn along the border there
+        _, _, p0, p1 = box(rrd, P.model_canvas(a, "position"), i)
+        _, _, r0, r1 = box(rrd, P.model_canvas(a, "residual"), i)
+        assert np.allclose((p0, p1), padded_range(y)) and np.allclose(box(rrd, P.model_canvas(a, "velocity"), i)[2:],
+                                                                      padded_range(v))
+        assert np.allclose(box(rrd, P.model_canvas(a, "velocity"), i)[:2], (0.0, row["t_end_s"] - row["t_start_s"]))
         assert np.allclose(velocity["kalman"][i][0], np.column_stack((t, v)).astype(np.float32))
         assert np.allclose(position["kalman"][i][0], np.column_stack((t, y)).astype(np.float32))
         if row["status"] != "ok":
@@ -569,7 +589,8 @@ SERIES_NAMES = ("SeriesLines:names", "SeriesPoints:names", "Measurements:names")
 
 def canvases(rrd: Rrd) -> list[str]:
     """The 2D plots: the entities that hold a data → screen transform."""
-    return sorted(e for e, c in rrd.static.items() if "Transform3D:scale" in c)
+    return sorted(e for e in rrd.entities()
+                  if "Transform3D:scale" in rrd.static.get(e, {}) or (e in rrd.rows and "Transform3D:scale" in rrd.rows[e].column_names))
 
 
 def curves(rrd: Rrd, canvas: str) -> list[str]:
@@ -594,7 +615,7 @@ def test_every_series_and_curve_is_named_and_every_colour_is_in_a_legend(thin):
     plots = canvases(rrd)
     assert len(plots) == 2 * 6  # per actuator: window velocity, position, residual; maps; replay position, duty
     for canvas in plots:
-        legend = rrd.static[P.legend(canvas)]
+        legend = rrd.at(P.legend(canvas), rrd.windows_drawn(canvas)[0])
         keys = dict(zip(rgb(legend["Points2D:colors"]), legend["Points2D:labels"], strict=True))
         assert len(keys) == len(legend["Points2D:labels"]) and all(keys.values()), canvas  # one name per colour
         drawn = curves(rrd, canvas)
@@ -631,22 +652,61 @@ def test_every_view_name_carries_units(thin):
 def test_curves_stay_inside_their_plot_and_text_does_not_overlap(thin):
     _, rrd = thin
     for canvas in canvases(rrd):
-        x0, x1, y0, y1 = box(rrd, canvas)
-        slack_x, slack_y = 1e-4 * (x1 - x0), 1e-4 * (y1 - y0)
-        for e in curves(rrd, canvas):
-            rows = rrd.strips(e) if e in rrd.rows else [[np.asarray(s) for s in rrd.static[e]["LineStrips2D:strips"]]]
-            points = np.concatenate([s for row in rows for s in row])
-            assert points[:, 0].min() >= x0 - slack_x and points[:, 0].max() <= x1 + slack_x, e
-            assert points[:, 1].min() >= y0 - slack_y and points[:, 1].max() <= y1 + slack_y, e
-        axes = rrd.static[P.axes(canvas)]
-        where = np.asarray(axes["Points2D:positions"], dtype=float)
-        labels = axes["Points2D:labels"]
-        # tick labels only (the titles are in the view's name), the legend row under the x ticks
-        assert all(re.fullmatch(r"-?\d+(\.\d+)?", t) for t in labels), labels
-        below = where[:, 1] < y0
-        assert below.sum() >= 3 and (where[~below, 0] < x0).all()
-        legend_y = np.asarray(rrd.static[P.legend(canvas)]["Points2D:positions"], dtype=float)[:, 1]
-        assert np.ptp(legend_y) == 0 and legend_y[0] < where[below, 1].min() - 0.05 * (y1 - y0)
+        for window in rrd.windows_drawn(canvas):
+            x0, x1, y0, y1 = box(rrd, canvas, window)
+            slack_x, slack_y = 1e-4 * (x1 - x0), 1e-4 * (y1 - y0)
+            for e in curves(rrd, canvas):
+                if e in rrd.rows:
+                    rows = rrd.strips(e)
+                    if window is not None:
+                        rows = [r for r, w in zip(rows, rrd.windows(e), strict=True) if w == window]
+                else:
+                    rows = [[np.asarray(s) for s in rrd.static[e]["LineStrips2D:strips"]]]
+                if not any(rows):
+                    continue
+                points = np.concatenate([s for row in rows for s in row])
+                assert points[:, 0].min() >= x0 - slack_x and points[:, 0].max() <= x1 + slack_x, e
+                assert points[:, 1].min() >= y0 - slack_y and points[:, 1].max() <= y1 + slack_y, e
+            axes = rrd.at(P.axes(canvas), window)
+            where = np.asarray(axes["Points2D:positions"], dtype=float)
+            labels = axes["Points2D:labels"]
+            # tick labels only (the titles are in the view's name), the legend row under the x ticks
+            assert all(re.fullmatch(r"-?\d+(\.\d+)?", t) for t in labels), labels
+            below = where[:, 1] < y0
+            assert below.sum() >= 3 and (where[~below, 0] < x0).all()
+            legend_y = np.asarray(rrd.at(P.legend(canvas), window)["Points2D:positions"], dtype=float)[:, 1]
+            assert np.ptp(legend_y) == 0 and legend_y[0] < where[below, 1].min() - 0.05 * (y1 - y0)
+
+
+# -- in pieces -------------------------------------------------------------------------------
+
+def logged(path: Path) -> tuple[dict, dict, list]:
+    """What an .rrd shows: per entity its static components and its rows (their row ids left
+    out: they are made anew by every write), and its blueprint's views."""
+    rrd = Rrd(path)
+    rows = {e: t.drop([c for c in t.column_names if c.startswith("rerun.")]) for e, t in rrd.rows.items()}
+    return rrd.static, rows, sorted(blueprint_views(path))
+
+
+@pytest.mark.parametrize("piece_s", [37.0, PIECE_S])
+def test_the_same_file_from_channels_in_memory_or_in_pieces_of_their_file(data, tmp_path, monkeypatch, piece_s):
+    channels, fits, replay, traces = data
+    # the channels as they are read back from their file, in memory, and the traces in batches of
+    # a few traces (a window's closed-loop replay straddles several)
+    stored = write_channels(tmp_path / "channels.mcap", actuators=channels.actuators, engine=channels.engine,
+                            crank=channels.crank, metadata=channels.metadata, start_ns=channels.start_ns)
+    traces.write_parquet(tmp_path / "traces.parquet")
+    whole, pieces = tmp_path / "whole.rrd", tmp_path / "pieces.rrd"
+    log_recording(RrdFile(whole), stored, fits, replay, traces, piece_s=10 * DURATION)
+    monkeypatch.setattr(inputs_module, "TRACE_BATCH_ROWS", 1000)
+    log_recording(RrdFile(pieces), open_channels(tmp_path / "channels.mcap"), fits, replay,
+                  pl.scan_parquet(tmp_path / "traces.parquet"), piece_s=piece_s)
+    (static, rows, views), (static_p, rows_p, views_p) = logged(whole), logged(pieces)
+    assert static_p == static
+    assert views_p == views
+    assert rows_p.keys() == rows.keys() and len(rows) > 40
+    for entity, table in rows.items():
+        assert rows_p[entity].equals(table), entity
 
 
 # -- several recordings, sinks, failures ------------------------------------------------------

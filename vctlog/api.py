@@ -731,20 +731,22 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
 # -- output -----------------------------------------------------------------------------------
 
 @single_blas_thread
-def log_rerun(identification: Identification | Channels, path: str | Path | None = None, *,
+def log_rerun(identification: Identification | Channels | ChannelsFile, path: str | Path | None = None, *,
               replay: ReplayResults | None = None, connect: str | None = None,
               name: str | None = None, settings: LogSettings | None = None) -> Path | str:
     """Log a recording's channels, fits and replays to an ``.rrd`` file or a running viewer.
 
     Parameters
     ----------
-    identification : Identification or vctlog.channels.Channels
-        What to log: the channels, and the fits when an identification is given.
+    identification : Identification, vctlog.channels.Channels or vctlog.channels.ChannelsFile
+        What to log: the channels (in memory, or a file opened with :func:`open_channels`,
+        gone through piece by piece either way), and the fits when an identification is given.
     path : str or Path, optional
         The ``.rrd`` file to write (it appears complete or not at all).
     replay : ReplayResults, optional
         From :func:`replay`: adds the replay table and the step responses (left out when its
-        ``.traces`` is None).
+        ``.traces`` is None; a ``polars.LazyFrame`` such as ``pl.scan_parquet`` of
+        ``replay_traces.parquet`` is read in batches).
     connect : str, optional
         A viewer's URL (``rerun+http://127.0.0.1:9876/proxy``) to stream to instead of ``path``.
     name : str, optional
@@ -766,13 +768,13 @@ def log_rerun(identification: Identification | Channels, path: str | Path | None
     >>> out.name, out.stat().st_size > 0
     ('b.rrd', True)
     """
-    from vctlog.channels import Channels
+    from vctlog.channels import Channels, ChannelsFile
     from vctlog.viz import LiveViewer, LogSettings, RrdFile, log_recording
 
     if (path is None) == (connect is None):
         raise ValueError("give either path (an .rrd file) or connect (a viewer's URL)")
     settings = settings or LogSettings()
-    if isinstance(identification, Channels):
+    if isinstance(identification, Channels | ChannelsFile):
         channels, fits = identification, None
     else:
         channels, fits = identification.channels, identification.fits

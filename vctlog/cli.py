@@ -110,6 +110,19 @@ def _read_table(path: Path):
         raise BadRecording(path, "not a readable Parquet file (truncated or damaged); write it again") from None
 
 
+def _scan_table(path: Path):
+    """The Parquet table at ``path`` to read in batches (its footer read now: a damaged one is a
+    BadRecording)."""
+    import polars as pl
+
+    lazy = pl.scan_parquet(path)
+    try:
+        lazy.collect_schema()
+    except pl.exceptions.PolarsError:
+        raise BadRecording(path, "not a readable Parquet file (truncated or damaged); write it again") from None
+    return lazy
+
+
 def _channels_in(folder: Path, *, opened: bool = False):
     """The folder's channels: read whole, or ``opened`` to be gone through piece by piece."""
     from vctlog.api import open_channels, read_channels
@@ -191,10 +204,11 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     from vctlog.workflow import recording_name
 
     folder = Path(args.dir)
-    channels = _channels_in(folder)
+    channels = _channels_in(folder, opened=True)
     name = recording_name(channels)
-    tables = {n: _read_table(folder / n) if (folder / n).is_file() else None for n in (FITS, REPLAY, REPLAY_TRACES)}
-    traces = tables[REPLAY_TRACES]
+    tables = {n: _read_table(folder / n) if (folder / n).is_file() else None for n in (FITS, REPLAY)}
+    # the traces are read in batches as they are drawn
+    traces = _scan_table(folder / REPLAY_TRACES) if (folder / REPLAY_TRACES).is_file() else None
     if traces is not None and (tables[REPLAY] is None or not traces_match(traces, tables[REPLAY])):
         # `vctlog replay` writes the two files one after the other: one run's traces beside
         # another run's table (or none) would put the wrong responses under its figures

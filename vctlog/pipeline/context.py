@@ -90,6 +90,11 @@ class RecordingContext:
             self.memo[name] = pl.read_parquet(self.input(name))
         return self.memo[name]
 
+    def lazy_table(self, name: str) -> pl.LazyFrame:
+        """A Parquet output of an earlier stage to read in batches: as an earlier stage of this
+        task left it in memory, else scanned from its file."""
+        return self.memo[name].lazy() if name in self.memo else pl.scan_parquet(self.input(name))
+
 
 @dataclass(frozen=True)
 class BatchContext:

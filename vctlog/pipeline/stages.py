@@ -147,11 +147,12 @@ def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
 
 @single_blas_thread
 def run_rerun(ctx: RecordingContext) -> Mapping[str, Any]:
-    """Channels (+ fits, replays and their traces when the pipeline has them) → ``<stem>.rrd``."""
-    channels = ctx.channels()
+    """Channels (+ fits, replays and their traces when the pipeline has them) → ``<stem>.rrd``,
+    the channels and the traces gone through piece by piece."""
+    channels = ctx.channel_source()
     what = (api.Identification.from_fits(ctx.table(FITS), channels, ctx.settings("identify"))
             if ctx.spec.has("identify") else channels)
-    replay = (ReplayResults(ctx.table(REPLAY), ctx.table(REPLAY_TRACES)) if ctx.spec.has("replay") else None)
+    replay = (ReplayResults(ctx.table(REPLAY), ctx.lazy_table(REPLAY_TRACES)) if ctx.spec.has("replay") else None)
     api.log_rerun(what, ctx.output(rrd_name(ctx.stem)), replay=replay, name=ctx.stem, settings=ctx.settings("rerun"))
     return {}
 

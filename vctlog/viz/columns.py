@@ -100,6 +100,12 @@ def send_measurements(stream: rr.RecordingStream, path: str, times: Times, value
     stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep), columns=columns)
 
 
+def one_row(archetype: rr.AsComponents) -> list[rr.ComponentColumn]:
+    """The columns of one row holding ``archetype``'s components, for ``send_columns``."""
+    return [rr.ComponentColumn(b.component_descriptor(), b, lengths=[len(b.as_arrow_array())])
+            for b in archetype.as_component_batches()]
+
+
 _STRIPS_TYPE = rr.components.LineStrip2DBatch([[(0.0, 0.0)]]).as_arrow_array().type
 
 

@@ -86,17 +86,29 @@ def checked_replay(replay: pl.DataFrame) -> pl.DataFrame:
     return replay
 
 
-def checked_traces(traces: pl.DataFrame) -> pl.DataFrame:
-    """The replay traces with :data:`REPLAY_TRACE_SCHEMA`'s columns, cast to its dtypes."""
-    _require(traces, tuple(REPLAY_TRACE_SCHEMA), "replay traces")
+def checked_traces(traces: pl.DataFrame | pl.LazyFrame) -> pl.DataFrame | pl.LazyFrame:
+    """The replay traces with :data:`REPLAY_TRACE_SCHEMA`'s columns, cast to its dtypes: a
+    frame at once, a lazy frame (e.g. ``pl.scan_parquet`` of ``replay_traces.parquet``) as it
+    is read (:func:`trace_keys`, :func:`streamed_traces` raise ``ValueError`` then)."""
+    _require(traces.collect_schema().names(), tuple(REPLAY_TRACE_SCHEMA), "replay traces")
     try:
         return traces.select(pl.col(name).cast(dtype) for name, dtype in REPLAY_TRACE_SCHEMA.items())
     except pl.exceptions.PolarsError as e:  # a key outside its enum, a column of another kind
         raise ValueError(f"replay traces: {e}") from None
 
 
-def _require(frame: pl.DataFrame, columns: tuple[str, ...], what: str) -> None:
-    missing = [c for c in columns if c not in frame.columns]
+def trace_keys(traces: pl.LazyFrame) -> list[tuple]:
+    """The :data:`TRACE_KEYS` values of every trace of ``traces`` (checked, see
+    :func:`checked_traces`), in the order they first appear; only those columns are read."""
+    try:
+        return traces.select(TRACE_KEYS).unique(maintain_order=True).collect().rows()
+    except pl.exceptions.PolarsError as e:
+        raise ValueError(f"replay traces: {e}") from None
+
+
+def _require(frame: pl.DataFrame | list[str], columns: tuple[str, ...], what: str) -> None:
+    have = frame if isinstance(frame, list) else frame.columns
+    missing = [c for c in columns if c not in have]
     if missing:
         raise ValueError(f"{what} lacks column(s) {', '.join(missing)}")
 
@@ -106,12 +118,14 @@ def _one_recording(frame: pl.DataFrame, what: str) -> None:
         raise ValueError(f"{what} holds several recordings; one .rrd shows one recording")
 
 
-def traces_match(traces: pl.DataFrame, replay: pl.DataFrame) -> bool:
+def traces_match(traces: pl.DataFrame | pl.LazyFrame, replay: pl.DataFrame) -> bool:
     """Whether ``traces`` are the time series behind ``replay``'s own rows (its cross replays,
-    tuned on another window, have none): one trace per row, keyed alike."""
+    tuned on another window, have none): one trace per row, keyed alike (only the traces' key
+    columns are read)."""
     own = replay.filter(pl.col("tuned_on_t_start_s").is_null()
                         | (pl.col("tuned_on_t_start_s") == pl.col("t_start_s")))
-    return set(traces.select(TRACE_KEYS).unique().iter_rows()) == set(own.select(TRACE_KEYS).iter_rows())
+    keys = traces.lazy().select(TRACE_KEYS).unique().collect()
+    return set(keys.iter_rows()) == set(own.select(TRACE_KEYS).iter_rows())
 
 
 def trace_blocks(traces: pl.DataFrame) -> Iterator[tuple[tuple, slice]]:
@@ -133,3 +147,35 @@ def trace_blocks(traces: pl.DataFrame) -> Iterator[tuple[tuple, slice]]:
     bounds = np.append(first, traces.height)
     for key, lo, hi in zip(keys.iter_rows(), bounds[:-1], bounds[1:], strict=True):
         yield key, slice(int(lo), int(hi))
+
+
+TRACE_BATCH_ROWS = 1 << 17
+"""Rows of the replay traces read at a time by :func:`streamed_traces` (a few MB)."""
+
+
+def streamed_traces(traces: pl.LazyFrame, batch_rows: int | None = None) -> Iterator[tuple[tuple, pl.DataFrame]]:
+    """``(key, samples)`` of every trace of ``traces`` (checked, see :func:`checked_traces`),
+    read ``batch_rows`` rows at a time (None: :data:`TRACE_BATCH_ROWS`): its :data:`TRACE_KEYS` values and its rows. Only the
+    batch at hand and the trace that straddles its end are held. ``ValueError`` as
+    :func:`trace_blocks` says, also for a trace whose rows are split by another's."""
+    seen: set[tuple] = set()
+    held: pl.DataFrame | None = None
+
+    def checked(key: tuple) -> tuple:
+        if key in seen:
+            raise ValueError("replay traces: the rows of each trace must be consecutive")
+        seen.add(key)
+        return key
+
+    try:
+        for batch in traces.collect_batches(chunk_size=batch_rows or TRACE_BATCH_ROWS):
+            frame = batch if held is None else pl.concat([held, batch])
+            *done, (_, last) = trace_blocks(frame) if frame.height else [(None, slice(0, 0))]
+            for key, rows in done:
+                yield checked(key), frame[rows]
+            held = frame[last]
+    except pl.exceptions.PolarsError as e:
+        raise ValueError(f"replay traces: {e}") from None
+    if held is not None and held.height:
+        [(key, rows)] = trace_blocks(held)
+        yield checked(key), held[rows]

@@ -6,7 +6,7 @@ two cannot disagree (and the blueprint can be sent first, for a viewer that is w
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import polars as pl
@@ -77,6 +77,28 @@ class ActuatorLayout:
 
 
 @dataclass(frozen=True)
+class ChannelFacts:
+    """What the layout needs to know of a recording's channels, gathered piece by piece
+    (:meth:`seen`) as they are logged: ``actuators`` the source names (any order),
+    ``position_band`` those whose frames carry ``position_std_deg``, ``measured`` those with a
+    crank-event reading, ``engine`` the ``/engine`` columns with rows."""
+
+    actuators: tuple[str, ...]
+    position_band: frozenset[str] = frozenset()
+    measured: frozenset[str] = frozenset()
+    engine: frozenset[str] = frozenset()
+
+    def seen(self, piece: Channels) -> ChannelFacts:
+        """These facts and what ``piece`` shows."""
+        band = {a for a, f in piece.actuators.items() if "position_std_deg" in f.columns}
+        measured = {a for a in self.actuators if (reading := f"{ACTUATORS[a]}_deg") in piece.crank.columns
+                    and piece.crank[reading].is_not_null().any()}
+        engine = {c for c in paths.ENGINE_SERIES if c in piece.engine.columns and piece.engine.height}
+        return replace(self, position_band=self.position_band | band, measured=self.measured | measured,
+                       engine=self.engine | engine)
+
+
+@dataclass(frozen=True)
 class Layout:
     """What is logged of one recording: its actuators (inlet first) and the ``/engine``
     frame columns present."""
@@ -85,23 +107,22 @@ class Layout:
     engine: tuple[str, ...]
 
 
-def recording_layout(channels: Channels, fits: pl.DataFrame | None, replay: pl.DataFrame | None,
+def recording_layout(channels: ChannelFacts, fits: pl.DataFrame | None, replay: pl.DataFrame | None,
                      trace_keys: list[tuple] | None) -> Layout:
-    """The layout of a recording's ``.rrd`` from its (checked) tables; ``trace_keys``: the
-    :data:`~vctlog.viz.inputs.TRACE_KEYS` values of every replay trace (or None)."""
+    """The layout of a recording's ``.rrd`` from what its channels showed and its (checked)
+    tables; ``trace_keys``: the :data:`~vctlog.viz.inputs.TRACE_KEYS` values of every replay
+    trace (or None)."""
     actuators = []
     for a in ACTUATORS:
         if a not in channels.actuators:
             continue
-        frame = channels.actuators[a]
-        reading = f"{ACTUATORS[a]}_deg"
         windows = fits.filter(pl.col("actuator") == a) if fits is not None else None
         n = windows.height if windows is not None else 0
         # replays are drawn per window: without the fits there is nowhere to put them
         actuators.append(ActuatorLayout(
             name=a,
-            position_band="position_std_deg" in frame.columns,
-            measured=reading in channels.crank.columns and channels.crank[reading].is_not_null().any(),
+            position_band=a in channels.position_band,
+            measured=a in channels.measured,
             windows=n,
             models=n > 0 and bool((windows["status"] == "ok").any()),
             parameters=_charted_parameters(windows),
@@ -111,8 +132,7 @@ def recording_layout(channels: Channels, fits: pl.DataFrame | None, replay: pl.D
             fit=n > 0 and any(windows[c].cast(pl.Float64).is_finite().any() for c in ("fit_train_pct", "fit_valid_pct")),
             drift=n > 0 and windows["drift_alarm"].is_not_null().any(),
         ))
-    engine = tuple(c for c in paths.ENGINE_SERIES if c in channels.engine.columns and channels.engine.height)
-    return Layout(tuple(actuators), engine)
+    return Layout(tuple(actuators), tuple(c for c in paths.ENGINE_SERIES if c in channels.engine))
 
 
 def _charted_parameters(windows: pl.DataFrame | None) -> tuple[str, ...]:

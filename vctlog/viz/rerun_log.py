@@ -42,8 +42,7 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Sequence
-from dataclasses import dataclass
-from functools import cached_property
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -53,23 +52,23 @@ from rerun.error_utils import catch_and_log_exceptions
 
 from vctlog import ACTUATORS
 from vctlog.atomic import atomic_path
-from vctlog.channels import Channels
+from vctlog.channels import PIECE_S, Channels, ChannelSource, window_slicer
 from vctlog.model import UNITS
 from vctlog.viz import paths
 from vctlog.viz.blueprint import default_blueprint
 from vctlog.viz.canvas import Canvas, padded_range, thinned
 from vctlog.viz.columns import CHANNEL_BITS, Times, line_strips, send_measurements, send_scalars
-from vctlog.viz.inputs import checked_fits, checked_replay, checked_traces, trace_blocks
+from vctlog.viz.inputs import checked_fits, checked_replay, checked_traces, streamed_traces, trace_keys
 from vctlog.viz.layout import (
     CLOSED_LOOP,
     ENGINE_NAMES,
     STEP_METRICS,
     ActuatorLayout,
+    ChannelFacts,
     Layout,
     recording_layout,
 )
 from vctlog.viz.windows import (
-    WindowFit,
     duty_grid,
     sorted_windows,
     temperature_colors,
@@ -136,36 +135,40 @@ class LogSettings:
 
 def log_recording(
     sink: Sink,
-    channels: Channels,
+    channels: ChannelSource,
     fits: pl.DataFrame | None = None,
     replay: pl.DataFrame | None = None,
-    replay_traces: pl.DataFrame | None = None,
+    replay_traces: pl.DataFrame | pl.LazyFrame | None = None,
     *,
     name: str | None = None,
     settings: LogSettings = LogSettings(),
+    piece_s: float = PIECE_S,
 ) -> Layout:
     """Log one recording to ``sink`` and return the layout of what was logged.
 
-    ``channels``: the recording's channels (:func:`vctlog.channels.read_channels`); ``fits``,
-    ``replay``: its fits and replay tables (docs/formats.md) or None; ``replay_traces``: the replay
-    time series (:mod:`vctlog.viz.inputs`) or None. ``name``: shown in the viewer (default: the
-    source file's stem). Tables are checked before anything is written (``ValueError``).
-    A live viewer that cannot be reached, or does not take the data within a minute, raises
-    ``ConnectionError`` (after the SDK's few seconds of retrying).
+    ``channels``: the recording's channels, in memory (:func:`vctlog.channels.read_channels`)
+    or in their file (:func:`vctlog.channels.open_channels`), gone through once in pieces of
+    ``piece_s`` (s): what is held at a time does not grow with the recording, and the file's
+    content is the same whichever the source and the piece length. ``fits``, ``replay``: its
+    fits and replay tables (docs/formats.md) or None; ``replay_traces``: the replay time series
+    (:mod:`vctlog.viz.inputs`), a frame or a lazy one read in batches (``pl.scan_parquet``), or
+    None. ``name``: shown in the viewer (default: the source file's stem). Tables are checked
+    before anything is written (``ValueError``; the traces' order as they are read, and then
+    nothing is left behind). A live viewer that cannot be reached, or does not take the data
+    within a minute, raises ``ConnectionError`` (after the SDK's few seconds of retrying).
     """
     fits = checked_fits(fits) if fits is not None else None
     replay = checked_replay(replay) if replay is not None else None
-    traces = checked_traces(replay_traces) if replay_traces is not None else None
-    blocks = list(trace_blocks(traces)) if traces is not None else None
-    layout = recording_layout(channels, fits, replay, [key for key, _ in blocks] if blocks else None)
-    recording = _Recording(channels, fits, replay, traces, blocks or [], settings)
+    traces = checked_traces(replay_traces.lazy()) if replay_traces is not None else None
+    keys = trace_keys(traces) if traces is not None else None
+    recording = _Recording(channels, fits, replay, traces, keys or None, settings, piece_s)
     stream = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
     title = name or Path(channels.metadata.get("source", "")).stem or "recording"
     if isinstance(sink, RrdFile):
         with atomic_path(sink.path) as tmp:
             stream.save(tmp)
             try:
-                _log(stream, layout, title, recording)
+                layout = _log(stream, title, recording)
                 stream.flush()
             finally:
                 # closes the file and writes its footer: only then may it be renamed into place
@@ -173,7 +176,7 @@ def log_recording(
     else:
         stream.connect_grpc(sink.url)
         try:
-            _log(stream, layout, title, recording)
+            layout = _log(stream, title, recording)
             stream.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S)
         except RuntimeError as e:  # what the SDK raises when the data cannot be delivered
             raise ConnectionError(f"the viewer at {sink.url} did not take the data: {e}") from e
@@ -184,103 +187,131 @@ def log_recording(
 
 @dataclass(frozen=True)
 class _Recording:
-    """The checked inputs of one :func:`log_recording` call; ``blocks``: the replay traces'
-    ``(key, rows)`` (see :func:`~vctlog.viz.inputs.trace_blocks`)."""
+    """The checked inputs of one :func:`log_recording` call; ``trace_keys``: every replay
+    trace's key (see :func:`~vctlog.viz.inputs.trace_keys`), None without any."""
 
-    channels: Channels
+    channels: ChannelSource
     fits: pl.DataFrame | None
     replay: pl.DataFrame | None
-    traces: pl.DataFrame | None
-    blocks: list[tuple[tuple, slice]]
+    traces: pl.LazyFrame | None
+    trace_keys: list[tuple] | None
     settings: LogSettings
+    piece_s: float
 
-    @cached_property
-    def trace_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The traces' ``t_s``, ``reference_deg``, ``position_deg``, ``duty``."""
-        return tuple(self.traces[c].to_numpy() for c in ("t_s", "reference_deg", "position_deg", "duty"))
+    def layout(self, channels: ChannelFacts) -> Layout:
+        return recording_layout(channels, self.fits, self.replay, self.trace_keys)
 
 
-def _log(stream: rr.RecordingStream, layout: Layout, title: str, rec: _Recording) -> None:
+@dataclass(frozen=True)
+class _Styles:
+    """An entity's static style, logged with its first data (an entity without data has none)."""
+
+    stream: rr.RecordingStream
+    logged: set[str] = field(default_factory=set)
+
+    def __call__(self, path: str, *archetypes: rr.AsComponents) -> None:
+        if path not in self.logged:
+            self.stream.log(path, *archetypes, static=True)
+            self.logged.add(path)
+
+
+def _log(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
     # strict (in this thread only): a call the SDK cannot log raises instead of warning, so a
     # file is complete or not written at all
     with catch_and_log_exceptions("vctlog.viz.log_recording", strict=True):
-        _log_all(stream, layout, title, rec)
+        return _log_all(stream, title, rec)
 
 
-def _log_all(stream: rr.RecordingStream, layout: Layout, title: str, rec: _Recording) -> None:
+def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
     channels = rec.channels
-    stream.send_blueprint(default_blueprint(layout, UNITS), make_active=True, make_default=True)
     stream.send_recording_name(title)
     if channels.start_ns:
         stream.send_recording_start_time_nanos(channels.start_ns)
     stream.send_property("vctlog", rr.AnyValues(**channels.metadata))
-    # channels first: the SDK encodes and writes them on its own threads while the window
-    # models below are simulated
+    facts = ChannelFacts(tuple(channels.actuators))
+    # what the tables say is known now; what the channels hold, once they have been through
+    layout = rec.layout(facts)
+    style = _Styles(stream)
+    plots = {a.name: _WindowPlots(stream, style, a, sorted_windows(rec.fits, a.name), channels.start_ns,
+                                  rec.settings)
+             for a in layout.actuators if rec.fits is not None and a.windows}
+    for piece in channels.pieces(rec.piece_s):
+        facts = facts.seen(piece)
+        for a in layout.actuators:
+            _log_channels(stream, style, a.name, piece, rec.settings)
+            if a.name in plots:
+                plots[a.name].add(piece.actuators[a.name])
+        _log_engine(stream, style, piece.engine)
     for a in layout.actuators:
-        _log_channels(stream, a, channels, rec.settings)
-    _log_engine(stream, layout, channels.engine)
-    for a in layout.actuators:
-        if rec.fits is None or not a.windows:
+        if a.name not in plots:
             continue
-        windows = sorted_windows(rec.fits, a.name)
-        rows = Times(_column(windows, "t_end_s"), channels.start_ns, np.arange(windows.height))
-        fitted = window_fits(channels.actuators[a.name], windows, rec.settings.train_fraction)
-        _log_window_table(stream, a, windows, rows, rec.settings)
-        window_position = _log_window_plots(stream, a, channels.actuators[a.name], fitted, rows, rec.settings)
-        _log_maps(stream, a, windows, rows, rec.settings)
-        index = {t: i for i, t in enumerate(windows["t_start_s"].to_list())}
-        if rec.traces is not None:
-            _log_traces(stream, a, rec, index, rows, window_position)
+        plot = plots[a.name]
+        plot.finish()
+        _log_window_table(stream, a, plot.windows, plot.rows, rec.settings)
+        _log_maps(stream, style, a, plot.windows, plot.rows, rec.settings)
         if rec.replay is not None:
-            _log_metrics(stream, a, rec.replay.filter(pl.col("actuator") == a.name), index, rows)
+            _log_metrics(stream, a, rec.replay.filter(pl.col("actuator") == a.name), plot.index, plot.rows)
+    if rec.traces is not None:
+        _log_traces(stream, style, layout, plots, rec)
+    # sent last: a viewer watching live lays the data out as it comes until then
+    layout = rec.layout(facts)
+    stream.send_blueprint(default_blueprint(layout, UNITS), make_active=True, make_default=True)
+    return layout
 
 
 # -- channels ---------------------------------------------------------------------------------
 
-def _log_channels(stream: rr.RecordingStream, a: ActuatorLayout, channels: Channels,
+def _log_channels(stream: rr.RecordingStream, style: _Styles, a: str, piece: Channels,
                   settings: LogSettings) -> None:
-    frame = channels.actuators[a.name]
+    """One piece of an actuator's channels."""
+    frame = piece.actuators[a]
     band = f" ±{settings.band_sigmas:g}σ"
     # recording_time only: a second timeline would double the index bytes, a third of the file;
     # wall_clock is on the per-window rows, where it tells when a window was recorded
     ticks = Times(frame["t_s"].to_numpy(), 0)
 
-    if a.measured:
-        crank = channels.crank.select("t_s", pl.col(f"{ACTUATORS[a.name]}_deg").alias("v")).drop_nulls()
-        path = paths.position(a.name, "measured")
-        stream.log(path, rr.SeriesPoints(names="crank-event reading", colors=[MEASURED], marker_sizes=1.5),
-                   static=True)
+    reading = f"{ACTUATORS[a]}_deg"
+    if reading in piece.crank.columns:
+        crank = piece.crank.select("t_s", pl.col(reading).alias("v")).drop_nulls()
+        path = paths.position(a, "measured")
+        if crank.height:
+            style(path, rr.SeriesPoints(names="crank-event reading", colors=[MEASURED], marker_sizes=1.5))
         send_scalars(stream, path, Times(crank["t_s"].to_numpy(), 0), crank["v"].to_numpy(), CHANNEL_BITS)
+    if not frame.height:
+        return
 
     # the Kalman position and the reference as two series of one entity: they share the ticks,
     # whose time, row id and list offset are most of a row's bytes (a tenth of the file)
-    path = paths.position(a.name, "tracking")
-    stream.log(path, rr.Measurements.from_fields(names=["Kalman" + (band if a.position_band else ""), "reference"],
-                                                 colors=[KALMAN, REFERENCE], units=["deg", "deg"]), static=True)
+    position_band = "position_std_deg" in frame.columns
+    path = paths.position(a, "tracking")
+    style(path, rr.Measurements.from_fields(names=["Kalman" + (band if position_band else ""), "reference"],
+                                            colors=[KALMAN, REFERENCE], units=["deg", "deg"]))
     tracking = np.column_stack((frame["position_deg"].to_numpy(), frame["reference_deg"].to_numpy()))
     sigma = (np.column_stack((frame["position_std_deg"].to_numpy(), np.full(frame.height, np.nan)))
-             if a.position_band else None)
+             if position_band else None)
     send_measurements(stream, path, ticks, tracking, sigma, settings.band_sigmas, CHANNEL_BITS)
 
-    path = paths.velocity(a.name)
-    stream.log(path, rr.Measurements.from_fields(names=["Kalman" + band], colors=[KALMAN], units=["deg/s"]),
-               static=True)
+    path = paths.velocity(a)
+    style(path, rr.Measurements.from_fields(names=["Kalman" + band], colors=[KALMAN], units=["deg/s"]))
     send_measurements(stream, path, ticks, frame["velocity_deg_s"].to_numpy(),
                       frame["velocity_std_deg_s"].to_numpy(), settings.band_sigmas, CHANNEL_BITS)
 
-    path = paths.duty(a.name)
-    stream.log(path, rr.SeriesLines(names="duty", colors=[DUTY]), static=True)
+    path = paths.duty(a)
+    style(path, rr.SeriesLines(names="duty", colors=[DUTY]))
     send_scalars(stream, path, ticks, frame["duty"].to_numpy(), CHANNEL_BITS)
 
 
-def _log_engine(stream: rr.RecordingStream, layout: Layout, engine: pl.DataFrame) -> None:
-    if not layout.engine:
+def _log_engine(stream: rr.RecordingStream, style: _Styles, engine: pl.DataFrame) -> None:
+    """One piece of the engine channels."""
+    if not engine.height:
         return
     ticks = Times(engine["t_s"].to_numpy(), 0)  # recording_time only, as the actuators' channels
-    for column in layout.engine:
+    for column in paths.ENGINE_SERIES:
+        if column not in engine.columns:
+            continue
         label, unit, color = ENGINE_NAMES[column]
         path = paths.engine(paths.ENGINE_SERIES[column])
-        stream.log(path, rr.SeriesLines(names=f"{label} ({unit})", colors=[color]), static=True)
+        style(path, rr.SeriesLines(names=f"{label} ({unit})", colors=[color]))
         send_scalars(stream, path, ticks, _column(engine, column), CHANNEL_BITS)
 
 
@@ -352,87 +383,116 @@ def _log_window_table(stream: rr.RecordingStream, a: ActuatorLayout, windows: pl
 
 # -- per-window plots ------------------------------------------------------------------------
 
-def _send_strips(stream: rr.RecordingStream, path: str, rows: Times,
-                 per_row: list[list[tuple[np.ndarray, np.ndarray]]],
-                 colors: Sequence[tuple[int, int, int]], labels: Sequence[str], width_pt: float = 1.0,
-                 draw_order: float = 10.0) -> None:
+def _strips_style(style: _Styles, path: str, colors: Sequence[tuple[int, int, int]], labels: Sequence[str],
+                  width_pt: float = 1.0, draw_order: float = 10.0) -> None:
+    """Colours and names per strip of a row (the names show on hover: drawn, they would sit in
+    the middle of the plot)."""
+    style(path, rr.LineStrips2D.from_fields(colors=list(colors), labels=list(labels), show_labels=False,
+                                            radii=rr.Radius.ui_points(width_pt), draw_order=draw_order))
+
+
+def _send_strips(stream: rr.RecordingStream, path: str, indexes: list[rr.TimeColumn],
+                 per_row: list[list[tuple[np.ndarray, np.ndarray]]]) -> None:
     """Line strips, ``per_row[i]`` being row i's strips (none: the row clears the previous
-    window's, so a window without them shows none); colours and names per strip of a row (the
-    names show on hover: drawn, they would sit in the middle of the plot)."""
-    if not any(per_row):
-        return
-    stream.log(path, rr.LineStrips2D.from_fields(colors=list(colors), labels=list(labels), show_labels=False,
-                                                 radii=rr.Radius.ui_points(width_pt), draw_order=draw_order),
-               static=True)
-    stream.send_columns(path, indexes=rows.indexes(), columns=[line_strips(per_row)])
+    window's, so a window without them shows none)."""
+    stream.send_columns(path, indexes=indexes, columns=[line_strips(per_row)])
 
 
-def _log_window_plots(stream: rr.RecordingStream, a: ActuatorLayout, frame: pl.DataFrame,
-                      fitted: tuple[WindowFit, ...], rows: Times, settings: LogSettings) -> Canvas:
-    """Log the window plots; return the position plot's canvas (the closed-loop replay joins it)."""
-    points = settings.window_plot_points
+class _WindowPlots:
+    """One actuator's window plots, each window's drawn as soon as the channels have come by
+    its end (:meth:`add`, then :meth:`finish`): only the ticks since the start of the first
+    window not drawn yet are held, a window's worth and a piece.
 
-    length = max(w.t_end_s - w.t_start_s for w in fitted)
-    x = [w.t_s - w.t_start_s for w in fitted]
-    velocity = Canvas((0.0, length), padded_range(frame["velocity_deg_s"].to_numpy()))
-    position = Canvas((0.0, length), padded_range(frame["position_deg"].to_numpy()))
-    residuals = [w.residual_deg_s for w in fitted]
-    sample = [r[::10] for r in residuals if r is not None]
-    scale = float(np.percentile(np.abs(np.concatenate(sample)), 99.5)) if sample else 1.0
-    scale = scale if np.isfinite(scale) and scale > 0.0 else 1.0
-    residual = Canvas((0.0, length), (-1.2 * scale, 1.2 * scale))
+    Each window's plots have their own ranges, those of its Kalman velocity and position and of
+    its residual: a range over the whole recording would have to wait for its end.
+    """
 
-    def velocity_parts(w: WindowFit, _: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
-        m = w.model_velocity_deg_s
-        return (None, None) if m is None else (m[w.train], m[w.valid])
+    def __init__(self, stream: rr.RecordingStream, style: _Styles, a: ActuatorLayout, windows: pl.DataFrame,
+                 start_ns: int, settings: LogSettings):
+        self.stream, self.style, self.a, self.windows, self.settings = stream, style, a, windows, settings
+        self.rows = Times(_column(windows, "t_end_s"), start_ns, np.arange(windows.height))
+        self.index = {t: i for i, t in enumerate(windows["t_start_s"].to_list())}
+        """Window start ``t_start_s`` → the window's index."""
+        self.position: dict[int, Canvas] = {}
+        """Window index → its position plot (the closed-loop replay joins it)."""
+        self._starts, self._ends = _column(windows, "t_start_s"), _column(windows, "t_end_s")
+        self._next = 0
+        self._held: pl.DataFrame | None = None
 
-    def position_parts(w: WindowFit, _: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
-        m = w.model_position_deg
-        return (None, None) if m is None else (m[w.train], w.validation_position_deg)
+    def add(self, frame: pl.DataFrame) -> None:
+        """The actuator's next piece of channels: draws every window it completes."""
+        held = frame if self._held is None else pl.concat([self._held, frame])
+        if held.height:
+            while self._next < len(self.rows) and self._ends[self._next] <= held["t_s"][-1]:
+                self._draw(self._next, held)
+                self._next += 1
+        first = self._starts[self._next] if self._next < len(self.rows) else np.inf
+        self._held = held.slice(int(np.searchsorted(held["t_s"].to_numpy(), first, side="left")))
 
-    def residual_parts(w: WindowFit, r: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
-        return (None, None) if r is None else (r[w.train], r[w.valid])
+    def finish(self) -> None:
+        """The channels have ended: the windows left are drawn with what there is of them."""
+        held = self._held if self._held is not None else pl.DataFrame(schema={"t_s": pl.Float64})
+        for i in range(self._next, len(self.rows)):
+            self._draw(i, held)
+        self._next, self._held = len(self.rows), None
 
-    train, valid = ("model, training", TRAIN), ("model, validation", VALID)
-    closed = [("closed-loop replay", CLOSED)] if a.closed_loop else []
-    for plot, canvas, kalman, model, legend in (
-        ("velocity", velocity, [w.velocity_deg_s for w in fitted], velocity_parts,
-         [("Kalman", KALMAN), train, valid]),
-        ("position", position, [w.position_deg for w in fitted], position_parts,
-         [("Kalman", KALMAN), train, valid, *closed]),
-        ("residual", residual, None, residual_parts, [("training part", TRAIN), ("validation part", VALID)]),
-    ):
-        def strip(xs: np.ndarray, y: np.ndarray | None, canvas: Canvas = canvas) -> list[tuple[np.ndarray, np.ndarray]]:
-            return [] if y is None or y.size < 2 else [thinned(xs, canvas.clip(y), points)]
+    def _draw(self, i: int, held: pl.DataFrame) -> None:
+        row = self.windows.slice(i, 1)
+        ticks = window_slicer(held)(float(self._starts[i]), float(self._ends[i])) if held.height else held
+        [w] = window_fits(_window_frame(ticks), row, self.settings.train_fraction)
+        w = replace(w, index=i)
+        stream, a, points, at = self.stream, self.a, self.settings.window_plot_points, self.rows.indexes([i])
+        x = w.t_s - w.t_start_s
+        length = w.t_end_s - w.t_start_s
+        residual = w.residual_deg_s
+        scale = float(np.percentile(np.abs(residual[::10]), 99.5)) if residual is not None and residual.size else 1.0
+        scale = scale if np.isfinite(scale) and scale > 0.0 else 1.0
+        velocity = Canvas((0.0, length), padded_range(w.velocity_deg_s))
+        position = self.position[i] = Canvas((0.0, length), padded_range(w.position_deg))
+        m, mp = w.model_velocity_deg_s, w.model_position_deg
+        train, valid = ("model, training", TRAIN), ("model, validation", VALID)
+        closed = [("closed-loop replay", CLOSED)] if a.closed_loop else []
+        for plot, canvas, kalman, parts, legend in (
+            ("velocity", velocity, w.velocity_deg_s, None if m is None else (m[w.train], m[w.valid]),
+             [("Kalman", KALMAN), train, valid]),
+            ("position", position, w.position_deg, None if mp is None else (mp[w.train], w.validation_position_deg),
+             [("Kalman", KALMAN), train, valid, *closed]),
+            ("residual", Canvas((0.0, length), (-1.2 * scale, 1.2 * scale)), None,
+             None if residual is None else (residual[w.train], residual[w.valid]),
+             [("training part", TRAIN), ("validation part", VALID)]),
+        ):
+            def strip(xs: np.ndarray, y: np.ndarray | None, canvas: Canvas = canvas) -> list[tuple[np.ndarray, np.ndarray]]:
+                return [] if y is None or y.size < 2 else [thinned(xs, canvas.clip(y), points)]
 
-        canvas.log(stream, paths.model_canvas(a.name, plot), legend)
-        names = {color: name for name, color in legend}
-        if kalman is not None:
-            _send_strips(stream, paths.model_series(a.name, plot, "kalman"), rows,
-                         [strip(xs, ys) for xs, ys in zip(x, kalman, strict=True)], [KALMAN], [names[KALMAN]])
-        parts = [model(w, r) for w, r in zip(fitted, residuals, strict=True)]
-        for k, (series, color) in enumerate((("train", TRAIN), ("valid", VALID))):
-            _send_strips(stream, paths.model_series(a.name, plot, series), rows,
-                         [strip(xs[w.train if k == 0 else w.valid], ys[k])
-                          for w, xs, ys in zip(fitted, x, parts, strict=True)],
-                         [color], [names[color]], 1.5)
-    _send_captions(stream, paths.model_canvas(a.name, "velocity"), rows, velocity,
-                   [f"window {w.index}: {w.t_start_s:g}–{w.t_end_s:g} s, {w.status}" for w in fitted])
-    return position
+            canvas.log(stream, paths.model_canvas(a.name, plot), legend, at)
+            names = {color: name for name, color in legend}
+            curves = [] if kalman is None else [("kalman", KALMAN, 1.0, strip(x, kalman))]
+            curves += [(series, color, 1.5, [] if parts is None else strip(x[part], parts[k]))
+                       for k, (series, color, part) in enumerate((("train", TRAIN, w.train),
+                                                                  ("valid", VALID, w.valid)))]
+            for series, color, width, strips in curves:
+                path = paths.model_series(a.name, plot, series)
+                if strips:
+                    _strips_style(self.style, path, [color], [names[color]], width)
+                _send_strips(stream, path, at, [strips])
+            if plot == "velocity":
+                path = paths.caption(paths.model_canvas(a.name, plot))
+                self.style(path, rr.Points2D.from_fields(colors=[HIGHLIGHT], radii=rr.Radius.ui_points(0.1),
+                                                         show_labels=True))
+                stream.send_columns(path, indexes=at, columns=rr.Points2D.columns(
+                    positions=np.float32([canvas.header]),
+                    labels=[f"window {i}: {w.t_start_s:g}–{w.t_end_s:g} s, {w.status}"]))
 
 
-def _send_captions(stream: rr.RecordingStream, canvas_path: str, rows: Times, canvas: Canvas,
-                   labels: list[str]) -> None:
-    """A caption per window above the canvas, naming the window shown."""
-    path = paths.caption(canvas_path)
-    stream.log(path, rr.Points2D.from_fields(colors=[HIGHLIGHT], radii=rr.Radius.ui_points(0.1),
-                                             show_labels=True), static=True)
-    stream.send_columns(path, indexes=rows.indexes(), columns=rr.Points2D.columns(
-        positions=np.tile(np.float32(canvas.header), (len(labels), 1)), labels=labels))
+def _window_frame(ticks: pl.DataFrame) -> pl.DataFrame:
+    """A window's ticks with the columns :func:`~vctlog.viz.windows.window_fits` reads (none at all
+    after the channels' end)."""
+    columns = ("t_s", "velocity_deg_s", "position_deg", "duty")
+    return ticks if all(c in ticks.columns for c in columns) else pl.DataFrame(schema=dict.fromkeys(columns, pl.Float64))
 
 
-def _log_maps(stream: rr.RecordingStream, a: ActuatorLayout, windows: pl.DataFrame, rows: Times,
-              settings: LogSettings) -> None:
+def _log_maps(stream: rr.RecordingStream, style: _Styles, a: ActuatorLayout, windows: pl.DataFrame,
+              rows: Times, settings: LogSettings) -> None:
     grid = duty_grid(windows, settings.map_points)
     maps = [m.f(grid) if (m := window_model(row)) is not None else None for row in windows.iter_rows(named=True)]
     drawn = [m for m in maps if m is not None]
@@ -455,8 +515,8 @@ def _log_maps(stream: rr.RecordingStream, a: ActuatorLayout, windows: pl.DataFra
                                labels=[f"window {i}, {temp[i]:.0f} °C" for i in shown], show_labels=False,
                                radii=rr.Radius.ui_points(1.0)),
                rr.AnyValues(window_index=np.array(shown, dtype=np.int64)), static=True)
-    _send_strips(stream, paths.map_current(a.name), rows,
-                 [[(grid, m)] if m is not None else [] for m in maps], [HIGHLIGHT], ["current window"], 2.5, 20.0)
+    _strips_style(style, paths.map_current(a.name), [HIGHLIGHT], ["current window"], 2.5, 20.0)
+    _send_strips(stream, paths.map_current(a.name), rows.indexes(), [[(grid, m)] if m is not None else [] for m in maps])
 
 
 # -- replays ---------------------------------------------------------------------------------
@@ -479,45 +539,68 @@ def _window_of(index: dict[float, int], actuator: str, t_start_s: float) -> int:
         raise ValueError(f"replay of {actuator} window t_start_s={t_start_s:g} has no row in the fits table") from None
 
 
-def _log_traces(stream: rr.RecordingStream, a: ActuatorLayout, rec: _Recording, index: dict[float, int],
-                rows: Times, window_position: Canvas) -> None:
-    t, ref, pos, duty = rec.trace_arrays
+def _log_traces(stream: rr.RecordingStream, style: _Styles, layout: Layout, plots: dict[str, _WindowPlots],
+                rec: _Recording) -> None:
+    """The step replays and the closed-loop replays, trace by trace as they are read."""
     points = rec.settings.window_plot_points
-    by_key: dict[tuple[str, str, float | None], dict[int, slice]] = {}
-    for (actuator, t_start, controller, plant, step), block in rec.blocks:
-        if actuator == a.name:
-            by_key.setdefault((controller, plant, step), {})[_window_of(index, a.name, t_start)] = block
-
-    def strip(b: slice, y: np.ndarray, canvas: Canvas) -> tuple[np.ndarray, np.ndarray]:
-        return thinned(t[b], canvas.clip(y[b]), points)
-
-    n = len(rows)
-    if a.traces:
-        steps = np.concatenate([np.arange(b.start, b.stop) for (c, _, _), per in by_key.items()
-                                if c != CLOSED_LOOP for b in per.values()])
-        t_max = max(float(t[steps].max()), 1e-3)
-        position = Canvas((0.0, t_max), padded_range(np.concatenate((ref[steps], pos[steps]))))
-        duties = Canvas((0.0, t_max), padded_range(duty[steps]))
+    actuators = {a.name: a for a in layout.actuators if a.name in plots}
+    steps = (rec.traces.filter(pl.col("controller") != CLOSED_LOOP).group_by("actuator")
+             .agg(pl.col("t_s").max().alias("t"),
+                  pl.min_horizontal(pl.col("reference_deg").min(), pl.col("position_deg").min()).alias("y0"),
+                  pl.max_horizontal(pl.col("reference_deg").max(), pl.col("position_deg").max()).alias("y1"),
+                  pl.col("duty").min().alias("u0"), pl.col("duty").max().alias("u1"))
+             .collect())
+    canvases: dict[str, tuple[Canvas, Canvas]] = {}
+    for r in steps.iter_rows(named=True):
+        if not (a := actuators.get(r["actuator"])) or not a.traces:
+            continue
+        t_max = max(float(r["t"]), 1e-3)
+        position = Canvas((0.0, t_max), padded_range(np.array([r["y0"], r["y1"]], dtype=float)))
+        duties = Canvas((0.0, t_max), padded_range(np.array([r["u0"], r["u1"]], dtype=float)))
+        canvases[a.name] = position, duties
         # one entry per colour: the plants share their controller's
         legend = dict.fromkeys((_replay_name(tr.controller, tr.step_deg), _replay_color(tr.controller, tr.step_deg))
                                for tr in a.traces)
         position.log(stream, paths.replay_canvas(a.name, "position"), [("reference", REFERENCE), *legend])
         duties.log(stream, paths.replay_canvas(a.name, "duty"), list(legend))
-    for trace in a.traces:
-        blocks = [by_key.get((trace.controller, trace.plant, trace.step_deg), {}).get(i) for i in range(n)]
-        color = _replay_color(trace.controller, trace.step_deg)
-        key = (trace.controller, trace.plant, trace.step)
+
+    def strip(t: np.ndarray, y: np.ndarray, canvas: Canvas) -> tuple[np.ndarray, np.ndarray]:
+        return thinned(t, canvas.clip(y), points)
+
+    drawn: dict[tuple[str, str], set[int]] = {}
+    """(actuator, entity) → the windows it has a row of."""
+    for (actuator, t_start, controller, plant, step), samples in streamed_traces(rec.traces):
+        if actuator not in actuators or (controller != CLOSED_LOOP and step is None):
+            continue
+        plot = plots[actuator]
+        i = _window_of(plot.index, actuator, t_start)
+        t, ref, pos, duty = (samples[c].to_numpy() for c in ("t_s", "reference_deg", "position_deg", "duty"))
+        at = plot.rows.indexes([i])
+        if controller == CLOSED_LOOP:
+            path = paths.model_series(actuator, "position", f"closed_loop_{plant}")
+            _strips_style(style, path, [CLOSED], [f"closed-loop replay ({plant})"], 1.5)
+            _send_strips(stream, path, at, [[strip(t, pos, plot.position[i])]])
+            drawn.setdefault((actuator, path), set()).add(i)
+            continue
+        color = _replay_color(controller, step)
+        key = (controller, plant, paths.step_name(step))
         name = " ".join(key)
-        _send_strips(stream, paths.replay_trace(a.name, "position", *key), rows,
-                     [[strip(b, ref, position), strip(b, pos, position)] if b else [] for b in blocks],
-                     [REFERENCE, color], [f"reference of {name}", name])
-        _send_strips(stream, paths.replay_trace(a.name, "duty", *key), rows,
-                     [[strip(b, duty, duties)] if b else [] for b in blocks], [color], [name])
-    for plant in a.closed_loop:
-        blocks = [by_key.get((CLOSED_LOOP, plant, None), {}).get(i) for i in range(n)]
-        _send_strips(stream, paths.model_series(a.name, "position", f"closed_loop_{plant}"), rows,
-                     [[strip(b, pos, window_position)] if b else [] for b in blocks], [CLOSED],
-                     [f"closed-loop replay ({plant})"], 1.5)
+        position, duties = canvases[actuator]
+        for part, strips, colors, labels in (
+            ("position", [strip(t, ref, position), strip(t, pos, position)], [REFERENCE, color],
+             [f"reference of {name}", name]),
+            ("duty", [strip(t, duty, duties)], [color], [name]),
+        ):
+            path = paths.replay_trace(actuator, part, *key)
+            _strips_style(style, path, colors, labels)
+            _send_strips(stream, path, at, [strips])
+            drawn.setdefault((actuator, path), set()).add(i)
+    # a window without a trace clears the previous window's
+    for (actuator, path), windows in drawn.items():
+        rows = plots[actuator].rows
+        empty = np.setdiff1d(np.arange(len(rows)), sorted(windows))
+        if empty.size:
+            _send_strips(stream, path, rows.indexes(empty), [[] for _ in empty])
 
 
 def _log_metrics(stream: rr.RecordingStream, a: ActuatorLayout, replay: pl.DataFrame, index: dict[float, int],
