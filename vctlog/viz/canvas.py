@@ -26,7 +26,6 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from vctlog.viz import paths
-from vctlog.viz.columns import one_row
 
 AXIS_COLOR = (170, 170, 170)
 GRID_COLOR = (60, 60, 60)
@@ -96,21 +95,21 @@ class Canvas:
                            colors=[c for _, c in entries], labels=[name for name, _ in entries],
                            show_labels=True, radii=rr.Radius.ui_points(4.0), draw_order=0.0)
 
-    def log(self, stream: rr.RecordingStream, canvas_path: str,
-            legend: Sequence[tuple[str, tuple[int, int, int]]] = (),
-            indexes: list[rr.TimeColumn] | None = None) -> None:
-        """Log the transform, the axes and the ``legend`` (name, colour) of this canvas at
-        ``canvas_path``: static, or on the one row ``indexes`` (a plot whose range changes
-        from row to row)."""
+    def parts(self, canvas_path: str, legend: Sequence[tuple[str, tuple[int, int, int]]] = ()
+              ) -> list[tuple[str, list[rr.AsComponents]]]:
+        """What this canvas logs at ``canvas_path`` and under it: the transform, the axes and
+        the ``legend`` (name, colour), as (entity, archetypes)."""
         lines, marks = self.axes()
         parts = [(canvas_path, [self.transform()]), (paths.axes(canvas_path), [lines, marks])]
         if legend:
             parts.append((paths.legend(canvas_path), [self.legend(legend)]))
-        for path, archetypes in parts:
-            if indexes is None:
-                stream.log(path, *archetypes, static=True)
-            else:
-                stream.send_columns(path, indexes=indexes, columns=[c for a in archetypes for c in one_row(a)])
+        return parts
+
+    def log(self, stream: rr.RecordingStream, canvas_path: str,
+            legend: Sequence[tuple[str, tuple[int, int, int]]] = ()) -> None:
+        """Log :meth:`parts` (static)."""
+        for path, archetypes in self.parts(canvas_path, legend):
+            stream.log(path, *archetypes, static=True)
 
 
 def view_name(what: str, axes: tuple[str, str]) -> str:

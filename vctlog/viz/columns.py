@@ -12,7 +12,7 @@ values' share of the file.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -100,10 +100,52 @@ def send_measurements(stream: rr.RecordingStream, path: str, times: Times, value
     stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep), columns=columns)
 
 
-def one_row(archetype: rr.AsComponents) -> list[rr.ComponentColumn]:
-    """The columns of one row holding ``archetype``'s components, for ``send_columns``."""
-    return [rr.ComponentColumn(b.component_descriptor(), b, lengths=[len(b.as_arrow_array())])
-            for b in archetype.as_component_batches()]
+@dataclass(frozen=True)
+class _Arrow:
+    """An Arrow array where the SDK takes a component batch."""
+
+    array: pa.Array
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.array
+
+
+def archetype_rows(per_row: list[list[rr.AsComponents]]) -> list[rr.ComponentColumn]:
+    """The columns whose row i holds the archetypes ``per_row[i]`` (of the same kinds in every row)."""
+    arrays: dict[rr.ComponentDescriptor, list[pa.Array]] = {}
+    for archetypes in per_row:
+        for batch in (b for a in archetypes for b in a.as_component_batches()):
+            arrays.setdefault(batch.component_descriptor(), []).append(batch.as_arrow_array())
+    return [rr.ComponentColumn(d, _Arrow(pa.concat_arrays(a)), lengths=[len(x) for x in a]) for d, a in arrays.items()]
+
+
+@dataclass(frozen=True)
+class WindowRows:
+    """Per-window rows waiting to be sent: one ``send_columns`` per entity and batch of windows
+    (:meth:`send`) rather than one per window, each of which would be a chunk of its own with a
+    kB or more of schema in the file. ``strips`` rows are line strips (:func:`line_strips`),
+    ``archetypes`` rows anything else (:func:`archetype_rows`)."""
+
+    stream: rr.RecordingStream
+    pending: dict[str, tuple[Times, list[int], list, bool]] = field(default_factory=dict)
+
+    def strips(self, path: str, rows: Times, i: int, strips: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        self._add(path, rows, i, strips, True)
+
+    def archetypes(self, path: str, rows: Times, i: int, archetypes: list[rr.AsComponents]) -> None:
+        self._add(path, rows, i, archetypes, False)
+
+    def _add(self, path: str, rows: Times, i: int, row: list, strips: bool) -> None:
+        _, at, values, _ = self.pending.setdefault(path, (rows, [], [], strips))
+        at.append(i)
+        values.append(row)
+
+    def send(self) -> None:
+        """Send every row waiting."""
+        for path, (rows, at, values, strips) in self.pending.items():
+            columns = [line_strips(values)] if strips else archetype_rows(values)
+            self.stream.send_columns(path, indexes=rows.indexes(np.array(at)), columns=columns)
+        self.pending.clear()
 
 
 _STRIPS_TYPE = rr.components.LineStrip2DBatch([[(0.0, 0.0)]]).as_arrow_array().type

@@ -57,7 +57,7 @@ from vctlog.model import UNITS
 from vctlog.viz import paths
 from vctlog.viz.blueprint import default_blueprint
 from vctlog.viz.canvas import Canvas, padded_range, thinned
-from vctlog.viz.columns import CHANNEL_BITS, Times, line_strips, send_measurements, send_scalars
+from vctlog.viz.columns import CHANNEL_BITS, Times, WindowRows, line_strips, send_measurements, send_scalars
 from vctlog.viz.inputs import checked_fits, checked_replay, checked_traces, streamed_traces, trace_keys
 from vctlog.viz.layout import (
     CLOSED_LOOP,
@@ -92,6 +92,8 @@ HIGHLIGHT = (250, 225, 60)
 """The current window's map and captions (pure white draws broken in the 0.41 web viewer)."""
 CONTROLLER_COLORS = {"pid": (100, 180, 255), "nli_pid": (255, 120, 60), CLOSED_LOOP: CLOSED}
 OTHER_CONTROLLER = (200, 200, 120)
+TRACES_SENT_TOGETHER = 256
+"""Replay traces whose rows are sent together (:class:`~vctlog.viz.columns.WindowRows`): a few MB."""
 
 
 
@@ -232,7 +234,8 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
     # what the tables say is known now; what the channels hold, once they have been through
     layout = rec.layout(facts)
     style = _Styles(stream)
-    plots = {a.name: _WindowPlots(stream, style, a, sorted_windows(rec.fits, a.name), channels.start_ns,
+    out = WindowRows(stream)
+    plots = {a.name: _WindowPlots(out, style, a, sorted_windows(rec.fits, a.name), channels.start_ns,
                                   rec.settings)
              for a in layout.actuators if rec.fits is not None and a.windows}
     for piece in channels.pieces(rec.piece_s):
@@ -252,7 +255,7 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
         if rec.replay is not None:
             _log_metrics(stream, a, rec.replay.filter(pl.col("actuator") == a.name), plot.index, plot.rows)
     if rec.traces is not None:
-        _log_traces(stream, style, layout, plots, rec)
+        _log_traces(stream, out, style, layout, plots, rec)
     # sent last: a viewer watching live lays the data out as it comes until then
     layout = rec.layout(facts)
     stream.send_blueprint(default_blueprint(layout, UNITS), make_active=True, make_default=True)
@@ -391,13 +394,6 @@ def _strips_style(style: _Styles, path: str, colors: Sequence[tuple[int, int, in
                                             radii=rr.Radius.ui_points(width_pt), draw_order=draw_order))
 
 
-def _send_strips(stream: rr.RecordingStream, path: str, indexes: list[rr.TimeColumn],
-                 per_row: list[list[tuple[np.ndarray, np.ndarray]]]) -> None:
-    """Line strips, ``per_row[i]`` being row i's strips (none: the row clears the previous
-    window's, so a window without them shows none)."""
-    stream.send_columns(path, indexes=indexes, columns=[line_strips(per_row)])
-
-
 class _WindowPlots:
     """One actuator's window plots, each window's drawn as soon as the channels have come by
     its end (:meth:`add`, then :meth:`finish`): only the ticks since the start of the first
@@ -407,9 +403,9 @@ class _WindowPlots:
     its residual: a range over the whole recording would have to wait for its end.
     """
 
-    def __init__(self, stream: rr.RecordingStream, style: _Styles, a: ActuatorLayout, windows: pl.DataFrame,
+    def __init__(self, out: WindowRows, style: _Styles, a: ActuatorLayout, windows: pl.DataFrame,
                  start_ns: int, settings: LogSettings):
-        self.stream, self.style, self.a, self.windows, self.settings = stream, style, a, windows, settings
+        self.out, self.style, self.a, self.windows, self.settings = out, style, a, windows, settings
         self.rows = Times(_column(windows, "t_end_s"), start_ns, np.arange(windows.height))
         self.index = {t: i for i, t in enumerate(windows["t_start_s"].to_list())}
         """Window start ``t_start_s`` → the window's index."""
@@ -428,6 +424,7 @@ class _WindowPlots:
                 self._next += 1
         first = self._starts[self._next] if self._next < len(self.rows) else np.inf
         self._held = held.slice(int(np.searchsorted(held["t_s"].to_numpy(), first, side="left")))
+        self.out.send()
 
     def finish(self) -> None:
         """The channels have ended: the windows left are drawn with what there is of them."""
@@ -435,13 +432,14 @@ class _WindowPlots:
         for i in range(self._next, len(self.rows)):
             self._draw(i, held)
         self._next, self._held = len(self.rows), None
+        self.out.send()
 
     def _draw(self, i: int, held: pl.DataFrame) -> None:
         row = self.windows.slice(i, 1)
         ticks = window_slicer(held)(float(self._starts[i]), float(self._ends[i])) if held.height else held
         [w] = window_fits(_window_frame(ticks), row, self.settings.train_fraction)
         w = replace(w, index=i)
-        stream, a, points, at = self.stream, self.a, self.settings.window_plot_points, self.rows.indexes([i])
+        out, a, points = self.out, self.a, self.settings.window_plot_points
         x = w.t_s - w.t_start_s
         length = w.t_end_s - w.t_start_s
         residual = w.residual_deg_s
@@ -464,7 +462,8 @@ class _WindowPlots:
             def strip(xs: np.ndarray, y: np.ndarray | None, canvas: Canvas = canvas) -> list[tuple[np.ndarray, np.ndarray]]:
                 return [] if y is None or y.size < 2 else [thinned(xs, canvas.clip(y), points)]
 
-            canvas.log(stream, paths.model_canvas(a.name, plot), legend, at)
+            for path, archetypes in canvas.parts(paths.model_canvas(a.name, plot), legend):
+                out.archetypes(path, self.rows, i, archetypes)
             names = {color: name for name, color in legend}
             curves = [] if kalman is None else [("kalman", KALMAN, 1.0, strip(x, kalman))]
             curves += [(series, color, 1.5, [] if parts is None else strip(x[part], parts[k]))
@@ -474,14 +473,13 @@ class _WindowPlots:
                 path = paths.model_series(a.name, plot, series)
                 if strips:
                     _strips_style(self.style, path, [color], [names[color]], width)
-                _send_strips(stream, path, at, [strips])
+                out.strips(path, self.rows, i, strips)
             if plot == "velocity":
                 path = paths.caption(paths.model_canvas(a.name, plot))
                 self.style(path, rr.Points2D.from_fields(colors=[HIGHLIGHT], radii=rr.Radius.ui_points(0.1),
                                                          show_labels=True))
-                stream.send_columns(path, indexes=at, columns=rr.Points2D.columns(
-                    positions=np.float32([canvas.header]),
-                    labels=[f"window {i}: {w.t_start_s:g}–{w.t_end_s:g} s, {w.status}"]))
+                out.archetypes(path, self.rows, i, [rr.Points2D(
+                    np.float32([canvas.header]), labels=[f"window {i}: {w.t_start_s:g}–{w.t_end_s:g} s, {w.status}"])])
 
 
 def _window_frame(ticks: pl.DataFrame) -> pl.DataFrame:
@@ -516,7 +514,9 @@ def _log_maps(stream: rr.RecordingStream, style: _Styles, a: ActuatorLayout, win
                                radii=rr.Radius.ui_points(1.0)),
                rr.AnyValues(window_index=np.array(shown, dtype=np.int64)), static=True)
     _strips_style(style, paths.map_current(a.name), [HIGHLIGHT], ["current window"], 2.5, 20.0)
-    _send_strips(stream, paths.map_current(a.name), rows.indexes(), [[(grid, m)] if m is not None else [] for m in maps])
+    # a window without a model clears the previous window's map
+    stream.send_columns(paths.map_current(a.name), indexes=rows.indexes(),
+                        columns=[line_strips([[(grid, m)] if m is not None else [] for m in maps])])
 
 
 # -- replays ---------------------------------------------------------------------------------
@@ -539,8 +539,8 @@ def _window_of(index: dict[float, int], actuator: str, t_start_s: float) -> int:
         raise ValueError(f"replay of {actuator} window t_start_s={t_start_s:g} has no row in the fits table") from None
 
 
-def _log_traces(stream: rr.RecordingStream, style: _Styles, layout: Layout, plots: dict[str, _WindowPlots],
-                rec: _Recording) -> None:
+def _log_traces(stream: rr.RecordingStream, out: WindowRows, style: _Styles, layout: Layout,
+                plots: dict[str, _WindowPlots], rec: _Recording) -> None:
     """The step replays and the closed-loop replays, trace by trace as they are read."""
     points = rec.settings.window_plot_points
     actuators = {a.name: a for a in layout.actuators if a.name in plots}
@@ -569,17 +569,18 @@ def _log_traces(stream: rr.RecordingStream, style: _Styles, layout: Layout, plot
 
     drawn: dict[tuple[str, str], set[int]] = {}
     """(actuator, entity) → the windows it has a row of."""
-    for (actuator, t_start, controller, plant, step), samples in streamed_traces(rec.traces):
+    for n, ((actuator, t_start, controller, plant, step), samples) in enumerate(streamed_traces(rec.traces)):
+        if n % TRACES_SENT_TOGETHER == 0:
+            out.send()
         if actuator not in actuators or (controller != CLOSED_LOOP and step is None):
             continue
         plot = plots[actuator]
         i = _window_of(plot.index, actuator, t_start)
         t, ref, pos, duty = (samples[c].to_numpy() for c in ("t_s", "reference_deg", "position_deg", "duty"))
-        at = plot.rows.indexes([i])
         if controller == CLOSED_LOOP:
             path = paths.model_series(actuator, "position", f"closed_loop_{plant}")
             _strips_style(style, path, [CLOSED], [f"closed-loop replay ({plant})"], 1.5)
-            _send_strips(stream, path, at, [[strip(t, pos, plot.position[i])]])
+            out.strips(path, plot.rows, i, [strip(t, pos, plot.position[i])])
             drawn.setdefault((actuator, path), set()).add(i)
             continue
         color = _replay_color(controller, step)
@@ -593,14 +594,14 @@ def _log_traces(stream: rr.RecordingStream, style: _Styles, layout: Layout, plot
         ):
             path = paths.replay_trace(actuator, part, *key)
             _strips_style(style, path, colors, labels)
-            _send_strips(stream, path, at, [strips])
+            out.strips(path, plot.rows, i, strips)
             drawn.setdefault((actuator, path), set()).add(i)
     # a window without a trace clears the previous window's
     for (actuator, path), windows in drawn.items():
         rows = plots[actuator].rows
-        empty = np.setdiff1d(np.arange(len(rows)), sorted(windows))
-        if empty.size:
-            _send_strips(stream, path, rows.indexes(empty), [[] for _ in empty])
+        for i in np.setdiff1d(np.arange(len(rows)), sorted(windows)).tolist():
+            out.strips(path, rows, i, [])
+    out.send()
 
 
 def _log_metrics(stream: rr.RecordingStream, a: ActuatorLayout, replay: pl.DataFrame, index: dict[float, int],
