@@ -46,7 +46,6 @@ from vctlog.identify import IdentifySettings
 from vctlog.model import ActuatorModel, StaticMap
 from vctlog.viz import LogSettings, RrdFile, log_recording, paths
 from vctlog.viz.columns import Times, send_measurements, send_scalars
-from vctlog.viz.layout import ActuatorLayout
 
 HOUR_S = 3600.0
 TICK_S = 0.01
@@ -122,27 +121,27 @@ def synthetic_hour(seed: int = 0) -> tuple[Channels, pl.DataFrame, pl.DataFrame,
     return channels, fits, pl.DataFrame(metrics), trace_frame(traces)
 
 
-def previous_channels(stream: rr.RecordingStream, a: ActuatorLayout, channels: Channels,
+def previous_channels(stream: rr.RecordingStream, style: object, runs: object, a: str, channels: Channels,
                       settings: LogSettings) -> None:
-    """An actuator's channels as ``log_recording`` wrote them before they were made compact:
-    an entity per series, at full precision, on ``wall_clock`` too."""
-    frame, r = channels.actuators[a.name], vctlog.viz.rerun_log
+    """A piece of an actuator's channels as ``log_recording`` wrote them before they were made
+    compact: an entity per series, every tick, at full precision, on ``wall_clock`` too."""
+    frame, r = channels.actuators[a], vctlog.viz.rerun_log
     ticks = Times(frame["t_s"].to_numpy(), channels.start_ns)
     band = f" ±{settings.band_sigmas:g}σ"
-    if a.measured:
-        crank = channels.crank.select("t_s", pl.col(f"{ACTUATORS[a.name]}_deg").alias("v")).drop_nulls()
-        stream.log(paths.position(a.name, "measured"), rr.SeriesPoints(names="crank-event reading"), static=True)
-        send_scalars(stream, paths.position(a.name, "measured"), Times(crank["t_s"].to_numpy(), channels.start_ns),
+    crank = channels.crank.select("t_s", pl.col(f"{ACTUATORS[a]}_deg").alias("v")).drop_nulls()
+    if crank.height:
+        stream.log(paths.position(a, "measured"), rr.SeriesPoints(names="crank-event reading"), static=True)
+        send_scalars(stream, paths.position(a, "measured"), Times(crank["t_s"].to_numpy(), channels.start_ns),
                      crank["v"].to_numpy())
     for path, name, column, std, unit in (
-        (paths.position(a.name, "kalman"), "Kalman", "position_deg", "position_std_deg", "deg"),
-        (paths.velocity(a.name), "Kalman", "velocity_deg_s", "velocity_std_deg_s", "deg/s"),
+        (paths.position(a, "kalman"), "Kalman", "position_deg", "position_std_deg", "deg"),
+        (paths.velocity(a), "Kalman", "velocity_deg_s", "velocity_std_deg_s", "deg/s"),
     ):
         stream.log(path, rr.Measurements.from_fields(names=[name + band], colors=[r.KALMAN], units=[unit]),
                    static=True)
         send_measurements(stream, path, ticks, frame[column].to_numpy(), frame[std].to_numpy(), settings.band_sigmas)
-    for path, name, column in ((paths.position(a.name, "reference"), "reference", "reference_deg"),
-                               (paths.duty(a.name), "duty", "duty")):
+    for path, name, column in ((paths.position(a, "reference"), "reference", "reference_deg"),
+                               (paths.duty(a), "duty", "duty")):
         stream.log(path, rr.SeriesLines(names=name), static=True)
         send_scalars(stream, path, ticks, frame[column].to_numpy())
 

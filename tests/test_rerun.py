@@ -42,7 +42,7 @@ from vctlog.viz import inputs as inputs_module
 from vctlog.viz import paths as P
 from vctlog.viz import viewer as view_module
 from vctlog.viz.canvas import HEIGHT, WIDTH, Canvas, nice_ticks, padded_range, thinned
-from vctlog.viz.columns import CHANNEL_BITS
+from vctlog.viz.columns import BAND_BITS, CHANNEL_BITS
 from vctlog.viz.inputs import significant
 from vctlog.viz.viewer import rerun_executable, web_command
 from vctlog.viz.windows import temperature_colors
@@ -279,6 +279,13 @@ def to_channel_bits(values: np.ndarray) -> np.ndarray:
     return rounded
 
 
+def to_band_bits(variances: np.ndarray) -> np.ndarray:
+    """``variances`` as the bands are sent: the band's half-width within 2⁻⁹ of itself."""
+    rounded = significant(variances, BAND_BITS)
+    assert np.allclose(np.sqrt(rounded), np.sqrt(variances), rtol=2.0 ** -(BAND_BITS + 1), atol=0)
+    return rounded
+
+
 def test_significant_zeroes_the_low_mantissa_bits():
     x = np.array([0.0, -0.1, 1.0 / 3.0, 59.99, 6000.123, np.nan, np.inf])
     r = significant(x, 16)
@@ -303,15 +310,42 @@ def test_channels_equal_the_frames_on_recording_time(thin, data, a):
     assert np.array_equal(position, to_channel_bits(frame["position_deg"].to_numpy()))
     assert np.array_equal(reference, to_channel_bits(frame["reference_deg"].to_numpy()))
     band, none = rrd.scalars(tracking, "Measurements:variances", series=2).T
-    assert np.array_equal(band, to_channel_bits((2 * frame["position_std_deg"].to_numpy()) ** 2))
+    assert np.array_equal(band, to_band_bits((2 * frame["position_std_deg"].to_numpy()) ** 2))
     assert not none.any()  # the reference has no band
     assert np.array_equal(rrd.scalars(P.velocity(a), "Measurements:values"),
                           to_channel_bits(frame["velocity_deg_s"].to_numpy()))
     assert np.array_equal(rrd.scalars(P.velocity(a), "Measurements:variances"),
-                          to_channel_bits((2 * frame["velocity_std_deg_s"].to_numpy()) ** 2))
+                          to_band_bits((2 * frame["velocity_std_deg_s"].to_numpy()) ** 2))
     assert np.array_equal(rrd.scalars(P.duty(a)), to_channel_bits(frame["duty"].to_numpy()))
     assert rrd.static[tracking]["Measurements:names"] == ["Kalman ±2σ", "reference"]
     assert P.position(a, "reference") not in rrd.entities() and P.position(a, "kalman") not in rrd.entities()
+
+
+def test_rows_inside_runs_of_equal_rows_are_left_out_and_drawn_as_they_were(tmp_path):
+    channels = make_channels(("inlet",))
+    t = channels.engine["t_s"].to_numpy()
+    # an operating point held in stretches, a duty that saturates, a σ that settles: runs of
+    # equal rows, some across the pieces' ends
+    engine = channels.engine.with_columns(engine_speed_rpm=np.where(t < 100.0, 1500.0, 2000.0),
+                                          oil_temp_c=np.floor(t / 60.0) + 80.0)
+    frame = channels.actuators["inlet"]
+    frame = frame.with_columns(duty=np.minimum(frame["duty"].to_numpy(), 0.5),
+                               velocity_std_deg_s=np.where(t < 30.0, frame["velocity_std_deg_s"].to_numpy(), 2.0))
+    changed = Channels({"inlet": frame}, engine, channels.crank, channels.metadata, channels.start_ns)
+    path = tmp_path / "runs.rrd"
+    log_recording(RrdFile(path), changed, piece_s=37.0)
+    rrd = Rrd(path)
+    every = ns(t).astype(float)
+    for entity, column, fewer in ((P.engine("speed_rpm"), engine["engine_speed_rpm"], 0.01),
+                                  (P.engine("oil_temp_c"), engine["oil_temp_c"], 0.01),
+                                  (P.engine("map_kpa"), engine["map_kpa"], 1.0),
+                                  (P.duty("inlet"), frame["duty"], 0.6)):
+        sent, values = rrd.times_ns(entity).astype(float), rrd.scalars(entity)
+        assert len(sent) <= fewer * len(t) and sent[0] == every[0] and sent[-1] == every[-1], entity
+        # the line the viewer draws through the rows sent is every tick's value
+        assert np.array_equal(np.interp(every, sent, values), to_channel_bits(column.to_numpy())), entity
+    # values and variances of a row together: the σ has settled, the velocity has not
+    assert np.array_equal(rrd.times_ns(P.velocity("inlet")), ns(t))
 
 
 def test_crank_readings_are_the_raw_events_without_dropouts(thin, data):
@@ -328,8 +362,12 @@ def test_engine_channels(thin, data):
     engine = data[0].engine
     for column, name in P.ENGINE_SERIES.items():
         entity = P.engine(name)
-        assert np.array_equal(rrd.scalars(entity), to_channel_bits(engine[column].to_numpy()))
-        assert np.array_equal(rrd.times_ns(entity), ns(engine["t_s"].to_numpy()))
+        every = ns(engine["t_s"].to_numpy())
+        sent = rrd.times_ns(entity)
+        # the sine's top, at the channels' resolution, is runs of equal rows (see the test above)
+        assert np.isin(sent, every).all() and len(sent) > 0.5 * len(every)
+        assert np.array_equal(np.interp(every.astype(float), sent.astype(float), rrd.scalars(entity)),
+                              to_channel_bits(engine[column].to_numpy()))
 
 
 def test_unknown_start_time_gives_no_wall_clock(tmp_path):

@@ -73,10 +73,12 @@ class Canvas:
         if y0 < 0.0 < y1:
             strips.append([(x0, 0.0), (x1, 0.0)])
             colors.append(AXIS_COLOR)
-        lines = rr.LineStrips2D(strips, colors=colors, radii=rr.Radius.ui_points(0.5), draw_order=0.0)
+        # as arrays: the SDK converts lists strip by strip, which took most of the time of a window's plots
+        lines = rr.LineStrips2D(np.asarray(strips, dtype=np.float32), colors=np.asarray(colors, dtype=np.uint8),
+                                radii=rr.Radius.ui_points(0.5), draw_order=0.0)
         points = [(x, y0 - 2.5 * dy) for x in xt] + [(x0 - 4 * dx, y) for y in yt]
         labels = [tick_label(x, xt) for x in xt] + [tick_label(y, yt) for y in yt]
-        marks = rr.Points2D(points, labels=labels, show_labels=True, colors=[AXIS_COLOR],
+        marks = rr.Points2D(np.asarray(points, dtype=np.float32), labels=labels, show_labels=True, colors=[AXIS_COLOR],
                             radii=rr.Radius.ui_points(0.1), draw_order=0.0)
         return lines, marks
 
@@ -92,7 +94,7 @@ class Canvas:
         widths = np.array([len(name) + 4.0 for name, _ in entries])
         centres = (np.cumsum(widths) - 0.5 * widths) / widths.sum()
         return rr.Points2D(np.column_stack((x0 + (x1 - x0) * centres, np.full(len(entries), y0 - 0.25 * (y1 - y0)))),
-                           colors=[c for _, c in entries], labels=[name for name, _ in entries],
+                           colors=np.asarray([c for _, c in entries], dtype=np.uint8), labels=[name for name, _ in entries],
                            show_labels=True, radii=rr.Radius.ui_points(4.0), draw_order=0.0)
 
     def parts(self, canvas_path: str, legend: Sequence[tuple[str, tuple[int, int, int]]] = ()

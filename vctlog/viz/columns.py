@@ -66,38 +66,122 @@ class Times:
         return out
 
 
+BAND_BITS = 8
+"""Significant bits the variances of the bands keep: the band's half-width √variance to 2⁻⁹
+(0.2 %) of itself, 0.0008° of a ±0.4° band — a fraction of a pixel at any zoom, and a third of
+the bytes the variances took at :data:`CHANNEL_BITS`."""
+
+
+class Runs:
+    """One series sent piece by piece, without the rows inside a run of equal rows (every value
+    and variance of the row equal to those of the rows before and after it): the viewer draws a
+    straight line between the run's first and last rows, which are sent, so each row left out is
+    exactly what is drawn at its time. The reference's steps, an engine's speed, manifold
+    pressure or oil temperature at a constant operating point, a saturated duty and a σ that has
+    settled are such runs; with the values rounded (:data:`CHANNEL_BITS`), a change below that
+    resolution is none.
+
+    Whether a row is left out depends on its two neighbours only: the last row of a piece waits
+    for the next piece (:meth:`end` sends it), so the rows sent are the same whatever the pieces.
+    """
+
+    def __init__(self) -> None:
+        self._before: np.ndarray | None = None
+        """The values and variances of the row before the held one (None: none yet)."""
+        self._held: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
+        """The last row so far, ``(t_s, values, variances)``, one row each: not decided yet."""
+
+    def rows(self, t_s: np.ndarray, values: np.ndarray, variances: np.ndarray | None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Of the held row and these (``values`` and ``variances`` a row each), those to send now."""
+        if self._held is not None:
+            t_s, values = np.concatenate((self._held[0], t_s)), np.concatenate((self._held[1], values))
+            variances = None if variances is None else np.concatenate((self._held[2], variances))
+        n = len(t_s)
+        if n == 0:
+            return t_s, values, variances
+        row = values.reshape(n, -1) if variances is None else np.hstack((values.reshape(n, -1), variances.reshape(n, -1)))
+        same = np.all(row[1:] == row[:-1], axis=1)
+        left = np.concatenate(([self._before is not None and np.array_equal(self._before, row[0])], same))
+        keep = ~(left[:-1] & same)  # rows 0 … n − 2; the last one waits for its right neighbour
+        if n > 1:
+            self._before = row[-2]
+        self._held = (t_s[-1:], values[-1:], None if variances is None else variances[-1:])
+        return t_s[:-1][keep], values[:-1][keep], None if variances is None else variances[:-1][keep]
+
+    def end(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The row held, if any: the series has ended."""
+        held, self._held = self._held, None
+        return held if held is not None else (np.empty(0), np.empty(0), None)
+
+
 def send_scalars(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray,
-                 bits: int | None = None) -> None:
+                 bits: int | None = None, runs: Runs | None = None) -> None:
     """One scalar per row; rows with a non-finite value are left out (the line joins their
     neighbours: the viewer would draw a gap but also stretch its y axis to 0 for it).
-    ``bits``: significant bits sent (:func:`significant`; None: as they are)."""
+    ``bits``: significant bits sent (:func:`significant`; None: as they are). ``runs``: the
+    series is sent piece by piece, rows inside runs of equal values left out (:class:`Runs`;
+    ``times`` on ``recording_time`` only)."""
     values = np.asarray(values, dtype=np.float64) if bits is None else significant(values, bits)
     keep = np.isfinite(values)
-    if keep.any():
-        stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep),
-                            columns=rr.Scalars.columns(scalars=values[keep]))
+    t_s, values = np.asarray(times.t_s)[keep], values[keep]
+    if runs is not None:
+        t_s, values, _ = runs.rows(t_s, values, None)
+        times, keep = Times(t_s, times.start_ns), None
+    _send_scalars(stream, path, times, keep, values)
+
+
+def end_scalars(stream: rr.RecordingStream, path: str, runs: Runs) -> None:
+    """The last row of a series that :func:`send_scalars` sent with ``runs``."""
+    t_s, values, _ = runs.end()
+    _send_scalars(stream, path, Times(t_s, 0), None, values)
+
+
+def _send_scalars(stream: rr.RecordingStream, path: str, times: Times, keep: np.ndarray | None,
+                  values: np.ndarray) -> None:
+    if values.size:
+        stream.send_columns(path, indexes=times.indexes(None if keep is None or keep.all() else keep),
+                            columns=rr.Scalars.columns(scalars=values))
 
 
 def send_measurements(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray,
-                      sigma: np.ndarray | None, band_sigmas: float, bits: int | None = None) -> None:
+                      sigma: np.ndarray | None, band_sigmas: float, bits: int | None = None,
+                      runs: Runs | None = None) -> None:
     """Values with a band of ±``band_sigmas``·σ: one series (``values`` of one value a row) or
     several on the same rows (a column each), ``sigma`` shaped alike. Rerun draws ±√variance,
     so the variance logged is ``(band_sigmas·σ)²``; a non-finite σ logs 0 (no band there),
     ``sigma`` None no variance at all. Rows with a non-finite value (in any series) are left
-    out, ``bits`` applies to values and variances, as in :func:`send_scalars`."""
+    out; ``bits`` applies to values, as many up to :data:`BAND_BITS` to variances; ``runs`` as in
+    :func:`send_scalars`."""
     values = np.asarray(values, dtype=np.float64) if bits is None else significant(values, bits)
     keep = np.isfinite(values).reshape(len(values), -1).all(axis=1)
-    if not keep.any():
-        return
-    kwargs = {}
+    variances = None
     if sigma is not None:
-        half = band_sigmas * np.asarray(sigma, dtype=np.float64)
-        variances = np.where(np.isfinite(half), half * half, 0.0)[keep].ravel()
-        kwargs["variances"] = variances if bits is None else significant(variances, bits)
-    columns = rr.Measurements.columns(values=values[keep].ravel(), **kwargs)
+        half = band_sigmas * np.asarray(sigma, dtype=np.float64)[keep]
+        variances = np.where(np.isfinite(half), half * half, 0.0)
+        variances = variances if bits is None else significant(variances, min(bits, BAND_BITS))
+    t_s, values = np.asarray(times.t_s)[keep], values[keep]
+    if runs is not None:
+        t_s, values, variances = runs.rows(t_s, values, variances)
+        times, keep = Times(t_s, times.start_ns), None
+    _send_measurements(stream, path, times, keep, values, variances)
+
+
+def end_measurements(stream: rr.RecordingStream, path: str, runs: Runs) -> None:
+    """The last row of a series that :func:`send_measurements` sent with ``runs``."""
+    t_s, values, variances = runs.end()
+    _send_measurements(stream, path, Times(t_s, 0), None, values, variances)
+
+
+def _send_measurements(stream: rr.RecordingStream, path: str, times: Times, keep: np.ndarray | None,
+                       values: np.ndarray, variances: np.ndarray | None) -> None:
+    if not len(values):
+        return
+    kwargs = {} if variances is None else {"variances": variances.ravel()}
+    columns = rr.Measurements.columns(values=values.ravel(), **kwargs)
     if values.ndim == 2:
-        columns = columns.partition(np.full(int(keep.sum()), values.shape[1]))
-    stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep), columns=columns)
+        columns = columns.partition(np.full(len(values), values.shape[1]))
+    stream.send_columns(path, indexes=times.indexes(None if keep is None or keep.all() else keep), columns=columns)
 
 
 @dataclass(frozen=True)

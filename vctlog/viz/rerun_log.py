@@ -57,7 +57,17 @@ from vctlog.model import UNITS
 from vctlog.viz import paths
 from vctlog.viz.blueprint import default_blueprint
 from vctlog.viz.canvas import Canvas, padded_range, thinned
-from vctlog.viz.columns import CHANNEL_BITS, Times, WindowRows, line_strips, send_measurements, send_scalars
+from vctlog.viz.columns import (
+    CHANNEL_BITS,
+    Runs,
+    Times,
+    WindowRows,
+    end_measurements,
+    end_scalars,
+    line_strips,
+    send_measurements,
+    send_scalars,
+)
 from vctlog.viz.inputs import checked_fits, checked_replay, checked_traces, streamed_traces, trace_keys
 from vctlog.viz.layout import (
     CLOSED_LOOP,
@@ -234,6 +244,7 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
     # what the tables say is known now; what the channels hold, once they have been through
     layout = rec.layout(facts)
     style = _Styles(stream)
+    runs = _ChannelRuns()
     out = WindowRows(stream)
     plots = {a.name: _WindowPlots(out, style, a, sorted_windows(rec.fits, a.name), channels.start_ns,
                                   rec.settings)
@@ -241,10 +252,11 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
     for piece in channels.pieces(rec.piece_s):
         facts = facts.seen(piece)
         for a in layout.actuators:
-            _log_channels(stream, style, a.name, piece, rec.settings)
+            _log_channels(stream, style, runs, a.name, piece, rec.settings)
             if a.name in plots:
                 plots[a.name].add(piece.actuators[a.name])
-        _log_engine(stream, style, piece.engine)
+        _log_engine(stream, style, runs, piece.engine)
+    runs.end(stream)
     for a in layout.actuators:
         if a.name not in plots:
             continue
@@ -264,7 +276,23 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
 
 # -- channels ---------------------------------------------------------------------------------
 
-def _log_channels(stream: rr.RecordingStream, style: _Styles, a: str, piece: Channels,
+@dataclass(frozen=True)
+class _ChannelRuns:
+    """The :class:`~vctlog.viz.columns.Runs` of every line of the channels (not of the crank
+    events: their points are each drawn), by entity, and whether each is of measurements."""
+
+    lines: dict[str, tuple[Runs, bool]] = field(default_factory=dict)
+
+    def __call__(self, path: str, measurements: bool) -> Runs:
+        return self.lines.setdefault(path, (Runs(), measurements))[0]
+
+    def end(self, stream: rr.RecordingStream) -> None:
+        """Send every line's last row: the channels have ended."""
+        for path, (runs, measurements) in self.lines.items():
+            (end_measurements if measurements else end_scalars)(stream, path, runs)
+
+
+def _log_channels(stream: rr.RecordingStream, style: _Styles, runs: _ChannelRuns, a: str, piece: Channels,
                   settings: LogSettings) -> None:
     """One piece of an actuator's channels."""
     frame = piece.actuators[a]
@@ -292,19 +320,19 @@ def _log_channels(stream: rr.RecordingStream, style: _Styles, a: str, piece: Cha
     tracking = np.column_stack((frame["position_deg"].to_numpy(), frame["reference_deg"].to_numpy()))
     sigma = (np.column_stack((frame["position_std_deg"].to_numpy(), np.full(frame.height, np.nan)))
              if position_band else None)
-    send_measurements(stream, path, ticks, tracking, sigma, settings.band_sigmas, CHANNEL_BITS)
+    send_measurements(stream, path, ticks, tracking, sigma, settings.band_sigmas, CHANNEL_BITS, runs(path, True))
 
     path = paths.velocity(a)
     style(path, rr.Measurements.from_fields(names=["Kalman" + band], colors=[KALMAN], units=["deg/s"]))
     send_measurements(stream, path, ticks, frame["velocity_deg_s"].to_numpy(),
-                      frame["velocity_std_deg_s"].to_numpy(), settings.band_sigmas, CHANNEL_BITS)
+                      frame["velocity_std_deg_s"].to_numpy(), settings.band_sigmas, CHANNEL_BITS, runs(path, True))
 
     path = paths.duty(a)
     style(path, rr.SeriesLines(names="duty", colors=[DUTY]))
-    send_scalars(stream, path, ticks, frame["duty"].to_numpy(), CHANNEL_BITS)
+    send_scalars(stream, path, ticks, frame["duty"].to_numpy(), CHANNEL_BITS, runs(path, False))
 
 
-def _log_engine(stream: rr.RecordingStream, style: _Styles, engine: pl.DataFrame) -> None:
+def _log_engine(stream: rr.RecordingStream, style: _Styles, runs: _ChannelRuns, engine: pl.DataFrame) -> None:
     """One piece of the engine channels."""
     if not engine.height:
         return
@@ -315,7 +343,7 @@ def _log_engine(stream: rr.RecordingStream, style: _Styles, engine: pl.DataFrame
         label, unit, color = ENGINE_NAMES[column]
         path = paths.engine(paths.ENGINE_SERIES[column])
         style(path, rr.SeriesLines(names=f"{label} ({unit})", colors=[color]))
-        send_scalars(stream, path, ticks, _column(engine, column), CHANNEL_BITS)
+        send_scalars(stream, path, ticks, _column(engine, column), CHANNEL_BITS, runs(path, False))
 
 
 # -- per-window table values ----------------------------------------------------------------
@@ -390,6 +418,8 @@ def _strips_style(style: _Styles, path: str, colors: Sequence[tuple[int, int, in
                   width_pt: float = 1.0, draw_order: float = 10.0) -> None:
     """Colours and names per strip of a row (the names show on hover: drawn, they would sit in
     the middle of the plot)."""
+    if path in style.logged:
+        return  # (made only once: the SDK takes a while to make one)
     style(path, rr.LineStrips2D.from_fields(colors=list(colors), labels=list(labels), show_labels=False,
                                             radii=rr.Radius.ui_points(width_pt), draw_order=draw_order))
 
