@@ -42,7 +42,7 @@ from vctlog.viz import inputs as inputs_module
 from vctlog.viz import paths as P
 from vctlog.viz import viewer as view_module
 from vctlog.viz.canvas import HEIGHT, WIDTH, Canvas, nice_ticks, padded_range, thinned
-from vctlog.viz.columns import BAND_BITS, CHANNEL_BITS
+from vctlog.viz.columns import BAND_BITS, CHANNEL_BITS, Runs
 from vctlog.viz.inputs import significant
 from vctlog.viz.viewer import rerun_executable, web_command
 from vctlog.viz.windows import temperature_colors
@@ -346,6 +346,32 @@ def test_rows_inside_runs_of_equal_rows_are_left_out_and_drawn_as_they_were(tmp_
         assert np.array_equal(np.interp(every, sent, values), to_channel_bits(column.to_numpy())), entity
     # values and variances of a row together: the σ has settled, the velocity has not
     assert np.array_equal(rrd.times_ns(P.velocity("inlet")), ns(t))
+
+
+@pytest.mark.parametrize("cuts", [[], [1], [5, 6, 7], [3, 250, 251, 600], list(range(0, 1000, 37))])
+def test_the_rows_left_out_do_not_depend_on_the_pieces(cuts):
+    rng = np.random.default_rng(4)
+    t = np.arange(1000) * 0.01
+    # runs of every length, two series of a row changing apart, a variance of its own
+    values = np.column_stack((np.repeat(rng.integers(0, 3, 500), rng.integers(1, 6, 500))[:1000],
+                              np.repeat(rng.integers(0, 2, 400), 3)[:1000])).astype(float)
+    variances = np.repeat(rng.integers(0, 2, 250), 4)[:1000].astype(float)
+
+    def sent(bounds: list[int]) -> tuple[np.ndarray, ...]:
+        runs, parts = Runs(), []
+        for lo, hi in zip([0, *bounds], [*bounds, len(t)], strict=True):
+            parts.append(runs.rows(t[lo:hi], values[lo:hi], variances[lo:hi]))
+        parts.append(runs.end())
+        return tuple(np.concatenate([p[k] for p in parts if len(p[0])]) for k in range(3))
+
+    whole = sent([])
+    assert 0 < len(whole[0]) < 0.9 * len(t)
+    for got, expected in zip(sent(cuts), whole, strict=True):
+        assert np.array_equal(got, expected)
+    # what is left out is what the line between the rows sent draws
+    at, kept, band = whole
+    assert np.array_equal(np.column_stack([np.interp(t, at, kept[:, k]) for k in range(2)]), values)
+    assert np.array_equal(np.interp(t, at, band), variances)
 
 
 def test_crank_readings_are_the_raw_events_without_dropouts(thin, data):

@@ -1,7 +1,9 @@
 """Columns for ``send_columns``: the time indexes of a vctlog ``.rrd`` and the series on them.
 
-Everything is sent as whole columns (one ``send_columns`` call per entity): per-sample
-``log`` calls are two orders of magnitude slower on hour-long channels.
+Everything is sent as columns (one ``send_columns`` call per entity and piece of the
+channels, or batch of windows): per-sample ``log`` calls are two orders of magnitude slower on
+hour-long channels, and a call per window would make a chunk per window, each with a kB or
+more of schema.
 
 Rerun stores every scalar as a float64 and compresses each chunk with LZ4, which finds
 nothing to remove in the noisy low bytes of a measured value. The hour-long series are

@@ -7,18 +7,28 @@ temporary name and renamed into place when complete) or a running viewer
 :class:`rerun.RecordingStream`, so one process can log many recordings, one after another or
 from several threads. Names of timelines and entities: :mod:`vctlog.viz.paths`.
 
+The channels are gone through once, in pieces (:meth:`vctlog.channels.Channels.pieces`, the
+same for a file opened with :func:`vctlog.channels.open_channels`), and the replay traces in
+batches: each piece's series are sent as they come, each window's plots as soon as the channels
+have passed its end, and the blueprint last (it depends on what the channels hold). What is
+held at a time is a piece and a window's ticks, whatever the recording's length, and the file's
+content does not depend on the source or the pieces' length.
+
 What is drawn, and from what:
 
 - time series over ``recording_time``: the crank-event readings, the Kalman position and
   velocity with bands of ±``band_sigmas``·σ, the reference, the duty, the engine channels —
-  every tick and every crank event, to :data:`~vctlog.viz.columns.CHANNEL_BITS` significant
-  bits (far below any sensor's resolution; see :mod:`vctlog.viz.columns`);
+  every crank event, and every tick but those inside a run of equal rows, which the line
+  between the run's ends draws exactly (:class:`~vctlog.viz.columns.Runs`); to
+  :data:`~vctlog.viz.columns.CHANNEL_BITS` significant bits (far below any sensor's
+  resolution; see :mod:`vctlog.viz.columns`);
 - per window (at its end ``t_end_s``, on ``wall_clock`` too, and at its index on ``window``):
   the parameter estimates
   with ±``band_sigmas``·σ bands and drift markers, the fits, the drift alarm, a text log of
   status notes and drift alarms, the replay metrics;
 - 2D plots of the *current* window (the latest one ending at or before the time cursor),
-  over the time since its start: Kalman and model velocity and position, the identification
+  over the time since its start, on that window's ranges (its Kalman velocity and position,
+  its residual): Kalman and model velocity and position, the identification
   part (first ``train_fraction`` of its ticks) and the validation part in two colours, the
   velocity residual, the closed-loop replay; and its step replays;
 - the static map ``f`` of every window over duty, coloured by the window's oil temperature
