@@ -112,8 +112,9 @@ HIGHLIGHT = (250, 225, 60)
 """The current window's map and captions (pure white draws broken in the 0.41 web viewer)."""
 CONTROLLER_COLORS = {"pid": (100, 180, 255), "nli_pid": (255, 120, 60), CLOSED_LOOP: CLOSED}
 OTHER_CONTROLLER = (200, 200, 120)
-TRACES_SENT_TOGETHER = 256
-"""Replay traces whose rows are sent together (:class:`~vctlog.viz.columns.WindowRows`): a few MB."""
+TRACES_SENT_TOGETHER = 2048
+"""Replay traces whose rows are sent together (:class:`~vctlog.viz.columns.WindowRows`): their
+thinned strips take a few MB, and fewer would make smaller chunks, each with its own schema."""
 
 
 
