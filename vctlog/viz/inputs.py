@@ -101,7 +101,8 @@ def trace_keys(traces: pl.LazyFrame) -> list[tuple]:
     """The :data:`TRACE_KEYS` values of every trace of ``traces`` (checked, see
     :func:`checked_traces`), in the order they first appear; only those columns are read."""
     try:
-        return traces.select(TRACE_KEYS).unique(maintain_order=True).collect().rows()
+        # (streaming: only the distinct keys are held, not the key columns of every sample)
+        return traces.select(TRACE_KEYS).unique(maintain_order=True).collect(engine="streaming").rows()
     except pl.exceptions.PolarsError as e:
         raise ValueError(f"replay traces: {e}") from None
 
@@ -124,7 +125,7 @@ def traces_match(traces: pl.DataFrame | pl.LazyFrame, replay: pl.DataFrame) -> b
     columns are read)."""
     own = replay.filter(pl.col("tuned_on_t_start_s").is_null()
                         | (pl.col("tuned_on_t_start_s") == pl.col("t_start_s")))
-    keys = traces.lazy().select(TRACE_KEYS).unique().collect()
+    keys = traces.lazy().select(TRACE_KEYS).unique().collect(engine="streaming")
     return set(keys.iter_rows()) == set(own.select(TRACE_KEYS).iter_rows())
 
 
@@ -149,8 +150,8 @@ def trace_blocks(traces: pl.DataFrame) -> Iterator[tuple[tuple, slice]]:
         yield key, slice(int(lo), int(hi))
 
 
-TRACE_BATCH_ROWS = 1 << 17
-"""Rows of the replay traces read at a time by :func:`streamed_traces` (a few MB)."""
+TRACE_BATCH_ROWS = 1 << 15
+"""Rows of the replay traces read at a time by :func:`streamed_traces` (about a MB)."""
 
 
 def streamed_traces(traces: pl.LazyFrame, batch_rows: int | None = None) -> Iterator[tuple[tuple, pl.DataFrame]]:

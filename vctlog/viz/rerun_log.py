@@ -112,7 +112,7 @@ HIGHLIGHT = (250, 225, 60)
 """The current window's map and captions (pure white draws broken in the 0.41 web viewer)."""
 CONTROLLER_COLORS = {"pid": (100, 180, 255), "nli_pid": (255, 120, 60), CLOSED_LOOP: CLOSED}
 OTHER_CONTROLLER = (200, 200, 120)
-TRACES_SENT_TOGETHER = 2048
+TRACES_SENT_TOGETHER = 256
 """Replay traces whose rows are sent together (:class:`~vctlog.viz.columns.WindowRows`): their
 thinned strips take a few MB, and fewer would make smaller chunks, each with its own schema."""
 
@@ -590,7 +590,7 @@ def _log_traces(stream: rr.RecordingStream, out: WindowRows, style: _Styles, lay
                   pl.min_horizontal(pl.col("reference_deg").min(), pl.col("position_deg").min()).alias("y0"),
                   pl.max_horizontal(pl.col("reference_deg").max(), pl.col("position_deg").max()).alias("y1"),
                   pl.col("duty").min().alias("u0"), pl.col("duty").max().alias("u1"))
-             .collect())
+             .collect(engine="streaming"))
     canvases: dict[str, tuple[Canvas, Canvas]] = {}
     for r in steps.iter_rows(named=True):
         if not (a := actuators.get(r["actuator"])) or not a.traces:
