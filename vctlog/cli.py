@@ -123,14 +123,14 @@ def _scan_table(path: Path):
     return lazy
 
 
-def _channels_in(folder: Path, *, opened: bool = False):
-    """The folder's channels: read whole, or ``opened`` to be gone through piece by piece."""
-    from vctlog.api import open_channels, read_channels
+def _channels_in(folder: Path):
+    """The folder's channels file, opened to be gone through piece by piece."""
+    from vctlog.api import open_channels
 
     path = folder / CHANNELS
     if not path.is_file():
         raise UsageError(f"{folder}: no {CHANNELS} here (run `vctlog ingest REC --out {folder}` first)")
-    return open_channels(path) if opened else read_channels(path)
+    return open_channels(path)
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
@@ -143,7 +143,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from vctlog.workflow import window_count
 
     folder = Path(args.dir)
-    channels = _channels_in(folder, opened=True)
+    channels = _channels_in(folder)
     options = {"window_s": ("--window", args.window), "hop_s": ("--hop", args.hop), "method": ("--method", args.method)}
     # (checked as a pipeline file's settings are: `--hop 0` is refused, not taken for the default)
     settings = replace(IdentifySettings(), **{name: checked_setting(IdentifySettings, name, value, option)
@@ -164,7 +164,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from vctlog.atomic import atomic_path
 
     folder = Path(args.dir)
-    channels = _channels_in(folder, opened=True)
+    channels = _channels_in(folder)
     fits_path = folder / FITS
     if not fits_path.is_file():
         raise UsageError(f"{folder}: no {FITS} here (run `vctlog identify {folder}` first)")
@@ -204,7 +204,7 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     from vctlog.workflow import recording_name
 
     folder = Path(args.dir)
-    channels = _channels_in(folder, opened=True)
+    channels = _channels_in(folder)
     name = recording_name(channels)
     tables = {n: _read_table(folder / n) if (folder / n).is_file() else None for n in (FITS, REPLAY)}
     # the traces are read in batches as they are drawn

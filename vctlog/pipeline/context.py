@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import polars as pl
 
-from vctlog.channels import Channels, ChannelSource, open_channels, read_channels
+from vctlog.channels import ChannelSource, open_channels
 from vctlog.outputs import CHANNELS
 from vctlog.recording import ChannelMap
 
@@ -72,12 +72,6 @@ class RecordingContext:
         :meth:`table` would read it back (Parquet keeps these tables' values and dtypes)."""
         table.write_parquet(self.output(name))
         self.loaded(name, table)
-
-    def channels(self) -> Channels:
-        """The recording's channels file, read once per task."""
-        if CHANNELS not in self.memo:
-            self.memo[CHANNELS] = read_channels(self.input(CHANNELS))
-        return self.memo[CHANNELS]
 
     def channel_source(self) -> ChannelSource:
         """The recording's channels as an earlier stage of this task left them in memory, else
