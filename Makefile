@@ -12,8 +12,12 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	touch $@
 
+# The tests run on up to 4 cores (one per test file, whose fixtures its tests share): on 2 cores
+# the suite takes 4.5 min instead of 7.7 min, as most of it runs on one core at a time.
+TEST_WORKERS ?= $(shell $(PYTHON) -c "import os; n = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count(); print(min(4, n or 1))")
+
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 # The morning report is checked in headless Chromium; Debian's package, installed when missing
 # (CI runs as root on a fresh machine).
@@ -23,7 +27,7 @@ browser:
 	    echo "make: could not install chromium; the report-rendering test will be skipped"; }
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m 'not slow'
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m 'not slow'
 
 demo: $(STAMP)
 	$(BIN)/python -m vctlog.demo out
