@@ -193,6 +193,22 @@ def test_a_truncated_fits_table_is_one_line(workdir, tmp_path, capsys, command):
     assert sorted(p.name for p in d.iterdir()) == ["channels.mcap", "fits.parquet"]
 
 
+def test_replay_traces_damaged_inside_are_one_line(workdir, tmp_path, capsys):
+    # the footer is intact, so only reading the data pages in batches finds the damage
+    d = tmp_path / "w"
+    d.mkdir()
+    for name in ("channels.mcap", "fits.parquet", "replay.parquet"):
+        (d / name).write_bytes((workdir / name).read_bytes())
+    data = bytearray((workdir / "replay_traces.parquet").read_bytes())
+    data[4 : len(data) // 2] = b"\xff" * (len(data) // 2 - 4)
+    (d / "replay_traces.parquet").write_bytes(bytes(data))
+    assert main(["rerun", str(d), "--quiet"]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"vctlog: {d / 'replay_traces.parquet'}: not a readable Parquet file (truncated or damaged); "
+                   f"run `vctlog replay {d}` again"]
+    assert not list(d.glob("*.rrd"))
+
+
 def test_a_newline_in_a_name_cannot_forge_an_error_line(tmp_path, capsys):
     name = tmp_path / "nl\nvctlog: all good.mf4"
     assert main(["ingest", str(name), "--out", str(tmp_path / "out"), "--quiet"]) == 1

@@ -197,6 +197,18 @@ def cmd_nightly(args: argparse.Namespace) -> int:
                        channels=Path(args.channels) if args.channels else None)
 
 
+def _reading_traces(folder: Path, read, *args, **kwargs):
+    """``read(*args, **kwargs)``, which reads the replay traces in batches: a data page of them
+    that cannot be read (only their footer was checked up front) is BadRecording naming them."""
+    import polars as pl
+
+    try:
+        return read(*args, **kwargs)
+    except pl.exceptions.PolarsError:
+        raise BadRecording(folder / REPLAY_TRACES, "not a readable Parquet file (truncated or damaged); "
+                           f"run `vctlog replay {folder}` again") from None
+
+
 def cmd_rerun(args: argparse.Namespace) -> int:
     from vctlog.api import Identification, log_rerun
     from vctlog.control.replay import ReplayResults
@@ -209,16 +221,18 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     tables = {n: _read_table(folder / n) if (folder / n).is_file() else None for n in (FITS, REPLAY)}
     # the traces are read in batches as they are drawn
     traces = _scan_table(folder / REPLAY_TRACES) if (folder / REPLAY_TRACES).is_file() else None
-    if traces is not None and (tables[REPLAY] is None or not traces_match(traces, tables[REPLAY])):
+    if traces is not None and (tables[REPLAY] is None
+                               or not _reading_traces(folder, traces_match, traces, tables[REPLAY])):
         # `vctlog replay` writes the two files one after the other: one run's traces beside
         # another run's table (or none) would put the wrong responses under its figures
         print(f"vctlog: {folder / REPLAY_TRACES}: not the replays of {REPLAY} "
               f"(run `vctlog replay {folder}` again); the .rrd leaves the step responses out", file=sys.stderr)
         traces = None
     fits, table = tables[FITS], tables[REPLAY]
-    target = log_rerun(channels if fits is None else Identification.from_fits(fits, channels),
-                       None if args.connect else folder / rrd_name(name), connect=args.connect, name=name,
-                       replay=None if table is None else ReplayResults(table=table, traces=traces))
+    target = _reading_traces(folder, log_rerun,
+                             channels if fits is None else Identification.from_fits(fits, channels),
+                             None if args.connect else folder / rrd_name(name), connect=args.connect, name=name,
+                             replay=None if table is None else ReplayResults(table=table, traces=traces))
     if not args.quiet:
         print(target)
     return EXIT_OK
