@@ -169,11 +169,11 @@ def bench_windows(duration_s: float = 300.0) -> None:
     channels = _channels(simulate(SimConfig(plant="simplified", duration_s=duration_s, seed=2)))
     runs = [drifting_fits(duration_s, seed) for seed in range(3)]  # fresh models each run: no cache hits
     n = runs[0].height
-    replay_windows(drifting_fits(duration_s, 99)[:2], channels)  # warm: imports and JIT caches
+    replay_windows(drifting_fits(duration_s, 99)[:2], [channels])  # warm: imports and JIT caches
     wall, cpu = [], []
     for fits in runs:
         w0, c0 = time.perf_counter(), time.process_time()
-        table = replay_windows(fits, channels)
+        table = replay_windows(fits, [channels])
         wall.append(time.perf_counter() - w0)
         cpu.append(time.process_time() - c0)
     per_window = min(wall) / n

@@ -141,7 +141,7 @@ def test_the_traces_file_holds_the_traces_in_the_fits_order(recording, whole, re
                                                             piece_s, tmp_path, monkeypatch):
     # batches of ~2 windows: several row groups, and the exhaust's windows (replayed between
     # the inlet's, listed after them) wait in the spill file
-    monkeypatch.setattr("vctlog.control.replay.TRACE_BATCH_ROWS", 20_000)
+    monkeypatch.setattr("vctlog.control.replay.TRACE_SINK_ROWS", 20_000)
     channels, path = recording
     source = open_channels(path) if in_file else channels
     with traces_file(tmp_path / REPLAY_TRACES) as sink:

@@ -200,7 +200,7 @@ class Channels:
         :meth:`ChannelsFile.pieces` reads them from a file: see there."""
         frames = [*self.actuators.values(), self.engine, self.crank]
         times = [f["t_s"].to_numpy() for f in frames]
-        yield from _cut(frames, times, piece_s, lambda parts: self._with(parts))
+        yield from _cut(frames, times, piece_s, self._with)
 
     def _with(self, parts: list[pl.DataFrame]) -> Channels:
         """These channels' metadata with ``parts`` (one per actuator, then engine and crank)."""

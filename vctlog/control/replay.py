@@ -526,10 +526,10 @@ class ReplayResults:
     """
 
     table: pl.DataFrame
-    traces: pl.DataFrame | None
+    traces: pl.DataFrame | pl.LazyFrame | None
 
 
-TRACE_BATCH_ROWS = 1 << 17
+TRACE_SINK_ROWS = 1 << 17
 """Traces (rows, at least) handed to a sink at once, of whole windows (~11 600 rows each): a row
 group of the traces file holds a dozen windows, about as many rows as polars' had."""
 
@@ -599,7 +599,7 @@ def replay_results(fits: pl.DataFrame, pieces: Iterable[Mapping[str, pl.DataFram
 
 
 class _TracesInOrder:
-    """Windows' traces handed to a sink in the fits table's order, :data:`TRACE_BATCH_ROWS` at a
+    """Windows' traces handed to a sink in the fits table's order, :data:`TRACE_SINK_ROWS` at a
     time, from windows added in any order (a context manager: the rest are handed on at its end).
 
     A window added when every earlier one has been handed on goes to the sink; any other
@@ -646,7 +646,7 @@ class _TracesInOrder:
     def _pass(self, traces: Sequence[Trace]) -> None:
         self._batch.extend(traces)
         self._rows += sum(len(t.samples[0]) for t in traces)
-        if self._rows >= TRACE_BATCH_ROWS:
+        if self._rows >= TRACE_SINK_ROWS:
             self._flush()
 
     def _flush(self) -> None:

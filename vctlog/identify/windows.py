@@ -197,7 +197,7 @@ class RecordingWindows:
                 if column in crank.columns and crank[column].cast(pl.Float64).is_finite().any():
                     self._finite[actuator] = True
             latest.append(crank["t_s"].max())
-        self._seen_s = max(float(t) for t in latest if t is not None and np.isfinite(t))
+        self._seen_s = max((float(t) for t in latest if t is not None and np.isfinite(t)), default=self._seen_s)
         self._fit(finished=False)
         self._trim()
 
@@ -256,7 +256,6 @@ class _ActuatorWindows:
 
     def __init__(self, actuator: str, settings: IdentifySettings, *, recording: str,
                  engine_id: str | None) -> None:
-        self.actuator = actuator
         self.settings = settings
         self.keys = {"recording": recording, "engine_id": engine_id, "actuator": actuator}
         self.identifier = ActuatorIdentifier(settings)

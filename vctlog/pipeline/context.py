@@ -85,9 +85,8 @@ class RecordingContext:
         return self.memo[name]
 
     def lazy_table(self, name: str) -> pl.LazyFrame:
-        """A Parquet output of an earlier stage to read in batches: as an earlier stage of this
-        task left it in memory, else scanned from its file."""
-        return self.memo[name].lazy() if name in self.memo else pl.scan_parquet(self.input(name))
+        """A Parquet output of an earlier stage, scanned from its file to be read in batches."""
+        return pl.scan_parquet(self.input(name))
 
 
 @dataclass(frozen=True)
