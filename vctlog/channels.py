@@ -61,6 +61,11 @@ TOPIC_CRANK = "/crank/events"
 VCT_TOPICS = {"inlet": TOPIC_INLET, "exhaust": TOPIC_EXHAUST}
 """Actuator name → its topic, inlet first."""
 
+def reading_column(actuator: str) -> str:
+    """The ``/crank/events`` column of an actuator's crank-event readings (``ivo_deg``/``evo_deg``)."""
+    return f"{ACTUATORS.get(actuator, actuator)}_deg"
+
+
 SCHEMA_FILES = {
     TOPIC_INLET: "vctlog.VctState.v1.json",
     TOPIC_EXHAUST: "vctlog.VctState.v1.json",

@@ -7,8 +7,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 import polars as pl
 
-from vctlog import ACTUATORS
-from vctlog.channels import window_slicer
+from vctlog.channels import reading_column, window_slicer
 from vctlog.identify.channels import ActuatorChannels
 from vctlog.identify.diagnostics import DIAGNOSTIC_SCHEMA, parameter_correlation
 from vctlog.identify.drift import detect_drift
@@ -74,15 +73,11 @@ def fit_row(result: FitResult, *, recording: str, engine_id: str | None, actuato
 
 def crank_readings(crank: pl.DataFrame | None, actuator: str) -> CrankReadings | None:
     """The actuator's readings from the ``/crank/events`` channels, None when there are none."""
-    column = _reading_column(actuator)
+    column = reading_column(actuator)
     if crank is None or column not in crank.columns or "t_s" not in crank.columns or crank.height < 2:
         return None
     readings = _readings(crank, column)
     return readings if np.isfinite(readings.deg).any() else None
-
-
-def _reading_column(actuator: str) -> str:
-    return f"{ACTUATORS.get(actuator, actuator)}_deg"
 
 
 def _readings(crank: pl.DataFrame, column: str) -> CrankReadings:
@@ -193,7 +188,7 @@ class RecordingWindows:
             self._crank_rows += crank.height
             self._crank_columns = crank.columns
             for actuator in self._finite:
-                column = _reading_column(actuator)
+                column = reading_column(actuator)
                 if column in crank.columns and crank[column].cast(pl.Float64).is_finite().any():
                     self._finite[actuator] = True
             latest.append(crank["t_s"].max())
@@ -212,7 +207,7 @@ class RecordingWindows:
     def _readings(self, actuator: str, finished: bool) -> CrankReadings | None | bool:
         """The actuator's readings as :func:`crank_readings` gives them on the whole recording,
         or False while the pieces so far cannot tell (whether there are any depends on all)."""
-        column = _reading_column(actuator)
+        column = reading_column(actuator)
         if self._crank_columns is not None and (column not in self._crank_columns or "t_s" not in self._crank_columns):
             return None
         if self._crank_rows >= 2 and self._finite[actuator]:

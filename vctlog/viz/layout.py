@@ -12,7 +12,7 @@ import numpy as np
 import polars as pl
 
 from vctlog import ACTUATORS
-from vctlog.channels import Channels
+from vctlog.channels import Channels, reading_column
 from vctlog.viz import paths
 
 CLOSED_LOOP = "bench_pi"
@@ -91,7 +91,7 @@ class ChannelFacts:
     def seen(self, piece: Channels) -> ChannelFacts:
         """These facts and what ``piece`` shows."""
         band = {a for a, f in piece.actuators.items() if "position_std_deg" in f.columns}
-        measured = {a for a in self.actuators if (reading := f"{ACTUATORS[a]}_deg") in piece.crank.columns
+        measured = {a for a in self.actuators if (reading := reading_column(a)) in piece.crank.columns
                     and piece.crank[reading].is_not_null().any()}
         engine = {c for c in paths.ENGINE_SERIES if c in piece.engine.columns and piece.engine.height}
         return replace(self, position_band=self.position_band | band, measured=self.measured | measured,

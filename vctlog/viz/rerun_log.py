@@ -60,9 +60,8 @@ import polars as pl
 import rerun as rr
 from rerun.error_utils import catch_and_log_exceptions
 
-from vctlog import ACTUATORS
 from vctlog.atomic import atomic_path
-from vctlog.channels import PIECE_S, Channels, ChannelSource, window_slicer
+from vctlog.channels import PIECE_S, Channels, ChannelSource, reading_column, window_slicer
 from vctlog.model import UNITS
 from vctlog.viz import paths
 from vctlog.viz.blueprint import default_blueprint
@@ -312,7 +311,7 @@ def _log_channels(stream: rr.RecordingStream, style: _Styles, runs: _ChannelRuns
     # wall_clock is on the per-window rows, where it tells when a window was recorded
     ticks = Times(frame["t_s"].to_numpy(), 0)
 
-    reading = f"{ACTUATORS[a]}_deg"
+    reading = reading_column(a)
     if reading in piece.crank.columns:
         crank = piece.crank.select("t_s", pl.col(reading).alias("v")).drop_nulls()
         path = paths.position(a, "measured")
