@@ -273,7 +273,7 @@ def test_commands_and_stages_run_their_numerics_on_one_blas_thread(workdir, tmp_
     fits = pl.read_parquet(workdir / "fits.parquet")
     replays = ReplayResults(pl.read_parquet(workdir / "replay.parquet"),
                             pl.read_parquet(workdir / "replay_traces.parquet"))
-    monkeypatch.setattr("vctlog.ingest.channel_frames", spy("ingest", vctlog.ingest.channel_frames))
+    monkeypatch.setattr("vctlog.ingest.ingest_recording", spy("ingest", vctlog.ingest.ingest_recording))
     monkeypatch.setattr("vctlog.workflow.fits_table", spy("identify", lambda *a, **k: fits))
     monkeypatch.setattr("vctlog.control.replay.replay_results", spy("replay", lambda *a, **k: replays))
     monkeypatch.setattr("vctlog.viz.log_recording", spy("rerun", lambda *a, **k: None))

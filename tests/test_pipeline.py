@@ -856,10 +856,10 @@ def test_a_full_disk_is_one_line_per_recording_naming_it(request, sources, pipel
     else:  # (where a tmpfs cannot be mounted: the error a full disk gives a Python writer)
         out = tmp_path / "out"
 
-        def no_space(channels, path):
+        def no_space(recording, path, *args, **kwargs):
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
-        monkeypatch.setattr(stage_registry.api, "write_channels", no_space)
+        monkeypatch.setattr(stage_registry.api, "ingest_recording", no_space)
         status = run_nightly(inbox, out, pipeline=pipeline_file, quiet=True)
         err = capsys.readouterr().err.splitlines()
     assert status == 1

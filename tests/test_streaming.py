@@ -13,11 +13,11 @@ import pytest
 from mcap.reader import make_reader
 
 from vctlog import channels
-from vctlog.channels import METADATA_KEYS, SCHEMA_FILES, read_channels, write_channels
-from vctlog.estimate import estimate_cam, kalman
-from vctlog.estimate.cam import KICK_STD, PRIOR_DERIVATIVE_STD
+from vctlog.channels import METADATA_KEYS, SCHEMA_FILES, read_channels, write_channel_pieces, write_channels
+from vctlog.estimate import KalmanSettings, cam, estimate_cam, kalman
+from vctlog.estimate.cam import KICK_STD, PRIOR_DERIVATIVE_STD, track_cam
 from vctlog.estimate.kalman import STATE_DIM, NodeSequence, initial_state
-from vctlog.ingest import ingest
+from vctlog.ingest import estimated_channels, ingest
 from vctlog.recording import read_recording
 from vctlog.resources import resource_dir
 from vctlog.sim import SimConfig, simulate, write_simulation
@@ -143,39 +143,69 @@ def test_chunked_smoother_matches_the_whole_sequence_pass(model):
     assert np.sqrt(np.mean((whole.x[:, 0] - truth) ** 2)) < 0.05
 
 
-@pytest.mark.parametrize("smooth", [True, False])
-def test_kept_nodes_are_those_of_the_whole_result(smooth):
+def test_step_energies_alone_are_those_of_the_whole_result():
     rng = np.random.default_rng(7)
     n = 1000
     t = np.cumsum(rng.uniform(0.002, 0.02, n))
     z = 10.0 * np.sin(t) + rng.normal(0.0, 0.05, n)
-    z[rng.random(n) < 0.5] = np.nan
-    z[0] = 0.0
     x0, P0 = initial_state("cv", z[0], 0.05**2, PRIOR_DERIVATIVE_STD)
     nodes = NodeSequence("cv", t, z, rng.random(n) < 0.01, x0, P0, 0.05**2, np.square(KICK_STD[:2]))
     q = rng.uniform(10.0, 1000.0, n)
-    keep = np.flatnonzero(np.isnan(z))  # the prediction-only nodes, as ingest keeps the ticks'
-    assert keep.size > 400
+    whole = nodes.run(q, smooth=True, chunk_nodes=n)
     for chunk in (37, 500, n):
-        whole = nodes.run(q, smooth=smooth, chunk_nodes=chunk)
-        kept = nodes.run(q, smooth=smooth, chunk_nodes=chunk, keep=keep)
-        # the same pass, only fewer of its states stored: the same numbers, bit for bit
-        np.testing.assert_array_equal(kept.x, whole.x[keep], err_msg=f"chunks of {chunk}")
-        np.testing.assert_array_equal(kept.P, whole.P[keep], err_msg=f"chunks of {chunk}")
-        np.testing.assert_array_equal(kept.innovation, whole.innovation)
-        assert kept.step_energy is None and kept.step_mean_energy is None
+        # the same pass, its states not kept: the same numbers, bit for bit
+        energy, mean_energy = nodes.step_energies(q, chunk_nodes=chunk)
+        np.testing.assert_array_equal(energy, whole.step_energy, err_msg=f"chunks of {chunk}")
+        np.testing.assert_array_equal(mean_energy, whole.step_mean_energy, err_msg=f"chunks of {chunk}")
+    assert np.isfinite(whole.step_energy[1:]).sum() > 900
+
+
+_FIELDS = ("t_s", "position_deg", "velocity_deg_s", "position_std_deg", "velocity_std_deg_s", "valid",
+           "at_stop", "noise_factor")
+
+
+@pytest.mark.parametrize("smoother", [True, False])
+def test_a_track_in_chunks_read_back_in_stretches_is_the_whole_estimate(recording, smoother):
+    rec = read_recording(recording)
+    t_ev, z = rec.crank["time_s"].to_numpy(), rec.crank["ivo_deg"].to_numpy()
+    # ticks before the first reading and after the last, which have no estimate
+    ticks = np.concatenate([[-0.5, -0.25], rec.ctrl["time_s"].to_numpy(), [t_ev[-1] + 0.5]])
+    settings = KalmanSettings(smoother=smoother)
+    whole = estimate_cam(t_ev, z, ticks, settings)
+    assert np.isnan(whole.position_deg[:2]).all() and np.isnan(whole.position_deg[-1])
+    assert np.isfinite(whole.position_deg).sum() > 0.99 * ticks.size
+    for chunk in (1, 999, 10**6):
+        with track_cam(t_ev, z, ticks, settings, chunk_ticks=chunk) as track:
+            parts = [track.estimate(i, i + 1237) for i in range(0, track.ticks, 1237)]
+            assert track.settings == whole.settings
+            np.testing.assert_array_equal(track.innovations.nis, whole.innovations.nis)
+        for name in _FIELDS:
+            # the pass is the one over all nodes, only cut: the same numbers, bit for bit
+            np.testing.assert_array_equal(np.concatenate([getattr(p, name) for p in parts]),
+                                          getattr(whole, name), err_msg=f"{name}, chunks of {chunk}")
+
+
+def test_channels_laid_out_piece_by_piece_are_the_whole_channels_cut(recording, tmp_path):
+    rec = read_recording(recording)
+    with estimated_channels(rec) as est:
+        whole = est.whole()
+        pieces = list(est.pieces(37.0))
+        write_channel_pieces(tmp_path / "pieces.mcap", est.pieces(37.0), actuators=est.actuators,
+                             metadata=est.metadata, start_ns=est.start_ns, keep=False)
+    cut = list(whole.pieces(37.0))
+    assert len(pieces) == len(cut) > 8
+    for mine, theirs in zip(pieces, cut, strict=True):
+        for name, frame in theirs.actuators.items():
+            assert mine.actuators[name].equals(frame)
+        assert mine.engine.equals(theirs.engine) and mine.crank.equals(theirs.crank)
+    # written as they come, the pieces make the very file the whole channels make
+    write_channels(tmp_path / "whole.mcap", actuators=whole.actuators, engine=whole.engine,
+                   crank=whole.crank, metadata=whole.metadata, start_ns=whole.start_ns)
+    assert (tmp_path / "pieces.mcap").read_bytes() == (tmp_path / "whole.mcap").read_bytes()
 
 
 def test_ingest_in_small_kalman_chunks_gives_the_same_channels(recording, ingested, tmp_path, monkeypatch):
+    monkeypatch.setattr(cam, "CHUNK_TICKS", 1000)
     monkeypatch.setattr(kalman, "CHUNK_NODES", 1000)
-    chunked = read_channels(ingest(recording, tmp_path))
-    whole = read_channels(ingested)
-    for name, frame in whole.actuators.items():
-        for column in frame.columns:
-            a, b = chunked.actuators[name][column].to_numpy(), frame[column].to_numpy()
-            if a.dtype == bool:
-                assert (a == b).all(), column
-            else:
-                # the chunks do the one pass's arithmetic in its order: the estimates agree before
-                # rounding, so after it too
-                np.testing.assert_allclose(a, b, rtol=1e-12, atol=0, equal_nan=True, err_msg=column)
+    # the chunks do the one pass's arithmetic in its order: the same estimates, the same file
+    assert ingest(recording, tmp_path).read_bytes() == ingested.read_bytes()

@@ -30,6 +30,7 @@ _EXPORTS = {
     "write_recording": "vctlog.api",
     "simulate": "vctlog.api",
     "estimate_channels": "vctlog.api",
+    "ingest_recording": "vctlog.api",
     "read_channels": "vctlog.api",
     "open_channels": "vctlog.api",
     "write_channels": "vctlog.api",

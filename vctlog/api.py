@@ -308,6 +308,52 @@ def estimate_channels(recording: Recording, settings: KalmanSettings | None = No
     return channel_frames(recording, _settings(KalmanSettings, settings, kwargs))
 
 
+@single_blas_thread
+def ingest_recording(recording: Recording, path: str | Path, settings: KalmanSettings | None = None, *,
+                     keep: bool = False, **kwargs: Any) -> ChannelSource:
+    """Estimate the channels (as :func:`estimate_channels`) and write them to a
+    ``channels.mcap`` (as :func:`write_channels`) piece by piece, so that memory holds the
+    recording and one 10-minute piece of its channels, not all of them: what ``vctlog ingest``
+    and the nightly do.
+
+    Parameters
+    ----------
+    recording : Recording
+        From :func:`read_recording` or :func:`recording_from_frames`.
+    path : str or Path
+        The file to write, or a folder to write its ``channels.mcap`` into. The file appears
+        complete or not at all.
+    settings : KalmanSettings, optional
+        The estimator's settings; defaults when None.
+    keep : bool, default False
+        Also keep the channels in memory, as written.
+    **kwargs
+        Fields of :class:`vctlog.estimate.KalmanSettings` to override.
+
+    Returns
+    -------
+    vctlog.channels.Channels or vctlog.channels.ChannelsFile
+        With ``keep``, the channels as :func:`write_channels` returns them; else the file
+        opened, as :func:`open_channels` gives it.
+
+    Examples
+    --------
+    >>> import tempfile, vctlog
+    >>> rec = vctlog.simulate(duration_s=30.0, plant="simplified", actuators=("inlet",)).recording
+    >>> opened = vctlog.ingest_recording(rec, tempfile.mkdtemp())
+    >>> opened.ticks == {"inlet": rec.ctrl.height}, [p.actuators["inlet"].height for p in opened.pieces(20.0)]
+    (True, [2000, 1000])
+    """
+    from vctlog.estimate import KalmanSettings
+    from vctlog.ingest import ingest_recording as _ingest
+    from vctlog.outputs import CHANNELS
+
+    path = Path(path)
+    path = path / CHANNELS if path.is_dir() else path
+    written = _ingest(recording, path, _settings(KalmanSettings, settings, kwargs), keep=keep)
+    return written if written is not None else open_channels(path)
+
+
 def read_channels(path: str | Path, *, start_s: float | None = None, end_s: float | None = None) -> Channels:
     """Read a ``channels.mcap`` that ``vctlog ingest`` or the nightly wrote, whole or a stretch.
 

@@ -25,11 +25,12 @@ import operator
 import struct
 import zlib
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from functools import cache
+from itertools import chain
 from pathlib import Path
 from typing import BinaryIO, Literal
 
@@ -204,8 +205,8 @@ class Channels:
         """These channels in consecutive stretches of ``piece_s`` (s), as
         :meth:`ChannelsFile.pieces` reads them from a file: see there."""
         frames = [*self.actuators.values(), self.engine, self.crank]
-        times = [f["t_s"].to_numpy() for f in frames]
-        yield from _cut(frames, times, piece_s, self._with)
+        for bounds in piece_bounds([f["t_s"].to_numpy() for f in frames], piece_s):
+            yield self._with([f.slice(i, j - i) for f, (i, j) in zip(frames, bounds, strict=True)])
 
     def _with(self, parts: list[pl.DataFrame]) -> Channels:
         """These channels' metadata with ``parts`` (one per actuator, then engine and crank)."""
@@ -214,10 +215,10 @@ class Channels:
                         crank=crank, metadata=self.metadata, start_ns=self.start_ns)
 
 
-def _cut(frames: list[pl.DataFrame], times: list[np.ndarray], piece_s: float,
-         make: Callable[[list[pl.DataFrame]], Channels]) -> Iterator[Channels]:
-    """The pieces of ``frames`` (each sorted by its ``times``, s): piece k holds every frame's
-    rows with ``k·piece_s <= t_s < (k+1)·piece_s``; pieces without any rows are skipped."""
+def piece_bounds(times: list[np.ndarray], piece_s: float) -> Iterator[list[tuple[int, int]]]:
+    """Where the pieces of a recording's topics lie: for each piece k (``k·piece_s <= t_s <
+    (k+1)·piece_s``), the row range (start, end) of every topic, given each topic's ``t_s``
+    (s, sorted); pieces without any rows are skipped."""
     if not piece_s > 0:
         raise ValueError(f"piece_s must be > 0 s, got {piece_s}")
     firsts = [t[0] for t in times if t.size]
@@ -227,7 +228,7 @@ def _cut(frames: list[pl.DataFrame], times: list[np.ndarray], piece_s: float,
     for k in range(int(np.floor(min(firsts) / piece_s)), int(np.floor(last / piece_s)) + 1):
         bounds = [np.searchsorted(t, [k * piece_s, (k + 1) * piece_s], side="left") for t in times]
         if any(j > i for i, j in bounds):
-            yield make([f.slice(int(i), int(j - i)) for f, (i, j) in zip(frames, bounds, strict=True)])
+            yield [(int(i), int(j)) for i, j in bounds]
 
 
 def window_slicer(frame: pl.DataFrame) -> Callable[[float, float], pl.DataFrame]:
@@ -322,29 +323,63 @@ def write_channels(
     The file appears whole or not at all: it is written under a temporary name in the same
     folder and renamed over ``path`` only once complete.
     """
+    channels = Channels(actuators=dict(actuators), engine=engine, crank=crank, metadata=dict(metadata),
+                        start_ns=start_ns)
+    written = write_channel_pieces(path, [channels], actuators=tuple(actuators), metadata=metadata,
+                                   start_ns=start_ns, keep=True)
+    assert written is not None
+    return written
+
+
+def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: Sequence[str],
+                         metadata: Mapping[str, str], start_ns: int, keep: bool) -> Channels | None:
+    """Write a channels file at ``path`` from ``pieces``: consecutive stretches of the
+    recording's topics in time order (as :meth:`Channels.pieces` cuts them), each holding the
+    frames :func:`write_channels` takes for ``actuators``, conformed and written as it comes,
+    so that memory holds one piece. ``metadata`` and ``start_ns`` as there. With ``keep``,
+    return the channels as :func:`write_channels` does (the pieces joined), else None.
+
+    Raises ``ValueError`` for metadata or a piece the schemas do not allow (for the metadata and
+    the first piece, before touching disk); the file appears whole or not at all.
+    """
     path = Path(path)
     unknown = sorted(set(actuators) - set(VCT_TOPICS))
     if unknown:
         raise ValueError(f"unknown actuators {unknown}; expected some of {list(VCT_TOPICS)}")
     if start_ns < 0:
         raise ValueError(f"start_ns must be ≥ 0 (ns since the Unix epoch), got {start_ns}")
-    frames = {VCT_TOPICS[a]: actuators[a] for a in VCT_TOPICS if a in actuators}
-    frames[TOPIC_ENGINE] = engine
-    frames[TOPIC_CRANK] = _with_absent_timings(crank, actuators)
     record = _recording_record(metadata, start_ns)
-    topics = list(frames)
-    fields = {t: _conformed(t, frames[t], message_schema(SCHEMA_FILES[t])) for t in topics}
-    for topic, f in fields.items():
-        _check_log_times(topic, f, start_ns)
-    # The messages' JSON holds each float's shortest round-trip form, so the conformed frames
-    # are what a reader decodes — in the file's (log time) order, and a topic without
-    # messages as a reader finds it: the next stage can start from them instead of the file.
-    ordered = [_in_file_order(fields[t], start_ns) for t in topics]
+    topics = [VCT_TOPICS[a] for a in VCT_TOPICS if a in actuators] + [TOPIC_ENGINE, TOPIC_CRANK]
+    kept: dict[str, list[pl.DataFrame]] = {t: [] for t in topics}
+
+    def ordered(piece: Channels) -> list[pl.DataFrame]:
+        frames = {VCT_TOPICS[a]: piece.actuators[a] for a in VCT_TOPICS if a in actuators}
+        frames[TOPIC_ENGINE] = piece.engine
+        frames[TOPIC_CRANK] = _with_absent_timings(piece.crank, actuators)
+        fields = {t: _conformed(t, frames[t], message_schema(SCHEMA_FILES[t])) for t in topics}
+        for topic, f in fields.items():
+            _check_log_times(topic, f, start_ns)
+        # The messages' JSON holds each float's shortest round-trip form, so the conformed frames
+        # are what a reader decodes — in the file's (log time) order: the next stage can start
+        # from them instead of the file.
+        out = [_in_file_order(fields[t], start_ns) for t in topics]
+        if keep:
+            for t, f in zip(topics, out, strict=True):
+                kept[t].append(f)
+        return out
+
+    conformed = map(ordered, pieces)
+    first = next(conformed, None)
     with atomic_path(path) as tmp:
-        _write_mcap(tmp, topics, _message_slabs(ordered, start_ns), record)
-    as_read = {t: f if f.height else _empty(t) for t, f in zip(topics, ordered, strict=True)}
+        parts = conformed if first is None else chain([first], conformed)
+        slabs = (slab for part in parts for slab in _message_slabs(part, start_ns))
+        _write_mcap(tmp, topics, slabs, record)
+    if not keep:
+        return None
+    joined = {t: pl.concat(kept[t]) if kept[t] else _empty(t) for t in topics}
+    as_read = {t: f if f.height else _empty(t) for t, f in joined.items()}
     return Channels(
-        actuators={a: as_read[t] for a, t in VCT_TOPICS.items() if t in fields and fields[t].height},
+        actuators={a: as_read[t] for a, t in VCT_TOPICS.items() if t in as_read and joined[t].height},
         engine=as_read[TOPIC_ENGINE],
         crank=as_read[TOPIC_CRANK],
         metadata=record,

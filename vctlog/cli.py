@@ -73,7 +73,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_ingest(args: argparse.Namespace) -> int:
-    from vctlog.api import estimate_channels, read_recording, write_channels
+    from vctlog.api import ingest_recording, read_recording
     from vctlog.recording import load_channel_map
 
     channel_map = load_channel_map(args.channels) if args.channels else None
@@ -84,10 +84,8 @@ def cmd_ingest(args: argparse.Namespace) -> int:
         with progress_bar(4, "ingest", args.quiet) as update:
             rec = read_recording(args.rec, channel_map=channel_map)
             update(1)
-            ch = estimate_channels(rec)
-            update(2)
-            write_channels(ch, out)
-            update(1)
+            ingest_recording(rec, out)
+            update(3)
     except VctlogError:
         raise
     except Exception as exc:

@@ -2,12 +2,15 @@
 
 :func:`channel_frames` is the pure middle (recording in, the :class:`Channels` frames out: the Kalman
 estimate of each actuator on the ctrl raster's ticks, the engine channels, the raw crank
-events); :func:`ingest` puts the reader and the MCAP writer around it.
+events); :func:`estimated_channels` gives the same a piece at a time, which
+:func:`ingest_recording` writes as it goes, and :func:`ingest` puts the reader around that.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -15,12 +18,15 @@ import polars as pl
 
 from vctlog import ACTUATORS
 from vctlog.channels import (
+    PIECE_S,
     Channels,
+    piece_bounds,
     recording_metadata,
     recording_start_ns,
-    write_channels,
+    write_channel_pieces,
 )
-from vctlog.estimate import KalmanSettings, estimate_cam
+from vctlog.estimate import KalmanSettings
+from vctlog.estimate.cam import CamTrack, track_cam
 from vctlog.outputs import CHANNELS
 from vctlog.recording import ChannelMap, Recording, read_recording
 
@@ -51,86 +57,148 @@ def _latest_at(tick_t: np.ndarray, event_t: np.ndarray, values: np.ndarray) -> n
     return out
 
 
-def _filled(x: np.ndarray) -> np.ndarray:
-    """Estimates outside the readings' span carry the nearest one (flagged invalid anyway),
-    so that every tick has a number, as the schema wants."""
-    ok = np.isfinite(x)
-    if ok.all() or not ok.any():
-        return x
-    idx = np.where(ok, np.arange(len(x)), 0)
-    np.maximum.accumulate(idx, out=idx)
-    first = np.flatnonzero(ok)[0]
-    idx[:first] = first
-    return x[idx]
+_ESTIMATES = ("position_deg", "velocity_deg_s", "velocity_std_deg_s", "position_std_deg")
+
+
+@dataclass(frozen=True)
+class EstimatedChannels:
+    """A recording's channels as ingest makes them, a stretch at a time: the Kalman estimates
+    wait in temporary files (:func:`vctlog.estimate.cam.track_cam`) and each piece's frames are
+    laid out when it is asked for, so that memory holds the recording and one piece.
+
+    ``actuators``, ``metadata``, ``start_ns`` and ``ticks`` as in :class:`Channels`;
+    :meth:`pieces` cuts as :meth:`Channels.pieces` does; :meth:`whole` lays out everything.
+    What :func:`estimated_channels` opens.
+    """
+
+    actuators: tuple[str, ...]
+    metadata: dict[str, str]
+    start_ns: int
+    ticks: dict[str, int]
+    _rec: Recording = field(repr=False)
+    _tracks: dict[str, CamTrack] = field(repr=False)
+
+    def pieces(self, piece_s: float = PIECE_S) -> Iterator[Channels]:
+        """The channels in consecutive stretches of ``piece_s`` (s), as :meth:`Channels.pieces`
+        cuts :meth:`whole`'s."""
+        tick_t, event_t = self._rec.ctrl["time_s"].to_numpy(), self._rec.crank["time_s"].to_numpy()
+        for bounds in piece_bounds([tick_t, event_t], piece_s):
+            yield self._channels(*bounds)
+
+    def whole(self) -> Channels:
+        """All the channels in memory: what :func:`channel_frames` returns."""
+        return self._channels((0, self._rec.ctrl.height), (0, self._rec.crank.height))
+
+    def _channels(self, ticks: tuple[int, int], events: tuple[int, int]) -> Channels:
+        (i, j), (a, b) = ticks, events
+        rec = self._rec
+        ctrl = rec.ctrl.slice(i, j - i)
+        tick_t = ctrl["time_s"].to_numpy()
+        # the crank events from the last one at or before the first tick: the latest readings
+        event_t = rec.crank["time_s"].to_numpy()
+        lo, hi = np.searchsorted(event_t, tick_t[[0, -1]], side="right") if tick_t.size else (0, 0)
+        latest = rec.crank.slice(max(int(lo) - 1, 0), int(hi) - max(int(lo) - 1, 0))
+        event_t = latest["time_s"].to_numpy()
+        bridged = ctrl["bridged"].to_numpy()
+        actuators: dict[str, pl.DataFrame] = {}
+        for name, track in self._tracks.items():
+            p = ACTUATORS[name]
+            est = track.estimate(i, j)
+            frame = pl.DataFrame(
+                {
+                    "t_s": tick_t,
+                    **_filled(track, est, i),
+                    "measured_deg": _latest_at(tick_t, event_t, _reading(latest, name)),
+                    "reference_deg": ctrl[f"{p}_ref_deg"].to_numpy(),
+                    "duty": ctrl[f"{p}_duty"].to_numpy(),
+                    "valid": est.valid & ~bridged,
+                    "at_stop": est.at_stop,
+                }
+            ).with_columns(pl.col("measured_deg").fill_nan(None))
+            actuators[name] = _at_resolution(frame)
+        engine = pl.DataFrame(
+            {
+                "t_s": tick_t,
+                "engine_speed_rpm": _latest_at(tick_t, event_t, latest["engine_speed_rpm"].to_numpy()),
+                "map_kpa": ctrl["map_kpa"].to_numpy(),
+                "oil_temp_c": ctrl["oil_temp_c"].to_numpy(),
+            }
+        ).with_columns(pl.col("engine_speed_rpm").fill_nan(None))
+        crank = rec.crank.slice(a, b - a).rename({"time_s": "t_s"}).drop("bridged")
+        crank = crank.with_columns(pl.col("t_s").round(RESOLUTION_DECIMALS["t_s"]))
+        return Channels(actuators=actuators, engine=engine, crank=crank, metadata=self.metadata,
+                        start_ns=self.start_ns)
+
+
+def _reading(crank: pl.DataFrame, actuator: str) -> np.ndarray:
+    """An actuator's readings at the crank events of ``crank`` (deg), NaN where one dropped out."""
+    reading = crank[f"{ACTUATORS[actuator]}_deg"].to_numpy().astype(np.float64, copy=False)
+    return np.where(np.isfinite(reading), reading, np.nan)
+
+
+def _filled(track: CamTrack, est, start: int) -> dict[str, np.ndarray]:
+    """The estimates of ticks ``start``… (``est``) with the ticks outside the readings' span
+    carrying the nearest estimate (flagged invalid anyway), so that every tick has a number, as
+    the schema wants."""
+    i0, i1 = track.inside
+    n = est.t_s.size
+    out = {c: getattr(est, c) for c in _ESTIMATES}
+    if i1 <= i0 or (start >= i0 and start + n <= i1):
+        return out
+    first, last = track.estimate(i0, i0 + 1), track.estimate(i1 - 1, i1)
+    for c in _ESTIMATES:
+        x = out[c]
+        x[: max(min(i0 - start, n), 0)] = getattr(first, c)[0]
+        x[max(i1 - start, 0) :] = getattr(last, c)[0]
+    return out
+
+
+@contextmanager
+def estimated_channels(rec: Recording, settings: KalmanSettings | None = None) -> Iterator[EstimatedChannels]:
+    """The Kalman estimate of every actuator of ``rec`` on its 10 ms ticks, held in temporary
+    files (deleted when the block ends), and the channels laid out from it piece by piece."""
+    settings = KalmanSettings() if settings is None else settings
+    tick_t = rec.ctrl["time_s"].to_numpy()
+    event_t = rec.crank["time_s"].to_numpy()
+    with ExitStack() as stack:
+        tracks = {name: stack.enter_context(track_cam(event_t, _reading(rec.crank, name), tick_t, settings))
+                  for name in rec.actuators}
+        used = {name: {**asdict(t.settings), "mean_nis": t.innovations.mean_nis} for name, t in tracks.items()}
+        yield EstimatedChannels(
+            actuators=tuple(tracks),
+            metadata=recording_metadata(rec.meta, used),
+            start_ns=recording_start_ns(rec.meta),
+            ticks=dict.fromkeys(tracks, rec.ctrl.height),
+            _rec=rec,
+            _tracks=tracks,
+        )
 
 
 def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> Channels:
     """Estimate every actuator of ``rec`` on its 10 ms ticks and lay out the channels."""
-    settings = KalmanSettings() if settings is None else settings
-    ctrl, crank = rec.ctrl, rec.crank
-    tick_t = ctrl["time_s"].to_numpy()
-    event_t = crank["time_s"].to_numpy()
-    bridged = ctrl["bridged"].to_numpy()
-    actuators: dict[str, pl.DataFrame] = {}
-    used: dict[str, dict] = {}
-    for name in rec.actuators:
-        p = ACTUATORS[name]
-        reading = crank[f"{p}_deg"].to_numpy().astype(np.float64, copy=False)
-        reading = np.where(np.isfinite(reading), reading, np.nan)
-        est = estimate_cam(event_t, reading, tick_t, settings)
-        used[name] = {**asdict(est.settings), "mean_nis": est.innovations.mean_nis}
-        actuators[name] = pl.DataFrame(
-            {
-                "t_s": tick_t,
-                "position_deg": _filled(est.position_deg),
-                "velocity_deg_s": _filled(est.velocity_deg_s),
-                "velocity_std_deg_s": _filled(est.velocity_std_deg_s),
-                "position_std_deg": _filled(est.position_std_deg),
-                "measured_deg": _latest_at(tick_t, event_t, reading),
-                "reference_deg": ctrl[f"{p}_ref_deg"].to_numpy(),
-                "duty": ctrl[f"{p}_duty"].to_numpy(),
-                "valid": est.valid & ~bridged,
-                "at_stop": est.at_stop,
-            }
-        ).with_columns(pl.col("measured_deg").fill_nan(None))
-        actuators[name] = _at_resolution(actuators[name])
-    engine = pl.DataFrame(
-        {
-            "t_s": tick_t,
-            "engine_speed_rpm": _latest_at(tick_t, event_t, crank["engine_speed_rpm"].to_numpy()),
-            "map_kpa": ctrl["map_kpa"].to_numpy(),
-            "oil_temp_c": ctrl["oil_temp_c"].to_numpy(),
-        }
-    ).with_columns(pl.col("engine_speed_rpm").fill_nan(None))
-    crank_out = crank.rename({"time_s": "t_s"}).drop("bridged")
-    crank_out = crank_out.with_columns(pl.col("t_s").round(RESOLUTION_DECIMALS["t_s"]))
-    return Channels(
-        actuators=actuators,
-        engine=engine,
-        crank=crank_out,
-        metadata=recording_metadata(rec.meta, used),
-        start_ns=recording_start_ns(rec.meta),
-    )
+    with estimated_channels(rec, settings) as channels:
+        return channels.whole()
+
+
+def ingest_recording(rec: Recording, path: str | Path, settings: KalmanSettings | None = None,
+                     keep: bool = False) -> Channels | None:
+    """Estimate the channels of ``rec`` and write them to the channels file ``path``
+    (atomically) piece by piece; with ``keep``, return them as written (:func:`write_channels`),
+    else None."""
+    with estimated_channels(rec, settings) as channels:
+        return write_channel_pieces(Path(path), channels.pieces(), actuators=channels.actuators,
+                                    metadata=channels.metadata, start_ns=channels.start_ns, keep=keep)
 
 
 def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | None = None,
            progress=None, channel_map: ChannelMap | None = None) -> Path:
     """Read the recording ``source`` (its channels named as ``channel_map`` says, when given)
     and write ``out_dir/channels.mcap`` (atomically). ``progress``, when given, is called with
-    the work done: 1 after reading, 2 after the estimates, 1 after writing (4 in all)."""
+    the work done: 1 after reading, 3 after estimating and writing (4 in all)."""
     tick = progress or (lambda n: None)
     rec = read_recording(source, channel_map=channel_map)
     tick(1)
-    frames = channel_frames(rec, settings)
-    tick(2)
     path = Path(out_dir) / CHANNELS
-    write_channels(
-        path,
-        actuators=frames.actuators,
-        engine=frames.engine,
-        crank=frames.crank,
-        metadata=frames.metadata,
-        start_ns=frames.start_ns,
-    )
-    tick(1)
+    ingest_recording(rec, path, settings)
+    tick(3)
     return path

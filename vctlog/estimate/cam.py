@@ -25,13 +25,17 @@ impact are extrapolations of the free motion.
 from __future__ import annotations
 
 import math
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
+from typing import BinaryIO
 
 import numpy as np
 import polars as pl
 from scipy.special import gammaincinv
 
-from vctlog.estimate.kalman import STATE_DIM, Model, NodeSequence, initial_state
+from vctlog.estimate.kalman import STATE_DIM, Model, NodeChunk, NodeSequence, initial_state, run_chunks
 from vctlog.estimate.noise import (
     adaptive_process_noise,
     measurement_variance,
@@ -270,10 +274,101 @@ def estimate_cam(
     (s, increasing). ``settings`` None → ``KalmanSettings()``: every noise setting from the
     data (rule in :mod:`vctlog.estimate.noise`). Needs at least 5 valid readings.
     """
+    with track_cam(event_t, event_deg, tick_t, settings) as track:
+        return track.estimate(0, track.ticks)
+
+
+CHUNK_TICKS = 1 << 16
+"""Ticks per chunk of :func:`track_cam`'s pass (~11 min of 10 ms ticks): with the readings
+between them ~100 000 nodes, whose filtered states take ~5 MB."""
+
+_TICK_ROW = 4
+"""What :class:`CamTrack` keeps of a tick: position, velocity and their variances."""
+
+
+@dataclass(frozen=True)
+class CamTrack:
+    """The estimate of :func:`estimate_cam` at every tick, kept in a temporary file and read
+    back a stretch of ticks at a time (:meth:`estimate`); what :func:`track_cam` gives.
+
+    ``settings`` and ``innovations`` are the whole recording's, as in :class:`CamEstimate`;
+    ``ticks`` counts the ticks; ``inside`` (first, end) is the range of ticks between the first
+    and the last reading, the only ones with estimates.
+    """
+
+    settings: KalmanSettings
+    innovations: InnovationStats = field(repr=False)
+    ticks: int
+    inside: tuple[int, int]
+    _tick_t: np.ndarray = field(repr=False)
+    _ev_t: np.ndarray = field(repr=False)
+    _factors: np.ndarray = field(repr=False)
+    _at_stop: np.ndarray = field(repr=False)
+    _store: BinaryIO = field(repr=False)
+
+    def estimate(self, start: int, stop: int) -> CamEstimate:
+        """The estimate at ticks ``start`` to ``stop - 1``, as :func:`estimate_cam` gives it
+        for all of them (NaN outside :attr:`inside`)."""
+        start, stop = max(start, 0), min(stop, self.ticks)
+        n = max(stop - start, 0)
+        i0, i1 = self.inside
+        lo, hi = max(start, i0), min(stop, i1)
+        kept = np.full((n, _TICK_ROW), np.nan)
+        if hi > lo:
+            self._store.seek((lo - i0) * _TICK_ROW * 8)
+            rows = np.fromfile(self._store, dtype=np.float64, count=(hi - lo) * _TICK_ROW)
+            kept[lo - start : hi - start] = rows.reshape(-1, _TICK_ROW)
+        tick_in = self._tick_t[lo:hi]
+        ev_t = self._ev_t
+        # the reading at or after each tick closes the interval (previous reading, that reading]
+        # the tick lies in: its gap, its stop flag and its step's process noise are that interval's
+        nxt = np.searchsorted(ev_t, tick_in, side="left")
+        prev = np.maximum(nxt - 1, 0)
+        inside = slice(max(lo - start, 0), max(hi - start, 0))
+        valid = np.zeros(n, dtype=bool)
+        valid[inside] = ~((ev_t[nxt] - ev_t[prev] > self.settings.gap_s) & (tick_in < ev_t[nxt]))
+        at_stop = np.zeros(n, dtype=bool)
+        at_stop[inside] = self._at_stop[nxt]
+        noise_factor = np.full(n, np.nan)
+        noise_factor[inside] = self._factors[nxt]
+        return CamEstimate(
+            t_s=self._tick_t[start:stop],
+            position_deg=kept[:, 0],
+            velocity_deg_s=kept[:, 1],
+            position_std_deg=np.sqrt(kept[:, 2]),
+            velocity_std_deg_s=np.sqrt(kept[:, 3]),
+            valid=valid,
+            at_stop=at_stop,
+            noise_factor=noise_factor,
+            settings=self.settings,
+            innovations=self.innovations,
+        )
+
+
+@contextmanager
+def track_cam(
+    event_t: np.ndarray,
+    event_deg: np.ndarray,
+    tick_t: np.ndarray,
+    settings: KalmanSettings | None = None,
+    chunk_ticks: int | None = None,
+) -> Iterator[CamTrack]:
+    """:func:`estimate_cam` for a long recording: the estimate at every tick, in memory that
+    holds the readings and one chunk of ``chunk_ticks`` ticks (None: :data:`CHUNK_TICKS`), not
+    the ticks' estimates.
+
+    The noise settings come from the readings as a whole (as in :func:`estimate_cam`); then the
+    filter runs over readings and ticks chunk by chunk and the smoother back (each chunk's nodes
+    built afresh on each way), and the ticks' estimates go to a temporary file, deleted when the
+    block ends. The numbers are :func:`estimate_cam`'s, bit for bit, wherever the chunks are cut.
+    """
     settings = KalmanSettings() if settings is None else settings
+    chunk_ticks = CHUNK_TICKS if chunk_ticks is None else chunk_ticks
+    if chunk_ticks < 1:
+        raise ValueError(f"chunk_ticks must be ≥ 1, got {chunk_ticks}")
     event_t = np.asarray(event_t, dtype=np.float64)
     event_deg = np.asarray(event_deg, dtype=np.float64)
-    tick_t = np.asarray(tick_t, dtype=np.float64)
+    tick_t = np.ascontiguousarray(tick_t, dtype=np.float64)
     _check_inputs(event_t, event_deg, tick_t)
     event_index = np.flatnonzero(np.isfinite(event_deg))
     if event_index.size < 5:
@@ -305,57 +400,59 @@ def estimate_cam(
         q, factors = adaptive_process_noise(readings)
     elif q is None:
         q = process_noise_ml(readings)
+    del readings
     used = replace(used, process_noise=q, end_stop_levels_deg=levels)
 
-    inside = (tick_t >= ev_t[0]) & (tick_t <= ev_t[-1])
-    tick_in = tick_t[inside]
-    # the reading at or after each tick closes the interval (previous reading, that reading]
-    # the tick lies in: its step's process noise, its gap and its stop flag are that interval's
-    nxt = np.searchsorted(ev_t, tick_in, side="left")
-    # every node array is as long as readings and ticks together: the unsorted times and the
-    # order are dropped as soon as the sorted arrays are built, before the pass allocates its own
-    order = np.argsort(np.concatenate([ev_t, tick_in]), kind="stable")
-    node_t = np.concatenate([ev_t, tick_in])[order]
-    node_z = np.concatenate([ev_z, np.full(tick_in.size, np.nan)])[order]
-    node_kick = np.concatenate([impact, np.zeros(tick_in.size, dtype=bool)])[order]
-    node_q = q * np.concatenate([factors, factors[nxt]])[order]
-    where = np.empty(order.size, dtype=np.int64)
-    where[order] = np.arange(order.size)
-    del order
-    ev_node, tick_node = where[: ev_t.size], where[ev_t.size :]
-    # only the ticks' states are kept: every node's covariance would be the largest array of a
-    # long recording's ingest
-    nodes = NodeSequence(model, node_t, node_z, node_kick, x0, P0, R, kick_var).run(
-        node_q, settings.smoother, keep=tick_node
-    )
+    # the ticks between the first and the last reading, cut in chunks; each chunk takes the
+    # readings up to its last tick (the last one the rest), so that the chunks in turn are the
+    # time order one sort of all nodes gives, a reading before a tick at the same instant
+    i0 = int(np.searchsorted(tick_t, ev_t[0], side="left"))
+    i1 = int(np.searchsorted(tick_t, ev_t[-1], side="right"))
+    tick_bounds = np.append(np.arange(i0, i1, chunk_ticks), i1) if i1 > i0 else np.array([i0, i0])
+    reading_bounds = np.searchsorted(ev_t, tick_t[tick_bounds[1:-1] - 1], side="right")
+    reading_bounds = np.concatenate([[0], reading_bounds, [ev_t.size]])
+    innovation, innovation_var = np.empty(ev_t.size), np.empty(ev_t.size)
+    placed: dict[str, np.ndarray] = {}
+    """Where the last chunk built put its readings and its ticks among its nodes."""
 
-    n_tick = tick_t.size
-    est = np.full((n_tick, d), np.nan)
-    var = np.full((n_tick, d), np.nan)
-    est[inside] = nodes.x
-    var[inside] = np.diagonal(nodes.P, axis1=1, axis2=2)
+    def chunk(k: int) -> NodeChunk:
+        (a, b), (r0, r1) = tick_bounds[k : k + 2], reading_bounds[k : k + 2]
+        ticks = tick_t[a:b]
+        times = np.concatenate([ev_t[r0:r1], ticks])
+        order = np.argsort(times, kind="stable")
+        where = np.empty(order.size, dtype=np.int64)
+        where[order] = np.arange(order.size)
+        placed["readings"], placed["ticks"] = where[: r1 - r0], where[r1 - r0 :]
+        nxt = np.searchsorted(ev_t, ticks, side="left")
+        return NodeChunk(
+            t=times[order],
+            z=np.concatenate([ev_z[r0:r1], np.full(ticks.size, np.nan)])[order],
+            kick=np.concatenate([impact[r0:r1], np.zeros(ticks.size, dtype=bool)])[order],
+            q=q * np.concatenate([factors[r0:r1], factors[nxt]])[order],
+        )
 
-    prev = np.maximum(nxt - 1, 0)
-    in_gap = (ev_t[nxt] - ev_t[prev] > settings.gap_s) & (tick_in < ev_t[nxt])
-    valid = np.zeros(n_tick, dtype=bool)
-    valid[inside] = ~in_gap
-    at_stop = np.zeros(n_tick, dtype=bool)
-    at_stop[inside] = at_stop_ev[nxt]
-    noise_factor = np.full(n_tick, np.nan)
-    noise_factor[inside] = factors[nxt]
+    def innovations(k: int, nu: np.ndarray, s: np.ndarray) -> None:
+        r0, r1 = reading_bounds[k : k + 2]
+        innovation[r0:r1], innovation_var[r0:r1] = nu[placed["readings"]], s[placed["readings"]]
 
-    innovations = _innovation_stats(
-        event_t.size, event_index, nodes.innovation[ev_node], nodes.innovation_var[ev_node], impact
-    )
-    return CamEstimate(
-        t_s=tick_t,
-        position_deg=est[:, 0],
-        velocity_deg_s=est[:, 1],
-        position_std_deg=np.sqrt(var[:, 0]),
-        velocity_std_deg_s=np.sqrt(var[:, 1]),
-        valid=valid,
-        at_stop=at_stop,
-        noise_factor=noise_factor,
-        settings=used,
-        innovations=innovations,
-    )
+    with tempfile.TemporaryFile() as store:
+
+        def states(k: int, x: np.ndarray, P: np.ndarray, *_energies) -> None:
+            at = placed["ticks"]
+            rows = np.column_stack([x[at, :2], P[at, 0, 0], P[at, 1, 1]])
+            store.seek(int(tick_bounds[k] - i0) * _TICK_ROW * 8)
+            rows.tofile(store)
+
+        run_chunks(model, chunk, tick_bounds.size - 1, x0, P0, R, kick_var, settings.smoother,
+                   innovations, states)
+        yield CamTrack(
+            settings=used,
+            innovations=_innovation_stats(event_t.size, event_index, innovation, innovation_var, impact),
+            ticks=tick_t.size,
+            inside=(i0, i1),
+            _tick_t=tick_t,
+            _ev_t=ev_t,
+            _factors=factors,
+            _at_stop=at_stop_ev,
+            _store=store,
+        )

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -409,6 +410,98 @@ def initial_state(model: Model, z0: float, R: float, derivative_std: tuple[float
 
 
 @dataclass(frozen=True)
+class NodeChunk:
+    """A stretch of a node sequence: ``t`` (s), ``z`` (deg, NaN = prediction-only node),
+    ``kick`` (bool, as in :class:`NodeSequence`) and ``q`` (the process-noise density of the
+    step into each node)."""
+
+    t: np.ndarray
+    z: np.ndarray
+    kick: np.ndarray
+    q: np.ndarray
+
+
+def run_chunks(
+    model: Model,
+    chunk: Callable[[int], NodeChunk],
+    count: int,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    R: float,
+    kick_var: np.ndarray,
+    smooth: bool,
+    innovations: Callable[[int, np.ndarray, np.ndarray], None],
+    states: Callable[[int, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None], None],
+) -> None:
+    """Filter (and, if ``smooth``, RTS-smooth) a node sequence given as ``count`` consecutive
+    chunks, holding one chunk at a time.
+
+    ``chunk(i)`` builds chunk ``i`` (called once on the way forward and, when smoothing, once
+    more on the way back, so it must give the same nodes both times); the sequence's first node
+    holds the prior ``x0``/``P0`` (deg, deg/s…) and is not updated; ``R`` is the reading
+    variance (deg²). Each chunk is filtered from the last filtered state of the one before, in
+    the order one pass over the whole sequence takes: the numbers are the same, bit for bit,
+    wherever the chunks are cut.
+
+    ``innovations(i, nu, s)`` receives chunk ``i``'s innovations (deg) and their variances
+    (deg²), NaN at nodes without a reading, in chunk order. ``states(i, x, P, energy,
+    mean_energy)`` receives its states (``x`` (n, d), ``P`` (n, d, d)): filtered, in chunk
+    order, without smoothing; smoothed, from the last chunk back to the first, with the step
+    energies of :class:`NodeEstimates` for the steps *out of* each node (NaN where the step is
+    kicked or of zero length; one fewer than the nodes in the last chunk). Between the passes
+    the filtered states wait in a temporary file.
+    """
+    forward, rts, _ = _KERNELS[model]
+    d = x0.shape[0]
+    row = d + d * d  # a node's filtered mean and covariance, as stored
+    with tempfile.TemporaryFile() as store:
+        x_prev, P_prev, t_prev = x0, P0, None
+        sizes = []
+        for i in range(count):
+            c = chunk(i)
+            # the last node before the chunk (its filtered state as the prior) leads it; the
+            # first chunk's own first node holds the prior
+            lead = 0 if t_prev is None else 1
+            t = c.t if t_prev is None else np.concatenate([[t_prev], c.t])
+            z = c.z if t_prev is None else np.concatenate([[np.nan], c.z])
+            kick = c.kick if t_prev is None else np.concatenate([[False], c.kick])
+            q = c.q if t_prev is None else np.concatenate([[0.0], c.q])
+            n = t.shape[0]
+            xf, Pf = np.empty((n, d)), np.empty((n, d, d))
+            nu, s = np.empty(n), np.empty(n)
+            forward(t, z, kick, x_prev, P_prev, q, R, kick_var, xf, Pf, nu, s)
+            innovations(i, nu[lead:], s[lead:])
+            if smooth:
+                np.hstack([xf[lead:], Pf[lead:].reshape(-1, d * d)]).tofile(store)
+            else:
+                states(i, xf[lead:], Pf[lead:], None, None)
+            sizes.append(n - lead)
+            x_prev, P_prev, t_prev = xf[-1].copy(), Pf[-1].copy(), t[-1]
+        if not smooth:
+            return
+        ends = np.cumsum(sizes)
+        x_next, P_next = np.empty((0, d)), np.empty((0, d, d))
+        t_next, kick_next, q_next = np.empty(0), np.empty(0, dtype=np.bool_), np.empty(0)
+        for i in reversed(range(count)):
+            c = chunk(i)
+            store.seek(int(ends[i] - sizes[i]) * row * 8)
+            filtered = np.fromfile(store, dtype=np.float64, count=sizes[i] * row).reshape(-1, row)
+            # the next chunk's first node (already smoothed) closes this one: RTS starts from it
+            xf = np.vstack([filtered[:, :d], x_next])
+            Pf = np.concatenate([filtered[:, d:].reshape(-1, d, d), P_next])
+            t = np.concatenate([c.t, t_next])
+            kick = np.concatenate([c.kick, kick_next])
+            q = np.concatenate([c.q, q_next])
+            xs, Ps = np.empty_like(xf), np.empty_like(Pf)
+            energy, mean_energy = np.empty(t.shape[0]), np.empty(t.shape[0])
+            rts(t, kick, q, kick_var, xf, Pf, xs, Ps, energy, mean_energy)
+            n = sizes[i]
+            states(i, xs[:n], Ps[:n], energy[1:], mean_energy[1:])
+            x_next, P_next = xs[:1].copy(), Ps[:1].copy()
+            t_next, kick_next, q_next = c.t[:1], c.kick[:1], c.q[:1]
+
+
+@dataclass(frozen=True)
 class NodeSequence:
     """The nodes a filter runs over and what it holds fixed, whatever the process noise.
 
@@ -438,94 +531,53 @@ class NodeSequence:
     def _per_node(self, q: float | np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.broadcast_to(np.asarray(q, dtype=np.float64), self.t.shape))
 
-    def run(self, q: float | np.ndarray, smooth: bool, chunk_nodes: int | None = None,
-            keep: np.ndarray | None = None) -> NodeEstimates:
+    def run(self, q: float | np.ndarray, smooth: bool, chunk_nodes: int | None = None) -> NodeEstimates:
         """Filter (and, if ``smooth``, RTS-smooth) the nodes.
 
-        ``keep`` (increasing node indices), when given: ``x`` and ``P`` hold those nodes alone
-        (the innovations stay at every node) and no step energies are returned, so a smoothed
-        pass over readings and ticks holds the ticks' states only, not every node's.
-
-        A smoothed run longer than ``chunk_nodes`` (None → :data:`CHUNK_NODES`) filters chunk by
-        chunk, each chunk starting from the last filtered state of the one before, and keeps the
-        filtered states in a temporary file, which the backward pass reads back chunk by chunk,
-        from the end, each chunk ending at the first smoothed state of the next: the same
-        arithmetic in the same order as one pass (the same numbers, bit for bit), without the
-        filtered states of the whole sequence in memory.
+        A sequence longer than ``chunk_nodes`` (None → :data:`CHUNK_NODES`) goes through
+        :func:`run_chunks` in chunks of that many nodes: the same numbers, bit for bit, with the
+        filtered states of one chunk in memory at a time (the results are still every node's).
         """
-        forward, rts, _ = _KERNELS[self.model]
+        return self._run(q, smooth, chunk_nodes, states=True)
+
+    def step_energies(self, q: float | np.ndarray, chunk_nodes: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``step_energy`` and ``step_mean_energy`` of the smoothed run (see
+        :class:`NodeEstimates`) without the states: a long sequence's noise estimate holds two
+        numbers a node, not ``d + d²``."""
+        nodes = self._run(q, True, chunk_nodes, states=False)
+        return nodes.step_energy, nodes.step_mean_energy
+
+    def _run(self, q: float | np.ndarray, smooth: bool, chunk_nodes: int | None, states: bool) -> NodeEstimates:
         q = self._per_node(q)
         n, d = self.t.shape[0], self.x0.shape[0]
-        chunk = CHUNK_NODES if chunk_nodes is None else chunk_nodes
-        if chunk < 2:
-            raise ValueError(f"chunk_nodes must be ≥ 2, got {chunk}")
-        nu = np.empty(n)
-        s = np.empty(n)
-        if smooth and n > chunk:
-            return self._run_chunked(q, chunk, nu, s, keep)
-        xf = np.empty((n, d))
-        Pf = np.empty((n, d, d))
-        forward(self.t, self.z, self.kick, self.x0, self.P0, q, self.R, self.kick_var, xf, Pf, nu, s)
-        if not smooth:
-            if keep is not None:
-                return NodeEstimates(xf[keep], Pf[keep], nu, s, None, None)
-            return NodeEstimates(xf, Pf, nu, s, None, None)
-        xs = np.empty_like(xf)
-        Ps = np.empty_like(Pf)
-        energy = np.empty(n)
-        mean_energy = np.empty(n)
-        rts(self.t, self.kick, q, self.kick_var, xf, Pf, xs, Ps, energy, mean_energy)
-        if keep is not None:
-            return NodeEstimates(xs[keep], Ps[keep], nu, s, None, None)
-        return NodeEstimates(xs, Ps, nu, s, energy, mean_energy)
+        size = CHUNK_NODES if chunk_nodes is None else chunk_nodes
+        if size < 2:
+            raise ValueError(f"chunk_nodes must be ≥ 2, got {size}")
+        starts = range(0, n, size)
+        nu, s = np.empty(n), np.empty(n)
+        x = np.empty((n, d)) if states else None
+        P = np.empty((n, d, d)) if states else None
+        energy = np.full(n, np.nan) if smooth else None
+        mean_energy = np.full(n, np.nan) if smooth else None
 
-    def _run_chunked(self, q: np.ndarray, chunk: int, nu: np.ndarray, s: np.ndarray,
-                     keep: np.ndarray | None) -> NodeEstimates:
-        forward, rts, _ = _KERNELS[self.model]
-        n, d = self.t.shape[0], self.x0.shape[0]
-        row = d + d * d  # a node's filtered mean and covariance, as stored
-        starts = list(range(0, n, chunk))
-        with tempfile.TemporaryFile() as store:
-            x_prev, P_prev = self.x0, self.P0
-            for i in starts:
-                # node i-1 (its filtered state as the prior) leads the chunk after the first
-                lo, j = max(i - 1, 0), min(i + chunk, n)
-                xf = np.empty((j - lo, d))
-                Pf = np.empty((j - lo, d, d))
-                nu_c, s_c = np.empty(j - lo), np.empty(j - lo)
-                forward(self.t[lo:j], self.z[lo:j], self.kick[lo:j], x_prev, P_prev, q[lo:j], self.R,
-                        self.kick_var, xf, Pf, nu_c, s_c)
-                own = i - lo
-                nu[i:j], s[i:j] = nu_c[own:], s_c[own:]
-                np.hstack([xf[own:], Pf[own:].reshape(-1, d * d)]).tofile(store)
-                x_prev, P_prev = xf[-1].copy(), Pf[-1].copy()
-            m = n if keep is None else keep.shape[0]
-            xs = np.empty((m, d))
-            Ps = np.empty((m, d, d))
-            energy = np.empty(n) if keep is None else None
-            mean_energy = np.empty(n) if keep is None else None
-            x_next, P_next = np.empty((0, d)), np.empty((0, d, d))
-            for i in reversed(starts):
-                j = min(i + chunk, n)
-                store.seek(i * row * 8)
-                filtered = np.fromfile(store, dtype=np.float64, count=(j - i) * row).reshape(-1, row)
-                # node j (already smoothed) closes the chunk before the last: RTS starts from it
-                hi = min(j + 1, n)
-                xf = np.vstack([filtered[:, :d], x_next])
-                Pf = np.concatenate([filtered[:, d:].reshape(-1, d, d), P_next])
-                xs_c, Ps_c = np.empty_like(xf), np.empty_like(Pf)
-                e_c, me_c = np.empty(hi - i), np.empty(hi - i)
-                rts(self.t[i:hi], self.kick[i:hi], q[i:hi], self.kick_var, xf, Pf, xs_c, Ps_c, e_c, me_c)
-                x_next, P_next = xs_c[:1].copy(), Ps_c[:1].copy()
-                if keep is None:
-                    xs[i:j], Ps[i:j] = xs_c[: j - i], Ps_c[: j - i]
-                    energy[i + 1 : hi], mean_energy[i + 1 : hi] = e_c[1:], me_c[1:]
-                else:
-                    a, b = np.searchsorted(keep, (i, j))
-                    xs[a:b], Ps[a:b] = xs_c[keep[a:b] - i], Ps_c[keep[a:b] - i]
-        if energy is not None:
-            energy[0] = mean_energy[0] = np.nan
-        return NodeEstimates(xs, Ps, nu, s, energy, mean_energy)
+        def chunk(i: int) -> NodeChunk:
+            part = slice(starts[i], starts[i] + size)
+            return NodeChunk(self.t[part], self.z[part], self.kick[part], q[part])
+
+        def innovations(i, nu_c, s_c):
+            nu[starts[i] : starts[i] + nu_c.shape[0]], s[starts[i] : starts[i] + s_c.shape[0]] = nu_c, s_c
+
+        def kept(i, x_c, P_c, e_c, me_c):
+            lo = starts[i]
+            if states:
+                x[lo : lo + x_c.shape[0]], P[lo : lo + P_c.shape[0]] = x_c, P_c
+            if e_c is not None:
+                energy[lo + 1 : lo + 1 + e_c.shape[0]] = e_c
+                mean_energy[lo + 1 : lo + 1 + me_c.shape[0]] = me_c
+
+        run_chunks(self.model, chunk, len(starts), self.x0, self.P0, self.R, self.kick_var, smooth,
+                   innovations, kept)
+        return NodeEstimates(x, P, nu, s, energy, mean_energy)
 
     def _innovation_sums(self, q: float | np.ndarray):
         return _KERNELS[self.model][2](self.t, self.z, self.kick, self.x0, self.P0, self._per_node(q), self.R,

@@ -186,12 +186,12 @@ def adaptive_process_noise(readings: NodeSequence) -> tuple[float, np.ndarray]:
     factors = np.ones(readings.t.size)
     q = process_noise_ml(readings)
     for _ in range(VB_ROUNDS):
-        nodes = readings.run(q * factors, smooth=True)
-        known = np.isfinite(nodes.step_energy)
-        mean_energy = np.where(known, nodes.step_mean_energy, 0.0) / q
+        step_energy, step_mean_energy = readings.step_energies(q * factors)
+        known = np.isfinite(step_energy)
+        mean_energy = np.where(known, step_mean_energy, 0.0) / q
         # the posterior covariance's share of the energy, in units of the step's own prior
         # (q·f), is the part of the step's d degrees of freedom the readings leave undetermined
-        undetermined = np.where(known, nodes.step_energy - nodes.step_mean_energy, 0.0) / (q * factors)
+        undetermined = np.where(known, step_energy - step_mean_energy, 0.0) / (q * factors)
         determined = np.where(known, np.clip(d - undetermined, 0.0, d), 0.0)
         factors = (STUDENT_DOF + _pooled(mean_energy, neighbour_weight)) / (
             STUDENT_DOF + _pooled(determined, neighbour_weight)

@@ -108,9 +108,9 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
             raise BadRecording(files.side_files.get(name, ctx.source),
                                "the file changed while the recording was being read; it is retried "
                                "on the next run")
-    frames = api.estimate_channels(rec, ctx.settings("velocity"))
-    written = api.write_channels(frames, ctx.output(CHANNELS))
-    if rec.duration_s <= HANDOVER_S:
+    handover = rec.duration_s <= HANDOVER_S
+    written = api.ingest_recording(rec, ctx.output(CHANNELS), ctx.settings("velocity"), keep=handover)
+    if handover:
         # what the file holds, so that the next stages skip reading it
         ctx.loaded(CHANNELS, written)
     meta = rec.meta

@@ -32,6 +32,7 @@ def read_recording(
     channel_map = NO_MAP if channel_map is None else channel_map
     files = recording_files(path)
     contents = tuple(_read_bytes(p) for p in files.data_files)
+    sha256 = source_digest(contents)
     if files.form == "mf4":
         # asammdf (and the pandas it imports) costs ~1 s and ~150 MB: only MDF4 input pays it.
         from vctlog.recording.mdf import read_mdf
@@ -39,10 +40,11 @@ def read_recording(
         raw = read_mdf(files.source, contents[0], channel_map)
     else:
         raw = read_pair(files, *contents, channel_map)
+    del contents  # as large as the file: validation and what follows need not hold it
     header, notes = channel_map.identified(raw.header, recording_stem(files.source.name))
     meta = RecordingMeta(
         source=files.source,
-        sha256=source_digest(contents),
+        sha256=sha256,
         engine_id=header.engine_id,
         bench_id=header.bench_id,
         started_at=header.started_at,
