@@ -26,10 +26,12 @@ from vctlog import ACTUATORS
 from vctlog.estimate import CamEstimate, KalmanSettings, estimate_cam
 from vctlog.estimate.cam import KICK_STD, PRIOR_DERIVATIVE_STD, STOP_TOL_SIGMAS
 from vctlog.estimate.kalman import NodeSequence, initial_state
+from vctlog.estimate import noise
 from vctlog.estimate.noise import (
     adaptive_process_noise,
     process_noise_moment_matched,
     quantisation_step,
+    total_noise_std,
 )
 from vctlog.estimate.stops import detect_end_stops
 from vctlog.errors import UsageError
@@ -161,6 +163,16 @@ def test_noise_rule_recovers_sensor_noise_and_quantisation(estimate):
     assert used.quant_deg == pytest.approx(QUANT, abs=1e-9)
     assert used.sensor_std_deg == pytest.approx(SENSOR_STD, rel=0.05)
     assert used.meas_var_deg2 == pytest.approx(SENSOR_STD**2 + QUANT**2 / 12, rel=0.1)
+
+
+def test_the_noise_estimate_in_blocks_is_the_one_over_all_readings(bench, monkeypatch):
+    whole = total_noise_std(bench.event_t, bench.reading)
+    # the residuals are per reading: blocks that overlap by the cubic's four neighbours give
+    # them all, in order, and the same robust std
+    for block in (1, 7, 1000):
+        monkeypatch.setattr(noise, "_BLOCK", block)
+        assert total_noise_std(bench.event_t, bench.reading) == whole
+    assert whole == pytest.approx(np.sqrt(SENSOR_STD**2 + QUANT**2 / 12), rel=0.1)
 
 
 def test_velocity_std_is_honest_where_the_actuator_moves(bench, estimate):

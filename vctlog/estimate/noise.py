@@ -90,6 +90,19 @@ def _cubic_weights(t: np.ndarray) -> np.ndarray:
     return w
 
 
+_BLOCK = 1 << 16
+"""Readings whose residuals are computed at a time: the weights of a day's 4 million readings
+at once would take 0.5 GB."""
+
+
+def _cubic_residuals(t: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Each inner reading's deviation from the cubic through its four neighbours, in units of
+    that deviation's std for white noise of unit std (n-4 values)."""
+    w = _cubic_weights(t)
+    neighbours = np.stack([z[:-4], z[1:-3], z[3:-1], z[4:]], axis=1)
+    return (z[2:-2] - np.sum(w * neighbours, axis=1)) / np.sqrt(1.0 + np.sum(w * w, axis=1))
+
+
 def total_noise_std(event_t_s: np.ndarray, readings_deg: np.ndarray) -> float:
     """Robust std (deg) of the readings' noise, rounding error included (rule step 2).
 
@@ -101,9 +114,8 @@ def total_noise_std(event_t_s: np.ndarray, readings_deg: np.ndarray) -> float:
     t, z = t[keep], z[keep]
     if z.size < 5:
         raise ValueError(f"need at least 5 readings to estimate the sensor noise, got {z.size}")
-    w = _cubic_weights(t)
-    neighbours = np.stack([z[:-4], z[1:-3], z[3:-1], z[4:]], axis=1)
-    r = (z[2:-2] - np.sum(w * neighbours, axis=1)) / np.sqrt(1.0 + np.sum(w * w, axis=1))
+    r = np.concatenate([_cubic_residuals(t[i : i + _BLOCK + 4], z[i : i + _BLOCK + 4])
+                        for i in range(0, z.size - 4, _BLOCK)])
     sigma = _GAUSS_MAD * float(np.median(np.abs(r)))
     for _ in range(_TRIM_ITERATIONS):
         if sigma == 0.0:
