@@ -381,7 +381,8 @@ def contract_values(
                     f"{shown} has no unit and reaches {peak:.6g}: percent or fraction? refusing "
                     "to guess (state it in the channel map's [units])",
                 )
-        return np.array(values, dtype=np.float64)
+        # (no copy: a recording's columns are its largest arrays, and nothing writes into them)
+        return np.asarray(values, dtype=np.float64)
     try:
         convert = conversion(unit, target)
     except UnitError as exc:
