@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import fastjsonschema
@@ -202,6 +203,22 @@ def test_channels_laid_out_piece_by_piece_are_the_whole_channels_cut(recording, 
     write_channels(tmp_path / "whole.mcap", actuators=whole.actuators, engine=whole.engine,
                    crank=whole.crank, metadata=whole.metadata, start_ns=whole.start_ns)
     assert (tmp_path / "pieces.mcap").read_bytes() == (tmp_path / "whole.mcap").read_bytes()
+
+
+def test_ingest_keeps_its_temporary_files_beside_the_output(recording, tmp_path, monkeypatch):
+    # so that a full disk is the output's (named as such) and the nightly's staging holds them
+    made = []
+    real = tempfile.TemporaryFile
+
+    def spy(*args, **kwargs):
+        made.append(kwargs.get("dir"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(tempfile, "TemporaryFile", spy)
+    out = tmp_path / "new" / "out"
+    ingest(recording, out)
+    # per actuator: the noise estimate's smoothing passes, the track's pass and its ticks
+    assert len(made) >= 2 * 3 and set(made) == {out}
 
 
 def test_ingest_in_small_kalman_chunks_gives_the_same_channels(recording, ingested, tmp_path, monkeypatch):

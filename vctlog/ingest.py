@@ -154,14 +154,17 @@ def _filled(track: CamTrack, est, start: int) -> dict[str, np.ndarray]:
 
 
 @contextmanager
-def estimated_channels(rec: Recording, settings: KalmanSettings | None = None) -> Iterator[EstimatedChannels]:
+def estimated_channels(rec: Recording, settings: KalmanSettings | None = None,
+                       spill_dir: str | Path | None = None) -> Iterator[EstimatedChannels]:
     """The Kalman estimate of every actuator of ``rec`` on its 10 ms ticks, held in temporary
-    files (deleted when the block ends), and the channels laid out from it piece by piece."""
+    files in ``spill_dir`` (None: the system's temporary folder; deleted when the block ends),
+    and the channels laid out from it piece by piece."""
     settings = KalmanSettings() if settings is None else settings
     tick_t = rec.ctrl["time_s"].to_numpy()
     event_t = rec.crank["time_s"].to_numpy()
     with ExitStack() as stack:
-        tracks = {name: stack.enter_context(track_cam(event_t, _reading(rec.crank, name), tick_t, settings))
+        tracks = {name: stack.enter_context(
+            track_cam(event_t, _reading(rec.crank, name), tick_t, settings, spill_dir=spill_dir))
                   for name in rec.actuators}
         used = {name: {**asdict(t.settings), "mean_nis": t.innovations.mean_nis} for name, t in tracks.items()}
         yield EstimatedChannels(
@@ -184,9 +187,11 @@ def ingest_recording(rec: Recording, path: str | Path, settings: KalmanSettings 
                      keep: bool = False) -> Channels | None:
     """Estimate the channels of ``rec`` and write them to the channels file ``path``
     (atomically) piece by piece; with ``keep``, return them as written (:func:`write_channels`),
-    else None."""
-    with estimated_channels(rec, settings) as channels:
-        return write_channel_pieces(Path(path), channels.pieces(), actuators=channels.actuators,
+    else None. The estimates wait beside ``path``, so that a full disk is the output's."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with estimated_channels(rec, settings, spill_dir=path.parent) as channels:
+        return write_channel_pieces(path, channels.pieces(), actuators=channels.actuators,
                                     metadata=channels.metadata, start_ns=channels.start_ns, keep=keep)
 
 

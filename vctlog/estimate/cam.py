@@ -29,6 +29,7 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
@@ -352,6 +353,7 @@ def track_cam(
     tick_t: np.ndarray,
     settings: KalmanSettings | None = None,
     chunk_ticks: int | None = None,
+    spill_dir: str | Path | None = None,
 ) -> Iterator[CamTrack]:
     """:func:`estimate_cam` for a long recording: the estimate at every tick, in memory that
     holds the readings and one chunk of ``chunk_ticks`` ticks (None: :data:`CHUNK_TICKS`), not
@@ -360,7 +362,8 @@ def track_cam(
     The noise settings come from the readings as a whole (as in :func:`estimate_cam`); then the
     filter runs over readings and ticks chunk by chunk and the smoother back (each chunk's nodes
     built afresh on each way), and the ticks' estimates go to a temporary file, deleted when the
-    block ends. The numbers are :func:`estimate_cam`'s, bit for bit, wherever the chunks are cut.
+    block ends; both temporary files are in ``spill_dir`` (None: the system's temporary
+    folder). The numbers are :func:`estimate_cam`'s, bit for bit, wherever the chunks are cut.
     """
     settings = KalmanSettings() if settings is None else settings
     chunk_ticks = CHUNK_TICKS if chunk_ticks is None else chunk_ticks
@@ -397,7 +400,7 @@ def track_cam(
     factors = np.ones(ev_t.size)
     readings = NodeSequence(model, ev_t, ev_z, impact, x0, P0, R, kick_var)
     if q is None and settings.adaptive_noise:
-        q, factors = adaptive_process_noise(readings)
+        q, factors = adaptive_process_noise(readings, spill_dir)
     elif q is None:
         q = process_noise_ml(readings)
     del readings
@@ -435,7 +438,7 @@ def track_cam(
         r0, r1 = reading_bounds[k : k + 2]
         innovation[r0:r1], innovation_var[r0:r1] = nu[placed["readings"]], s[placed["readings"]]
 
-    with tempfile.TemporaryFile() as store:
+    with tempfile.TemporaryFile(dir=spill_dir) as store:
 
         def states(k: int, x: np.ndarray, P: np.ndarray, *_energies) -> None:
             at = placed["ticks"]
@@ -444,7 +447,7 @@ def track_cam(
             rows.tofile(store)
 
         run_chunks(model, chunk, tick_bounds.size - 1, x0, P0, R, kick_var, settings.smoother,
-                   innovations, states)
+                   innovations, states, spill_dir)
         yield CamTrack(
             settings=used,
             innovations=_innovation_stats(event_t.size, event_index, innovation, innovation_var, impact),

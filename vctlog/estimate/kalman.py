@@ -36,6 +36,7 @@ import math
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numba
@@ -432,6 +433,7 @@ def run_chunks(
     smooth: bool,
     innovations: Callable[[int, np.ndarray, np.ndarray], None],
     states: Callable[[int, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None], None],
+    spill_dir: str | Path | None = None,
 ) -> None:
     """Filter (and, if ``smooth``, RTS-smooth) a node sequence given as ``count`` consecutive
     chunks, holding one chunk at a time.
@@ -448,13 +450,14 @@ def run_chunks(
     mean_energy)`` receives its states (``x`` (n, d), ``P`` (n, d, d)): filtered, in chunk
     order, without smoothing; smoothed, from the last chunk back to the first, with the step
     energies of :class:`NodeEstimates` for the steps *out of* each node (NaN where the step is
-    kicked or of zero length; one fewer than the nodes in the last chunk). Between the passes
-    the filtered states wait in a temporary file.
+    kicked or of zero length; one fewer than the nodes in the last chunk). Each call for chunk
+    ``i`` follows the ``chunk(i)`` that built it. Between the passes the filtered states wait in
+    a temporary file in ``spill_dir`` (None: the system's temporary folder).
     """
     forward, rts, _ = _KERNELS[model]
     d = x0.shape[0]
     row = d + d * d  # a node's filtered mean and covariance, as stored
-    with tempfile.TemporaryFile() as store:
+    with tempfile.TemporaryFile(dir=spill_dir) as store:
         x_prev, P_prev, t_prev = x0, P0, None
         sizes = []
         for i in range(count):
@@ -540,14 +543,17 @@ class NodeSequence:
         """
         return self._run(q, smooth, chunk_nodes, states=True)
 
-    def step_energies(self, q: float | np.ndarray, chunk_nodes: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def step_energies(self, q: float | np.ndarray, chunk_nodes: int | None = None,
+                      spill_dir: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``step_energy`` and ``step_mean_energy`` of the smoothed run (see
         :class:`NodeEstimates`) without the states: a long sequence's noise estimate holds two
-        numbers a node, not ``d + d²``."""
-        nodes = self._run(q, True, chunk_nodes, states=False)
+        numbers a node, not ``d + d²``. The filtered states wait in ``spill_dir`` (as in
+        :func:`run_chunks`)."""
+        nodes = self._run(q, True, chunk_nodes, states=False, spill_dir=spill_dir)
         return nodes.step_energy, nodes.step_mean_energy
 
-    def _run(self, q: float | np.ndarray, smooth: bool, chunk_nodes: int | None, states: bool) -> NodeEstimates:
+    def _run(self, q: float | np.ndarray, smooth: bool, chunk_nodes: int | None, states: bool,
+             spill_dir: str | Path | None = None) -> NodeEstimates:
         q = self._per_node(q)
         n, d = self.t.shape[0], self.x0.shape[0]
         size = CHUNK_NODES if chunk_nodes is None else chunk_nodes
@@ -576,7 +582,7 @@ class NodeSequence:
                 mean_energy[lo + 1 : lo + 1 + me_c.shape[0]] = me_c
 
         run_chunks(self.model, chunk, len(starts), self.x0, self.P0, self.R, self.kick_var, smooth,
-                   innovations, kept)
+                   innovations, kept, spill_dir)
         return NodeEstimates(x, P, nu, s, energy, mean_energy)
 
     def _innovation_sums(self, q: float | np.ndarray):

@@ -24,6 +24,7 @@ settings"):
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
@@ -185,20 +186,22 @@ def _pooled(values: np.ndarray, weight: float) -> np.ndarray:
     return out
 
 
-def adaptive_process_noise(readings: NodeSequence) -> tuple[float, np.ndarray]:
+def adaptive_process_noise(readings: NodeSequence, spill_dir: str | Path | None = None
+                           ) -> tuple[float, np.ndarray]:
     """Base density q and per-reading factors f (step into reading k: q·f[k]) by rule steps
     5 and 6.
 
     Starts from the constant maximum-likelihood q (:func:`process_noise_ml`). Factors of
     steps without an energy of their own (the first reading, kicked steps) come from their
-    neighbours.
+    neighbours. The smoothing passes' filtered states wait in ``spill_dir``
+    (:meth:`NodeSequence.step_energies`).
     """
     d = STATE_DIM[readings.model]
     neighbour_weight = (POOLED_DOF / d - 1.0) / 2.0
     factors = np.ones(readings.t.size)
     q = process_noise_ml(readings)
     for _ in range(VB_ROUNDS):
-        step_energy, step_mean_energy = readings.step_energies(q * factors)
+        step_energy, step_mean_energy = readings.step_energies(q * factors, spill_dir=spill_dir)
         known = np.isfinite(step_energy)
         mean_energy = np.where(known, step_mean_energy, 0.0) / q
         # the posterior covariance's share of the energy, in units of the step's own prior
