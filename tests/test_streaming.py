@@ -6,10 +6,12 @@ import json
 import subprocess
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import fastjsonschema
 import numpy as np
+import polars as pl
 import pytest
 from mcap.reader import make_reader
 
@@ -19,7 +21,7 @@ from vctlog.estimate import KalmanSettings, cam, estimate_cam, kalman
 from vctlog.estimate.cam import KICK_STD, PRIOR_DERIVATIVE_STD, track_cam
 from vctlog.estimate.kalman import STATE_DIM, NodeSequence, initial_state
 from vctlog.ingest import estimated_channels, ingest
-from vctlog.recording import read_recording
+from vctlog.recording import Recording, read_recording
 from vctlog.resources import resource_dir
 from vctlog.sim import SimConfig, simulate, write_simulation
 
@@ -120,11 +122,26 @@ def test_messages_written_slab_by_slab_give_the_same_file(ingested, tmp_path, mo
     assert (tmp_path / "slabs.mcap").read_bytes() == (tmp_path / "whole.mcap").read_bytes()
 
 
+def _one_pass(model, t, z, kick, q, x0, P0, R, kick_var, smooth=True):
+    """The filter and the smoother over all nodes in one call of the compiled kernels each: the
+    reference the chunked passes must equal, written without them."""
+    forward, rts, _ = kalman._KERNELS[model]
+    n, d = t.size, x0.size
+    xf, Pf, nu, s = np.empty((n, d)), np.empty((n, d, d)), np.empty(n), np.empty(n)
+    forward(t, z, kick, x0, P0, q, R, kick_var, xf, Pf, nu, s)
+    if not smooth:
+        return xf, Pf, nu, s, None, None
+    xs, Ps, energy, mean_energy = np.empty_like(xf), np.empty_like(Pf), np.empty(n), np.empty(n)
+    rts(t, kick, q, kick_var, xf, Pf, xs, Ps, energy, mean_energy)
+    return xs, Ps, nu, s, energy, mean_energy
+
+
 @pytest.mark.parametrize("model", ["cv", "ca"])
-def test_chunked_smoother_matches_the_whole_sequence_pass(model):
+def test_chunked_smoother_is_the_one_pass_over_all_nodes(model):
     rng = np.random.default_rng(5)
     n = 1000
     t = np.cumsum(rng.uniform(0.002, 0.02, n))
+    t[500:503] = t[500]  # nodes at one instant, across a seam of the 500-node chunks
     truth = 10.0 * np.sin(t)
     z = truth + rng.normal(0.0, 0.05, n)
     z[rng.random(n) < 0.5] = np.nan  # prediction-only nodes, as the ticks are
@@ -132,33 +149,71 @@ def test_chunked_smoother_matches_the_whole_sequence_pass(model):
     kick = rng.random(n) < 0.01
     d = STATE_DIM[model]
     x0, P0 = initial_state(model, z[0], 0.05**2, PRIOR_DERIVATIVE_STD)
-    nodes = NodeSequence(model, t, z, kick, x0, P0, 0.05**2, np.square(KICK_STD[:d]))
+    kick_var = np.square(KICK_STD[:d])
+    nodes = NodeSequence(model, t, z, kick, x0, P0, 0.05**2, kick_var)
     q = rng.uniform(10.0, 1000.0, n)
-    whole = nodes.run(q, smooth=True, chunk_nodes=n)
-    for chunk in (37, 500, n - 1):
+    names = ("x", "P", "innovation", "innovation_var", "step_energy", "step_mean_energy")
+    reference = _one_pass(model, nodes.t, nodes.z, nodes.kick, q, x0, P0, 0.05**2, kick_var)
+    assert np.isfinite(reference[4][1:]).sum() > 900
+    for chunk in (2, 37, 500, n - 1, n):
         chunked = nodes.run(q, smooth=True, chunk_nodes=chunk)
-        for name in ("x", "P", "innovation", "innovation_var", "step_energy", "step_mean_energy"):
-            np.testing.assert_allclose(getattr(chunked, name), getattr(whole, name), rtol=1e-12, atol=0,
-                                       equal_nan=True, err_msg=f"{name}, chunks of {chunk}")
-    # the smoother did smooth: closer to the truth than the readings are
-    assert np.sqrt(np.mean((whole.x[:, 0] - truth) ** 2)) < 0.05
-
-
-def test_step_energies_alone_are_those_of_the_whole_result():
-    rng = np.random.default_rng(7)
-    n = 1000
-    t = np.cumsum(rng.uniform(0.002, 0.02, n))
-    z = 10.0 * np.sin(t) + rng.normal(0.0, 0.05, n)
-    x0, P0 = initial_state("cv", z[0], 0.05**2, PRIOR_DERIVATIVE_STD)
-    nodes = NodeSequence("cv", t, z, rng.random(n) < 0.01, x0, P0, 0.05**2, np.square(KICK_STD[:2]))
-    q = rng.uniform(10.0, 1000.0, n)
-    whole = nodes.run(q, smooth=True, chunk_nodes=n)
-    for chunk in (37, 500, n):
-        # the same pass, its states not kept: the same numbers, bit for bit
+        for name, expected in zip(names, reference, strict=True):
+            # the same arithmetic in the same order: the same numbers, bit for bit
+            np.testing.assert_array_equal(getattr(chunked, name), expected, err_msg=f"{name}, chunks of {chunk}")
         energy, mean_energy = nodes.step_energies(q, chunk_nodes=chunk)
-        np.testing.assert_array_equal(energy, whole.step_energy, err_msg=f"chunks of {chunk}")
-        np.testing.assert_array_equal(mean_energy, whole.step_mean_energy, err_msg=f"chunks of {chunk}")
-    assert np.isfinite(whole.step_energy[1:]).sum() > 900
+        np.testing.assert_array_equal(energy, reference[4])
+        np.testing.assert_array_equal(mean_energy, reference[5])
+    filtered = _one_pass(model, nodes.t, nodes.z, nodes.kick, q, x0, P0, 0.05**2, kick_var, smooth=False)
+    np.testing.assert_array_equal(nodes.run(q, smooth=False, chunk_nodes=37).x, filtered[0])
+    # the smoother did smooth: closer to the truth than the readings are
+    assert np.sqrt(np.mean((reference[0][:, 0] - truth) ** 2)) < 0.05
+
+
+@pytest.mark.parametrize("smoother", [True, False])
+@pytest.mark.parametrize("model", ["cv", "ca"])
+def test_a_track_in_chunks_is_the_one_pass_over_readings_and_ticks(model, smoother):
+    # readings at ticks' instants (a reading goes before a tick at the same instant), a gap,
+    # dropped readings, ticks before the first reading and after the last
+    rng = np.random.default_rng(11)
+    ticks = np.round(np.arange(-0.05, 30.0, 0.01), 6)
+    reading_t = np.sort(np.concatenate([ticks[5:-5:2], rng.uniform(0.0, 29.9, 400)]))
+    reading_t = reading_t[(reading_t < 12.0) | (reading_t > 12.4)]
+    z = np.round(20.0 * np.sin(reading_t) + rng.normal(0.0, 0.2, reading_t.size), 1)
+    z[rng.random(z.size) < 0.05] = np.nan
+    settings = KalmanSettings(model=model, smoother=smoother, sensor_std_deg=0.2, quant_deg=0.1,
+                              process_noise=3.0e4 if model == "cv" else 1.0e8, end_stops=False)
+    ok = np.isfinite(z)
+    ev_t, ev_z = reading_t[ok], z[ok]
+    inside = (ticks >= ev_t[0]) & (ticks <= ev_t[-1])
+    assert inside.sum() < ticks.size - 5 and np.isin(ticks[inside], ev_t).sum() > 1000
+    # the reference: one stable sort of all nodes, readings first, then one pass
+    times = np.concatenate([ev_t, ticks[inside]])
+    order = np.argsort(times, kind="stable")
+    node_z = np.concatenate([ev_z, np.full(inside.sum(), np.nan)])[order]
+    d = STATE_DIM[model]
+    x0, P0 = initial_state(model, ev_z[0], settings.meas_var_deg2, PRIOR_DERIVATIVE_STD)
+    x, P, *_ = _one_pass(model, times[order], node_z, np.zeros(order.size, dtype=bool),
+                         np.full(order.size, settings.process_noise), x0, P0, settings.meas_var_deg2,
+                         np.square(KICK_STD[:d]), smoother)
+    at_tick = np.argsort(order, kind="stable")[ev_t.size :]
+    expected = np.full(ticks.size, np.nan)
+    expected[inside] = x[at_tick, 1]
+    expected_std = np.full(ticks.size, np.nan)
+    expected_std[inside] = np.sqrt(P[at_tick, 0, 0])
+    for chunk in (1, 7, 250, 10**6):
+        with track_cam(reading_t, z, ticks, settings, chunk_ticks=chunk) as track:
+            parts = [track.estimate(i, i + 333) for i in range(0, track.ticks, 333)]
+        velocity = np.concatenate([p.velocity_deg_s for p in parts])
+        np.testing.assert_array_equal(velocity, expected, err_msg=f"chunks of {chunk}")
+        np.testing.assert_array_equal(np.concatenate([p.position_std_deg for p in parts]), expected_std)
+
+
+def test_a_track_read_after_its_block_is_refused():
+    t = np.arange(0.0, 1.0, 0.02)
+    with track_cam(t, np.sin(t), t[::2]) as track:
+        pass
+    with pytest.raises(ValueError, match="block has ended"):
+        track.estimate(0, 5)
 
 
 _FIELDS = ("t_s", "position_deg", "velocity_deg_s", "position_std_deg", "velocity_std_deg_s", "valid",
@@ -186,15 +241,30 @@ def test_a_track_in_chunks_read_back_in_stretches_is_the_whole_estimate(recordin
                                           getattr(whole, name), err_msg=f"{name}, chunks of {chunk}")
 
 
-def test_channels_laid_out_piece_by_piece_are_the_whole_channels_cut(recording, tmp_path):
+def _engine_started_late(rec: Recording) -> Recording:
+    """``rec`` with no crank events in its first 100 s (the ctrl raster logging from 0 s), and
+    an event moved to 0.2 ns before 111 s (a seam of 37 s pieces), whose time the channels
+    round to 111 s."""
+    crank = rec.crank.filter(pl.col("time_s") >= 100.0)
+    t = crank["time_s"].to_numpy().copy()
+    t[np.argmin(np.abs(t - 111.0))] = 111.0 - 2e-10
+    return replace(rec, crank=crank.with_columns(pl.Series("time_s", t)))
+
+
+@pytest.mark.parametrize("late", [False, True], ids=["as recorded", "engine started late"])
+def test_channels_laid_out_piece_by_piece_are_the_whole_channels_cut(recording, tmp_path, late):
     rec = read_recording(recording)
+    rec = _engine_started_late(rec) if late else rec
     with estimated_channels(rec) as est:
         whole = est.whole()
         pieces = list(est.pieces(37.0))
         write_channel_pieces(tmp_path / "pieces.mcap", est.pieces(37.0), actuators=est.actuators,
                              metadata=est.metadata, start_ns=est.start_ns, keep=False)
     cut = list(whole.pieces(37.0))
-    assert len(pieces) == len(cut) > 8
+    assert len(pieces) == len(cut) > 5
+    if late:
+        assert whole.crank["t_s"].min() >= 100.0 and whole.actuators["inlet"]["t_s"].min() == 0.0
+        assert 111.0 in whole.crank["t_s"].to_list()
     for mine, theirs in zip(pieces, cut, strict=True):
         for name, frame in theirs.actuators.items():
             assert mine.actuators[name].equals(frame)

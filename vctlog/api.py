@@ -310,7 +310,7 @@ def estimate_channels(recording: Recording, settings: KalmanSettings | None = No
 
 @single_blas_thread
 def ingest_recording(recording: Recording, path: str | Path, settings: KalmanSettings | None = None, *,
-                     keep: bool = False, **kwargs: Any) -> ChannelSource:
+                     keep: bool = False, **kwargs: Any) -> Channels | None:
     """Estimate the channels (as :func:`estimate_channels`) and write them to a
     ``channels.mcap`` (as :func:`write_channels`) piece by piece, so that memory holds the
     recording and one 10-minute piece of its channels, not all of them: what ``vctlog ingest``
@@ -332,15 +332,17 @@ def ingest_recording(recording: Recording, path: str | Path, settings: KalmanSet
 
     Returns
     -------
-    vctlog.channels.Channels or vctlog.channels.ChannelsFile
-        With ``keep``, the channels as :func:`write_channels` returns them; else the file
-        opened, as :func:`open_channels` gives it.
+    vctlog.channels.Channels or None
+        With ``keep``, the channels as :func:`write_channels` returns them; else None (go
+        through the file with :func:`open_channels`).
 
     Examples
     --------
     >>> import tempfile, vctlog
     >>> rec = vctlog.simulate(duration_s=30.0, plant="simplified", actuators=("inlet",)).recording
-    >>> opened = vctlog.ingest_recording(rec, tempfile.mkdtemp())
+    >>> folder = tempfile.mkdtemp()
+    >>> vctlog.ingest_recording(rec, folder)
+    >>> opened = vctlog.open_channels(folder)
     >>> opened.ticks == {"inlet": rec.ctrl.height}, [p.actuators["inlet"].height for p in opened.pieces(20.0)]
     (True, [2000, 1000])
     """
@@ -350,8 +352,7 @@ def ingest_recording(recording: Recording, path: str | Path, settings: KalmanSet
 
     path = Path(path)
     path = path / CHANNELS if path.is_dir() else path
-    written = _ingest(recording, path, _settings(KalmanSettings, settings, kwargs), keep=keep)
-    return written if written is not None else open_channels(path)
+    return _ingest(recording, path, _settings(KalmanSettings, settings, kwargs), keep=keep)
 
 
 def read_channels(path: str | Path, *, start_s: float | None = None, end_s: float | None = None) -> Channels:

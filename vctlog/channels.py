@@ -32,7 +32,7 @@ from datetime import UTC, datetime, timedelta
 from functools import cache
 from itertools import chain
 from pathlib import Path
-from typing import BinaryIO, Literal
+from typing import BinaryIO, Literal, cast
 
 import foxglove
 import numba
@@ -325,10 +325,8 @@ def write_channels(
     """
     channels = Channels(actuators=dict(actuators), engine=engine, crank=crank, metadata=dict(metadata),
                         start_ns=start_ns)
-    written = write_channel_pieces(path, [channels], actuators=tuple(actuators), metadata=metadata,
-                                   start_ns=start_ns, keep=True)
-    assert written is not None
-    return written
+    return cast(Channels, write_channel_pieces(path, [channels], actuators=tuple(actuators),
+                                               metadata=metadata, start_ns=start_ns, keep=True))
 
 
 def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: Sequence[str],
@@ -339,8 +337,9 @@ def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: S
     so that memory holds one piece. ``metadata`` and ``start_ns`` as there. With ``keep``,
     return the channels as :func:`write_channels` does (the pieces joined), else None.
 
-    Raises ``ValueError`` for metadata or a piece the schemas do not allow (for the metadata and
-    the first piece, before touching disk); the file appears whole or not at all.
+    Raises ``ValueError`` for metadata or a piece the schemas do not allow, or a piece that
+    starts before the one before it ended (for the metadata and the first piece, before touching
+    disk); the file appears whole or not at all.
     """
     path = Path(path)
     unknown = sorted(set(actuators) - set(VCT_TOPICS))
@@ -351,8 +350,10 @@ def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: S
     record = _recording_record(metadata, start_ns)
     topics = [VCT_TOPICS[a] for a in VCT_TOPICS if a in actuators] + [TOPIC_ENGINE, TOPIC_CRANK]
     kept: dict[str, list[pl.DataFrame]] = {t: [] for t in topics}
+    last_s = -np.inf
 
     def ordered(piece: Channels) -> list[pl.DataFrame]:
+        nonlocal last_s
         frames = {VCT_TOPICS[a]: piece.actuators[a] for a in VCT_TOPICS if a in actuators}
         frames[TOPIC_ENGINE] = piece.engine
         frames[TOPIC_CRANK] = _with_absent_timings(piece.crank, actuators)
@@ -363,6 +364,11 @@ def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: S
         # are what a reader decodes — in the file's (log time) order: the next stage can start
         # from them instead of the file.
         out = [_in_file_order(fields[t], start_ns) for t in topics]
+        spans = [(f["t_s"][0], f["t_s"][-1]) for f in out if f.height]
+        if spans and min(a for a, _ in spans) < last_s:
+            raise ValueError(f"a piece starts at t_s={min(a for a, _ in spans)} s, before the one "
+                             f"before it ended ({last_s} s): pieces go in time order")
+        last_s = max([last_s, *(b for _, b in spans)])
         if keep:
             for t, f in zip(topics, out, strict=True):
                 kept[t].append(f)

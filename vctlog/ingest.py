@@ -52,12 +52,16 @@ def _at_resolution(frame: pl.DataFrame) -> pl.DataFrame:
 
 def _latest_at(tick_t: np.ndarray, event_t: np.ndarray, values: np.ndarray) -> np.ndarray:
     """The latest event value at or before each tick (NaN before the first event)."""
+    if event_t.size == 0:
+        return np.full(tick_t.size, np.nan)
     i = np.searchsorted(event_t, tick_t, side="right") - 1
     out = np.where(i >= 0, values[np.maximum(i, 0)], np.nan)
     return out
 
 
 _ESTIMATES = ("position_deg", "velocity_deg_s", "velocity_std_deg_s", "position_std_deg")
+"""The estimates an actuator's frame holds, in its column order (which is the messages' field
+order, so the file's bytes)."""
 
 
 @dataclass(frozen=True)
@@ -81,7 +85,10 @@ class EstimatedChannels:
     def pieces(self, piece_s: float = PIECE_S) -> Iterator[Channels]:
         """The channels in consecutive stretches of ``piece_s`` (s), as :meth:`Channels.pieces`
         cuts :meth:`whole`'s."""
-        tick_t, event_t = self._rec.ctrl["time_s"].to_numpy(), self._rec.crank["time_s"].to_numpy()
+        tick_t = self._rec.ctrl["time_s"].to_numpy()
+        # the events' times as their frame holds them: a piece ends where the file's reader and
+        # Channels.pieces end it
+        event_t = self._rec.crank["time_s"].round(RESOLUTION_DECIMALS["t_s"]).to_numpy()
         for bounds in piece_bounds([tick_t, event_t], piece_s):
             yield self._channels(*bounds)
 

@@ -281,10 +281,21 @@ def estimate_cam(
 
 CHUNK_TICKS = 1 << 16
 """Ticks per chunk of :func:`track_cam`'s pass (~11 min of 10 ms ticks): with the readings
-between them ~100 000 nodes, whose filtered states take ~5 MB."""
+between them ~100 000 nodes, whose filtered states take ~5 MB (cv) to ~10 MB (ca)."""
 
 _TICK_ROW = 4
 """What :class:`CamTrack` keeps of a tick: position, velocity and their variances."""
+
+
+@dataclass(frozen=True)
+class _ChunkLayout:
+    """Where a chunk of :func:`track_cam` starts among the readings and the ticks, and where
+    its readings and its ticks lie among its nodes."""
+
+    first_reading: int
+    first_tick: int
+    readings: np.ndarray
+    ticks: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -310,6 +321,8 @@ class CamTrack:
     def estimate(self, start: int, stop: int) -> CamEstimate:
         """The estimate at ticks ``start`` to ``stop - 1``, as :func:`estimate_cam` gives it
         for all of them (NaN outside :attr:`inside`)."""
+        if self._store.closed:
+            raise ValueError("the track's block has ended: read its estimates inside it")
         start, stop = max(start, 0), min(stop, self.ticks)
         n = max(stop - start, 0)
         i0, i1 = self.inside
@@ -415,8 +428,6 @@ def track_cam(
     reading_bounds = np.searchsorted(ev_t, tick_t[tick_bounds[1:-1] - 1], side="right")
     reading_bounds = np.concatenate([[0], reading_bounds, [ev_t.size]])
     innovation, innovation_var = np.empty(ev_t.size), np.empty(ev_t.size)
-    placed: dict[str, np.ndarray] = {}
-    """Where the last chunk built put its readings and its ticks among its nodes."""
 
     def chunk(k: int) -> NodeChunk:
         (a, b), (r0, r1) = tick_bounds[k : k + 2], reading_bounds[k : k + 2]
@@ -425,29 +436,30 @@ def track_cam(
         order = np.argsort(times, kind="stable")
         where = np.empty(order.size, dtype=np.int64)
         where[order] = np.arange(order.size)
-        placed["readings"], placed["ticks"] = where[: r1 - r0], where[r1 - r0 :]
         nxt = np.searchsorted(ev_t, ticks, side="left")
         return NodeChunk(
             t=times[order],
             z=np.concatenate([ev_z[r0:r1], np.full(ticks.size, np.nan)])[order],
             kick=np.concatenate([impact[r0:r1], np.zeros(ticks.size, dtype=bool)])[order],
             q=q * np.concatenate([factors[r0:r1], factors[nxt]])[order],
+            layout=_ChunkLayout(first_reading=int(r0), first_tick=int(a), readings=where[: r1 - r0],
+                                ticks=where[r1 - r0 :]),
         )
 
-    def innovations(k: int, nu: np.ndarray, s: np.ndarray) -> None:
-        r0, r1 = reading_bounds[k : k + 2]
-        innovation[r0:r1], innovation_var[r0:r1] = nu[placed["readings"]], s[placed["readings"]]
+    def innovations(c: NodeChunk, nu: np.ndarray, s: np.ndarray) -> None:
+        own = slice(c.layout.first_reading, c.layout.first_reading + c.layout.readings.size)
+        innovation[own], innovation_var[own] = nu[c.layout.readings], s[c.layout.readings]
 
     with tempfile.TemporaryFile(dir=spill_dir) as store:
 
-        def states(k: int, x: np.ndarray, P: np.ndarray, *_energies) -> None:
-            at = placed["ticks"]
+        def states(c: NodeChunk, x: np.ndarray, P: np.ndarray, *_energies) -> None:
+            at = c.layout.ticks
             rows = np.column_stack([x[at, :2], P[at, 0, 0], P[at, 1, 1]])
-            store.seek(int(tick_bounds[k] - i0) * _TICK_ROW * 8)
+            store.seek((c.layout.first_tick - i0) * _TICK_ROW * 8)
             rows.tofile(store)
 
         run_chunks(model, chunk, tick_bounds.size - 1, x0, P0, R, kick_var, settings.smoother,
-                   innovations, states, spill_dir)
+                   innovations=innovations, states=states, spill_dir=spill_dir)
         yield CamTrack(
             settings=used,
             innovations=_innovation_stats(event_t.size, event_index, innovation, innovation_var, impact),

@@ -49,8 +49,8 @@ STATE_DIM: dict[str, int] = {"cv": 2, "ca": 3}
 _LOG_2PI = math.log(2.0 * math.pi)
 
 CHUNK_NODES = 1 << 17
-"""Nodes filtered at a time by a long smoothed run (see :meth:`NodeSequence.run`): its
-filtered states, 8·(d + d²) bytes a node, take ~6 MB (cv) to ~13 MB (ca) at a time."""
+"""Nodes filtered at a time by :meth:`NodeSequence.run`: their filtered states, 8·(d + d²)
+bytes a node, take ~6 MB (cv) to ~13 MB (ca) at a time."""
 
 
 # --- constant velocity: state (a, b) = (position, velocity), P = [[p00, p01], [p01, p11]] ---
@@ -414,12 +414,14 @@ def initial_state(model: Model, z0: float, R: float, derivative_std: tuple[float
 class NodeChunk:
     """A stretch of a node sequence: ``t`` (s), ``z`` (deg, NaN = prediction-only node),
     ``kick`` (bool, as in :class:`NodeSequence`) and ``q`` (the process-noise density of the
-    step into each node)."""
+    step into each node); ``layout``: whatever its builder wants to know of it again when
+    :func:`run_chunks` hands the chunk's results back (e.g. where its ticks lie among its nodes)."""
 
     t: np.ndarray
     z: np.ndarray
     kick: np.ndarray
     q: np.ndarray
+    layout: object = None
 
 
 def run_chunks(
@@ -431,28 +433,30 @@ def run_chunks(
     R: float,
     kick_var: np.ndarray,
     smooth: bool,
-    innovations: Callable[[int, np.ndarray, np.ndarray], None],
-    states: Callable[[int, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None], None],
+    *,
+    innovations: Callable[[NodeChunk, np.ndarray, np.ndarray], None],
+    states: Callable[[NodeChunk, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None], None],
     spill_dir: str | Path | None = None,
 ) -> None:
     """Filter (and, if ``smooth``, RTS-smooth) a node sequence given as ``count`` consecutive
     chunks, holding one chunk at a time.
 
-    ``chunk(i)`` builds chunk ``i`` (called once on the way forward and, when smoothing, once
-    more on the way back, so it must give the same nodes both times); the sequence's first node
+    ``chunk(i)`` builds chunk ``i``, of at least one node (called once on the way forward and,
+    when smoothing, once more on the way back, so it must give the same nodes both times); the
+    sequence's first node
     holds the prior ``x0``/``P0`` (deg, deg/s…) and is not updated; ``R`` is the reading
     variance (deg²). Each chunk is filtered from the last filtered state of the one before, in
     the order one pass over the whole sequence takes: the numbers are the same, bit for bit,
     wherever the chunks are cut.
 
-    ``innovations(i, nu, s)`` receives chunk ``i``'s innovations (deg) and their variances
-    (deg²), NaN at nodes without a reading, in chunk order. ``states(i, x, P, energy,
-    mean_energy)`` receives its states (``x`` (n, d), ``P`` (n, d, d)): filtered, in chunk
-    order, without smoothing; smoothed, from the last chunk back to the first, with the step
-    energies of :class:`NodeEstimates` for the steps *out of* each node (NaN where the step is
-    kicked or of zero length; one fewer than the nodes in the last chunk). Each call for chunk
-    ``i`` follows the ``chunk(i)`` that built it. Between the passes the filtered states wait in
-    a temporary file in ``spill_dir`` (None: the system's temporary folder).
+    ``innovations(c, nu, s)`` receives each chunk ``c`` (as ``chunk`` built it) with its
+    innovations (deg) and their variances (deg²), NaN at nodes without a reading, in chunk
+    order. ``states(c, x, P, energy, mean_energy)`` receives its states (``x`` (n, d), ``P``
+    (n, d, d)): filtered, in chunk order, without smoothing; smoothed, from the last chunk back
+    to the first, with the step energies of :class:`NodeEstimates` for the steps *out of* each
+    node (NaN where the step is kicked or of zero length; one fewer than the nodes in the last
+    chunk). Between the passes the filtered states wait in a temporary file in ``spill_dir``
+    (None: the system's temporary folder).
     """
     forward, rts, _ = _KERNELS[model]
     d = x0.shape[0]
@@ -462,6 +466,9 @@ def run_chunks(
         sizes = []
         for i in range(count):
             c = chunk(i)
+            if c.t.shape[0] == 0:
+                # (the kernels index a chunk's first and last node)
+                raise ValueError(f"chunk {i} has no nodes")
             # the last node before the chunk (its filtered state as the prior) leads it; the
             # first chunk's own first node holds the prior
             lead = 0 if t_prev is None else 1
@@ -473,11 +480,11 @@ def run_chunks(
             xf, Pf = np.empty((n, d)), np.empty((n, d, d))
             nu, s = np.empty(n), np.empty(n)
             forward(t, z, kick, x_prev, P_prev, q, R, kick_var, xf, Pf, nu, s)
-            innovations(i, nu[lead:], s[lead:])
+            innovations(c, nu[lead:], s[lead:])
             if smooth:
                 np.hstack([xf[lead:], Pf[lead:].reshape(-1, d * d)]).tofile(store)
             else:
-                states(i, xf[lead:], Pf[lead:], None, None)
+                states(c, xf[lead:], Pf[lead:], None, None)
             sizes.append(n - lead)
             x_prev, P_prev, t_prev = xf[-1].copy(), Pf[-1].copy(), t[-1]
         if not smooth:
@@ -499,7 +506,7 @@ def run_chunks(
             energy, mean_energy = np.empty(t.shape[0]), np.empty(t.shape[0])
             rts(t, kick, q, kick_var, xf, Pf, xs, Ps, energy, mean_energy)
             n = sizes[i]
-            states(i, xs[:n], Ps[:n], energy[1:], mean_energy[1:])
+            states(c, xs[:n], Ps[:n], energy[1:], mean_energy[1:])
             x_next, P_next = xs[:1].copy(), Ps[:1].copy()
             t_next, kick_next, q_next = c.t[:1], c.kick[:1], c.q[:1]
 
@@ -568,13 +575,13 @@ class NodeSequence:
 
         def chunk(i: int) -> NodeChunk:
             part = slice(starts[i], starts[i] + size)
-            return NodeChunk(self.t[part], self.z[part], self.kick[part], q[part])
+            return NodeChunk(self.t[part], self.z[part], self.kick[part], q[part], layout=starts[i])
 
-        def innovations(i, nu_c, s_c):
-            nu[starts[i] : starts[i] + nu_c.shape[0]], s[starts[i] : starts[i] + s_c.shape[0]] = nu_c, s_c
+        def innovations(c, nu_c, s_c):
+            nu[c.layout : c.layout + nu_c.shape[0]], s[c.layout : c.layout + s_c.shape[0]] = nu_c, s_c
 
-        def kept(i, x_c, P_c, e_c, me_c):
-            lo = starts[i]
+        def kept(c, x_c, P_c, e_c, me_c):
+            lo = c.layout
             if states:
                 x[lo : lo + x_c.shape[0]], P[lo : lo + P_c.shape[0]] = x_c, P_c
             if e_c is not None:
@@ -582,7 +589,7 @@ class NodeSequence:
                 mean_energy[lo + 1 : lo + 1 + me_c.shape[0]] = me_c
 
         run_chunks(self.model, chunk, len(starts), self.x0, self.P0, self.R, self.kick_var, smooth,
-                   innovations, kept, spill_dir)
+                   innovations=innovations, states=kept, spill_dir=spill_dir)
         return NodeEstimates(x, P, nu, s, energy, mean_energy)
 
     def _innovation_sums(self, q: float | np.ndarray):

@@ -92,8 +92,8 @@ def _cubic_weights(t: np.ndarray) -> np.ndarray:
 
 
 _BLOCK = 1 << 16
-"""Readings whose residuals are computed at a time: the weights of a day's 4 million readings
-at once would take 0.5 GB."""
+"""Readings whose residuals are computed at a time: for a day's 4 million readings at once, the
+weights, the neighbours and their products (four columns each) took 0.5 GB."""
 
 
 def _cubic_residuals(t: np.ndarray, z: np.ndarray) -> np.ndarray:
