@@ -152,143 +152,245 @@ N_STATS = 13
 
 
 @numba.njit(cache=True)
-def _tick_states(ud, reset, a, u0, lo, hi, T, slopes, v0, sens, V, P):
-    """Velocity columns at every tick → ``V`` and their positions, from 0 at each segment
-    start, → ``P`` (n × 5, or n × 9 with ``sens``).
-
-    Column 0: the free response of a unit initial velocity; 1–4: the edge-slope regressors
-    filtered through the velocity recursion; with ``sens`` 5–8: the sensitivities to
-    ``(u0, log M, u_lo, u_hi)`` at edge slopes ``slopes``, the pole's with each segment's
-    initial velocity ``v0[segment]`` (its free response depends on the pole too). The
-    recursions are those of :func:`vctlog.identify.separable._sensitivity_products`; positions
-    are their trapezoid, ``p[k] = p[k−1] + T·(v[k−1] + v[k])/2``.
-    """
-    n = ud.shape[0]
-    m = V.shape[1]
-    b, ab, ih, il, s0, r0, kap, mu, idh, idl = map_constants(a, u0, lo, hi, slopes)
-    gv = y0 = y1 = y2 = y3 = e0 = e2 = e3 = v = ga = 0.0
-    p = np.zeros(9)
-    vel = np.zeros(9)
-    seg = -1
-    for k in range(n):
-        u = ud[k]
-        x0, x1, x2, x3 = _phi(u, u0, lo, hi, ih, il)
-        start = reset[k] or k == 0
-        if start:
-            seg += 1
-            gv = 1.0
-            y0 = y1 = y2 = y3 = e0 = e2 = e3 = ga = 0.0
-            v = v0[seg] if sens else 0.0
-        gv *= a
-        y0 = a * y0 + b * x0
-        y1 = a * y1 + b * x1
-        y2 = a * y2 + b * x2
-        y3 = a * y3 + b * x3
-        new0, new1, new2, new3, new4 = gv, y0, y1, y2, y3
-        new5 = new6 = new7 = new8 = 0.0
-        if sens:
-            f, fu, fl, fh = map_terms(u, u0, lo, hi, s0, r0, kap, mu, idh, idl)
-            ga = v + a * ga - f
-            v = a * v + b * f
-            e0 = a * e0 + b * fu
-            e2 = a * e2 + b * fl
-            e3 = a * e3 + b * fh
-            new5, new6, new7, new8 = e0, ga * ab, e2, e3
-        if start:
-            p[:] = 0.0
-        else:
-            h = 0.5 * T
-            p[0] += h * (vel[0] + new0)
-            p[1] += h * (vel[1] + new1)
-            p[2] += h * (vel[2] + new2)
-            p[3] += h * (vel[3] + new3)
-            p[4] += h * (vel[4] + new4)
-            if sens:
-                p[5] += h * (vel[5] + new5)
-                p[6] += h * (vel[6] + new6)
-                p[7] += h * (vel[7] + new7)
-                p[8] += h * (vel[8] + new8)
-        vel[0], vel[1], vel[2], vel[3], vel[4] = new0, new1, new2, new3, new4
-        vel[5], vel[6], vel[7], vel[8] = new5, new6, new7, new8
-        for i in range(m):
-            V[k, i] = vel[i]
-            P[k, i] = p[i]
-
-
-@numba.njit(cache=True)
-def _dot(x, y, start, stop):
-    """``Σ x[r]·y[r]`` for ``start ≤ r < stop``, summed in order. (Not fastmath: a vectorised
-    reduction sums in an order set by the CPU's vector width, so fits would differ in the last
-    digits between machines, and a window fit gains nothing measurable from it.)"""
-    acc = 0.0
-    for r in range(start, stop):
-        acc += x[r] * y[r]
-    return acc
-
-
-@numba.njit(cache=True)
-def _reading_products(V, P, T, ev_k, ev_cp, ev_cn, ev_z, ev_seg, ev_fit, first, out, stats):
+def _reading_products(ud, reset, a, u0, lo, hi, T, slopes, v0, sens,
+                      ev_k, ev_cp, ev_cn, ev_z, ev_seg, ev_fit, out, stats):
     """Cross products of the reading columns, each segment's projected off ``[1, g]``, summed
-    over segments → ``out`` (m × m, zeroed by the caller, filled symmetric); with ``first``
-    > 0 only the rows (and columns) from ``first`` on — the sensitivity pass needs no more.
-    The per-segment sums (count, Σg, Σg², Σ and Σ·g of columns 0–4) → ``stats`` (n_seg × 13,
-    or no rows).
+    over segments → ``out`` (zeroed by the caller: 5 × 5, filled symmetric; with ``sens``
+    9 × 9, of which only rows 5–8, all the sensitivity pass needs). The per-segment sums
+    (count, Σg, Σg², Σ and Σ·g of columns 0–4) → ``stats`` (n_seg × 13, or no rows).
 
-    The columns at a fitted reading: the reading ``z``, then columns 1… of the tick states
-    (:func:`_tick_states`) carried to its time, ``P[k−1] + T·(c_prev·V[k−1] + c_next·V[k])``;
-    ``g`` (column 0, likewise) spans the nuisance with the constant. The columns are laid out
-    contiguously first, so that each segment's products are dot products over its readings.
+    The columns at a fitted reading: the reading ``z``, then the tick states' columns 1…
+    carried to its time, ``p[k−1] + T·(c_prev·v[k−1] + c_next·v[k])``; ``g`` (column 0,
+    likewise) spans the nuisance with the constant. The tick states are velocities ``v`` —
+    column 0 the free response of a unit initial velocity, 1–4 the edge-slope regressors
+    filtered through the velocity recursion, with ``sens`` 5–8 the sensitivities to
+    ``(u0, log M, u_lo, u_hi)`` at edge slopes ``slopes`` (the pole's with each segment's
+    initial velocity ``v0[segment]``: its free response depends on the pole too), the
+    recursions of :func:`vctlog.identify.separable._sensitivity_products` — and their
+    positions ``p``, from 0 at each segment start, the trapezoid
+    ``p[k] = p[k−1] + T·(v[k−1] + v[k])/2``.
+
+    One pass over the fitted readings (in time order), the ticks advanced to each one's, its
+    columns added into one scalar per sum: every sum adds its terms in reading order, as a
+    dot product over the segment's readings would, but the sums' additions overlap instead
+    of each waiting on the one before, and no per-tick or per-reading array is written.
+    (Unrolled, like the separable kernels: this is the readings fit's inner loop. Not
+    fastmath: a vectorised reduction sums in an order set by the CPU's vector width, so fits
+    would differ in the last digits between machines.)
     """
-    m = out.shape[0]
-    rows = np.flatnonzero(ev_fit)
-    n = rows.shape[0]
-    E = np.empty((m, n))
-    g = np.empty(n)
-    ones = np.ones(n)
-    for r in range(n):
-        e = rows[r]
-        k = ev_k[e]
-        cp = T * ev_cp[e]
-        cn = T * ev_cn[e]
-        g[r] = P[k - 1, 0] + cp * V[k - 1, 0] + cn * V[k, 0]
-        E[0, r] = ev_z[e]
-        for i in range(1, m):
-            E[i, r] = P[k - 1, i] + cp * V[k - 1, i] + cn * V[k, i]
-    S = np.empty(m)
-    Sg = np.empty(m)
-    r0 = 0
-    while r0 < n:
-        seg = ev_seg[rows[r0]]
-        r1 = r0
-        while r1 < n and ev_seg[rows[r1]] == seg:
-            r1 += 1
-        cnt = r1 - r0
-        sg = _dot(g, ones, r0, r1)
-        sgg = _dot(g, g, r0, r1)
-        for i in range(m):
-            S[i] = _dot(E[i], ones, r0, r1)
-            Sg[i] = _dot(E[i], g, r0, r1)
-        det = cnt * sgg - sg * sg
-        both = cnt > 1 and det > SINGULAR * cnt * sgg
-        for i in range(first, m):
-            for j in range(0 if first else i, m):
-                if both:
-                    # [S_i, Sg_i]·(NᵀN)⁻¹·[S_j, Sg_j]ᵀ with NᵀN = [[cnt, sg], [sg, sgg]]
-                    proj = (sgg * S[i] * S[j] - sg * (S[i] * Sg[j] + Sg[i] * S[j]) + cnt * Sg[i] * Sg[j]) / det
+    ne = ev_k.shape[0]
+    first = 5 if sens else 0
+    b, ab, ih, il, s0, r0, kap, mu, idh, idl = map_constants(a, u0, lo, hi, slopes)
+    h = 0.5 * T
+    gv = y0 = y1 = y2 = y3 = e0 = e2 = e3 = v = ga = 0.0
+    # the columns' velocities at tick k (n), at the tick before (w) and their positions there (p)
+    n0 = n1 = n2 = n3 = n4 = n5 = n6 = n7 = n8 = w0 = w1 = w2 = w3 = w4 = w5 = w6 = w7 = w8 = 0.0
+    p0 = p1 = p2 = p3 = p4 = p5 = p6 = p7 = p8 = 0.0
+    # the segment's sums: Σc_i (S), Σc_i·g (G), Σc_i·c_j (q), count, Σg, Σg²
+    S0 = S1 = S2 = S3 = S4 = S5 = S6 = S7 = S8 = G0 = G1 = G2 = G3 = G4 = G5 = G6 = G7 = G8 = 0.0
+    q00 = q01 = q02 = q03 = q04 = q11 = q12 = q13 = q14 = q22 = q23 = q24 = q33 = q34 = q44 = 0.0
+    q50 = q51 = q52 = q53 = q54 = q55 = q56 = q57 = q58 = 0.0
+    q60 = q61 = q62 = q63 = q64 = q65 = q66 = q67 = q68 = 0.0
+    q70 = q71 = q72 = q73 = q74 = q75 = q76 = q77 = q78 = 0.0
+    q80 = q81 = q82 = q83 = q84 = q85 = q86 = q87 = q88 = 0.0
+    cnt = 0
+    sg = sgg = 0.0
+    S = np.empty(9)
+    Sg = np.empty(9)
+    EE = np.empty((9, 9))
+    current = -1  # the segment of the readings summed
+    seg = -1
+    k = -1
+    start = False
+    for r in range(ne + 1):
+        if r < ne and not ev_fit[r]:
+            continue
+        if r == ne or ev_seg[r] != current:
+            if cnt:
+                S[0], S[1], S[2], S[3], S[4] = S0, S1, S2, S3, S4
+                S[5], S[6], S[7], S[8] = S5, S6, S7, S8
+                Sg[0], Sg[1], Sg[2], Sg[3], Sg[4] = G0, G1, G2, G3, G4
+                Sg[5], Sg[6], Sg[7], Sg[8] = G5, G6, G7, G8
+                EE[0, 0], EE[0, 1], EE[0, 2], EE[0, 3], EE[0, 4] = q00, q01, q02, q03, q04
+                EE[1, 1], EE[1, 2], EE[1, 3], EE[1, 4] = q11, q12, q13, q14
+                EE[2, 2], EE[2, 3], EE[2, 4] = q22, q23, q24
+                EE[3, 3], EE[3, 4] = q33, q34
+                EE[4, 4] = q44
+                EE[5, 0], EE[5, 1], EE[5, 2], EE[5, 3], EE[5, 4] = q50, q51, q52, q53, q54
+                EE[5, 5], EE[5, 6], EE[5, 7], EE[5, 8] = q55, q56, q57, q58
+                EE[6, 0], EE[6, 1], EE[6, 2], EE[6, 3], EE[6, 4] = q60, q61, q62, q63, q64
+                EE[6, 5], EE[6, 6], EE[6, 7], EE[6, 8] = q65, q66, q67, q68
+                EE[7, 0], EE[7, 1], EE[7, 2], EE[7, 3], EE[7, 4] = q70, q71, q72, q73, q74
+                EE[7, 5], EE[7, 6], EE[7, 7], EE[7, 8] = q75, q76, q77, q78
+                EE[8, 0], EE[8, 1], EE[8, 2], EE[8, 3], EE[8, 4] = q80, q81, q82, q83, q84
+                EE[8, 5], EE[8, 6], EE[8, 7], EE[8, 8] = q85, q86, q87, q88
+                _segment_done(current, cnt, sg, sgg, S, Sg, EE, first, out, stats)
+            if r == ne:
+                break
+            current = ev_seg[r]
+            S0 = S1 = S2 = S3 = S4 = S5 = S6 = S7 = S8 = G0 = G1 = G2 = G3 = G4 = G5 = G6 = 0.0
+            G7 = G8 = 0.0
+            q00 = q01 = q02 = q03 = q04 = q11 = q12 = q13 = q14 = q22 = q23 = q24 = q33 = q34 = 0.0
+            q44 = 0.0
+            q50 = q51 = q52 = q53 = q54 = q55 = q56 = q57 = q58 = 0.0
+            q60 = q61 = q62 = q63 = q64 = q65 = q66 = q67 = q68 = 0.0
+            q70 = q71 = q72 = q73 = q74 = q75 = q76 = q77 = q78 = 0.0
+            q80 = q81 = q82 = q83 = q84 = q85 = q86 = q87 = q88 = 0.0
+            cnt = 0
+            sg = sgg = 0.0
+        while k < ev_k[r]:
+            if k >= 0:
+                # on from tick k: its positions
+                if start:
+                    p0 = p1 = p2 = p3 = p4 = p5 = p6 = p7 = p8 = 0.0
                 else:
-                    proj = S[i] * S[j] / cnt
-                out[i, j] += _dot(E[i], E[j], r0, r1) - proj
-        if seg < stats.shape[0]:
-            stats[seg, 0] = cnt
-            stats[seg, 1] = sg
-            stats[seg, 2] = sgg
-            for i in range(5):
-                stats[seg, 3 + i] = S[i]
-                stats[seg, 8 + i] = Sg[i]
-        r0 = r1
-    for i in range(first, m):
-        for j in range(0 if first else i + 1, m):
+                    p0 += h * (w0 + n0)
+                    p1 += h * (w1 + n1)
+                    p2 += h * (w2 + n2)
+                    p3 += h * (w3 + n3)
+                    p4 += h * (w4 + n4)
+                    if sens:
+                        p5 += h * (w5 + n5)
+                        p6 += h * (w6 + n6)
+                        p7 += h * (w7 + n7)
+                        p8 += h * (w8 + n8)
+                w0, w1, w2, w3, w4, w5, w6, w7, w8 = n0, n1, n2, n3, n4, n5, n6, n7, n8
+            k += 1
+            u = ud[k]
+            x0, x1, x2, x3 = _phi(u, u0, lo, hi, ih, il)
+            start = reset[k] or k == 0
+            if start:
+                seg += 1
+                gv = 1.0
+                y0 = y1 = y2 = y3 = e0 = e2 = e3 = ga = 0.0
+                v = v0[seg] if sens else 0.0
+            gv *= a
+            y0 = a * y0 + b * x0
+            y1 = a * y1 + b * x1
+            y2 = a * y2 + b * x2
+            y3 = a * y3 + b * x3
+            n0, n1, n2, n3, n4 = gv, y0, y1, y2, y3
+            if sens:
+                f, fu, fl, fh = map_terms(u, u0, lo, hi, s0, r0, kap, mu, idh, idl)
+                ga = v + a * ga - f
+                v = a * v + b * f
+                e0 = a * e0 + b * fu
+                e2 = a * e2 + b * fl
+                e3 = a * e3 + b * fh
+                n5, n6, n7, n8 = e0, ga * ab, e2, e3
+        cp = T * ev_cp[r]
+        cn = T * ev_cn[r]
+        g = p0 + cp * w0 + cn * n0
+        c0 = ev_z[r]
+        c1 = p1 + cp * w1 + cn * n1
+        c2 = p2 + cp * w2 + cn * n2
+        c3 = p3 + cp * w3 + cn * n3
+        c4 = p4 + cp * w4 + cn * n4
+        cnt += 1
+        sg += g
+        sgg += g * g
+        S0 += c0
+        S1 += c1
+        S2 += c2
+        S3 += c3
+        S4 += c4
+        G0 += c0 * g
+        G1 += c1 * g
+        G2 += c2 * g
+        G3 += c3 * g
+        G4 += c4 * g
+        if sens:
+            c5 = p5 + cp * w5 + cn * n5
+            c6 = p6 + cp * w6 + cn * n6
+            c7 = p7 + cp * w7 + cn * n7
+            c8 = p8 + cp * w8 + cn * n8
+            S5 += c5
+            S6 += c6
+            S7 += c7
+            S8 += c8
+            G5 += c5 * g
+            G6 += c6 * g
+            G7 += c7 * g
+            G8 += c8 * g
+            q50 += c5 * c0
+            q51 += c5 * c1
+            q52 += c5 * c2
+            q53 += c5 * c3
+            q54 += c5 * c4
+            q55 += c5 * c5
+            q56 += c5 * c6
+            q57 += c5 * c7
+            q58 += c5 * c8
+            q60 += c6 * c0
+            q61 += c6 * c1
+            q62 += c6 * c2
+            q63 += c6 * c3
+            q64 += c6 * c4
+            q65 += c6 * c5
+            q66 += c6 * c6
+            q67 += c6 * c7
+            q68 += c6 * c8
+            q70 += c7 * c0
+            q71 += c7 * c1
+            q72 += c7 * c2
+            q73 += c7 * c3
+            q74 += c7 * c4
+            q75 += c7 * c5
+            q76 += c7 * c6
+            q77 += c7 * c7
+            q78 += c7 * c8
+            q80 += c8 * c0
+            q81 += c8 * c1
+            q82 += c8 * c2
+            q83 += c8 * c3
+            q84 += c8 * c4
+            q85 += c8 * c5
+            q86 += c8 * c6
+            q87 += c8 * c7
+            q88 += c8 * c8
+        else:
+            q00 += c0 * c0
+            q01 += c0 * c1
+            q02 += c0 * c2
+            q03 += c0 * c3
+            q04 += c0 * c4
+            q11 += c1 * c1
+            q12 += c1 * c2
+            q13 += c1 * c3
+            q14 += c1 * c4
+            q22 += c2 * c2
+            q23 += c2 * c3
+            q24 += c2 * c4
+            q33 += c3 * c3
+            q34 += c3 * c4
+            q44 += c4 * c4
+    for i in range(first, out.shape[0]):
+        for j in range(0 if first else i + 1, out.shape[0]):
             out[j, i] = out[i, j]
+
+
+@numba.njit(cache=True)
+def _segment_done(seg, cnt, sg, sgg, S, Sg, EE, first, out, stats):
+    """Add one segment's projected products to ``out`` and its sums to ``stats``
+    (:func:`_reading_products`)."""
+    m = out.shape[0]
+    det = cnt * sgg - sg * sg
+    both = cnt > 1 and det > SINGULAR * cnt * sgg
+    for i in range(first, m):
+        for j in range(0 if first else i, m):
+            if both:
+                # [S_i, Sg_i]·(NᵀN)⁻¹·[S_j, Sg_j]ᵀ with NᵀN = [[cnt, sg], [sg, sgg]]
+                proj = (sgg * S[i] * S[j] - sg * (S[i] * Sg[j] + Sg[i] * S[j]) + cnt * Sg[i] * Sg[j]) / det
+            else:
+                proj = S[i] * S[j] / cnt
+            out[i, j] += EE[i, j] - proj
+    if seg < stats.shape[0]:
+        stats[seg, 0] = cnt
+        stats[seg, 1] = sg
+        stats[seg, 2] = sgg
+        for i in range(5):
+            stats[seg, 3 + i] = S[i]
+            stats[seg, 8 + i] = Sg[i]
 
 
 def _initial_velocities(stats: np.ndarray, slopes: np.ndarray) -> np.ndarray:
@@ -330,13 +432,10 @@ class ReadingProblem(OEProblem):
         sens = v0 is not None
         m = 9 if sens else 5
         ud, reset, ek, ecp, ecn, ez, es, ef = self._r
-        V = np.empty((len(ud), m))
-        P = np.empty((len(ud), m))
-        _tick_states(ud, reset, self._pole(M), u0, lo, hi, self.data.T, slopes,
-                     v0 if sens else np.zeros(0), sens, V, P)
         out = np.zeros((m, m))
         stats = np.zeros((0 if sens else self._n_seg, N_STATS))
-        _reading_products(V, P, self.data.T, ek, ecp, ecn, ez, es, ef, 5 if sens else 0, out, stats)
+        _reading_products(ud, reset, self._pole(M), u0, lo, hi, self.data.T, slopes,
+                          v0 if sens else np.zeros(0), sens, ek, ecp, ecn, ez, es, ef, out, stats)
         return out, stats
 
     def _evaluate(self, x: np.ndarray):
