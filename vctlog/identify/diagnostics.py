@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import polars as pl
-from scipy import signal, special
+from scipy import special
 
 MAX_LAG = 25
 """Lags tested, in samples (MATLAB ``resid``'s default)."""
@@ -159,18 +159,29 @@ row by row, over ``param_corr_names`` (comma-separated), ``param_corr_max`` its 
 off-diagonal value by magnitude (signed), ``param_corr_pair`` the two parameters."""
 
 
+def _lagged_products(x: np.ndarray, y: np.ndarray, lags: np.ndarray) -> np.ndarray:
+    """``Σ_t x[t+k]·y[t]`` over the overlap of ``x`` and ``y`` (one length) for each ``k`` of
+    ``lags`` (negative allowed): the lags of a full cross-correlation that the tests use.
+
+    One dot product per lag, the sum a direct correlation forms there: the full correlation
+    costs N² products (or, for long series, FFTs whose rounding spreads over every lag) where
+    the tests need a few dozen lags.
+    """
+    n = x.size
+    return np.array([x[k:] @ y[: n - k] if k >= 0 else x[: n + k] @ y[-k:] for k in lags], dtype=float)
+
+
 def autocorrelation(x: np.ndarray, max_lag: int) -> np.ndarray:
     """``ρ_x(k)`` for ``k = 0 … max_lag``: the biased estimate ``Σ_t x̃[t]·x̃[t+k] / Σ_t x̃[t]²``
     of the mean-removed ``x̃`` (statsmodels' ``acf`` with ``adjusted=False``); NaN for a
     constant series."""
     x = np.asarray(x, dtype=float)
     x = x - x.mean()
-    full = signal.correlate(x, x, mode="full")
-    zero = x.size - 1
-    energy = full[zero]
+    sums = _lagged_products(x, x, np.arange(max_lag + 1))
+    energy = sums[0]
     if not energy > 0.0:
         return np.full(max_lag + 1, np.nan)
-    return full[zero: zero + max_lag + 1] / energy
+    return sums / energy
 
 
 def cross_correlation(u: np.ndarray, e: np.ndarray, max_lag: int) -> np.ndarray:
@@ -181,10 +192,7 @@ def cross_correlation(u: np.ndarray, e: np.ndarray, max_lag: int) -> np.ndarray:
     scale = np.sqrt(float(u @ u) * float(e @ e))
     if not scale > 0.0:
         return np.full(2 * max_lag + 1, np.nan)
-    # correlate(e, u)[n−1+k] = Σ_t e[t+k]·u[t]
-    full = signal.correlate(e, u, mode="full")
-    zero = u.size - 1
-    return full[zero - max_lag: zero + max_lag + 1] / scale
+    return _lagged_products(e, u, np.arange(-max_lag, max_lag + 1)) / scale
 
 
 def ljung_box(acf: np.ndarray, n: int) -> tuple[float, float]:
