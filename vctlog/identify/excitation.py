@@ -108,11 +108,27 @@ def _rest_duty_std(u: np.ndarray, calm: np.ndarray, min_samples: int = 5) -> flo
     loop's duty is strongly autocorrelated, so the rests, not the samples, are the independent
     measurements of the null."""
     edges = np.flatnonzero(np.diff(np.concatenate(([0], calm.astype(np.int8), [0]))))
-    rests = [float(np.median(u[a:b])) for a, b in zip(edges[::2], edges[1::2]) if b - a >= min_samples]
-    if len(rests) < 3:
+    starts, ends = edges[::2], edges[1::2]
+    long = ends - starts >= min_samples
+    if long.sum() < 3:
         return float("nan")
-    r = np.asarray(rests)
+    r = _stretch_medians(u, starts[long], ends[long])
     return float(1.4826 * np.median(np.abs(r - np.median(r))) / np.sqrt(len(r)))
+
+
+def _stretch_medians(u: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """``np.median(u[a:b])`` for every stretch ``a:b`` (non-empty, in order, not overlapping),
+    from one sort of them all: a window has dozens of rests, and a median per call costs more
+    in numpy's overhead than the sort. The middle two of an even count are averaged as
+    ``np.median`` does; a stretch holding a NaN gives NaN."""
+    lengths = ends - starts
+    offsets = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    stretch = np.repeat(np.arange(len(starts)), lengths)
+    values = u[np.arange(lengths.sum()) + np.repeat(starts - offsets, lengths)]
+    ordered = values[np.lexsort((values, stretch))]
+    lo, hi = ordered[offsets + (lengths - 1) // 2], ordered[offsets + lengths // 2]
+    medians = np.where(lengths % 2 == 1, lo, (lo + hi) / 2.0)
+    return np.where(np.add.reduceat(np.isnan(values), offsets) > 0, np.nan, medians)
 
 
 def limit_evidence(problem: OEProblem, fit: OEFit, which: str, observed: float,
