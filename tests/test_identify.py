@@ -37,7 +37,9 @@ from vctlog.identify import separable as separable_module
 from vctlog.identify.delay import estimate_delay
 from vctlog.identify.drift import window_overlaps
 from vctlog.identify.errors import FitFailed
-from vctlog.identify.separable import QUADRATIC, OEProblem
+from vctlog.identify import readings as readings_module
+from vctlog.identify.readings import ReadingProblem, reading_residual
+from vctlog.identify.separable import QUADRATIC, OEProblem, branch_design_columns, map_constants, map_terms
 from vctlog.identify.uncertainty import ParameterCovariance, sandwich_covariance
 from vctlog.model import ActuatorModel, StaticMap
 
@@ -494,6 +496,61 @@ def test_fit_on_readings_recovers_structure_exact_data(seed):
     assert abs(m.f.u0 - TRUE_MAP.u0) < 0.002
     assert map_error_pct(m.f, TRUE_MAP, data.frame["duty"].to_numpy()) <= 0.5
     assert truth_fit_pct(m, data, start=int(0.8 * data.frame.height)) >= 99.0
+
+
+def test_readings_passes_are_the_projected_products_and_their_gradient():
+    """The readings fit's cost pass against its products formed another way — the regressors
+    filtered through the velocity recursion at every tick, integrated by numpy to the readings
+    and projected off each segment's nuisances — and its sensitivity pass against finite
+    differences of the cost: both sum every segment's products in one pass over the readings,
+    which these check term for term."""
+    data = closed_loop(100.0, 0)
+    ch = ActuatorChannels.from_frame(data.frame)
+    ident = ActuatorIdentifier()
+    w = ident._window(ch)
+    readings = CrankReadings(data.crank["t_s"].to_numpy(), data.crank["ivo_deg"].to_numpy())
+    rd = ident._reading_problems(ch, w, w.data, readings)[0].data
+    problem = ReadingProblem(rd, TRUE_MODEL.td_steps, QUADRATIC)
+    x = problem.pack(0.465, 0.05, 0.17, 0.83)
+    u0, _, lo, hi = problem.unpack(x)
+    model = problem.model_at(x)
+    d = np.clip(problem.ud, lo, hi) - u0
+    qp, qm = np.maximum(d, 0.0) ** 2 * (0.5 / (hi - u0)), np.minimum(d, 0.0) ** 2 * (0.5 / (u0 - lo))
+    phi = np.column_stack([np.maximum(d, 0.0) - qp, qp, qm + np.minimum(d, 0.0), -qm])
+    g = readings_module._free_position(model, rd)
+    Y = readings_module._projected(
+        readings_module._segment_positions(branch_design_columns(phi, model.pole, rd.ticks.reset), rd), g, rd)[0]
+    z = readings_module._projected(rd.deg[rd.fit], g, rd)[0]
+    cost, slopes, _, G, c, _ = problem._evaluate(x)
+    assert problem.n_fit > 3000 and np.all(slopes > 0.0)
+    np.testing.assert_allclose(G, Y.T @ Y, rtol=1e-9)
+    np.testing.assert_allclose(c, Y.T @ z, rtol=1e-9)
+    resid = reading_residual(model, rd)
+    assert cost == pytest.approx(float(resid @ resid), rel=1e-9)
+    _, grad = problem.gauss_newton(x)
+    h = 1e-6
+    fd = [(problem.cost(x + h * e) - problem.cost(x - h * e)) / (4 * h) for e in np.eye(len(x))]
+    assert grad == pytest.approx(fd, rel=1e-4)
+    # the sensitivities' own products (JᵀJ's part the gradient does not see): the recursions
+    # tick by tick in Python on the map's derivatives, each segment from its initial velocity
+    v0 = readings_module._initial_velocities(problem._evaluate(x)[5], slopes)
+    b, ab = map_constants(model.pole, u0, lo, hi, slopes)[:2]
+    a = model.pole
+    D = np.zeros((len(problem.ud), 4))
+    seg = -1
+    for k, u in enumerate(problem.ud[: rd.tick[rd.fit][-1] + 1]):  # past the last fitted reading: unused
+        f, fu, fl, fh = map_terms(u, u0, lo, hi, *map_constants(a, u0, lo, hi, slopes)[4:])
+        if rd.ticks.reset[k] or k == 0:
+            seg += 1
+            v, ga, e = v0[seg], 0.0, np.zeros(3)
+        ga = v + a * ga - f
+        v = a * v + b * f
+        e = a * e + b * np.array([fu, fl, fh])
+        D[k] = e[0], ga * ab, e[1], e[2]
+    S = readings_module._projected(readings_module._segment_positions(D, rd), g, rd)[0]
+    products = problem._products(x, slopes, v0)[0]
+    np.testing.assert_allclose(products[5:, 5:], S.T @ S, rtol=1e-9)
+    np.testing.assert_allclose(products[5:, 1:5], S.T @ Y, rtol=1e-9)
 
 
 def test_a_parameter_estimated_apart_joins_the_covariance_uncorrelated():
