@@ -156,8 +156,9 @@ def _reading_products(ud, reset, a, u0, lo, hi, T, slopes, v0, sens,
                       ev_k, ev_cp, ev_cn, ev_z, ev_seg, ev_fit, out, stats):
     """Cross products of the reading columns, each segment's projected off ``[1, g]``, summed
     over segments → ``out`` (zeroed by the caller: 5 × 5, filled symmetric; with ``sens``
-    9 × 9, of which only rows 5–8, all the sensitivity pass needs). The per-segment sums
-    (count, Σg, Σg², Σ and Σ·g of columns 0–4) → ``stats`` (n_seg × 13, or no rows).
+    9 × 9, of which only rows and columns 5–8, all the sensitivity pass needs). The
+    per-segment sums (count, Σg, Σg², Σ and Σ·g of columns 0–4) → ``stats`` (n_seg × 13, or
+    no rows).
 
     The columns at a fitted reading: the reading ``z``, then the tick states' columns 1…
     carried to its time, ``p[k−1] + T·(c_prev·v[k−1] + c_next·v[k])``; ``g`` (column 0,
@@ -190,9 +191,9 @@ def _reading_products(ud, reset, a, u0, lo, hi, T, slopes, v0, sens,
     S0 = S1 = S2 = S3 = S4 = S5 = S6 = S7 = S8 = G0 = G1 = G2 = G3 = G4 = G5 = G6 = G7 = G8 = 0.0
     q00 = q01 = q02 = q03 = q04 = q11 = q12 = q13 = q14 = q22 = q23 = q24 = q33 = q34 = q44 = 0.0
     q50 = q51 = q52 = q53 = q54 = q55 = q56 = q57 = q58 = 0.0
-    q60 = q61 = q62 = q63 = q64 = q65 = q66 = q67 = q68 = 0.0
-    q70 = q71 = q72 = q73 = q74 = q75 = q76 = q77 = q78 = 0.0
-    q80 = q81 = q82 = q83 = q84 = q85 = q86 = q87 = q88 = 0.0
+    q60 = q61 = q62 = q63 = q64 = q66 = q67 = q68 = 0.0
+    q70 = q71 = q72 = q73 = q74 = q77 = q78 = 0.0
+    q80 = q81 = q82 = q83 = q84 = q88 = 0.0
     cnt = 0
     sg = sgg = 0.0
     S = np.empty(9)
@@ -219,11 +220,11 @@ def _reading_products(ud, reset, a, u0, lo, hi, T, slopes, v0, sens,
                 EE[5, 0], EE[5, 1], EE[5, 2], EE[5, 3], EE[5, 4] = q50, q51, q52, q53, q54
                 EE[5, 5], EE[5, 6], EE[5, 7], EE[5, 8] = q55, q56, q57, q58
                 EE[6, 0], EE[6, 1], EE[6, 2], EE[6, 3], EE[6, 4] = q60, q61, q62, q63, q64
-                EE[6, 5], EE[6, 6], EE[6, 7], EE[6, 8] = q65, q66, q67, q68
+                EE[6, 6], EE[6, 7], EE[6, 8] = q66, q67, q68
                 EE[7, 0], EE[7, 1], EE[7, 2], EE[7, 3], EE[7, 4] = q70, q71, q72, q73, q74
-                EE[7, 5], EE[7, 6], EE[7, 7], EE[7, 8] = q75, q76, q77, q78
+                EE[7, 7], EE[7, 8] = q77, q78
                 EE[8, 0], EE[8, 1], EE[8, 2], EE[8, 3], EE[8, 4] = q80, q81, q82, q83, q84
-                EE[8, 5], EE[8, 6], EE[8, 7], EE[8, 8] = q85, q86, q87, q88
+                EE[8, 8] = q88
                 _segment_done(current, cnt, sg, sgg, S, Sg, EE, first, out, stats)
             if r == ne:
                 break
@@ -233,9 +234,9 @@ def _reading_products(ud, reset, a, u0, lo, hi, T, slopes, v0, sens,
             q00 = q01 = q02 = q03 = q04 = q11 = q12 = q13 = q14 = q22 = q23 = q24 = q33 = q34 = 0.0
             q44 = 0.0
             q50 = q51 = q52 = q53 = q54 = q55 = q56 = q57 = q58 = 0.0
-            q60 = q61 = q62 = q63 = q64 = q65 = q66 = q67 = q68 = 0.0
-            q70 = q71 = q72 = q73 = q74 = q75 = q76 = q77 = q78 = 0.0
-            q80 = q81 = q82 = q83 = q84 = q85 = q86 = q87 = q88 = 0.0
+            q60 = q61 = q62 = q63 = q64 = q66 = q67 = q68 = 0.0
+            q70 = q71 = q72 = q73 = q74 = q77 = q78 = 0.0
+            q80 = q81 = q82 = q83 = q84 = q88 = 0.0
             cnt = 0
             sg = sgg = 0.0
         while k < ev_k[r]:
@@ -326,7 +327,6 @@ def _reading_products(ud, reset, a, u0, lo, hi, T, slopes, v0, sens,
             q62 += c6 * c2
             q63 += c6 * c3
             q64 += c6 * c4
-            q65 += c6 * c5
             q66 += c6 * c6
             q67 += c6 * c7
             q68 += c6 * c8
@@ -335,8 +335,6 @@ def _reading_products(ud, reset, a, u0, lo, hi, T, slopes, v0, sens,
             q72 += c7 * c2
             q73 += c7 * c3
             q74 += c7 * c4
-            q75 += c7 * c5
-            q76 += c7 * c6
             q77 += c7 * c7
             q78 += c7 * c8
             q80 += c8 * c0
@@ -344,9 +342,6 @@ def _reading_products(ud, reset, a, u0, lo, hi, T, slopes, v0, sens,
             q82 += c8 * c2
             q83 += c8 * c3
             q84 += c8 * c4
-            q85 += c8 * c5
-            q86 += c8 * c6
-            q87 += c8 * c7
             q88 += c8 * c8
         else:
             q00 += c0 * c0
@@ -377,7 +372,9 @@ def _segment_done(seg, cnt, sg, sgg, S, Sg, EE, first, out, stats):
     det = cnt * sgg - sg * sg
     both = cnt > 1 and det > SINGULAR * cnt * sgg
     for i in range(first, m):
-        for j in range(0 if first else i, m):
+        for j in range(m):
+            if first <= j < i:
+                continue  # below the diagonal of the block computed: filled from above it
             if both:
                 # [S_i, Sg_i]·(NᵀN)⁻¹·[S_j, Sg_j]ᵀ with NᵀN = [[cnt, sg], [sg, sgg]]
                 proj = (sgg * S[i] * S[j] - sg * (S[i] * Sg[j] + Sg[i] * S[j]) + cnt * Sg[i] * Sg[j]) / det
