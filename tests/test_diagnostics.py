@@ -177,3 +177,15 @@ def test_the_fits_table_carries_each_windows_diagnostics():
     assert coloured["status"] == "ok" and not coloured["resid_white"]
     assert coloured["resid_acf"][1] == pytest.approx(0.9, abs=0.05)
     assert coloured["duty_resid_independent"]
+
+
+def test_the_lags_are_those_of_the_full_direct_correlation():
+    """Each lag is summed as the direct (not FFT) full correlation sums it: the same numbers."""
+    rng = np.random.default_rng(3)
+    u, e = ar1(rng, 0.8), ar1(rng, 0.5) + 2.0
+    x = e - e.mean()
+    full = np.correlate(x, x, mode="full")
+    assert np.array_equal(autocorrelation(e, LAGS), full[N - 1: N + LAGS] / full[N - 1])
+    uu, ee = u - u.mean(), e - e.mean()
+    full = np.correlate(ee, uu, mode="full")
+    assert np.array_equal(cross_correlation(u, e, LAGS), full[N - 1 - LAGS: N + LAGS] / np.sqrt((uu @ uu) * (ee @ ee)))

@@ -33,11 +33,12 @@ from vctlog.identify import (
     identify_windows,
 )
 from vctlog.identify import estimator as estimator_module
+from vctlog.identify import excitation as excitation_module
+from vctlog.identify import readings as readings_module
 from vctlog.identify import separable as separable_module
 from vctlog.identify.delay import estimate_delay
 from vctlog.identify.drift import window_overlaps
 from vctlog.identify.errors import FitFailed
-from vctlog.identify import readings as readings_module
 from vctlog.identify.readings import ReadingProblem, reading_residual
 from vctlog.identify.separable import QUADRATIC, OEProblem, branch_design_columns, map_constants, map_terms
 from vctlog.identify.uncertainty import ParameterCovariance, sandwich_covariance
@@ -209,6 +210,18 @@ def test_flat_null_band_is_fitted_monotonic():
 
 
 # -- honest failure --------------------------------------------------------------------------
+
+def test_rest_medians_are_numpys_median_of_each_rest():
+    """The rests' medians come from one sort of all of them: each must be np.median of its
+    own stretch, odd and even lengths alike, NaN where a stretch holds one."""
+    rng = np.random.default_rng(5)
+    u = np.round(0.47 + 0.01 * rng.standard_normal(400), 4)  # ties, as a quantised duty has
+    u[333] = np.nan
+    starts = np.array([0, 9, 40, 41, 100, 250, 330])
+    ends = np.array([7, 21, 41, 60, 180, 251, 340])
+    expected = [np.median(u[a:b]) for a, b in zip(starts, ends)]
+    np.testing.assert_array_equal(excitation_module._stretch_medians(u, starts, ends), expected)
+
 
 def test_window_without_excitation_is_unidentifiable():
     data = closed_loop(100.0, 4, loop=Loop(margin_deg=30.0, park_probability=0.0))  # reference held at 30°
