@@ -241,7 +241,7 @@ def _reading_products(ud, reset, a, u0, lo, hi, T, slopes, v0, sens,
             sg = sgg = 0.0
         while k < ev_k[r]:
             if k >= 0:
-                # on from tick k: its positions
+                # past tick k: the positions at it
                 if start:
                     p0 = p1 = p2 = p3 = p4 = p5 = p6 = p7 = p8 = 0.0
                 else:
