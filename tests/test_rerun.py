@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 import urllib.request
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -205,6 +206,13 @@ class Rrd:
         values = col.flatten().to_numpy()
         return values if series == 1 else values.reshape(-1, series)
 
+    def ticks(self, entity: str) -> dict[str, np.ndarray]:
+        """The fields of an entity's tick structs (one a row), each as float64."""
+        col = self.rows[entity].column(P.TICK).combine_chunks()
+        assert np.all(np.diff(col.offsets.to_numpy()) == 1), f"{entity}: a row without one tick"
+        ticks = col.flatten()
+        return {f.name: ticks.field(f.name).to_numpy().astype(np.float64) for f in ticks.type}
+
     def strips(self, entity: str) -> list[list[np.ndarray]]:
         """Per row, its line strips as (n, 2) arrays."""
         col = self.rows[entity].column("LineStrips2D:strips").combine_chunks()
@@ -299,53 +307,65 @@ def test_significant_zeroes_the_low_mantissa_bits():
 def test_channels_equal_the_frames_on_recording_time(thin, data, a):
     _, rrd = thin
     frame = data[0].actuators[a]
-    t = ns(frame["t_s"].to_numpy())
-    for entity in (P.position(a, "tracking"), P.velocity(a), P.duty(a)):
-        assert np.array_equal(rrd.times_ns(entity), t), entity
-        # the start is known, but wall_clock is on the per-window rows only
-        assert P.WALL_CLOCK not in rrd.rows[entity].column_names, entity
-    # the Kalman position and the reference share the ticks: two series of one entity
-    tracking = P.position(a, "tracking")
-    position, reference = rrd.scalars(tracking, "Measurements:values", series=2).T
-    assert np.array_equal(position, to_channel_bits(frame["position_deg"].to_numpy()))
-    assert np.array_equal(reference, to_channel_bits(frame["reference_deg"].to_numpy()))
-    band, none = rrd.scalars(tracking, "Measurements:variances", series=2).T
-    assert np.array_equal(band, to_band_bits((2 * frame["position_std_deg"].to_numpy()) ** 2))
-    assert not none.any()  # the reference has no band
-    assert np.array_equal(rrd.scalars(P.velocity(a), "Measurements:values"),
-                          to_channel_bits(frame["velocity_deg_s"].to_numpy()))
-    assert np.array_equal(rrd.scalars(P.velocity(a), "Measurements:variances"),
-                          to_band_bits((2 * frame["velocity_std_deg_s"].to_numpy()) ** 2))
-    assert np.array_equal(rrd.scalars(P.duty(a)), to_channel_bits(frame["duty"].to_numpy()))
-    assert rrd.static[tracking]["Measurements:names"] == ["Kalman ±2σ", "reference"]
-    assert P.position(a, "reference") not in rrd.entities() and P.position(a, "kalman") not in rrd.entities()
+    entity = P.channels(a)
+    assert np.array_equal(rrd.times_ns(entity), ns(frame["t_s"].to_numpy()))
+    # the start is known, but wall_clock is on the per-window rows only
+    assert P.WALL_CLOCK not in rrd.rows[entity].column_names
+    # every series of a tick in one row, a field each, and nothing else on the entity
+    assert [c for c in rrd.rows[entity].column_names if ":" in c] == [P.TICK]
+    ticks = rrd.ticks(entity)
+    assert list(ticks) == ["position_deg", "position_band_var", "reference_deg", "velocity_deg_s",
+                           "velocity_band_var", "duty"]
+    for column in ("position_deg", "reference_deg", "velocity_deg_s", "duty"):
+        assert np.array_equal(ticks[column], to_channel_bits(frame[column].to_numpy())), column
+    assert np.array_equal(ticks["position_band_var"], to_band_bits((2 * frame["position_std_deg"].to_numpy()) ** 2))
+    assert np.array_equal(ticks["velocity_band_var"], to_band_bits((2 * frame["velocity_std_deg_s"].to_numpy()) ** 2))
+    for gone in (P.position(a, "tracking"), f"/{a}/velocity/kalman", f"/{a}/duty"):
+        assert gone not in rrd.entities(), gone
+
+
+def test_a_position_without_its_sigma_has_no_band(tmp_path):
+    channels = make_channels(("inlet",))
+    frame = channels.actuators["inlet"].drop("position_std_deg")
+    path = tmp_path / "r.rrd"
+    log_recording(RrdFile(path), Channels({"inlet": frame}, channels.engine, channels.crank, channels.metadata,
+                                          channels.start_ns))
+    assert not Rrd(path).ticks(P.channels("inlet"))["position_band_var"].any()
+    drawn = view_series(path)["inlet position (deg)"]
+    assert [(name, band) for _, name, _, _, _, band in drawn] == [("Kalman", None), ("reference", None)]
 
 
 def test_rows_inside_runs_of_equal_rows_are_left_out_and_drawn_as_they_were(tmp_path):
     channels = make_channels(("inlet",))
     t = channels.engine["t_s"].to_numpy()
-    # an operating point held in stretches, a duty that saturates, a σ that settles: runs of
-    # equal rows, some across the pieces' ends
+    # an operating point held in stretches, an actuator held still (every series of its tick
+    # constant), a σ that settles: runs of equal rows, some across the pieces' ends
     engine = channels.engine.with_columns(engine_speed_rpm=np.where(t < 100.0, 1500.0, 2000.0),
                                           oil_temp_c=np.floor(t / 60.0) + 80.0)
     frame = channels.actuators["inlet"]
-    frame = frame.with_columns(duty=np.minimum(frame["duty"].to_numpy(), 0.5),
-                               velocity_std_deg_s=np.where(t < 30.0, frame["velocity_std_deg_s"].to_numpy(), 2.0))
-    changed = Channels({"inlet": frame}, engine, channels.crank, channels.metadata, channels.start_ns)
+    still = (t >= 40.0) & (t < 80.0)
+    held = frame.with_columns(*(pl.when(pl.Series(still)).then(pl.lit(float(frame[c][0]))).otherwise(pl.col(c)).alias(c)
+                                for c in ("position_deg", "position_std_deg", "reference_deg", "velocity_deg_s",
+                                          "velocity_std_deg_s", "duty")))
+    held = held.with_columns(velocity_std_deg_s=np.where(t < 30.0, held["velocity_std_deg_s"].to_numpy(), 2.0))
+    changed = Channels({"inlet": held}, engine, channels.crank, channels.metadata, channels.start_ns)
     path = tmp_path / "runs.rrd"
     log_recording(RrdFile(path), changed, piece_s=37.0)
     rrd = Rrd(path)
     every = ns(t).astype(float)
     for entity, column, fewer in ((P.engine("speed_rpm"), engine["engine_speed_rpm"], 0.01),
                                   (P.engine("oil_temp_c"), engine["oil_temp_c"], 0.01),
-                                  (P.engine("map_kpa"), engine["map_kpa"], 1.0),
-                                  (P.duty("inlet"), frame["duty"], 0.6)):
+                                  (P.engine("map_kpa"), engine["map_kpa"], 1.0)):
         sent, values = rrd.times_ns(entity).astype(float), rrd.scalars(entity)
         assert len(sent) <= fewer * len(t) and sent[0] == every[0] and sent[-1] == every[-1], entity
         # the line the viewer draws through the rows sent is every tick's value
         assert np.array_equal(np.interp(every, sent, values), to_channel_bits(column.to_numpy())), entity
-    # values and variances of a row together: the σ has settled, the velocity has not
-    assert np.array_equal(rrd.times_ns(P.velocity("inlet")), ns(t))
+    # the ticks: only the still stretch is left out (the σ settling alone is not a run, the
+    # velocity has not), and each field's line through the rows sent is every tick's value
+    sent, ticks = rrd.times_ns(P.channels("inlet")).astype(float), rrd.ticks(P.channels("inlet"))
+    assert len(sent) == len(t) - (still.sum() - 2) and sent[0] == every[0] and sent[-1] == every[-1]
+    for column in ("position_deg", "reference_deg", "velocity_deg_s", "duty"):
+        assert np.array_equal(np.interp(every, sent, ticks[column]), to_channel_bits(held[column].to_numpy())), column
 
 
 @pytest.mark.parametrize("cuts", [[], [1], [5, 6, 7], [3, 250, 251, 600], list(range(0, 1000, 37))])
@@ -400,7 +420,7 @@ def test_unknown_start_time_gives_no_wall_clock(tmp_path):
     path = tmp_path / "r.rrd"
     log_recording(RrdFile(path), make_channels(("exhaust",), start_ns=0))
     rrd = Rrd(path)
-    assert P.WALL_CLOCK not in rrd.rows[P.duty("exhaust")].column_names
+    assert P.WALL_CLOCK not in rrd.rows[P.channels("exhaust")].column_names
     assert not any(e.startswith("/inlet") for e in rrd.entities())
 
 
@@ -621,7 +641,7 @@ def test_blueprint_lays_out_every_part(thin):
     assert timeline == P.RECORDING_TIME
     for a in ("inlet", "exhaust"):
         assert {f"{a} · signals & window fit", f"{a} · model & drift", f"{a} · replays"} <= names
-        assert {("TimeSeries", f"/{a}/position"), ("TimeSeries", f"/{a}/velocity"), ("TimeSeries", f"/{a}/duty"),
+        assert {("TimeSeries", f"/{a}/position"), ("TimeSeries", f"/{a}/channels"),
                 ("TimeSeries", f"/{a}/params/u0"), ("TimeSeries", f"/{a}/fit"), ("TextLog", f"/{a}/log"),
                 ("2D", f"/{a}/model"), ("2D", f"/{a}"), ("2D", f"/{a}/replay"),
                 ("TimeSeries", f"/{a}/replay/metrics/overshoot_pct")} <= views
@@ -781,9 +801,10 @@ def test_several_recordings_in_one_process_stay_apart(tmp_path):
     log_recording(RrdFile(tmp_path / "b.rrd"), b)
     ra, rb = Rrd(tmp_path / "a.rrd"), Rrd(tmp_path / "b.rrd")
     assert ra.recordings[0].recording_id != rb.recordings[0].recording_id
-    assert P.duty("inlet") in ra.entities() and P.duty("exhaust") not in ra.entities()
-    assert P.duty("exhaust") in rb.entities() and not any("/params/" in e for e in rb.entities())
-    assert np.array_equal(rb.scalars(P.duty("exhaust")), to_channel_bits(b.actuators["exhaust"]["duty"].to_numpy()))
+    assert P.channels("inlet") in ra.entities() and P.channels("exhaust") not in ra.entities()
+    assert P.channels("exhaust") in rb.entities() and not any("/params/" in e for e in rb.entities())
+    assert np.array_equal(rb.ticks(P.channels("exhaust"))["duty"],
+                          to_channel_bits(b.actuators["exhaust"]["duty"].to_numpy()))
 
 
 def test_a_failure_while_writing_leaves_nothing_behind(data, tmp_path):
@@ -808,8 +829,9 @@ def test_bad_tables_are_refused_before_writing(data, tmp_path):
     assert not (tmp_path / "r.rrd").exists()
 
 
-def blueprint_views(path: Path) -> list[tuple[str, str, list[str]]]:
-    """The views of the file's blueprint: (class, origin, content queries with $origin filled in)."""
+def blueprint_views(path: Path) -> list[tuple[str, str, list[str], str]]:
+    """The views of the file's blueprint: (class, origin, content queries with $origin filled
+    in, name)."""
     reader = RrdReader(path)
     views: dict[str, dict] = {}
     for store in reader.blueprints():
@@ -819,15 +841,85 @@ def blueprint_views(path: Path) -> list[tuple[str, str, list[str]]]:
             if "ViewBlueprint:class_identifier" in batch.schema.names:
                 view["class"] = batch.column("ViewBlueprint:class_identifier").to_pylist()[-1][0]
                 view["origin"] = batch.column("ViewBlueprint:space_origin").to_pylist()[-1][0]
+                view["name"] = batch.column("ViewBlueprint:display_name").to_pylist()[-1][0]
             if "ViewContents:query" in batch.schema.names:
                 view["queries"] = batch.column("ViewContents:query").to_pylist()[-1] or []
     found = []
     for entity, view in views.items():
         if "class" in view:
-            queries = view.get("queries") or views.get(entity.rsplit("/", 1)[0] + "/ViewContents", {}).get("queries")
+            queries = views.get(entity + "/ViewContents", {}).get("queries")
             queries = [q.replace("$origin", view["origin"]) for q in (queries or ["$origin/**"])]
-            found.append((view["class"], view["origin"], queries))
+            found.append((view["class"], view["origin"], queries, view["name"]))
     return found
+
+
+def view_series(path: Path) -> dict[str, list[tuple]]:
+    """Per view (by name), the series its blueprint's visualizer overrides draw from an
+    actuator's ticks, as read back from the file: (visualizer, name, colour, unit, field of
+    its values, field of its band's variances or None). Only the active visualizers, in order."""
+    reader = RrdReader(path)
+    names, instructions, active = {}, {}, {}
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store):
+            batch = chunk.to_record_batch()
+            cols = {n: batch.column(n).to_pylist()[-1] for n in batch.schema.names if ":" in n}
+            parts = chunk.entity_path.strip("/").split("/")
+            if "ViewBlueprint:display_name" in cols:
+                names[parts[1]] = cols["ViewBlueprint:display_name"][0]
+            if "/ViewContents/overrides/" in chunk.entity_path and parts[-1] == "visualizers":
+                active[parts[1]] = [str(uuid.UUID(bytes=bytes(i))) for i in cols["ActiveVisualizers:instruction_ids"]]
+            elif "/ViewContents/overrides/" in chunk.entity_path:
+                instructions.setdefault((parts[1], parts[-1]), {}).update(cols)
+    out: dict[str, list[tuple]] = {}
+    for view, ids in active.items():
+        for i in ids:
+            got = instructions[(view, i)]
+            kind = got["VisualizerInstruction:visualizer_type"][0]
+            style = "Measurements" if kind == "MeasurementsSeries" else kind
+            fields = {}
+            for m in got["VisualizerInstruction:component_map"]:
+                assert m["source_kind"] == 1 and m["source_component"] == P.TICK, m  # a field of the ticks
+                assert m["selector"].startswith("."), m
+                fields[m["target"]] = m["selector"][1:]
+            values = fields.pop("Measurements:values", None) or fields.pop("Scalars:scalars")
+            band = fields.pop("Measurements:variances", None)
+            assert not fields, fields
+            [name], [color] = got[f"{style}:names"], rgb(got[f"{style}:colors"])
+            unit = got.get(f"{style}:units", [None])[0]
+            out.setdefault(names[view], []).append((kind, name, color, unit, values, band))
+    return out
+
+
+SIGNALS = {"position (deg)": [("MeasurementsSeries", "Kalman ±2σ", (80, 160, 255), "deg", "position_deg", "position_band_var"),
+                              ("MeasurementsSeries", "reference", (190, 190, 190), "deg", "reference_deg", None)],
+           "velocity (deg/s)": [("MeasurementsSeries", "Kalman ±2σ", (80, 160, 255), "deg/s", "velocity_deg_s",
+                                 "velocity_band_var")],
+           "duty (fraction)": [("SeriesLines", "duty", (120, 220, 120), None, "duty", None)]}
+"""Each signal view's series as the file drew them as entities of their own (names, colours
+and units as they were)."""
+
+
+def test_each_signal_view_draws_exactly_its_series_of_the_ticks(thin):
+    path, rrd = thin
+    drawn = view_series(path)
+    assert set(drawn) == {f"{a} {view}" for a in ("inlet", "exhaust") for view in SIGNALS}
+    for a in ("inlet", "exhaust"):
+        for view, series in SIGNALS.items():
+            assert drawn[f"{a} {view}"] == series, (a, view)
+        # no field of the ticks is left undrawn, none is drawn twice
+        fields = [f for view in SIGNALS for s in drawn[f"{a} {view}"] for f in s[4:] if f]
+        assert sorted(fields) == sorted(rrd.ticks(P.channels(a)))
+
+
+def test_each_signal_view_holds_its_entities_only(thin):
+    path, rrd = thin
+    shown = entities_with_data(rrd)
+    views = {name: queries for _, _, queries, name in blueprint_views(path)}
+    for a in ("inlet", "exhaust"):
+        for view, entities in (("position (deg)", {P.channels(a), P.position(a, "measured")}),
+                               ("velocity (deg/s)", {P.channels(a)}), ("duty (fraction)", {P.channels(a)})):
+            queries = views[f"{a} {view}"]
+            assert {e for e in shown if any(_matches(e, q) for q in queries)} == entities, (a, view)
 
 
 def entities_with_data(rrd: Rrd) -> set[str]:
@@ -874,10 +966,10 @@ def test_every_view_of_the_blueprint_shows_data(which, request):
     drawn = entities_with_data(rrd)
     views = blueprint_views(path)
     assert len(views) > 5
-    empty = [(cls, origin) for cls, origin, queries in views
+    empty = [(cls, origin) for cls, origin, queries, _ in views
              if not any(_matches(e, q) for e in drawn for q in queries)]
     assert not empty
-    origins = {origin for _, origin, _ in views}
+    origins = {origin for _, origin, _, _ in views}
     if which == "sparse":
         assert "/inlet/fit" not in origins and "/inlet/drift" not in origins and "/exhaust/position" not in origins
     else:
@@ -913,9 +1005,9 @@ def announced_port(process: subprocess.Popen, log: Path, pattern, timeout_s: flo
 
 
 def streamed_duty(received: Path, actuator: str) -> np.ndarray:
-    duty = [c for c in RrdReader(received).stream() if c.entity_path == P.duty(actuator) and not c.is_static]
-    return np.concatenate([c.to_record_batch().column("Scalars:scalars").flatten().to_numpy() for c in duty]
-                          or [np.empty(0)])
+    ticks = [c for c in RrdReader(received).stream() if c.entity_path == P.channels(actuator) and not c.is_static]
+    return np.concatenate([c.to_record_batch().column(P.TICK).flatten().field("duty").to_numpy().astype(np.float64)
+                           for c in ticks] or [np.empty(0)])
 
 
 def arrived(received: Path, actuator: str) -> int:

@@ -29,9 +29,20 @@ from collections.abc import Mapping
 import rerun as rr
 import rerun.blueprint as rrb
 
+from rerun.blueprint import Visualizer
+from rerun.blueprint.encodings import ComponentSourceKind, VisualizerComponentMapping
+
 from vctlog.viz import paths
 from vctlog.viz.canvas import view_bounds, view_name
-from vctlog.viz.layout import ENGINE_NAMES, METRIC_NAMES, PLOT_AXES, ActuatorLayout, Layout
+from vctlog.viz.layout import (
+    ENGINE_NAMES,
+    METRIC_NAMES,
+    PLOT_AXES,
+    TICK_SERIES,
+    TICK_VIEWS,
+    ActuatorLayout,
+    Layout,
+)
 
 FULL = rrb.TimeAxis(view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                                             end=rrb.TimeRangeBoundary.infinite()))
@@ -39,12 +50,13 @@ FULL = rrb.TimeAxis(view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.infinite
 minute around the cursor; axes linked across views would get that default back)."""
 
 
-def default_blueprint(layout: Layout, parameter_units: Mapping[str, str]) -> rrb.Blueprint:
+def default_blueprint(layout: Layout, parameter_units: Mapping[str, str], band_sigmas: float) -> rrb.Blueprint:
     """The layout above for what ``layout`` says the file holds; every view's name says its
-    units (``parameter_units``: each parameter's)."""
+    units (``parameter_units``: each parameter's), every band's name its half-width
+    (``band_sigmas``, in σ)."""
     tabs: list[rrb.Container] = []
     for a in layout.actuators:
-        tabs.extend(_actuator_tabs(a, parameter_units))
+        tabs.extend(_actuator_tabs(a, parameter_units, band_sigmas))
     if layout.engine:
         tabs.append(rrb.Vertical(
             *(rrb.TimeSeriesView(origin=paths.engine(paths.ENGINE_SERIES[c]),
@@ -70,12 +82,48 @@ def _plot(canvas: str, what: str, plot: str) -> rrb.Spatial2DView:
                              visual_bounds=view_bounds())
 
 
-def _actuator_tabs(a: ActuatorLayout, parameter_units: Mapping[str, str]) -> list[rrb.Container]:
+def _mapped(target: rr.ComponentDescriptor, field: str) -> VisualizerComponentMapping:
+    """``target`` of a visualizer read from the field ``field`` of the ticks' struct."""
+    return VisualizerComponentMapping(target=target.component, source_kind=ComponentSourceKind.SourceComponent,
+                                      source_component=paths.TICK, selector=f".{field}")
+
+
+def tick_visualizers(a: ActuatorLayout, view: str, band_sigmas: float) -> list[Visualizer]:
+    """The series of ``/<a>/channels`` that the time-series view ``view`` draws (those of
+    :data:`~vctlog.viz.layout.TICK_SERIES` for it), each from its field of the ticks, with its
+    name, colour, unit and band."""
+    out = []
+    for s in TICK_SERIES:
+        if s.view != view:
+            continue
+        if s.unit is None:
+            out.append(rr.SeriesLines(names=s.name, colors=[s.color]).visualizer(
+                mappings=[_mapped(rr.Scalars.descriptor_scalars(), s.column)]))
+            continue
+        # without a variance mapped (the entity has no Measurements:variances) no band is drawn
+        banded = a.banded(s)
+        mappings = [_mapped(rr.Measurements.descriptor_values(), s.column)]
+        if banded:
+            mappings.append(_mapped(rr.Measurements.descriptor_variances(), s.band))
+        name = f"{s.name} ±{band_sigmas:g}σ" if banded else s.name
+        out.append(rr.Measurements.from_fields(names=[name], colors=[s.color], units=[s.unit]).visualizer(
+            mappings=mappings))
+    return out
+
+
+def _actuator_tabs(a: ActuatorLayout, parameter_units: Mapping[str, str], band_sigmas: float) -> list[rrb.Container]:
     n = a.name
+    ticks = paths.channels(n)
+
+    def series(view: str, **kwargs: object) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(name=f"{n} {TICK_VIEWS[view]}", axis_x=FULL,
+                                  overrides={ticks: tick_visualizers(a, view, band_sigmas)}, **kwargs)
+
     signals = rrb.Vertical(
-        rrb.TimeSeriesView(origin=f"/{n}/position", name=f"{n} position (deg)", axis_x=FULL),
-        rrb.TimeSeriesView(origin=f"/{n}/velocity", name=f"{n} velocity (deg/s)", axis_x=FULL),
-        rrb.TimeSeriesView(origin=paths.duty(n), name=f"{n} duty (fraction)", axis_x=FULL),
+        # the crank-event readings are an entity of their own: they come at other times
+        series("position", origin=f"/{n}/position", contents=["$origin/**", ticks]),
+        series("velocity", origin=ticks),
+        series("duty", origin=ticks),
         row_shares=[2.0, 2.0, 1.0],
     )
     if not a.windows:

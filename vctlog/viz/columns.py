@@ -22,7 +22,7 @@ import pyarrow as pa
 import rerun as rr
 
 from vctlog.viz.inputs import significant
-from vctlog.viz.paths import RECORDING_TIME, WALL_CLOCK, WINDOW
+from vctlog.viz.paths import RECORDING_TIME, TICK_ARCHETYPE, TICK_FIELD, WALL_CLOCK, WINDOW
 
 CHANNEL_BITS = 16
 """Significant bits the channels keep: a relative error of at most 2⁻¹⁶ (1.5·10⁻⁵), 0.0005° at 60°,
@@ -146,44 +146,58 @@ def _send_scalars(stream: rr.RecordingStream, path: str, times: Times, keep: np.
                             columns=rr.Scalars.columns(scalars=values))
 
 
+def band_variances(sigma: np.ndarray, band_sigmas: float, bits: int | None = None) -> np.ndarray:
+    """The variances that draw bands of ±``band_sigmas``·σ: Rerun draws ±√variance, so
+    ``(band_sigmas·σ)²``; a non-finite σ gives 0 (no band there). ``bits``: as many significant
+    bits, up to :data:`BAND_BITS` (None: as they are)."""
+    half = band_sigmas * np.asarray(sigma, dtype=np.float64)
+    variances = np.where(np.isfinite(half), half * half, 0.0)
+    return variances if bits is None else significant(variances, min(bits, BAND_BITS))
+
+
 def send_measurements(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray,
-                      sigma: np.ndarray | None, band_sigmas: float, bits: int | None = None,
-                      runs: Runs | None = None) -> None:
-    """Values with a band of ±``band_sigmas``·σ: one series (``values`` of one value a row) or
-    several on the same rows (a column each), ``sigma`` shaped alike. Rerun draws ±√variance,
-    so the variance logged is ``(band_sigmas·σ)²``; a non-finite σ logs 0 (no band there),
-    ``sigma`` None no variance at all. Rows with a non-finite value (in any series) are left
-    out; ``bits`` applies to values, as many up to :data:`BAND_BITS` to variances; ``runs`` as in
-    :func:`send_scalars`."""
-    values = np.asarray(values, dtype=np.float64) if bits is None else significant(values, bits)
-    keep = np.isfinite(values).reshape(len(values), -1).all(axis=1)
-    variances = None
+                      sigma: np.ndarray | None, band_sigmas: float) -> None:
+    """Values with a band of ±``band_sigmas``·σ (:func:`band_variances`; ``sigma`` None: no
+    variance at all), one a row; rows with a non-finite value are left out."""
+    values = np.asarray(values, dtype=np.float64)
+    keep = np.isfinite(values)
+    columns = {"values": values[keep]}
     if sigma is not None:
-        half = band_sigmas * np.asarray(sigma, dtype=np.float64)[keep]
-        variances = np.where(np.isfinite(half), half * half, 0.0)
-        variances = variances if bits is None else significant(variances, min(bits, BAND_BITS))
-    t_s, values = np.asarray(times.t_s)[keep], values[keep]
-    if runs is not None:
-        t_s, values, variances = runs.rows(t_s, values, variances)
-        times, keep = Times(t_s, times.start_ns), None
-    _send_measurements(stream, path, times, keep, values, variances)
+        columns["variances"] = band_variances(np.asarray(sigma)[keep], band_sigmas)
+    if keep.any():
+        stream.send_columns(path, indexes=times.indexes(None if keep.all() else keep),
+                            columns=rr.Measurements.columns(**columns))
 
 
-def end_measurements(stream: rr.RecordingStream, path: str, runs: Runs) -> None:
-    """The last row of a series that :func:`send_measurements` sent with ``runs``."""
-    t_s, values, variances = runs.end()
-    _send_measurements(stream, path, Times(t_s, 0), None, values, variances)
+def send_ticks(stream: rr.RecordingStream, path: str, times: Times, fields: dict[str, np.ndarray],
+               runs: Runs) -> None:
+    """Several series on the same ticks as one entity's rows, sent piece by piece: a row per
+    tick holding one struct (:data:`~vctlog.viz.paths.TICK`) of a float32 field per series
+    (``fields``: field → values, already rounded to at most 24 significant bits, which float32
+    holds exactly). A row, a time, a row id and a list offset per tick rather than per series
+    and tick: those were most of the file. Rows with a non-finite value in any field are left
+    out, and rows inside runs of equal rows (:class:`Runs`; ``times`` on ``recording_time``
+    only)."""
+    values = np.column_stack([np.asarray(v, dtype=np.float64) for v in fields.values()])
+    keep = np.isfinite(values).all(axis=1)
+    t_s, values, _ = runs.rows(np.asarray(times.t_s)[keep], values[keep], None)
+    _send_ticks(stream, path, t_s, values, list(fields))
 
 
-def _send_measurements(stream: rr.RecordingStream, path: str, times: Times, keep: np.ndarray | None,
-                       values: np.ndarray, variances: np.ndarray | None) -> None:
-    if not len(values):
+def end_ticks(stream: rr.RecordingStream, path: str, runs: Runs, names: list[str]) -> None:
+    """The last row of the ticks that :func:`send_ticks` sent with ``runs`` (``names``: their fields)."""
+    t_s, values, _ = runs.end()
+    _send_ticks(stream, path, t_s, values, names)
+
+
+def _send_ticks(stream: rr.RecordingStream, path: str, t_s: np.ndarray, values: np.ndarray,
+                names: list[str]) -> None:
+    if not len(t_s):
         return
-    kwargs = {} if variances is None else {"variances": variances.ravel()}
-    columns = rr.Measurements.columns(values=values.ravel(), **kwargs)
-    if values.ndim == 2:
-        columns = columns.partition(np.full(len(values), values.shape[1]))
-    stream.send_columns(path, indexes=times.indexes(None if keep is None or keep.all() else keep), columns=columns)
+    values = values.reshape(len(t_s), len(names)).astype(np.float32)
+    ticks = pa.StructArray.from_arrays([pa.array(values[:, k]) for k in range(len(names))], names=names)
+    stream.send_columns(path, indexes=Times(t_s, 0).indexes(),
+                        columns=rr.DynamicArchetype.columns(archetype=TICK_ARCHETYPE, components={TICK_FIELD: ticks}))
 
 
 @dataclass(frozen=True)

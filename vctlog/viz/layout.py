@@ -32,6 +32,42 @@ ENGINE_NAMES = {"engine_speed_rpm": ("engine speed", "rpm", (230, 230, 90)),
                 "oil_temp_c": ("oil temperature", "°C", (255, 140, 90))}
 """``/engine`` frame column → its name, unit and colour."""
 
+KALMAN = (80, 160, 255)
+REFERENCE = (190, 190, 190)
+DUTY = (120, 220, 120)
+
+
+@dataclass(frozen=True)
+class TickSeries:
+    """One series of an actuator's ticks (``/<a>/channels``), drawn in the time-series view
+    ``view`` (``position``, ``velocity`` or ``duty``) as ``name`` in ``color``, in ``unit``
+    (None: a plain line without a unit, as the duty's has always been).
+
+    ``column`` is the channels frame's column and the tick's field; ``sigma`` the frame's σ of
+    the series and ``band`` the tick's field with its band's variance (None: no band).
+    """
+
+    column: str
+    sigma: str | None
+    band: str | None
+    name: str
+    unit: str | None
+    color: tuple[int, int, int]
+    view: str
+
+
+TICK_SERIES = (
+    TickSeries("position_deg", "position_std_deg", "position_band_var", "Kalman", "deg", KALMAN, "position"),
+    TickSeries("reference_deg", None, None, "reference", "deg", REFERENCE, "position"),
+    TickSeries("velocity_deg_s", "velocity_std_deg_s", "velocity_band_var", "Kalman", "deg/s", KALMAN, "velocity"),
+    TickSeries("duty", None, None, "duty", None, DUTY, "duty"),
+)
+"""The series of an actuator's ticks, in the order of the tick's fields (each band's variance
+after its series)."""
+
+TICK_VIEWS = {"position": "position (deg)", "velocity": "velocity (deg/s)", "duty": "duty (fraction)"}
+"""Each time-series view of an actuator's ticks → its name after the actuator's, with its unit."""
+
 PLOT_AXES = {"velocity": ("time in window (s)", "velocity (deg/s)"),
              "position": ("time in window (s)", "position (deg)"),
              "residual": ("time in window (s)", "Kalman − model velocity (deg/s)"),
@@ -74,6 +110,11 @@ class ActuatorLayout:
     metrics: tuple[str, ...]
     fit: bool = False
     drift: bool = False
+
+    def banded(self, series: TickSeries) -> bool:
+        """Whether ``series`` is drawn with its band: it has one, and its σ is in the channels
+        (the position's is optional)."""
+        return series.band is not None and (series.sigma != "position_std_deg" or self.position_band)
 
 
 @dataclass(frozen=True)

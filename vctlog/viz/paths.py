@@ -12,10 +12,11 @@ Entity tree (``<a>`` is ``inlet`` or ``exhaust``). Time series, on ``recording_t
 ``wall_clock``::
 
     /<a>/position/measured          crank-event readings (``ivo_deg``/``evo_deg``, nulls left out)
-    /<a>/position/tracking          two series: the Kalman position (band ±2σ when
-                                    ``position_std_deg`` is known) and the timing reference
-    /<a>/velocity/kalman            Kalman velocity, band ±2σ
-    /<a>/duty                       PWM duty (fraction)
+    /<a>/channels                   one row per tick: a struct (component :data:`TICK`) with the
+                                    Kalman position, the reference, the Kalman velocity, the duty
+                                    and the variances of the two bands (fields:
+                                    :data:`~vctlog.viz.layout.TICK_SERIES`); each view draws its
+                                    fields through the blueprint's component mappings
     /engine/speed_rpm, map_kpa, oil_temp_c
 
 One row per window, at its end ``t_end_s`` and at its index on ``window``::
@@ -77,17 +78,20 @@ def actuator(a: str) -> str:
     return f"/{a}"
 
 
+TICK_ARCHETYPE = "vctlog.Ticks"
+TICK_FIELD = "tick"
+TICK = f"{TICK_ARCHETYPE}:{TICK_FIELD}"
+"""The component of ``/<a>/channels``: one struct per tick, a field per series."""
+
+
 def position(a: str, series: str) -> str:
-    """``series``: ``measured`` or ``tracking`` (the Kalman position and the reference)."""
+    """``series``: ``measured`` (the crank-event readings)."""
     return f"/{a}/position/{series}"
 
 
-def velocity(a: str) -> str:
-    return f"/{a}/velocity/kalman"
-
-
-def duty(a: str) -> str:
-    return f"/{a}/duty"
+def channels(a: str) -> str:
+    """The actuator's series on its ticks, one row per tick."""
+    return f"/{a}/channels"
 
 
 def param(a: str, name: str) -> str:

@@ -71,17 +71,22 @@ from vctlog.viz.columns import (
     Runs,
     Times,
     WindowRows,
-    end_measurements,
+    band_variances,
     end_scalars,
+    end_ticks,
     line_strips,
     send_measurements,
     send_scalars,
+    send_ticks,
 )
-from vctlog.viz.inputs import checked_fits, checked_replay, checked_traces, streamed_traces, trace_keys
+from vctlog.viz.inputs import checked_fits, checked_replay, checked_traces, significant, streamed_traces, trace_keys
 from vctlog.viz.layout import (
     CLOSED_LOOP,
     ENGINE_NAMES,
+    KALMAN,
+    REFERENCE,
     STEP_METRICS,
+    TICK_SERIES,
     ActuatorLayout,
     ChannelFacts,
     Layout,
@@ -99,10 +104,7 @@ APPLICATION_ID = "vctlog"
 DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
 LIVE_FLUSH_TIMEOUT_S = 60.0
 
-KALMAN = (80, 160, 255)
 MEASURED = (255, 200, 40)
-REFERENCE = (190, 190, 190)
-DUTY = (120, 220, 120)
 TRAIN = (255, 140, 0)
 VALID = (230, 60, 210)
 CLOSED = (60, 220, 200)
@@ -280,7 +282,8 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
         _log_traces(stream, out, style, layout, plots, rec)
     # sent last: a viewer watching live lays the data out as it comes until then
     layout = rec.layout(facts)
-    stream.send_blueprint(default_blueprint(layout, UNITS), make_active=True, make_default=True)
+    stream.send_blueprint(default_blueprint(layout, UNITS, rec.settings.band_sigmas), make_active=True,
+                          make_default=True)
     return layout
 
 
@@ -289,24 +292,26 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
 @dataclass(frozen=True)
 class _ChannelRuns:
     """The :class:`~vctlog.viz.columns.Runs` of every line of the channels (not of the crank
-    events: their points are each drawn), by entity, and whether each is of measurements."""
+    events: their points are each drawn), by entity, and the fields of its ticks (None: scalars)."""
 
-    lines: dict[str, tuple[Runs, bool]] = field(default_factory=dict)
+    lines: dict[str, tuple[Runs, list[str] | None]] = field(default_factory=dict)
 
-    def __call__(self, path: str, measurements: bool) -> Runs:
-        return self.lines.setdefault(path, (Runs(), measurements))[0]
+    def __call__(self, path: str, fields: list[str] | None = None) -> Runs:
+        return self.lines.setdefault(path, (Runs(), fields))[0]
 
     def end(self, stream: rr.RecordingStream) -> None:
         """Send every line's last row: the channels have ended."""
-        for path, (runs, measurements) in self.lines.items():
-            (end_measurements if measurements else end_scalars)(stream, path, runs)
+        for path, (runs, fields) in self.lines.items():
+            if fields is None:
+                end_scalars(stream, path, runs)
+            else:
+                end_ticks(stream, path, runs, fields)
 
 
 def _log_channels(stream: rr.RecordingStream, style: _Styles, runs: _ChannelRuns, a: str, piece: Channels,
                   settings: LogSettings) -> None:
     """One piece of an actuator's channels."""
     frame = piece.actuators[a]
-    band = f" ±{settings.band_sigmas:g}σ"
     # recording_time only: a second timeline would double the index bytes, a third of the file;
     # wall_clock is on the per-window rows, where it tells when a window was recorded
     ticks = Times(frame["t_s"].to_numpy(), 0)
@@ -321,25 +326,17 @@ def _log_channels(stream: rr.RecordingStream, style: _Styles, runs: _ChannelRuns
     if not frame.height:
         return
 
-    # the Kalman position and the reference as two series of one entity: they share the ticks,
-    # whose time, row id and list offset are most of a row's bytes (a tenth of the file)
-    position_band = "position_std_deg" in frame.columns
-    path = paths.position(a, "tracking")
-    style(path, rr.Measurements.from_fields(names=["Kalman" + (band if position_band else ""), "reference"],
-                                            colors=[KALMAN, REFERENCE], units=["deg", "deg"]))
-    tracking = np.column_stack((frame["position_deg"].to_numpy(), frame["reference_deg"].to_numpy()))
-    sigma = (np.column_stack((frame["position_std_deg"].to_numpy(), np.full(frame.height, np.nan)))
-             if position_band else None)
-    send_measurements(stream, path, ticks, tracking, sigma, settings.band_sigmas, CHANNEL_BITS, runs(path, True))
-
-    path = paths.velocity(a)
-    style(path, rr.Measurements.from_fields(names=["Kalman" + band], colors=[KALMAN], units=["deg/s"]))
-    send_measurements(stream, path, ticks, frame["velocity_deg_s"].to_numpy(),
-                      frame["velocity_std_deg_s"].to_numpy(), settings.band_sigmas, CHANNEL_BITS, runs(path, True))
-
-    path = paths.duty(a)
-    style(path, rr.SeriesLines(names="duty", colors=[DUTY]))
-    send_scalars(stream, path, ticks, frame["duty"].to_numpy(), CHANNEL_BITS, runs(path, False))
+    # every series of the tick in one row: a row's time, row id and list offset took more bytes
+    # than its values. Their names, colours and units are in the blueprint, which maps each
+    # view to its fields; a σ not in the channels (the position's is optional) is a band of 0
+    fields = {}
+    for series in TICK_SERIES:
+        fields[series.column] = significant(frame[series.column].to_numpy(), CHANNEL_BITS)
+        if series.band is not None:
+            sigma = frame[series.sigma].to_numpy() if series.sigma in frame.columns else np.zeros(frame.height)
+            fields[series.band] = band_variances(sigma, settings.band_sigmas, CHANNEL_BITS)
+    path = paths.channels(a)
+    send_ticks(stream, path, ticks, fields, runs(path, list(fields)))
 
 
 def _log_engine(stream: rr.RecordingStream, style: _Styles, runs: _ChannelRuns, engine: pl.DataFrame) -> None:
@@ -353,7 +350,7 @@ def _log_engine(stream: rr.RecordingStream, style: _Styles, runs: _ChannelRuns, 
         label, unit, color = ENGINE_NAMES[column]
         path = paths.engine(paths.ENGINE_SERIES[column])
         style(path, rr.SeriesLines(names=f"{label} ({unit})", colors=[color]))
-        send_scalars(stream, path, ticks, _column(engine, column), CHANNEL_BITS, runs(path, False))
+        send_scalars(stream, path, ticks, _column(engine, column), CHANNEL_BITS, runs(path))
 
 
 # -- per-window table values ----------------------------------------------------------------
