@@ -135,13 +135,13 @@ def previous_channels(stream: rr.RecordingStream, style: object, runs: object, a
                      crank["v"].to_numpy())
     for path, name, column, std, unit in (
         (paths.position(a, "kalman"), "Kalman", "position_deg", "position_std_deg", "deg"),
-        (paths.velocity(a), "Kalman", "velocity_deg_s", "velocity_std_deg_s", "deg/s"),
+        (f"/{a}/velocity/kalman", "Kalman", "velocity_deg_s", "velocity_std_deg_s", "deg/s"),
     ):
         stream.log(path, rr.Measurements.from_fields(names=[name + band], colors=[r.KALMAN], units=[unit]),
                    static=True)
         send_measurements(stream, path, ticks, frame[column].to_numpy(), frame[std].to_numpy(), settings.band_sigmas)
     for path, name, column in ((paths.position(a, "reference"), "reference", "reference_deg"),
-                               (paths.duty(a), "duty", "duty")):
+                               (f"/{a}/duty", "duty", "duty")):
         stream.log(path, rr.SeriesLines(names=name), static=True)
         send_scalars(stream, path, ticks, frame[column].to_numpy())
 

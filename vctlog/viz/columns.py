@@ -10,6 +10,10 @@ nothing to remove in the noisy low bytes of a measured value. The hour-long seri
 therefore sent rounded to :data:`CHANNEL_BITS` significant bits
 (:func:`~vctlog.viz.inputs.significant`): the bytes below are zero, and LZ4 halves the
 values' share of the file.
+
+Every row also costs a time, a 16-byte row id and a list offset per component, which LZ4 does
+not shrink much: an actuator's series, which share its ticks, are therefore one row per tick
+(:func:`send_ticks`), not a row per series and tick.
 """
 
 from __future__ import annotations
