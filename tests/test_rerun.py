@@ -211,6 +211,8 @@ class Rrd:
         col = self.rows[entity].column(P.TICK).combine_chunks()
         assert np.all(np.diff(col.offsets.to_numpy()) == 1), f"{entity}: a row without one tick"
         ticks = col.flatten()
+        # the viewer draws a null field at 0: there must be none
+        assert ticks.null_count == 0 and all(ticks.field(f.name).null_count == 0 for f in ticks.type), entity
         return {f.name: ticks.field(f.name).to_numpy().astype(np.float64) for f in ticks.type}
 
     def strips(self, entity: str) -> list[list[np.ndarray]]:
@@ -322,6 +324,20 @@ def test_channels_equal_the_frames_on_recording_time(thin, data, a):
     assert np.array_equal(ticks["velocity_band_var"], to_band_bits((2 * frame["velocity_std_deg_s"].to_numpy()) ** 2))
     for gone in (P.position(a, "tracking"), f"/{a}/velocity/kalman", f"/{a}/duty"):
         assert gone not in rrd.entities(), gone
+
+
+def test_a_tick_with_a_non_finite_series_is_left_out_whole(tmp_path):
+    channels = make_channels(("inlet",))
+    frame = channels.actuators["inlet"]
+    bad = np.zeros(frame.height, dtype=bool)
+    bad[[10, 11, 500]] = True
+    frame = frame.with_columns(velocity_deg_s=np.where(bad, np.nan, frame["velocity_deg_s"].to_numpy()))
+    path = tmp_path / "r.rrd"
+    log_recording(RrdFile(path), Channels({"inlet": frame}, channels.engine, channels.crank, channels.metadata,
+                                          channels.start_ns))
+    rrd = Rrd(path)
+    assert np.array_equal(rrd.times_ns(P.channels("inlet")), ns(frame["t_s"].to_numpy()[~bad]))
+    assert np.array_equal(rrd.ticks(P.channels("inlet"))["duty"], to_channel_bits(frame["duty"].to_numpy()[~bad]))
 
 
 def test_a_position_without_its_sigma_has_no_band(tmp_path):

@@ -180,8 +180,8 @@ def send_ticks(stream: rr.RecordingStream, path: str, times: Times, fields: dict
     (``fields``: field → values, already rounded to at most 24 significant bits, which float32
     holds exactly). A row, a time, a row id and a list offset per tick rather than per series
     and tick: those were most of the file. Rows with a non-finite value in any field are left
-    out, and rows inside runs of equal rows (:class:`Runs`; ``times`` on ``recording_time``
-    only)."""
+    out (the line joins their neighbours; a null field would be drawn at 0), and rows inside
+    runs of equal rows (:class:`Runs`; ``times`` on ``recording_time`` only)."""
     values = np.column_stack([np.asarray(v, dtype=np.float64) for v in fields.values()])
     keep = np.isfinite(values).all(axis=1)
     t_s, values, _ = runs.rows(np.asarray(times.t_s)[keep], values[keep], None)
