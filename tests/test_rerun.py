@@ -887,9 +887,9 @@ def view_series(path: Path) -> dict[str, list[tuple]]:
             elif "/ViewContents/overrides/" in chunk.entity_path:
                 instructions.setdefault((parts[1], parts[-1]), {}).update(cols)
     out: dict[str, list[tuple]] = {}
-    for view, ids in active.items():
+    for view_id, ids in active.items():
         for i in ids:
-            got = instructions[(view, i)]
+            got = instructions[(view_id, i)]
             kind = got["VisualizerInstruction:visualizer_type"][0]
             style = "Measurements" if kind == "MeasurementsSeries" else kind
             fields = {}
@@ -902,11 +902,12 @@ def view_series(path: Path) -> dict[str, list[tuple]]:
             assert not fields, fields
             [name], [color] = got[f"{style}:names"], rgb(got[f"{style}:colors"])
             unit = got.get(f"{style}:units", [None])[0]
-            out.setdefault(names[view], []).append((kind, name, color, unit, values, band))
+            out.setdefault(names[view_id], []).append((kind, name, color, unit, values, band))
     return out
 
 
-SIGNALS = {"position (deg)": [("MeasurementsSeries", "Kalman ±2σ", (80, 160, 255), "deg", "position_deg", "position_band_var"),
+SIGNALS = {"position (deg)": [("MeasurementsSeries", "Kalman ±2σ", (80, 160, 255), "deg", "position_deg",
+                               "position_band_var"),
                               ("MeasurementsSeries", "reference", (190, 190, 190), "deg", "reference_deg", None)],
            "velocity (deg/s)": [("MeasurementsSeries", "Kalman ±2σ", (80, 160, 255), "deg/s", "velocity_deg_s",
                                  "velocity_band_var")],
@@ -918,12 +919,12 @@ and units as they were)."""
 def test_each_signal_view_draws_exactly_its_series_of_the_ticks(thin):
     path, rrd = thin
     drawn = view_series(path)
-    assert set(drawn) == {f"{a} {view}" for a in ("inlet", "exhaust") for view in SIGNALS}
+    assert set(drawn) == {f"{a} {panel}" for a in ("inlet", "exhaust") for panel in SIGNALS}
     for a in ("inlet", "exhaust"):
-        for view, series in SIGNALS.items():
-            assert drawn[f"{a} {view}"] == series, (a, view)
+        for panel, series in SIGNALS.items():
+            assert drawn[f"{a} {panel}"] == series, (a, panel)
         # no field of the ticks is left undrawn, none is drawn twice
-        fields = [f for view in SIGNALS for s in drawn[f"{a} {view}"] for f in s[4:] if f]
+        fields = [f for panel in SIGNALS for s in drawn[f"{a} {panel}"] for f in s[4:] if f]
         assert sorted(fields) == sorted(rrd.ticks(P.channels(a)))
 
 
@@ -932,10 +933,10 @@ def test_each_signal_view_holds_its_entities_only(thin):
     shown = entities_with_data(rrd)
     views = {name: queries for _, _, queries, name in blueprint_views(path)}
     for a in ("inlet", "exhaust"):
-        for view, entities in (("position (deg)", {P.channels(a), P.position(a, "measured")}),
-                               ("velocity (deg/s)", {P.channels(a)}), ("duty (fraction)", {P.channels(a)})):
-            queries = views[f"{a} {view}"]
-            assert {e for e in shown if any(_matches(e, q) for q in queries)} == entities, (a, view)
+        for panel, entities in (("position (deg)", {P.channels(a), P.position(a, "measured")}),
+                                ("velocity (deg/s)", {P.channels(a)}), ("duty (fraction)", {P.channels(a)})):
+            queries = views[f"{a} {panel}"]
+            assert {e for e in shown if any(_matches(e, q) for q in queries)} == entities, (a, panel)
 
 
 def entities_with_data(rrd: Rrd) -> set[str]:

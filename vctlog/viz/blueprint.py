@@ -28,8 +28,6 @@ from collections.abc import Mapping
 
 import rerun as rr
 import rerun.blueprint as rrb
-
-from rerun.blueprint import Visualizer
 from rerun.blueprint.encodings import ComponentSourceKind, VisualizerComponentMapping
 
 from vctlog.viz import paths
@@ -88,7 +86,7 @@ def _mapped(target: rr.ComponentDescriptor, field: str) -> VisualizerComponentMa
                                       source_component=paths.TICK, selector=f".{field}")
 
 
-def tick_visualizers(a: ActuatorLayout, view: str, band_sigmas: float) -> list[Visualizer]:
+def _tick_visualizers(a: ActuatorLayout, view: str, band_sigmas: float) -> list[rrb.Visualizer]:
     """The series of ``/<a>/channels`` that the time-series view ``view`` draws (those of
     :data:`~vctlog.viz.layout.TICK_SERIES` for it), each from its field of the ticks, with its
     name, colour, unit and band."""
@@ -117,7 +115,7 @@ def _actuator_tabs(a: ActuatorLayout, parameter_units: Mapping[str, str], band_s
 
     def series(view: str, **kwargs: object) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(name=f"{n} {TICK_VIEWS[view]}", axis_x=FULL,
-                                  overrides={ticks: tick_visualizers(a, view, band_sigmas)}, **kwargs)
+                                  overrides={ticks: _tick_visualizers(a, view, band_sigmas)}, **kwargs)
 
     signals = rrb.Vertical(
         # the crank-event readings are an entity of their own: they come at other times
