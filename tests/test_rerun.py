@@ -25,6 +25,7 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 import pytest
+import rerun as rr
 from rerun.chunk import RrdReader
 
 from vctlog.channels import PIECE_S, Channels, open_channels, write_channels
@@ -1038,10 +1039,20 @@ def arrived(received: Path, actuator: str) -> int:
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
-def test_streaming_to_a_running_viewer(tmp_path):
+def test_streaming_to_a_running_viewer(tmp_path, monkeypatch):
     received, log = tmp_path / "received.rrd", tmp_path / "server.log"
     channels = make_channels(("inlet",))
     sent = to_channel_bits(channels.actuators["inlet"]["duty"].to_numpy())
+    # what the stream is given, in order: a live viewer plots the ticks only once it has a layout
+    calls = []
+    for method in ("send_blueprint", "send_columns"):
+        original = getattr(rr.RecordingStream, method)
+
+        def recorded(self, *args, _original=original, _method=method, **kwargs):
+            calls.append((_method, args[0] if args and isinstance(args[0], str) else None))
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(rr.RecordingStream, method, recorded)
     with log.open("w") as out:
         server = subprocess.Popen([str(rerun_executable()), "--serve-grpc", "--bind", "127.0.0.1", "--port", "0",
                                    "--save", str(received)], stdout=out, stderr=subprocess.STDOUT)
@@ -1056,8 +1067,12 @@ def test_streaming_to_a_running_viewer(tmp_path):
     finally:
         view_module._stop(server)
     reader = RrdReader(received)
-    assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+    # each layout sent is a blueprint of its own: the first piece's, and the final one once the
+    # server has written it
+    assert len(reader.recordings()) == 1 and len(reader.blueprints()) in (1, 2)
     assert np.array_equal(streamed_duty(received, "inlet"), sent)
+    first_ticks = calls.index(("send_columns", P.channels("inlet")))
+    assert calls[:first_ticks].count(("send_blueprint", None)) == 1 and calls[-1] == ("send_blueprint", None)
 
 
 # -- the viewer -------------------------------------------------------------------------------

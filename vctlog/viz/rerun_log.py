@@ -10,7 +10,8 @@ from several threads. Names of timelines and entities: :mod:`vctlog.viz.paths`.
 The channels are gone through once, in pieces (:meth:`vctlog.channels.Channels.pieces`, the
 same for a file opened with :func:`vctlog.channels.open_channels`), and the replay traces in
 batches: each piece's series are sent as they come, each window's plots as soon as the channels
-have passed its end, and the blueprint last (it depends on what the channels hold). What is
+have passed its end, and the blueprint last (it depends on what the channels hold; a live
+viewer also gets one of what the first piece shows before its data). What is
 held at a time is a piece and a window's ticks, whatever the recording's length, and the file's
 content does not depend on the source or the pieces' length.
 
@@ -192,7 +193,7 @@ def log_recording(
         with atomic_path(sink.path) as tmp:
             stream.save(tmp)
             try:
-                layout = _log(stream, title, recording)
+                layout = _log(stream, title, recording, live=False)
                 stream.flush()
             finally:
                 # closes the file and writes its footer: only then may it be renamed into place
@@ -200,7 +201,7 @@ def log_recording(
     else:
         stream.connect_grpc(sink.url)
         try:
-            layout = _log(stream, title, recording)
+            layout = _log(stream, title, recording, live=True)
             stream.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S)
         except RuntimeError as e:  # what the SDK raises when the data cannot be delivered
             raise ConnectionError(f"the viewer at {sink.url} did not take the data: {e}") from e
@@ -239,14 +240,14 @@ class _Styles:
             self.logged.add(path)
 
 
-def _log(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
+def _log(stream: rr.RecordingStream, title: str, rec: _Recording, live: bool) -> Layout:
     # strict (in this thread only): a call the SDK cannot log raises instead of warning, so a
     # file is complete or not written at all
     with catch_and_log_exceptions("vctlog.viz.log_recording", strict=True):
-        return _log_all(stream, title, rec)
+        return _log_all(stream, title, rec, live)
 
 
-def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
+def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording, live: bool) -> Layout:
     channels = rec.channels
     stream.send_recording_name(title)
     if channels.start_ns:
@@ -261,8 +262,12 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
     plots = {a.name: _WindowPlots(out, style, a, sorted_windows(rec.fits, a.name), channels.start_ns,
                                   rec.settings)
              for a in layout.actuators if rec.fits is not None and a.windows}
-    for piece in channels.pieces(rec.piece_s):
+    for n, piece in enumerate(channels.pieces(rec.piece_s)):
         facts = facts.seen(piece)
+        if live and n == 0:
+            # a viewer plots the ticks' fields only as the layout says: a live one gets the layout
+            # of what the first piece shows before its data, and the final one at the end
+            _send_layout(stream, rec, facts, final=False)
         for a in layout.actuators:
             _log_channels(stream, style, runs, a.name, piece, rec.settings)
             if a.name in plots:
@@ -280,10 +285,16 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording) -> Layout:
             _log_metrics(stream, a, rec.replay.filter(pl.col("actuator") == a.name), plot.index, plot.rows)
     if rec.traces is not None:
         _log_traces(stream, out, style, layout, plots, rec)
-    # sent last: a viewer watching live lays the data out as it comes until then
+    # sent last: it depends on what the channels held
+    return _send_layout(stream, rec, facts, final=True)
+
+
+def _send_layout(stream: rr.RecordingStream, rec: _Recording, facts: ChannelFacts, final: bool) -> Layout:
+    """The blueprint of what ``facts`` show, made active (and the default, the one a reset of the
+    layout goes back to, if ``final``); its layout."""
     layout = rec.layout(facts)
     stream.send_blueprint(default_blueprint(layout, UNITS, rec.settings.band_sigmas), make_active=True,
-                          make_default=True)
+                          make_default=final)
     return layout
 
 
