@@ -68,7 +68,7 @@ def test_every_public_name_resolves_and_is_documented():
 _CLASS_MODULES = ("vctlog.model", "vctlog.errors", "vctlog.channels", "vctlog.recording.types",
                   "vctlog.recording.validate", "vctlog.recording.channel_map", "vctlog.estimate.cam",
                   "vctlog.identify.settings", "vctlog.identify.drift", "vctlog.control.tuning",
-                  "vctlog.control.replay")
+                  "vctlog.control.settings", "vctlog.control.replay")
 
 
 def test_doctests_of_the_exported_classes_run():

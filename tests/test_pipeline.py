@@ -171,6 +171,23 @@ def test_shipped_pipeline_is_found_and_parses():
     assert spec.section("drift").reference == ()
 
 
+CLIENT_UNLOADED = {"rerun", "pandas", "pyarrow", "mcap", "asammdf", "scipy.optimize", "scipy.signal",
+                   "scipy.stats", "scipy.special", "scipy.sparse", "vctlog.channels", "vctlog.ingest",
+                   "vctlog.estimate.noise", "vctlog.identify.estimator", "vctlog.control.replay",
+                   "vctlog.sim.scenario", "vctlog.viz.rerun_log"}
+"""What the pipeline's client does without while it plans and dispatches (together ~2 s of its
+start-up): the stages import them when they run, in the workers (whose forkserver imports them
+ahead) or, with one worker, in the client itself."""
+
+
+def test_planning_a_night_leaves_the_stages_numerics_unloaded():
+    code = ("import sys; from vctlog.pipeline import load_pipeline; load_pipeline(); "
+            f"print(sorted(set({sorted(CLIENT_UNLOADED)!r}) & set(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(Path(vctlog.__file__).parent.parent)})
+    assert out.stdout.strip() == "[]"
+
+
 @pytest.mark.parametrize("text, message", [
     ('[pipeline]\nstages = ["ingest", "identfy"]', "unknown stage 'identfy'"),
     ('[pipeline]\nstages = ["ingest", "velocity"]', "'velocity' is not a stage but the settings of stage 'ingest'"),

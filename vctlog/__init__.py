@@ -12,6 +12,7 @@ The public API is flat (see ``docs/api.md``)::
 Names are imported on first use, so ``import vctlog`` itself stays fast.
 """
 
+import sys
 from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -53,7 +54,7 @@ _EXPORTS = {
     "ActuatorModel": "vctlog.model",
     "StaticMap": "vctlog.model",
     "TuningSettings": "vctlog.control.tuning",
-    "ReplaySettings": "vctlog.control.replay",
+    "ReplaySettings": "vctlog.control.settings",
     "ReplayResults": "vctlog.control.replay",
     "VctlogError": "vctlog.errors",
     "BadRecording": "vctlog.errors",
@@ -63,14 +64,23 @@ _EXPORTS = {
 __all__ = ["ACTUATORS", "__version__", *_EXPORTS]
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'vctlog' has no attribute {name!r}")
-    value = getattr(import_module(module), name)
-    globals()[name] = value  # later lookups skip this hook
-    return value
+def lazy_exports(package: str, exports: dict[str, str]):
+    """The module ``__getattr__`` and ``__dir__`` of a package whose names (``exports``: name →
+    module) are imported on first use, so that importing the package, or one light module of
+    it, does not load the numerics of the others."""
+
+    def __getattr__(name: str) -> Any:
+        module = exports.get(name)
+        if module is None:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}")
+        value = getattr(import_module(module), name)
+        setattr(sys.modules[package], name, value)  # later lookups skip this hook
+        return value
+
+    def __dir__() -> list[str]:
+        return sorted(set(vars(sys.modules[package])) | set(exports))
+
+    return __getattr__, __dir__
 
 
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

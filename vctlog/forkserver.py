@@ -2,11 +2,12 @@
 
 Workers are forked from a fresh forkserver process rather than from the main one: forking a
 process whose thread pools (polars, numba) are running can deadlock the child. The forkserver
-imports the pipeline's stages once, so that every worker starts with them loaded.
+imports the pipeline's stages and their numerics once, so that every worker starts with them
+loaded.
 
 This module is light on purpose: the command line starts the forkserver before it imports
-the pipeline itself, so that the two imports (seconds each: scipy, numba, polars, rerun,
-asammdf) run side by side on two cores instead of one after the other.
+the pipeline itself, so that the forkserver's imports (seconds: scipy, numba, polars, rerun)
+run while the command plans the batch, on the other core.
 """
 
 from __future__ import annotations
@@ -21,8 +22,11 @@ import signal
 import threading
 import time
 
-PRELOAD = ["vctlog.pipeline.runner"]
-"""What the forkserver imports (and through the runner every stage)."""
+PRELOAD = ["vctlog.pipeline.runner", "vctlog.ingest", "vctlog.estimate.noise", "vctlog.workflow",
+           "vctlog.control.replay", "vctlog.viz.rerun_log"]
+"""What the forkserver imports: the runner with the stages' registry, and the numerics that the
+per-recording stages import when they first run (the client, which only plans and runs the
+batch stages, does without them)."""
 
 
 def forkserver_context(workers: int) -> multiprocessing.context.BaseContext:

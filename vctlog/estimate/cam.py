@@ -33,16 +33,8 @@ from typing import BinaryIO
 
 import numpy as np
 import polars as pl
-from scipy.special import gammaincinv
 
 from vctlog.estimate.kalman import STATE_DIM, Model, NodeChunk, NodeSequence, initial_state, run_chunks
-from vctlog.estimate.noise import (
-    adaptive_process_noise,
-    measurement_variance,
-    process_noise_ml,
-    quantisation_step,
-    sensor_noise_std,
-)
 from vctlog.estimate.stops import detect_end_stops
 from vctlog.errors import UsageError
 
@@ -155,6 +147,8 @@ class KalmanSettings:
         """
         if self.sensor_std_deg is None or self.quant_deg is None:
             raise ValueError("sensor_std_deg and quant_deg must be set (see estimate_cam)")
+        from vctlog.estimate.noise import measurement_variance
+
         return max(measurement_variance(self.sensor_std_deg, self.quant_deg), MEAS_STD_FLOOR_DEG**2)
 
     @property
@@ -257,7 +251,10 @@ def _innovation_stats(n_events: int, event_index, nu, s, skip) -> InnovationStat
     count = int(used.sum())
     ll = float(-0.5 * np.sum(np.log(2.0 * math.pi * s[used]) + nu[used] ** 2 / s[used]))
     tail = (1.0 - NIS_CONFIDENCE) / 2.0
-    # the χ²(count) quantiles (scipy.stats' chi2.ppf, whose import costs a second at start-up)
+    # the χ²(count) quantiles (scipy.stats' chi2.ppf, whose import costs a second at start-up;
+    # scipy.special itself imported here: the pipeline's planning needs only the settings above)
+    from scipy.special import gammaincinv
+
     band = (float(2.0 * gammaincinv(count / 2.0, tail) / count),
             float(2.0 * gammaincinv(count / 2.0, 1.0 - tail) / count))
     return InnovationStats(nis, count, float(np.nanmean(nis)), band, ll)
@@ -374,6 +371,8 @@ def track_cam(
     if event_index.size < 5:
         raise ValueError(f"need at least 5 valid readings, got {event_index.size}")
     ev_t, ev_z = event_t[event_index], event_deg[event_index]
+    # (scipy's optimisers with it: imported by the runs, not by the settings' users)
+    from vctlog.estimate.noise import adaptive_process_noise, process_noise_ml, quantisation_step, sensor_noise_std
 
     quant = quantisation_step(ev_z) if settings.quant_deg is None else settings.quant_deg
     sensor = sensor_noise_std(ev_t, ev_z, quant) if settings.sensor_std_deg is None else settings.sensor_std_deg

@@ -7,13 +7,23 @@
 - :func:`detect_drift` (+ :class:`DriftSettings`): the EWMA drift chart over a fits table.
 """
 
-from vctlog.identify.channels import ActuatorChannels
-from vctlog.identify.drift import DriftSettings, detect_drift
-from vctlog.identify.estimator import ActuatorIdentifier, FitResult
-from vctlog.identify.readings import CrankReadings
-from vctlog.identify.settings import METHODS, IdentifySettings
-from vctlog.identify.status import FitStatus
-from vctlog.identify.windows import FITS_SCHEMA, identify_windows
+from vctlog import lazy_exports
+
+_EXPORTS = {
+    "ActuatorChannels": "vctlog.identify.channels",
+    "DriftSettings": "vctlog.identify.drift",
+    "detect_drift": "vctlog.identify.drift",
+    "ActuatorIdentifier": "vctlog.identify.estimator",
+    "FitResult": "vctlog.identify.estimator",
+    "CrankReadings": "vctlog.identify.readings",
+    "METHODS": "vctlog.identify.settings",
+    "IdentifySettings": "vctlog.identify.settings",
+    "FitStatus": "vctlog.identify.status",
+    "FITS_SCHEMA": "vctlog.identify.windows",
+    "identify_windows": "vctlog.identify.windows",
+}
+"""Name → the module it is imported from on first use: the settings and the status stay light
+for the pipeline's planning, which needs them and not the estimator."""
 
 __all__ = [
     "FITS_SCHEMA",
@@ -28,3 +38,5 @@ __all__ = [
     "detect_drift",
     "identify_windows",
 ]
+
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

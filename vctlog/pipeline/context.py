@@ -13,11 +13,11 @@ from typing import TYPE_CHECKING, Any
 
 import polars as pl
 
-from vctlog.channels import ChannelSource, open_channels
 from vctlog.outputs import CHANNELS
 from vctlog.recording import ChannelMap
 
 if TYPE_CHECKING:
+    from vctlog.channels import ChannelSource
     from vctlog.pipeline.cache import Manifest
     from vctlog.pipeline.runner import RecordingOutcome
     from vctlog.pipeline.spec import PipelineSpec
@@ -76,6 +76,8 @@ class RecordingContext:
     def channel_source(self) -> ChannelSource:
         """The recording's channels as an earlier stage of this task left them in memory, else
         the channels file opened to go through piece by piece."""
+        from vctlog.channels import open_channels
+
         return self.memo[CHANNELS] if CHANNELS in self.memo else open_channels(self.input(CHANNELS))
 
     def table(self, name: str) -> pl.DataFrame:

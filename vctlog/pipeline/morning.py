@@ -13,7 +13,6 @@ from typing import Any
 
 import polars as pl
 
-from vctlog.channels import read_channels
 from vctlog.control.tuning import TuningSettings
 from vctlog.identify.status import FitStatus
 from vctlog.outputs import CHANNELS, DRIFT, FITS, REPLAY, REPLAY_TRACES, rrd_name
@@ -112,6 +111,8 @@ def write_morning_report(ctx: BatchContext, target: Path) -> dict[str, Any]:
     steps = step_curves(ctx, history, replays) if settings.step_responses and ctx.spec.has("replay") else ()
     overlays = ()
     if ctx.spec.has("identify") and history.height:
+        from vctlog.channels import read_channels
+
         tonight = history.filter(pl.col("recording").is_in([o.stem for o in ctx.recordings if "identify" in o.keys]))
         # each window's stretch alone: a night of long recordings is never read whole here
         overlays = velocity_overlays(

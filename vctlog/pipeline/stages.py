@@ -20,7 +20,7 @@ from typing import Any
 
 from vctlog import api
 from vctlog.api import single_blas_thread
-from vctlog.control.replay import ReplayResults, ReplaySettings
+from vctlog.control.settings import ReplaySettings
 from vctlog.errors import BadRecording, quiet_native_logs
 from vctlog.estimate import KalmanSettings
 from vctlog.identify import FitStatus, IdentifySettings
@@ -31,7 +31,7 @@ from vctlog.pipeline.morning import report_inputs, write_morning_report
 from vctlog.recording import ChannelMap, ValidationSettings, recording_files
 from vctlog.recording.locate import RecordingFiles, side_digests
 from vctlog.report import ReportSettings
-from vctlog.viz.rerun_log import LogSettings
+from vctlog.viz.settings import LogSettings
 
 # (at import: every process that runs stages imports this first, the worker processes included)
 quiet_native_logs()
@@ -153,6 +153,8 @@ def run_rerun(ctx: RecordingContext) -> Mapping[str, Any]:
     channels = ctx.channel_source()
     what = (api.Identification.from_fits(ctx.table(FITS), channels, ctx.settings("identify"))
             if ctx.spec.has("identify") else channels)
+    from vctlog.control.replay import ReplayResults
+
     replay = (ReplayResults(ctx.table(REPLAY), ctx.lazy_table(REPLAY_TRACES)) if ctx.spec.has("replay") else None)
     api.log_rerun(what, ctx.output(rrd_name(ctx.stem)), replay=replay, name=ctx.stem, settings=ctx.settings("rerun"))
     return {}

@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq, least_squares
 
 from vctlog.model import ActuatorModel
 from vctlog.sim.physics import Conditions, PhaserParams, advance, initial_state
@@ -72,6 +71,9 @@ def static_map(p: PhaserParams, cond: Conditions, duties: np.ndarray) -> np.ndar
 
 def null_duty(p: PhaserParams, cond: Conditions) -> float:
     """The duty at which the vane holds still: the root of the static map."""
+    # (scipy here, not at the top: the replays import this module for its constants only)
+    from scipy.optimize import brentq
+
     centre = p.valve_centre_duty / cond.as_array(p)[2]
     lo, hi = centre - 0.15, centre + 0.15
     return float(brentq(lambda u: steady_velocity(p, cond, u), lo, hi, xtol=1e-4))
@@ -88,6 +90,7 @@ class StepResponseFit:
 
 def _fopdt(t: np.ndarray, v: np.ndarray, x0: list[float]) -> StepResponseFit:
     """Fit ``K·(1 − exp(−(t − θ)/τ))`` after ``θ`` to a step response ``v(t)``."""
+    from scipy.optimize import least_squares
 
     def model(q):
         theta, tau, k = q

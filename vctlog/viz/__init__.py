@@ -9,17 +9,22 @@ Timelines and entity paths: :mod:`vctlog.viz.paths`; the replay-trace frame:
 :mod:`vctlog.viz.inputs`; the layout: :mod:`vctlog.viz.blueprint`.
 """
 
-from vctlog.viz.inputs import REPLAY_TRACE_SCHEMA
-from vctlog.viz.layout import Layout
-from vctlog.viz.rerun_log import (
-    DEFAULT_VIEWER_URL,
-    LiveViewer,
-    LogSettings,
-    RrdFile,
-    Sink,
-    log_recording,
-)
-from vctlog.viz.viewer import find_rrd, serve_web, view
+from vctlog import lazy_exports
+
+_EXPORTS = {
+    "REPLAY_TRACE_SCHEMA": "vctlog.viz.inputs",
+    "Layout": "vctlog.viz.layout",
+    "DEFAULT_VIEWER_URL": "vctlog.viz.rerun_log",
+    "LiveViewer": "vctlog.viz.rerun_log",
+    "LogSettings": "vctlog.viz.settings",
+    "RrdFile": "vctlog.viz.rerun_log",
+    "Sink": "vctlog.viz.rerun_log",
+    "log_recording": "vctlog.viz.rerun_log",
+    "find_rrd": "vctlog.viz.viewer",
+    "serve_web": "vctlog.viz.viewer",
+    "view": "vctlog.viz.viewer",
+}
+"""Name → the module it is imported from on first use (rerun is loaded only by what logs or views)."""
 
 __all__ = [
     "DEFAULT_VIEWER_URL",
@@ -34,3 +39,5 @@ __all__ = [
     "serve_web",
     "view",
 ]
+
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -87,6 +87,7 @@ from vctlog.viz.layout import (
     Layout,
     recording_layout,
 )
+from vctlog.viz.settings import LogSettings
 from vctlog.viz.windows import (
     duty_grid,
     sorted_windows,
@@ -132,27 +133,6 @@ class LiveViewer:
 
 
 Sink = RrdFile | LiveViewer
-
-
-@dataclass(frozen=True)
-class LogSettings:
-    """``train_fraction``: share of each window's ticks that identified its model (the rest
-    validates it; the identifier's setting). ``map_points``: duties the maps are drawn at.
-    ``band_sigmas``: half-width of the uncertainty bands, in σ. ``window_plot_points``: most
-    samples a curve of a window plot keeps (None: all; see the module docstring)."""
-
-    train_fraction: float = 0.8
-    map_points: int = 101
-    band_sigmas: float = 2.0
-    window_plot_points: int | None = 1500
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.train_fraction < 1.0:
-            raise ValueError(f"train_fraction must lie strictly between 0 and 1, got {self.train_fraction}")
-        if self.map_points < 2 or not self.band_sigmas > 0.0:
-            raise ValueError("map_points must be ≥ 2 and band_sigmas > 0")
-        if self.window_plot_points is not None and self.window_plot_points < 2:
-            raise ValueError("window_plot_points must be ≥ 2 (or None: every tick)")
 
 
 def log_recording(
