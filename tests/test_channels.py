@@ -29,6 +29,7 @@ from vctlog.channels import (
     message_schema,
     open_channels,
     read_channels,
+    read_stretches,
     recording_metadata,
     recording_start_ns,
     write_channels,
@@ -187,6 +188,28 @@ def test_a_stretch_reads_back_the_whole_files_rows_in_it(tmp_path_factory, span)
         expected = get(whole).filter((pl.col("t_s") >= lo) & (pl.col("t_s") < hi))
         assert_frame_equal(get(part), expected, check_exact=True)
     assert part.metadata == whole.metadata and part.start_ns == whole.start_ns
+
+
+def test_stretches_read_in_one_pass_are_the_whole_files_rows_in_each(tmp_path_factory, monkeypatch):
+    """Overlapping, nested, in one chunk, across seams, out of order: each chunk decoded once."""
+    path = written(tmp_path_factory.mktemp("long"), *synthetic(3, ("inlet", "exhaust"), extras=True, duration_s=45.0))
+    spans = [(30.0, 44.0), (0.0, 0.5), (3.3, 17.01), (5.0, 6.0), (-np.inf, 2.0), (40.0, np.inf), (44.5, 46.0)]
+    whole = read_channels(path)
+    decoded = []
+    real = channels._chunk_messages
+    monkeypatch.setattr(channels, "_chunk_messages", lambda raw, *a: decoded.append(raw.tobytes()) or real(raw, *a))
+    for lo, hi in spans:
+        read_channels(path, start_s=lo, end_s=hi)
+    each_alone, decoded[:] = list(decoded), []
+    stretches = read_stretches(path, spans)
+    # every chunk that holds one of them, each once
+    assert sorted(decoded) == sorted(set(each_alone)) and len(decoded) < len(each_alone)
+    for (lo, hi), part in zip(spans, stretches, strict=True):
+        for get in (lambda c: c.actuators["inlet"], lambda c: c.actuators["exhaust"], lambda c: c.engine,
+                    lambda c: c.crank):
+            assert_frame_equal(get(part), get(whole).filter((pl.col("t_s") >= lo) & (pl.col("t_s") < hi)),
+                               check_exact=True)
+        assert part.metadata == whole.metadata and part.start_ns == whole.start_ns
 
 
 @pytest.mark.parametrize("piece_s", [7.3, 10.0, 45.0, 600.0])

@@ -171,7 +171,7 @@ def test_shipped_pipeline_is_found_and_parses():
     assert spec.section("drift").reference == ()
 
 
-CLIENT_UNLOADED = {"rerun", "pandas", "pyarrow", "mcap", "asammdf", "scipy.optimize", "scipy.signal",
+CLIENT_UNLOADED = {"rerun", "plotly", "pandas", "pyarrow", "mcap", "asammdf", "scipy.optimize", "scipy.signal",
                    "scipy.stats", "scipy.special", "scipy.sparse", "vctlog.channels", "vctlog.ingest",
                    "vctlog.estimate.noise", "vctlog.identify.estimator", "vctlog.control.replay",
                    "vctlog.sim.scenario", "vctlog.viz.rerun_log"}

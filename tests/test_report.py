@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import dataclasses
+import hashlib
 import html
 import json
 import re
@@ -19,6 +20,8 @@ from datetime import UTC, date, datetime
 
 import numpy as np
 import polars as pl
+import plotly.graph_objects as go
+import plotly.io as pio
 import pytest
 from plotly.offline import get_plotlyjs
 
@@ -268,7 +271,8 @@ def _overlays() -> tuple[VelocityOverlay, ...]:
     duty = 0.5 + 0.12 * np.sin(2 * np.pi * t / 3.0)
     frame = pl.DataFrame({"t_s": t, "duty": duty, "velocity_deg_s": truth.simulate_velocity(duty),
                           "position_deg": np.zeros_like(t)})
-    return velocity_overlays(tonight, lambda recording, actuator, t0, t1: frame if actuator == "inlet" else None,
+    return velocity_overlays(tonight, lambda recording, wanted: [frame if actuator == "inlet" else None
+                                                                 for actuator, _, _ in wanted],
                              TRAIN_FRACTION)
 
 
@@ -339,6 +343,37 @@ def test_render_is_deterministic_and_escapes_names():
     assert first == render_report(data, ReportSettings(title="night of <E1>"))
     assert "a&lt;b&gt;&amp;c" in first and "a<b>" not in first
     assert "<title>night of &lt;E1&gt;</title>" in first
+
+
+FIGURES_AS_GRAPH_OBJECTS_BUILT_THEM = [
+    ("8ea00fe8f4bf6f40", "b28516973f4c275f"),
+    ("3039155d48c60bea", "afca9ae03330ad23"),
+    ("679164bc05aedf70", "430d7c70837c9604"),
+    ("1843014cc4b415c3", "2b0e87b87c0a3538"),
+    ("724cab2291bea24a", "614a92aaa02da89d"),
+    ("5abe1e26124851a3", "bd7d26f728e6c465"),
+    ("902c3f2f0d951305", "c0491a212490c534"),
+]
+"""Digests (layout, traces) of each figure of the test night's page (with its overlays) as the
+report built them with plotly's graph objects, before it built them as plain data."""
+
+
+def _digest(value) -> str:
+    return hashlib.sha256(json.dumps(value, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
+def test_the_figures_are_those_the_graph_objects_made():
+    """Titles, axes, traces and every x and y, bit for bit (this machine's floats)."""
+    figures = _figures(render_report(dataclasses.replace(_data(), overlays=_overlays())))
+    assert [(_digest(f["layout"]), _digest(f["data"])) for f in figures] == FIGURES_AS_GRAPH_OBJECTS_BUILT_THEM
+
+
+def test_plotlys_graph_objects_leave_the_figures_as_they_are():
+    """Validated and coerced by plotly (a colour scale named, a title as a bare string, a
+    misspelt property would not survive), each figure comes back unchanged."""
+    for f in _figures(render_report(dataclasses.replace(_data(), overlays=_overlays()))):
+        again = json.loads(pio.to_json(go.Figure(data=f["data"], layout=f["layout"]), validate=False))
+        assert (again["data"], again["layout"]) == (f["data"], f["layout"])
 
 
 def test_an_empty_night_renders():

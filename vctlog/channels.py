@@ -542,21 +542,44 @@ def read_channels(path: Path, *, start_s: float | None = None, end_s: float | No
     foreign file raises :class:`~vctlog.errors.BadRecording` naming it.
     """
     path = Path(path)
+    if start_s is not None or end_s is not None:
+        [stretch] = read_stretches(path, [(-np.inf if start_s is None else start_s,
+                                           np.inf if end_s is None else end_s)])
+        return stretch
     with _reading(path), path.open("rb") as f:
         head = _head(f)
-        whole = start_s is None and end_s is None
-        span = (-np.inf if start_s is None else start_s, np.inf if end_s is None else end_s)
         parts: dict[int, list[pl.DataFrame]] = {c: [] for c in head.topics}
-        for _, frames in _chunk_frames(f, head, span):
+        for _, frames in _chunk_frames(f, head, [(-np.inf, np.inf)]):
             for channel_id, frame in frames.items():
                 parts[channel_id].append(frame)
         joined = {c: _joined(t, parts[c]) for c, t in head.topics.items()}
-        if whole:
-            _check_counts(head, {c: p.height for c, p in joined.items()})
-        else:
-            joined = {c: p.filter((pl.col("t_s") >= span[0]) & (pl.col("t_s") < span[1]))
-                      for c, p in joined.items()}
+        _check_counts(head, {c: p.height for c, p in joined.items()})
         return head.channels(joined)
+
+
+def read_stretches(path: Path, spans: Sequence[tuple[float, float]]) -> list[Channels]:
+    """:func:`read_channels` of each stretch ``(start_s, end_s)`` of ``spans`` (s since the
+    recording's start), read in one pass: the file's CRCs are checked once and each chunk that
+    holds any of the stretches is decompressed and parsed once, however many of them it holds.
+
+    Returns
+    -------
+    list of Channels
+        One per span, in the order of ``spans``: the messages with ``start_s <= t_s < end_s``.
+    """
+    path = Path(path)
+    with _reading(path), path.open("rb") as f:
+        head = _head(f)
+        bounds = [_ns_bounds(head, span) for span in spans]
+        parts: list[dict[int, list[pl.DataFrame]]] = [{c: [] for c in head.topics} for _ in spans]
+        for index, frames in _chunk_frames(f, head, spans):
+            for mine, ns in zip(parts, bounds):
+                if _meets(index, ns):
+                    for channel_id, frame in frames.items():
+                        mine[channel_id].append(frame)
+        return [head.channels({c: _joined(t, mine[c]).filter((pl.col("t_s") >= lo) & (pl.col("t_s") < hi))
+                               for c, t in head.topics.items()})
+                for mine, (lo, hi) in zip(parts, spans)]
 
 
 @dataclass(frozen=True)
@@ -626,7 +649,7 @@ class ChannelsFile:
                     held[c] = [joined.slice(n)] if n < joined.height else []
                 return head.channels(out)
 
-            for index, frames in _chunk_frames(f, head, (-np.inf, np.inf)):
+            for index, frames in _chunk_frames(f, head, [(-np.inf, np.inf)]):
                 first_s = (index.message_start_time - head.start_ns) / 1e9
                 if k is None:
                     k = int(np.floor(first_s / piece_s))
@@ -819,11 +842,23 @@ def _known_channels(summary: Summary) -> dict[int, str]:
     return topics
 
 
-def _chunk_frames(f: BinaryIO, head: _Head, span: tuple[float, float]
+def _ns_bounds(head: _Head, span: tuple[float, float]) -> tuple[float, float]:
+    """``span`` (s since the start) as log times (ns), an open end as ∓inf."""
+    lo = -np.inf if not np.isfinite(span[0]) else head.start_ns + span[0] * 1e9
+    hi = np.inf if not np.isfinite(span[1]) else head.start_ns + span[1] * 1e9
+    return lo, hi
+
+
+def _meets(index: ChunkIndex, bounds: tuple[float, float]) -> bool:
+    """Whether the chunk's time span (its bounds included) meets ``bounds`` (ns)."""
+    return index.message_end_time >= bounds[0] and index.message_start_time < bounds[1]
+
+
+def _chunk_frames(f: BinaryIO, head: _Head, spans: Sequence[tuple[float, float]]
                  ) -> Iterator[tuple[ChunkIndex, dict[int, pl.DataFrame]]]:
-    """Each chunk whose time span meets ``span`` (s since the start; the chunk's own bounds
-    included), in file order, with its messages on our topics' channels (channel id → frame;
-    channels without messages in the chunk left out).
+    """Each chunk whose time span meets one of ``spans`` (s since the start; the chunk's own
+    bounds included), in file order, with its messages on our topics' channels (channel id →
+    frame; channels without messages in the chunk left out).
 
     Each chunk (found through the chunk indexes) is read, decompressed, its CRC checked, and its
     records walked by a compiled loop: the files carry no message indexes (they would be a
@@ -831,10 +866,9 @@ def _chunk_frames(f: BinaryIO, head: _Head, span: tuple[float, float]
     message. A chunk's messages are parsed at once and dropped, so that the raw JSON of the
     whole file is never held.
     """
-    lo = -np.inf if not np.isfinite(span[0]) else head.start_ns + span[0] * 1e9
-    hi = np.inf if not np.isfinite(span[1]) else head.start_ns + span[1] * 1e9
+    bounds = [_ns_bounds(head, span) for span in spans]
     for index in sorted(head.summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        if index.message_end_time < lo or index.message_start_time >= hi:
+        if not any(_meets(index, ns) for ns in bounds):
             continue
         f.seek(index.chunk_start_offset)
         records = ReadDataStream(f)

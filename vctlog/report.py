@@ -18,6 +18,7 @@ same bytes (no dates, no random ids).
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import html
 import math
@@ -30,12 +31,7 @@ from pathlib import Path, PurePosixPath
 from urllib.parse import quote
 
 import numpy as np
-import plotly.graph_objects as go
-import plotly.io as pio
 import polars as pl
-from plotly.colors import sample_colorscale
-from plotly.offline import get_plotlyjs
-from plotly.subplots import make_subplots
 
 from vctlog import ACTUATORS
 from vctlog.atomic import atomic_path
@@ -153,25 +149,33 @@ class ReportData:
 
 
 def velocity_overlays(tonight: pl.DataFrame,
-                      actuator_channels: Callable[[str, str, float, float], pl.DataFrame | None],
+                      actuator_stretches: Callable[[str, list[tuple[str, float, float]]], list[pl.DataFrame | None]],
                       train_fraction: float) -> tuple[VelocityOverlay, ...]:
     """Per engine and actuator, tonight's ok windows of the highest and the lowest validation fit
     (``tonight``: tonight's fits rows), each with its model run over it on the actuator's channels
-    (``actuator_channels(recording, actuator, t_start_s, t_end_s)``: at least the ticks of that
-    stretch, None when not at hand) as the identifier split it."""
+    as the identifier split it. ``actuator_stretches(recording, wanted)`` gives, for each
+    ``(actuator, t_start_s, t_end_s)`` of ``wanted``, at least the ticks of that stretch of the
+    recording's actuator (None when not at hand): it is asked once per recording, for all the
+    stretches drawn from it."""
     ok = tonight.filter((pl.col("status") == FitStatus.OK) & pl.col("fit_valid_pct").is_not_null()
                         & pl.col("fit_valid_pct").is_finite()) if tonight.height else tonight
-    out = []
+    picks = []
     for (engine, actuator), rows in (ok.group_by(["engine_id", "actuator"], maintain_order=True) if ok.height else ()):
         ordered = rows.sort(["fit_valid_pct", "recording", "t_start_s"], descending=[True, False, False])
-        picks = [("best", ordered.head(1))] + ([("worst", ordered.tail(1))] if ordered.height > 1 else [])
-        for rank, row in picks:
-            frame = actuator_channels(row["recording"][0], actuator, row["t_start_s"][0], row["t_end_s"][0])
-            if frame is None:
-                continue
-            [window] = window_fits(frame, row, train_fraction)
-            out.append(VelocityOverlay(engine, actuator, row["recording"][0], rank,
-                                       float(row["fit_valid_pct"][0]), window))
+        picks += [(engine, actuator, rank, row) for rank, row in
+                  [("best", ordered.head(1))] + ([("worst", ordered.tail(1))] if ordered.height > 1 else [])]
+    wanted: dict[str, list[tuple[str, float, float]]] = {}
+    for _, actuator, _, row in picks:
+        wanted.setdefault(row["recording"][0], []).append((actuator, row["t_start_s"][0], row["t_end_s"][0]))
+    frames = {recording: iter(actuator_stretches(recording, spans)) for recording, spans in wanted.items()}
+    out = []
+    for engine, actuator, rank, row in picks:
+        frame = next(frames[row["recording"][0]])
+        if frame is None:
+            continue
+        [window] = window_fits(frame, row, train_fraction)
+        out.append(VelocityOverlay(engine, actuator, row["recording"][0], rank,
+                                   float(row["fit_valid_pct"][0]), window))
     return tuple(out)
 
 
@@ -203,6 +207,8 @@ def render_report(data: ReportData, settings: ReportSettings = ReportSettings())
 
 @lru_cache(maxsize=1)
 def _plotly_js() -> str:
+    from plotly.offline import get_plotlyjs
+
     return get_plotlyjs()
 
 
@@ -488,6 +494,12 @@ def _margin_table(replays: pl.DataFrame) -> str:
 
 
 # -- plots --------------------------------------------------------------------------------------
+#
+# The figures are built as plotly.js takes them, plain dicts of traces and layout: plotly's graph
+# objects validate every property as it is set, which cost most of the report's time (~0.5 s of
+# each engine × actuator section). Plotly itself still lays out the subplot grids (once per
+# shape), encodes the arrays (its typed arrays) and writes the divs, so the figures are those
+# its graph objects make of the same properties (tests/test_report.py compares them).
 
 @dataclass(frozen=True)
 class Axis:
@@ -503,19 +515,81 @@ class Axis:
 PLOT_CONFIG = {"displaylogo": False, "responsive": True}
 COLUMNS = 3
 """Parameter panels per row."""
+AXIS_STYLE = {"gridcolor": "#e6e6e6", "linecolor": "#999999", "zeroline": False}
+"""A white plot with light grid lines, set on every axis (applying a whole template of one's own
+costs more than building the figure)."""
 
 
-def _figure(fig: go.Figure, height: int) -> str:
-    """The figure as a div that the page's one inline plotly.js draws. Its id is derived from its
-    content, so that the same data give the same page."""
-    # a white plot with light grid lines, set directly: applying a whole template costs more than
-    # building the figure
-    fig.update_layout(height=height, font_size=11, plot_bgcolor="#ffffff", margin=dict(l=60, r=20, t=70, b=50),
-                      # the legend at the top of the figure, above the panels' own titles
-                      legend=dict(orientation="h", yref="container", y=1.0, yanchor="top", x=0))
-    fig.update_xaxes(gridcolor="#e6e6e6", linecolor="#999999", zeroline=False)
-    fig.update_yaxes(gridcolor="#e6e6e6", linecolor="#999999", zeroline=False)
-    spec = fig.to_dict()
+def _scatter(**props) -> dict:
+    """A scatter trace: ``props`` as plotly.js names them (nested dicts, no ``a_b`` shorthands)."""
+    return {"type": "scatter", **props}
+
+
+@lru_cache(maxsize=1)
+def _template() -> dict:
+    """Plotly's default template, as every figure of its graph objects carries it."""
+    import plotly.graph_objects as go
+
+    return go.Figure().to_dict()["layout"]["template"]
+
+
+@lru_cache(maxsize=None)
+def _grid_layout(rows: int, cols: int, titles: int, shared_xaxes: bool, horizontal_spacing: float | None,
+                 vertical_spacing: float | None) -> dict:
+    from plotly.subplots import make_subplots
+
+    spacing = {k: v for k, v in (("horizontal_spacing", horizontal_spacing), ("vertical_spacing", vertical_spacing))
+               if v is not None}
+    layout = make_subplots(rows=rows, cols=cols, shared_xaxes=shared_xaxes,
+                           subplot_titles=[str(i) for i in range(titles)] or None, **spacing).to_dict()["layout"]
+    del layout["template"]
+    return layout
+
+
+def _grid(rows: int, cols: int, titles: Sequence[str] = (), shared_xaxes: bool = False,
+          horizontal_spacing: float | None = None, vertical_spacing: float | None = None) -> dict:
+    """The layout of a ``rows`` × ``cols`` grid of plots as ``plotly.subplots.make_subplots``
+    lays it out, with the plots' ``titles``: a fresh copy, to be filled in."""
+    layout = copy.deepcopy(_grid_layout(rows, cols, len(titles), shared_xaxes, horizontal_spacing,
+                                        vertical_spacing))
+    for note, title in zip(layout.get("annotations", ()), titles):
+        note["text"] = title
+    return layout
+
+
+def _cell(cols: int, row: int, col: int) -> tuple[str, str]:
+    """The x and y axis names (``x2``, ``y2``) of the plot at ``row``, ``col`` (from 1) of a grid
+    of ``cols`` columns, numbered row by row from the top left as make_subplots numbers them."""
+    k = (row - 1) * cols + col
+    suffix = "" if k == 1 else str(k)
+    return "x" + suffix, "y" + suffix
+
+
+def _on(trace: dict, cell: tuple[str, str]) -> dict:
+    trace["xaxis"], trace["yaxis"] = cell
+    return trace
+
+
+def _axis(layout: dict, name: str, **props) -> None:
+    """Set ``props`` on the layout's axis ``name`` (``x2`` → ``xaxis2``)."""
+    layout.setdefault(f"{name[0]}axis{name[1:]}", {}).update(props)
+
+
+def _figure(data: list[dict], layout: dict, height: int) -> str:
+    """The figure (traces ``data``, ``layout``) as a div that the page's one inline plotly.js
+    draws. Its id is derived from its content, so that the same data give the same page."""
+    import plotly.io as pio
+    from _plotly_utils.utils import convert_to_base64
+
+    layout = {"template": _template(), **layout, "height": height, "font": {"size": 11},
+              "plot_bgcolor": "#ffffff", "margin": {"l": 60, "r": 20, "t": 70, "b": 50},
+              # the legend at the top of the figure, above the panels' own titles
+              "legend": {"orientation": "h", "yref": "container", "y": 1.0, "yanchor": "top", "x": 0}}
+    for key, value in layout.items():
+        if key[1:5] == "axis" and key[0] in "xy":
+            value.update(AXIS_STYLE)
+    spec = {"data": data, "layout": layout}
+    convert_to_base64(spec)  # numpy arrays → plotly.js typed arrays, as plotly's to_dict() does
     div_id = "fig-" + hashlib.sha1(pio.to_json(spec, validate=False).encode()).hexdigest()[:16]
     return pio.to_html(spec, validate=False, full_html=False, include_plotlyjs=False, div_id=div_id,
                        config=PLOT_CONFIG)
@@ -525,11 +599,11 @@ def _parameter_grid(ok: pl.DataFrame, against: str, settings: ReportSettings) ->
     k = settings.band_sigma
     if against == "time":
         x, axis = _recording_time(ok)
-        x_axis = dict(title_text=axis.title, range=[axis.lo, axis.hi], tickvals=list(axis.ticks),
-                      ticktext=list(axis.labels))
+        x_axis = {"title": {"text": axis.title}, "range": [axis.lo, axis.hi], "tickvals": list(axis.ticks),
+                  "ticktext": list(axis.labels)}
     else:
         x = ok["oil_temp_c"].cast(pl.Float64).fill_null(np.nan).to_numpy()
-        x_axis = dict(title_text="oil temperature (°C)")
+        x_axis = {"title": {"text": "oil temperature (°C)"}}
     ref = (ok["drift_reference"].fill_null(False).to_numpy() if "drift_reference" in ok.columns
            else np.zeros(ok.height, dtype=bool))
     flagged = ok["drift_params"].fill_null("").to_list() if "drift_params" in ok.columns else [""] * ok.height
@@ -538,16 +612,17 @@ def _parameter_grid(ok: pl.DataFrame, against: str, settings: ReportSettings) ->
     present = [p for p in settings.parameters
                if p in ok.columns and np.isfinite(ok[p].cast(pl.Float64).fill_null(np.nan).to_numpy()).any()]
     rows = math.ceil(len(present) / COLUMNS)
-    fig = make_subplots(rows=rows, cols=COLUMNS, horizontal_spacing=0.09, vertical_spacing=0.5 / rows)
+    layout = _grid(rows, COLUMNS, horizontal_spacing=0.09, vertical_spacing=0.5 / rows)
+    data: list[dict] = []
     shown: set[str] = set()
 
-    def add(trace: go.Scatter, row: int, col: int) -> None:
-        trace.update(legendgroup=trace.name, showlegend=trace.name not in shown)
-        shown.add(trace.name)
-        fig.add_trace(trace, row=row, col=col)
+    def add(trace: dict, cell: tuple[str, str]) -> None:
+        trace.update(legendgroup=trace["name"], showlegend=trace["name"] not in shown)
+        shown.add(trace["name"])
+        data.append(_on(trace, cell))
 
     for i, p in enumerate(present):
-        row, col = i // COLUMNS + 1, i % COLUMNS + 1
+        cell = _cell(COLUMNS, i // COLUMNS + 1, i % COLUMNS + 1)
         y = ok[p].cast(pl.Float64).fill_null(np.nan).to_numpy()
         std = (ok[f"{p}_std"].cast(pl.Float64).fill_null(np.nan).to_numpy() if f"{p}_std" in ok.columns
                else np.full(ok.height, np.nan))
@@ -555,24 +630,24 @@ def _parameter_grid(ok: pl.DataFrame, against: str, settings: ReportSettings) ->
         centre, spread = _reference_band(y[ref], std[ref]) if ref.any() else (math.nan, math.nan)
         if math.isfinite(centre):
             lo, hi = float(np.nanmin(x)), float(np.nanmax(x))
-            add(go.Scatter(x=[lo, hi, hi, lo, lo], y=[centre - k * spread] * 2 + [centre + k * spread] * 2
-                           + [centre - k * spread], fill="toself", mode="lines", line_width=0,
-                           fillcolor="rgba(140,140,140,0.2)", name=f"reference ±{k:g}σ", hoverinfo="skip"),
-                row, col)
-            add(go.Scatter(x=[lo, hi], y=[centre, centre], mode="lines", line=dict(color=REF_COLOUR, width=1),
-                           name="reference median"), row, col)
+            add(_scatter(x=[lo, hi, hi, lo, lo], y=[centre - k * spread] * 2 + [centre + k * spread] * 2
+                         + [centre - k * spread], fill="toself", mode="lines", line={"width": 0},
+                         fillcolor="rgba(140,140,140,0.2)", name=f"reference ±{k:g}σ", hoverinfo="skip"),
+                cell)
+            add(_scatter(x=[lo, hi], y=[centre, centre], mode="lines", line={"color": REF_COLOUR, "width": 1},
+                         name="reference median"), cell)
         alarm = np.array([p in f.split(",") for f in flagged], dtype=bool)
         for name, sel, colour in ((f"window ±{k:g}σ", ~alarm & ~ref, OK_COLOUR),
                                   ("reference window", ref & ~alarm, REF_COLOUR), ("drifting", alarm, ALARM_COLOUR)):
             if sel.any():
-                add(go.Scatter(x=x[sel], y=y[sel], mode="markers", name=name,
-                               text=[lab for lab, s in zip(labels, sel) if s],
-                               marker=dict(color=colour, size=6 if name == "drifting" else 5),
-                               error_y=dict(type="data", array=bar[sel], thickness=1, width=0, color=colour)),
-                    row, col)
-        fig.update_yaxes(title_text=f"{p} ({UNITS[p]})", row=row, col=col)
-        fig.update_xaxes(**x_axis, row=row, col=col)
-    return _figure(fig, 60 + 240 * rows)
+                add(_scatter(x=x[sel], y=y[sel], mode="markers", name=name,
+                             text=[lab for lab, s in zip(labels, sel) if s],
+                             marker={"color": colour, "size": 6 if name == "drifting" else 5},
+                             error_y={"type": "data", "array": bar[sel], "thickness": 1, "width": 0, "color": colour}),
+                    cell)
+        _axis(layout, cell[1], title={"text": f"{p} ({UNITS[p]})"})
+        _axis(layout, cell[0], **x_axis)
+    return _figure(data, layout, 60 + 240 * rows)
 
 
 def _reference_band(values: np.ndarray, stds: np.ndarray) -> tuple[float, float]:
@@ -641,34 +716,42 @@ def _static_map_plot(now: pl.DataFrame, ok: pl.DataFrame) -> str:
     maps = [(m, r) for m, r in ((_static_map(r), r) for r in now.iter_rows(named=True)) if m]
     if not maps:
         return ""
+    from plotly.colors import sample_colorscale
+
     u = np.linspace(min(m.u_lo for m, _ in maps) - 0.03, max(m.u_hi for m, _ in maps) + 0.03, 120)
     temps = np.array([np.nan if r.get("oil_temp_c") is None else float(r["oil_temp_c"]) for _, r in maps])
     t_lo, t_hi = (float(np.nanmin(temps)), float(np.nanmax(temps))) if np.isfinite(temps).any() else (0.0, 0.0)
     shade = np.where(np.isfinite(temps), (temps - t_lo) / (t_hi - t_lo), 0.5) if t_hi > t_lo else np.full(len(maps), 0.5)
     colours = sample_colorscale("Viridis", list(shade))
-    traces = []
+    data = []
     for i, ((m, r), colour) in enumerate(zip(maps, colours)):
-        traces.append(go.Scatter(x=u, y=m(u), mode="lines", line=dict(color=colour, width=1.1),
-                                 name="tonight's windows", legendgroup="windows", showlegend=i == 0,
-                                 hovertemplate=f"{_e(r['recording'])} · {r['t_start_s']:.0f} s · "
-                                 f"{temps[i]:.0f} °C<br>u %{{x:.3f}}, f %{{y:.1f}} deg/s<extra></extra>"))
+        data.append(_scatter(x=u, y=m(u), mode="lines", line={"color": colour, "width": 1.1},
+                             name="tonight's windows", legendgroup="windows", showlegend=i == 0,
+                             hovertemplate=f"{_e(r['recording'])} · {r['t_start_s']:.0f} s · "
+                             f"{temps[i]:.0f} °C<br>u %{{x:.3f}}, f %{{y:.1f}} deg/s<extra></extra>"))
     if t_hi > t_lo:
         # an invisible trace that carries the colour bar of the oil temperature
-        traces.append(go.Scatter(x=[u[0]], y=[float(maps[0][0](u[:1])[0])], mode="markers", showlegend=False,
-                                 hoverinfo="skip", marker=dict(size=0.1, color=[t_lo], cmin=t_lo, cmax=t_hi,
-                                                               colorscale="Viridis", showscale=True,
-                                                               colorbar=dict(title="oil (°C)", thickness=12))))
-    # one figure of all the traces at once: adding them one by one revalidates the figure each time
-    fig = go.Figure(data=traces)
+        data.append(_scatter(x=[u[0]], y=[float(maps[0][0](u[:1])[0])], mode="markers", showlegend=False,
+                             hoverinfo="skip", marker={"size": 0.1, "color": [t_lo], "cmin": t_lo, "cmax": t_hi,
+                                                       "colorscale": _viridis(), "showscale": True,
+                                                       "colorbar": {"title": {"text": "oil (°C)"}, "thickness": 12}}))
     if "drift_reference" in ok.columns:
         ref = ok.filter(pl.col("drift_reference").fill_null(False))
         reference = _static_map({p: ref[p].cast(pl.Float64).median() for p in MAP_PARAMETERS}) if ref.height else None
         if reference is not None:
-            fig.add_trace(go.Scatter(x=u, y=reference(u), mode="lines", name="reference's median map",
-                                     line=dict(color="#000000", width=1.6, dash="dash")))
-    fig.update_xaxes(title_text="duty u (0–1)")
-    fig.update_yaxes(title_text="steady-state velocity f(u) (deg/s)")
-    return _figure(fig, 380)
+            data.append(_scatter(x=u, y=reference(u), mode="lines", name="reference's median map",
+                                 line={"color": "#000000", "width": 1.6, "dash": "dash"}))
+    layout = {"xaxis": {"title": {"text": "duty u (0–1)"}},
+              "yaxis": {"title": {"text": "steady-state velocity f(u) (deg/s)"}}}
+    return _figure(data, layout, 380)
+
+
+@lru_cache(maxsize=1)
+def _viridis() -> list:
+    """The Viridis colour scale, spelt out as plotly's graph objects hand it to plotly.js."""
+    import plotly.graph_objects as go
+
+    return go.scatter.Marker(colorscale="Viridis").to_plotly_json()["colorscale"]
 
 
 def _static_map(row: Mapping) -> StaticMap | None:
@@ -680,51 +763,54 @@ def _static_map(row: Mapping) -> StaticMap | None:
 
 def _overlay_plot(overlays: Sequence[VelocityOverlay]) -> str:
     ranked = sorted(overlays, key=lambda o: o.rank != "best")
-    fig = make_subplots(rows=1, cols=len(ranked), horizontal_spacing=0.08, subplot_titles=[
+    layout = _grid(1, len(ranked), horizontal_spacing=0.08, titles=[
         f"{o.rank}: {_e(o.recording)}, {o.window.t_start_s:.0f} s, validation fit {o.fit_valid_pct:.1f} %"
         for o in ranked])
+    data = []
     for col, o in enumerate(ranked, start=1):
         w = o.window
-        traces = [go.Scatter(x=w.t_s, y=w.velocity_deg_s, mode="lines", name="measured (Kalman)",
-                             line=dict(color=REF_COLOUR, width=1))]
+        cell = _cell(len(ranked), 1, col)
+        traces = [_scatter(x=w.t_s, y=w.velocity_deg_s, mode="lines", name="measured (Kalman)",
+                           line={"color": REF_COLOUR, "width": 1})]
         if w.model_velocity_deg_s is not None:
-            traces.append(go.Scatter(x=w.t_s, y=w.model_velocity_deg_s, mode="lines", name="model",
-                                     line=dict(color=OK_COLOUR, width=1.2)))
+            traces.append(_scatter(x=w.t_s, y=w.model_velocity_deg_s, mode="lines", name="model",
+                                   line={"color": OK_COLOUR, "width": 1.2}))
         if 0 < w.n_train < len(w.t_s):
             v = np.concatenate([w.velocity_deg_s, w.model_velocity_deg_s if w.model_velocity_deg_s is not None else []])
             split = float(w.t_s[w.n_train - 1])
-            traces.append(go.Scatter(x=[split, split], y=[float(v.min()), float(v.max())], mode="lines",
-                                     name="end of the identification part", hoverinfo="skip",
-                                     line=dict(color="#000000", width=1, dash="dot")))
+            traces.append(_scatter(x=[split, split], y=[float(v.min()), float(v.max())], mode="lines",
+                                   name="end of the identification part", hoverinfo="skip",
+                                   line={"color": "#000000", "width": 1, "dash": "dot"}))
         for trace in traces:
-            trace.update(legendgroup=trace.name, showlegend=col == 1)
-            fig.add_trace(trace, row=1, col=col)
-        fig.update_xaxes(title_text="recording time (s)", row=1, col=col)
-        fig.update_yaxes(title_text="velocity (deg/s)", row=1, col=col)
-    return _figure(fig, 340)
+            trace.update(legendgroup=trace["name"], showlegend=col == 1)
+            data.append(_on(trace, cell))
+        _axis(layout, cell[0], title={"text": "recording time (s)"})
+        _axis(layout, cell[1], title={"text": "velocity (deg/s)"})
+    return _figure(data, layout, 340)
 
 
 def _step_plots(steps: Sequence[StepCurve]) -> str:
     sizes = sorted({s.step_deg for s in steps}, key=lambda v: (abs(v), -v))
-    fig = make_subplots(rows=1, cols=len(sizes), subplot_titles=[f"step {size:+g}°" for size in sizes],
-                        horizontal_spacing=0.06)
+    layout = _grid(1, len(sizes), titles=[f"step {size:+g}°" for size in sizes], horizontal_spacing=0.06)
+    data = []
     shown: set[str] = set()
     for col, size in enumerate(sizes, start=1):
+        cell = _cell(len(sizes), 1, col)
         mine = [s for s in steps if s.step_deg == size]
         t_end = max(float(s.t_s[-1]) for s in mine)
-        traces = [go.Scatter(x=[0.0, t_end], y=[size, size], mode="lines", name="the step",
-                             line=dict(color="#000000", width=1, dash="dash"))]
-        traces += [go.Scatter(x=s.t_s, y=s.position_deg - s.start_deg, mode="lines",
-                              name=CONTROLLER_NAMES.get(s.controller, s.controller),
-                              line=dict(color=CONTROLLER_COLOURS.get(s.controller, "#000000"), width=1.3))
+        traces = [_scatter(x=[0.0, t_end], y=[size, size], mode="lines", name="the step",
+                           line={"color": "#000000", "width": 1, "dash": "dash"})]
+        traces += [_scatter(x=s.t_s, y=s.position_deg - s.start_deg, mode="lines",
+                            name=CONTROLLER_NAMES.get(s.controller, s.controller),
+                            line={"color": CONTROLLER_COLOURS.get(s.controller, "#000000"), "width": 1.3})
                    for s in mine]
         for trace in traces:
-            trace.update(legendgroup=trace.name, showlegend=trace.name not in shown)
-            shown.add(trace.name)
-            fig.add_trace(trace, row=1, col=col)
-        fig.update_xaxes(title_text="time from the step (s)", row=1, col=col)
-        fig.update_yaxes(title_text="position change (deg)", row=1, col=col)
-    return _figure(fig, 320)
+            trace.update(legendgroup=trace["name"], showlegend=trace["name"] not in shown)
+            shown.add(trace["name"])
+            data.append(_on(trace, cell))
+        _axis(layout, cell[0], title={"text": "time from the step (s)"})
+        _axis(layout, cell[1], title={"text": "position change (deg)"})
+    return _figure(data, layout, 320)
 
 
 BODE_POINTS = 400
@@ -744,7 +830,6 @@ def _bode_plot(designs: pl.DataFrame, fits: pl.DataFrame, tuning: TuningSettings
     model = window_model(best)
     if model is None:
         return ""
-    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08)
     loops = []
     for controller, colour in CONTROLLER_COLOURS.items():
         rows = designed.filter((pl.col("recording") == best["recording"]) & (pl.col("t_start_s") == best["t_start_s"])
@@ -755,55 +840,61 @@ def _bode_plot(designs: pl.DataFrame, fits: pl.DataFrame, tuning: TuningSettings
             loops.append((controller, colour, analyse(controller, model, gains, tuning)))
     if not loops:
         return ""
+    layout = _grid(2, 1, shared_xaxes=True, vertical_spacing=0.08)
+    magnitude, phase = _cell(1, 1, 1), _cell(1, 2, 1)
+    data = []
     crossings = [w for *_, d in loops for w in (d.margins.wgc_rad_s, d.margins.wpc_rad_s) if math.isfinite(w)]
     lo = 0.1 * min(crossings, default=1.0)
     omega = np.geomspace(lo, max(100 * lo, 3 * max(crossings, default=10.0)), BODE_POINTS)
     for controller, colour, d in loops:
         name = CONTROLLER_NAMES[controller]
         loop = loop_response(d.gains, d.plant, omega, "exact")
-        fig.add_trace(go.Scatter(x=omega, y=20 * np.log10(np.abs(loop)), mode="lines", name=name, legendgroup=name,
-                                 line=dict(color=colour)), row=1, col=1)
-        fig.add_trace(go.Scatter(x=omega, y=np.degrees(np.unwrap(np.angle(loop))), mode="lines", name=name,
-                                 legendgroup=name, showlegend=False, line=dict(color=colour)), row=2, col=1)
+        data.append(_on(_scatter(x=omega, y=20 * np.log10(np.abs(loop)), mode="lines", name=name, legendgroup=name,
+                                 line={"color": colour}), magnitude))
+        data.append(_on(_scatter(x=omega, y=np.degrees(np.unwrap(np.angle(loop))), mode="lines", name=name,
+                                 legendgroup=name, showlegend=False, line={"color": colour}), phase))
         m = d.margins
         if math.isfinite(m.gm_db) and math.isfinite(m.wpc_rad_s):
-            fig.add_trace(go.Scatter(x=[m.wpc_rad_s] * 2, y=[-m.gm_db, 0.0], mode="lines+markers",
+            data.append(_on(_scatter(x=[m.wpc_rad_s] * 2, y=[-m.gm_db, 0.0], mode="lines+markers",
                                      name=f"{name} gain margin {m.gm_db:.1f} dB at {m.wpc_rad_s:.3g} rad/s",
-                                     line=dict(color=colour, width=3, dash="dot")), row=1, col=1)
+                                     line={"color": colour, "width": 3, "dash": "dot"}), magnitude))
         if math.isfinite(m.pm_deg) and math.isfinite(m.wgc_rad_s):
-            fig.add_trace(go.Scatter(x=[m.wgc_rad_s] * 2, y=[-180.0, m.pm_deg - 180.0], mode="lines+markers",
+            data.append(_on(_scatter(x=[m.wgc_rad_s] * 2, y=[-180.0, m.pm_deg - 180.0], mode="lines+markers",
                                      name=f"{name} phase margin {m.pm_deg:.1f}° at {m.wgc_rad_s:.3g} rad/s",
-                                     line=dict(color=colour, width=3, dash="dash")), row=2, col=1)
-    for row, level, title in ((1, 0.0, "|L| (dB)"), (2, -180.0, "phase of L (deg)")):
-        fig.add_trace(go.Scatter(x=[omega[0], omega[-1]], y=[level, level], mode="lines", hoverinfo="skip",
+                                     line={"color": colour, "width": 3, "dash": "dash"}), phase))
+    for row, (cell, level, title) in enumerate(((magnitude, 0.0, "|L| (dB)"), (phase, -180.0, "phase of L (deg)")),
+                                               start=1):
+        data.append(_on(_scatter(x=[omega[0], omega[-1]], y=[level, level], mode="lines", hoverinfo="skip",
                                  name="0 dB and −180°", legendgroup="levels", showlegend=row == 1,
-                                 line=dict(color="#000000", width=1, dash="dash")), row=row, col=1)
-        fig.update_xaxes(type="log", title_text="frequency ω (rad/s)", row=row, col=1)
-        fig.update_yaxes(title_text=title, row=row, col=1)
+                                 line={"color": "#000000", "width": 1, "dash": "dash"}), cell))
+        _axis(layout, cell[0], type="log", title={"text": "frequency ω (rad/s)"})
+        _axis(layout, cell[1], title={"text": title})
     fit = best["fit_valid_pct"]
     quality = f" (validation fit {fit:.1f} %)" if fit is not None and math.isfinite(fit) else ""
     return (f"<p class=\"legend\">the loop L = C·P of each design of {_e(best['recording'])}, window from "
             f"{best['t_start_s']:.0f} s{quality}, on its model "
-            "linearised with the loop's delay</p>" + _figure(fig, 560))
+            "linearised with the loop's delay</p>" + _figure(data, layout, 560))
 
 
 def _margin_plots(designs: pl.DataFrame) -> str:
     per_design = designs.unique(["recording", "t_start_s", "controller", "plant"], keep="first",
                                 maintain_order=True)
     x, axis = _recording_time(per_design)
-    fig = make_subplots(rows=1, cols=2, horizontal_spacing=0.1)
+    layout = _grid(1, 2, horizontal_spacing=0.1)
+    data = []
     for col, (column, title) in enumerate((("gm_db", "gain margin (dB)"), ("pm_deg", "phase margin (deg)")), start=1):
+        cell = _cell(2, 1, col)
         y = per_design[column].cast(pl.Float64).fill_null(np.nan).to_numpy()
         for controller, colour in CONTROLLER_COLOURS.items():
             sel = (per_design["controller"] == controller).to_numpy()
             if sel.any():
-                fig.add_trace(go.Scatter(x=x[sel], y=y[sel], mode="markers", name=CONTROLLER_NAMES[controller],
-                                         marker=dict(color=colour, size=6), legendgroup=controller,
-                                         showlegend=col == 1), row=1, col=col)
-        fig.update_xaxes(title_text=axis.title, range=[axis.lo, axis.hi], tickvals=list(axis.ticks),
-                         ticktext=list(axis.labels), row=1, col=col)
-        fig.update_yaxes(title_text=title, row=1, col=col)
-    return _figure(fig, 320)
+                data.append(_on(_scatter(x=x[sel], y=y[sel], mode="markers", name=CONTROLLER_NAMES[controller],
+                                         marker={"color": colour, "size": 6}, legendgroup=controller,
+                                         showlegend=col == 1), cell))
+        _axis(layout, cell[0], title={"text": axis.title}, range=[axis.lo, axis.hi], tickvals=list(axis.ticks),
+              ticktext=list(axis.labels))
+        _axis(layout, cell[1], title={"text": title})
+    return _figure(data, layout, 320)
 
 
 # -- helpers ------------------------------------------------------------------------------------

@@ -111,15 +111,16 @@ def write_morning_report(ctx: BatchContext, target: Path) -> dict[str, Any]:
     steps = step_curves(ctx, history, replays) if settings.step_responses and ctx.spec.has("replay") else ()
     overlays = ()
     if ctx.spec.has("identify") and history.height:
-        from vctlog.channels import read_channels
+        from vctlog.channels import read_stretches
+
+        def stretches(stem: str, wanted: list[tuple[str, float, float]]) -> list[pl.DataFrame | None]:
+            # each window's stretch alone, all of a recording's in one pass over its file: a
+            # night of long recordings is never read whole here
+            read = read_stretches(ctx.out / stem / CHANNELS, [(t0, t1) for _, t0, t1 in wanted])
+            return [channels.actuators.get(actuator) for channels, (actuator, _, _) in zip(read, wanted)]
 
         tonight = history.filter(pl.col("recording").is_in([o.stem for o in ctx.recordings if "identify" in o.keys]))
-        # each window's stretch alone: a night of long recordings is never read whole here
-        overlays = velocity_overlays(
-            tonight,
-            lambda stem, actuator, t0, t1: read_channels(ctx.out / stem / CHANNELS, start_s=t0, end_s=t1)
-            .actuators.get(actuator),
-            ctx.settings("identify").train_fraction)
+        overlays = velocity_overlays(tonight, stretches, ctx.settings("identify").train_fraction)
     data = ReportData(
         recordings=recording_rows(ctx),
         history=history,
