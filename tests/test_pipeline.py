@@ -188,6 +188,20 @@ def test_planning_a_night_leaves_the_stages_numerics_unloaded():
     assert out.stdout.strip() == "[]"
 
 
+def test_the_workers_forkserver_imports_what_the_stages_import(inbox, pipeline_file, tmp_path):
+    """Forked from it, a worker imports nothing more (of vctlog's and scipy's) to run every stage,
+    but the MDF4 reader (asammdf: ~1.6 s) for the recordings that are MDF4 files."""
+    code = ("import sys, importlib; from vctlog.forkserver import PRELOAD; "
+            "[importlib.import_module(m) for m in PRELOAD]; before = set(sys.modules); "
+            "from vctlog.pipeline import run_nightly; "
+            "status = run_nightly(sys.argv[1], sys.argv[2], pipeline=sys.argv[3], quiet=True); "
+            "print(status, sorted(m for m in set(sys.modules) - before if m.split('.')[0] in ('vctlog', 'scipy')))")
+    out = subprocess.run([sys.executable, "-c", code, str(inbox), str(tmp_path / "out"), str(pipeline_file)],
+                         capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(Path(vctlog.__file__).parent.parent)})
+    assert out.stdout.strip() == "0 ['vctlog.recording.mdf']"
+
+
 @pytest.mark.parametrize("text, message", [
     ('[pipeline]\nstages = ["ingest", "identfy"]', "unknown stage 'identfy'"),
     ('[pipeline]\nstages = ["ingest", "velocity"]', "'velocity' is not a stage but the settings of stage 'ingest'"),

@@ -10,6 +10,11 @@ Per-recording stages (``ingest`` → ``identify`` → ``replay`` → ``rerun``) 
 ``OUT/<stem>/``; batch stages (``drift``, ``report``) run once after them and write into ``OUT/``.
 The Kalman velocity estimate is computed by ``ingest`` as it writes the channels, so its settings
 (``[stages.velocity]``) are part of ingest's key rather than a stage of their own.
+
+This module imports the stages' settings classes, not their numerics: each adapter imports what
+computes when it runs (through :mod:`vctlog.api`, whose functions import what they call), so that
+the client plans and dispatches without waiting for scipy, rerun or plotly. The local workers'
+forkserver imports them ahead (:data:`vctlog.forkserver.PRELOAD`).
 """
 
 from __future__ import annotations
@@ -150,11 +155,11 @@ def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
 def run_rerun(ctx: RecordingContext) -> Mapping[str, Any]:
     """Channels (+ fits, replays and their traces when the pipeline has them) → ``<stem>.rrd``,
     the channels and the traces gone through piece by piece."""
+    from vctlog.control.replay import ReplayResults
+
     channels = ctx.channel_source()
     what = (api.Identification.from_fits(ctx.table(FITS), channels, ctx.settings("identify"))
             if ctx.spec.has("identify") else channels)
-    from vctlog.control.replay import ReplayResults
-
     replay = (ReplayResults(ctx.table(REPLAY), ctx.lazy_table(REPLAY_TRACES)) if ctx.spec.has("replay") else None)
     api.log_rerun(what, ctx.output(rrd_name(ctx.stem)), replay=replay, name=ctx.stem, settings=ctx.settings("rerun"))
     return {}
