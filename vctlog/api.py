@@ -690,7 +690,7 @@ def step_responses(design: TunedController, settings: ReplaySettings | None = No
     settings : ReplaySettings, optional
         Step sizes, hold time, travel and engine speed of the replays; defaults when None.
     **kwargs
-        Fields of :class:`vctlog.control.replay.ReplaySettings` to override.
+        Fields of :class:`vctlog.control.settings.ReplaySettings` to override.
 
     Returns
     -------
@@ -744,7 +744,7 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
         with the recording; a temporary file beside it holds the windows that wait for their
         turn in the fits table's order.
     **kwargs
-        Fields of :class:`vctlog.control.replay.ReplaySettings` to override.
+        Fields of :class:`vctlog.control.settings.ReplaySettings` to override.
 
     Returns
     -------
