@@ -171,6 +171,37 @@ def test_shipped_pipeline_is_found_and_parses():
     assert spec.section("drift").reference == ()
 
 
+CLIENT_UNLOADED = {"rerun", "plotly", "pandas", "pyarrow", "mcap", "asammdf", "scipy.optimize", "scipy.signal",
+                   "scipy.stats", "scipy.special", "scipy.sparse", "vctlog.channels", "vctlog.ingest",
+                   "vctlog.estimate.noise", "vctlog.identify.estimator", "vctlog.control.replay",
+                   "vctlog.sim.scenario", "vctlog.viz.rerun_log"}
+"""What the pipeline's client does without while it plans and dispatches (together ~2 s of its
+start-up): the stages import them when they run, in the workers (whose forkserver imports them
+ahead) or, with one worker, in the client itself."""
+
+
+def test_planning_a_night_leaves_the_stages_numerics_unloaded():
+    code = ("import sys; from vctlog.pipeline import load_pipeline; load_pipeline(); "
+            f"print(sorted(set({sorted(CLIENT_UNLOADED)!r}) & set(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(Path(vctlog.__file__).parent.parent)})
+    assert out.stdout.strip() == "[]"
+
+
+def test_the_workers_forkserver_imports_what_the_stages_import(inbox, pipeline_file, tmp_path):
+    """Forked from it, a worker imports nothing more (of vctlog's and scipy's) to run every stage,
+    but the MDF4 reader (asammdf: ~1.6 s) for the recordings that are MDF4 files."""
+    code = ("import sys, importlib; from vctlog.forkserver import PRELOAD; "
+            "[importlib.import_module(m) for m in PRELOAD]; before = set(sys.modules); "
+            "from vctlog.pipeline import run_nightly; "
+            "status = run_nightly(sys.argv[1], sys.argv[2], pipeline=sys.argv[3], quiet=True); "
+            "print(status, sorted(m for m in set(sys.modules) - before if m.split('.')[0] in ('vctlog', 'scipy')))")
+    out = subprocess.run([sys.executable, "-c", code, str(inbox), str(tmp_path / "out"), str(pipeline_file)],
+                         capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(Path(vctlog.__file__).parent.parent)})
+    assert out.stdout.strip() == "0 ['vctlog.recording.mdf']"
+
+
 @pytest.mark.parametrize("text, message", [
     ('[pipeline]\nstages = ["ingest", "identfy"]', "unknown stage 'identfy'"),
     ('[pipeline]\nstages = ["ingest", "velocity"]', "'velocity' is not a stage but the settings of stage 'ingest'"),

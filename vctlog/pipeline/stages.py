@@ -10,6 +10,11 @@ Per-recording stages (``ingest`` → ``identify`` → ``replay`` → ``rerun``) 
 ``OUT/<stem>/``; batch stages (``drift``, ``report``) run once after them and write into ``OUT/``.
 The Kalman velocity estimate is computed by ``ingest`` as it writes the channels, so its settings
 (``[stages.velocity]``) are part of ingest's key rather than a stage of their own.
+
+This module imports the stages' settings classes, not their numerics: each adapter imports what
+computes when it runs (through :mod:`vctlog.api`, whose functions import what they call), so that
+the client plans and dispatches without waiting for scipy, rerun or plotly. The local workers'
+forkserver imports them ahead (:data:`vctlog.forkserver.PRELOAD`).
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from typing import Any
 
 from vctlog import api
 from vctlog.api import single_blas_thread
-from vctlog.control.replay import ReplayResults, ReplaySettings
+from vctlog.control.settings import ReplaySettings
 from vctlog.errors import BadRecording, quiet_native_logs
 from vctlog.estimate import KalmanSettings
 from vctlog.identify import FitStatus, IdentifySettings
@@ -31,7 +36,7 @@ from vctlog.pipeline.morning import report_inputs, write_morning_report
 from vctlog.recording import ChannelMap, ValidationSettings, recording_files
 from vctlog.recording.locate import RecordingFiles, side_digests
 from vctlog.report import ReportSettings
-from vctlog.viz.rerun_log import LogSettings
+from vctlog.viz.settings import LogSettings
 
 # (at import: every process that runs stages imports this first, the worker processes included)
 quiet_native_logs()
@@ -150,6 +155,8 @@ def run_replay(ctx: RecordingContext) -> Mapping[str, Any]:
 def run_rerun(ctx: RecordingContext) -> Mapping[str, Any]:
     """Channels (+ fits, replays and their traces when the pipeline has them) → ``<stem>.rrd``,
     the channels and the traces gone through piece by piece."""
+    from vctlog.control.replay import ReplayResults
+
     channels = ctx.channel_source()
     what = (api.Identification.from_fits(ctx.table(FITS), channels, ctx.settings("identify"))
             if ctx.spec.has("identify") else channels)
