@@ -33,7 +33,6 @@ from vctlog.channels import read_channels
 from vctlog.errors import UsageError
 from vctlog.pipeline import load_pipeline, run_nightly, run_pipeline
 from vctlog.pipeline import cache as cache_module
-from vctlog.pipeline import context as context_module
 from vctlog.pipeline import runner as runner_module
 from vctlog.pipeline import stages as stage_registry
 from vctlog.pipeline.cache import Manifest, ManifestStore, Output, code_digest, code_files, content_key, tree_digest
@@ -977,8 +976,9 @@ def test_channels_read_back_from_their_file_give_the_outputs_of_channels_handed_
     memory: they read its channels file, and make the same outputs."""
     monkeypatch.setattr(stage_registry, "HANDOVER_S", 0.0)
     opened = []
-    monkeypatch.setattr(context_module, "open_channels",
-                        lambda path, _open=context_module.open_channels: opened.append(path) or _open(path))
+    # (the stages' context imports it when a stage first asks for the channels)
+    monkeypatch.setattr(vctlog.channels, "open_channels",
+                        lambda path, _open=vctlog.channels.open_channels: opened.append(path) or _open(path))
     out = tmp_path / "out"
     summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
     assert summary.exit_status == 0, [r.error_line for r in summary.recordings if not r.ok]
