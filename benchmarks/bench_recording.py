@@ -2,7 +2,10 @@
 
 Prints the time of ``read_recording`` (read + validate + bridge) against the bare library read of
 the same files in the same process (asammdf open + select; polars read_parquet / read_csv), and
-the time to write each form.
+the time to write each form. Then the same hour in a wide export, as a test cell writes it: each
+10 ms channel followed by ``OTHERS`` channels vctlog does not read, its ``read_recording`` against
+the narrow pair's and against the bare read of every column (what reading had cost when it
+parsed them all).
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ from vctlog.recording.channels import CRANK_CHANNELS, CTRL_CHANNELS
 
 DURATION_S = 3600.0
 REPEATS = 3
+OTHERS = 8
+"""Channels vctlog does not read after each of its own in the wide export (48 on the 10 ms raster)."""
 
 
 def one_hour() -> Recording:
@@ -86,6 +91,33 @@ def main() -> None:
                 f"{fmt:8s} {size_mb:6.1f} MB  write {write_s:6.3f} s  read_recording {ours:6.3f} s  "
                 f"bare library read {bare:6.3f} s  ratio {ours / bare:5.2f}"
             )
+            if fmt != "mf4":
+                wide(rec, Path(tmp) / f"wide_{fmt}", fmt, ours)
+
+
+def wide(rec: Recording, stem: Path, fmt: str, narrow_s: float) -> None:
+    """The wide export of ``rec`` in ``fmt``, read: its figures against the narrow pair's."""
+    rng = np.random.default_rng(2)
+    files = []
+    for raster in ("crank", "ctrl"):
+        frame = getattr(rec, raster)
+        columns = {}
+        for c in frame.columns:
+            columns[c] = frame[c]
+            if c != "time_s":
+                columns.update({f"{c}_other{k}": rng.normal(0, 1, frame.height) for k in range(OTHERS)})
+        path = stem.with_name(f"{stem.name}.{raster}.{fmt}")
+        frame = pl.DataFrame(columns)
+        frame.write_parquet(path) if fmt == "parquet" else frame.write_csv(path)
+        files.append(path)
+    size_mb = sum(f.stat().st_size for f in files) / 1e6
+    bare = best_of(partial(BARE_READS[fmt], files))
+    ours = best_of(partial(read_recording, files[0]))
+    every = sum(f.estimated_size() for f in BARE_READS[fmt](files)) / 1e6
+    print(
+        f"  wide {fmt:8s} {size_mb:6.1f} MB  read_recording {ours:6.3f} s ({ours / narrow_s:4.2f}× the narrow "
+        f"pair's)  bare read of every column {bare:6.3f} s ({every:5.0f} MB parsed), ratio {ours / bare:5.2f}"
+    )
 
 
 if __name__ == "__main__":

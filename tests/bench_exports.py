@@ -189,16 +189,25 @@ CSV_UNITS = {
 """Unit written in the CSV's units row, and the factor from vctlog's unit."""
 
 
-def write_puma_csv(rec: Recording, stem: Path) -> list[Path]:
+def write_puma_csv(rec: Recording, stem: Path, others: int = 0) -> list[Path]:
     """``rec`` as a PUMA-style CSV pair ``<stem>.crank.csv`` + ``<stem>.ctrl.csv``: ``;``,
-    decimal comma, a units row, a UTF-8 byte-order mark, CRLF line ends, German names."""
+    decimal comma, a units row, a UTF-8 byte-order mark, CRLF line ends, German names; with
+    ``others`` channels vctlog does not read after each of its own (numbers, and text in every
+    third), as a cell's export holds them."""
     written = []
     for raster, frame in (("crank", rec.crank), ("ctrl", rec.ctrl)):
-        columns = [c for c in frame.columns if c != "bridged"]
-        lines = [";".join(CSV_NAMES[c] for c in columns), ";".join(CSV_UNITS[c][0] for c in columns)]
-        data = [frame[c].to_numpy() * CSV_UNITS[c][1] for c in columns]
+        names, units, data = [], [], []
+        for c in (c for c in frame.columns if c != "bridged"):
+            names.append(CSV_NAMES[c])
+            units.append(CSV_UNITS[c][0])
+            data.append([repr(float(x)).replace(".", ",") for x in frame[c].to_numpy() * CSV_UNITS[c][1]])
+            for k in range(others):
+                names.append(f"{CSV_NAMES[c]}_Kanal{k}")
+                units.append("-" if k % 3 else "")
+                data.append([f"{k},{i % 7}" if k % 3 else f"Zustand {i % 5}" for i in range(frame.height)])
+        lines = [";".join(names), ";".join(units)]
         for row in zip(*data):
-            lines.append(";".join(repr(float(x)).replace(".", ",") for x in row))
+            lines.append(";".join(row))
         path = stem.with_name(f"{stem.name}.{raster}.csv")
         path.write_bytes(codecs.BOM_UTF8 + ("\r\n".join(lines) + "\r\n").encode("utf-8"))
         written.append(path)

@@ -110,11 +110,25 @@ def test_puma_csv_pair_in_its_dialect_reads_the_values_written(twin, tmp_path):
     assert got.meta.engine_id == "P7"
 
 
-def test_parquet_pair_under_foreign_names(twin, tmp_path):
+def test_a_csv_export_with_many_other_channels_reads_its_own(twin, tmp_path):
+    """Only the mapped columns are parsed: the others (text among them) sit between them."""
+    files = write_puma_csv(twin, tmp_path / "P7-warmup", others=4)
+    got = read_recording(files[0], channel_map=load_channel_map(PUMA_MAP))
+    assert_same_rasters(got, twin)
+
+
+@pytest.mark.parametrize("others", [0, 5])
+def test_parquet_pair_under_foreign_names(twin, tmp_path, others):
     stem = tmp_path / "foreign"
     for raster in ("crank", "ctrl"):
         frame = getattr(twin, raster).drop("bridged")
-        frame.rename({c: CSV_NAMES[c] for c in frame.columns}).write_parquet(f"{stem}.{raster}.parquet")
+        frame = frame.rename({c: CSV_NAMES[c] for c in frame.columns})
+        # channels vctlog does not read, of other types, between and after its own
+        extra = {f"Kanal{k}": (pl.Series([f"Zustand {i % 5}" for i in range(frame.height)]) if k % 2
+                               else pl.Series(np.arange(frame.height) % 7, dtype=pl.Int16)) for k in range(others)}
+        frame = pl.concat([frame.select(frame.columns[:2]), pl.DataFrame(extra),
+                           frame.select(frame.columns[2:])], how="horizontal") if others else frame
+        frame.write_parquet(f"{stem}.{raster}.parquet")
     got = read_recording(f"{stem}.crank.parquet",
                          channel_map=parse_channel_map(PUMA_MAP.read_text().split("\n[csv]")[0], tmp_path / "m.toml"))
     assert_same_rasters(got, twin)

@@ -77,11 +77,18 @@ def read_table(
     them. Unit conversions are noted in ``notes``."""
     notes = [] if notes is None else notes
     if form == "csv":
-        table, units = _csv_cells(path, data, channel_map.csv)
+        data = _csv_text(path, data, channel_map.csv)
+        columns, units = _csv_header(path, data, channel_map.csv)
     else:
-        table, units = _parquet_table(path, data), {}
-    found = tuple(FileChannel(c, units.get(c, "")) for c in table.columns)
-    chosen = _chosen_columns(table.columns, ("time_s",) + channels, channel_map, path, found)
+        columns, units = _parquet_columns(path, data), {}
+    found = tuple(FileChannel(c, units.get(c, "")) for c in columns)
+    chosen = _chosen_columns(columns, ("time_s",) + channels, channel_map, path, found)
+    # Only the chosen columns are parsed: a test cell's export holds hundreds of channels, and
+    # reading them all would cost their memory and time for the few vctlog uses.
+    if form == "csv":
+        table = _csv_cells(path, data, channel_map.csv, [columns.index(c) for c in chosen.values()])
+    else:
+        table = _parquet_table(path, data, list(chosen.values()))
     table = table.select([pl.col(column).alias(name) for name, column in chosen.items()])
     if form == "csv":
         table = _parsed_csv(table, path, channel_map.csv.decimal)
@@ -106,31 +113,55 @@ def read_table(
     return pl.DataFrame(columns, schema={name: pl.Float64 for name in columns}), found
 
 
-def _parquet_table(path: Path, data: bytes) -> pl.DataFrame:
+def _parquet_columns(path: Path, data: bytes) -> list[str]:
+    """The Parquet file's column names, from its footer."""
     try:
-        return pl.read_parquet(io.BytesIO(data))
+        return list(pl.read_parquet_schema(io.BytesIO(data)))
     except (Exception, PanicException) as exc:  # damaged files raise many kinds, even panics
         raise BadRecording(path, f"unreadable Parquet ({exception_summary(exc, path.name)})") from None
 
 
-def _csv_cells(path: Path, data: bytes, dialect: CsvDialect) -> tuple[pl.DataFrame, dict[str, str]]:
-    """The CSV's cells as text, and the unit of each column its units row states."""
+def _parquet_table(path: Path, data: bytes, columns: list[str]) -> pl.DataFrame:
+    """The Parquet file's ``columns``."""
+    try:
+        return pl.read_parquet(io.BytesIO(data), columns=columns)
+    except (Exception, PanicException) as exc:
+        raise BadRecording(path, f"unreadable Parquet ({exception_summary(exc, path.name)})") from None
+
+
+def _csv_text(path: Path, data: bytes, dialect: CsvDialect) -> bytes:
+    """The CSV as UTF-8 text, its header row checked."""
     utf8 = _utf8(path, data, dialect.encoding)
     if utf8 and not utf8.endswith(b"\n"):
         # A CSV has no footer: an incomplete last line is the one sign of a cut-off file.
         raise BadRecording(path, "truncated CSV (the last line has no line end)")
     _check_header(path, utf8.split(b"\n", 1)[0].decode("utf-8").rstrip("\r"), dialect)
-    try:
-        table = pl.read_csv(io.BytesIO(utf8), separator=dialect.separator, infer_schema=False)
-    except (Exception, PanicException) as exc:
-        raise BadRecording(path, f"unreadable CSV ({exception_summary(exc, path.name)})") from None
+    return utf8
+
+
+def _csv_header(path: Path, utf8: bytes, dialect: CsvDialect) -> tuple[list[str], dict[str, str]]:
+    """The CSV's column names (as polars names them: a repeated name gets a suffix), and the
+    unit of each column its units row states."""
+    head = _read_csv(path, utf8, dialect, n_rows=1 if dialect.units_row else 0)
     units: dict[str, str] = {}
     if dialect.units_row:
-        if table.height == 0:
+        if head.height == 0:
             raise BadRecording(path, "CSV ends before its units row (the map's [csv] units_row)")
-        units = {c: (u or "").strip() for c, u in table.row(0, named=True).items()}
-        table = table.slice(1)
-    return table, units
+        units = {c: (u or "").strip() for c, u in head.row(0, named=True).items()}
+    return head.columns, units
+
+
+def _csv_cells(path: Path, utf8: bytes, dialect: CsvDialect, columns: list[int]) -> pl.DataFrame:
+    """The cells of the CSV's ``columns`` (by position) as text, without the units row."""
+    table = _read_csv(path, utf8, dialect, columns=columns)
+    return table.slice(1) if dialect.units_row else table
+
+
+def _read_csv(path: Path, utf8: bytes, dialect: CsvDialect, **options) -> pl.DataFrame:
+    try:
+        return pl.read_csv(io.BytesIO(utf8), separator=dialect.separator, infer_schema=False, **options)
+    except (Exception, PanicException) as exc:
+        raise BadRecording(path, f"unreadable CSV ({exception_summary(exc, path.name)})") from None
 
 
 def _utf8(path: Path, data: bytes, encoding: str) -> bytes:
