@@ -78,21 +78,30 @@ def read_table(
     notes = [] if notes is None else notes
     if form == "csv":
         data = _csv_text(path, data, channel_map.csv)
-        columns, units = _csv_header(path, data, channel_map.csv)
+        names, units = _csv_header(path, data, channel_map.csv)
     else:
-        columns, units = _parquet_columns(path, data), {}
-    found = tuple(FileChannel(c, units.get(c, "")) for c in columns)
-    chosen = _chosen_columns(columns, ("time_s",) + channels, channel_map, path, found)
+        schema, units = _parquet_schema(path, data), {}
+        names = list(schema)
+    found = tuple(FileChannel(c, units.get(c, "")) for c in names)
+    chosen = _chosen_columns(names, ("time_s",) + channels, channel_map, path, found)
     # Only the chosen columns are parsed: a test cell's export holds hundreds of channels, and
     # reading them all would cost their memory and time for the few vctlog uses.
     if form == "csv":
-        table = _csv_cells(path, data, channel_map.csv, [columns.index(c) for c in chosen.values()])
+        cells = _csv_cells(path, data, channel_map.csv, [names.index(c) for c in chosen.values()])
+        table = _parsed_csv(cells.select([pl.col(c).alias(n) for n, c in chosen.items()]), path,
+                            channel_map.csv.decimal)
+        dtypes, column = table.schema, table.get_column
     else:
-        table = _parquet_table(path, data, list(chosen.values()))
-    table = table.select([pl.col(column).alias(name) for name, column in chosen.items()])
-    if form == "csv":
-        table = _parsed_csv(table, path, channel_map.csv.decimal)
-    for name, dtype in table.schema.items():
+        # A Parquet column at a time, each made an array before the next is read: polars keeps
+        # a parse's buffers for its reader threads once they are freed, so a whole table and
+        # its arrays held at once cost twice the table (a 24 h ctrl file, 460 MB as a table:
+        # 950 MB read whole, 550 MB a column at a time).
+        dtypes = {name: schema[c] for name, c in chosen.items()}
+
+        def column(name: str) -> pl.Series:
+            return _parquet_table(path, data, [chosen[name]]).to_series()
+
+    for name, dtype in dtypes.items():
         stated = channel_map.stated_unit(name, units.get(chosen[name], ""))
         if name == "time_s" and dtype != pl.Float64 and not stated:
             raise BadRecording(path, f"time_s must be float64 seconds, not {dtype}")
@@ -101,22 +110,22 @@ def read_table(
     columns = {
         name: contract_values(
             name,
-            table[name].cast(pl.Float64).to_numpy(),
-            channel_map.stated_unit(name, units.get(column, "")),
+            column(name).cast(pl.Float64).to_numpy(),
+            channel_map.stated_unit(name, units.get(label, "")),
             path,
             notes,
-            label=column,
+            label=label,
             units_stated=form == "csv" and channel_map.csv.units_row,
         )
-        for name, column in chosen.items()
+        for name, label in chosen.items()
     }
     return pl.DataFrame(columns, schema={name: pl.Float64 for name in columns}), found
 
 
-def _parquet_columns(path: Path, data: bytes) -> list[str]:
-    """The Parquet file's column names, from its footer."""
+def _parquet_schema(path: Path, data: bytes) -> pl.Schema:
+    """The Parquet file's column names and types, from its footer."""
     try:
-        return list(pl.read_parquet_schema(io.BytesIO(data)))
+        return pl.read_parquet_schema(io.BytesIO(data))
     except (Exception, PanicException) as exc:  # damaged files raise many kinds, even panics
         raise BadRecording(path, f"unreadable Parquet ({exception_summary(exc, path.name)})") from None
 
