@@ -459,9 +459,14 @@ def track_cam(
 
         run_chunks(model, chunk, tick_bounds.size - 1, x0, P0, R, kick_var, settings.smoother,
                    innovations=innovations, states=states, spill_dir=spill_dir)
+        stats = _innovation_stats(event_t.size, event_index, innovation, innovation_var, impact)
+        # The block stays open while the estimates are read, and this frame with it: what the
+        # reads do not need goes now (per actuator, five arrays of the readings' length, some
+        # 170 MB at 24 h; the other actuator's run comes while this one waits).
+        del event_t, event_deg, event_index, ev_z, impact, innovation, innovation_var
         yield CamTrack(
             settings=used,
-            innovations=_innovation_stats(event_t.size, event_index, innovation, innovation_var, impact),
+            innovations=stats,
             ticks=tick_t.size,
             inside=(i0, i1),
             _tick_t=tick_t,
