@@ -567,7 +567,9 @@ class NodeSequence:
         if size < 2:
             raise ValueError(f"chunk_nodes must be ≥ 2, got {size}")
         starts = range(0, n, size)
-        nu, s = np.empty(n), np.empty(n)
+        # (the innovations only with the states: the noise estimate's runs want neither, and
+        # a long recording's readings make each array tens of MB)
+        nu, s = (np.empty(n), np.empty(n)) if states else (None, None)
         x = np.empty((n, d)) if states else None
         P = np.empty((n, d, d)) if states else None
         energy = np.full(n, np.nan) if smooth else None
@@ -578,7 +580,8 @@ class NodeSequence:
             return NodeChunk(self.t[part], self.z[part], self.kick[part], q[part], layout=starts[i])
 
         def innovations(c, nu_c, s_c):
-            nu[c.layout : c.layout + nu_c.shape[0]], s[c.layout : c.layout + s_c.shape[0]] = nu_c, s_c
+            if states:
+                nu[c.layout : c.layout + nu_c.shape[0]], s[c.layout : c.layout + s_c.shape[0]] = nu_c, s_c
 
         def kept(c, x_c, P_c, e_c, me_c):
             lo = c.layout

@@ -203,11 +203,19 @@ def adaptive_process_noise(readings: NodeSequence, spill_dir: str | Path | None 
     for _ in range(VB_ROUNDS):
         step_energy, step_mean_energy = readings.step_energies(q * factors, spill_dir=spill_dir)
         known = np.isfinite(step_energy)
-        mean_energy = np.where(known, step_mean_energy, 0.0) / q
+        # (in place where the numbers allow: each array is a long recording's readings long)
+        mean_energy = np.where(known, step_mean_energy, 0.0)
+        mean_energy /= q
         # the posterior covariance's share of the energy, in units of the step's own prior
         # (q·f), is the part of the step's d degrees of freedom the readings leave undetermined
-        undetermined = np.where(known, step_energy - step_mean_energy, 0.0) / (q * factors)
-        determined = np.where(known, np.clip(d - undetermined, 0.0, d), 0.0)
+        step_energy -= step_mean_energy
+        del step_mean_energy
+        determined = np.where(known, step_energy, 0.0)
+        del step_energy
+        determined /= q * factors
+        np.subtract(d, determined, out=determined)
+        np.clip(determined, 0.0, d, out=determined)
+        determined[~known] = 0.0
         factors = (STUDENT_DOF + _pooled(mean_energy, neighbour_weight)) / (
             STUDENT_DOF + _pooled(determined, neighbour_weight)
         )
