@@ -117,14 +117,18 @@ def test_a_csv_export_with_many_other_channels_reads_its_own(twin, tmp_path):
     assert_same_rasters(got, twin)
 
 
-def test_a_csv_row_with_a_field_too_many_is_refused_where_the_field_is_not_read(tmp_path):
+@pytest.mark.parametrize(("first", "reason"), [
+    ("a", "CSV line 3 has 5 fields, its header 4"),
+    ('"a,b"', "unreadable CSV"),  # quoted: its lines are not counted, polars reads every column
+])
+def test_a_csv_row_with_a_field_too_many_is_refused_where_the_field_is_not_read(tmp_path, first, reason):
     """Its cells would shift by one column from the extra field on: a channel not read, or one
     too many at the line's end, is no reason to read the others wrong."""
     from vctlog.recording.channels import CRANK_CHANNELS
     from vctlog.recording.tables import read_table
 
-    data = b"time_s,crank_deg,engine_speed_rpm,other\n0,1,100,a\n1,22,3,300,b\n2,4,400,c\n"
-    with pytest.raises(BadRecording, match="x.csv: unreadable CSV"):
+    data = f"time_s,crank_deg,engine_speed_rpm,other\n0,1,100,{first}\n1,22,3,300,b\n2,4,400,c\n".encode()
+    with pytest.raises(BadRecording, match=re.escape(f"x.csv: {reason}")):
         read_table(tmp_path / "x.csv", data, "csv", CRANK_CHANNELS)
 
 

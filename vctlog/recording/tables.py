@@ -19,6 +19,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import BinaryIO
 
+import numba
+import numpy as np
 import polars as pl
 from polars.exceptions import PanicException
 
@@ -77,22 +79,22 @@ def read_table(
     them. Unit conversions are noted in ``notes``."""
     notes = [] if notes is None else notes
     if form == "csv":
-        # Every column is split into cells: polars checks a row's field count only when it
-        # reads them all, and a row with a field too many would shift the cells after it.
-        cells, units = _csv_cells(path, data, channel_map.csv)
-        names = cells.columns
+        data = _csv_text(path, data, channel_map.csv)
+        names, units = _csv_header(path, data, channel_map.csv)
     else:
         schema, units = _parquet_schema(path, data), {}
         names = list(schema)
     found = tuple(FileChannel(c, units.get(c, "")) for c in names)
     chosen = _chosen_columns(names, ("time_s",) + channels, channel_map, path, found)
+    # Only the chosen columns are read where it can be done safely: a test cell's export holds
+    # hundreds of channels, and reading them all would cost their memory and time.
     if form == "csv":
+        cells = _csv_cells(path, data, channel_map.csv, names, list(chosen.values()))
         table = _parsed_csv(cells.select([pl.col(c).alias(n) for n, c in chosen.items()]), path,
                             channel_map.csv.decimal)
         dtypes, column = table.schema, table.get_column
     else:
-        # Only the chosen columns are read (a test cell's export holds hundreds of channels),
-        # and a column at a time, each made an array before the next is read: polars keeps a
+        # A column at a time, each made an array before the next is read: polars keeps a
         # parse's buffers for its reader threads once they are freed, so a whole table and its
         # arrays held at once cost twice the table (a 24 h ctrl file, 460 MB as a table: 950 MB
         # read whole, 550 MB a column at a time).
@@ -138,24 +140,69 @@ def _parquet_table(path: Path, data: bytes, columns: list[str]) -> pl.DataFrame:
         raise BadRecording(path, f"unreadable Parquet ({exception_summary(exc, path.name)})") from None
 
 
-def _csv_cells(path: Path, data: bytes, dialect: CsvDialect) -> tuple[pl.DataFrame, dict[str, str]]:
-    """The CSV's cells as text, and the unit of each column its units row states."""
+def _csv_text(path: Path, data: bytes, dialect: CsvDialect) -> bytes:
+    """The CSV as UTF-8 text, its header row checked."""
     utf8 = _utf8(path, data, dialect.encoding)
     if utf8 and not utf8.endswith(b"\n"):
         # A CSV has no footer: an incomplete last line is the one sign of a cut-off file.
         raise BadRecording(path, "truncated CSV (the last line has no line end)")
     _check_header(path, utf8.split(b"\n", 1)[0].decode("utf-8").rstrip("\r"), dialect)
-    try:
-        table = pl.read_csv(io.BytesIO(utf8), separator=dialect.separator, infer_schema=False)
-    except (Exception, PanicException) as exc:
-        raise BadRecording(path, f"unreadable CSV ({exception_summary(exc, path.name)})") from None
+    return utf8
+
+
+def _csv_header(path: Path, utf8: bytes, dialect: CsvDialect) -> tuple[list[str], dict[str, str]]:
+    """The CSV's column names (as polars names them: a repeated name gets a suffix), and the
+    unit of each column its units row states."""
+    head = _read_csv(path, utf8, dialect, n_rows=1 if dialect.units_row else 0)
     units: dict[str, str] = {}
     if dialect.units_row:
-        if table.height == 0:
+        if head.height == 0:
             raise BadRecording(path, "CSV ends before its units row (the map's [csv] units_row)")
-        units = {c: (u or "").strip() for c, u in table.row(0, named=True).items()}
-        table = table.slice(1)
-    return table, units
+        units = {c: (u or "").strip() for c, u in head.row(0, named=True).items()}
+    return head.columns, units
+
+
+def _csv_cells(path: Path, utf8: bytes, dialect: CsvDialect, names: list[str], wanted: list[str]) -> pl.DataFrame:
+    """The cells of the CSV's ``wanted`` columns (of ``names``, the header's) as text, without
+    the units row.
+
+    Reading some of the columns, polars does not check a row's field count, and a row with a
+    field too many would shift the cells after it into the wrong columns. So the columns are
+    picked only where the lines can be checked first, without a quote in the file (a quoted
+    field may hold separators and line ends); else every column is split, and polars refuses
+    such a row itself.
+    """
+    separator = dialect.separator.encode("utf-8")
+    if b'"' in utf8 or len(separator) != 1:
+        table = _read_csv(path, utf8, dialect).select(wanted)
+    else:
+        line, count = _first_long_line(np.frombuffer(utf8, dtype=np.uint8), separator[0], len(names))
+        if line >= 0:
+            raise BadRecording(path, f"CSV line {line + 1} has {count} fields, its header {len(names)}")
+        table = _read_csv(path, utf8, dialect, columns=[names.index(c) for c in wanted])
+    return table.slice(1) if dialect.units_row else table
+
+
+@numba.njit(cache=True)
+def _first_long_line(text: np.ndarray, separator: int, fields: int) -> tuple[int, int]:
+    """The first line (0: the header) of ``text`` (bytes, without quotes) that has more than
+    ``fields`` fields, and its count of fields; (-1, 0) when none has."""
+    line, count = 0, 1
+    for byte in text:
+        if byte == separator:
+            count += 1
+        elif byte == 10:  # "\n"
+            if count > fields:
+                return line, count
+            line, count = line + 1, 1
+    return -1, 0
+
+
+def _read_csv(path: Path, utf8: bytes, dialect: CsvDialect, **options) -> pl.DataFrame:
+    try:
+        return pl.read_csv(io.BytesIO(utf8), separator=dialect.separator, infer_schema=False, **options)
+    except (Exception, PanicException) as exc:
+        raise BadRecording(path, f"unreadable CSV ({exception_summary(exc, path.name)})") from None
 
 
 def _utf8(path: Path, data: bytes, encoding: str) -> bytes:
