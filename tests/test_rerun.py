@@ -394,21 +394,23 @@ def test_the_rows_left_out_do_not_depend_on_the_pieces(cuts):
                               np.repeat(rng.integers(0, 2, 400), 3)[:1000])).astype(float)
     variances = np.repeat(rng.integers(0, 2, 250), 4)[:1000].astype(float)
 
+    rows = np.column_stack((values, variances))
+
     def sent(bounds: list[int]) -> tuple[np.ndarray, ...]:
         runs, parts = Runs(), []
         for lo, hi in zip([0, *bounds], [*bounds, len(t)], strict=True):
-            parts.append(runs.rows(t[lo:hi], values[lo:hi], variances[lo:hi]))
+            parts.append(runs.rows(t[lo:hi], rows[lo:hi]))
         parts.append(runs.end())
-        return tuple(np.concatenate([p[k] for p in parts if len(p[0])]) for k in range(3))
+        return tuple(np.concatenate([p[k] for p in parts if len(p[0])]) for k in range(2))
 
     whole = sent([])
     assert 0 < len(whole[0]) < 0.9 * len(t)
     for got, expected in zip(sent(cuts), whole, strict=True):
         assert np.array_equal(got, expected)
     # what is left out is what the line between the rows sent draws
-    at, kept, band = whole
+    at, kept = whole
     assert np.array_equal(np.column_stack([np.interp(t, at, kept[:, k]) for k in range(2)]), values)
-    assert np.array_equal(np.interp(t, at, band), variances)
+    assert np.array_equal(np.interp(t, at, kept[:, 2]), variances)
 
 
 def test_crank_readings_are_the_raw_events_without_dropouts(thin, data):

@@ -72,6 +72,14 @@ def single_blas_thread(func: _F) -> _F:
     return wrapper  # type: ignore[return-value]
 
 
+def _channels_path(path: str | Path) -> Path:
+    """``path`` itself, or the channels file in it when it is a folder."""
+    from vctlog.outputs import CHANNELS
+
+    path = Path(path)
+    return path / CHANNELS if path.is_dir() else path
+
+
 def _settings(cls: type, given: Any, overrides: Mapping[str, Any]) -> Any:
     """``given`` (or the defaults of ``cls``) with the keyword ``overrides`` applied."""
     base = cls() if given is None else given
@@ -348,11 +356,8 @@ def ingest_recording(recording: Recording, path: str | Path, settings: KalmanSet
     """
     from vctlog.estimate import KalmanSettings
     from vctlog.ingest import ingest_recording as _ingest
-    from vctlog.outputs import CHANNELS
 
-    path = Path(path)
-    path = path / CHANNELS if path.is_dir() else path
-    return _ingest(recording, path, _settings(KalmanSettings, settings, kwargs), keep=keep)
+    return _ingest(recording, _channels_path(path), _settings(KalmanSettings, settings, kwargs), keep=keep)
 
 
 def read_channels(path: str | Path, *, start_s: float | None = None, end_s: float | None = None) -> Channels:
@@ -387,10 +392,8 @@ def read_channels(path: str | Path, *, start_s: float | None = None, end_s: floa
     2.0
     """
     from vctlog.channels import read_channels as _read
-    from vctlog.outputs import CHANNELS
 
-    path = Path(path)
-    return _read(path / CHANNELS if path.is_dir() else path, start_s=start_s, end_s=end_s)
+    return _read(_channels_path(path), start_s=start_s, end_s=end_s)
 
 
 def open_channels(path: str | Path) -> ChannelsFile:
@@ -418,10 +421,8 @@ def open_channels(path: str | Path) -> ChannelsFile:
     [0.0, 10.0, 20.0]
     """
     from vctlog.channels import open_channels as _open
-    from vctlog.outputs import CHANNELS
 
-    path = Path(path)
-    return _open(path / CHANNELS if path.is_dir() else path)
+    return _open(_channels_path(path))
 
 
 def write_channels(channels: Channels, path: str | Path) -> Channels:
@@ -453,10 +454,8 @@ def write_channels(channels: Channels, path: str | Path) -> Channels:
     (['exhaust'], True)
     """
     from vctlog.channels import write_channels as _write
-    from vctlog.outputs import CHANNELS
 
-    path = Path(path)
-    return _write(path / CHANNELS if path.is_dir() else path, actuators=channels.actuators,
+    return _write(_channels_path(path), actuators=channels.actuators,
                   engine=channels.engine, crank=channels.crank, metadata=channels.metadata,
                   start_ns=channels.start_ns)
 

@@ -385,7 +385,7 @@ def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: S
     joined = {t: pl.concat(kept[t]) if kept[t] else _empty(t) for t in topics}
     as_read = {t: f if f.height else _empty(t) for t, f in joined.items()}
     return Channels(
-        actuators={a: as_read[t] for a, t in VCT_TOPICS.items() if t in as_read and joined[t].height},
+        actuators={a: as_read[t] for a, t in VCT_TOPICS.items() if t in as_read and as_read[t].height},
         engine=as_read[TOPIC_ENGINE],
         crank=as_read[TOPIC_CRANK],
         metadata=record,

@@ -98,14 +98,23 @@ def cmd_ingest(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+@contextmanager
+def _unreadable_parquet(path: Path, remedy: str = "write it again"):
+    """A Parquet file at ``path`` that polars cannot read (truncated, damaged) is BadRecording."""
+    import polars as pl
+
+    try:
+        yield
+    except pl.exceptions.PolarsError:
+        raise BadRecording(path, f"not a readable Parquet file (truncated or damaged); {remedy}") from None
+
+
 def _read_table(path: Path):
     """The Parquet table at ``path``; a damaged one (truncated, say) is a BadRecording."""
     import polars as pl
 
-    try:
+    with _unreadable_parquet(path):
         return pl.read_parquet(path)
-    except pl.exceptions.PolarsError:
-        raise BadRecording(path, "not a readable Parquet file (truncated or damaged); write it again") from None
 
 
 def _scan_table(path: Path):
@@ -114,10 +123,8 @@ def _scan_table(path: Path):
     import polars as pl
 
     lazy = pl.scan_parquet(path)
-    try:
+    with _unreadable_parquet(path):
         lazy.collect_schema()
-    except pl.exceptions.PolarsError:
-        raise BadRecording(path, "not a readable Parquet file (truncated or damaged); write it again") from None
     return lazy
 
 
@@ -198,13 +205,8 @@ def cmd_nightly(args: argparse.Namespace) -> int:
 def _reading_traces(folder: Path, read, *args, **kwargs):
     """``read(*args, **kwargs)``, which reads the replay traces in batches: a data page of them
     that cannot be read (only their footer was checked up front) is BadRecording naming them."""
-    import polars as pl
-
-    try:
+    with _unreadable_parquet(folder / REPLAY_TRACES, f"run `vctlog replay {folder}` again"):
         return read(*args, **kwargs)
-    except pl.exceptions.PolarsError:
-        raise BadRecording(folder / REPLAY_TRACES, "not a readable Parquet file (truncated or damaged); "
-                           f"run `vctlog replay {folder}` again") from None
 
 
 def cmd_rerun(args: argparse.Namespace) -> int:

@@ -21,6 +21,7 @@ from vctlog.channels import (
     PIECE_S,
     Channels,
     piece_bounds,
+    reading_column,
     recording_metadata,
     recording_start_ns,
     write_channel_pieces,
@@ -70,7 +71,7 @@ class EstimatedChannels:
     wait in temporary files (:func:`vctlog.estimate.cam.track_cam`) and each piece's frames are
     laid out when it is asked for, so that memory holds the recording and one piece.
 
-    ``actuators``, ``metadata``, ``start_ns`` and ``ticks`` as in :class:`Channels`;
+    ``actuators``, ``metadata`` and ``start_ns`` as in :class:`Channels`;
     :meth:`pieces` cuts as :meth:`Channels.pieces` does; :meth:`whole` lays out everything.
     What :func:`estimated_channels` opens.
     """
@@ -78,7 +79,6 @@ class EstimatedChannels:
     actuators: tuple[str, ...]
     metadata: dict[str, str]
     start_ns: int
-    ticks: dict[str, int]
     _rec: Recording = field(repr=False)
     _tracks: dict[str, CamTrack] = field(repr=False)
 
@@ -139,7 +139,7 @@ class EstimatedChannels:
 
 def _reading(crank: pl.DataFrame, actuator: str) -> np.ndarray:
     """An actuator's readings at the crank events of ``crank`` (deg), NaN where one dropped out."""
-    reading = crank[f"{ACTUATORS[actuator]}_deg"].to_numpy().astype(np.float64, copy=False)
+    reading = crank[reading_column(actuator)].to_numpy().astype(np.float64, copy=False)
     return np.where(np.isfinite(reading), reading, np.nan)
 
 
@@ -166,7 +166,6 @@ def estimated_channels(rec: Recording, settings: KalmanSettings | None = None,
     """The Kalman estimate of every actuator of ``rec`` on its 10 ms ticks, held in temporary
     files in ``spill_dir`` (None: the system's temporary folder; deleted when the block ends),
     and the channels laid out from it piece by piece."""
-    settings = KalmanSettings() if settings is None else settings
     tick_t = rec.ctrl["time_s"].to_numpy()
     event_t = rec.crank["time_s"].to_numpy()
     with ExitStack() as stack:
@@ -178,7 +177,6 @@ def estimated_channels(rec: Recording, settings: KalmanSettings | None = None,
             actuators=tuple(tracks),
             metadata=recording_metadata(rec.meta, used),
             start_ns=recording_start_ns(rec.meta),
-            ticks=dict.fromkeys(tracks, rec.ctrl.height),
             _rec=rec,
             _tracks=tracks,
         )

@@ -575,12 +575,23 @@ def _axis(layout: dict, name: str, **props) -> None:
     layout.setdefault(f"{name[0]}axis{name[1:]}", {}).update(props)
 
 
+def _legend_once(trace: dict, shown: set[str]) -> dict:
+    """``trace`` in the legend group of its name, in the legend only where the name first comes
+    (``shown``: the names already in it, the trace's added)."""
+    trace.update(legendgroup=trace["name"], showlegend=trace["name"] not in shown)
+    shown.add(trace["name"])
+    return trace
+
+
 def _figure(data: list[dict], layout: dict, height: int) -> str:
     """The figure (traces ``data``, ``layout``) as a div that the page's one inline plotly.js
     draws. Its id is derived from its content, so that the same data give the same page."""
     import plotly.io as pio
     from _plotly_utils.utils import convert_to_base64
 
+    # numpy arrays → plotly.js typed arrays, as plotly's to_dict() does; before the template
+    # joins, which holds none and would be walked for each figure
+    convert_to_base64({"data": data, "layout": layout})
     layout = {"template": _template(), **layout, "height": height, "font": {"size": 11},
               "plot_bgcolor": "#ffffff", "margin": {"l": 60, "r": 20, "t": 70, "b": 50},
               # the legend at the top of the figure, above the panels' own titles
@@ -589,7 +600,6 @@ def _figure(data: list[dict], layout: dict, height: int) -> str:
         if key[1:5] == "axis" and key[0] in "xy":
             value.update(AXIS_STYLE)
     spec = {"data": data, "layout": layout}
-    convert_to_base64(spec)  # numpy arrays → plotly.js typed arrays, as plotly's to_dict() does
     div_id = "fig-" + hashlib.sha1(pio.to_json(spec, validate=False).encode()).hexdigest()[:16]
     return pio.to_html(spec, validate=False, full_html=False, include_plotlyjs=False, div_id=div_id,
                        config=PLOT_CONFIG)
@@ -617,9 +627,7 @@ def _parameter_grid(ok: pl.DataFrame, against: str, settings: ReportSettings) ->
     shown: set[str] = set()
 
     def add(trace: dict, cell: tuple[str, str]) -> None:
-        trace.update(legendgroup=trace["name"], showlegend=trace["name"] not in shown)
-        shown.add(trace["name"])
-        data.append(_on(trace, cell))
+        data.append(_on(_legend_once(trace, shown), cell))
 
     for i, p in enumerate(present):
         cell = _cell(COLUMNS, i // COLUMNS + 1, i % COLUMNS + 1)
@@ -805,9 +813,7 @@ def _step_plots(steps: Sequence[StepCurve]) -> str:
                             line={"color": CONTROLLER_COLOURS.get(s.controller, "#000000"), "width": 1.3})
                    for s in mine]
         for trace in traces:
-            trace.update(legendgroup=trace["name"], showlegend=trace["name"] not in shown)
-            shown.add(trace["name"])
-            data.append(_on(trace, cell))
+            data.append(_on(_legend_once(trace, shown), cell))
         _axis(layout, cell[0], title={"text": "time from the step (s)"})
         _axis(layout, cell[1], title={"text": "position change (deg)"})
     return _figure(data, layout, 320)

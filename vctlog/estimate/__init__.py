@@ -10,6 +10,6 @@ _EXPORTS = {
 }
 """Name → the module it is imported from on first use."""
 
-__all__ = ["CamEstimate", "InnovationStats", "KalmanSettings", "estimate_cam"]
+__all__ = [*_EXPORTS]
 
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

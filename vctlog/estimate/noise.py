@@ -208,10 +208,9 @@ def adaptive_process_noise(readings: NodeSequence, spill_dir: str | Path | None 
         mean_energy /= q
         # the posterior covariance's share of the energy, in units of the step's own prior
         # (q·f), is the part of the step's d degrees of freedom the readings leave undetermined
-        step_energy -= step_mean_energy
-        del step_mean_energy
-        determined = np.where(known, step_energy, 0.0)
-        del step_energy
+        determined = step_energy  # (NaN where unknown, until set to 0 below)
+        determined -= step_mean_energy
+        del step_energy, step_mean_energy
         determined /= q * factors
         np.subtract(d, determined, out=determined)
         np.clip(determined, 0.0, d, out=determined)

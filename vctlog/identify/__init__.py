@@ -25,18 +25,6 @@ _EXPORTS = {
 """Name → the module it is imported from on first use: the settings and the status stay light
 for the pipeline's planning, which needs them and not the estimator."""
 
-__all__ = [
-    "FITS_SCHEMA",
-    "METHODS",
-    "ActuatorChannels",
-    "ActuatorIdentifier",
-    "CrankReadings",
-    "DriftSettings",
-    "FitResult",
-    "FitStatus",
-    "IdentifySettings",
-    "detect_drift",
-    "identify_windows",
-]
+__all__ = [*_EXPORTS]
 
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import codecs
 import io
 import json
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 from typing import BinaryIO
@@ -126,17 +127,18 @@ def read_table(
 
 def _parquet_schema(path: Path, data: bytes) -> pl.Schema:
     """The Parquet file's column names and types, from its footer."""
-    try:
-        return pl.read_parquet_schema(io.BytesIO(data))
-    except (Exception, PanicException) as exc:  # damaged files raise many kinds, even panics
-        raise BadRecording(path, f"unreadable Parquet ({exception_summary(exc, path.name)})") from None
+    return _read_parquet(path, pl.read_parquet_schema, data)
 
 
 def _parquet_table(path: Path, data: bytes, columns: list[str]) -> pl.DataFrame:
     """The Parquet file's ``columns``."""
+    return _read_parquet(path, pl.read_parquet, data, columns=columns)
+
+
+def _read_parquet(path: Path, read: Callable, data: bytes, **options):
     try:
-        return pl.read_parquet(io.BytesIO(data), columns=columns)
-    except (Exception, PanicException) as exc:
+        return read(io.BytesIO(data), **options)
+    except (Exception, PanicException) as exc:  # damaged files raise many kinds, even panics
         raise BadRecording(path, f"unreadable Parquet ({exception_summary(exc, path.name)})") from None
 
 

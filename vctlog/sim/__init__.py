@@ -15,7 +15,6 @@ _EXPORTS = {
 }
 """Name → the module it is imported from on first use (scipy is loaded only by what simulates)."""
 
-__all__ = ["PHASERS", "SIMPLIFIED", "ActuatorTruth", "SimConfig", "Simulation", "Truth", "simulate",
-           "write_simulation"]
+__all__ = [*_EXPORTS]
 
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

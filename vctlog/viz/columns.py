@@ -80,7 +80,7 @@ the bytes the variances took at :data:`CHANNEL_BITS`."""
 
 class Runs:
     """One series sent piece by piece, without the rows inside a run of equal rows (every value
-    and variance of the row equal to those of the rows before and after it): the viewer draws a
+    of the row, a band's variances among them, equal to those of the rows before and after it): the viewer draws a
     straight line between the run's first and last rows, which are sent, so each row left out is
     exactly what is drawn at its time. The reference's steps, an engine's speed, manifold
     pressure or oil temperature at a constant operating point, a saturated duty and a σ that has
@@ -93,32 +93,30 @@ class Runs:
 
     def __init__(self) -> None:
         self._before: np.ndarray | None = None
-        """The values and variances of the row before the held one (None: none yet)."""
-        self._held: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
-        """The last row so far, ``(t_s, values, variances)``, one row each: not decided yet."""
+        """The row before the held one (None: none yet)."""
+        self._held: tuple[np.ndarray, np.ndarray] | None = None
+        """The last row so far, ``(t_s, values)``, one row each: not decided yet."""
 
-    def rows(self, t_s: np.ndarray, values: np.ndarray, variances: np.ndarray | None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """Of the held row and these (``values`` and ``variances`` a row each), those to send now."""
+    def rows(self, t_s: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Of the held row and these (``values`` a row each: one value or several), those to send now."""
         if self._held is not None:
             t_s, values = np.concatenate((self._held[0], t_s)), np.concatenate((self._held[1], values))
-            variances = None if variances is None else np.concatenate((self._held[2], variances))
         n = len(t_s)
         if n == 0:
-            return t_s, values, variances
-        row = values.reshape(n, -1) if variances is None else np.hstack((values.reshape(n, -1), variances.reshape(n, -1)))
+            return t_s, values
+        row = values.reshape(n, -1)
         same = np.all(row[1:] == row[:-1], axis=1)
         left = np.concatenate(([self._before is not None and np.array_equal(self._before, row[0])], same))
         keep = ~(left[:-1] & same)  # rows 0 … n − 2; the last one waits for its right neighbour
         if n > 1:
             self._before = row[-2]
-        self._held = (t_s[-1:], values[-1:], None if variances is None else variances[-1:])
-        return t_s[:-1][keep], values[:-1][keep], None if variances is None else variances[:-1][keep]
+        self._held = (t_s[-1:], values[-1:])
+        return t_s[:-1][keep], values[:-1][keep]
 
-    def end(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    def end(self) -> tuple[np.ndarray, np.ndarray]:
         """The row held, if any: the series has ended."""
         held, self._held = self._held, None
-        return held if held is not None else (np.empty(0), np.empty(0), None)
+        return held if held is not None else (np.empty(0), np.empty(0))
 
 
 def send_scalars(stream: rr.RecordingStream, path: str, times: Times, values: np.ndarray,
@@ -132,14 +130,14 @@ def send_scalars(stream: rr.RecordingStream, path: str, times: Times, values: np
     keep = np.isfinite(values)
     t_s, values = np.asarray(times.t_s)[keep], values[keep]
     if runs is not None:
-        t_s, values, _ = runs.rows(t_s, values, None)
+        t_s, values = runs.rows(t_s, values)
         times, keep = Times(t_s, times.start_ns), None
     _send_scalars(stream, path, times, keep, values)
 
 
 def end_scalars(stream: rr.RecordingStream, path: str, runs: Runs) -> None:
     """The last row of a series that :func:`send_scalars` sent with ``runs``."""
-    t_s, values, _ = runs.end()
+    t_s, values = runs.end()
     _send_scalars(stream, path, Times(t_s, 0), None, values)
 
 
@@ -184,13 +182,13 @@ def send_ticks(stream: rr.RecordingStream, path: str, times: Times, fields: dict
     runs of equal rows (:class:`Runs`; ``times`` on ``recording_time`` only)."""
     values = np.column_stack([np.asarray(v, dtype=np.float64) for v in fields.values()])
     keep = np.isfinite(values).all(axis=1)
-    t_s, values, _ = runs.rows(np.asarray(times.t_s)[keep], values[keep], None)
+    t_s, values = runs.rows(np.asarray(times.t_s)[keep], values[keep])
     _send_ticks(stream, path, t_s, values, list(fields))
 
 
 def end_ticks(stream: rr.RecordingStream, path: str, runs: Runs, names: list[str]) -> None:
     """The last row of the ticks that :func:`send_ticks` sent with ``runs`` (``names``: their fields)."""
-    t_s, values, _ = runs.end()
+    t_s, values = runs.end()
     _send_ticks(stream, path, t_s, values, names)
 
 
