@@ -28,6 +28,7 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
+from vctlog.api import log_rerun
 from vctlog.channels import PIECE_S, Channels, open_channels, write_channels
 from vctlog.errors import UsageError
 from vctlog.model import ActuatorModel, StaticMap
@@ -46,6 +47,7 @@ from vctlog.viz import viewer as view_module
 from vctlog.viz.canvas import HEIGHT, WIDTH, Canvas, nice_ticks, padded_range, thinned
 from vctlog.viz.columns import BAND_BITS, CHANNEL_BITS, Runs
 from vctlog.viz.inputs import significant
+from vctlog.viz.rerun_log import CHANNELS_FILE_PROPERTY, PROPERTY, channels_file_of, log_channels
 from vctlog.viz.viewer import rerun_executable, web_command
 from vctlog.viz.windows import temperature_colors
 
@@ -799,7 +801,8 @@ def test_the_same_file_from_channels_in_memory_or_in_pieces_of_their_file(data, 
     stored = write_channels(tmp_path / "channels.mcap", actuators=channels.actuators, engine=channels.engine,
                             crank=channels.crank, metadata=channels.metadata, start_ns=channels.start_ns)
     traces.write_parquet(tmp_path / "traces.parquet")
-    whole, pieces = tmp_path / "whole.rrd", tmp_path / "pieces.rrd"
+    # in a folder of their own: beside their channels file they would leave the channels to it
+    whole, pieces = tmp_path / "rrd" / "whole.rrd", tmp_path / "rrd" / "pieces.rrd"
     log_recording(RrdFile(whole), stored, fits, replay, traces, piece_s=10 * DURATION)
     monkeypatch.setattr(inputs_module, "TRACE_BATCH_ROWS", 1000)
     log_recording(RrdFile(pieces), open_channels(tmp_path / "channels.mcap"), fits, replay,
@@ -810,6 +813,143 @@ def test_the_same_file_from_channels_in_memory_or_in_pieces_of_their_file(data, 
     assert rows_p.keys() == rows.keys() and len(rows) > 40
     for entity, table in rows.items():
         assert rows_p[entity].equals(table), entity
+
+
+# -- an .rrd beside its channels file ----------------------------------------------------------
+
+CHANNEL_ENTITIES = {*(P.channels(a) for a in ("inlet", "exhaust")), *(P.position(a, "measured") for a in ("inlet", "exhaust")),
+                    *(P.engine(name) for name in P.ENGINE_SERIES.values())}
+
+
+@pytest.fixture(scope="module")
+def beside(data, tmp_path_factory) -> tuple[Path, Path]:
+    """The recording's channels file and, in its folder, the .rrd written from it."""
+    channels, fits, replay, traces = data
+    folder = tmp_path_factory.mktemp("beside")
+    write_channels(folder / "channels.mcap", actuators=channels.actuators, engine=channels.engine,
+                   crank=channels.crank, metadata=channels.metadata, start_ns=channels.start_ns)
+    log_recording(RrdFile(folder / "steps_007.rrd"), open_channels(folder / "channels.mcap"), fits, replay, traces,
+                  channels_file="channels.mcap")
+    return folder / "channels.mcap", folder / "steps_007.rrd"
+
+
+def test_an_rrd_beside_its_channels_file_leaves_their_series_to_it(beside, thin):
+    mcap, rrd = beside
+    alone, whole = Rrd(rrd), thin[1]
+    assert CHANNEL_ENTITIES <= whole.entities()
+    assert alone.entities() == whole.entities() - CHANNEL_ENTITIES
+    assert alone.static[f"/__properties/{PROPERTY}"][CHANNELS_FILE_PROPERTY] == ["channels.mcap"]
+    assert CHANNELS_FILE_PROPERTY not in whole.static[f"/__properties/{PROPERTY}"]
+    # the layout is the same: its views get the channels when the viewer adds them
+    assert sorted(blueprint_views(rrd)) == sorted(blueprint_views(thin[0]))
+    assert channels_file_of(rrd) == (alone.recordings[0].recording_id, mcap)
+    assert channels_file_of(thin[0]) == (whole.recordings[0].recording_id, None)
+    assert rrd.stat().st_size < 0.5 * thin[0].stat().st_size
+
+
+def test_the_channels_added_make_the_file_that_holds_them(beside, data, tmp_path):
+    mcap, rrd = beside
+    channels, fits, replay, traces = data
+    recording_id, found = channels_file_of(rrd)
+    added, whole = tmp_path / "added.rrd", tmp_path / "whole.rrd"
+    log_channels(RrdFile(added), open_channels(found), recording_id, piece_s=37.0)
+    log_recording(RrdFile(whole), open_channels(mcap), fits, replay, traces,
+                  settings=LogSettings(channels_in_file=True))
+    assert Rrd(added).recordings[0].recording_id == recording_id
+    (static_a, rows_a, _), (static_f, rows_f, _) = logged(added), logged(rrd)
+    static, rows, _ = logged(whole)
+    assert rows_a.keys() == CHANNEL_ENTITIES & rows.keys() and rows_a.keys().isdisjoint(rows_f)
+    assert rows.keys() == rows_a.keys() | rows_f.keys()
+    for entity, table in rows.items():
+        assert (rows_a.get(entity) or rows_f[entity]).equals(table), entity
+    properties = f"/__properties/{PROPERTY}"
+    assert {**static_f, properties: static[properties]} | static_a == static
+
+
+def test_log_rerun_leaves_the_channels_to_their_file_only_beside_it_and_unless_asked(beside, tmp_path):
+    mcap, _ = beside
+    own = tmp_path / "own"
+    own.mkdir()
+    (own / "channels.mcap").write_bytes(mcap.read_bytes())
+    opened = open_channels(own / "channels.mcap")
+    log_rerun(opened, own / "beside.rrd")
+    assert channels_file_of(own / "beside.rrd")[1] == own / "channels.mcap"
+    assert not CHANNEL_ENTITIES & Rrd(own / "beside.rrd").entities()
+    log_rerun(opened, own / "self_contained.rrd", settings=LogSettings(channels_in_file=True))
+    log_rerun(opened, tmp_path / "elsewhere.rrd")
+    for path in (own / "self_contained.rrd", tmp_path / "elsewhere.rrd"):
+        assert channels_file_of(path)[1] is None, path
+        assert {P.channels("inlet"), P.channels("exhaust")} <= Rrd(path).entities(), path
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_view_streams_the_channels_into_the_viewer_it_opens(beside, data, tmp_path, monkeypatch):
+    mcap, rrd = beside
+    sent = to_channel_bits(data[0].actuators["exhaust"]["duty"].to_numpy())
+    received, log = tmp_path / "received.rrd", tmp_path / "server.log"
+    # a gRPC server that saves what it gets stands in for the viewer the desktop command starts
+    with log.open("w") as out:
+        server = subprocess.Popen([str(rerun_executable()), "--serve-grpc", "--bind", "127.0.0.1", "--port", "0",
+                                   "--save", str(received)], stdout=out, stderr=subprocess.STDOUT)
+    try:
+        port = announced_port(server, log, view_module._GRPC_LISTENING)
+        monkeypatch.setenv("DISPLAY", ":0")
+        started = []
+
+        class Viewer:
+            def __init__(self, command, **kwargs):
+                started.append(command)
+                self.status = None
+
+            def wait(self, timeout=None):
+                # the viewer's window is closed once the server has written what it got
+                deadline = time.monotonic() + 60.0
+                while time.monotonic() < deadline and arrived(received, "exhaust") < sent.size:
+                    time.sleep(0.1)
+                self.status = 0
+                return 0
+
+            def poll(self):
+                return self.status
+
+        monkeypatch.setattr(view_module.subprocess, "Popen", Viewer)
+        err = io.StringIO()
+        assert view(rrd.parent, port=port, err=err) == 0, err.getvalue()
+    finally:
+        view_module._stop(server)
+    assert started == [[str(rerun_executable()), "--bind", "127.0.0.1", "--port", str(port), str(rrd)]]
+    [entry] = RrdReader(received).recordings()
+    assert entry.recording_id == channels_file_of(rrd)[0] and entry.application_id == "vctlog"
+    assert np.array_equal(streamed_duty(received, "exhaust"), sent)
+
+
+def test_view_opens_an_rrd_without_its_channels_file_and_says_so(beside, tmp_path, monkeypatch):
+    mcap, rrd = beside
+    lonely = tmp_path / "lonely"
+    lonely.mkdir()
+    copied = lonely / rrd.name
+    copied.write_bytes(rrd.read_bytes())
+    monkeypatch.setenv("DISPLAY", ":0")
+    started = []
+
+    class Viewer:
+        def __init__(self, command, **kwargs):
+            started.append(command)
+
+        def wait(self, timeout=None):
+            return 0
+
+        def poll(self):
+            return 0
+
+    monkeypatch.setattr(view_module.subprocess, "Popen", Viewer)
+    err = io.StringIO()
+    assert view(copied, err=err) == 0
+    assert started and f"{rrd.name} is shown without its channels" in err.getvalue()
+    assert str(lonely / "channels.mcap") in err.getvalue() and err.getvalue().count("\n") == 1
+    (tmp_path / "bad.rrd").write_bytes(b"not an rrd")
+    err = io.StringIO()
+    assert view(tmp_path / "bad.rrd", err=err) == 1 and "not a readable .rrd file" in err.getvalue()
 
 
 # -- several recordings, sinks, failures ------------------------------------------------------

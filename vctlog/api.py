@@ -796,7 +796,8 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
 @single_blas_thread
 def log_rerun(identification: Identification | Channels | ChannelsFile, path: str | Path | None = None, *,
               replay: ReplayResults | None = None, connect: str | None = None,
-              name: str | None = None, settings: LogSettings | None = None) -> Path | str:
+              name: str | None = None, settings: LogSettings | None = None,
+              channels_file: str | None = None) -> Path | str:
     """Log a recording's channels, fits and replays to an ``.rrd`` file or a running viewer.
 
     Parameters
@@ -817,6 +818,11 @@ def log_rerun(identification: Identification | Channels | ChannelsFile, path: st
     settings : vctlog.viz.LogSettings, optional
         What is drawn and how (bands, window plots); defaults when None. Its ``train_fraction``
         is replaced by the identification's when that is known.
+    channels_file : str, optional
+        The name of a channels file in ``path``'s folder that holds these channels; default the
+        file they were opened from (:func:`open_channels`) when it is in that folder. The
+        ``.rrd`` then leaves the channels' series to that file, from which ``vctlog view`` adds
+        them (about a third of the size), unless ``settings.channels_in_file``.
 
     Returns
     -------
@@ -846,8 +852,11 @@ def log_rerun(identification: Identification | Channels | ChannelsFile, path: st
         if identification.settings is not None:
             settings = replace(settings, train_fraction=identification.settings.train_fraction)
     sink = LiveViewer(connect) if connect else RrdFile(Path(path))
+    if (channels_file is None and path is not None and isinstance(channels, ChannelsFile)
+            and channels.path.resolve().parent == Path(path).resolve().parent):
+        channels_file = channels.path.name
     log_recording(sink, channels, fits, replay.table if replay else None,
-                  replay.traces if replay else None, name=name, settings=settings)
+                  replay.traces if replay else None, name=name, settings=settings, channels_file=channels_file)
     return connect if connect else Path(path)
 
 

@@ -212,6 +212,7 @@ def _reading_traces(folder: Path, read, *args, **kwargs):
 def cmd_rerun(args: argparse.Namespace) -> int:
     from vctlog.api import Identification, log_rerun
     from vctlog.control.replay import ReplayResults
+    from vctlog.viz import LogSettings
     from vctlog.viz.inputs import traces_match
     from vctlog.workflow import recording_name
 
@@ -232,7 +233,8 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     target = _reading_traces(folder, log_rerun,
                              channels if fits is None else Identification.from_fits(fits, channels),
                              None if args.connect else folder / rrd_name(name), connect=args.connect, name=name,
-                             replay=None if table is None else ReplayResults(table=table, traces=traces))
+                             replay=None if table is None else ReplayResults(table=table, traces=traces),
+                             settings=LogSettings(channels_in_file=args.with_channels))
     if not args.quiet:
         print(target)
     return EXIT_OK
@@ -308,6 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dir", help="a folder written by ingest (and identify, replay)")
     p.add_argument("--connect", default=None, metavar="URL",
                    help="stream to a running viewer instead, e.g. rerun+http://127.0.0.1:9876/proxy")
+    p.add_argument("--with-channels", action="store_true",
+                   help="write the channels into the .rrd too (a self-contained file, about three times "
+                        "larger); without, `vctlog view` adds them from DIR/channels.mcap")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_rerun)
 

@@ -161,7 +161,9 @@ def run_rerun(ctx: RecordingContext) -> Mapping[str, Any]:
     what = (api.Identification.from_fits(ctx.table(FITS), channels, ctx.settings("identify"))
             if ctx.spec.has("identify") else channels)
     replay = (ReplayResults(ctx.table(REPLAY), ctx.lazy_table(REPLAY_TRACES)) if ctx.spec.has("replay") else None)
-    api.log_rerun(what, ctx.output(rrd_name(ctx.stem)), replay=replay, name=ctx.stem, settings=ctx.settings("rerun"))
+    # the .rrd is staged elsewhere, but lands beside the recording's channels file
+    api.log_rerun(what, ctx.output(rrd_name(ctx.stem)), replay=replay, name=ctx.stem, settings=ctx.settings("rerun"),
+                  channels_file=CHANNELS)
     return {}
 
 

@@ -2,8 +2,10 @@
 
 - :func:`log_recording` (:mod:`vctlog.viz.rerun_log`): a recording's channels, fits, replays
   → an ``.rrd`` file (:class:`RrdFile`) or a running viewer (:class:`LiveViewer`);
+- :func:`log_channels`: only the channels' series, which an ``.rrd`` beside its channels file
+  leaves to that file (:func:`channels_file_of`);
 - :func:`view` (:mod:`vctlog.viz.viewer`): open an ``.rrd`` in the desktop viewer, or serve the
-  web viewer on 127.0.0.1.
+  web viewer on 127.0.0.1, with the channels it left to its channels file.
 
 Timelines and entity paths: :mod:`vctlog.viz.paths`; the replay-trace frame:
 :mod:`vctlog.viz.inputs`; the layout: :mod:`vctlog.viz.blueprint`.
@@ -19,6 +21,8 @@ _EXPORTS = {
     "LogSettings": "vctlog.viz.settings",
     "RrdFile": "vctlog.viz.rerun_log",
     "Sink": "vctlog.viz.rerun_log",
+    "channels_file_of": "vctlog.viz.rerun_log",
+    "log_channels": "vctlog.viz.rerun_log",
     "log_recording": "vctlog.viz.rerun_log",
     "find_rrd": "vctlog.viz.viewer",
     "serve_web": "vctlog.viz.viewer",
@@ -34,7 +38,9 @@ __all__ = [
     "LogSettings",
     "RrdFile",
     "Sink",
+    "channels_file_of",
     "find_rrd",
+    "log_channels",
     "log_recording",
     "serve_web",
     "view",

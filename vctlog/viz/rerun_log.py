@@ -7,6 +7,11 @@ temporary name and renamed into place when complete) or a running viewer
 :class:`rerun.RecordingStream`, so one process can log many recordings, one after another or
 from several threads. Names of timelines and entities: :mod:`vctlog.viz.paths`.
 
+An ``.rrd`` that lands beside its recording's channels file leaves the channels' series to it
+(they are most of the bytes, and the channels file holds them already): :func:`log_channels`
+sends them into the same recording when the file is viewed (:func:`vctlog.viz.view`), and
+:func:`channels_file_of` tells which file that is.
+
 The channels are gone through once, in pieces (:meth:`vctlog.channels.Channels.pieces`, the
 same for a file opened with :func:`vctlog.channels.open_channels`), and the replay traces in
 batches: each piece's series are sent as they come, each window's plots as soon as the channels
@@ -52,15 +57,17 @@ every tick.
 from __future__ import annotations
 
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import polars as pl
 import rerun as rr
 from rerun.error_utils import catch_and_log_exceptions
 
+from vctlog import ACTUATORS
 from vctlog.atomic import atomic_path
 from vctlog.channels import PIECE_S, Channels, ChannelSource, reading_column, window_slicer
 from vctlog.model import UNITS
@@ -103,6 +110,10 @@ from vctlog.viz.windows import (
 )
 
 APPLICATION_ID = "vctlog"
+PROPERTY = "vctlog"
+"""The recording property that holds the channels file's metadata record (``/__properties/vctlog``)."""
+CHANNELS_FILE_PROPERTY = "channels_file"
+"""The key of :data:`PROPERTY` naming the channels file an ``.rrd`` left the channels' series to."""
 DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
 LIVE_FLUSH_TIMEOUT_S = 60.0
 
@@ -115,6 +126,7 @@ HIGHLIGHT = (250, 225, 60)
 """The current window's map and captions (pure white draws broken in the 0.41 web viewer)."""
 CONTROLLER_COLORS = {"pid": (100, 180, 255), "nli_pid": (255, 120, 60), CLOSED_LOOP: CLOSED}
 OTHER_CONTROLLER = (200, 200, 120)
+_T = TypeVar("_T")
 TRACES_SENT_TOGETHER = 256
 """Replay traces whose rows are sent together (:class:`~vctlog.viz.columns.WindowRows`): their
 thinned strips take a few MB, and fewer would make smaller chunks, each with its own schema."""
@@ -148,13 +160,18 @@ def log_recording(
     name: str | None = None,
     settings: LogSettings = LogSettings(),
     piece_s: float = PIECE_S,
+    channels_file: str | None = None,
 ) -> Layout:
     """Log one recording to ``sink`` and return the layout of what was logged.
 
     ``channels``: the recording's channels, in memory (:func:`vctlog.channels.read_channels`)
     or in their file (:func:`vctlog.channels.open_channels`), gone through once in pieces of
     ``piece_s`` (s): what is held at a time does not grow with the recording, and the file's
-    content is the same whichever the source and the piece length. ``fits``, ``replay``: its
+    content is the same whichever the source and the piece length. ``channels_file``: the name
+    of a channels file in the ``.rrd``'s folder that holds these channels; the ``.rrd`` then
+    leaves the channels' series to it (unless ``settings.channels_in_file``; a live viewer
+    gets them anyway): its ``vctlog`` property names the file (:data:`CHANNELS_FILE_PROPERTY`)
+    and :func:`log_channels` adds them, as ``vctlog view`` does. ``fits``, ``replay``: its
     fits and replay tables (docs/formats.md) or None; ``replay_traces``: the replay time series
     (:mod:`vctlog.viz.inputs`), a frame or a lazy one read in batches (``pl.scan_parquet``), or
     None. ``name``: shown in the viewer (default: the source file's stem). Tables are checked
@@ -166,28 +183,74 @@ def log_recording(
     replay = checked_replay(replay) if replay is not None else None
     traces = checked_traces(replay_traces.lazy()) if replay_traces is not None else None
     keys = trace_keys(traces) if traces is not None else None
-    recording = _Recording(channels, fits, replay, traces, keys or None, settings, piece_s)
+    left_to = channels_file if isinstance(sink, RrdFile) and not settings.channels_in_file else None
+    recording = _Recording(channels, fits, replay, traces, keys or None, settings, piece_s, left_to)
     stream = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
     title = name or Path(channels.metadata.get("source", "")).stem or "recording"
+    return _logged(stream, sink, lambda live: _log_all(stream, title, recording, live))
+
+
+def log_channels(sink: Sink, channels: ChannelSource, recording_id: str, *,
+                 settings: LogSettings = LogSettings(), piece_s: float = PIECE_S) -> None:
+    """Log only the channels' series of a recording into the recording ``recording_id`` (of the
+    ``vctlog`` application), as :func:`log_recording` logs them: what an ``.rrd`` that left them
+    to its channels file (:func:`channels_file_of`) lacks, sent to the viewer that shows it.
+    ``sink`` and its errors as there."""
+    # no properties of its own: the SDK's would replace the recording's start time with now
+    stream = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id, send_properties=False)
+
+    def log(live: bool) -> None:
+        series = _ChannelSeries(stream, channels.actuators, settings, _Styles(stream))
+        for piece in channels.pieces(piece_s):
+            series.add(piece)
+        series.end()
+
+    _logged(stream, sink, log)
+
+
+def channels_file_of(rrd: Path) -> tuple[str, Path | None]:
+    """The recording id of the ``.rrd`` at ``rrd`` and, when it left the channels' series to
+    its channels file (see :func:`log_recording`), that file's path (in the same folder; it
+    may be missing). Reads the file's manifest and properties only; ``ValueError`` for a file
+    that is not a readable ``.rrd``."""
+    from rerun.chunk import RrdReader
+
+    try:
+        reader = RrdReader(rrd)
+        recordings = reader.recordings()
+        if not recordings:
+            raise ValueError("no recording in this file")
+        store = reader.store(store=recordings[0])
+        chunks = store.stream().filter(content=f"/__properties/{PROPERTY}", is_static=True).to_chunks()
+    except RuntimeError as e:  # what the SDK raises for a file it cannot read
+        raise ValueError(str(e)) from None
+    names = [name for chunk in chunks if CHANNELS_FILE_PROPERTY in (batch := chunk.to_record_batch()).schema.names
+             for [name] in batch.column(CHANNELS_FILE_PROPERTY).to_pylist()]
+    return recordings[0].recording_id, rrd.parent / names[-1] if names else None
+
+
+def _logged(stream: rr.RecordingStream, sink: Sink, log: Callable[[bool], _T]) -> _T:
+    """``log(live)`` run on ``stream`` connected to ``sink``: a file appears complete or not at
+    all; a live viewer that does not take the data raises ``ConnectionError``."""
     if isinstance(sink, RrdFile):
         with atomic_path(sink.path) as tmp:
             stream.save(tmp)
             try:
-                layout = _log(stream, title, recording, live=False)
+                done = _strictly(log, False)
                 stream.flush()
             finally:
                 # closes the file and writes its footer: only then may it be renamed into place
                 stream.disconnect()
-    else:
-        stream.connect_grpc(sink.url)
-        try:
-            layout = _log(stream, title, recording, live=True)
-            stream.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S)
-        except RuntimeError as e:  # what the SDK raises when the data cannot be delivered
-            raise ConnectionError(f"the viewer at {sink.url} did not take the data: {e}") from e
-        finally:
-            stream.disconnect()
-    return layout
+        return done
+    stream.connect_grpc(sink.url)
+    try:
+        done = _strictly(log, True)
+        stream.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S)
+    except RuntimeError as e:  # what the SDK raises when the data cannot be delivered
+        raise ConnectionError(f"the viewer at {sink.url} did not take the data: {e}") from e
+    finally:
+        stream.disconnect()
+    return done
 
 
 @dataclass(frozen=True)
@@ -202,6 +265,8 @@ class _Recording:
     trace_keys: list[tuple] | None
     settings: LogSettings
     piece_s: float
+    channels_file: str | None
+    """The channels file (in the ``.rrd``'s folder) the channels' series are left to, or None."""
 
     def layout(self, channels: ChannelFacts) -> Layout:
         return recording_layout(channels, self.fits, self.replay, self.trace_keys)
@@ -220,11 +285,11 @@ class _Styles:
             self.logged.add(path)
 
 
-def _log(stream: rr.RecordingStream, title: str, rec: _Recording, live: bool) -> Layout:
+def _strictly(log: Callable[[bool], _T], live: bool) -> _T:
     # strict (in this thread only): a call the SDK cannot log raises instead of warning, so a
     # file is complete or not written at all
     with catch_and_log_exceptions("vctlog.viz.log_recording", strict=True):
-        return _log_all(stream, title, rec, live)
+        return log(live)
 
 
 def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording, live: bool) -> Layout:
@@ -232,12 +297,13 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording, live: bool
     stream.send_recording_name(title)
     if channels.start_ns:
         stream.send_recording_start_time_nanos(channels.start_ns)
-    stream.send_property("vctlog", rr.AnyValues(**channels.metadata))
+    left_to = {CHANNELS_FILE_PROPERTY: rec.channels_file} if rec.channels_file else {}
+    stream.send_property(PROPERTY, rr.AnyValues(**channels.metadata, **left_to))
     facts = ChannelFacts(tuple(channels.actuators))
     # what the tables say is known now; what the channels hold, once they have been through
     layout = rec.layout(facts)
     style = _Styles(stream)
-    runs = _ChannelRuns()
+    series = None if rec.channels_file else _ChannelSeries(stream, channels.actuators, rec.settings, style)
     out = WindowRows(stream)
     plots = {a.name: _WindowPlots(out, style, a, sorted_windows(rec.fits, a.name), channels.start_ns,
                                   rec.settings)
@@ -248,12 +314,13 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording, live: bool
             # a viewer plots the ticks' fields only as the layout says: a live one gets the layout
             # of what the first piece shows before its data, and the final one at the end
             _send_layout(stream, rec, facts, final=False)
+        if series is not None:
+            series.add(piece)
         for a in layout.actuators:
-            _log_channels(stream, style, runs, a.name, piece, rec.settings)
             if a.name in plots:
                 plots[a.name].add(piece.actuators[a.name])
-        _log_engine(stream, style, runs, piece.engine)
-    runs.end(stream)
+    if series is not None:
+        series.end()
     for a in layout.actuators:
         if a.name not in plots:
             continue
@@ -297,6 +364,25 @@ class _ChannelRuns:
                 end_scalars(stream, path, runs)
             else:
                 end_ticks(stream, path, runs, fields)
+
+
+class _ChannelSeries:
+    """The channels' series of a recording's ``actuators`` (any order), logged piece by piece
+    (:meth:`add`) and ended (:meth:`end`)."""
+
+    def __init__(self, stream: rr.RecordingStream, actuators: Sequence[str], settings: LogSettings,
+                 style: _Styles):
+        self.stream, self.settings, self.style = stream, settings, style
+        self.actuators = [a for a in ACTUATORS if a in actuators]
+        self.runs = _ChannelRuns()
+
+    def add(self, piece: Channels) -> None:
+        for a in self.actuators:
+            _log_channels(self.stream, self.style, self.runs, a, piece, self.settings)
+        _log_engine(self.stream, self.style, self.runs, piece.engine)
+
+    def end(self) -> None:
+        self.runs.end(self.stream)
 
 
 def _log_channels(stream: rr.RecordingStream, style: _Styles, runs: _ChannelRuns, a: str, piece: Channels,

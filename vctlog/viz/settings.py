@@ -11,12 +11,17 @@ class LogSettings:
     """``train_fraction``: share of each window's ticks that identified its model (the rest
     validates it; the identifier's setting). ``map_points``: duties the maps are drawn at.
     ``band_sigmas``: half-width of the uncertainty bands, in σ. ``window_plot_points``: most
-    samples a curve of a window plot keeps (None: all; see :mod:`vctlog.viz.rerun_log`)."""
+    samples a curve of a window plot keeps (None: all; see :mod:`vctlog.viz.rerun_log`).
+    ``channels_in_file``: whether an ``.rrd`` written beside the channels file of its recording
+    holds the channels too (a self-contained file, about three times larger) or names that
+    file, from which ``vctlog view`` adds them when it opens the ``.rrd`` (an ``.rrd``
+    elsewhere always holds them; a live viewer always gets them)."""
 
     train_fraction: float = 0.8
     map_points: int = 101
     band_sigmas: float = 2.0
     window_plot_points: int | None = 1500
+    channels_in_file: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 < self.train_fraction < 1.0:

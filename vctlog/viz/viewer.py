@@ -15,6 +15,12 @@ behind. The address is 127.0.0.1 unless ``--host`` says otherwise — the execut
   browser learns it from the URL, so the user never has to; the URL is printed once the
   executable has said where it listens and both ports answer.
 
+An ``.rrd`` written beside its channels file leaves the channels' series to it
+(:func:`vctlog.viz.rerun_log.log_recording`): once the viewer listens, they are read from that
+file and streamed into the same recording (its id is read from the ``.rrd``), so the viewer
+shows the channels with the fits as if the file held both. The file opens at once; the
+channels arrive over a few seconds per recorded hour.
+
 The child is started in its own session (a Ctrl-C in the terminal reaches vctlog only, which
 then stops it) and, on Linux, with a parent-death signal, so that even a SIGKILL of vctlog
 does not leave it running.
@@ -39,12 +45,15 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 from urllib.parse import quote
 
 import rerun_cli
 
-from vctlog.errors import UsageError
+from vctlog.errors import BadRecording, UsageError
+
+if TYPE_CHECKING:
+    from vctlog.channels import ChannelsFile
 
 HOST = "127.0.0.1"
 WEB_PORT = 9090
@@ -180,24 +189,67 @@ def view(path: str | Path, *, serve: bool = False, host: str = HOST, port: int |
 
     ``port``: the web viewer's (default 9090) with ``serve``, else the desktop viewer's (default
     9876). Returns the exit status: 0 when the viewer ended normally (or Ctrl-C, SIGTERM); 1
-    when it failed; 2 (``EXIT_USAGE``) when ``PATH`` names no ``.rrd``, the port is taken, or,
-    without ``serve``, there is no display — the message then suggests ``--serve``. Messages go
-    to ``out``/``err``.
+    when it failed or ``PATH`` is not a readable ``.rrd``; 2 (``EXIT_USAGE``) when ``PATH``
+    names no ``.rrd``, the port is taken, or, without ``serve``, there is no display — the
+    message then suggests ``--serve``. Messages go to ``out``/``err``.
     """
     try:
         if port is not None and not 0 <= port <= 65535:
             raise UsageError(f"--port {port}: not a port number (0-65535)")
         rrd = find_rrd(path)
+        try:
+            added = _channels_to_add(rrd, err)
+        except ValueError as e:
+            print(f"vctlog view: {rrd}: not a readable .rrd file ({e})", file=err)
+            return EXIT_FAILED
         with _signals_stop():
             if serve:
-                return _serve(rrd, host, WEB_PORT if port is None else port, out, err)
-            return _desktop(rrd, host, port, path, err)
+                return _serve(rrd, host, WEB_PORT if port is None else port, added, out, err)
+            return _desktop(rrd, host, port, path, added, err)
     except UsageError as e:
         print(f"vctlog view: {e}", file=err)
         return EXIT_USAGE
 
 
-def _desktop(rrd: Path, host: str, port: int | None, path: str | Path, err: TextIO) -> int:
+@dataclass(frozen=True)
+class _Added:
+    """The channels an ``.rrd`` left to its channels file, and the recording they join."""
+
+    recording_id: str
+    channels: ChannelsFile
+
+
+def _channels_to_add(rrd: Path, err: TextIO) -> _Added | None:
+    """What :func:`_add_channels` will stream for ``rrd``: None when the file holds its channels;
+    a missing or unreadable channels file is said on ``err`` and the ``.rrd`` opened without."""
+    from vctlog.channels import open_channels
+    from vctlog.viz.rerun_log import channels_file_of
+
+    recording_id, channels = channels_file_of(rrd)
+    if channels is None:
+        return None
+    try:
+        return _Added(recording_id, open_channels(channels))
+    except BadRecording as e:
+        print(f"vctlog view: {rrd.name} is shown without its channels: {e}", file=err)
+        return None
+
+
+def _add_channels(added: _Added | None, host: str, grpc_port: int, err: TextIO) -> None:
+    """Stream ``added``'s channels into the viewer listening on ``grpc_port``; a failure is said
+    on ``err`` and the viewer left running with what it has."""
+    if added is None:
+        return
+    from vctlog.viz.rerun_log import LiveViewer, log_channels
+
+    url = f"rerun+http://{_url_host(host)}:{grpc_port}/proxy"
+    try:
+        log_channels(LiveViewer(url), added.channels, added.recording_id)
+    except (BadRecording, ConnectionError) as e:
+        print(f"vctlog view: the channels of {added.channels.path} did not reach the viewer: {e}", file=err)
+
+
+def _desktop(rrd: Path, host: str, port: int | None, path: str | Path, added: _Added | None, err: TextIO) -> int:
     if not has_display():
         print("vctlog view: no display to open the viewer on (DISPLAY and WAYLAND_DISPLAY are unset);"
               f" use `vctlog view {shlex.quote(str(path))} --serve` and open the printed URL in a browser",
@@ -205,6 +257,8 @@ def _desktop(rrd: Path, host: str, port: int | None, path: str | Path, err: Text
         return EXIT_USAGE
     process = _start(desktop_command(rrd, host, port))
     try:
+        if added is not None and _wait_listening(process, host, port or GRPC_PORT):
+            _add_channels(added, host, port or GRPC_PORT, err)
         status = process.wait()
     except (KeyboardInterrupt, Stopped):
         return EXIT_OK
@@ -213,11 +267,12 @@ def _desktop(rrd: Path, host: str, port: int | None, path: str | Path, err: Text
     return _ended(status, "the viewer", err)
 
 
-def _serve(rrd: Path, host: str, web_port: int, out: TextIO, err: TextIO) -> int:
+def _serve(rrd: Path, host: str, web_port: int, added: _Added | None, out: TextIO, err: TextIO) -> int:
     try:
         with serve_web(rrd, web_port, host) as viewer:
             print(f"serving {rrd.name} on {host} only; open {viewer.url}  (Ctrl-C stops)", file=out, flush=True)
             try:
+                _add_channels(added, host, viewer.grpc_port, err)
                 status = viewer.process.wait()
             except (KeyboardInterrupt, Stopped):
                 return EXIT_OK
@@ -266,6 +321,18 @@ def _ended(status: int, what: str, err: TextIO) -> int:
         return EXIT_OK
     print(f"vctlog view: {what} exited with status {status}", file=err)
     return EXIT_FAILED
+
+
+def _wait_listening(process: subprocess.Popen, host: str, port: int) -> bool:
+    """Wait until a viewer listens on ``port``: True once one does (``process``, or the viewer
+    it handed the file to and exited), False if ``process`` failed or none listens within
+    :data:`READY_TIMEOUT_S`."""
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while not _listening(host, port):
+        if process.poll() not in (None, 0) or time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+    return True
 
 
 def _listening(host: str, port: int) -> bool:
