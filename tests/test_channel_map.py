@@ -453,7 +453,8 @@ def test_cli_ingest_with_channels(sim, tmp_path, capsys):
                  "--channels", str(EXAMPLES / "channels_inca.toml")]) == 0
     ch = read_channels(out / "channels.mcap")
     assert ch.metadata["engine_id"] == "E17"
-    np.testing.assert_allclose(ch.engine["map_kpa"].to_numpy(), fair_twin(sim).ctrl["map_kpa"].to_numpy(), rtol=1e-12)
+    # (the channels file holds the recorded ctrl channels at float32's precision)
+    np.testing.assert_allclose(ch.engine["map_kpa"].to_numpy(), fair_twin(sim).ctrl["map_kpa"].to_numpy(), rtol=2.0**-23)
     # a map that does not fit: one line naming the map, exit 2, nothing written
     bad = write_map(tmp_path / "bad.toml", "[channels]\nivo_duty = 'NoSuchDuty'\n")
     assert main(["ingest", str(path), "--out", str(tmp_path / "o2"), "--channels", str(bad)]) == 2

@@ -51,8 +51,9 @@ def test_parquet_ingest_never_imports_asammdf_pandas_or_pint(recording, tmp_path
 
 
 @pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="3.65x (3.8x at 4 h): the simulator's duty and MAP are float64 noise, "
-                          "kept as recorded")
+                   reason="3.26x: the JSON of the recorded duty and MAP (float32's digits) and "
+                          "the MCAP record of each message (its two 8-byte times, about a "
+                          "quarter of the file)")
 def test_channels_file_is_at_most_three_times_the_recording(recording, ingested):
     inputs = sum(p.stat().st_size for p in recording.parent.glob(f"{recording.name}.c*.parquet"))
     assert ingested.stat().st_size <= 3.0 * inputs, f"{ingested.stat().st_size / inputs:.2f}x"
@@ -103,10 +104,16 @@ def test_rounding_loses_nothing_against_the_estimates_own_uncertainty(recording,
         # half a unit of the last decimal kept, and a hundredth of the estimate's own std
         assert error.max() <= 0.5 * 10.0 ** -{"position_deg": 4, "velocity_deg_s": 3}[column] * (1 + 1e-9)
         assert np.all(error <= 0.01 * std[inside])
-    # recorded channels stay as recorded (JSON carries a float's shortest round-trip form)
+    # the recorded ctrl channels are float32's value, in the fewest digits that give it back
     for column, recorded in [("reference_deg", f"{prefix}_ref_deg"), ("duty", f"{prefix}_duty")]:
-        np.testing.assert_allclose(stored[column].to_numpy(), rec.ctrl[recorded].to_numpy(),
-                                   rtol=1e-15, atol=0)
+        exact = rec.ctrl[recorded].to_numpy()
+        assert np.array_equal(stored[column].to_numpy().astype(np.float32), exact.astype(np.float32))
+        # float32 rounds to half its spacing, its shortest decimal within the other half
+        np.testing.assert_allclose(stored[column].to_numpy(), exact, rtol=2.0**-23, atol=0)
+        assert max(len(repr(v)) for v in stored[column].to_list()[::97]) <= len("-0.12345678e-05")
+    # the crank events stay as recorded
+    assert np.array_equal(read_channels(ingested).crank[f"{prefix}_deg"].to_numpy(),
+                          rec.crank[f"{prefix}_deg"].to_numpy(), equal_nan=True)
 
 
 def test_messages_written_slab_by_slab_give_the_same_file(ingested, tmp_path, monkeypatch):

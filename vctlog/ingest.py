@@ -40,14 +40,23 @@ far below the estimates' own standard deviations (~0.06 deg and ~0.8 deg/s at le
 are noise that JSON would otherwise carry to 17 significant digits."""
 SIGNIFICANT_DIGITS = {"position_std_deg": 3, "velocity_std_deg_s": 3}
 """A standard deviation is known to a few percent at best: three significant digits."""
+AS_FLOAT32 = ("reference_deg", "duty", "map_kpa", "oil_temp_c")
+"""The ctrl raster's recorded channels, written as float32 holds them (within a relative 1.2e-7:
+a 16-bit PWM resolves 1.5e-5 of its range, a 12-bit pressure sensor 2.4e-4): a bench logs them
+as float64, and the digits past float32's took an eighth of a channels file (an hour's 39.7 MB
+became 35.1). The crank events, and the readings and speeds taken from them, stay
+exactly as recorded, as the contract says of the crank events."""
 
 
 def _at_resolution(frame: pl.DataFrame) -> pl.DataFrame:
-    """``frame`` with its estimates rounded as the constants above say; the recorded channels
-    (references, duties, engine channels, readings) stay exactly as recorded."""
+    """``frame`` with its estimates rounded and its recorded ctrl channels as float32, as the
+    constants above say."""
     return frame.with_columns(
         *(pl.col(c).round(d) for c, d in RESOLUTION_DECIMALS.items() if c in frame.columns and c != "t_s"),
         *(pl.col(c).round_sig_figs(d) for c, d in SIGNIFICANT_DIGITS.items() if c in frame.columns),
+        # float32's shortest decimal, held as the float64 a reader parses from it: JSON then
+        # writes those digits and no more
+        *(pl.col(c).cast(pl.Float32).cast(pl.String).cast(pl.Float64) for c in AS_FLOAT32 if c in frame.columns),
     )
 
 
@@ -123,14 +132,14 @@ class EstimatedChannels:
                 }
             ).with_columns(pl.col("measured_deg").fill_nan(None))
             actuators[name] = _at_resolution(frame)
-        engine = pl.DataFrame(
+        engine = _at_resolution(pl.DataFrame(
             {
                 "t_s": tick_t,
                 "engine_speed_rpm": _latest_at(tick_t, event_t, latest["engine_speed_rpm"].to_numpy()),
                 "map_kpa": ctrl["map_kpa"].to_numpy(),
                 "oil_temp_c": ctrl["oil_temp_c"].to_numpy(),
             }
-        ).with_columns(pl.col("engine_speed_rpm").fill_nan(None))
+        ).with_columns(pl.col("engine_speed_rpm").fill_nan(None)))
         crank = rec.crank.slice(a, b - a).rename({"time_s": "t_s"}).drop("bridged")
         crank = crank.with_columns(pl.col("t_s").round(RESOLUTION_DECIMALS["t_s"]))
         return Channels(actuators=actuators, engine=engine, crank=crank, metadata=self.metadata,
