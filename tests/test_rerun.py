@@ -553,9 +553,11 @@ def test_thinned_window_plots_keep_exact_samples(thin, full):
             continue
         small, whole = thinned_row[0], full_row[0]
         assert len(small) <= points < len(whole)
-        step = -(-(len(whole) - 1) // (points - 1))
-        assert np.array_equal(small[:-1], whole[::step][: len(small) - 1])
-        assert np.array_equal(small[-1], whole[-1])  # the curve still ends where it ends
+        # samples of the curve, in its order, from its first to its last, with its extremes
+        kept = np.flatnonzero((whole[:, None, :] == small[None, :, :]).all(axis=2).any(axis=1))
+        assert len(kept) == len(small) and np.array_equal(whole[kept], small)
+        assert kept[0] == 0 and kept[-1] == len(whole) - 1
+        assert small[:, 1].max() == whole[:, 1].max() and small[:, 1].min() == whole[:, 1].min()
 
 
 def test_train_fraction_moves_the_split(data, tmp_path):
@@ -1417,11 +1419,22 @@ def test_nice_ticks_and_thinning():
     assert list(nice_ticks(-300.0, 300.0)) == [-300, -200, -100, 0, 100, 200, 300]
     assert list(nice_ticks(-25.0, 25.0)) == [-20, -10, 0, 10, 20]
     x = np.arange(10.0)
+    # one run of the eight inner samples: its lowest and highest
     xs, ys = thinned(x, 2 * x, 4)
-    assert list(xs) == [0, 3, 6, 9] and list(ys) == [0, 6, 12, 18]
-    xs, _ = thinned(np.arange(11.0), np.arange(11.0), 4)
-    assert list(xs) == [0, 4, 8, 10]
-    assert thinned(x, x, None)[0] is x
+    assert list(xs) == [0, 1, 8, 9] and list(ys) == [0, 2, 16, 18]
+    # runs of three, three and two: each run's extremes, a spike and a dip kept wherever they are
+    y = np.array([0.0, 1, 9, 1, 1, -7, 1, 1, 1, 1, 0])
+    xs, ys = thinned(np.arange(11.0), y, 8)
+    assert list(xs) == [0, 1, 2, 4, 5, 7, 10] and list(ys) == [0, 1, 9, 1, -7, 1, 0]
+    # NaN is passed over; a run of only NaN keeps one, where the line breaks
+    y = np.array([0.0, np.nan, 5, np.nan, np.nan, np.nan, np.nan, 2, 0])
+    xs, ys = thinned(np.arange(9.0), y, 8)
+    assert list(xs) == [0, 2, 4, 7, 8] and np.isnan(ys[2]) and not np.isnan(ys[[0, 1, 3, 4]]).any()
+    t = np.linspace(0.0, 100.0, 10_000)
+    spiky = np.where(np.arange(t.size) % 997 == 13, 50.0, np.sin(t))
+    xs, ys = thinned(t, spiky, 1000)
+    assert len(xs) <= 1000 and np.count_nonzero(ys == 50.0) == np.count_nonzero(spiky == 50.0)
+    assert thinned(x, x, None)[0] is x and thinned(x, x, 10)[0] is x
 
 
 def test_view_from_another_thread_leaves_the_signal_handlers_alone(thin, monkeypatch):

@@ -160,14 +160,26 @@ def tick_label(value: float, ticks: np.ndarray) -> str:
 
 
 def thinned(x: np.ndarray, y: np.ndarray, points: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """At most ``points`` samples of the curve ``(x, y)``: every k-th one from the first, with
-    the smallest such k, and the last (so the curve spans the same x). ``points`` None, or a
-    curve that short: as is. Samples kept are unchanged data points."""
+    """At most ``points`` samples of the curve ``(x, y)`` that draw as the whole curve does at
+    a plot's width: the first and the last, and of each of at most ``(points - 2) // 2`` runs
+    of consecutive samples between them (of equal length, the last one shorter), its lowest and
+    its highest, in their order, so that no peak or trough is lost. NaN samples are passed
+    over (a run of NaN keeps one). ``points`` None, or a curve that short: as is. Samples kept
+    are unchanged data points, in the curve's order."""
     n = len(y)
     if points is None or n <= points:
         return x, y
-    k = -(-(n - 1) // (points - 1))
-    keep = np.arange(0, n, k)
-    if keep[-1] != n - 1:
-        keep = np.append(keep[: points - 1], n - 1)
+    inner = n - 2
+    size = -(-inner // ((points - 2) // 2))
+    runs = -(-inner // size)
+    # padded to whole runs with NaN, passed over like the data's own: a run of only NaN keeps
+    # its first sample, and the last run starts with data
+    values = np.full(runs * size, np.nan)
+    values[:inner] = y[1:-1]
+    values = values.reshape(runs, size)
+    missing = np.isnan(values)
+    lowest = np.where(missing, np.inf, values).argmin(axis=1)
+    highest = np.where(missing, -np.inf, values).argmax(axis=1)
+    starts = 1 + size * np.arange(runs)
+    keep = np.unique(np.concatenate([[0, n - 1], starts + lowest, starts + highest]))
     return x[keep], y[keep]

@@ -46,9 +46,11 @@ them has a legend (a dot of every colour it uses with its name), each strip its 
 hover), each view its units in its name; a curve leaving the plot's range runs along its border.
 
 The window plots are the one place where samples are dropped, for display only: each of their
-curves keeps at most ``window_plot_points`` samples, every k-th one and the last
-(:func:`vctlog.viz.canvas.thinned`; 1500 of a 100 s window's 10 000 ticks: every 7th, 70 ms
-apart, about three per pixel of a plot on screen). Overlapping windows repeat every tick
+curves keeps at most ``window_plot_points`` samples, the lowest and the highest of each run of
+consecutive ones and the first and last (:func:`vctlog.viz.canvas.thinned`; 1000 of a 100 s
+window's 10 000 ticks: 499 runs of 200 ms, about one per pixel of a plot on screen, so every
+peak of a step's velocity stays, which every 7th tick of 1500 missed when it lasted less than
+70 ms). Overlapping windows repeat every tick
 (twice with the default 100 s windows every 50 s; five times with a 20 s hop, where at full
 resolution they doubled the file and the time to write it). ``window_plot_points=None`` keeps
 every tick.

@@ -20,7 +20,7 @@ class LogSettings:
     train_fraction: float = 0.8
     map_points: int = 101
     band_sigmas: float = 2.0
-    window_plot_points: int | None = 1500
+    window_plot_points: int | None = 1000
     channels_in_file: bool = False
 
     def __post_init__(self) -> None:
@@ -28,5 +28,5 @@ class LogSettings:
             raise ValueError(f"train_fraction must lie strictly between 0 and 1, got {self.train_fraction}")
         if self.map_points < 2 or not self.band_sigmas > 0.0:
             raise ValueError("map_points must be ≥ 2 and band_sigmas > 0")
-        if self.window_plot_points is not None and self.window_plot_points < 2:
-            raise ValueError("window_plot_points must be ≥ 2 (or None: every tick)")
+        if self.window_plot_points is not None and self.window_plot_points < 4:
+            raise ValueError("window_plot_points must be ≥ 4 (or None: every tick)")
