@@ -542,17 +542,20 @@ def test_window_plots_show_kalman_and_model_over_each_window(full, data):
         assert np.allclose(residual["valid"][i][0][:, 1], np.clip(v - mv, r0, r1)[k - 1:], atol=1e-4)
 
 
-def test_thinned_window_plots_keep_exact_samples(thin, full):
+@pytest.mark.parametrize("series", ["kalman", "train", "valid"])
+def test_thinned_window_plots_keep_exact_samples(thin, full, series):
     _, t_rrd = thin
     _, f_rrd = full
-    entity = P.model_series("exhaust", "velocity", "train")
+    entity = P.model_series("exhaust", "velocity", series)
     points = LogSettings().window_plot_points
     for thinned_row, full_row in zip(t_rrd.strips(entity), f_rrd.strips(entity), strict=True):
         if not full_row:
             assert thinned_row == []
             continue
         small, whole = thinned_row[0], full_row[0]
-        assert len(small) <= points < len(whole)
+        # as densely over the plot's width as a curve across all of it: a part gets its share
+        share = np.ceil(points * (whole[-1, 0] - whole[0, 0]) / WINDOW)
+        assert 0.9 * share <= len(small) <= share < len(whole)
         # samples of the curve, in its order, from its first to its last, with its extremes
         kept = np.flatnonzero((whole[:, None, :] == small[None, :, :]).all(axis=2).any(axis=1))
         assert len(kept) == len(small) and np.array_equal(whole[kept], small)

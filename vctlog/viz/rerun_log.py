@@ -45,12 +45,13 @@ window or a step and over duty are line strips on a :class:`~vctlog.viz.canvas.C
 them has a legend (a dot of every colour it uses with its name), each strip its name (shown on
 hover), each view its units in its name; a curve leaving the plot's range runs along its border.
 
-The window plots are the one place where samples are dropped, for display only: each of their
-curves keeps at most ``window_plot_points`` samples, the lowest and the highest of each run of
-consecutive ones and the first and last (:func:`vctlog.viz.canvas.thinned`; 1000 of a 100 s
-window's 10 000 ticks: 499 runs of 200 ms, about one per pixel of a plot on screen, so every
-peak of a step's velocity stays, which every 7th tick of 1500 missed when it lasted less than
-70 ms). Overlapping windows repeat every tick
+The window plots are the one place where samples are dropped, for display only: a curve
+across a whole plot keeps at most ``window_plot_points`` samples, the lowest and the highest of
+each run of consecutive ones and the first and last (:func:`vctlog.viz.canvas.thinned`; 1000
+of a 100 s window's 10 000 ticks: 499 runs of 200 ms, about one per pixel of a plot on screen,
+so every peak of a step's velocity stays, which every 7th tick of 1500 missed when it lasted
+less than 70 ms), and a curve over part of it as many for its part (the validation part, a
+fifth of the window, 200). Overlapping windows repeat every tick
 (twice with the default 100 s windows every 50 s; five times with a 20 s hop, where at full
 resolution they doubled the file and the time to write it). ``window_plot_points=None`` keeps
 every tick.
@@ -58,6 +59,7 @@ every tick.
 
 from __future__ import annotations
 
+import math
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -576,7 +578,7 @@ class _WindowPlots:
              [("training part", TRAIN), ("validation part", VALID)]),
         ):
             def strip(xs: np.ndarray, y: np.ndarray | None, canvas: Canvas = canvas) -> list[tuple[np.ndarray, np.ndarray]]:
-                return [] if y is None or y.size < 2 else [thinned(xs, canvas.clip(y), points)]
+                return [] if y is None or y.size < 2 else [thinned(xs, canvas.clip(y), _share(points, xs, length))]
 
             for path, archetypes in canvas.parts(paths.model_canvas(a.name, plot), legend):
                 out.archetypes(path, self.rows, i, archetypes)
@@ -596,6 +598,15 @@ class _WindowPlots:
                                                          show_labels=True))
                 out.archetypes(path, self.rows, i, [rr.Points2D(
                     np.float32([canvas.header]), labels=[f"window {i}: {w.t_start_s:g}–{w.t_end_s:g} s, {w.status}"])])
+
+
+def _share(points: int | None, xs: np.ndarray, length: float) -> int | None:
+    """The samples a window plot's curve over ``xs`` keeps, of ``points`` for one across the
+    plot's whole ``length`` (s): the validation part, a fifth of the window, is drawn as densely
+    as the rest with a fifth of them."""
+    if points is None or not length > 0.0:
+        return points
+    return max(4, math.ceil(points * float(xs[-1] - xs[0]) / length))
 
 
 def _window_frame(ticks: pl.DataFrame) -> pl.DataFrame:

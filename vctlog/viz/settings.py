@@ -11,7 +11,8 @@ class LogSettings:
     """``train_fraction``: share of each window's ticks that identified its model (the rest
     validates it; the identifier's setting). ``map_points``: duties the maps are drawn at.
     ``band_sigmas``: half-width of the uncertainty bands, in σ. ``window_plot_points``: most
-    samples a curve of a window plot keeps (None: all; see :mod:`vctlog.viz.rerun_log`).
+    samples a curve across a window plot keeps, a curve over part of it as many for its part
+    (None: all; see :mod:`vctlog.viz.rerun_log`).
     ``channels_in_file``: whether an ``.rrd`` written beside the channels file of its recording
     holds the channels too (a self-contained file, about three times larger) or names that
     file, from which ``vctlog view`` adds them when it opens the ``.rrd`` (an ``.rrd``
