@@ -40,7 +40,7 @@ import rerun.chunk as rrc
 import vctlog.viz.inputs
 import vctlog.viz.rerun_log
 from vctlog import ACTUATORS
-from vctlog.channels import Channels
+from vctlog.channels import Channels, open_channels, write_channels
 from vctlog.control.replay import Trace, trace_frame
 from vctlog.identify import IdentifySettings
 from vctlog.model import ActuatorModel, StaticMap
@@ -219,6 +219,14 @@ def print_sizes(tmp: Path, channels: Channels, fits: pl.DataFrame, replay: pl.Da
     groups, columns = rrd_breakdown(rrd)
     print("  .rrd by entity group (MB): " + ", ".join(f"{g} {mb:.1f}" for g, mb in groups if mb >= 0.05))
     print("  .rrd by column (MB, LZ4): " + ", ".join(f"{c} {mb:.1f}" for c, mb in columns if mb >= 0.05))
+    # as the rerun stage writes it: beside the recording's channels file, which keeps the series
+    write_channels(tmp / "channels.mcap", actuators=channels.actuators, engine=channels.engine,
+                   crank=channels.crank, metadata=channels.metadata, start_ns=channels.start_ns)
+    beside = tmp / "beside.rrd"
+    log_recording(RrdFile(beside), open_channels(tmp / "channels.mcap"), fits, replay, synthetic_hour()[3],
+                  name="hour", channels_file="channels.mcap")
+    print(f"  beside its channels file, which keeps the channels' series: {beside.stat().st_size / 1e6 / hours:.1f} MB "
+          f"per recorded hour ({new_rrd / (beside.stat().st_size / 1e6):.2f}× smaller than holding them)")
 
 
 def floor_series(path: Path, channels: Channels) -> tuple[float, int]:

@@ -26,12 +26,14 @@ from vctlog.channels import (
     TOPIC_ENGINE,
     TOPIC_EXHAUST,
     TOPIC_INLET,
+    Channels,
     message_schema,
     open_channels,
     read_channels,
     read_stretches,
     recording_metadata,
     recording_start_ns,
+    write_channel_pieces,
     write_channels,
 )
 from vctlog.errors import BadRecording
@@ -233,6 +235,45 @@ def test_pieces_of_a_file_are_the_whole_files_rows_in_consecutive_stretches(tmp_
             t = get(piece)["t_s"]
             assert t.is_empty() or (t.min() >= k * piece_s and t.max() < (k + 1) * piece_s)
             assert_frame_equal(get(piece), get(same), check_exact=True)
+
+
+@pytest.mark.parametrize("piece_s", [7.3, 45.0, 600.0])
+def test_channels_spilled_while_written_are_the_files_pieces(tmp_path, piece_s):
+    """What ingest hands the nightly's later stages for a long recording: the pieces of the
+    spill are the file's, frame for frame, whatever the pieces' length against the spill's."""
+    actuators, engine, crank = synthetic(4, ("inlet", "exhaust"), extras=True, duration_s=45.0)
+    # the engine (and the crank events) start late: the first pieces have none of them
+    engine, crank = engine.filter(pl.col("t_s") >= 12.0), crank.filter(pl.col("t_s") >= 12.5)
+    whole = Channels(actuators=actuators, engine=engine, crank=crank, metadata=METADATA, start_ns=START_NS)
+    (tmp_path / "spill").mkdir()
+    spilled = write_channel_pieces(tmp_path / "channels.mcap", whole.pieces(10.0), actuators=("inlet", "exhaust"),
+                                   metadata=METADATA, start_ns=START_NS, keep=False, spill=tmp_path / "spill")
+    opened = open_channels(tmp_path / "channels.mcap")
+    assert (spilled.actuators, spilled.ticks, spilled.start_ns) == (opened.actuators, opened.ticks, opened.start_ns)
+    assert spilled.metadata == opened.metadata
+    mine, theirs = list(spilled.pieces(piece_s)), list(opened.pieces(piece_s))
+    assert len(mine) == len(theirs) == int(np.ceil(45.0 / piece_s))
+    for a, b in zip(mine, theirs, strict=True):
+        for get in (lambda c: c.actuators["inlet"], lambda c: c.actuators["exhaust"], lambda c: c.engine,
+                    lambda c: c.crank):
+            if get(b).height:
+                assert_frame_equal(get(a), get(b), check_exact=True)
+            else:
+                assert get(a).height == 0
+    with pytest.raises(ValueError, match="not both"):
+        write_channel_pieces(tmp_path / "x.mcap", whole.pieces(10.0), actuators=("inlet",), metadata=METADATA,
+                             start_ns=START_NS, keep=True, spill=tmp_path / "spill")
+
+
+def test_an_actuator_without_ticks_is_not_spilled(tmp_path):
+    actuators, engine, crank = synthetic(6, ("inlet", "exhaust"), duration_s=12.0)
+    whole = Channels(actuators={"inlet": actuators["inlet"], "exhaust": actuators["exhaust"].clear()}, engine=engine,
+                     crank=crank, metadata=METADATA, start_ns=START_NS)
+    spilled = write_channel_pieces(tmp_path / "channels.mcap", [whole], actuators=("inlet", "exhaust"),
+                                   metadata=METADATA, start_ns=START_NS, keep=False, spill=tmp_path)
+    assert spilled.actuators == open_channels(tmp_path / "channels.mcap").actuators == ("inlet",)
+    [piece] = spilled.pieces()
+    assert list(piece.actuators) == ["inlet"] and piece.actuators["inlet"].height == 1200
 
 
 def test_a_stretch_without_messages_is_no_piece(tmp_path):

@@ -975,19 +975,31 @@ def test_night_of_a_recording(tmp_path):
     assert night_of(None, path) == date(2025, 7, 4)  # no start time: the file's date
 
 
-def test_channels_read_back_from_their_file_give_the_outputs_of_channels_handed_over(
+def test_channels_spilled_or_read_back_from_their_file_give_the_outputs_of_channels_handed_over(
         baseline, inbox, pipeline_file, tmp_path, monkeypatch):
     """A recording longer than HANDOVER_S is not handed from ingest to the later stages in
-    memory: they read its channels file, and make the same outputs."""
+    memory: they go through its spill (never parsing the channels file), or the file itself
+    when a stage runs without ingest before it in its task, and make the same outputs."""
     monkeypatch.setattr(stage_registry, "HANDOVER_S", 0.0)
-    opened = []
+    opened, spilled = [], []
     # (the stages' context imports it when a stage first asks for the channels)
     monkeypatch.setattr(vctlog.channels, "open_channels",
                         lambda path, _open=vctlog.channels.open_channels: opened.append(path) or _open(path))
+    monkeypatch.setattr(vctlog.channels.SpilledChannels, "pieces",
+                        lambda self, *a, _pieces=vctlog.channels.SpilledChannels.pieces, **k:
+                        spilled.append(self.folder) or _pieces(self, *a, **k))
     out = tmp_path / "out"
     summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
     assert summary.exit_status == 0, [r.error_line for r in summary.recordings if not r.ok]
-    assert len(opened) == 3 * len(INBOX)  # identify, replay and rerun read each file
+    assert opened == [] and len(spilled) >= 3 * len(INBOX)  # identify, replay and rerun, each spill
+    assert len(set(spilled)) == len(INBOX) and not any(folder.exists() for folder in spilled)
+    assert not any((out / ".vctlog" / "tmp").iterdir())
+    assert _outputs(out) == _outputs(baseline[0])
+    # a later stage again, on its own: from the file
+    for stem in INBOX:
+        (out / stem / "fits.parquet").unlink()
+    summary = run_pipeline(load_pipeline(pipeline_file), inbox, out)
+    assert summary.exit_status == 0 and sorted(opened) == sorted(out / stem / "channels.mcap" for stem in INBOX)
     assert _outputs(out) == _outputs(baseline[0])
 
 

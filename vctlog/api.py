@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 if TYPE_CHECKING:
     import polars as pl
 
-    from vctlog.channels import ChannelSource, Channels, ChannelsFile
+    from vctlog.channels import ChannelSource, Channels, ChannelsFile, SpilledChannels
     from vctlog.control.replay import ReplayResults, ReplaySettings, StepResponse
     from vctlog.control.tuning import TunedController, TuningSettings
     from vctlog.estimate import KalmanSettings
@@ -318,7 +318,8 @@ def estimate_channels(recording: Recording, settings: KalmanSettings | None = No
 
 @single_blas_thread
 def ingest_recording(recording: Recording, path: str | Path, settings: KalmanSettings | None = None, *,
-                     keep: bool = False, **kwargs: Any) -> Channels | None:
+                     keep: bool = False, spill: str | Path | None = None,
+                     **kwargs: Any) -> Channels | SpilledChannels | None:
     """Estimate the channels (as :func:`estimate_channels`) and write them to a
     ``channels.mcap`` (as :func:`write_channels`) piece by piece, so that memory holds the
     recording and one 10-minute piece of its channels, not all of them: what ``vctlog ingest``
@@ -335,14 +336,19 @@ def ingest_recording(recording: Recording, path: str | Path, settings: KalmanSet
         The estimator's settings; defaults when None.
     keep : bool, default False
         Also keep the channels in memory, as written.
+    spill : str or Path, optional
+        An existing folder to spill the channels into as well (Arrow IPC files, about the
+        channels file's size), which later steps go through as they would the file but without
+        parsing its JSON; the folder is the caller's to delete. Not with ``keep``.
     **kwargs
         Fields of :class:`vctlog.estimate.KalmanSettings` to override.
 
     Returns
     -------
-    vctlog.channels.Channels or None
-        With ``keep``, the channels as :func:`write_channels` returns them; else None (go
-        through the file with :func:`open_channels`).
+    vctlog.channels.Channels, vctlog.channels.SpilledChannels or None
+        With ``keep``, the channels as :func:`write_channels` returns them; with ``spill``,
+        the spilled channels (``.pieces()`` as :meth:`~vctlog.channels.ChannelsFile.pieces`);
+        else None (go through the file with :func:`open_channels`).
 
     Examples
     --------
@@ -357,7 +363,8 @@ def ingest_recording(recording: Recording, path: str | Path, settings: KalmanSet
     from vctlog.estimate import KalmanSettings
     from vctlog.ingest import ingest_recording as _ingest
 
-    return _ingest(recording, _channels_path(path), _settings(KalmanSettings, settings, kwargs), keep=keep)
+    return _ingest(recording, _channels_path(path), _settings(KalmanSettings, settings, kwargs), keep=keep,
+                   spill=spill)
 
 
 def read_channels(path: str | Path, *, start_s: float | None = None, end_s: float | None = None) -> Channels:
@@ -794,7 +801,7 @@ def replay(identification: Identification, settings: ReplaySettings | None = Non
 # -- output -----------------------------------------------------------------------------------
 
 @single_blas_thread
-def log_rerun(identification: Identification | Channels | ChannelsFile, path: str | Path | None = None, *,
+def log_rerun(identification: Identification | ChannelSource, path: str | Path | None = None, *,
               replay: ReplayResults | None = None, connect: str | None = None,
               name: str | None = None, settings: LogSettings | None = None,
               channels_file: str | None = None) -> Path | str:
@@ -802,9 +809,10 @@ def log_rerun(identification: Identification | Channels | ChannelsFile, path: st
 
     Parameters
     ----------
-    identification : Identification, vctlog.channels.Channels or vctlog.channels.ChannelsFile
-        What to log: the channels (in memory, or a file opened with :func:`open_channels`,
-        gone through piece by piece either way), and the fits when an identification is given.
+    identification : Identification, vctlog.channels.Channels, ChannelsFile or SpilledChannels
+        What to log: the channels (in memory, a file opened with :func:`open_channels`, or
+        spilled by :func:`ingest_recording`; gone through piece by piece either way), and the
+        fits when an identification is given.
     path : str or Path, optional
         The ``.rrd`` file to write (it appears complete or not at all).
     replay : ReplayResults, optional
@@ -837,13 +845,13 @@ def log_rerun(identification: Identification | Channels | ChannelsFile, path: st
     >>> out.name, out.stat().st_size > 0
     ('b.rrd', True)
     """
-    from vctlog.channels import Channels, ChannelsFile
+    from vctlog.channels import ChannelsFile
     from vctlog.viz import LiveViewer, LogSettings, RrdFile, log_recording
 
     if (path is None) == (connect is None):
         raise ValueError("give either path (an .rrd file) or connect (a viewer's URL)")
     settings = settings or LogSettings()
-    if isinstance(identification, Channels | ChannelsFile):
+    if not isinstance(identification, Identification):
         channels, fits = identification, None
     else:
         channels, fits = identification.channels, identification.fits

@@ -26,7 +26,7 @@ import struct
 import zlib
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from functools import cache
@@ -38,6 +38,7 @@ import foxglove
 import numba
 import numpy as np
 import polars as pl
+import pyarrow as pa
 import zstandard
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from mcap.data_stream import ReadDataStream
@@ -330,12 +331,15 @@ def write_channels(
 
 
 def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: Sequence[str],
-                         metadata: Mapping[str, str], start_ns: int, keep: bool) -> Channels | None:
+                         metadata: Mapping[str, str], start_ns: int, keep: bool,
+                         spill: Path | None = None) -> Channels | SpilledChannels | None:
     """Write a channels file at ``path`` from ``pieces``: consecutive stretches of the
     recording's topics in time order (as :meth:`Channels.pieces` cuts them), each holding the
     frames :func:`write_channels` takes for ``actuators``, conformed and written as it comes,
     so that memory holds one piece. ``metadata`` and ``start_ns`` as there. With ``keep``,
-    return the channels as :func:`write_channels` does (the pieces joined), else None.
+    return the channels as :func:`write_channels` does (the pieces joined); with ``spill`` (an
+    existing folder), write them there too and return them as :class:`SpilledChannels`; else
+    None.
 
     Raises ``ValueError`` for metadata or a piece the schemas do not allow, or a piece that
     starts before the one before it ended (for the metadata and the first piece, before touching
@@ -347,10 +351,13 @@ def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: S
         raise ValueError(f"unknown actuators {unknown}; expected some of {list(VCT_TOPICS)}")
     if start_ns < 0:
         raise ValueError(f"start_ns must be ≥ 0 (ns since the Unix epoch), got {start_ns}")
+    if keep and spill is not None:
+        raise ValueError("keep the channels or spill them, not both")
     record = _recording_record(metadata, start_ns)
     topics = [VCT_TOPICS[a] for a in VCT_TOPICS if a in actuators] + [TOPIC_ENGINE, TOPIC_CRANK]
     kept: dict[str, list[pl.DataFrame]] = {t: [] for t in topics}
     last_s = -np.inf
+    spilled = _Spill(Path(spill), topics) if spill is not None else None
 
     def ordered(piece: Channels) -> list[pl.DataFrame]:
         nonlocal last_s
@@ -372,14 +379,21 @@ def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: S
         if keep:
             for t, f in zip(topics, out, strict=True):
                 kept[t].append(f)
+        if spilled is not None:
+            spilled.add(out)
         return out
 
     conformed = map(ordered, pieces)
     first = next(conformed, None)
-    with atomic_path(path) as tmp:
+    with atomic_path(path) as tmp, spilled or nullcontext():
         parts = conformed if first is None else chain([first], conformed)
         slabs = (slab for part in parts for slab in _message_slabs(part, start_ns))
         _write_mcap(tmp, topics, slabs, record)
+    if spilled is not None:
+        ticks = {a: spilled.rows[VCT_TOPICS[a]] for a in VCT_TOPICS if VCT_TOPICS[a] in spilled.rows}
+        return SpilledChannels(folder=Path(spill), actuators=tuple(a for a, n in ticks.items() if n),
+                               metadata=record, start_ns=start_ns, ticks={a: n for a, n in ticks.items() if n},
+                               rows=dict(spilled.rows))
     if not keep:
         return None
     joined = {t: pl.concat(kept[t]) if kept[t] else _empty(t) for t in topics}
@@ -684,10 +698,116 @@ class ChannelsFile:
             yield f, _head(f)
 
 
-ChannelSource = Channels | ChannelsFile
-"""Channels in memory or in a file: what the stages go through piece by piece (both have
-``pieces(piece_s)``, ``metadata``, ``start_ns``, the names of their ``actuators`` and their
-``ticks`` counts)."""
+@dataclass(frozen=True)
+class SpilledChannels:
+    """A channels file's content spilled beside it as it was written (:func:`write_channel_pieces`
+    with ``spill``): Arrow IPC files in ``folder``, one per topic, which the later stages of
+    the same run go through piece by piece without parsing the file's JSON (three times over:
+    about 3 s per recorded hour each). ``actuators``, ``metadata``, ``start_ns`` and ``ticks``
+    as in :class:`ChannelsFile`; ``rows``: topic → its messages. The files are the caller's to
+    delete, with their folder.
+    """
+
+    folder: Path
+    actuators: tuple[str, ...]
+    metadata: dict[str, str]
+    start_ns: int
+    ticks: dict[str, int]
+    rows: dict[str, int]
+
+    def pieces(self, piece_s: float = PIECE_S) -> Iterator[Channels]:
+        """The channels in consecutive stretches of ``piece_s`` (s), as :meth:`ChannelsFile.pieces`
+        reads them from the channels file (frame for frame equal); one spilled piece of each
+        topic (and the rest of the one before it) is held at a time."""
+        if not piece_s > 0:
+            raise ValueError(f"piece_s must be > 0 s, got {piece_s}")
+        topics = [VCT_TOPICS[a] for a in self.actuators] + [TOPIC_ENGINE, TOPIC_CRANK]
+        with ExitStack() as stack:
+            batches = {t: _spilled_frames(stack, self.folder / _spill_name(t)) if self.rows.get(t) else iter(())
+                       for t in topics}
+            held = {t: _empty(t) for t in topics}
+            ended = dict.fromkeys(topics, False)
+
+            def fill(t: str, end_s: float) -> None:
+                # the topic's frames until one reaches end_s, or the last
+                while not ended[t] and (not held[t].height or held[t]["t_s"][-1] < end_s):
+                    frame = next(batches[t], None)
+                    if frame is None:
+                        ended[t] = True
+                    else:
+                        held[t] = frame if not held[t].height else pl.concat([held[t], frame], rechunk=False)
+
+            def first_s() -> float | None:
+                for t in topics:
+                    fill(t, -np.inf)
+                firsts = [held[t]["t_s"][0] for t in topics if held[t].height]
+                return min(firsts) if firsts else None
+
+            start = first_s()
+            if start is None:
+                return
+            k = int(np.floor(start / piece_s))
+            while True:
+                end_s = (k + 1) * piece_s
+                out = {}
+                for t in topics:
+                    fill(t, end_s)
+                    n = int(np.searchsorted(held[t]["t_s"].to_numpy(), end_s, side="left"))
+                    out[t], held[t] = held[t].slice(0, n), held[t].slice(n)
+                piece = Channels(actuators={a: out[VCT_TOPICS[a]] for a in self.actuators},
+                                 engine=out[TOPIC_ENGINE], crank=out[TOPIC_CRANK], metadata=self.metadata,
+                                 start_ns=self.start_ns)
+                if _has_rows(piece):
+                    yield piece
+                start = first_s()
+                if start is None:
+                    return
+                k = max(k + 1, int(np.floor(start / piece_s)))
+
+
+ChannelSource = Channels | ChannelsFile | SpilledChannels
+"""Channels in memory, in a file or spilled beside it: what the stages go through piece by
+piece (all have ``pieces(piece_s)``, ``metadata``, ``start_ns``, the names of their
+``actuators`` and their ``ticks`` counts)."""
+
+
+def _spill_name(topic: str) -> str:
+    return topic.strip("/").replace("/", "_") + ".arrow"
+
+
+class _Spill:
+    """The spill files of :func:`write_channel_pieces`: each piece's conformed frames appended
+    to their topic's Arrow IPC file (lz4) as they come; a context manager that closes them."""
+
+    def __init__(self, folder: Path, topics: Sequence[str]):
+        self.folder, self.topics = folder, list(topics)
+        self.rows = dict.fromkeys(self.topics, 0)
+        self._writers: dict[str, pa.ipc.RecordBatchFileWriter] = {}
+
+    def add(self, frames: Sequence[pl.DataFrame]) -> None:
+        for topic, frame in zip(self.topics, frames, strict=True):
+            if not frame.height:
+                continue
+            table = frame.to_arrow()
+            if topic not in self._writers:
+                self._writers[topic] = pa.ipc.new_file(
+                    str(self.folder / _spill_name(topic)), table.schema,
+                    options=pa.ipc.IpcWriteOptions(compression="lz4"))
+            self._writers[topic].write_table(table)
+            self.rows[topic] += frame.height
+
+    def __enter__(self) -> _Spill:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for writer in self._writers.values():
+            writer.close()
+
+
+def _spilled_frames(stack: ExitStack, path: Path) -> Iterator[pl.DataFrame]:
+    """The frames of a spill file, one record batch at a time."""
+    reader = pa.ipc.open_file(stack.enter_context(pa.OSFile(str(path))))
+    return (pl.from_arrow(reader.get_batch(i)) for i in range(reader.num_record_batches))
 
 
 def open_channels(path: str | Path) -> ChannelsFile:

@@ -20,6 +20,7 @@ from vctlog import ACTUATORS
 from vctlog.channels import (
     PIECE_S,
     Channels,
+    SpilledChannels,
     piece_bounds,
     reading_column,
     recording_metadata,
@@ -198,15 +199,18 @@ def channel_frames(rec: Recording, settings: KalmanSettings | None = None) -> Ch
 
 
 def ingest_recording(rec: Recording, path: str | Path, settings: KalmanSettings | None = None,
-                     keep: bool = False) -> Channels | None:
+                     keep: bool = False, spill: str | Path | None = None) -> Channels | SpilledChannels | None:
     """Estimate the channels of ``rec`` and write them to the channels file ``path``
-    (atomically) piece by piece; with ``keep``, return them as written (:func:`write_channels`),
-    else None. The estimates wait beside ``path``, so that a full disk is the output's."""
+    (atomically) piece by piece; with ``keep``, return them as written (:func:`write_channels`);
+    with ``spill`` (a folder), spill them there too, for later stages to go through without
+    parsing the file (:class:`~vctlog.channels.SpilledChannels`); else None. The estimates wait
+    beside ``path``, so that a full disk is the output's."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with estimated_channels(rec, settings, spill_dir=path.parent) as channels:
         return write_channel_pieces(path, channels.pieces(), actuators=channels.actuators,
-                                    metadata=channels.metadata, start_ns=channels.start_ns, keep=keep)
+                                    metadata=channels.metadata, start_ns=channels.start_ns, keep=keep,
+                                    spill=None if spill is None else Path(spill))
 
 
 def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | None = None,

@@ -49,6 +49,8 @@ class RecordingContext:
     them in the background)."""
     channel_map: ChannelMap | None = None
     """The map naming the recording's channels (None: vctlog's own names)."""
+    scratch: Path | None = None
+    """A folder of this task's, removed when it ends: what its stages hand each other on disk."""
 
     def settings(self, section: str) -> Any:
         return self.spec.section(section)
@@ -74,8 +76,8 @@ class RecordingContext:
         self.loaded(name, table)
 
     def channel_source(self) -> ChannelSource:
-        """The recording's channels as an earlier stage of this task left them in memory, else
-        the channels file opened to go through piece by piece."""
+        """The recording's channels as an earlier stage of this task left them (in memory, or
+        spilled in :attr:`scratch`), else the channels file opened to go through piece by piece."""
         from vctlog.channels import open_channels
 
         return self.memo[CHANNELS] if CHANNELS in self.memo else open_channels(self.input(CHANNELS))

@@ -222,6 +222,14 @@ def run_recording(task: RecordingTask) -> RecordingOutcome:
 def _run_stages(task: RecordingTask, store: ManifestStore, installer: Installer, keys: dict[str, str],
                 facts: dict[str, Mapping[str, Any]], ran: list[str], seconds: dict[str, float]) -> RecordingOutcome:
     memo: dict[str, Any] = {}
+    # what the task's stages hand each other on disk (ingest's spilled channels), gone with it
+    with staging(task.out, f"{task.stem}.task") as scratch:
+        return _run_stages_in(task, store, installer, keys, facts, ran, seconds, memo, scratch)
+
+
+def _run_stages_in(task: RecordingTask, store: ManifestStore, installer: Installer, keys: dict[str, str],
+                   facts: dict[str, Mapping[str, Any]], ran: list[str], seconds: dict[str, float],
+                   memo: dict[str, Any], scratch: Path) -> RecordingOutcome:
     for stage in recording_stages(task.spec):
         installer.check()  # a failed install ends the task: no point computing what follows
         key = recording_key(stage, task.spec, task.sha256, task.side_inputs, keys)
@@ -229,7 +237,7 @@ def _run_stages(task: RecordingTask, store: ManifestStore, installer: Installer,
         if done is None or done.key != key:
             start = time.perf_counter()
             try:
-                facts[stage.name] = _run_recording_stage(stage, task, key, facts, memo, store, installer)
+                facts[stage.name] = _run_recording_stage(stage, task, key, facts, memo, scratch, store, installer)
             except BadRecording as exc:
                 return _failed(task, stage.name, exc.reason, keys, facts, ran, seconds, exc.path)
             except InstallFailed:
@@ -249,7 +257,7 @@ def _run_stages(task: RecordingTask, store: ManifestStore, installer: Installer,
 
 
 def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
-                         facts: Mapping[str, Mapping[str, Any]], memo: dict[str, Any],
+                         facts: Mapping[str, Mapping[str, Any]], memo: dict[str, Any], scratch: Path,
                          store: ManifestStore, installer: Installer) -> Mapping[str, Any]:
     """Run ``stage`` into a staging folder and queue the install of its outputs and manifest."""
     out_dir = task.out / task.stem
@@ -261,7 +269,7 @@ def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
         stem=task.stem, source=task.source, source_sha256=task.sha256, side_inputs=task.side_inputs,
         spec=task.spec,
         out_dir=out_dir, staged={n: tmp / n for n in names}, facts=dict(facts), memo=memo,
-        settle=installer.settle, channel_map=task.channel_map,
+        settle=installer.settle, channel_map=task.channel_map, scratch=scratch,
     )
     try:
         with fsync_deferred():  # install() makes the staged files durable

@@ -94,8 +94,9 @@ def side_inputs(files: RecordingFiles, channel_map: ChannelMap | None = None) ->
 
 HANDOVER_S = 3600.0
 """Recordings up to this long (s) go from ingest to the next stages of the same task in memory
-(~70 MB an hour); longer ones are read back from the file piece by piece, so that the memory
-the later stages hold does not grow with the recording."""
+(~70 MB an hour); longer ones are spilled beside the outputs (Arrow IPC, about the channels
+file's size) and read back piece by piece, so that the memory the later stages hold does not
+grow with the recording, nor does each of them parse the channels file's JSON."""
 
 
 @single_blas_thread
@@ -114,9 +115,10 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
                                "the file changed while the recording was being read; it is retried "
                                "on the next run")
     handover = rec.duration_s <= HANDOVER_S
-    written = api.ingest_recording(rec, ctx.output(CHANNELS), ctx.settings("velocity"), keep=handover)
-    if handover:
-        # what the file holds, so that the next stages skip reading it
+    spill = ctx.scratch if not handover and ctx.scratch is not None else None
+    written = api.ingest_recording(rec, ctx.output(CHANNELS), ctx.settings("velocity"), keep=handover, spill=spill)
+    if written is not None:
+        # what the file holds, so that the next stages skip parsing it
         ctx.loaded(CHANNELS, written)
     meta = rec.meta
     return {
