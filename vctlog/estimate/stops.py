@@ -44,9 +44,9 @@ class EndStops:
     impact: np.ndarray
 
 
-def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start and end (exclusive) indices of the runs of True in mask."""
-    edges = np.diff(np.concatenate([[0], mask.view(np.int8), [0]]))
+def true_runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (exclusive) indices of the runs of True in the boolean ``mask``."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8, copy=False), [0]]))
     return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
 
 
@@ -81,7 +81,7 @@ def detect_end_stops(
     if levels is None:
         return EndStops(None, at_stop, impact)
     for level in levels:
-        starts, ends = _runs(np.abs(z - level) <= tol_deg)
+        starts, ends = true_runs(np.abs(z - level) <= tol_deg)
         long_enough = ends - starts >= min_events
         for s, e in zip(starts[long_enough], ends[long_enough], strict=True):
             at_stop[s:e] = True

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vctlog.estimate.stops import true_runs
 from vctlog.identify.separable import OEFit, OEProblem
 
 
@@ -107,8 +108,7 @@ def _rest_duty_std(u: np.ndarray, calm: np.ndarray, min_samples: int = 5) -> flo
     (a calm stretch of at least ``min_samples``) over √(number of rests). Within one rest the
     loop's duty is strongly autocorrelated, so the rests, not the samples, are the independent
     measurements of the null."""
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], calm.astype(np.int8), [0]))))
-    starts, ends = edges[::2], edges[1::2]
+    starts, ends = true_runs(calm)
     long = ends - starts >= min_samples
     if long.sum() < 3:
         return float("nan")
