@@ -143,14 +143,14 @@ def test_rerun_command_writes_the_recordings_rrd(workdir):
     # the step responses `vctlog replay` wrote are in it
     from rerun.chunk import RrdReader
 
-    from vctlog.viz.rerun_log import channels_file_of
+    from vctlog.viz.rerun_log import left_channels
 
     entities = {c.entity_path for c in RrdReader(rrd).stream()}
     assert {"/inlet/replay/position/pid/model/advance_40", "/exhaust/replay/position/nli_pid/model/retard_10"} <= entities
     # the channels' series are left to DIR/channels.mcap, unless asked for
-    assert "/inlet/channels" not in entities and channels_file_of(rrd)[1] == workdir / "channels.mcap"
+    assert "/inlet/channels" not in entities and left_channels(rrd).path == workdir / "channels.mcap"
     assert main(["rerun", str(workdir), "--quiet", "--with-channels"]) == 0
-    assert "/inlet/channels" in {c.entity_path for c in RrdReader(rrd).stream()} and channels_file_of(rrd)[1] is None
+    assert "/inlet/channels" in {c.entity_path for c in RrdReader(rrd).stream()} and left_channels(rrd) is None
 
 
 def test_rerun_leaves_out_traces_of_another_replay_run(workdir, tmp_path, capsys):

@@ -283,7 +283,7 @@ def test_content_key_changes_with_each_of_its_parts():
 # -- caching ------------------------------------------------------------------------------------
 
 def test_first_run_writes_the_contract_layout(baseline):
-    from vctlog.viz.rerun_log import channels_file_of
+    from vctlog.viz.rerun_log import left_channels
 
     out, summary = baseline
     for stem in INBOX:
@@ -291,7 +291,8 @@ def test_first_run_writes_the_contract_layout(baseline):
             ["channels.mcap", "fits.parquet", "replay.parquet", "replay_traces.parquet", f"{stem}.rrd"])
         # whether the channels came in memory from ingest or from their file: the .rrd leaves
         # their series to the file beside it, from which `vctlog view` adds them
-        assert channels_file_of(out / stem / f"{stem}.rrd")[1] == out / stem / "channels.mcap"
+        left = left_channels(out / stem / f"{stem}.rrd")
+        assert left.path == out / stem / "channels.mcap" and left.matches(vctlog.channels.open_channels(left.path))
     assert (out / "drift.parquet").is_file() and (out / "report.html").is_file()
     assert summary.ran == {**{s: len(INBOX) for s in PER_RECORDING}, "drift": 1, "report": 1}
     assert not any((out / ".vctlog" / "tmp").iterdir())

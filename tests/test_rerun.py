@@ -28,6 +28,8 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
+import vctlog.viz.rerun_log
+
 from vctlog.api import log_rerun
 from vctlog.channels import PIECE_S, Channels, open_channels, write_channels
 from vctlog.errors import UsageError
@@ -47,7 +49,7 @@ from vctlog.viz import viewer as view_module
 from vctlog.viz.canvas import HEIGHT, WIDTH, Canvas, nice_ticks, padded_range, thinned
 from vctlog.viz.columns import BAND_BITS, CHANNEL_BITS, Runs
 from vctlog.viz.inputs import significant
-from vctlog.viz.rerun_log import CHANNELS_FILE_PROPERTY, PROPERTY, channels_file_of, log_channels
+from vctlog.viz.rerun_log import CHANNELS_FILE_PROPERTY, PROPERTY, left_channels, log_channels
 from vctlog.viz.viewer import rerun_executable, web_command
 from vctlog.viz.windows import temperature_colors
 
@@ -847,17 +849,20 @@ def test_an_rrd_beside_its_channels_file_leaves_their_series_to_it(beside, thin)
     assert CHANNELS_FILE_PROPERTY not in whole.static[f"/__properties/{PROPERTY}"]
     # the layout is the same: its views get the channels when the viewer adds them
     assert sorted(blueprint_views(rrd)) == sorted(blueprint_views(thin[0]))
-    assert channels_file_of(rrd) == (alone.recordings[0].recording_id, mcap)
-    assert channels_file_of(thin[0]) == (whole.recordings[0].recording_id, None)
+    left = left_channels(rrd)
+    assert (left.recording_id, left.path) == (alone.recordings[0].recording_id, mcap)
+    assert left.matches(open_channels(mcap)) and left.settings.band_sigmas == LogSettings().band_sigmas
+    assert left_channels(thin[0]) is None
     assert rrd.stat().st_size < 0.5 * thin[0].stat().st_size
 
 
 def test_the_channels_added_make_the_file_that_holds_them(beside, data, tmp_path):
     mcap, rrd = beside
     channels, fits, replay, traces = data
-    recording_id, found = channels_file_of(rrd)
+    left = left_channels(rrd)
+    recording_id = left.recording_id
     added, whole = tmp_path / "added.rrd", tmp_path / "whole.rrd"
-    log_channels(RrdFile(added), open_channels(found), recording_id, piece_s=37.0)
+    log_channels(RrdFile(added), open_channels(left.path), recording_id, piece_s=37.0, settings=left.settings)
     log_recording(RrdFile(whole), open_channels(mcap), fits, replay, traces,
                   settings=LogSettings(channels_in_file=True))
     assert Rrd(added).recordings[0].recording_id == recording_id
@@ -878,13 +883,33 @@ def test_log_rerun_leaves_the_channels_to_their_file_only_beside_it_and_unless_a
     (own / "channels.mcap").write_bytes(mcap.read_bytes())
     opened = open_channels(own / "channels.mcap")
     log_rerun(opened, own / "beside.rrd")
-    assert channels_file_of(own / "beside.rrd")[1] == own / "channels.mcap"
+    assert left_channels(own / "beside.rrd").path == own / "channels.mcap"
     assert not CHANNEL_ENTITIES & Rrd(own / "beside.rrd").entities()
     log_rerun(opened, own / "self_contained.rrd", settings=LogSettings(channels_in_file=True))
     log_rerun(opened, tmp_path / "elsewhere.rrd")
     for path in (own / "self_contained.rrd", tmp_path / "elsewhere.rrd"):
-        assert channels_file_of(path)[1] is None, path
+        assert left_channels(path) is None, path
         assert {P.channels("inlet"), P.channels("exhaust")} <= Rrd(path).entities(), path
+
+
+def a_viewer_that_has_ended(monkeypatch) -> list[list[str]]:
+    """A display, and in place of the viewer's process one that has ended (status 0): the
+    commands it was started with."""
+    monkeypatch.setenv("DISPLAY", ":0")
+    started = []
+
+    class Viewer:
+        def __init__(self, command, **kwargs):
+            started.append(command)
+
+        def wait(self, timeout=None):
+            return 0
+
+        def poll(self):
+            return 0
+
+    monkeypatch.setattr(view_module.subprocess, "Popen", Viewer)
+    return started
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
@@ -924,7 +949,7 @@ def test_view_streams_the_channels_into_the_viewer_it_opens(beside, data, tmp_pa
         view_module._stop(server)
     assert started == [[str(rerun_executable()), "--bind", "127.0.0.1", "--port", str(port), str(rrd)]]
     [entry] = RrdReader(received).recordings()
-    assert entry.recording_id == channels_file_of(rrd)[0] and entry.application_id == "vctlog"
+    assert entry.recording_id == left_channels(rrd).recording_id and entry.application_id == "vctlog"
     assert np.array_equal(streamed_duty(received, "exhaust"), sent)
 
 
@@ -934,27 +959,50 @@ def test_view_opens_an_rrd_without_its_channels_file_and_says_so(beside, tmp_pat
     lonely.mkdir()
     copied = lonely / rrd.name
     copied.write_bytes(rrd.read_bytes())
-    monkeypatch.setenv("DISPLAY", ":0")
-    started = []
-
-    class Viewer:
-        def __init__(self, command, **kwargs):
-            started.append(command)
-
-        def wait(self, timeout=None):
-            return 0
-
-        def poll(self):
-            return 0
-
-    monkeypatch.setattr(view_module.subprocess, "Popen", Viewer)
+    started = a_viewer_that_has_ended(monkeypatch)
     err = io.StringIO()
     assert view(copied, err=err) == 0
     assert started and f"{rrd.name} is shown without its channels" in err.getvalue()
     assert str(lonely / "channels.mcap") in err.getvalue() and err.getvalue().count("\n") == 1
+    # a file whose properties cannot be read is the viewer's to judge
     (tmp_path / "bad.rrd").write_bytes(b"not an rrd")
     err = io.StringIO()
-    assert view(tmp_path / "bad.rrd", err=err) == 1 and "not a readable .rrd file" in err.getvalue()
+    assert view(tmp_path / "bad.rrd", err=err) == 0 and "bad.rrd is shown as it is" in err.getvalue()
+    assert started[-1][-1] == str(tmp_path / "bad.rrd")
+
+
+def test_view_adds_no_channels_from_another_channels_file_and_says_so(beside, tmp_path, monkeypatch):
+    mcap, rrd = beside
+    folder = tmp_path / "again"
+    folder.mkdir()
+    (folder / rrd.name).write_bytes(rrd.read_bytes())
+    # ingested again since: another recording's channels (its metadata record differs)
+    other = make_channels(("inlet",), seed=9)
+    write_channels(folder / "channels.mcap", actuators=other.actuators, engine=other.engine, crank=other.crank,
+                   metadata={**other.metadata, "sha256": "cd" * 32}, start_ns=other.start_ns)
+    streamed = []
+    monkeypatch.setattr(vctlog.viz.rerun_log, "log_channels", lambda *a, **k: streamed.append(a))
+    a_viewer_that_has_ended(monkeypatch)
+    err = io.StringIO()
+    assert view(folder, err=err) == 0 and streamed == []
+    assert "is not the channels file it was made from" in err.getvalue() and err.getvalue().count("\n") == 1
+
+
+def test_the_bands_a_file_left_to_its_channels_file_are_drawn_at_its_width(data, tmp_path):
+    channels, fits, _, _ = data
+    write_channels(tmp_path / "channels.mcap", actuators=channels.actuators, engine=channels.engine,
+                   crank=channels.crank, metadata=channels.metadata, start_ns=channels.start_ns)
+    wide = LogSettings(band_sigmas=3.0)
+    log_recording(RrdFile(tmp_path / "wide.rrd"), open_channels(tmp_path / "channels.mcap"), fits, settings=wide,
+                  channels_file="channels.mcap")
+    left = left_channels(tmp_path / "wide.rrd")
+    assert left.settings.band_sigmas == 3.0
+    log_channels(RrdFile(tmp_path / "added.rrd"), open_channels(left.path), left.recording_id, settings=left.settings)
+    log_recording(RrdFile(tmp_path / "rrd" / "whole.rrd"), channels, fits, settings=wide)
+    added, whole = Rrd(tmp_path / "added.rrd"), Rrd(tmp_path / "rrd" / "whole.rrd")
+    for a in ("inlet", "exhaust"):
+        assert np.array_equal(added.ticks(P.channels(a))["velocity_band_var"],
+                              whole.ticks(P.channels(a))["velocity_band_var"])
 
 
 # -- several recordings, sinks, failures ------------------------------------------------------
@@ -1183,6 +1231,10 @@ def arrived(received: Path, actuator: str) -> int:
         if "exceeds file size" in str(e) or "No such file" in str(e):
             return 0
         raise
+    except ValueError as e:  # nothing of the recording written yet
+        if "No recording store" in str(e):
+            return 0
+        raise
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
@@ -1241,20 +1293,7 @@ def test_view_without_a_display_points_to_serve(thin, monkeypatch):
 
 def test_view_runs_the_desktop_viewer_in_the_foreground(thin, monkeypatch):
     path, _ = thin
-    monkeypatch.setenv("DISPLAY", ":0")
-    started = []
-
-    class Viewer:
-        def __init__(self, command, **kwargs):
-            started.append(command)
-
-        def wait(self, timeout=None):
-            return 0
-
-        def poll(self):
-            return 0
-
-    monkeypatch.setattr(view_module.subprocess, "Popen", Viewer)
+    started = a_viewer_that_has_ended(monkeypatch)
     assert view(path.parent) == 0
     assert started == [[str(rerun_executable()), "--bind", "127.0.0.1", str(path)]]
 
@@ -1429,15 +1468,24 @@ def test_nice_ticks_and_thinning():
     y = np.array([0.0, 1, 9, 1, 1, -7, 1, 1, 1, 1, 0])
     xs, ys = thinned(np.arange(11.0), y, 8)
     assert list(xs) == [0, 1, 2, 4, 5, 7, 10] and list(ys) == [0, 1, 9, 1, -7, 1, 0]
-    # NaN is passed over; a run of only NaN keeps one, where the line breaks
+    # with a gap, runs of four and three: each keeps its extremes and its first NaN, where the
+    # line breaks
     y = np.array([0.0, np.nan, 5, np.nan, np.nan, np.nan, np.nan, 2, 0])
     xs, ys = thinned(np.arange(9.0), y, 8)
-    assert list(xs) == [0, 2, 4, 7, 8] and np.isnan(ys[2]) and not np.isnan(ys[[0, 1, 3, 4]]).any()
+    assert list(xs) == [0, 1, 2, 5, 7, 8] and list(np.isnan(ys)) == [False, True, False, True, False, False]
     t = np.linspace(0.0, 100.0, 10_000)
     spiky = np.where(np.arange(t.size) % 997 == 13, 50.0, np.sin(t))
     xs, ys = thinned(t, spiky, 1000)
     assert len(xs) <= 1000 and np.count_nonzero(ys == 50.0) == np.count_nonzero(spiky == 50.0)
     assert thinned(x, x, None)[0] is x and thinned(x, x, 10)[0] is x
+    with pytest.raises(ValueError, match="≥ 4"):
+        thinned(x, x, 3)
+    # a gap shorter than a run stays a gap: the line is not drawn across it
+    gappy = np.sin(t)
+    gappy[5000:5012] = np.nan
+    xs, ys = thinned(t, gappy, 1000)
+    assert len(xs) <= 1000 and np.isnan(ys).any()
+    assert xs[np.isnan(ys)].min() >= t[5000] and xs[np.isnan(ys)].max() < t[5012]
 
 
 def test_view_from_another_thread_leaves_the_signal_handlers_alone(thin, monkeypatch):

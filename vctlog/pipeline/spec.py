@@ -142,7 +142,7 @@ BOUNDS: dict[str, Bounds] = {
     "LogSettings.train_fraction": FRACTION,
     "LogSettings.map_points": Bounds(2),
     "LogSettings.band_sigmas": POSITIVE,
-    "LogSettings.window_plot_points": Bounds(2),
+    "LogSettings.window_plot_points": Bounds(4),
     "ReportSettings.band_sigma": POSITIVE,
 }
 """Bounds of number settings, by ``<settings class>.<field>``: outside them a setting does not

@@ -3,7 +3,7 @@
 - :func:`log_recording` (:mod:`vctlog.viz.rerun_log`): a recording's channels, fits, replays
   → an ``.rrd`` file (:class:`RrdFile`) or a running viewer (:class:`LiveViewer`);
 - :func:`log_channels`: only the channels' series, which an ``.rrd`` beside its channels file
-  leaves to that file (:func:`channels_file_of`);
+  leaves to that file (:func:`left_channels`);
 - :func:`view` (:mod:`vctlog.viz.viewer`): open an ``.rrd`` in the desktop viewer, or serve the
   web viewer on 127.0.0.1, with the channels it left to its channels file.
 
@@ -21,7 +21,8 @@ _EXPORTS = {
     "LogSettings": "vctlog.viz.settings",
     "RrdFile": "vctlog.viz.rerun_log",
     "Sink": "vctlog.viz.rerun_log",
-    "channels_file_of": "vctlog.viz.rerun_log",
+    "LeftChannels": "vctlog.viz.rerun_log",
+    "left_channels": "vctlog.viz.rerun_log",
     "log_channels": "vctlog.viz.rerun_log",
     "log_recording": "vctlog.viz.rerun_log",
     "find_rrd": "vctlog.viz.viewer",
@@ -34,11 +35,12 @@ __all__ = [
     "DEFAULT_VIEWER_URL",
     "REPLAY_TRACE_SCHEMA",
     "Layout",
+    "LeftChannels",
     "LiveViewer",
     "LogSettings",
     "RrdFile",
     "Sink",
-    "channels_file_of",
+    "left_channels",
     "find_rrd",
     "log_channels",
     "log_recording",

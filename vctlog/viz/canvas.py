@@ -160,17 +160,21 @@ def tick_label(value: float, ticks: np.ndarray) -> str:
 
 
 def thinned(x: np.ndarray, y: np.ndarray, points: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """At most ``points`` samples of the curve ``(x, y)`` that draw as the whole curve does at
-    a plot's width: the first and the last, and of each of at most ``(points - 2) // 2`` runs
-    of consecutive samples between them (of equal length, the last one shorter), its lowest and
-    its highest, in their order, so that no peak or trough is lost. NaN samples are passed
-    over (a run of NaN keeps one). ``points`` None, or a curve that short: as is. Samples kept
-    are unchanged data points, in the curve's order."""
+    """At most ``points`` (≥ 4) samples of the curve ``(x, y)`` that draw as the whole curve
+    does at a plot's width: the first and the last, and of each of at most ``(points - 2) // 2``
+    runs of consecutive samples between them (of equal length, the last one shorter) its lowest
+    and its highest, in their order, so that no peak or trough is lost. In a curve with NaN (a
+    gap in it) each run also keeps its first NaN, so that the gap stays, and the runs are a
+    third fewer (with ``points`` ≥ 5). ``points`` None, or a curve that short: as is. Samples kept are unchanged data
+    points, in the curve's order."""
     n = len(y)
     if points is None or n <= points:
         return x, y
+    if points < 4:
+        raise ValueError(f"points must be ≥ 4 (or None: every sample), got {points}")
+    gaps = points >= 5 and bool(np.isnan(y).any())
     inner = n - 2
-    size = -(-inner // ((points - 2) // 2))
+    size = -(-inner // ((points - 2) // (3 if gaps else 2)))
     runs = -(-inner // size)
     # padded to whole runs with NaN, passed over like the data's own: a run of only NaN keeps
     # its first sample, and the last run starts with data
@@ -181,5 +185,9 @@ def thinned(x: np.ndarray, y: np.ndarray, points: int | None) -> tuple[np.ndarra
     lowest = np.where(missing, np.inf, values).argmin(axis=1)
     highest = np.where(missing, -np.inf, values).argmax(axis=1)
     starts = 1 + size * np.arange(runs)
-    keep = np.unique(np.concatenate([[0, n - 1], starts + lowest, starts + highest]))
+    kept = [[0, n - 1], starts + lowest, starts + highest]
+    if gaps:
+        first_missing = starts + missing.argmax(axis=1)
+        kept.append(first_missing[missing.any(axis=1) & (first_missing < n - 1)])
+    keep = np.unique(np.concatenate(kept))
     return x[keep], y[keep]

@@ -10,7 +10,7 @@ from several threads. Names of timelines and entities: :mod:`vctlog.viz.paths`.
 An ``.rrd`` that lands beside its recording's channels file leaves the channels' series to it
 (they are most of the bytes, and the channels file holds them already): :func:`log_channels`
 sends them into the same recording when the file is viewed (:func:`vctlog.viz.view`), and
-:func:`channels_file_of` tells which file that is.
+:func:`left_channels` tells which file that is.
 
 The channels are gone through once, in pieces (:meth:`vctlog.channels.Channels.pieces`, the
 same for a file opened with :func:`vctlog.channels.open_channels`), and the replay traces in
@@ -47,11 +47,11 @@ hover), each view its units in its name; a curve leaving the plot's range runs a
 
 The window plots are the one place where samples are dropped, for display only: a curve
 across a whole plot keeps at most ``window_plot_points`` samples, the lowest and the highest of
-each run of consecutive ones and the first and last (:func:`vctlog.viz.canvas.thinned`; 1000
-of a 100 s window's 10 000 ticks: 499 runs of 200 ms, about one per pixel of a plot on screen,
-so every peak of a step's velocity stays, which every 7th tick of 1500 missed when it lasted
-less than 70 ms), and a curve over part of it as many for its part (the validation part, a
-fifth of the window, 200). Overlapping windows repeat every tick
+each run of consecutive ones and the first and last (:func:`vctlog.viz.canvas.thinned`; at
+most 1000 of a 100 s window's 10 000 ticks: 477 runs of 210 ms, about one per pixel of a plot
+on screen, so every peak of a step's velocity stays, which every 7th tick of 1500 missed when
+it lasted less than 70 ms; a gap keeps its NaN), and a curve over part of it as many for its
+part (the validation part, a fifth of the window, 200). Overlapping windows repeat every tick
 (twice with the default 100 s windows every 50 s; five times with a 20 s hop, where at full
 resolution they doubled the file and the time to write it). ``window_plot_points=None`` keeps
 every tick.
@@ -118,6 +118,8 @@ PROPERTY = "vctlog"
 """The recording property that holds the channels file's metadata record (``/__properties/vctlog``)."""
 CHANNELS_FILE_PROPERTY = "channels_file"
 """The key of :data:`PROPERTY` naming the channels file an ``.rrd`` left the channels' series to."""
+BAND_SIGMAS_PROPERTY = "channels_band_sigmas"
+"""The key of :data:`PROPERTY` with the ``band_sigmas`` those series are to be drawn with."""
 DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
 LIVE_FLUSH_TIMEOUT_S = 60.0
 
@@ -198,8 +200,8 @@ def log_channels(sink: Sink, channels: ChannelSource, recording_id: str, *,
                  settings: LogSettings = LogSettings(), piece_s: float = PIECE_S) -> None:
     """Log only the channels' series of a recording into the recording ``recording_id`` (of the
     ``vctlog`` application), as :func:`log_recording` logs them: what an ``.rrd`` that left them
-    to its channels file (:func:`channels_file_of`) lacks, sent to the viewer that shows it.
-    ``sink`` and its errors as there."""
+    to its channels file (:func:`left_channels`, whose ``settings`` they take) lacks, sent to
+    the viewer that shows it. ``sink`` and its errors as there."""
     # no properties of its own: the SDK's would replace the recording's start time with now
     stream = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id, send_properties=False)
 
@@ -212,11 +214,27 @@ def log_channels(sink: Sink, channels: ChannelSource, recording_id: str, *,
     _logged(stream, sink, log)
 
 
-def channels_file_of(rrd: Path) -> tuple[str, Path | None]:
-    """The recording id of the ``.rrd`` at ``rrd`` and, when it left the channels' series to
-    its channels file (see :func:`log_recording`), that file's path (in the same folder; it
-    may be missing). Reads the file's manifest and properties only; ``ValueError`` for a file
-    that is not a readable ``.rrd``."""
+@dataclass(frozen=True)
+class LeftChannels:
+    """What an ``.rrd`` says of the channels' series it left to its channels file
+    (:func:`left_channels`): the recording they join, the file (in the ``.rrd``'s folder; it
+    may be missing), the metadata record of the channels the ``.rrd`` was made from (the file
+    must still hold those) and the settings their series are drawn with."""
+
+    recording_id: str
+    path: Path
+    metadata: dict[str, str]
+    settings: LogSettings
+
+    def matches(self, channels: ChannelSource) -> bool:
+        """Whether ``channels`` are those the ``.rrd`` was made from (their metadata record)."""
+        return channels.metadata == self.metadata
+
+
+def left_channels(rrd: Path) -> LeftChannels | None:
+    """What the ``.rrd`` at ``rrd`` left to its channels file (see :func:`log_recording`), or
+    None when it holds its channels. Reads the file's manifest and properties only;
+    ``ValueError`` for a file whose properties cannot be read."""
     from rerun.chunk import RrdReader
 
     try:
@@ -226,11 +244,18 @@ def channels_file_of(rrd: Path) -> tuple[str, Path | None]:
             raise ValueError("no recording in this file")
         store = reader.store(store=recordings[0])
         chunks = store.stream().filter(content=f"/__properties/{PROPERTY}", is_static=True).to_chunks()
-    except RuntimeError as e:  # what the SDK raises for a file it cannot read
+    except (RuntimeError, OSError) as e:  # what the SDK raises for a file it cannot read
         raise ValueError(str(e)) from None
-    names = [name for chunk in chunks if CHANNELS_FILE_PROPERTY in (batch := chunk.to_record_batch()).schema.names
-             for [name] in batch.column(CHANNELS_FILE_PROPERTY).to_pylist()]
-    return recordings[0].recording_id, rrd.parent / names[-1] if names else None
+    fields: dict[str, object] = {}
+    for chunk in chunks:
+        batch = chunk.to_record_batch()
+        fields.update({n: batch.column(n).to_pylist()[-1][0] for n in batch.schema.names if not n.startswith("rerun.")})
+    name = fields.pop(CHANNELS_FILE_PROPERTY, None)
+    if name is None:
+        return None
+    settings = LogSettings(band_sigmas=float(fields.pop(BAND_SIGMAS_PROPERTY)))
+    return LeftChannels(recordings[0].recording_id, rrd.parent / str(name),
+                        {k: str(v) for k, v in fields.items()}, settings)
 
 
 def _logged(stream: rr.RecordingStream, sink: Sink, log: Callable[[bool], _T]) -> _T:
@@ -246,8 +271,8 @@ def _logged(stream: rr.RecordingStream, sink: Sink, log: Callable[[bool], _T]) -
                 # closes the file and writes its footer: only then may it be renamed into place
                 stream.disconnect()
         return done
-    stream.connect_grpc(sink.url)
     try:
+        stream.connect_grpc(sink.url)
         done = _strictly(log, True)
         stream.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S)
     except RuntimeError as e:  # what the SDK raises when the data cannot be delivered
@@ -301,7 +326,8 @@ def _log_all(stream: rr.RecordingStream, title: str, rec: _Recording, live: bool
     stream.send_recording_name(title)
     if channels.start_ns:
         stream.send_recording_start_time_nanos(channels.start_ns)
-    left_to = {CHANNELS_FILE_PROPERTY: rec.channels_file} if rec.channels_file else {}
+    left_to = ({CHANNELS_FILE_PROPERTY: rec.channels_file, BAND_SIGMAS_PROPERTY: rec.settings.band_sigmas}
+               if rec.channels_file else {})
     stream.send_property(PROPERTY, rr.AnyValues(**channels.metadata, **left_to))
     facts = ChannelFacts(tuple(channels.actuators))
     # what the tables say is known now; what the channels hold, once they have been through

@@ -50,10 +50,11 @@ from urllib.parse import quote
 
 import rerun_cli
 
-from vctlog.errors import BadRecording, UsageError
+from vctlog.errors import BadRecording, UsageError, one_line
 
 if TYPE_CHECKING:
     from vctlog.channels import ChannelsFile
+    from vctlog.viz.rerun_log import LeftChannels
 
 HOST = "127.0.0.1"
 WEB_PORT = 9090
@@ -128,8 +129,12 @@ def web_command(rrd: Path, web_port: int, host: str = HOST) -> list[str]:
 
 def web_url(host: str, web_port: int, grpc_port: int) -> str:
     """The web viewer's address, told where to fetch the recording."""
-    proxy = f"rerun+http://{_url_host(host)}:{grpc_port}/proxy"
-    return f"http://{_url_host(host)}:{web_port}/?url={quote(proxy, safe='')}"
+    return f"http://{_url_host(host)}:{web_port}/?url={quote(_proxy_url(host, grpc_port), safe='')}"
+
+
+def _proxy_url(host: str, grpc_port: int) -> str:
+    """The gRPC proxy of the viewer listening on ``host:grpc_port``."""
+    return f"rerun+http://{_url_host(host)}:{grpc_port}/proxy"
 
 
 def port_taken(host: str, port: int) -> bool:
@@ -189,19 +194,15 @@ def view(path: str | Path, *, serve: bool = False, host: str = HOST, port: int |
 
     ``port``: the web viewer's (default 9090) with ``serve``, else the desktop viewer's (default
     9876). Returns the exit status: 0 when the viewer ended normally (or Ctrl-C, SIGTERM); 1
-    when it failed or ``PATH`` is not a readable ``.rrd``; 2 (``EXIT_USAGE``) when ``PATH``
-    names no ``.rrd``, the port is taken, or, without ``serve``, there is no display — the
-    message then suggests ``--serve``. Messages go to ``out``/``err``.
+    when it failed; 2 (``EXIT_USAGE``) when ``PATH`` names no ``.rrd``, the port is taken, or,
+    without ``serve``, there is no display — the message then suggests ``--serve``. Messages
+    go to ``out``/``err``.
     """
     try:
         if port is not None and not 0 <= port <= 65535:
             raise UsageError(f"--port {port}: not a port number (0-65535)")
         rrd = find_rrd(path)
-        try:
-            added = _channels_to_add(rrd, err)
-        except ValueError as e:
-            print(f"vctlog view: {rrd}: not a readable .rrd file ({e})", file=err)
-            return EXIT_FAILED
+        added = _channels_to_add(rrd, err)
         with _signals_stop():
             if serve:
                 return _serve(rrd, host, WEB_PORT if port is None else port, added, out, err)
@@ -213,40 +214,64 @@ def view(path: str | Path, *, serve: bool = False, host: str = HOST, port: int |
 
 @dataclass(frozen=True)
 class _Added:
-    """The channels an ``.rrd`` left to its channels file, and the recording they join."""
+    """The channels an ``.rrd`` left to its channels file, and what they join there."""
 
-    recording_id: str
+    left: LeftChannels
     channels: ChannelsFile
 
 
 def _channels_to_add(rrd: Path, err: TextIO) -> _Added | None:
-    """What :func:`_add_channels` will stream for ``rrd``: None when the file holds its channels;
-    a missing or unreadable channels file is said on ``err`` and the ``.rrd`` opened without."""
+    """What :func:`_add_channels` will stream for ``rrd``: None when the file holds its channels.
+    A channels file that is missing, unreadable or not the one the ``.rrd`` was made from, or
+    an ``.rrd`` whose properties cannot be read, is said on ``err`` in one line and the
+    ``.rrd`` opened as it is."""
     from vctlog.channels import open_channels
-    from vctlog.viz.rerun_log import channels_file_of
+    from vctlog.viz.rerun_log import left_channels
 
-    recording_id, channels = channels_file_of(rrd)
-    if channels is None:
+    try:
+        left = left_channels(rrd)
+    except ValueError as e:
+        print(f"vctlog view: {rrd.name} is shown as it is (its properties could not be read: {e})", file=err)
+        return None
+    if left is None:
         return None
     try:
-        return _Added(recording_id, open_channels(channels))
+        channels = open_channels(left.path)
     except BadRecording as e:
         print(f"vctlog view: {rrd.name} is shown without its channels: {e}", file=err)
         return None
+    if not left.matches(channels):
+        print(f"vctlog view: {rrd.name} is shown without its channels: {left.path} is not the channels file it "
+              f"was made from (ingested again since?); run `vctlog rerun` on the folder again", file=err)
+        return None
+    return _Added(left, channels)
 
 
-def _add_channels(added: _Added | None, host: str, grpc_port: int, err: TextIO) -> None:
-    """Stream ``added``'s channels into the viewer listening on ``grpc_port``; a failure is said
-    on ``err`` and the viewer left running with what it has."""
+def _add_channels(added: _Added | None, process: subprocess.Popen, host: str, grpc_port: int,
+                  err: TextIO) -> None:
+    """Stream ``added``'s channels into the viewer that listens (or will) on ``grpc_port``, on a
+    thread of their own, so that the caller can wait for the viewer: closing it, or Ctrl-C,
+    ends the command while they stream. A failure is said on ``err`` in one line and the
+    viewer left running with what it has."""
     if added is None:
         return
     from vctlog.viz.rerun_log import LiveViewer, log_channels
 
-    url = f"rerun+http://{_url_host(host)}:{grpc_port}/proxy"
-    try:
-        log_channels(LiveViewer(url), added.channels, added.recording_id)
-    except (BadRecording, ConnectionError) as e:
-        print(f"vctlog view: the channels of {added.channels.path} did not reach the viewer: {e}", file=err)
+    def stream() -> None:
+        if not _wait_listening(process, host, grpc_port):
+            if process.poll() in (None, 0):
+                print(f"vctlog view: no viewer listened on {host}:{grpc_port} within {READY_TIMEOUT_S:g} s; "
+                      f"{added.channels.path.name}'s channels were not added", file=err)
+            return
+        try:
+            log_channels(LiveViewer(_proxy_url(host, grpc_port)), added.channels, added.left.recording_id,
+                         settings=added.left.settings)
+        except Exception as e:  # noqa: BLE001 - the viewer runs on with what it has, whatever failed
+            print(f"vctlog view: the channels of {added.channels.path} did not reach the viewer: {one_line(str(e))}",
+                  file=err)
+
+    # a daemon: the command ends with the viewer, whatever the stream is doing
+    threading.Thread(target=stream, name="vctlog-view-channels", daemon=True).start()
 
 
 def _desktop(rrd: Path, host: str, port: int | None, path: str | Path, added: _Added | None, err: TextIO) -> int:
@@ -257,8 +282,7 @@ def _desktop(rrd: Path, host: str, port: int | None, path: str | Path, added: _A
         return EXIT_USAGE
     process = _start(desktop_command(rrd, host, port))
     try:
-        if added is not None and _wait_listening(process, host, port or GRPC_PORT):
-            _add_channels(added, host, port or GRPC_PORT, err)
+        _add_channels(added, process, host, port or GRPC_PORT, err)
         status = process.wait()
     except (KeyboardInterrupt, Stopped):
         return EXIT_OK
@@ -272,7 +296,7 @@ def _serve(rrd: Path, host: str, web_port: int, added: _Added | None, out: TextI
         with serve_web(rrd, web_port, host) as viewer:
             print(f"serving {rrd.name} on {host} only; open {viewer.url}  (Ctrl-C stops)", file=out, flush=True)
             try:
-                _add_channels(added, host, viewer.grpc_port, err)
+                _add_channels(added, viewer.process, host, viewer.grpc_port, err)
                 status = viewer.process.wait()
             except (KeyboardInterrupt, Stopped):
                 return EXIT_OK
