@@ -6,8 +6,9 @@ the later stages of its task: ingest spills the channels it writes (Arrow IPC, b
 outputs) and identify, replay and rerun go through the spill piece by piece. The baseline, in
 the same process, is the same run with the spill turned off, where each of those stages parses
 the channels file's JSON again. Both runs go through ``vctlog.pipeline.run_pipeline`` with
-the shipped pipeline on one worker (inline), into fresh output folders; the figures are each
-stage's seconds, the four stages' total and its real-time factor, and the ratio of the two.
+the shipped pipeline on one worker (inline), into fresh output folders, twice each (parsed,
+spilled, spilled, parsed; the faster of each pair counts); the figures are each stage's
+seconds, the four stages' total and its real-time factor, and the ratio of the two.
 
     PYTHONPATH=. python benchmarks/bench_spill.py [--duration S] [--recordings DIR]
 
@@ -59,10 +60,16 @@ def main() -> None:
         folder.mkdir(parents=True, exist_ok=True)
         recording = simulated(args.duration, folder)
         hours = args.duration / 3600.0
-        runs = {}
-        for name, spill in (("parsed", False), ("spilled", True)):
-            runs[name] = night(recording, Path(tmp) / name, spill)
-            shutil.rmtree(Path(tmp) / name)
+        # in the order parsed, spilled, spilled, parsed, each the faster of its two: the first
+        # run pays the process's imports and compiled-kernel loads, and a trend in the
+        # machine's load falls on both alike
+        runs: dict[str, dict[str, float]] = {}
+        for i, (name, spill) in enumerate((("parsed", False), ("spilled", True), ("spilled", True),
+                                           ("parsed", False))):
+            seconds = night(recording, Path(tmp) / f"{name}{i}", spill)
+            shutil.rmtree(Path(tmp) / f"{name}{i}")
+            if name not in runs or sum(seconds.values()) < sum(runs[name].values()):
+                runs[name] = seconds
         print(f"{hours:g} h recording, one worker, seconds per stage:")
         print(f"{'stage':>10} {'parsed':>9} {'spilled':>9}")
         for s in STAGES:

@@ -242,8 +242,11 @@ def test_channels_spilled_while_written_are_the_files_pieces(tmp_path, piece_s):
     """What ingest hands the nightly's later stages for a long recording: the pieces of the
     spill are the file's, frame for frame, whatever the pieces' length against the spill's."""
     actuators, engine, crank = synthetic(4, ("inlet", "exhaust"), extras=True, duration_s=45.0)
-    # the engine (and the crank events) start late: the first pieces have none of them
+    # the engine (and the crank events) start late: the first pieces have none of them; and
+    # every topic stops for 13 s: a piece of 7.3 s there has nothing and is skipped
     engine, crank = engine.filter(pl.col("t_s") >= 12.0), crank.filter(pl.col("t_s") >= 12.5)
+    gap = (pl.col("t_s") < 20.0) | (pl.col("t_s") >= 33.0)
+    actuators, engine, crank = {a: f.filter(gap) for a, f in actuators.items()}, engine.filter(gap), crank.filter(gap)
     whole = Channels(actuators=actuators, engine=engine, crank=crank, metadata=METADATA, start_ns=START_NS)
     (tmp_path / "spill").mkdir()
     spilled = write_channel_pieces(tmp_path / "channels.mcap", whole.pieces(10.0), actuators=("inlet", "exhaust"),
@@ -252,7 +255,8 @@ def test_channels_spilled_while_written_are_the_files_pieces(tmp_path, piece_s):
     assert (spilled.actuators, spilled.ticks, spilled.start_ns) == (opened.actuators, opened.ticks, opened.start_ns)
     assert spilled.metadata == opened.metadata
     mine, theirs = list(spilled.pieces(piece_s)), list(opened.pieces(piece_s))
-    assert len(mine) == len(theirs) == int(np.ceil(45.0 / piece_s))
+    assert len(mine) == len(theirs) == len(list(whole.pieces(piece_s)))
+    assert len(mine) == {7.3: 6, 45.0: 1, 600.0: 1}[piece_s]  # (7.3: the 4th of 7 skipped)
     for a, b in zip(mine, theirs, strict=True):
         for get in (lambda c: c.actuators["inlet"], lambda c: c.actuators["exhaust"], lambda c: c.engine,
                     lambda c: c.crank):

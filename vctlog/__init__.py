@@ -47,6 +47,7 @@ _EXPORTS = {
     "ChannelMap": "vctlog.recording",
     "Channels": "vctlog.channels",
     "ChannelsFile": "vctlog.channels",
+    "SpilledChannels": "vctlog.channels",
     "KalmanSettings": "vctlog.estimate",
     "IdentifySettings": "vctlog.identify",
     "DriftSettings": "vctlog.identify",

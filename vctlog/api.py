@@ -482,9 +482,10 @@ class Identification:
         ``fit_valid_linear_pct``), ``status`` and the drift columns.
     models : Mapping[tuple[str, float], ActuatorModel]
         ``(actuator, t_start_s)`` → the window's model, for the windows whose status is ``ok``.
-    channels : vctlog.channels.Channels or vctlog.channels.ChannelsFile
-        The channels the windows were fitted on: in memory, or their file opened
-        (:func:`open_channels`) to be gone through piece by piece.
+    channels : vctlog.channels.Channels, ChannelsFile or SpilledChannels
+        The channels the windows were fitted on: in memory, their file opened
+        (:func:`open_channels`), or spilled (:func:`ingest_recording`), to be gone through
+        piece by piece.
     settings : IdentifySettings or None
         The settings used; None for a fits table read back from a file, which does not keep
         them.
@@ -515,9 +516,9 @@ class Identification:
         ----------
         fits : polars.DataFrame
             A fits table, e.g. ``fits.parquet`` as ``vctlog identify`` wrote it.
-        channels : vctlog.channels.Channels or vctlog.channels.ChannelsFile
-            The channels it was fitted on, in memory or their file opened
-            (:func:`open_channels`): :func:`replay` goes through them piece by piece.
+        channels : vctlog.channels.Channels, ChannelsFile or SpilledChannels
+            The channels it was fitted on, in memory, their file opened (:func:`open_channels`)
+            or spilled: :func:`replay` goes through them piece by piece.
         settings : IdentifySettings, optional
             The settings it was fitted with, when known.
 
@@ -592,9 +593,9 @@ def identify_recording(data: Recording | ChannelSource, settings: IdentifySettin
 
     Parameters
     ----------
-    data : Recording, vctlog.channels.Channels or vctlog.channels.ChannelsFile
+    data : Recording, vctlog.channels.Channels, ChannelsFile or SpilledChannels
         A recording (its channels are estimated first, with ``kalman``) or channels already
-        estimated, in memory or their file opened (:func:`open_channels`): they are gone
+        estimated, in memory, their file opened (:func:`open_channels`) or spilled: they are gone
         through once, piece by piece, each window fitted as its piece comes in, with the same
         fits either way.
     settings : IdentifySettings, optional

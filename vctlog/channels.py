@@ -32,13 +32,12 @@ from datetime import UTC, datetime, timedelta
 from functools import cache
 from itertools import chain
 from pathlib import Path
-from typing import BinaryIO, Literal, cast
+from typing import Any, BinaryIO, Literal, cast
 
 import foxglove
 import numba
 import numpy as np
 import polars as pl
-import pyarrow as pa
 import zstandard
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from mcap.data_stream import ReadDataStream
@@ -342,8 +341,8 @@ def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: S
     None.
 
     Raises ``ValueError`` for metadata or a piece the schemas do not allow, or a piece that
-    starts before the one before it ended (for the metadata and the first piece, before touching
-    disk); the file appears whole or not at all.
+    starts before the one before it ended (for the metadata and the first piece, before the
+    file is begun); the file appears whole or not at all.
     """
     path = Path(path)
     unknown = sorted(set(actuators) - set(VCT_TOPICS))
@@ -384,11 +383,13 @@ def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: S
         return out
 
     conformed = map(ordered, pieces)
-    first = next(conformed, None)
-    with atomic_path(path) as tmp, spilled or nullcontext():
-        parts = conformed if first is None else chain([first], conformed)
-        slabs = (slab for part in parts for slab in _message_slabs(part, start_ns))
-        _write_mcap(tmp, topics, slabs, record)
+    # (the spill's files are closed whatever happens, the first piece's error included)
+    with spilled or nullcontext():
+        first = next(conformed, None)
+        with atomic_path(path) as tmp:
+            parts = conformed if first is None else chain([first], conformed)
+            slabs = (slab for part in parts for slab in _message_slabs(part, start_ns))
+            _write_mcap(tmp, topics, slabs, record)
     if spilled is not None:
         ticks = {a: spilled.rows[VCT_TOPICS[a]] for a in VCT_TOPICS if VCT_TOPICS[a] in spilled.rows}
         return SpilledChannels(folder=Path(spill), actuators=tuple(a for a, n in ticks.items() if n),
@@ -701,11 +702,35 @@ class ChannelsFile:
 @dataclass(frozen=True)
 class SpilledChannels:
     """A channels file's content spilled beside it as it was written (:func:`write_channel_pieces`
-    with ``spill``): Arrow IPC files in ``folder``, one per topic, which the later stages of
-    the same run go through piece by piece without parsing the file's JSON (three times over:
-    about 3 s per recorded hour each). ``actuators``, ``metadata``, ``start_ns`` and ``ticks``
-    as in :class:`ChannelsFile`; ``rows``: topic → its messages. The files are the caller's to
-    delete, with their folder.
+    with ``spill``, :func:`vctlog.ingest_recording` with ``spill``): Arrow IPC files (lz4), one
+    per topic, which the later steps of the same run go through piece by piece without parsing
+    the file's JSON (the nightly's identify, replay and rerun: 2 to 3 s per recorded hour
+    each). The files are the caller's to delete, with their folder.
+
+    Parameters
+    ----------
+    folder : Path
+        Where the spill files are.
+    actuators : tuple of str
+        The actuators with ticks, inlet first.
+    metadata : dict of str to str
+        The ``recording`` metadata record, as the channels file holds it.
+    start_ns : int
+        Recording start, ns since the Unix epoch (0 when unknown).
+    ticks : dict of str to int
+        Actuator → its number of ticks.
+    rows : dict of str to int
+        Topic → its number of messages.
+
+    Examples
+    --------
+    >>> import tempfile, vctlog
+    >>> from pathlib import Path
+    >>> rec = vctlog.simulate(duration_s=25.0, plant="simplified", actuators=("inlet",)).recording
+    >>> folder = Path(tempfile.mkdtemp())
+    >>> spilled = vctlog.ingest_recording(rec, folder / "channels.mcap", spill=folder)
+    >>> spilled.actuators, [p.actuators["inlet"].height for p in spilled.pieces(10.0)]
+    (('inlet',), [1000, 1000, 500])
     """
 
     folder: Path
@@ -717,8 +742,9 @@ class SpilledChannels:
 
     def pieces(self, piece_s: float = PIECE_S) -> Iterator[Channels]:
         """The channels in consecutive stretches of ``piece_s`` (s), as :meth:`ChannelsFile.pieces`
-        reads them from the channels file (frame for frame equal); one spilled piece of each
-        topic (and the rest of the one before it) is held at a time."""
+        reads them from the channels file (frame for frame equal where they hold rows; a frame
+        without rows may carry more of the topic's columns); about two spilled pieces of each
+        topic are held at a time."""
         if not piece_s > 0:
             raise ValueError(f"piece_s must be > 0 s, got {piece_s}")
         topics = [VCT_TOPICS[a] for a in self.actuators] + [TOPIC_ENGINE, TOPIC_CRANK]
@@ -782,9 +808,11 @@ class _Spill:
     def __init__(self, folder: Path, topics: Sequence[str]):
         self.folder, self.topics = folder, list(topics)
         self.rows = dict.fromkeys(self.topics, 0)
-        self._writers: dict[str, pa.ipc.RecordBatchFileWriter] = {}
+        self._writers: dict[str, Any] = {}
 
     def add(self, frames: Sequence[pl.DataFrame]) -> None:
+        import pyarrow as pa  # (25 MB and 30 ms that only a spilling ingest needs)
+
         for topic, frame in zip(self.topics, frames, strict=True):
             if not frame.height:
                 continue
@@ -806,6 +834,8 @@ class _Spill:
 
 def _spilled_frames(stack: ExitStack, path: Path) -> Iterator[pl.DataFrame]:
     """The frames of a spill file, one record batch at a time."""
+    import pyarrow as pa
+
     reader = pa.ipc.open_file(stack.enter_context(pa.OSFile(str(path))))
     return (pl.from_arrow(reader.get_batch(i)) for i in range(reader.num_record_batches))
 

@@ -45,7 +45,8 @@ AS_FLOAT32 = ("reference_deg", "duty", "map_kpa", "oil_temp_c")
 """The ctrl raster's recorded channels, written as float32 holds them (within a relative 1.2e-7:
 a 16-bit PWM resolves 1.5e-5 of its range, a 12-bit pressure sensor 2.4e-4): a bench logs them
 as float64, and the digits past float32's took an eighth of a channels file (an hour's 39.7 MB
-became 35.1). The crank events, and the readings and speeds taken from them, stay
+became 35.1). A value beyond float32's range (3.4e38) becomes infinite and is refused, as
+infinite values are. The crank events, and the readings and speeds taken from them, stay
 exactly as recorded, as the contract says of the crank events."""
 
 
@@ -205,6 +206,8 @@ def ingest_recording(rec: Recording, path: str | Path, settings: KalmanSettings 
     with ``spill`` (a folder), spill them there too, for later stages to go through without
     parsing the file (:class:`~vctlog.channels.SpilledChannels`); else None. The estimates wait
     beside ``path``, so that a full disk is the output's."""
+    if keep and spill is not None:
+        raise ValueError("keep the channels or spill them, not both")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with estimated_channels(rec, settings, spill_dir=path.parent) as channels:
