@@ -46,6 +46,7 @@ from vctlog.identify import IdentifySettings
 from vctlog.model import ActuatorModel, StaticMap
 from vctlog.viz import LogSettings, RrdFile, log_recording, paths
 from vctlog.viz.columns import Times, send_measurements, send_scalars
+from vctlog.viz.inputs import significant
 
 HOUR_S = 3600.0
 TICK_S = 0.01
@@ -104,16 +105,23 @@ def synthetic_hour(seed: int = 0) -> tuple[Channels, pl.DataFrame, pl.DataFrame,
     steps = np.arange(150) * TICK_S
     response = 20.0 * (1.0 - np.exp(-steps / 0.2))
     keys = [(a, s, c, st) for a in frames for s in starts for c in ("pid", "nli_pid") for st in (20.0, -20.0)]
-    # what the replay stage writes: its traces go through trace_frame, which sets their precision
-    traces = [Trace((a, s, c, "model", st), (steps, np.full(steps.size, st), np.sign(st) * response,
-                                             0.5 + 0.1 * np.exp(-steps / 0.2)))
+
+    def trace(key: tuple, t: np.ndarray, reference: np.ndarray, position: np.ndarray, duty: np.ndarray) -> Trace:
+        # what the replay stage writes: single precision, position and duty to TRACE_BITS
+        # (read now: previous_representation changes it)
+        bits = vctlog.viz.inputs.TRACE_BITS
+        single = np.float32
+        return Trace(key, (np.asarray(t, single), np.asarray(reference, single),
+                           significant(position, bits).astype(single), significant(duty, bits).astype(single)))
+
+    traces = [trace((a, s, c, "model", st), steps, np.full(steps.size, st), np.sign(st) * response,
+                    0.5 + 0.1 * np.exp(-steps / 0.2))
               for a, s, c, st in keys]
     for a, frame in frames.items():
         for s in starts:
             w = frame.filter((pl.col("t_s") >= s) & (pl.col("t_s") < s + WINDOW_S))
-            traces.append(Trace((a, s, "bench_pi", "model", np.nan),
-                                (w["t_s"].to_numpy() - s, *(w[c].to_numpy() for c in ("reference_deg", "position_deg",
-                                                                                       "duty")))))
+            traces.append(trace((a, s, "bench_pi", "model", np.nan), w["t_s"].to_numpy() - s,
+                                *(w[c].to_numpy() for c in ("reference_deg", "position_deg", "duty"))))
     metrics = [{"recording": "hour", "actuator": a, "t_start_s": s, "controller": c, "plant": "model",
                 "step_deg": st, "overshoot_pct": 2.0, "settling_s": 0.6, "settling_1deg_s": 0.5, "rise_s": 0.3,
                 "gm_db": 10.0, "pm_deg": 60.0}
