@@ -831,7 +831,7 @@ def log_rerun(identification: Identification | ChannelSource, path: str | Path |
         The name of a channels file in ``path``'s folder that holds these channels; default the
         file they were opened from (:func:`open_channels`) when it is in that folder. The
         ``.rrd`` then leaves the channels' series to that file, from which ``vctlog view`` adds
-        them (about a third of the size), unless ``settings.channels_in_file``.
+        them (about a fifth of the size), unless ``settings.channels_in_file``.
 
     Returns
     -------

@@ -311,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", default=None, metavar="URL",
                    help="stream to a running viewer instead, e.g. rerun+http://127.0.0.1:9876/proxy")
     p.add_argument("--with-channels", action="store_true",
-                   help="write the channels into the .rrd too (a self-contained file, about three times "
+                   help="write the channels into the .rrd too (a self-contained file, about five times "
                         "larger); without, `vctlog view` adds them from DIR/channels.mcap")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_rerun)

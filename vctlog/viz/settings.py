@@ -14,7 +14,7 @@ class LogSettings:
     samples a curve across a window plot keeps, a curve over part of it as many for its part
     (None: all; see :mod:`vctlog.viz.rerun_log`).
     ``channels_in_file``: whether an ``.rrd`` written beside the channels file of its recording
-    holds the channels too (a self-contained file, about three times larger) or names that
+    holds the channels too (a self-contained file, about five times larger) or names that
     file, from which ``vctlog view`` adds them when it opens the ``.rrd`` (an ``.rrd``
     elsewhere always holds them; a live viewer always gets them)."""
 
