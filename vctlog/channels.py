@@ -1032,8 +1032,8 @@ def _chunk_frames(f: BinaryIO, head: _Head, spans: Sequence[tuple[float, float]]
             raise _Unreadable(f"corrupt channels file: no chunk at offset {index.chunk_start_offset}")
         records.read8()
         content, size = get_chunk_data_stream(Chunk.read(records), validate_crc=True)
-        raw = content.read(size)
-        channel, start, end, ok = _chunk_messages(np.frombuffer(raw, np.uint8), Opcode.MESSAGE, _MESSAGE_HEAD)
+        raw = np.frombuffer(content.read(size), np.uint8)
+        channel, start, end, ok = _chunk_messages(raw, Opcode.MESSAGE, _MESSAGE_HEAD)
         if not ok:
             raise _Unreadable(
                 f"corrupt channels file: a record overruns the chunk at offset {index.chunk_start_offset}"
@@ -1041,9 +1041,27 @@ def _chunk_frames(f: BinaryIO, head: _Head, spans: Sequence[tuple[float, float]]
         frames = {}
         for channel_id in sorted(set(head.topics) & set(np.unique(channel).tolist())):
             mine = channel == channel_id
-            lines = b"\n".join(raw[s:e] for s, e in zip(start[mine].tolist(), end[mine].tolist(), strict=True))
+            lines = _newline_joined(raw, start[mine], end[mine]).tobytes()
             frames[channel_id] = _frame(head.topics[channel_id], lines)
         yield index, frames
+
+
+@numba.njit(cache=True)
+def _newline_joined(raw, start, end):
+    """The messages ``raw[start[i]:end[i]]`` one after the other, a newline between each: a
+    chunk's JSON lines for the parser (joined in Python, a slice per message, they took a
+    tenth of a channels file's read)."""
+    n = start.size
+    out = np.empty(np.sum(end - start) + max(n - 1, 0), np.uint8)
+    k = 0
+    for i in range(n):
+        if i:
+            out[k] = 10
+            k += 1
+        length = end[i] - start[i]
+        out[k : k + length] = raw[start[i] : end[i]]
+        k += length
+    return out
 
 
 @numba.njit(cache=True)
