@@ -353,7 +353,7 @@ def write_channel_pieces(path: Path, pieces: Iterable[Channels], *, actuators: S
     if keep and spill is not None:
         raise ValueError("keep the channels or spill them, not both")
     record = _recording_record(metadata, start_ns)
-    topics = [VCT_TOPICS[a] for a in VCT_TOPICS if a in actuators] + [TOPIC_ENGINE, TOPIC_CRANK]
+    topics = _topics(actuators)
     kept: dict[str, list[pl.DataFrame]] = {t: [] for t in topics}
     last_s = -np.inf
     spilled = _Spill(Path(spill), topics) if spill is not None else None
@@ -747,7 +747,7 @@ class SpilledChannels:
         topic are held at a time."""
         if not piece_s > 0:
             raise ValueError(f"piece_s must be > 0 s, got {piece_s}")
-        topics = [VCT_TOPICS[a] for a in self.actuators] + [TOPIC_ENGINE, TOPIC_CRANK]
+        topics = _topics(self.actuators)
         with ExitStack() as stack:
             batches = {t: _spilled_frames(stack, self.folder / _spill_name(t)) if self.rows.get(t) else iter(())
                        for t in topics}
@@ -795,6 +795,11 @@ ChannelSource = Channels | ChannelsFile | SpilledChannels
 """Channels in memory, in a file or spilled beside it: what the stages go through piece by
 piece (all have ``pieces(piece_s)``, ``metadata``, ``start_ns``, the names of their
 ``actuators`` and their ``ticks`` counts)."""
+
+
+def _topics(actuators: Sequence[str]) -> list[str]:
+    """The topics of a channels file with ``actuators``, in the file's order (inlet first)."""
+    return [VCT_TOPICS[a] for a in VCT_TOPICS if a in actuators] + [TOPIC_ENGINE, TOPIC_CRANK]
 
 
 def _spill_name(topic: str) -> str:

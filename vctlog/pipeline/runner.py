@@ -224,36 +224,30 @@ def _run_stages(task: RecordingTask, store: ManifestStore, installer: Installer,
     memo: dict[str, Any] = {}
     # what the task's stages hand each other on disk (ingest's spilled channels), gone with it
     with staging(task.out, f"{task.stem}.task") as scratch:
-        return _run_stages_in(task, store, installer, keys, facts, ran, seconds, memo, scratch)
-
-
-def _run_stages_in(task: RecordingTask, store: ManifestStore, installer: Installer, keys: dict[str, str],
-                   facts: dict[str, Mapping[str, Any]], ran: list[str], seconds: dict[str, float],
-                   memo: dict[str, Any], scratch: Path) -> RecordingOutcome:
-    for stage in recording_stages(task.spec):
-        installer.check()  # a failed install ends the task: no point computing what follows
-        key = recording_key(stage, task.spec, task.sha256, task.side_inputs, keys)
-        done = task.verified.get(stage.name)
-        if done is None or done.key != key:
-            start = time.perf_counter()
-            try:
-                facts[stage.name] = _run_recording_stage(stage, task, key, facts, memo, scratch, store, installer)
-            except BadRecording as exc:
-                return _failed(task, stage.name, exc.reason, keys, facts, ran, seconds, exc.path)
-            except InstallFailed:
-                raise
-            except OutOfSpace as exc:
-                return _failed(task, stage.name, str(exc), keys, facts, ran, seconds, None)
-            except Exception as exc:  # a stage's bug must not take the batch down
-                _log_traceback(task, stage.name)
-                reason = f"{stage.name} failed: {type(exc).__name__}: {exc}"
-                return _failed(task, stage.name, reason, keys, facts, ran, seconds, None)
-            seconds[stage.name] = time.perf_counter() - start
-            ran.append(stage.name)
-        else:
-            facts[stage.name] = done.facts
-        keys[stage.name] = key
-    return RecordingOutcome(task.stem, task.source, OK, dict(keys), dict(facts), tuple(ran), dict(seconds))
+        for stage in recording_stages(task.spec):
+            installer.check()  # a failed install ends the task: no point computing what follows
+            key = recording_key(stage, task.spec, task.sha256, task.side_inputs, keys)
+            done = task.verified.get(stage.name)
+            if done is None or done.key != key:
+                start = time.perf_counter()
+                try:
+                    facts[stage.name] = _run_recording_stage(stage, task, key, facts, memo, scratch, store, installer)
+                except BadRecording as exc:
+                    return _failed(task, stage.name, exc.reason, keys, facts, ran, seconds, exc.path)
+                except InstallFailed:
+                    raise
+                except OutOfSpace as exc:
+                    return _failed(task, stage.name, str(exc), keys, facts, ran, seconds, None)
+                except Exception as exc:  # a stage's bug must not take the batch down
+                    _log_traceback(task, stage.name)
+                    reason = f"{stage.name} failed: {type(exc).__name__}: {exc}"
+                    return _failed(task, stage.name, reason, keys, facts, ran, seconds, None)
+                seconds[stage.name] = time.perf_counter() - start
+                ran.append(stage.name)
+            else:
+                facts[stage.name] = done.facts
+            keys[stage.name] = key
+        return RecordingOutcome(task.stem, task.source, OK, dict(keys), dict(facts), tuple(ran), dict(seconds))
 
 
 def _run_recording_stage(stage: RecordingStage, task: RecordingTask, key: str,
