@@ -361,6 +361,18 @@ def test_ticks_outside_the_readings_are_invalid_and_empty():
     assert est.valid[~outside].mean() > 0.99
 
 
+def test_stop_levels_are_the_same_taken_a_block_at_a_time(bench, estimate, monkeypatch):
+    # a long recording's running median is taken a block of windows at a time; blocks of 7
+    # windows, cut anywhere against the plateaus, find the levels the whole pass finds
+    from vctlog.estimate import stops
+
+    tol = STOP_TOL_SIGMAS * estimate.settings.meas_std_deg
+    whole = stops.stop_levels(bench.reading[np.isfinite(bench.reading)], tol, 5)
+    monkeypatch.setattr(stops, "_MEDIAN_BLOCK", 7)
+    assert stops.stop_levels(bench.reading[np.isfinite(bench.reading)], tol, 5) == whole
+    assert whole == estimate.settings.end_stop_levels_deg
+
+
 def test_end_stops_are_found_and_flagged(bench, estimate):
     # holds just inside the travel pull the plateau medians in by up to a quantisation step
     lo, hi = estimate.settings.end_stop_levels_deg

@@ -280,8 +280,11 @@ CHUNK_TICKS = 1 << 16
 """Ticks per chunk of :func:`track_cam`'s pass (~11 min of 10 ms ticks): with the readings
 between them ~100 000 nodes, whose filtered states take ~5 MB (cv) to ~10 MB (ca)."""
 
-_TICK_ROW = 4
-"""What :class:`CamTrack` keeps of a tick: position, velocity and their variances."""
+_TICK_ROW = np.dtype([("mean", "f8", 2), ("var", "f8", 2), ("noise_factor", "f8"), ("valid", "?"),
+                      ("at_stop", "?")])
+"""What :class:`CamTrack` keeps of a tick: position and velocity, their variances, and what the
+tick takes from the interval between readings it lies in (its step's process noise factor, its
+gap, its stop flag), so that the track holds nothing as long as the readings."""
 
 
 @dataclass(frozen=True)
@@ -293,6 +296,8 @@ class _ChunkLayout:
     first_tick: int
     readings: np.ndarray
     ticks: np.ndarray
+    next_reading: np.ndarray
+    """For each tick, the reading at or after it, which closes the interval it lies in."""
 
 
 @dataclass(frozen=True)
@@ -310,9 +315,6 @@ class CamTrack:
     ticks: int
     inside: tuple[int, int]
     _tick_t: np.ndarray = field(repr=False)
-    _ev_t: np.ndarray = field(repr=False)
-    _factors: np.ndarray = field(repr=False)
-    _at_stop: np.ndarray = field(repr=False)
     _store: BinaryIO = field(repr=False)
 
     def estimate(self, start: int, stop: int) -> CamEstimate:
@@ -324,33 +326,20 @@ class CamTrack:
         n = max(stop - start, 0)
         i0, i1 = self.inside
         lo, hi = max(start, i0), min(stop, i1)
-        kept = np.full((n, _TICK_ROW), np.nan)
+        kept = np.zeros(n, dtype=_TICK_ROW)
+        kept["mean"] = kept["var"] = kept["noise_factor"] = np.nan
         if hi > lo:
-            self._store.seek((lo - i0) * _TICK_ROW * 8)
-            rows = np.fromfile(self._store, dtype=np.float64, count=(hi - lo) * _TICK_ROW)
-            kept[lo - start : hi - start] = rows.reshape(-1, _TICK_ROW)
-        tick_in = self._tick_t[lo:hi]
-        ev_t = self._ev_t
-        # the reading at or after each tick closes the interval (previous reading, that reading]
-        # the tick lies in: its gap, its stop flag and its step's process noise are that interval's
-        nxt = np.searchsorted(ev_t, tick_in, side="left")
-        prev = np.maximum(nxt - 1, 0)
-        inside = slice(max(lo - start, 0), max(hi - start, 0))
-        valid = np.zeros(n, dtype=bool)
-        valid[inside] = ~((ev_t[nxt] - ev_t[prev] > self.settings.gap_s) & (tick_in < ev_t[nxt]))
-        at_stop = np.zeros(n, dtype=bool)
-        at_stop[inside] = self._at_stop[nxt]
-        noise_factor = np.full(n, np.nan)
-        noise_factor[inside] = self._factors[nxt]
+            self._store.seek((lo - i0) * _TICK_ROW.itemsize)
+            kept[lo - start : hi - start] = np.fromfile(self._store, dtype=_TICK_ROW, count=hi - lo)
         return CamEstimate(
             t_s=self._tick_t[start:stop],
-            position_deg=kept[:, 0],
-            velocity_deg_s=kept[:, 1],
-            position_std_deg=np.sqrt(kept[:, 2]),
-            velocity_std_deg_s=np.sqrt(kept[:, 3]),
-            valid=valid,
-            at_stop=at_stop,
-            noise_factor=noise_factor,
+            position_deg=kept["mean"][:, 0].copy(),
+            velocity_deg_s=kept["mean"][:, 1].copy(),
+            position_std_deg=np.sqrt(kept["var"][:, 0]),
+            velocity_std_deg_s=np.sqrt(kept["var"][:, 1]),
+            valid=kept["valid"].copy(),
+            at_stop=kept["at_stop"].copy(),
+            noise_factor=kept["noise_factor"].copy(),
             settings=self.settings,
             innovations=self.innovations,
         )
@@ -442,7 +431,7 @@ def track_cam(
             kick=np.concatenate([impact[r0:r1], np.zeros(ticks.size, dtype=bool)])[order],
             q=q * np.concatenate([factors[r0:r1], factors[nxt]])[order],
             layout=_ChunkLayout(first_reading=int(r0), first_tick=int(a), readings=where[: r1 - r0],
-                                ticks=where[r1 - r0 :]),
+                                ticks=where[r1 - r0 :], next_reading=nxt),
         )
 
     def innovations(c: NodeChunk, nu: np.ndarray, s: np.ndarray) -> None:
@@ -452,26 +441,31 @@ def track_cam(
     with tempfile.TemporaryFile(dir=spill_dir) as store:
 
         def states(c: NodeChunk, x: np.ndarray, P: np.ndarray, *_energies) -> None:
-            at = c.layout.ticks
-            rows = np.column_stack([x[at, :2], P[at, 0, 0], P[at, 1, 1]])
-            store.seek((c.layout.first_tick - i0) * _TICK_ROW * 8)
+            at, nxt = c.layout.ticks, c.layout.next_reading
+            rows = np.empty(at.size, dtype=_TICK_ROW)
+            rows["mean"] = x[at, :2]
+            rows["var"] = np.stack([P[at, 0, 0], P[at, 1, 1]], axis=1)
+            # the interval (previous reading, next reading] a tick lies in gives its gap, its
+            # stop flag and its step's process noise
+            ticks, closing, opening = c.t[at], ev_t[nxt], ev_t[np.maximum(nxt - 1, 0)]
+            rows["valid"] = ~((closing - opening > settings.gap_s) & (ticks < closing))
+            rows["at_stop"] = at_stop_ev[nxt]
+            rows["noise_factor"] = factors[nxt]
+            store.seek((c.layout.first_tick - i0) * _TICK_ROW.itemsize)
             rows.tofile(store)
 
         run_chunks(model, chunk, tick_bounds.size - 1, x0, P0, R, kick_var, settings.smoother,
                    innovations=innovations, states=states, spill_dir=spill_dir)
         stats = _innovation_stats(event_t.size, event_index, innovation, innovation_var, impact)
         # The block stays open while the estimates are read, and this frame with it: what the
-        # reads do not need goes now (per actuator, five arrays of the readings' length, some
-        # 170 MB at 24 h; the other actuator's run comes while this one waits).
-        del event_t, event_deg, event_index, ev_z, impact, innovation, innovation_var
+        # reads do not need goes now (per actuator, eight arrays of the readings' length, some
+        # 280 MB at 24 h; the other actuator's run comes while this one waits).
+        del event_t, event_deg, event_index, ev_t, ev_z, impact, at_stop_ev, factors, innovation, innovation_var
         yield CamTrack(
             settings=used,
             innovations=stats,
             ticks=tick_t.size,
             inside=(i0, i1),
             _tick_t=tick_t,
-            _ev_t=ev_t,
-            _factors=factors,
-            _at_stop=at_stop_ev,
             _store=store,
         )

@@ -223,6 +223,11 @@ def adaptive_process_noise(readings: NodeSequence, spill_dir: str | Path | None 
     return q, factors
 
 
+def _nis_excess(log_c: float, readings: NodeSequence, factors: np.ndarray, q: float) -> float:
+    """The forward filter's mean NIS less 1 at the density q·exp(log_c)·factors."""
+    return readings.mean_nis(q * math.exp(log_c) * factors) - 1.0
+
+
 def process_noise_moment_matched(readings: NodeSequence, factors: np.ndarray, q: float) -> float:
     """The rescaled density c·q at which the forward filter's mean NIS over the readings is 1
     (rule step 6), the steps keeping their ``factors``.
@@ -231,19 +236,18 @@ def process_noise_moment_matched(readings: NodeSequence, factors: np.ndarray, q:
     ``q`` — the rescale is usually within a factor 2 — at most ``MOMENT_REACH_DECADES`` out
     (with no root inside, the bound is kept), and found by ``scipy.optimize.brentq``.
     """
-
-    def excess(log_c: float) -> float:
-        return readings.mean_nis(q * math.exp(log_c) * factors) - 1.0
-
-    a, fa = 0.0, excess(0.0)
+    a, fa = 0.0, _nis_excess(0.0, readings, factors, q)
     if fa == 0.0:
         return q
     step = -math.log(2.0) if fa < 0.0 else math.log(2.0)
     while abs(a) < MOMENT_REACH_DECADES * math.log(10.0):
         b = a + step
-        fb = excess(b)
+        fb = _nis_excess(b, readings, factors, q)
         if (fb < 0.0) != (fa < 0.0):
             lo, hi = min(a, b), max(a, b)
-            return q * math.exp(brentq(excess, lo, hi, xtol=_LOG_Q_TOL))
+            # (the readings as brentq's arguments, not a closure's: its wrapper of the function
+            # is a reference cycle, which would keep a long recording's arrays until the
+            # collector runs)
+            return q * math.exp(brentq(_nis_excess, lo, hi, args=(readings, factors, q), xtol=_LOG_Q_TOL))
         a, fa = b, fb
     return q * math.exp(a)

@@ -25,10 +25,15 @@ position; when the travel limits are known, pass them (``end_stop_levels_deg`` o
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+
+
+_MEDIAN_BLOCK = 1 << 16
+"""Windows whose running median is taken at once."""
 
 
 @dataclass(frozen=True)
@@ -55,12 +60,18 @@ def stop_levels(readings_deg: np.ndarray, tol_deg: float, min_events: int) -> tu
     z = np.asarray(readings_deg, dtype=np.float64)
     if z.size < min_events:
         return None
-    running = np.median(sliding_window_view(z, min_events), axis=1)
+    # the running median's extremes, a block of windows at a time: the median copies each
+    # window, min_events times the readings at once
+    low, high = math.inf, -math.inf
+    for start in range(0, z.size - min_events + 1, _MEDIAN_BLOCK):
+        block = z[start : start + _MEDIAN_BLOCK + min_events - 1]
+        running = np.median(sliding_window_view(block, min_events), axis=1)
+        low, high = min(low, float(running.min())), max(high, float(running.max()))
 
     def refine(rough: float) -> float:
         return float(np.median(z[np.abs(z - rough) <= 2.0 * tol_deg]))
 
-    lo, hi = refine(float(running.min())), refine(float(running.max()))
+    lo, hi = refine(low), refine(high)
     return (lo, hi) if hi - lo > 4.0 * tol_deg else None
 
 
