@@ -8,6 +8,8 @@ import json
 import re
 import struct
 import sys
+import tempfile
+from dataclasses import replace
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
@@ -21,14 +23,31 @@ from vctlog.errors import BadRecording, UsageError
 from vctlog.recording import (
     Recording,
     RecordingMeta,
+    StoredFrame,
     ValidationSettings,
     find_recordings,
-    read_recording,
     recording_sha256,
     resolve_recording,
     write_recording,
     writing,
 )
+from vctlog.recording import read_recording, reading, stored, validate
+
+
+@pytest.fixture(autouse=True, params=["in memory", "stored"])
+def both_ways(request, tmp_path, monkeypatch):
+    """Every test here reads both ways: in memory, and with the rasters kept on disk (a Parquet
+    pair then read a column at a time from its files), whose frames must be the same."""
+    if request.param == "in memory":
+        return
+    in_memory = read_recording
+
+    def read_stored(path, *args, **kwargs):
+        rec = in_memory(path, *args, store=tempfile.mkdtemp(dir=tmp_path), **kwargs)
+        assert isinstance(rec.crank, StoredFrame) and isinstance(rec.ctrl, StoredFrame)
+        return replace(rec, crank=rec.crank.to_frame(), ctrl=rec.ctrl.to_frame())
+
+    monkeypatch.setitem(globals(), "read_recording", read_stored)
 
 FORMS = ("mf4", "parquet", "csv")
 STARTED = datetime(2024, 5, 1, 8, 30, 12, 345678, tzinfo=timezone(timedelta(hours=5, minutes=30)))
@@ -640,7 +659,7 @@ def test_a_plausible_range_must_run_from_low_to_high(name, bounds):
 
 
 @pytest.mark.parametrize("fmt", FORMS)
-def test_missing_crank_events_are_allowed_and_noted(tmp_path, fmt):
+def test_missing_crank_events_are_allowed_and_noted(tmp_path, fmt, event_block):
     rec = synthetic()
     keep = ~pl.int_range(rec.crank.height).is_in([100, 200, 201])
     rec = with_frames(rec, crank=rec.crank.filter(keep))
@@ -652,7 +671,15 @@ def test_missing_crank_events_are_allowed_and_noted(tmp_path, fmt):
     )
 
 
-def test_crank_step_that_is_not_whole_events_is_bad(tmp_path):
+@pytest.fixture(params=[None, 7], ids=["whole", "blocks of 7"])
+def event_block(request, monkeypatch):
+    """The crank events' checks over all steps at once, and over blocks of 7 steps (a long
+    recording's are checked a block at a time): the same findings."""
+    if request.param is not None:
+        monkeypatch.setattr(validate, "_EVENT_BLOCK", request.param)
+
+
+def test_crank_step_that_is_not_whole_events_is_bad(tmp_path, event_block):
     rec = synthetic()
     rec = with_frames(
         rec,
@@ -666,13 +693,57 @@ def test_crank_step_that_is_not_whole_events_is_bad(tmp_path):
     assert err.reason.startswith("crank_deg steps by 270° at t=2.000 s (index 100)")
 
 
-def test_crank_event_timing_must_match_engine_speed(tmp_path):
+def test_crank_event_timing_must_match_engine_speed(tmp_path, event_block):
     rec = synthetic()
     t = rec.crank["time_s"].to_numpy().copy()
     t[100] = t[99] + 0.002
     rec = with_frames(rec, crank=rec.crank.with_columns(pl.Series("time_s", t)))
     err = bad_reason(write_recording(rec, tmp_path / "r", "mf4")[0])
     assert err.reason.startswith("crank event at t=1.982 s comes 2 ms after the previous one")
+    # a wrong step anywhere is named before a wrong timing
+    late_step = pl.when(pl.int_range(pl.len()) >= 300).then(pl.col("crank_deg") + 90).otherwise(pl.col("crank_deg"))
+    rec = with_frames(rec, crank=rec.crank.with_columns(crank_deg=late_step))
+    err = bad_reason(write_recording(rec, tmp_path / "s", "parquet")[0])
+    assert err.reason.startswith("crank_deg steps by 270° at t=6.000 s (index 300)")
+
+
+def test_a_pair_changed_while_it_is_read_is_refused(tmp_path, monkeypatch):
+    crank, ctrl, _ = write_recording(synthetic(), tmp_path / "r", "parquet")
+    read_pair = reading.read_pair
+
+    def read_then_touch(*args, **kwargs):
+        raw = read_pair(*args, **kwargs)
+        ctrl.write_bytes(ctrl.read_bytes())  # a copy still landing: same bytes, a later time
+        return raw
+
+    monkeypatch.setattr(reading, "read_pair", read_then_touch)
+    with pytest.raises(BadRecording) as err:
+        reading.read_recording(crank, store=tmp_path / "store")
+    assert err.value.path == ctrl
+    assert err.value.reason == "the file changed while it was being read (still being copied?)"
+
+
+def test_a_stored_frame_answers_as_the_frame_it_holds(tmp_path):
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=50)
+    x[[3, 17, 18]] = np.nan
+    frame = pl.DataFrame({"t": np.arange(50.0), "x": pl.Series(x, nan_to_null=True),
+                          "flag": rng.random(50) > 0.5})
+    kept = stored.stored_frame(frame, tmp_path / "f")
+    assert kept.columns == frame.columns and kept.height == 50 and kept.schema == frame.schema
+    assert_frame_equal(kept.to_frame(), frame)
+    for offset, length in [(0, 1), (3, 16), (17, None), (49, 5), (60, 3), (-2, 4), (10, 0)]:
+        assert_frame_equal(kept.slice(offset, length), frame.slice(max(offset, 0), length))
+    assert kept["x"].null_count() == 3
+    np.testing.assert_array_equal(kept.array("x"), x)
+    with pytest.raises(pl.exceptions.ColumnNotFoundError):
+        kept["y"]
+    store = stored.FrameStore(tmp_path / "g")
+    store.add("a", np.zeros(3))
+    with pytest.raises(ValueError, match="rows"):
+        store.add("b", np.zeros(4))
+    with pytest.raises(ValueError, match="already"):
+        store.add("a", np.zeros(3))
 
 
 @pytest.mark.parametrize(("rows", "bad"), [(3, False), (15, True)])

@@ -12,10 +12,17 @@ The public API is flat (see ``docs/api.md``)::
 Names are imported on first use, so ``import vctlog`` itself stays fast.
 """
 
+import os
 import sys
 from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
+
+# polars' allocator (jemalloc) keeps freed pages for ten seconds by default: a long
+# recording's columns, read and checked one after another, would then all stay in memory
+# (a 24 h ingest held some 220 MB more after reading). Set before polars first allocates, so
+# only where vctlog is imported first; a caller's own setting wins.
+os.environ.setdefault("_RJEM_MALLOC_CONF", "dirty_decay_ms:0,muzzy_decay_ms:0")
 
 try:
     __version__ = version("vctlog")

@@ -95,6 +95,7 @@ def read_recording(
     *,
     channel_map: ChannelMap | str | Path | None = None,
     validation: ValidationSettings | None = None,
+    store: str | Path | None = None,
 ) -> Recording:
     """Read and validate a bench recording.
 
@@ -108,12 +109,18 @@ def read_recording(
         names; None when the file uses vctlog's names.
     validation : ValidationSettings, optional
         Limits on plausible values and dropouts (defaults when None).
+    store : str or Path, optional
+        A folder to keep the rasters in, on disk instead of in memory (some 27 MB an hour
+        either way): for a long recording, which :func:`ingest_recording` then estimates and
+        writes with memory that hardly grows with its length. A Parquet pair is read a column
+        at a time from its files. The folder is the caller's to remove once done.
 
     Returns
     -------
     Recording
-        The validated crank and ctrl rasters (``.crank``, ``.ctrl``: polars frames) and the
-        header (``.meta``); short dropouts are bridged and flagged in ``bridged``.
+        The validated crank and ctrl rasters (``.crank``, ``.ctrl``: polars frames, or with
+        ``store`` :class:`vctlog.recording.StoredFrame`, which read their rows from disk) and
+        the header (``.meta``); short dropouts are bridged and flagged in ``bridged``.
 
     Raises
     ------
@@ -135,7 +142,7 @@ def read_recording(
 
     if channel_map is not None and not isinstance(channel_map, ChannelMap):
         channel_map = load_channel_map(Path(channel_map))
-    return _read(path, validation or ValidationSettings(), channel_map)
+    return _read(path, validation or ValidationSettings(), channel_map, store=store)
 
 
 def recording_from_frames(

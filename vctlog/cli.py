@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -81,8 +82,12 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
     out = Path(args.out) / CHANNELS
     try:
-        with progress_bar(4, "ingest", args.quiet) as update:
-            rec = read_recording(args.rec, channel_map=channel_map)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        # (the rasters on disk beside the output meanwhile: memory that hardly grows with the
+        # recording's length, and a full disk is the output's)
+        with progress_bar(4, "ingest", args.quiet) as update, \
+                tempfile.TemporaryDirectory(dir=out.parent, prefix=".vctlog-recording-") as store:
+            rec = read_recording(args.rec, channel_map=channel_map, store=store)
             update(1)
             ingest_recording(rec, out)
             update(3)

@@ -8,6 +8,7 @@ events); :func:`estimated_channels` gives the same a piece at a time, which
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
@@ -80,7 +81,8 @@ order, so the file's bytes)."""
 class EstimatedChannels:
     """A recording's channels as ingest makes them, a stretch at a time: the Kalman estimates
     wait in temporary files (:func:`vctlog.estimate.cam.track_cam`) and each piece's frames are
-    laid out when it is asked for, so that memory holds the recording and one piece.
+    laid out when it is asked for, so that memory holds the recording (of a stored one, its
+    times) and one piece.
 
     ``actuators``, ``metadata`` and ``start_ns`` as in :class:`Channels`;
     :meth:`pieces` cuts as :meth:`Channels.pieces` does; :meth:`whole` lays out everything.
@@ -92,15 +94,16 @@ class EstimatedChannels:
     start_ns: int
     _rec: Recording = field(repr=False)
     _tracks: dict[str, CamTrack] = field(repr=False)
+    _tick_t: np.ndarray = field(repr=False)
+    _event_t: np.ndarray = field(repr=False)
 
     def pieces(self, piece_s: float = PIECE_S) -> Iterator[Channels]:
         """The channels in consecutive stretches of ``piece_s`` (s), as :meth:`Channels.pieces`
         cuts :meth:`whole`'s."""
-        tick_t = self._rec.ctrl["time_s"].to_numpy()
         # the events' times as their frame holds them: a piece ends where the file's reader and
         # Channels.pieces end it
-        event_t = self._rec.crank["time_s"].round(RESOLUTION_DECIMALS["t_s"]).to_numpy()
-        for bounds in piece_bounds([tick_t, event_t], piece_s):
+        event_t = pl.Series(self._event_t).round(RESOLUTION_DECIMALS["t_s"]).to_numpy()
+        for bounds in piece_bounds([self._tick_t, event_t], piece_s):
             yield self._channels(*bounds)
 
     def whole(self) -> Channels:
@@ -111,10 +114,9 @@ class EstimatedChannels:
         (i, j), (a, b) = ticks, events
         rec = self._rec
         ctrl = rec.ctrl.slice(i, j - i)
-        tick_t = ctrl["time_s"].to_numpy()
+        tick_t = self._tick_t[i:j]
         # the crank events from the last one at or before the first tick: the latest readings
-        event_t = rec.crank["time_s"].to_numpy()
-        lo, hi = np.searchsorted(event_t, tick_t[[0, -1]], side="right") if tick_t.size else (0, 0)
+        lo, hi = np.searchsorted(self._event_t, tick_t[[0, -1]], side="right") if tick_t.size else (0, 0)
         latest = rec.crank.slice(max(int(lo) - 1, 0), int(hi) - max(int(lo) - 1, 0))
         event_t = latest["time_s"].to_numpy()
         bridged = ctrl["bridged"].to_numpy()
@@ -176,7 +178,8 @@ def estimated_channels(rec: Recording, settings: KalmanSettings | None = None,
                        spill_dir: str | Path | None = None) -> Iterator[EstimatedChannels]:
     """The Kalman estimate of every actuator of ``rec`` on its 10 ms ticks, held in temporary
     files in ``spill_dir`` (None: the system's temporary folder; deleted when the block ends),
-    and the channels laid out from it piece by piece."""
+    and the channels laid out from it piece by piece. ``rec`` may be in memory or on disk (read
+    with a ``store``): of its rasters, only the times stay in memory."""
     tick_t = rec.ctrl["time_s"].to_numpy()
     event_t = rec.crank["time_s"].to_numpy()
     with ExitStack() as stack:
@@ -190,6 +193,8 @@ def estimated_channels(rec: Recording, settings: KalmanSettings | None = None,
             start_ns=recording_start_ns(rec.meta),
             _rec=rec,
             _tracks=tracks,
+            _tick_t=tick_t,
+            _event_t=event_t,
         )
 
 
@@ -219,12 +224,15 @@ def ingest_recording(rec: Recording, path: str | Path, settings: KalmanSettings 
 def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | None = None,
            progress=None, channel_map: ChannelMap | None = None) -> Path:
     """Read the recording ``source`` (its channels named as ``channel_map`` says, when given)
-    and write ``out_dir/channels.mcap`` (atomically). ``progress``, when given, is called with
-    the work done: 1 after reading, 3 after estimating and writing (4 in all)."""
+    and write ``out_dir/channels.mcap`` (atomically), the recording's rasters kept on disk
+    beside it meanwhile (:func:`vctlog.read_recording`'s ``store``). ``progress``, when given,
+    is called with the work done: 1 after reading, 3 after estimating and writing (4 in all)."""
     tick = progress or (lambda n: None)
-    rec = read_recording(source, channel_map=channel_map)
-    tick(1)
     path = Path(out_dir) / CHANNELS
-    ingest_recording(rec, path, settings)
-    tick(3)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=path.parent, prefix=".vctlog-recording-") as store:
+        rec = read_recording(source, channel_map=channel_map, store=store)
+        tick(1)
+        ingest_recording(rec, path, settings)
+        tick(3)
     return path

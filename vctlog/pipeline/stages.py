@@ -102,7 +102,11 @@ grow with the recording, nor does each of them parse the channels file's JSON.""
 @single_blas_thread
 def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
     """Recording → ``channels.mcap`` (with the Kalman velocity estimate)."""
-    rec = api.read_recording(ctx.source, channel_map=ctx.channel_map, validation=ctx.settings("ingest"))
+    # the recording's rasters on disk in the task's scratch folder: what ingest holds in memory
+    # then hardly grows with the recording's length
+    store = None if ctx.scratch is None else ctx.scratch / "recording"
+    rec = api.read_recording(ctx.source, channel_map=ctx.channel_map, validation=ctx.settings("ingest"),
+                             store=store)
     if rec.meta.sha256 != ctx.source_sha256:
         raise BadRecording(ctx.source, "the file changed while it was being read (still being "
                                        "copied?); it is retried on the next run")

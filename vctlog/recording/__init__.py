@@ -14,6 +14,7 @@ from vctlog.recording.locate import (
     resolve_recording,
 )
 from vctlog.recording.reading import read_recording
+from vctlog.recording.stored import FrameStore, StoredFrame
 from vctlog.recording.types import Recording, RecordingMeta
 from vctlog.recording.validate import ValidationSettings
 from vctlog.recording.writing import write_recording
@@ -23,6 +24,8 @@ __all__ = [
     "ChannelMap",
     "Recording",
     "RecordingMeta",
+    "FrameStore",
+    "StoredFrame",
     "ValidationSettings",
     "find_recordings",
     "inbox_channel_map",

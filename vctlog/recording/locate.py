@@ -170,7 +170,7 @@ def recording_sha256(path: str | Path | RecordingFiles) -> str:
     (see :func:`side_digests`).
     """
     files = path if isinstance(path, RecordingFiles) else recording_files(path)
-    return source_digest(tuple(p.read_bytes() for p in files.data_files))
+    return combined_digest(tuple(file_sha256(p) for p in files.data_files))
 
 
 def side_digests(files: RecordingFiles) -> dict[str, str | None]:
@@ -182,12 +182,21 @@ def side_digests(files: RecordingFiles) -> dict[str, str | None]:
 
 def source_digest(contents: tuple[bytes, ...]) -> str:
     """The digest rule of ``recording_sha256`` applied to file contents already in memory."""
-    if len(contents) == 1:
-        return hashlib.sha256(contents[0]).hexdigest()
-    combined = hashlib.sha256()
-    for data in contents:
-        combined.update(hashlib.sha256(data).digest())
-    return combined.hexdigest()
+    return combined_digest(tuple(hashlib.sha256(data).digest() for data in contents))
+
+
+def file_sha256(path: Path) -> bytes:
+    """sha256 of the file ``path``, read a block at a time (a long recording's file is hundreds
+    of MB)."""
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").digest()
+
+
+def combined_digest(digests: tuple[bytes, ...]) -> str:
+    """The rule of ``recording_sha256`` on the files' own digests."""
+    if len(digests) == 1:
+        return digests[0].hex()
+    return hashlib.sha256(b"".join(digests)).hexdigest()
 
 
 def _with_suffix(stem: Path, suffix: str) -> Path:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from vctlog.errors import BadRecording
 from vctlog.recording.channel_map import NO_MAP, ChannelMap
-from vctlog.recording.locate import recording_files, source_digest
+from vctlog.recording.locate import combined_digest, file_sha256, recording_files, source_digest
 from vctlog.recording.raw import exception_summary
 from vctlog.recording.tables import read_pair
 from vctlog.recording.types import Recording, RecordingMeta, recording_stem
@@ -20,27 +20,43 @@ def read_recording(
     path: str | Path,
     settings: ValidationSettings = _DEFAULT_SETTINGS,
     channel_map: ChannelMap | None = None,
+    store: str | Path | None = None,
 ) -> Recording:
     """The recording ``path`` names (an ``.mf4``, either file of a pair, or a pair's stem), its
     channels named, scaled and identified as ``channel_map`` says (vctlog's own names when None).
 
     Each file is read once: its bytes are both parsed and digested, so ``meta.sha256`` is the
-    digest of exactly what was read. Raises BadRecording (the file and one reason) when the
-    recording cannot be used, and ChannelMapError (the map file and the problem) where the map
-    does not fit it.
+    digest of exactly what was read. With ``store`` (a folder, which the caller removes), the
+    rasters are kept there (:class:`~vctlog.recording.stored.StoredFrame`) rather than in
+    memory, each column written as it is read and again as it is checked; a Parquet pair is
+    then read a column at a time from its files, digested as it streams past first, and
+    refused when a file changed meanwhile (its size or modification time). Raises BadRecording
+    (the file and one reason) when the recording cannot be used, and ChannelMapError (the map
+    file and the problem) where the map does not fit it.
     """
     channel_map = NO_MAP if channel_map is None else channel_map
+    store = None if store is None else Path(store)
     files = recording_files(path)
-    contents = tuple(_read_bytes(p) for p in files.data_files)
-    sha256 = source_digest(contents)
+    streamed = store is not None and files.form == "parquet"
+    if streamed:
+        before = tuple(_stat(p) for p in files.data_files)
+        sha256 = combined_digest(tuple(_file_sha256(p) for p in files.data_files))
+        contents: tuple[bytes | Path, ...] = files.data_files
+    else:
+        contents = tuple(_read_bytes(p) for p in files.data_files)
+        sha256 = source_digest(contents)
     if files.form == "mf4":
         # asammdf (and the pandas it imports) costs ~1 s and ~150 MB: only MDF4 input pays it.
         from vctlog.recording.mdf import read_mdf
 
         raw = read_mdf(files.source, contents[0], channel_map)
     else:
-        raw = read_pair(files, *contents, channel_map)
+        raw = read_pair(files, *contents, channel_map, store=store)
     del contents  # as large as the file: validation and what follows need not hold it
+    if streamed:
+        for p, stat in zip(files.data_files, before):
+            if _stat(p) != stat:
+                raise BadRecording(p, "the file changed while it was being read (still being copied?)")
     header, notes = channel_map.identified(raw.header, recording_stem(files.source.name))
     meta = RecordingMeta(
         source=files.source,
@@ -49,7 +65,22 @@ def read_recording(
         bench_id=header.bench_id,
         started_at=header.started_at,
     )
-    return validated(replace(raw, notes=raw.notes + notes), meta, settings, channel_map)
+    return validated(replace(raw, notes=raw.notes + notes), meta, settings, channel_map, store=store)
+
+
+def _stat(path: Path) -> tuple[int, int]:
+    try:
+        stat = path.stat()
+    except OSError as exc:
+        raise BadRecording(path, f"cannot read the file ({exception_summary(exc)})") from None
+    return stat.st_size, stat.st_mtime_ns
+
+
+def _file_sha256(path: Path) -> bytes:
+    try:
+        return file_sha256(path)
+    except OSError as exc:
+        raise BadRecording(path, f"cannot read the file ({exception_summary(exc)})") from None
 
 
 def _read_bytes(path: Path) -> bytes:

@@ -39,6 +39,7 @@ from vctlog.recording.channels import CRANK_CHANNELS, CTRL_CHANNELS
 from vctlog.recording.locate import Form, RecordingFiles
 from vctlog.recording.names import FileChannel, matching_names
 from vctlog.recording.raw import Header, RawRecording, exception_summary
+from vctlog.recording.stored import FrameStore, StoredFrame
 
 _FORM_NAMES = {"parquet": "Parquet", "csv": "CSV"}
 _BOMS = ((codecs.BOM_UTF8, "utf-8-sig"), (codecs.BOM_UTF16_LE, "utf-16"), (codecs.BOM_UTF16_BE, "utf-16"))
@@ -46,14 +47,19 @@ _SEPARATORS = (",", ";", "\t", "|")
 
 
 def read_pair(
-    files: RecordingFiles, crank_data: bytes, ctrl_data: bytes, channel_map: ChannelMap = NO_MAP
+    files: RecordingFiles, crank_data: bytes | Path, ctrl_data: bytes | Path, channel_map: ChannelMap = NO_MAP,
+    store: Path | None = None,
 ) -> RawRecording:
-    """The rasters of the pair ``files`` (file contents given), its channels named as
-    ``channel_map`` says, and its meta.json, if any."""
+    """The rasters of the pair ``files`` (file contents given; a Parquet file's may be its path,
+    to be read a column at a time), its channels named as ``channel_map`` says, and its
+    meta.json, if any. With ``store`` (a folder), the rasters are
+    :class:`~vctlog.recording.stored.StoredFrame` in its ``raw_crank`` and ``raw_ctrl``."""
     assert files.ctrl is not None and files.meta is not None
     notes: list[str] = []
-    crank, crank_found = read_table(files.source, crank_data, files.form, CRANK_CHANNELS, channel_map, notes)
-    ctrl, ctrl_found = read_table(files.ctrl, ctrl_data, files.form, CTRL_CHANNELS, channel_map, notes)
+    crank, crank_found = read_table(files.source, crank_data, files.form, CRANK_CHANNELS, channel_map, notes,
+                                    store=None if store is None else store / "raw_crank")
+    ctrl, ctrl_found = read_table(files.ctrl, ctrl_data, files.form, CTRL_CHANNELS, channel_map, notes,
+                                  store=None if store is None else store / "raw_ctrl")
     header = read_meta_json(files.meta) if files.meta.is_file() else Header()
     return RawRecording(
         crank=crank,
@@ -69,15 +75,18 @@ def read_pair(
 
 def read_table(
     path: Path,
-    data: bytes,
+    data: bytes | Path,
     form: Form,
     channels: tuple[str, ...],
     channel_map: ChannelMap = NO_MAP,
     notes: list[str] | None = None,
-) -> tuple[pl.DataFrame, tuple[FileChannel, ...]]:
+    store: Path | None = None,
+) -> tuple[pl.DataFrame | StoredFrame, tuple[FileChannel, ...]]:
     """``time_s`` and those of ``channels`` the table has, as Float64 in vctlog's units and
-    under vctlog's names (other columns dropped); and every column the file has, as it names
-    them. Unit conversions are noted in ``notes``."""
+    under vctlog's names (other columns dropped), in memory or, with ``store``, written there a
+    column at a time (:class:`~vctlog.recording.stored.FrameStore`); and every column the file
+    has, as it names them. Unit conversions are noted in ``notes``. ``data`` is the file's
+    contents, or for Parquet its path."""
     notes = [] if notes is None else notes
     if form == "csv":
         data = _csv_text(path, data, channel_map.csv)
@@ -110,8 +119,10 @@ def read_table(
             raise BadRecording(path, f"time_s must be float64 seconds, not {dtype}")
         if not dtype.is_numeric():
             raise BadRecording(path, f"{name} is not numeric ({dtype})")
-    columns = {
-        name: contract_values(
+    kept = None if store is None else FrameStore(store)
+    columns = {}
+    for name, label in chosen.items():
+        values = contract_values(
             name,
             column(name).cast(pl.Float64).to_numpy(),
             channel_map.stated_unit(name, units.get(label, "")),
@@ -120,24 +131,28 @@ def read_table(
             label=label,
             units_stated=form == "csv" and channel_map.csv.units_row,
         )
-        for name, label in chosen.items()
-    }
+        if kept is None:
+            columns[name] = values
+        else:
+            kept.add(name, values)
+    if kept is not None:
+        return kept.frame(), found
     return pl.DataFrame(columns, schema={name: pl.Float64 for name in columns}), found
 
 
-def _parquet_schema(path: Path, data: bytes) -> pl.Schema:
+def _parquet_schema(path: Path, data: bytes | Path) -> pl.Schema:
     """The Parquet file's column names and types, from its footer."""
     return _read_parquet(path, pl.read_parquet_schema, data)
 
 
-def _parquet_table(path: Path, data: bytes, columns: list[str]) -> pl.DataFrame:
+def _parquet_table(path: Path, data: bytes | Path, columns: list[str]) -> pl.DataFrame:
     """The Parquet file's ``columns``."""
     return _read_parquet(path, pl.read_parquet, data, columns=columns)
 
 
-def _read_parquet(path: Path, read: Callable, data: bytes, **options):
+def _read_parquet(path: Path, read: Callable, data: bytes | Path, **options):
     try:
-        return read(io.BytesIO(data), **options)
+        return read(io.BytesIO(data) if isinstance(data, bytes) else data, **options)
     except (Exception, PanicException) as exc:  # damaged files raise many kinds, even panics
         raise BadRecording(path, f"unreadable Parquet ({exception_summary(exc, path.name)})") from None
 

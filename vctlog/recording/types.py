@@ -1,4 +1,4 @@
-"""The one in-memory form of a bench recording, whatever file it came from."""
+"""The one form of a bench recording, whatever file it came from."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 import polars as pl
 
 from vctlog import ACTUATORS
+from vctlog.recording.stored import StoredFrame
 
 CRANK_COLUMNS = ("time_s", "crank_deg", "engine_speed_rpm")
 """Crank-raster columns every recording has; ``ivo_deg``/``evo_deg`` per actuator present."""
@@ -66,13 +67,14 @@ class Recording:
 
     A Recording is what :func:`vctlog.read_recording`, :func:`vctlog.recording_from_frames`
     and :func:`vctlog.simulate` give, already validated; building one directly skips the
-    validation.
+    validation. Read with a ``store``, its frames are :class:`~vctlog.recording.StoredFrame`
+    (columns, a column, a slice of rows, read from disk).
 
     Parameters
     ----------
-    crank : polars.DataFrame
+    crank : polars.DataFrame or StoredFrame
         The crank raster, columns as above.
-    ctrl : polars.DataFrame
+    ctrl : polars.DataFrame or StoredFrame
         The ctrl raster, columns as above.
     meta : RecordingMeta
         The header: ``source`` file, ``sha256``, ``engine_id``, ``bench_id``, ``started_at``
@@ -94,8 +96,8 @@ class Recording:
     (('inlet',), 0.04, 'bench_01')
     """
 
-    crank: pl.DataFrame
-    ctrl: pl.DataFrame
+    crank: pl.DataFrame | StoredFrame
+    ctrl: pl.DataFrame | StoredFrame
     meta: RecordingMeta
     notes: tuple[str, ...] = field(default=())
     """Human-readable remarks from validation (bridged dropouts, converted units)."""
@@ -123,4 +125,6 @@ class Recording:
         float
             Duration in seconds.
         """
-        return float(self.ctrl["time_s"][-1] - self.ctrl["time_s"][0])
+        # (the first and last rows only: a stored raster reads no more)
+        first, last = self.ctrl.slice(0, 1)["time_s"], self.ctrl.slice(self.ctrl.height - 1, 1)["time_s"]
+        return float(last[0] - first[0])

@@ -16,7 +16,7 @@ logged on another raster (:mod:`vctlog.recording.rasters`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +34,7 @@ from vctlog.recording.channel_map import (
 from vctlog.recording.channels import ACTUATOR_CHANNELS, CRANK_CHANNELS, CTRL_CHANNELS
 from vctlog.recording.rasters import held, interpolated, longest_gap
 from vctlog.recording.raw import OtherRaster, RawRecording
+from vctlog.recording.stored import FrameStore, StoredFrame
 from vctlog.recording.types import CRANK_COLUMNS, CTRL_COLUMNS, Recording, RecordingMeta
 
 _EPS_S = 1e-9
@@ -139,9 +140,12 @@ def validated(
     meta: RecordingMeta,
     settings: ValidationSettings,
     channel_map: ChannelMap = NO_MAP,
+    store: Path | None = None,
 ) -> Recording:
     """The Recording that ``raw`` holds, checked and with short dropouts bridged; channels found
-    on other rasters are brought onto their own (:mod:`vctlog.recording.rasters`).
+    on other rasters are brought onto their own (:mod:`vctlog.recording.rasters`). With
+    ``store`` (a folder), its rasters are :class:`~vctlog.recording.stored.StoredFrame` there,
+    each column written as soon as it is checked, rather than frames in memory.
 
     Raises BadRecording (naming the raster's file and one reason) for the first problem found;
     a ChannelMapError naming ``channel_map``'s file when a channel the map should name is missing.
@@ -151,26 +155,59 @@ def validated(
     ctrl_names = tuple(c for c in CTRL_CHANNELS if c in CTRL_COLUMNS or _wanted(c, actuators))
 
     notes = list(raw.notes)
-    crank_t = _checked_time(raw.crank["time_s"].to_numpy(), "crank raster", raw.crank_file)
-    ctrl_t = _checked_time(raw.ctrl["time_s"].to_numpy(), "ctrl raster", raw.ctrl_file)
+    crank_raster = _Raster(raw.crank, {}, raw.crank_file)
+    ctrl_raster = _Raster(raw.ctrl, {}, raw.ctrl_file)
+    crank_t = _checked_time(crank_raster.column("time_s"), "crank raster", raw.crank_file)
+    ctrl_t = _checked_time(ctrl_raster.column("time_s"), "ctrl raster", raw.ctrl_file)
     if crank_t[-1] < ctrl_t[0] or ctrl_t[-1] < crank_t[0]:
         raise BadRecording(
             raw.crank_file,
             f"crank raster (t={crank_t[0]:.2f}…{crank_t[-1]:.2f} s) and ctrl raster "
             f"(t={ctrl_t[0]:.2f}…{ctrl_t[-1]:.2f} s) do not overlap",
         )
-    crank_frame, ctrl_frame = raw.crank, raw.ctrl
     for name, other in raw.elsewhere.items():
         if name in CRANK_CHANNELS:
-            values = _onto_raster(name, other, crank_t, "crank events", settings, raw.crank_file, notes)
-            crank_frame = crank_frame.with_columns(pl.Series(name, values, dtype=pl.Float64))
+            crank_raster.onto[name] = _onto_raster(name, other, crank_t, "crank events", settings, raw.crank_file,
+                                                   notes)
         else:
-            values = _onto_raster(name, other, ctrl_t, "ctrl ticks", settings, raw.ctrl_file, notes)
-            ctrl_frame = ctrl_frame.with_columns(pl.Series(name, values, dtype=pl.Float64))
-    raw = replace(raw, crank=crank_frame, ctrl=ctrl_frame, elsewhere={})
-    crank = _validated_crank(raw, crank_t, crank_names, settings, notes)
-    ctrl = _validated_ctrl(raw, ctrl_t, ctrl_names, settings, notes)
+            ctrl_raster.onto[name] = _onto_raster(name, other, ctrl_t, "ctrl ticks", settings, raw.ctrl_file, notes)
+    crank = _validated_crank(crank_raster, crank_t, crank_names, settings, notes, _Columns(store, "crank"))
+    del crank_t, crank_raster  # (a long recording's: the ctrl raster's checks need the room)
+    ctrl = _validated_ctrl(ctrl_raster, ctrl_t, ctrl_names, settings, notes, _Columns(store, "ctrl"))
     return Recording(crank=crank, ctrl=ctrl, meta=meta, notes=tuple(notes))
+
+
+@dataclass(frozen=True)
+class _Raster:
+    """A raster as read, a column at a time (those brought from other rasters included)."""
+
+    frame: pl.DataFrame | StoredFrame
+    onto: dict[str, np.ndarray]
+    file: Path
+
+    def column(self, name: str) -> np.ndarray:
+        if name in self.onto:
+            return self.onto[name]
+        return self.frame.array(name) if isinstance(self.frame, StoredFrame) else self.frame[name].to_numpy()
+
+
+class _Columns:
+    """Where a raster's checked columns go: a frame in memory, or a :class:`FrameStore` in the
+    folder ``store/raster`` (when ``store`` is given)."""
+
+    def __init__(self, store: Path | None, raster: str):
+        self._store = None if store is None else FrameStore(store / raster)
+        self._series: list[pl.Series] = []
+
+    def add(self, name: str, values: np.ndarray) -> None:
+        """The column ``name`` (floats: NaN for a missing value, null in the frame)."""
+        if self._store is None:
+            self._series.append(pl.Series(name, values, nan_to_null=values.dtype != np.bool_))
+        else:
+            self._store.add(name, values)
+
+    def frame(self) -> pl.DataFrame | StoredFrame:
+        return pl.DataFrame(self._series) if self._store is None else self._store.frame()
 
 
 def _wanted(channel: str, actuators: tuple[str, ...]) -> bool:
@@ -279,8 +316,8 @@ def _dropouts(bad: np.ndarray, t: np.ndarray) -> _Dropouts:
     starts = np.flatnonzero(edges == 1)
     ends = np.flatnonzero(edges == -1)
     # A run reaching the end lasts until the row that would have come next.
-    t_after = np.append(t, t[-1] + (t[-1] - t[-2]))
-    return _Dropouts(starts, ends, t_after[ends] - t[starts])
+    t_end = np.where(ends < t.size, t[np.minimum(ends, t.size - 1)], t[-1] + (t[-1] - t[-2]))
+    return _Dropouts(starts, ends, t_end - t[starts])
 
 
 def _checked_values(
@@ -323,36 +360,45 @@ def _dropout_note(name: str, drops: _Dropouts, t: np.ndarray, how: str) -> str:
 
 
 def _validated_crank(
-    raw: RawRecording,
+    raw: _Raster,
     t: np.ndarray,
     names: tuple[str, ...],
     settings: ValidationSettings,
     notes: list[str],
-) -> pl.DataFrame:
-    file = raw.crank_file
-    columns = {name: raw.crank[name].to_numpy() for name in names}
-
+    out: _Columns,
+) -> pl.DataFrame | StoredFrame:
+    file = raw.file
+    # (a column at a time: a long recording's raster is hundreds of MB; the angle and the speed
+    # stay for the events' check at the end)
+    deg = raw.column("crank_deg")
     # An event whose angle is unknown is a missing event: its row goes, as if never logged.
-    no_angle, drops = _checked_values("crank_deg", columns["crank_deg"], t, settings, file)
+    no_angle, drops = _checked_values("crank_deg", deg, t, settings, file)
+    keep = None
     if no_angle.any():
         keep = ~no_angle
-        t = t[keep]
-        columns = {name: x[keep] for name, x in columns.items()}
-        notes.append(
-            _dropout_note("crank_deg", drops, raw.crank["time_s"].to_numpy(), "rows dropped")
-        )
+        notes.append(_dropout_note("crank_deg", drops, t, "rows dropped"))
+        t, deg = t[keep], deg[keep]
         if t.size < 2:
             raise BadRecording(file, "crank raster has fewer than 2 events with a crank angle")
+    out.add("time_s", t)
+    out.add("crank_deg", deg)
 
     bridged = np.zeros(t.size, dtype=bool)
+    rpm = None
     for name in names[1:]:
-        bad, drops = _checked_values(name, columns[name], t, settings, file)
+        x = raw.column(name)
+        x = x if keep is None else x[keep]
+        bad, drops = _checked_values(name, x, t, settings, file)
         if bad.any():
             bridged |= bad
-            columns[name] = np.where(bad, np.nan, columns[name])  # inf too becomes null below
+            x = np.where(bad, np.nan, x)  # inf too becomes null below
             notes.append(_dropout_note(name, drops, t, "readings left null"))
+        out.add(name, x)
+        if name == "engine_speed_rpm":
+            rpm = x
+    out.add("bridged", bridged)
 
-    events = _checked_events(columns["crank_deg"], t, columns["engine_speed_rpm"], settings, file)
+    events = _checked_events(deg, t, rpm, settings, file)
     missing = events - 1
     # Missing events last from where the first of them was due to the next event logged, the
     # same measure as a dropout's, and are refused at the same length.
@@ -375,59 +421,68 @@ def _validated_crank(
             f"gap{'s' if gaps.size > 1 else ''} (longest {int(missing[worst])} events "
             f"before t={t[worst + 1]:.2f} s)"
         )
+    return out.frame()
 
-    frame = {"time_s": pl.Series("time_s", t, dtype=pl.Float64)}
-    for name in names:
-        frame[name] = pl.Series(name, columns[name], dtype=pl.Float64, nan_to_null=True)
-    frame["bridged"] = pl.Series("bridged", bridged, dtype=pl.Boolean)
-    return pl.DataFrame(frame)
+
+_EVENT_BLOCK = 1 << 18
+"""Crank-event steps checked at once: the checks take a dozen arrays of the steps' length."""
 
 
 def _checked_events(
     deg: np.ndarray, t: np.ndarray, rpm: np.ndarray, settings: ValidationSettings, file: Path
 ) -> np.ndarray:
     """Crank events per row step (1, or more where events are missing), checked against time."""
-    step = np.diff(deg)
-    events = np.rint(step / settings.crank_step_deg)
-    off = np.abs(step - events * settings.crank_step_deg)
-    wrong = np.flatnonzero((events < 1) | (off > settings.crank_step_tolerance_deg))
-    if wrong.size:
-        i = wrong[0]
-        raise BadRecording(
-            file,
-            f"crank_deg steps by {step[i]:.6g}° at t={t[i + 1]:.3f} s (index {i + 1}); "
-            f"expected a whole number of {settings.crank_step_deg:g}° crank events",
-        )
-    # Either neighbouring speed reading may describe the interval, depending on the bench.
-    with np.errstate(invalid="ignore", divide="ignore"):
-        fastest = np.fmax(rpm[:-1], rpm[1:])
-        slowest = np.fmin(rpm[:-1], rpm[1:])
-        seconds_per_event = 60.0 * settings.crank_step_deg / 360.0
-        dt = np.diff(t)
-        f = settings.event_timing_factor
-        too_short = dt < events * seconds_per_event / fastest / f
-        too_long = dt > events * seconds_per_event / slowest * f
-    wrong = np.flatnonzero(too_short | too_long)
-    if wrong.size:
-        i = wrong[0]
-        implied = events[i] * seconds_per_event / (fastest[i] if too_short[i] else slowest[i])
-        raise BadRecording(
-            file,
-            f"crank event at t={t[i + 1]:.6g} s comes {dt[i] * 1e3:.4g} ms after the previous "
-            f"one, but {int(events[i])}×{settings.crank_step_deg:g}° at engine_speed_rpm "
-            f"{rpm[i]:.6g}/{rpm[i + 1]:.6g} takes about {implied * 1e3:.4g} ms",
-        )
-    return events.astype(np.int64)
+    n = deg.size - 1
+    events = np.empty(n, dtype=np.int64)
+    for a in range(0, n, _EVENT_BLOCK):
+        b = min(a + _EVENT_BLOCK, n)
+        step = np.diff(deg[a : b + 1])
+        whole = np.rint(step / settings.crank_step_deg)
+        off = np.abs(step - whole * settings.crank_step_deg)
+        wrong = np.flatnonzero((whole < 1) | (off > settings.crank_step_tolerance_deg))
+        if wrong.size:
+            k = wrong[0]
+            raise BadRecording(
+                file,
+                f"crank_deg steps by {step[k]:.6g}° at t={t[a + k + 1]:.3f} s (index {a + k + 1}); "
+                f"expected a whole number of {settings.crank_step_deg:g}° crank events",
+            )
+        events[a:b] = whole
+    # (a second pass: a step's error anywhere comes before a timing's)
+    seconds_per_event = 60.0 * settings.crank_step_deg / 360.0
+    f = settings.event_timing_factor
+    for a in range(0, n, _EVENT_BLOCK):
+        b = min(a + _EVENT_BLOCK, n)
+        # Either neighbouring speed reading may describe the interval, depending on the bench.
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fastest = np.fmax(rpm[a:b], rpm[a + 1 : b + 1])
+            slowest = np.fmin(rpm[a:b], rpm[a + 1 : b + 1])
+            dt = np.diff(t[a : b + 1])
+            too_short = dt < events[a:b] * seconds_per_event / fastest / f
+            too_long = dt > events[a:b] * seconds_per_event / slowest * f
+        wrong = np.flatnonzero(too_short | too_long)
+        if wrong.size:
+            k = wrong[0]
+            i = a + k
+            implied = events[i] * seconds_per_event / (fastest[k] if too_short[k] else slowest[k])
+            raise BadRecording(
+                file,
+                f"crank event at t={t[i + 1]:.6g} s comes {dt[k] * 1e3:.4g} ms after the previous "
+                f"one, but {int(events[i])}×{settings.crank_step_deg:g}° at engine_speed_rpm "
+                f"{rpm[i]:.6g}/{rpm[i + 1]:.6g} takes about {implied * 1e3:.4g} ms",
+            )
+    return events
 
 
 def _validated_ctrl(
-    raw: RawRecording,
+    raw: _Raster,
     t: np.ndarray,
     names: tuple[str, ...],
     settings: ValidationSettings,
     notes: list[str],
-) -> pl.DataFrame:
-    file = raw.ctrl_file
+    out: _Columns,
+) -> pl.DataFrame | StoredFrame:
+    file = raw.file
     dt = np.diff(t)
     tick = float(np.median(dt))
     skipped = dt - tick
@@ -448,17 +503,17 @@ def _validated_ctrl(
         )
 
     bridged = np.zeros(t.size, dtype=bool)
-    frame = {"time_s": pl.Series("time_s", t, dtype=pl.Float64)}
+    out.add("time_s", t)
     for name in names:
-        x = raw.ctrl[name].to_numpy()
+        x = raw.column(name)
         bad, drops = _checked_values(name, x, t, settings, file)
         if bad.any():
             bridged |= bad
             x = _held(x, ~bad)
             notes.append(_dropout_note(name, drops, t, "values held from the last good row"))
-        frame[name] = pl.Series(name, x, dtype=pl.Float64)
-    frame["bridged"] = pl.Series("bridged", bridged, dtype=pl.Boolean)
-    return pl.DataFrame(frame)
+        out.add(name, x)
+    out.add("bridged", bridged)
+    return out.frame()
 
 
 def _held(x: np.ndarray, good: np.ndarray) -> np.ndarray:

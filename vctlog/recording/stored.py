@@ -1,0 +1,126 @@
+"""Rasters kept on disk: a long recording's columns, a file each, read back a stretch of rows
+at a time, so that reading, validating and estimating a 24 h recording does not hold its
+frames (some 27 MB an hour) in memory.
+
+A :class:`StoredFrame` answers the few questions the readers, the validation and ingest ask of a
+raster's frame (``columns``, ``height``, a whole column, a slice of rows) as a polars frame
+does; :class:`FrameStore` writes one a column at a time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+_DTYPES = {pl.Float64: np.dtype("<f8"), pl.Boolean: np.dtype("?")}
+
+
+@dataclass(frozen=True)
+class StoredFrame:
+    """A frame of Float64 and Boolean columns in ``folder``, one raw little-endian file a
+    column, of ``height`` rows. A float column's NaN reads back as null, as the validated
+    rasters hold their dropouts; the files live as long as the folder (its owner removes it).
+
+    Examples
+    --------
+    >>> import tempfile, numpy as np
+    >>> store = FrameStore(tempfile.mkdtemp())
+    >>> store.add("time_s", np.array([0.0, 0.01, 0.02]))
+    >>> store.add("ivo_deg", np.array([10.0, np.nan, 11.0]))
+    >>> frame = store.frame()
+    >>> frame.height, frame.columns
+    (3, ['time_s', 'ivo_deg'])
+    >>> frame.slice(1, 2)["ivo_deg"].to_list()
+    [None, 11.0]
+    """
+
+    folder: Path
+    dtypes: tuple[tuple[str, pl.DataType], ...]
+    height: int
+
+    @property
+    def columns(self) -> list[str]:
+        """The column names, in order."""
+        return [name for name, _ in self.dtypes]
+
+    @property
+    def schema(self) -> pl.Schema:
+        """The columns' names and types."""
+        return pl.Schema(dict(self.dtypes))
+
+    def __getitem__(self, name: str) -> pl.Series:
+        """The whole column ``name``."""
+        return self._column(name, 0, self.height)
+
+    def array(self, name: str) -> np.ndarray:
+        """The whole column ``name`` as an array (a float column's nulls NaN), read without the
+        copy a Series would make."""
+        kind = _DTYPES[self._dtype(name)]
+        return np.fromfile(self.folder / f"{name}.bin", dtype=kind)
+
+    def slice(self, offset: int, length: int | None = None) -> pl.DataFrame:
+        """Rows ``offset`` to ``offset + length - 1`` (to the end when ``length`` is None), in
+        memory, as :meth:`polars.DataFrame.slice` cuts them."""
+        offset = min(max(offset, 0), self.height)
+        length = self.height - offset if length is None else min(max(length, 0), self.height - offset)
+        return pl.DataFrame([self._column(name, offset, length) for name in self.columns])
+
+    def to_frame(self) -> pl.DataFrame:
+        """Every row, in memory."""
+        return self.slice(0)
+
+    def _dtype(self, name: str) -> pl.DataType:
+        dtype = dict(self.dtypes).get(name)
+        if dtype is None:
+            raise pl.exceptions.ColumnNotFoundError(f"{name!r} is not a column of {self.columns}")
+        return dtype
+
+    def _column(self, name: str, offset: int, length: int) -> pl.Series:
+        dtype = self._dtype(name)
+        kind = _DTYPES[dtype]
+        with open(self.folder / f"{name}.bin", "rb") as f:
+            values = np.fromfile(f, dtype=kind, count=length, offset=offset * kind.itemsize)
+        return pl.Series(name, values, dtype=dtype, nan_to_null=dtype == pl.Float64)
+
+
+class FrameStore:
+    """Writes a :class:`StoredFrame` into ``folder`` (made if need be), a column at a time;
+    every column has the first one's length."""
+
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._dtypes: dict[str, pl.DataType] = {}
+        self._height: int | None = None
+
+    def add(self, name: str, values: np.ndarray | pl.Series) -> None:
+        """Write the column ``name`` (floats as Float64, NaN or null for a missing value;
+        booleans as Boolean)."""
+        if isinstance(values, pl.Series):
+            values = values.to_numpy()
+        dtype = pl.Boolean if values.dtype == np.bool_ else pl.Float64
+        values = np.ascontiguousarray(values, dtype=_DTYPES[dtype])
+        if self._height is not None and values.shape != (self._height,):
+            raise ValueError(f"column {name} has {values.shape} rows, the others {self._height}")
+        if name in self._dtypes:
+            raise ValueError(f"column {name} is already stored")
+        values.tofile(self.folder / f"{name}.bin")
+        self._dtypes[name] = dtype
+        self._height = values.shape[0]
+
+    def frame(self) -> StoredFrame:
+        """The frame of the columns added."""
+        return StoredFrame(self.folder, tuple(self._dtypes.items()), self._height or 0)
+
+
+def stored_frame(frame: pl.DataFrame, folder: str | Path) -> StoredFrame:
+    """``frame`` (Float64 and Boolean columns) written to ``folder``."""
+    store = FrameStore(folder)
+    for column in frame.iter_columns():
+        store.add(column.name, column.to_numpy() if column.dtype == pl.Boolean
+                  else column.cast(pl.Float64).fill_null(np.nan).to_numpy())
+    return store.frame()
+
