@@ -243,14 +243,24 @@ def _check_inputs(event_t: np.ndarray, event_deg: np.ndarray, tick_t: np.ndarray
         raise ValueError("event_deg must not hold ±inf (NaN marks a missing reading)")
 
 
-def _innovation_stats(n_events: int, event_index, nu, s, skip) -> InnovationStats:
-    """Statistics of the innovations ``nu`` (variance ``s``) of the valid readings at
-    ``event_index`` of the input events; ``skip`` marks readings left out (impacts)."""
-    nis = np.full(n_events, np.nan)
+def _innovation_stats(read: np.ndarray, nu, s, skip) -> InnovationStats:
+    """Statistics of the innovations ``nu`` (variance ``s``) of the valid readings, which
+    ``read`` marks among the input events; ``skip`` marks readings left out (impacts)."""
     used = np.isfinite(s) & ~skip
-    nis[event_index[used]] = nu[used] ** 2 / s[used]
+    # (in place where the numbers allow: each array is a long recording's readings long)
+    s_used = s[used]
+    ratio = np.square(nu[used])
+    ratio /= s_used
+    per_reading = np.full(nu.size, np.nan)
+    per_reading[used] = ratio
+    nis = np.full(read.size, np.nan)
+    nis[read] = per_reading
+    del per_reading
     count = int(used.sum())
-    ll = float(-0.5 * np.sum(np.log(2.0 * math.pi * s[used]) + nu[used] ** 2 / s[used]))
+    s_used *= 2.0 * math.pi
+    np.log(s_used, out=s_used)
+    s_used += ratio
+    ll = float(-0.5 * np.sum(s_used))
     tail = (1.0 - NIS_CONFIDENCE) / 2.0
     # the χ²(count) quantiles (scipy.stats' chi2.ppf, whose import costs a second at start-up;
     # scipy.special itself imported here: the pipeline's planning needs only the settings above)
@@ -284,7 +294,7 @@ _TICK_ROW = np.dtype([("mean", "f8", 2), ("var", "f8", 2), ("noise_factor", "f8"
                       ("at_stop", "?")])
 """What :class:`CamTrack` keeps of a tick: position and velocity, their variances, and what the
 tick takes from the interval between readings it lies in (its step's process noise factor, its
-gap, its stop flag), so that the track holds nothing as long as the readings."""
+gap, its stop flag), so that of the readings the track holds only their innovations' NIS."""
 
 
 @dataclass(frozen=True)
@@ -372,10 +382,12 @@ def track_cam(
     event_deg = np.asarray(event_deg, dtype=np.float64)
     tick_t = np.ascontiguousarray(tick_t, dtype=np.float64)
     _check_inputs(event_t, event_deg, tick_t)
-    event_index = np.flatnonzero(np.isfinite(event_deg))
-    if event_index.size < 5:
-        raise ValueError(f"need at least 5 valid readings, got {event_index.size}")
-    ev_t, ev_z = event_t[event_index], event_deg[event_index]
+    read = np.isfinite(event_deg)
+    count = int(np.count_nonzero(read))
+    if count < 5:
+        raise ValueError(f"need at least 5 valid readings, got {count}")
+    ev_t, ev_z = event_t[read], event_deg[read]
+    del event_deg  # (the readings go on as ev_z; a long recording's are tens of MB)
     # (scipy's optimisers with it: imported by the runs, not by the settings' users)
     from vctlog.estimate.noise import adaptive_process_noise, process_noise_ml, quantisation_step, sensor_noise_std
 
@@ -456,11 +468,11 @@ def track_cam(
 
         run_chunks(model, chunk, tick_bounds.size - 1, x0, P0, R, kick_var, settings.smoother,
                    innovations=innovations, states=states, spill_dir=spill_dir)
-        stats = _innovation_stats(event_t.size, event_index, innovation, innovation_var, impact)
+        stats = _innovation_stats(read, innovation, innovation_var, impact)
         # The block stays open while the estimates are read, and this frame with it: what the
         # reads do not need goes now (per actuator, eight arrays of the readings' length, some
         # 280 MB at 24 h; the other actuator's run comes while this one waits).
-        del event_t, event_deg, event_index, ev_t, ev_z, impact, at_stop_ev, factors, innovation, innovation_var
+        del event_t, read, ev_t, ev_z, impact, at_stop_ev, factors, innovation, innovation_var
         yield CamTrack(
             settings=used,
             innovations=stats,

@@ -215,9 +215,14 @@ def adaptive_process_noise(readings: NodeSequence, spill_dir: str | Path | None 
         np.subtract(d, determined, out=determined)
         np.clip(determined, 0.0, d, out=determined)
         determined[~known] = 0.0
-        factors = (STUDENT_DOF + _pooled(mean_energy, neighbour_weight)) / (
-            STUDENT_DOF + _pooled(determined, neighbour_weight)
-        )
+        factors = _pooled(mean_energy, neighbour_weight)
+        del mean_energy
+        factors += STUDENT_DOF
+        pooled_determined = _pooled(determined, neighbour_weight)
+        del determined
+        pooled_determined += STUDENT_DOF
+        factors /= pooled_determined
+        del pooled_determined
         q = process_noise_newton_step(readings, factors, q)
     q = process_noise_moment_matched(readings, factors, q)
     return q, factors
