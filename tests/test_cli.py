@@ -222,6 +222,24 @@ def test_a_newline_in_a_name_cannot_forge_an_error_line(tmp_path, capsys):
     assert err == [f"vctlog: {tmp_path}/nl\\nvctlog: all good.mf4: no such file"]
 
 
+def test_ingest_leaves_only_its_channels_and_a_refused_recording_nothing(tmp_path, capsys):
+    import vctlog
+
+    sim = vctlog.simulate(duration_s=12.0, seed=4, plant="simplified", actuators=("inlet",))
+    crank, ctrl, _ = vctlog.write_recording(sim.recording, tmp_path / "bench", "parquet")
+    out = tmp_path / "out"
+    out.mkdir()
+    # the rasters went to disk beside the output meanwhile
+    assert main(["ingest", str(crank), "--out", str(out), "--quiet"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["channels.mcap"]
+    bad = sim.recording.ctrl.with_columns(pl.lit(float("nan")).alias("map_kpa"))
+    ctrl.write_bytes(b"")
+    bad.write_parquet(ctrl)
+    assert main(["ingest", str(crank), "--out", str(tmp_path / "new"), "--quiet"]) == 1
+    assert capsys.readouterr().err.startswith(f"vctlog: {ctrl}: map_kpa")
+    assert not (tmp_path / "new").exists()
+
+
 def test_ingest_into_a_read_only_folder_is_one_line(read_only_dir, capsys):
     assert main(["ingest", str(FIXTURES / "steps_hot_a.mf4"), "--out", str(read_only_dir / "out"),
                  "--quiet"]) == 1

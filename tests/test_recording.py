@@ -729,8 +729,11 @@ def test_a_stored_frame_answers_as_the_frame_it_holds(tmp_path):
     x[[3, 17, 18]] = np.nan
     frame = pl.DataFrame({"t": np.arange(50.0), "x": pl.Series(x, nan_to_null=True),
                           "flag": rng.random(50) > 0.5})
-    kept = stored.stored_frame(frame, tmp_path / "f")
-    assert kept.columns == frame.columns and kept.height == 50 and kept.schema == frame.schema
+    store = stored.FrameStore(tmp_path / "f")
+    for column in frame.iter_columns():
+        store.add(column.name, column.to_numpy())
+    kept = store.frame()
+    assert kept.columns == frame.columns and kept.height == 50 and dict(kept.dtypes) == dict(frame.schema)
     assert_frame_equal(kept.to_frame(), frame)
     for offset, length in [(0, 1), (3, 16), (17, None), (49, 5), (60, 3), (-2, 4), (10, 0)]:
         assert_frame_equal(kept.slice(offset, length), frame.slice(max(offset, 0), length))

@@ -110,10 +110,11 @@ def read_recording(
     validation : ValidationSettings, optional
         Limits on plausible values and dropouts (defaults when None).
     store : str or Path, optional
-        A folder to keep the rasters in, on disk instead of in memory (some 27 MB an hour
-        either way): for a long recording, which :func:`ingest_recording` then estimates and
-        writes with memory that hardly grows with its length. A Parquet pair is read a column
-        at a time from its files. The folder is the caller's to remove once done.
+        A folder to keep the rasters in, on disk instead of in memory (some 27 MB an hour):
+        for a long recording, which :func:`ingest_recording` then estimates and writes with
+        memory that hardly grows with its length. A Parquet pair is read a column at a time
+        from its files. The folder is the caller's to remove once done; ``.to_frame()`` of a
+        raster brings it into memory (for :func:`write_recording`, say).
 
     Returns
     -------

@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -75,6 +74,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_ingest(args: argparse.Namespace) -> int:
     from vctlog.api import ingest_recording, read_recording
+    from vctlog.ingest import recording_store
     from vctlog.recording import load_channel_map
 
     channel_map = load_channel_map(args.channels) if args.channels else None
@@ -82,11 +82,8 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
     out = Path(args.out) / CHANNELS
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        # (the rasters on disk beside the output meanwhile: memory that hardly grows with the
-        # recording's length, and a full disk is the output's)
-        with progress_bar(4, "ingest", args.quiet) as update, \
-                tempfile.TemporaryDirectory(dir=out.parent, prefix=".vctlog-recording-") as store:
+        # (the rasters on disk meanwhile: memory that hardly grows with the recording's length)
+        with progress_bar(4, "ingest", args.quiet) as update, recording_store(out.parent) as store:
             rec = read_recording(args.rec, channel_map=channel_map, store=store)
             update(1)
             ingest_recording(rec, out)

@@ -221,6 +221,14 @@ def ingest_recording(rec: Recording, path: str | Path, settings: KalmanSettings 
                                     spill=None if spill is None else Path(spill))
 
 
+def recording_store(out_dir: Path) -> tempfile.TemporaryDirectory:
+    """A temporary folder for a recording's rasters (:func:`vctlog.read_recording`'s ``store``)
+    in the output folder ``out_dir``, so that a full disk is the output's (the system's
+    temporary folder while ``out_dir`` does not exist, so that a refused recording leaves no
+    empty output folder); removed when its block ends."""
+    return tempfile.TemporaryDirectory(dir=out_dir if out_dir.is_dir() else None, prefix=".vctlog-recording-")
+
+
 def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | None = None,
            progress=None, channel_map: ChannelMap | None = None) -> Path:
     """Read the recording ``source`` (its channels named as ``channel_map`` says, when given)
@@ -229,8 +237,7 @@ def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | N
     is called with the work done: 1 after reading, 3 after estimating and writing (4 in all)."""
     tick = progress or (lambda n: None)
     path = Path(out_dir) / CHANNELS
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=path.parent, prefix=".vctlog-recording-") as store:
+    with recording_store(path.parent) as store:
         rec = read_recording(source, channel_map=channel_map, store=store)
         tick(1)
         ingest_recording(rec, path, settings)

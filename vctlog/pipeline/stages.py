@@ -19,6 +19,7 @@ forkserver imports them ahead (:data:`vctlog.forkserver.PRELOAD`).
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -105,25 +106,30 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
     # the recording's rasters on disk in the task's scratch folder: what ingest holds in memory
     # then hardly grows with the recording's length
     store = None if ctx.scratch is None else ctx.scratch / "recording"
-    rec = api.read_recording(ctx.source, channel_map=ctx.channel_map, validation=ctx.settings("ingest"),
-                             store=store)
-    if rec.meta.sha256 != ctx.source_sha256:
-        raise BadRecording(ctx.source, "the file changed while it was being read (still being "
-                                       "copied?); it is retried on the next run")
-    files = recording_files(ctx.source)
-    # (read after the recording: a side file that changed since the plan, before or while
-    # the reader read it, differs from the planned digest now)
-    for name, digest in side_inputs(files, ctx.channel_map).items():
-        if digest != ctx.side_inputs.get(name):
-            raise BadRecording(files.side_files.get(name, ctx.source),
-                               "the file changed while the recording was being read; it is retried "
-                               "on the next run")
-    handover = rec.duration_s <= HANDOVER_S
-    spill = ctx.scratch if not handover and ctx.scratch is not None else None
-    written = api.ingest_recording(rec, ctx.output(CHANNELS), ctx.settings("velocity"), keep=handover, spill=spill)
-    if written is not None:
-        # what the file holds, so that the next stages skip parsing it
-        ctx.loaded(CHANNELS, written)
+    try:
+        rec = api.read_recording(ctx.source, channel_map=ctx.channel_map, validation=ctx.settings("ingest"),
+                                 store=store)
+        if rec.meta.sha256 != ctx.source_sha256:
+            raise BadRecording(ctx.source, "the file changed while it was being read (still being "
+                                           "copied?); it is retried on the next run")
+        files = recording_files(ctx.source)
+        # (read after the recording: a side file that changed since the plan, before or while
+        # the reader read it, differs from the planned digest now)
+        for name, digest in side_inputs(files, ctx.channel_map).items():
+            if digest != ctx.side_inputs.get(name):
+                raise BadRecording(files.side_files.get(name, ctx.source),
+                                   "the file changed while the recording was being read; it is retried "
+                                   "on the next run")
+        duration_s = rec.duration_s
+        handover = duration_s <= HANDOVER_S
+        spill = ctx.scratch if not handover and ctx.scratch is not None else None
+        written = api.ingest_recording(rec, ctx.output(CHANNELS), ctx.settings("velocity"), keep=handover, spill=spill)
+        if written is not None:
+            # what the file holds, so that the next stages skip parsing it
+            ctx.loaded(CHANNELS, written)
+    finally:
+        if store is not None:  # (the later stages read the channels, not the recording)
+            shutil.rmtree(store, ignore_errors=True)
     meta = rec.meta
     return {
         "source": meta.source.name,
@@ -132,7 +138,7 @@ def run_ingest(ctx: RecordingContext) -> Mapping[str, Any]:
         "bench_id": meta.bench_id,
         "started_at": meta.started_at.isoformat() if meta.started_at else None,
         "night": night_of(meta.started_at.isoformat() if meta.started_at else None, ctx.source).isoformat(),
-        "duration_s": rec.duration_s,
+        "duration_s": duration_s,
         "actuators": list(rec.actuators),
         "notes": list(rec.notes),
     }

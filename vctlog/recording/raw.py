@@ -12,6 +12,7 @@ import numpy as np
 import polars as pl
 
 from vctlog.recording.names import FileChannel
+from vctlog.recording.stored import StoredFrame
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,8 @@ class OtherRaster:
 
 @dataclass(frozen=True)
 class RawRecording:
-    """Both rasters as read: Float64 columns (NaN or null where the file has no value).
+    """Both rasters as read: Float64 columns (NaN or null where the file has no value), in
+    memory or, read with a store, on disk (:class:`~vctlog.recording.stored.StoredFrame`).
 
     ``crank`` and ``ctrl`` hold ``time_s`` and whichever of vctlog's channels the file has on
     that raster, under vctlog's names and in its units (duty as a fraction); ``elsewhere`` the
@@ -46,8 +48,8 @@ class RawRecording:
     as they name them (for the messages about a channel that is missing).
     """
 
-    crank: pl.DataFrame
-    ctrl: pl.DataFrame
+    crank: pl.DataFrame | StoredFrame
+    ctrl: pl.DataFrame | StoredFrame
     crank_file: Path
     ctrl_file: Path
     header: Header = field(default_factory=Header)

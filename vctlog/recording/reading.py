@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from dataclasses import replace
 from pathlib import Path
 
 from vctlog.errors import BadRecording
 from vctlog.recording.channel_map import NO_MAP, ChannelMap
-from vctlog.recording.locate import combined_digest, file_sha256, recording_files, source_digest
+from vctlog.recording.locate import RecordingFiles, combined_digest, file_sha256, recording_files, source_digest
 from vctlog.recording.raw import exception_summary
 from vctlog.recording.tables import read_pair
 from vctlog.recording.types import Recording, RecordingMeta, recording_stem
@@ -25,18 +27,31 @@ def read_recording(
     """The recording ``path`` names (an ``.mf4``, either file of a pair, or a pair's stem), its
     channels named, scaled and identified as ``channel_map`` says (vctlog's own names when None).
 
-    Each file is read once: its bytes are both parsed and digested, so ``meta.sha256`` is the
-    digest of exactly what was read. With ``store`` (a folder, which the caller removes), the
-    rasters are kept there (:class:`~vctlog.recording.stored.StoredFrame`) rather than in
-    memory, each column written as it is read and again as it is checked; a Parquet pair is
-    then read a column at a time from its files, digested as it streams past first, and
-    refused when a file changed meanwhile (its size or modification time). Raises BadRecording
-    (the file and one reason) when the recording cannot be used, and ChannelMapError (the map
-    file and the problem) where the map does not fit it.
+    Without a ``store`` each file is read once: its bytes are both parsed and digested, so
+    ``meta.sha256`` is the digest of exactly what was read. With ``store`` (a folder, which the caller removes), the
+    rasters are kept in a new folder inside it (:class:`~vctlog.recording.stored.StoredFrame`)
+    rather than in memory, each column written as it is checked. A Parquet pair is then read
+    twice, a block at a time to digest it and a column at a time to parse it, and refused when
+    a file changed in between (its size, modification or change time, or inode). Raises
+    BadRecording (the file and one reason) when the recording cannot be used, and
+    ChannelMapError (the map file and the problem) where the map does not fit it.
     """
     channel_map = NO_MAP if channel_map is None else channel_map
-    store = None if store is None else Path(store)
     files = recording_files(path)
+    if store is None:
+        return _read(files, settings, channel_map, None)
+    Path(store).mkdir(parents=True, exist_ok=True)
+    kept = Path(tempfile.mkdtemp(dir=store, prefix="recording-"))
+    try:
+        return _read(files, settings, channel_map, kept)
+    finally:
+        # the columns as read, before their checks: only the checked ones are kept
+        for raw in ("raw_crank", "raw_ctrl"):
+            shutil.rmtree(kept / raw, ignore_errors=True)
+
+
+def _read(files: RecordingFiles, settings: ValidationSettings, channel_map: ChannelMap,
+          store: Path | None) -> Recording:
     streamed = store is not None and files.form == "parquet"
     if streamed:
         before = tuple(_stat(p) for p in files.data_files)
@@ -68,12 +83,12 @@ def read_recording(
     return validated(replace(raw, notes=raw.notes + notes), meta, settings, channel_map, store=store)
 
 
-def _stat(path: Path) -> tuple[int, int]:
+def _stat(path: Path) -> tuple[int, ...]:
     try:
         stat = path.stat()
     except OSError as exc:
         raise BadRecording(path, f"cannot read the file ({exception_summary(exc)})") from None
-    return stat.st_size, stat.st_mtime_ns
+    return stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns, stat.st_ino, stat.st_dev
 
 
 def _file_sha256(path: Path) -> bytes:

@@ -27,7 +27,8 @@ class StoredFrame:
     Examples
     --------
     >>> import tempfile, numpy as np
-    >>> store = FrameStore(tempfile.mkdtemp())
+    >>> folder = tempfile.TemporaryDirectory()
+    >>> store = FrameStore(folder.name)
     >>> store.add("time_s", np.array([0.0, 0.01, 0.02]))
     >>> store.add("ivo_deg", np.array([10.0, np.nan, 11.0]))
     >>> frame = store.frame()
@@ -35,6 +36,7 @@ class StoredFrame:
     (3, ['time_s', 'ivo_deg'])
     >>> frame.slice(1, 2)["ivo_deg"].to_list()
     [None, 11.0]
+    >>> folder.cleanup()
     """
 
     folder: Path
@@ -45,11 +47,6 @@ class StoredFrame:
     def columns(self) -> list[str]:
         """The column names, in order."""
         return [name for name, _ in self.dtypes]
-
-    @property
-    def schema(self) -> pl.Schema:
-        """The columns' names and types."""
-        return pl.Schema(dict(self.dtypes))
 
     def __getitem__(self, name: str) -> pl.Series:
         """The whole column ``name``."""
@@ -63,7 +60,8 @@ class StoredFrame:
 
     def slice(self, offset: int, length: int | None = None) -> pl.DataFrame:
         """Rows ``offset`` to ``offset + length - 1`` (to the end when ``length`` is None), in
-        memory, as :meth:`polars.DataFrame.slice` cuts them."""
+        memory; rows beyond the frame are left out, and a negative offset or length counts as 0
+        (not from the end, as :meth:`polars.DataFrame.slice` counts them)."""
         offset = min(max(offset, 0), self.height)
         length = self.height - offset if length is None else min(max(length, 0), self.height - offset)
         return pl.DataFrame([self._column(name, offset, length) for name in self.columns])
@@ -88,7 +86,8 @@ class StoredFrame:
 
 class FrameStore:
     """Writes a :class:`StoredFrame` into ``folder`` (made if need be), a column at a time;
-    every column has the first one's length."""
+    every column has the first one's length. The folder is the store's alone: a column written
+    twice is refused."""
 
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
@@ -96,11 +95,9 @@ class FrameStore:
         self._dtypes: dict[str, pl.DataType] = {}
         self._height: int | None = None
 
-    def add(self, name: str, values: np.ndarray | pl.Series) -> None:
-        """Write the column ``name`` (floats as Float64, NaN or null for a missing value;
-        booleans as Boolean)."""
-        if isinstance(values, pl.Series):
-            values = values.to_numpy()
+    def add(self, name: str, values: np.ndarray) -> None:
+        """Write the column ``name`` (floats as Float64, NaN for a missing value; booleans as
+        Boolean)."""
         dtype = pl.Boolean if values.dtype == np.bool_ else pl.Float64
         values = np.ascontiguousarray(values, dtype=_DTYPES[dtype])
         if self._height is not None and values.shape != (self._height,):
@@ -114,13 +111,4 @@ class FrameStore:
     def frame(self) -> StoredFrame:
         """The frame of the columns added."""
         return StoredFrame(self.folder, tuple(self._dtypes.items()), self._height or 0)
-
-
-def stored_frame(frame: pl.DataFrame, folder: str | Path) -> StoredFrame:
-    """``frame`` (Float64 and Boolean columns) written to ``folder``."""
-    store = FrameStore(folder)
-    for column in frame.iter_columns():
-        store.add(column.name, column.to_numpy() if column.dtype == pl.Boolean
-                  else column.cast(pl.Float64).fill_null(np.nan).to_numpy())
-    return store.frame()
 
