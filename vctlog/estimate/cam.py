@@ -243,24 +243,32 @@ def _check_inputs(event_t: np.ndarray, event_deg: np.ndarray, tick_t: np.ndarray
         raise ValueError("event_deg must not hold ±inf (NaN marks a missing reading)")
 
 
-def _innovation_stats(read: np.ndarray, nu, s, skip) -> InnovationStats:
-    """Statistics of the innovations ``nu`` (variance ``s``) of the valid readings, which
-    ``read`` marks among the input events; ``skip`` marks readings left out (impacts)."""
-    used = np.isfinite(s) & ~skip
-    # (in place where the numbers allow: each array is a long recording's readings long)
-    s_used = s[used]
-    ratio = np.square(nu[used])
-    ratio /= s_used
-    per_reading = np.full(nu.size, np.nan)
-    per_reading[used] = ratio
+@dataclass
+class _InnovationSums:
+    """The innovations' statistics gathered a chunk at a time (so that no array of all
+    readings' innovations is needed): NIS per reading, count and log-likelihood of the used."""
+
+    nis: np.ndarray
+    count: int = 0
+    log_likelihood: float = 0.0
+
+    def add(self, first: int, nu: np.ndarray, s: np.ndarray, skip: np.ndarray) -> None:
+        """The innovations ``nu`` (deg) and their variances ``s`` (deg²) of the readings from
+        ``first`` on; ``skip`` marks those left out (impacts)."""
+        used = np.isfinite(s) & ~skip
+        s_used = s[used]
+        ratio = np.square(nu[used]) / s_used
+        self.nis[first : first + nu.size][used] = ratio
+        self.count += int(used.sum())
+        self.log_likelihood += float(-0.5 * np.sum(np.log(2.0 * math.pi * s_used) + ratio))
+
+
+def _innovation_stats(read: np.ndarray, sums: _InnovationSums) -> InnovationStats:
+    """Statistics of the innovations ``sums`` gathered of the valid readings, which ``read``
+    marks among the input events."""
     nis = np.full(read.size, np.nan)
-    nis[read] = per_reading
-    del per_reading
-    count = int(used.sum())
-    s_used *= 2.0 * math.pi
-    np.log(s_used, out=s_used)
-    s_used += ratio
-    ll = float(-0.5 * np.sum(s_used))
+    nis[read] = sums.nis
+    count, ll = sums.count, sums.log_likelihood
     tail = (1.0 - NIS_CONFIDENCE) / 2.0
     # the χ²(count) quantiles (scipy.stats' chi2.ppf, whose import costs a second at start-up;
     # scipy.special itself imported here: the pipeline's planning needs only the settings above)
@@ -372,7 +380,8 @@ def track_cam(
     filter runs over readings and ticks chunk by chunk and the smoother back (each chunk's nodes
     built afresh on each way), and the ticks' estimates go to a temporary file, deleted when the
     block ends; both temporary files are in ``spill_dir`` (None: the system's temporary
-    folder). The numbers are :func:`estimate_cam`'s, bit for bit, wherever the chunks are cut.
+    folder). The numbers are :func:`estimate_cam`'s, bit for bit, wherever the chunks are cut
+    (the innovations' log-likelihood, summed a chunk at a time, within rounding).
     """
     settings = KalmanSettings() if settings is None else settings
     chunk_ticks = CHUNK_TICKS if chunk_ticks is None else chunk_ticks
@@ -427,7 +436,7 @@ def track_cam(
     tick_bounds = np.append(np.arange(i0, i1, chunk_ticks), i1) if i1 > i0 else np.array([i0, i0])
     reading_bounds = np.searchsorted(ev_t, tick_t[tick_bounds[1:-1] - 1], side="right")
     reading_bounds = np.concatenate([[0], reading_bounds, [ev_t.size]])
-    innovation, innovation_var = np.empty(ev_t.size), np.empty(ev_t.size)
+    sums = _InnovationSums(np.full(ev_t.size, np.nan))
 
     def chunk(k: int) -> NodeChunk:
         (a, b), (r0, r1) = tick_bounds[k : k + 2], reading_bounds[k : k + 2]
@@ -447,8 +456,8 @@ def track_cam(
         )
 
     def innovations(c: NodeChunk, nu: np.ndarray, s: np.ndarray) -> None:
-        own = slice(c.layout.first_reading, c.layout.first_reading + c.layout.readings.size)
-        innovation[own], innovation_var[own] = nu[c.layout.readings], s[c.layout.readings]
+        first, at = c.layout.first_reading, c.layout.readings
+        sums.add(first, nu[at], s[at], impact[first : first + at.size])
 
     with tempfile.TemporaryFile(dir=spill_dir) as store:
 
@@ -468,11 +477,11 @@ def track_cam(
 
         run_chunks(model, chunk, tick_bounds.size - 1, x0, P0, R, kick_var, settings.smoother,
                    innovations=innovations, states=states, spill_dir=spill_dir)
-        stats = _innovation_stats(read, innovation, innovation_var, impact)
+        stats = _innovation_stats(read, sums)
         # The block stays open while the estimates are read, and this frame with it: what the
         # reads do not need goes now (per actuator, eight arrays of the readings' length, some
         # 280 MB at 24 h; the other actuator's run comes while this one waits).
-        del event_t, read, ev_t, ev_z, impact, at_stop_ev, factors, innovation, innovation_var
+        del event_t, read, ev_t, ev_z, impact, at_stop_ev, factors, sums
         yield CamTrack(
             settings=used,
             innovations=stats,
