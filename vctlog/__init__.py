@@ -19,10 +19,11 @@ from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
 # polars' allocator (jemalloc) keeps freed pages for ten seconds by default: a long
-# recording's columns, read and checked one after another, would then all stay in memory
-# (a 24 h ingest held some 220 MB more after reading). Set before polars first allocates, so
-# only where vctlog is imported first; a caller's own setting wins.
-os.environ.setdefault("_RJEM_MALLOC_CONF", "dirty_decay_ms:0,muzzy_decay_ms:0")
+# recording's columns, read and checked one after another, then all stay in memory (a 24 h
+# ingest held some 220 MB more after reading). One second lets them go; returning every page
+# at once cost rerun a fifth more time. Set before polars first allocates, so only where
+# vctlog is imported first; a caller's own setting wins.
+os.environ.setdefault("_RJEM_MALLOC_CONF", "dirty_decay_ms:1000,muzzy_decay_ms:0")
 
 try:
     __version__ = version("vctlog")
