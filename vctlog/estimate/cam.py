@@ -266,8 +266,11 @@ class _InnovationSums:
 def _innovation_stats(read: np.ndarray, sums: _InnovationSums) -> InnovationStats:
     """Statistics of the innovations ``sums`` gathered of the valid readings, which ``read``
     marks among the input events."""
-    nis = np.full(read.size, np.nan)
-    nis[read] = sums.nis
+    if read.all():
+        nis = sums.nis
+    else:
+        nis = np.full(read.size, np.nan)
+        nis[read] = sums.nis
     count, ll = sums.count, sums.log_likelihood
     tail = (1.0 - NIS_CONFIDENCE) / 2.0
     # the χ²(count) quantiles (scipy.stats' chi2.ppf, whose import costs a second at start-up;
@@ -395,8 +398,9 @@ def track_cam(
     count = int(np.count_nonzero(read))
     if count < 5:
         raise ValueError(f"need at least 5 valid readings, got {count}")
-    ev_t, ev_z = event_t[read], event_deg[read]
-    del event_deg  # (the readings go on as ev_z; a long recording's are tens of MB)
+    # (a long recording's arrays are tens of MB: with no reading missing, the events' own serve)
+    ev_t, ev_z = (event_t, event_deg) if count == read.size else (event_t[read], event_deg[read])
+    del event_deg  # (the readings go on as ev_z)
     # (scipy's optimisers with it: imported by the runs, not by the settings' users)
     from vctlog.estimate.noise import adaptive_process_noise, process_noise_ml, quantisation_step, sensor_noise_std
 
@@ -479,8 +483,8 @@ def track_cam(
                    innovations=innovations, states=states, spill_dir=spill_dir)
         stats = _innovation_stats(read, sums)
         # The block stays open while the estimates are read, and this frame with it: what the
-        # reads do not need goes now (per actuator, eight arrays of the readings' length, some
-        # 280 MB at 24 h; the other actuator's run comes while this one waits).
+        # reads do not need goes now (per actuator, six arrays of the readings' length, some
+        # 130 MB at 24 h; the other actuator's run comes while this one waits).
         del event_t, read, ev_t, ev_z, impact, at_stop_ev, factors, sums
         yield CamTrack(
             settings=used,
