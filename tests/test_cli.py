@@ -237,7 +237,8 @@ def test_ingest_leaves_only_its_channels_and_a_refused_recording_nothing(tmp_pat
     bad.write_parquet(ctrl)
     assert main(["ingest", str(crank), "--out", str(tmp_path / "new"), "--quiet"]) == 1
     assert capsys.readouterr().err.startswith(f"vctlog: {ctrl}: map_kpa")
-    assert not (tmp_path / "new").exists()
+    # the rasters went to the nearest folder that exists, and are gone
+    assert not (tmp_path / "new").exists() and not list(tmp_path.glob(".vctlog-recording-*"))
 
 
 def test_ingest_into_a_read_only_folder_is_one_line(read_only_dir, capsys):

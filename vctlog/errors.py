@@ -126,13 +126,19 @@ FULL_BYTES = 1 << 20
 """A device with less free space than this is full: no output of vctlog fits in it."""
 
 
+def nearest_folder(folder: Path) -> Path | None:
+    """``folder`` or, while it does not exist, its nearest ancestor that does (the device a
+    write into it lands on)."""
+    return next((p for p in (folder, *folder.parents) if p.is_dir()), None)
+
+
 def out_of_space(folder: Path, exc: BaseException) -> str | None:
     """Why a write into ``folder`` failed (``exc``) when its device is full, else None. A
     writer in native code need not say why it failed (the MCAP writer's error names no
     cause), so the device is asked too, before the caller removes what it wrote."""
     errors = [exc, *(e for e in (exc.__cause__, exc.__context__) if e is not None)]
     no_space = any(isinstance(e, OSError) and e.errno == errno.ENOSPC for e in errors)
-    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    existing = nearest_folder(folder)
     try:
         usage = shutil.disk_usage(existing)
     except (OSError, TypeError):

@@ -28,6 +28,7 @@ from vctlog.channels import (
     recording_start_ns,
     write_channel_pieces,
 )
+from vctlog.errors import nearest_folder
 from vctlog.estimate import KalmanSettings
 from vctlog.estimate.cam import CamTrack, track_cam
 from vctlog.outputs import CHANNELS
@@ -223,10 +224,14 @@ def ingest_recording(rec: Recording, path: str | Path, settings: KalmanSettings 
 
 def recording_store(out_dir: Path) -> tempfile.TemporaryDirectory:
     """A temporary folder for a recording's rasters (:func:`vctlog.read_recording`'s ``store``)
-    in the output folder ``out_dir``, so that a full disk is the output's (the system's
-    temporary folder while ``out_dir`` does not exist, so that a refused recording leaves no
-    empty output folder); removed when its block ends."""
-    return tempfile.TemporaryDirectory(dir=out_dir if out_dir.is_dir() else None, prefix=".vctlog-recording-")
+    in the output folder ``out_dir`` (while it does not exist, in its nearest ancestor that
+    does, so that a refused recording leaves no empty output folder): a full disk is then the
+    output's, and the rasters are not in a system temporary folder that may be memory.
+    Removed when its block ends; an OSError names ``out_dir``, the folder the user chose."""
+    try:
+        return tempfile.TemporaryDirectory(dir=nearest_folder(out_dir.absolute()), prefix=".vctlog-recording-")
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(out_dir)) from None
 
 
 def ingest(source: str | Path, out_dir: str | Path, settings: KalmanSettings | None = None,
