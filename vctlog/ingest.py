@@ -33,6 +33,7 @@ from vctlog.estimate import KalmanSettings
 from vctlog.estimate.cam import CamTrack, track_cam
 from vctlog.outputs import CHANNELS
 from vctlog.recording import ChannelMap, Recording, read_recording
+from vctlog.recording.stored import StoredFrame, column_array
 
 
 
@@ -151,9 +152,9 @@ class EstimatedChannels:
                         start_ns=self.start_ns)
 
 
-def _reading(crank: pl.DataFrame, actuator: str) -> np.ndarray:
+def _reading(crank: pl.DataFrame | StoredFrame, actuator: str) -> np.ndarray:
     """An actuator's readings at the crank events of ``crank`` (deg), NaN where one dropped out."""
-    reading = crank[reading_column(actuator)].to_numpy().astype(np.float64, copy=False)
+    reading = column_array(crank, reading_column(actuator)).astype(np.float64, copy=False)
     return np.where(np.isfinite(reading), reading, np.nan)
 
 
@@ -181,8 +182,7 @@ def estimated_channels(rec: Recording, settings: KalmanSettings | None = None,
     files in ``spill_dir`` (None: the system's temporary folder; deleted when the block ends),
     and the channels laid out from it piece by piece. ``rec`` may be in memory or on disk (read
     with a ``store``): of its rasters, only the times stay in memory."""
-    tick_t = rec.ctrl["time_s"].to_numpy()
-    event_t = rec.crank["time_s"].to_numpy()
+    tick_t, event_t = column_array(rec.ctrl, "time_s"), column_array(rec.crank, "time_s")
     with ExitStack() as stack:
         tracks = {name: stack.enter_context(
             track_cam(event_t, _reading(rec.crank, name), tick_t, settings, spill_dir=spill_dir))

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import TypeVar
 
 from vctlog.errors import BadRecording
 from vctlog.recording.channel_map import NO_MAP, ChannelMap
@@ -16,6 +18,7 @@ from vctlog.recording.types import Recording, RecordingMeta, recording_stem
 from vctlog.recording.validate import ValidationSettings, validated
 
 _DEFAULT_SETTINGS = ValidationSettings()
+T = TypeVar("T")
 
 
 def read_recording(
@@ -28,11 +31,12 @@ def read_recording(
     channels named, scaled and identified as ``channel_map`` says (vctlog's own names when None).
 
     Without a ``store`` each file is read once: its bytes are both parsed and digested, so
-    ``meta.sha256`` is the digest of exactly what was read. With ``store`` (a folder, which the caller removes), the
-    rasters are kept in a new folder inside it (:class:`~vctlog.recording.stored.StoredFrame`)
-    rather than in memory, each column written as it is checked. A Parquet pair is then read
-    twice, a block at a time to digest it and a column at a time to parse it, and refused when
-    a file changed in between (its size, modification or change time, or inode). Raises
+    ``meta.sha256`` is the digest of exactly what was read. With ``store`` (a folder, which the
+    caller removes), the rasters are kept in a new folder inside it
+    (:class:`~vctlog.recording.stored.StoredFrame`) rather than in memory, each column written
+    as it is checked. A Parquet pair is then read twice, a block at a time to digest it and a
+    column at a time to parse it, and refused when a file changed in between (its size,
+    modification or change time, or inode). Raises
     BadRecording (the file and one reason) when the recording cannot be used, and
     ChannelMapError (the map file and the problem) where the map does not fit it.
     """
@@ -55,10 +59,10 @@ def _read(files: RecordingFiles, settings: ValidationSettings, channel_map: Chan
     streamed = store is not None and files.form == "parquet"
     if streamed:
         before = tuple(_stat(p) for p in files.data_files)
-        sha256 = combined_digest(tuple(_file_sha256(p) for p in files.data_files))
+        sha256 = combined_digest(tuple(_readable(p, file_sha256) for p in files.data_files))
         contents: tuple[bytes | Path, ...] = files.data_files
     else:
-        contents = tuple(_read_bytes(p) for p in files.data_files)
+        contents = tuple(_readable(p, Path.read_bytes) for p in files.data_files)
         sha256 = source_digest(contents)
     if files.form == "mf4":
         # asammdf (and the pandas it imports) costs ~1 s and ~150 MB: only MDF4 input pays it.
@@ -84,22 +88,13 @@ def _read(files: RecordingFiles, settings: ValidationSettings, channel_map: Chan
 
 
 def _stat(path: Path) -> tuple[int, ...]:
-    try:
-        stat = path.stat()
-    except OSError as exc:
-        raise BadRecording(path, f"cannot read the file ({exception_summary(exc)})") from None
+    stat = _readable(path, Path.stat)
     return stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns, stat.st_ino, stat.st_dev
 
 
-def _file_sha256(path: Path) -> bytes:
+def _readable(path: Path, read: Callable[[Path], T]) -> T:
+    """``read(path)``, an OSError made the file's one line."""
     try:
-        return file_sha256(path)
-    except OSError as exc:
-        raise BadRecording(path, f"cannot read the file ({exception_summary(exc)})") from None
-
-
-def _read_bytes(path: Path) -> bytes:
-    try:
-        return path.read_bytes()
+        return read(path)
     except OSError as exc:
         raise BadRecording(path, f"cannot read the file ({exception_summary(exc)})") from None

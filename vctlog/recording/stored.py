@@ -112,3 +112,8 @@ class FrameStore:
         """The frame of the columns added."""
         return StoredFrame(self.folder, tuple(self._dtypes.items()), self._height or 0)
 
+
+def column_array(frame: pl.DataFrame | StoredFrame, name: str) -> np.ndarray:
+    """The column ``name`` of either kind of frame as an array (a float column's nulls NaN), a
+    stored one's read without the copy a Series would make."""
+    return frame.array(name) if isinstance(frame, StoredFrame) else frame[name].to_numpy()

@@ -34,7 +34,7 @@ from vctlog.recording.channel_map import (
 from vctlog.recording.channels import ACTUATOR_CHANNELS, CRANK_CHANNELS, CTRL_CHANNELS
 from vctlog.recording.rasters import held, interpolated, longest_gap
 from vctlog.recording.raw import OtherRaster, RawRecording
-from vctlog.recording.stored import FrameStore, StoredFrame
+from vctlog.recording.stored import FrameStore, StoredFrame, column_array
 from vctlog.recording.types import CRANK_COLUMNS, CTRL_COLUMNS, Recording, RecordingMeta
 
 _EPS_S = 1e-9
@@ -186,9 +186,7 @@ class _Raster:
     file: Path
 
     def column(self, name: str) -> np.ndarray:
-        if name in self.onto:
-            return self.onto[name]
-        return self.frame.array(name) if isinstance(self.frame, StoredFrame) else self.frame[name].to_numpy()
+        return self.onto[name] if name in self.onto else column_array(self.frame, name)
 
 
 class _Columns:
