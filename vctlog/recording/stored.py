@@ -117,3 +117,23 @@ def column_array(frame: pl.DataFrame | StoredFrame, name: str) -> np.ndarray:
     """The column ``name`` of either kind of frame as an array (a float column's nulls NaN), a
     stored one's read without the copy a Series would make."""
     return frame.array(name) if isinstance(frame, StoredFrame) else frame[name].to_numpy()
+
+
+class FrameColumns:
+    """Where a raster's columns go, one after another: a frame in memory, or a
+    :class:`FrameStore` in ``store`` when it is given."""
+
+    def __init__(self, store: str | Path | None):
+        self._store = None if store is None else FrameStore(store)
+        self._series: list[pl.Series] = []
+
+    def add(self, name: str, values: np.ndarray) -> None:
+        """The column ``name`` (floats: NaN for a missing value, null in the frame)."""
+        if self._store is None:
+            self._series.append(pl.Series(name, values, nan_to_null=values.dtype != np.bool_))
+        else:
+            self._store.add(name, values)
+
+    def frame(self) -> pl.DataFrame | StoredFrame:
+        """The frame of the columns added."""
+        return pl.DataFrame(self._series) if self._store is None else self._store.frame()

@@ -39,7 +39,7 @@ from vctlog.recording.channels import CRANK_CHANNELS, CTRL_CHANNELS
 from vctlog.recording.locate import Form, RecordingFiles
 from vctlog.recording.names import FileChannel, matching_names
 from vctlog.recording.raw import Header, RawRecording, exception_summary
-from vctlog.recording.stored import FrameStore, StoredFrame
+from vctlog.recording.stored import FrameColumns, StoredFrame
 
 _FORM_NAMES = {"parquet": "Parquet", "csv": "CSV"}
 _BOMS = ((codecs.BOM_UTF8, "utf-8-sig"), (codecs.BOM_UTF16_LE, "utf-16"), (codecs.BOM_UTF16_BE, "utf-16"))
@@ -119,8 +119,7 @@ def read_table(
             raise BadRecording(path, f"time_s must be float64 seconds, not {dtype}")
         if not dtype.is_numeric():
             raise BadRecording(path, f"{name} is not numeric ({dtype})")
-    kept = None if store is None else FrameStore(store)
-    columns = {}
+    columns = FrameColumns(store)
     for name, label in chosen.items():
         values = contract_values(
             name,
@@ -131,13 +130,8 @@ def read_table(
             label=label,
             units_stated=form == "csv" and channel_map.csv.units_row,
         )
-        if kept is None:
-            columns[name] = values
-        else:
-            kept.add(name, values)
-    if kept is not None:
-        return kept.frame(), found
-    return pl.DataFrame(columns, schema={name: pl.Float64 for name in columns}), found
+        columns.add(name, values)
+    return columns.frame(), found
 
 
 def _parquet_schema(path: Path, data: bytes | Path) -> pl.Schema:

@@ -34,7 +34,7 @@ from vctlog.recording.channel_map import (
 from vctlog.recording.channels import ACTUATOR_CHANNELS, CRANK_CHANNELS, CTRL_CHANNELS
 from vctlog.recording.rasters import held, interpolated, longest_gap
 from vctlog.recording.raw import OtherRaster, RawRecording
-from vctlog.recording.stored import FrameStore, StoredFrame, column_array
+from vctlog.recording.stored import FrameColumns, StoredFrame, column_array
 from vctlog.recording.types import CRANK_COLUMNS, CTRL_COLUMNS, Recording, RecordingMeta
 
 _EPS_S = 1e-9
@@ -171,9 +171,9 @@ def validated(
                                                    notes)
         else:
             ctrl_raster.onto[name] = _onto_raster(name, other, ctrl_t, "ctrl ticks", settings, raw.ctrl_file, notes)
-    crank = _validated_crank(crank_raster, crank_t, crank_names, settings, notes, _Columns(store, "crank"))
+    crank = _validated_crank(crank_raster, crank_t, crank_names, settings, notes, FrameColumns(None if store is None else store / "crank"))
     del crank_t, crank_raster  # (a long recording's: the ctrl raster's checks need the room)
-    ctrl = _validated_ctrl(ctrl_raster, ctrl_t, ctrl_names, settings, notes, _Columns(store, "ctrl"))
+    ctrl = _validated_ctrl(ctrl_raster, ctrl_t, ctrl_names, settings, notes, FrameColumns(None if store is None else store / "ctrl"))
     return Recording(crank=crank, ctrl=ctrl, meta=meta, notes=tuple(notes))
 
 
@@ -187,25 +187,6 @@ class _Raster:
 
     def column(self, name: str) -> np.ndarray:
         return self.onto[name] if name in self.onto else column_array(self.frame, name)
-
-
-class _Columns:
-    """Where a raster's checked columns go: a frame in memory, or a :class:`FrameStore` in the
-    folder ``store/raster`` (when ``store`` is given)."""
-
-    def __init__(self, store: Path | None, raster: str):
-        self._store = None if store is None else FrameStore(store / raster)
-        self._series: list[pl.Series] = []
-
-    def add(self, name: str, values: np.ndarray) -> None:
-        """The column ``name`` (floats: NaN for a missing value, null in the frame)."""
-        if self._store is None:
-            self._series.append(pl.Series(name, values, nan_to_null=values.dtype != np.bool_))
-        else:
-            self._store.add(name, values)
-
-    def frame(self) -> pl.DataFrame | StoredFrame:
-        return pl.DataFrame(self._series) if self._store is None else self._store.frame()
 
 
 def _wanted(channel: str, actuators: tuple[str, ...]) -> bool:
@@ -363,7 +344,7 @@ def _validated_crank(
     names: tuple[str, ...],
     settings: ValidationSettings,
     notes: list[str],
-    out: _Columns,
+    out: FrameColumns,
 ) -> pl.DataFrame | StoredFrame:
     file = raw.file
     # (a column at a time: a long recording's raster is hundreds of MB; the angle and the speed
@@ -478,7 +459,7 @@ def _validated_ctrl(
     names: tuple[str, ...],
     settings: ValidationSettings,
     notes: list[str],
-    out: _Columns,
+    out: FrameColumns,
 ) -> pl.DataFrame | StoredFrame:
     file = raw.file
     dt = np.diff(t)
