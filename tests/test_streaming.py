@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 
 from vctlog import channels
 from vctlog.channels import METADATA_KEYS, SCHEMA_FILES, read_channels, write_channel_pieces, write_channels
-from vctlog.estimate import KalmanSettings, cam, estimate_cam, kalman
+from vctlog.estimate import KalmanSettings, cam, estimate_cam, kalman, noise, stops
 from vctlog.estimate.cam import KICK_STD, PRIOR_DERIVATIVE_STD, track_cam
 from vctlog.estimate.kalman import STATE_DIM, NodeSequence, initial_state
 from vctlog.ingest import estimated_channels, ingest
@@ -246,6 +246,28 @@ def test_a_track_in_chunks_read_back_in_stretches_is_the_whole_estimate(recordin
             # the pass is the one over all nodes, only cut: the same numbers, bit for bit
             np.testing.assert_array_equal(np.concatenate([getattr(p, name) for p in parts]),
                                           getattr(whole, name), err_msg=f"{name}, chunks of {chunk}")
+
+
+def test_a_track_worked_in_small_blocks_is_the_same_track(recording, monkeypatch):
+    # the input checks, the noise rule's passes over the readings and the NIS laid out per
+    # event go a block at a time, so that a day's readings are never copied whole: the blocks
+    # cut where the work is done, not a number
+    rec = read_recording(recording)
+    t_ev, z = rec.crank["time_s"].to_numpy(), rec.crank["ivo_deg"].to_numpy().copy()
+    z[5::97] = np.nan
+    ticks = rec.ctrl["time_s"].to_numpy()
+    whole = estimate_cam(t_ev, z, ticks)
+    for module, name, size in ((noise, "_OP_BLOCK", 5), (noise, "_BLOCK", 11), (cam, "_EXPAND_BLOCK", 13),
+                               (cam, "_CHECK_BLOCK", 17), (stops, "_MEDIAN_BLOCK", 7)):
+        monkeypatch.setattr(module, name, size)
+    small = estimate_cam(t_ev, z, ticks)
+    assert small.settings == whole.settings
+    assert whole.settings.end_stop_levels_deg is not None
+    assert np.isnan(small.innovations.nis[5::97]).all()
+    for name in ("nis", "count", "mean_nis", "log_likelihood"):
+        np.testing.assert_array_equal(getattr(small.innovations, name), getattr(whole.innovations, name))
+    for name in _FIELDS:
+        np.testing.assert_array_equal(getattr(small, name), getattr(whole, name), err_msg=name)
 
 
 def _engine_started_late(rec: Recording) -> Recording:

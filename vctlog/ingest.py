@@ -154,8 +154,12 @@ class EstimatedChannels:
 
 def _reading(crank: pl.DataFrame | StoredFrame, actuator: str) -> np.ndarray:
     """An actuator's readings at the crank events of ``crank`` (deg), NaN where one dropped out."""
+    # (a copy only where the column is not already float64 and ours: a day's readings are tens of MB)
     reading = column_array(crank, reading_column(actuator)).astype(np.float64, copy=False)
-    return np.where(np.isfinite(reading), reading, np.nan)
+    if not reading.flags.writeable:
+        reading = reading.copy()
+    reading[~np.isfinite(reading)] = np.nan
+    return reading
 
 
 def _filled(track: CamTrack, est, start: int) -> dict[str, np.ndarray]:

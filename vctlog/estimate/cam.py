@@ -234,22 +234,31 @@ def _check_inputs(event_t: np.ndarray, event_deg: np.ndarray, tick_t: np.ndarray
         raise ValueError(f"event_t and event_deg must be 1-D and alike, got {event_t.shape}, {event_deg.shape}")
     if tick_t.ndim != 1:
         raise ValueError(f"tick_t must be 1-D, got shape {tick_t.shape}")
+    # (a block at a time: a day's ticks are tens of MB, and each test an array of them)
     for name, t in (("event_t", event_t), ("tick_t", tick_t)):
-        if not np.all(np.isfinite(t)):
-            raise ValueError(f"{name} must be finite")
-        if np.any(np.diff(t) <= 0):
-            raise ValueError(f"{name} must be strictly increasing")
-    if np.any(np.isinf(event_deg)):
+        for a in range(0, t.size, _CHECK_BLOCK):
+            block = t[a : a + _CHECK_BLOCK + 1]
+            if not np.all(np.isfinite(block)):
+                raise ValueError(f"{name} must be finite")
+            if np.any(np.diff(block) <= 0):
+                raise ValueError(f"{name} must be strictly increasing")
+    if any(np.any(np.isinf(event_deg[a : a + _CHECK_BLOCK])) for a in range(0, event_deg.size, _CHECK_BLOCK)):
         raise ValueError("event_deg must not hold ±inf (NaN marks a missing reading)")
+
+
+_CHECK_BLOCK = 1 << 20
+"""Values :func:`_check_inputs` tests at a time."""
 
 
 @dataclass
 class _InnovationSums:
     """The innovations' statistics gathered a chunk at a time (so that no array of all
-    readings' innovations is needed): NIS per reading, count and log-likelihood of the used."""
+    readings' innovations is needed): NIS per reading, written to ``file`` in reading order
+    (NaN where unused), count, sum and log-likelihood of the used."""
 
-    nis: np.ndarray
+    file: BinaryIO
     count: int = 0
+    total: float = 0.0
     log_likelihood: float = 0.0
 
     def add(self, first: int, nu: np.ndarray, s: np.ndarray, skip: np.ndarray) -> None:
@@ -258,19 +267,38 @@ class _InnovationSums:
         used = np.isfinite(s) & ~skip
         s_used = s[used]
         ratio = np.square(nu[used]) / s_used
-        self.nis[first : first + nu.size][used] = ratio
+        nis = np.full(nu.size, np.nan)
+        nis[used] = ratio
+        self.file.seek(first * nis.itemsize)
+        nis.tofile(self.file)
         self.count += int(used.sum())
+        self.total += float(ratio.sum())
         self.log_likelihood += float(-0.5 * np.sum(np.log(2.0 * math.pi * s_used) + ratio))
 
 
-def _innovation_stats(read: np.ndarray, sums: _InnovationSums) -> InnovationStats:
+_EXPAND_BLOCK = 1 << 20
+"""Events whose NIS :func:`_innovation_stats` lays out at a time."""
+
+
+def _innovation_stats(read: np.ndarray, sums: _InnovationSums, spill_dir: str | Path | None) -> InnovationStats:
     """Statistics of the innovations ``sums`` gathered of the valid readings, which ``read``
-    marks among the input events."""
-    if read.all():
-        nis = sums.nis
-    else:
-        nis = np.full(read.size, np.nan)
-        nis[read] = sums.nis
+    marks among the input events. The NIS per event is mapped from a file (of ``sums``, or
+    laid out in a new one in ``spill_dir`` when some events have no reading), read from disk
+    only where it is looked at: a day's readings are tens of MB a track."""
+    source = sums.file
+    if not read.all():
+        source = tempfile.TemporaryFile(dir=spill_dir)
+        sums.file.seek(0)
+        for a in range(0, read.size, _EXPAND_BLOCK):
+            here = read[a : a + _EXPAND_BLOCK]
+            block = np.full(here.size, np.nan)
+            block[here] = np.fromfile(sums.file, dtype=np.float64, count=int(np.count_nonzero(here)))
+            block.tofile(source)
+    source.flush()
+    # (the mapping holds its own handle on the file: it stays readable after the file is closed)
+    nis = np.memmap(source, dtype=np.float64, mode="r", shape=(read.size,))
+    if source is not sums.file:
+        source.close()
     count, ll = sums.count, sums.log_likelihood
     tail = (1.0 - NIS_CONFIDENCE) / 2.0
     # the χ²(count) quantiles (scipy.stats' chi2.ppf, whose import costs a second at start-up;
@@ -279,7 +307,8 @@ def _innovation_stats(read: np.ndarray, sums: _InnovationSums) -> InnovationStat
 
     band = (float(2.0 * gammaincinv(count / 2.0, tail) / count),
             float(2.0 * gammaincinv(count / 2.0, 1.0 - tail) / count))
-    return InnovationStats(nis, count, float(np.nanmean(nis)), band, ll)
+    mean = sums.total / count if count else float("nan")
+    return InnovationStats(nis, count, mean, band, ll)
 
 
 def estimate_cam(
@@ -294,7 +323,9 @@ def estimate_cam(
     data (rule in :mod:`vctlog.estimate.noise`). Needs at least 5 valid readings.
     """
     with track_cam(event_t, event_deg, tick_t, settings) as track:
-        return track.estimate(0, track.ticks)
+        est = track.estimate(0, track.ticks)
+    # (in memory, as an estimate of this size is; the track maps the NIS from its file)
+    return replace(est, innovations=replace(est.innovations, nis=np.array(est.innovations.nis)))
 
 
 CHUNK_TICKS = 1 << 16
@@ -305,7 +336,7 @@ _TICK_ROW = np.dtype([("mean", "f8", 2), ("var", "f8", 2), ("noise_factor", "f8"
                       ("at_stop", "?")])
 """What :class:`CamTrack` keeps of a tick: position and velocity, their variances, and what the
 tick takes from the interval between readings it lies in (its step's process noise factor, its
-gap, its stop flag), so that of the readings the track holds only their innovations' NIS."""
+gap, its stop flag), so that the track holds nothing of the readings in memory."""
 
 
 @dataclass(frozen=True)
@@ -326,7 +357,8 @@ class CamTrack:
     """The estimate of :func:`estimate_cam` at every tick, kept in a temporary file and read
     back a stretch of ticks at a time (:meth:`estimate`); what :func:`track_cam` gives.
 
-    ``settings`` and ``innovations`` are the whole recording's, as in :class:`CamEstimate`;
+    ``settings`` and ``innovations`` are the whole recording's, as in :class:`CamEstimate`
+    (the NIS per event mapped from a temporary file, read from disk where it is looked at);
     ``ticks`` counts the ticks; ``inside`` (first, end) is the range of ticks between the first
     and the last reading, the only ones with estimates.
     """
@@ -423,12 +455,12 @@ def track_cam(
     kick_var = np.square(KICK_STD[:d])
     x0, P0 = initial_state(model, ev_z[0], R, PRIOR_DERIVATIVE_STD)
     q = settings.process_noise
-    factors = np.ones(ev_t.size)
     readings = NodeSequence(model, ev_t, ev_z, impact, x0, P0, R, kick_var)
     if q is None and settings.adaptive_noise:
         q, factors = adaptive_process_noise(readings, spill_dir)
-    elif q is None:
-        q = process_noise_ml(readings)
+    else:
+        q = process_noise_ml(readings) if q is None else q
+        factors = np.ones(ev_t.size)
     del readings
     used = replace(used, process_noise=q, end_stop_levels_deg=levels)
 
@@ -440,7 +472,6 @@ def track_cam(
     tick_bounds = np.append(np.arange(i0, i1, chunk_ticks), i1) if i1 > i0 else np.array([i0, i0])
     reading_bounds = np.searchsorted(ev_t, tick_t[tick_bounds[1:-1] - 1], side="right")
     reading_bounds = np.concatenate([[0], reading_bounds, [ev_t.size]])
-    sums = _InnovationSums(np.full(ev_t.size, np.nan))
 
     def chunk(k: int) -> NodeChunk:
         (a, b), (r0, r1) = tick_bounds[k : k + 2], reading_bounds[k : k + 2]
@@ -463,7 +494,8 @@ def track_cam(
         first, at = c.layout.first_reading, c.layout.readings
         sums.add(first, nu[at], s[at], impact[first : first + at.size])
 
-    with tempfile.TemporaryFile(dir=spill_dir) as store:
+    with tempfile.TemporaryFile(dir=spill_dir) as store, tempfile.TemporaryFile(dir=spill_dir) as nis_file:
+        sums = _InnovationSums(nis_file)
 
         def states(c: NodeChunk, x: np.ndarray, P: np.ndarray, *_energies) -> None:
             at, nxt = c.layout.ticks, c.layout.next_reading
@@ -481,7 +513,7 @@ def track_cam(
 
         run_chunks(model, chunk, tick_bounds.size - 1, x0, P0, R, kick_var, settings.smoother,
                    innovations=innovations, states=states, spill_dir=spill_dir)
-        stats = _innovation_stats(read, sums)
+        stats = _innovation_stats(read, sums, spill_dir)
         # The block stays open while the estimates are read, and this frame with it: what the
         # reads do not need goes now (per actuator, six arrays of the readings' length, some
         # 130 MB at 24 h; the other actuator's run comes while this one waits).

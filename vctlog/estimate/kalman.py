@@ -97,13 +97,14 @@ def _cv_forward(t, z, kick, x0, P0, q, R, kv, xf, Pf, nu_out, s_out):
 
 
 @numba.njit(cache=True)
-def _cv_innovation_sums(t, z, kick, x0, P0, q, R, kv):
+def _cv_innovation_sums(t, z, kick, x0, P0, scale, factors, R, kv):
     a, b = x0[0], x0[1]
     p00, p01, p11 = P0[0, 0], P0[0, 1], P0[1, 1]
     ll = 0.0
     nis = 0.0
     for k in range(1, t.shape[0]):
-        a, b, p00, p01, p11 = _cv_predict(a, b, p00, p01, p11, t[k] - t[k - 1], q[k], kick[k], kv[0], kv[1])
+        a, b, p00, p01, p11 = _cv_predict(a, b, p00, p01, p11, t[k] - t[k - 1], scale * factors[k], kick[k],
+                                          kv[0], kv[1])
         a, b, p00, p01, p11, nu, s = _cv_update(a, b, p00, p01, p11, z[k], R)
         if not kick[k]:
             ll -= 0.5 * (_LOG_2PI + math.log(s) + nu * nu / s)
@@ -245,14 +246,14 @@ def _ca_forward(t, z, kick, x0, P0, q, R, kv, xf, Pf, nu_out, s_out):
 
 
 @numba.njit(cache=True)
-def _ca_innovation_sums(t, z, kick, x0, P0, q, R, kv):
+def _ca_innovation_sums(t, z, kick, x0, P0, scale, factors, R, kv):
     a, b, c = x0[0], x0[1], x0[2]
     p00, p01, p02, p11, p12, p22 = P0[0, 0], P0[0, 1], P0[0, 2], P0[1, 1], P0[1, 2], P0[2, 2]
     ll = 0.0
     nis = 0.0
     for k in range(1, t.shape[0]):
         a, b, c, p00, p01, p02, p11, p12, p22 = _ca_predict(
-            a, b, c, p00, p01, p02, p11, p12, p22, t[k] - t[k - 1], q[k], kick[k], kv[0], kv[1], kv[2]
+            a, b, c, p00, p01, p02, p11, p12, p22, t[k] - t[k - 1], scale * factors[k], kick[k], kv[0], kv[1], kv[2]
         )
         a, b, c, p00, p01, p02, p11, p12, p22, nu, s = _ca_update(a, b, c, p00, p01, p02, p11, p12, p22, z[k], R)
         if not kick[k]:
@@ -538,30 +539,39 @@ class NodeSequence:
             object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), dtype=dtype))
         object.__setattr__(self, "R", float(self.R))
 
-    def _per_node(self, q: float | np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(np.broadcast_to(np.asarray(q, dtype=np.float64), self.t.shape))
+    def _scaled(self, q: float | np.ndarray, factors: np.ndarray | None) -> tuple[float, np.ndarray]:
+        """``q`` as a scale and per-node factors, the step into node k getting
+        ``scale·factors[k]``: ``factors`` as given (no array ``q·factors`` of every node, tens of
+        MB for a day's readings), a constant's a view that holds no memory."""
+        if factors is not None:
+            return float(q), np.ascontiguousarray(factors, dtype=np.float64)
+        if np.ndim(q) == 0:
+            return float(q), np.broadcast_to(1.0, self.t.shape)
+        return 1.0, np.ascontiguousarray(np.broadcast_to(np.asarray(q, dtype=np.float64), self.t.shape))
 
-    def run(self, q: float | np.ndarray, smooth: bool, chunk_nodes: int | None = None) -> NodeEstimates:
-        """Filter (and, if ``smooth``, RTS-smooth) the nodes.
+    def run(self, q: float | np.ndarray, smooth: bool, chunk_nodes: int | None = None,
+            factors: np.ndarray | None = None) -> NodeEstimates:
+        """Filter (and, if ``smooth``, RTS-smooth) the nodes; with ``factors``, the step into
+        node k gets ``q·factors[k]``.
 
         A sequence longer than ``chunk_nodes`` (None → :data:`CHUNK_NODES`) goes through
         :func:`run_chunks` in chunks of that many nodes: the same numbers, bit for bit, with the
         filtered states of one chunk in memory at a time (the results are still every node's).
         """
-        return self._run(q, smooth, chunk_nodes, states=True)
+        return self._run(q, factors, smooth, chunk_nodes, states=True)
 
-    def step_energies(self, q: float | np.ndarray, chunk_nodes: int | None = None,
+    def step_energies(self, q: float | np.ndarray, factors: np.ndarray | None = None, chunk_nodes: int | None = None,
                       spill_dir: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``step_energy`` and ``step_mean_energy`` of the smoothed run (see
         :class:`NodeEstimates`) without the states: a long sequence's noise estimate holds two
         numbers a node, not ``d + d²``. The filtered states wait in ``spill_dir`` (as in
         :func:`run_chunks`)."""
-        nodes = self._run(q, True, chunk_nodes, states=False, spill_dir=spill_dir)
+        nodes = self._run(q, factors, True, chunk_nodes, states=False, spill_dir=spill_dir)
         return nodes.step_energy, nodes.step_mean_energy
 
-    def _run(self, q: float | np.ndarray, smooth: bool, chunk_nodes: int | None, states: bool,
-             spill_dir: str | Path | None = None) -> NodeEstimates:
-        q = self._per_node(q)
+    def _run(self, q: float | np.ndarray, factors: np.ndarray | None, smooth: bool, chunk_nodes: int | None,
+             states: bool, spill_dir: str | Path | None = None) -> NodeEstimates:
+        scale, factors = self._scaled(q, factors)
         n, d = self.t.shape[0], self.x0.shape[0]
         size = CHUNK_NODES if chunk_nodes is None else chunk_nodes
         if size < 2:
@@ -577,7 +587,7 @@ class NodeSequence:
 
         def chunk(i: int) -> NodeChunk:
             part = slice(starts[i], starts[i] + size)
-            return NodeChunk(self.t[part], self.z[part], self.kick[part], q[part], layout=starts[i])
+            return NodeChunk(self.t[part], self.z[part], self.kick[part], scale * factors[part], layout=starts[i])
 
         def innovations(c, nu_c, s_c):
             if states:
@@ -595,21 +605,22 @@ class NodeSequence:
                    innovations=innovations, states=kept, spill_dir=spill_dir)
         return NodeEstimates(x, P, nu, s, energy, mean_energy)
 
-    def _innovation_sums(self, q: float | np.ndarray):
-        return _KERNELS[self.model][2](self.t, self.z, self.kick, self.x0, self.P0, self._per_node(q), self.R,
-                                       self.kick_var)
+    def _innovation_sums(self, q: float | np.ndarray, factors: np.ndarray | None):
+        return _KERNELS[self.model][2](self.t, self.z, self.kick, self.x0, self.P0, *self._scaled(q, factors),
+                                       self.R, self.kick_var)
 
-    def log_likelihood(self, q: float | np.ndarray) -> float:
-        """Innovations log-likelihood of the readings (none NaN).
+    def log_likelihood(self, q: float | np.ndarray, factors: np.ndarray | None = None) -> float:
+        """Innovations log-likelihood of the readings (none NaN), the step into node k at
+        ``q·factors[k]`` when ``factors`` are given.
 
         The first reading is the prior; the steps into kicked readings are left out, since
         their innovation variance is set by the kick rather than by ``q``.
         """
-        return float(self._innovation_sums(q)[0])
+        return float(self._innovation_sums(q, factors)[0])
 
-    def mean_nis(self, q: float | np.ndarray) -> float:
+    def mean_nis(self, q: float | np.ndarray, factors: np.ndarray | None = None) -> float:
         """Mean normalised innovation squared ν²/S of the forward filter over the readings
-        (none NaN): the same readings as :meth:`log_likelihood` (all but the first and the
-        kicked ones)."""
+        (none NaN): the same readings, and the same ``factors``, as :meth:`log_likelihood`
+        (all but the first and the kicked ones)."""
         count = self.t.shape[0] - 1 - int(np.count_nonzero(self.kick[1:]))
-        return float(self._innovation_sums(q)[1]) / max(count, 1)
+        return float(self._innovation_sums(q, factors)[1]) / max(count, 1)

@@ -69,14 +69,24 @@ def quantisation_step(readings_deg: np.ndarray) -> float:
     it from the lowest reading — an unquantised sensor also has some very close pairs.
     """
     z = np.asarray(readings_deg, dtype=np.float64)
-    z = z[np.isfinite(z)]
-    levels = np.unique(np.round(z, 9))
-    if levels.size < 2:
+    finite = np.isfinite(z)
+    # the rounded readings sorted in place, and the test a block at a time: a day's readings
+    # are tens of MB, and each step of this an array of them
+    levels = z[finite]
+    np.round(levels, 9, out=levels)
+    levels.sort()
+    if levels.size < 2 or levels[0] == levels[-1]:
         return 0.0
-    step = round(float(np.diff(levels).min()), 9)
-    offset = (z - levels[0]) / step
-    on_lattice = np.abs(offset - np.round(offset)) < 1e-3
-    return step if on_lattice.mean() >= _ON_LATTICE_FRACTION else 0.0
+    spacing = np.diff(levels)
+    step = round(float(np.min(spacing, initial=np.inf, where=spacing > 0.0)), 9)
+    lowest = float(levels[0])
+    del levels, spacing
+    on = 0
+    for a in range(0, z.size, _BLOCK):
+        block = z[a : a + _BLOCK][finite[a : a + _BLOCK]]
+        offset = (block - lowest) / step
+        on += int(np.count_nonzero(np.abs(offset - np.round(offset)) < 1e-3))
+    return step if on / int(np.count_nonzero(finite)) >= _ON_LATTICE_FRACTION else 0.0
 
 
 def _cubic_weights(t: np.ndarray) -> np.ndarray:
@@ -112,16 +122,23 @@ def total_noise_std(event_t_s: np.ndarray, readings_deg: np.ndarray) -> float:
     t = np.asarray(event_t_s, dtype=np.float64)
     z = np.asarray(readings_deg, dtype=np.float64)
     keep = np.isfinite(z)
-    t, z = t[keep], z[keep]
+    if not keep.all():
+        t, z = t[keep], z[keep]
     if z.size < 5:
         raise ValueError(f"need at least 5 readings to estimate the sensor noise, got {z.size}")
-    r = np.concatenate([_cubic_residuals(t[i : i + _BLOCK + 4], z[i : i + _BLOCK + 4])
-                        for i in range(0, z.size - 4, _BLOCK)])
-    sigma = _GAUSS_MAD * float(np.median(np.abs(r)))
+    # the residuals' sizes, the only thing the trimmed RMS needs of them, filled in a block at
+    # a time: an array of the readings' length (and, while the median is taken, its copy)
+    size = np.empty(z.size - 4)
+    for i in range(0, z.size - 4, _BLOCK):
+        r = _cubic_residuals(t[i : i + _BLOCK + 4], z[i : i + _BLOCK + 4])
+        np.abs(r, out=size[i : i + r.size])
+    sigma = _GAUSS_MAD * float(np.median(size))
     for _ in range(_TRIM_ITERATIONS):
         if sigma == 0.0:
             break
-        sigma = math.sqrt(float(np.mean(r[np.abs(r) < _TRIM * sigma] ** 2)) / _TRIM_VAR)
+        kept = size[size < _TRIM * sigma]
+        np.square(kept, out=kept)
+        sigma = math.sqrt(float(np.mean(kept)) / _TRIM_VAR)
     return sigma
 
 
@@ -140,12 +157,12 @@ def _negative_log_likelihood(readings: NodeSequence, factors):
     """−log-likelihood as a function of log q, for steps scaled by ``factors``."""
 
     def cost(log_q: float) -> float:
-        return -readings.log_likelihood(math.exp(log_q) * factors)
+        return -readings.log_likelihood(math.exp(log_q), factors)
 
     return cost
 
 
-def process_noise_ml(readings: NodeSequence, factors: np.ndarray | float = 1.0) -> float:
+def process_noise_ml(readings: NodeSequence, factors: np.ndarray | None = None) -> float:
     """Spectral density q maximising the innovations log-likelihood (rule step 4): a scan
     of log q, then a bounded Brent search around the best point. The step into reading k
     gets ``q·factors[k]``. ``readings``: one node per reading, none NaN (skipped events
@@ -153,7 +170,7 @@ def process_noise_ml(readings: NodeSequence, factors: np.ndarray | float = 1.0) 
     """
     cost = _negative_log_likelihood(readings, factors)
     d = STATE_DIM[readings.model]
-    dt = float(np.median(np.diff(readings.t)))
+    dt = float(np.median(np.diff(readings.t), overwrite_input=True))
     step = 1.5 * math.log(10.0)
     grid = math.log(readings.R / dt ** (2 * d - 1)) + step * np.arange(-4.0, 5.0)
     costs = np.array([cost(g) for g in grid])
@@ -178,12 +195,43 @@ def process_noise_newton_step(readings: NodeSequence, factors: np.ndarray, q: fl
     return math.exp(c + min(max(shift, -_NEWTON_REACH), _NEWTON_REACH))
 
 
-def _pooled(values: np.ndarray, weight: float) -> np.ndarray:
-    """values[k] + weight·(values[k-1] + values[k+1]), ends padded with 0."""
-    out = values.copy()
-    out[1:] += weight * values[:-1]
-    out[:-1] += weight * values[1:]
+_OP_BLOCK = 1 << 16
+"""Steps of :func:`adaptive_process_noise`'s updates done at a time: whole, each operation on
+a day's 4 million readings made an array of tens of MB."""
+
+
+def _pooled(values: np.ndarray, weight: float, out: np.ndarray) -> np.ndarray:
+    """``out`` (another array of ``values``' size) set to values[k] + weight·(values[k-1] +
+    values[k+1]), ends padded with 0, a block at a time."""
+    n = values.size
+    for a in range(0, n, _OP_BLOCK):
+        b = min(a + _OP_BLOCK, n)
+        here = out[a:b]
+        here[:] = values[a:b]
+        lo = max(a, 1)
+        here[lo - a :] += weight * values[lo - 1 : b - 1]
+        hi = min(b, n - 1)
+        here[: hi - a] += weight * values[a + 1 : hi + 1]
     return out
+
+
+def _step_shares(step_energy: np.ndarray, mean_energy: np.ndarray, q: float, factors: np.ndarray, d: int) -> None:
+    """A round's energies turned, in place and a block at a time, into what the factors'
+    update pools: ``mean_energy`` into the mean's energy in units of q, ``step_energy`` into
+    the degrees of freedom the readings determine; both 0 where a step has no energy."""
+    for a in range(0, factors.size, _OP_BLOCK):
+        part = slice(a, a + _OP_BLOCK)
+        energy, mean = step_energy[part], mean_energy[part]
+        known = np.isfinite(energy)
+        mean[~known] = 0.0
+        # the posterior covariance's share of the energy, in units of the step's own prior
+        # (q·f), is the part of the step's d degrees of freedom the readings leave undetermined
+        energy -= mean
+        energy /= q * factors[part]
+        np.subtract(d, energy, out=energy)
+        np.clip(energy, 0.0, d, out=energy)
+        energy[~known] = 0.0
+        mean /= q
 
 
 def adaptive_process_noise(readings: NodeSequence, spill_dir: str | Path | None = None
@@ -194,35 +242,22 @@ def adaptive_process_noise(readings: NodeSequence, spill_dir: str | Path | None 
     Starts from the constant maximum-likelihood q (:func:`process_noise_ml`). Factors of
     steps without an energy of their own (the first reading, kicked steps) come from their
     neighbours. The smoothing passes' filtered states wait in ``spill_dir``
-    (:meth:`NodeSequence.step_energies`).
+    (:meth:`NodeSequence.step_energies`); besides the readings, it holds three arrays of their
+    length (the factors and a round's two energies).
     """
     d = STATE_DIM[readings.model]
     neighbour_weight = (POOLED_DOF / d - 1.0) / 2.0
     factors = np.ones(readings.t.size)
     q = process_noise_ml(readings)
     for _ in range(VB_ROUNDS):
-        step_energy, step_mean_energy = readings.step_energies(q * factors, spill_dir=spill_dir)
-        known = np.isfinite(step_energy)
-        # (in place where the numbers allow: each array is a long recording's readings long)
-        mean_energy = np.where(known, step_mean_energy, 0.0)
-        mean_energy /= q
-        # the posterior covariance's share of the energy, in units of the step's own prior
-        # (q·f), is the part of the step's d degrees of freedom the readings leave undetermined
-        determined = step_energy  # (NaN where unknown, until set to 0 below)
-        determined -= step_mean_energy
-        del step_energy, step_mean_energy
-        determined /= q * factors
-        np.subtract(d, determined, out=determined)
-        np.clip(determined, 0.0, d, out=determined)
-        determined[~known] = 0.0
-        factors = _pooled(mean_energy, neighbour_weight)
-        del mean_energy
+        determined, mean_energy = readings.step_energies(q, factors, spill_dir=spill_dir)
+        _step_shares(determined, mean_energy, q, factors, d)
+        factors = _pooled(mean_energy, neighbour_weight, out=factors)
         factors += STUDENT_DOF
-        pooled_determined = _pooled(determined, neighbour_weight)
-        del determined
+        pooled_determined = _pooled(determined, neighbour_weight, out=mean_energy)
         pooled_determined += STUDENT_DOF
         factors /= pooled_determined
-        del pooled_determined
+        del determined, mean_energy, pooled_determined
         q = process_noise_newton_step(readings, factors, q)
     q = process_noise_moment_matched(readings, factors, q)
     return q, factors
@@ -230,7 +265,7 @@ def adaptive_process_noise(readings: NodeSequence, spill_dir: str | Path | None 
 
 def _nis_excess(log_c: float, readings: NodeSequence, factors: np.ndarray, q: float) -> float:
     """The forward filter's mean NIS less 1 at the density q·exp(log_c)·factors."""
-    return readings.mean_nis(q * math.exp(log_c) * factors) - 1.0
+    return readings.mean_nis(q * math.exp(log_c), factors) - 1.0
 
 
 def process_noise_moment_matched(readings: NodeSequence, factors: np.ndarray, q: float) -> float:

@@ -33,7 +33,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 
 _MEDIAN_BLOCK = 1 << 16
-"""Windows whose running median is taken at once."""
+"""Windows whose running median is taken at once (and readings compared with a stop level at once)."""
 
 
 @dataclass(frozen=True)
@@ -69,10 +69,19 @@ def stop_levels(readings_deg: np.ndarray, tol_deg: float, min_events: int) -> tu
         low, high = min(low, float(running.min())), max(high, float(running.max()))
 
     def refine(rough: float) -> float:
-        return float(np.median(z[np.abs(z - rough) <= 2.0 * tol_deg]))
+        return float(np.median(z[_near(z, rough, 2.0 * tol_deg)]))
 
     lo, hi = refine(low), refine(high)
     return (lo, hi) if hi - lo > 4.0 * tol_deg else None
+
+
+def _near(z: np.ndarray, level: float, tol_deg: float) -> np.ndarray:
+    """``|z - level| <= tol_deg``, a block of readings at a time (whole, the differences of a
+    day's readings were tens of MB)."""
+    near = np.empty(z.size, dtype=bool)
+    for a in range(0, z.size, _MEDIAN_BLOCK):
+        np.less_equal(np.abs(z[a : a + _MEDIAN_BLOCK] - level), tol_deg, out=near[a : a + _MEDIAN_BLOCK])
+    return near
 
 
 def detect_end_stops(
@@ -92,7 +101,7 @@ def detect_end_stops(
     if levels is None:
         return EndStops(None, at_stop, impact)
     for level in levels:
-        starts, ends = true_runs(np.abs(z - level) <= tol_deg)
+        starts, ends = true_runs(_near(z, level, tol_deg))
         long_enough = ends - starts >= min_events
         for s, e in zip(starts[long_enough], ends[long_enough], strict=True):
             at_stop[s:e] = True
