@@ -31,7 +31,7 @@ from vctlog.recording import (
     write_recording,
     writing,
 )
-from vctlog.recording import read_recording, reading, stored, validate
+from vctlog.recording import read_recording, reading, stored, tables, validate
 
 
 @pytest.fixture(autouse=True, params=["in memory", "stored"])
@@ -583,7 +583,10 @@ def test_ctrl_dropout_limit_is_100_ms(tmp_path, rows, bad):
 
 
 @pytest.mark.parametrize("fmt", FORMS)
-def test_short_dropouts_are_bridged_and_flagged(tmp_path, fmt):
+@pytest.mark.parametrize("hold_block", [None, 3], ids=["whole", "held in blocks of 3 rows"])
+def test_short_dropouts_are_bridged_and_flagged(tmp_path, fmt, hold_block, monkeypatch):
+    if hold_block is not None:  # (a day's columns are held a block at a time: the seams carry the last good row)
+        monkeypatch.setattr(validate, "_HOLD_BLOCK", hold_block)
     rec = synthetic()
     crank = with_values(rec.crank, "ivo_deg", slice(50, 53), np.nan)
     crank = with_values(crank, "engine_speed_rpm", [200], np.inf)
@@ -747,6 +750,54 @@ def test_a_stored_frame_answers_as_the_frame_it_holds(tmp_path):
         store.add("b", np.zeros(4))
     with pytest.raises(ValueError, match="already"):
         store.add("a", np.zeros(3))
+
+
+def test_a_parquet_file_read_a_stretch_of_rows_at_a_time_is_the_same_recording(tmp_path, monkeypatch):
+    # (each column in stretches of rows: what bounds polars' buffers on a day's file; here the
+    # stretches cut its row groups, nulls and a float32 and an integer column)
+    rec = synthetic()
+    ctrl = rec.ctrl.drop("bridged").with_columns(pl.col("map_kpa").cast(pl.Float32),
+                                                 pl.col("ivo_ref_deg").cast(pl.Int32))
+    ctrl = ctrl.with_columns(pl.when(pl.int_range(pl.len()) % 101 == 3).then(None).otherwise(pl.col("oil_temp_c"))
+                             .alias("oil_temp_c"))
+    rec.crank.drop("bridged").write_parquet(tmp_path / "r.crank.parquet", row_group_size=1000)
+    ctrl.write_parquet(tmp_path / "r.ctrl.parquet", row_group_size=999)
+    whole = read_recording(tmp_path / "r.crank.parquet")
+    monkeypatch.setattr(tables, "_PARQUET_ROWS", 7)
+    stretched = read_recording(tmp_path / "r.crank.parquet")
+    for mine, theirs in ((stretched.crank, whole.crank), (stretched.ctrl, whole.ctrl)):
+        assert_frame_equal(mine if isinstance(mine, pl.DataFrame) else mine.to_frame(),
+                           theirs if isinstance(theirs, pl.DataFrame) else theirs.to_frame())
+    assert stretched.notes == whole.notes and any("oil_temp_c" in note for note in whole.notes)
+
+
+@pytest.mark.parametrize("every", [1, 4, 7, 4096])
+def test_a_stored_time_column_answers_as_its_array(tmp_path, monkeypatch, every):
+    # a long recording's times stay in their files while ingest goes through them; the
+    # searches narrow by an index of every `every`-th value, at the seams of which (and at
+    # repeated values, which rounding makes) they must still find numpy's positions
+    rng = np.random.default_rng(every)
+    t = np.round(np.cumsum(rng.exponential(0.01, 997)) + 0.3, 2)
+    store = stored.FrameStore(tmp_path / "f")
+    store.add("time_s", t)
+    monkeypatch.setattr(stored.StoredColumn, "INDEX_EVERY", every)
+    column = store.frame().sorted_column("time_s")
+    assert column.size == len(column) == t.size and column.shape == t.shape
+    np.testing.assert_array_equal(column[:], t)
+    np.testing.assert_array_equal(column[5:300], t[5:300])
+    assert column[0] == t[0] and column[-1] == t[-1] and column[996] == t[996]
+    with pytest.raises(IndexError):
+        column[997]
+    probes = np.concatenate([t[::13], t[::17] + 1e-9, t[::19] - 1e-9, [t[0] - 1.0, t[-1] + 1.0, t[500]]])
+    for side in ("left", "right"):
+        np.testing.assert_array_equal(column.searchsorted(probes, side=side), np.searchsorted(t, probes, side=side))
+        assert column.searchsorted(float(t[123]), side=side) == np.searchsorted(t, t[123], side=side)
+    raw = stored.FrameStore(tmp_path / "g")
+    raw.add("time_s", t + 0.004)
+    rounded = raw.frame().sorted_column("time_s").rounded(2)
+    expected = pl.Series(t + 0.004).round(2).to_numpy()
+    np.testing.assert_array_equal(rounded[:], expected)
+    np.testing.assert_array_equal(rounded.searchsorted(probes, side="left"), np.searchsorted(expected, probes))
 
 
 @pytest.mark.parametrize(("rows", "bad"), [(3, False), (15, True)])

@@ -52,6 +52,7 @@ import vctlog
 from vctlog import ACTUATORS
 from vctlog.atomic import atomic_path
 from vctlog.errors import BadRecording
+from vctlog.recording.stored import StoredColumn
 from vctlog.recording.types import RecordingMeta
 from vctlog.resources import resource_dir
 
@@ -215,10 +216,10 @@ class Channels:
                         crank=crank, metadata=self.metadata, start_ns=self.start_ns)
 
 
-def piece_bounds(times: list[np.ndarray], piece_s: float) -> Iterator[list[tuple[int, int]]]:
+def piece_bounds(times: list[np.ndarray | StoredColumn], piece_s: float) -> Iterator[list[tuple[int, int]]]:
     """Where the pieces of a recording's topics lie: for each piece k (``k·piece_s <= t_s <
     (k+1)·piece_s``), the row range (start, end) of every topic, given each topic's ``t_s``
-    (s, sorted); pieces without any rows are skipped."""
+    (s, sorted; an array or a column left in its file); pieces without any rows are skipped."""
     if not piece_s > 0:
         raise ValueError(f"piece_s must be > 0 s, got {piece_s}")
     firsts = [t[0] for t in times if t.size]
@@ -226,7 +227,7 @@ def piece_bounds(times: list[np.ndarray], piece_s: float) -> Iterator[list[tuple
         return
     last = max(t[-1] for t in times if t.size)
     for k in range(int(np.floor(min(firsts) / piece_s)), int(np.floor(last / piece_s)) + 1):
-        bounds = [np.searchsorted(t, [k * piece_s, (k + 1) * piece_s], side="left") for t in times]
+        bounds = [t.searchsorted([k * piece_s, (k + 1) * piece_s], side="left") for t in times]
         if any(j > i for i, j in bounds):
             yield [(int(i), int(j)) for i, j in bounds]
 

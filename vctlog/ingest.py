@@ -33,7 +33,7 @@ from vctlog.estimate import KalmanSettings
 from vctlog.estimate.cam import CamTrack, track_cam
 from vctlog.outputs import CHANNELS
 from vctlog.recording import ChannelMap, Recording, read_recording
-from vctlog.recording.stored import StoredFrame, column_array
+from vctlog.recording.stored import StoredColumn, StoredFrame, column_array, time_column
 
 
 
@@ -96,15 +96,17 @@ class EstimatedChannels:
     start_ns: int
     _rec: Recording = field(repr=False)
     _tracks: dict[str, CamTrack] = field(repr=False)
-    _tick_t: np.ndarray = field(repr=False)
-    _event_t: np.ndarray = field(repr=False)
+    _tick_t: np.ndarray | StoredColumn = field(repr=False)
+    _event_t: np.ndarray | StoredColumn = field(repr=False)
 
     def pieces(self, piece_s: float = PIECE_S) -> Iterator[Channels]:
         """The channels in consecutive stretches of ``piece_s`` (s), as :meth:`Channels.pieces`
         cuts :meth:`whole`'s."""
         # the events' times as their frame holds them: a piece ends where the file's reader and
         # Channels.pieces end it
-        event_t = pl.Series(self._event_t).round(RESOLUTION_DECIMALS["t_s"]).to_numpy()
+        decimals = RESOLUTION_DECIMALS["t_s"]
+        event_t = (self._event_t.rounded(decimals) if isinstance(self._event_t, StoredColumn)
+                   else pl.Series(self._event_t).round(decimals).to_numpy())
         for bounds in piece_bounds([self._tick_t, event_t], piece_s):
             yield self._channels(*bounds)
 
@@ -118,7 +120,7 @@ class EstimatedChannels:
         ctrl = rec.ctrl.slice(i, j - i)
         tick_t = self._tick_t[i:j]
         # the crank events from the last one at or before the first tick: the latest readings
-        lo, hi = np.searchsorted(self._event_t, tick_t[[0, -1]], side="right") if tick_t.size else (0, 0)
+        lo, hi = self._event_t.searchsorted(tick_t[[0, -1]], side="right") if tick_t.size else (0, 0)
         latest = rec.crank.slice(max(int(lo) - 1, 0), int(hi) - max(int(lo) - 1, 0))
         event_t = latest["time_s"].to_numpy()
         bridged = ctrl["bridged"].to_numpy()
@@ -186,10 +188,13 @@ def estimated_channels(rec: Recording, settings: KalmanSettings | None = None,
     files in ``spill_dir`` (None: the system's temporary folder; deleted when the block ends),
     and the channels laid out from it piece by piece. ``rec`` may be in memory or on disk (read
     with a ``store``): of its rasters, only the times stay in memory."""
-    tick_t, event_t = column_array(rec.ctrl, "time_s"), column_array(rec.crank, "time_s")
+    # (a stored recording's times stay in their files, read a stretch at a time; each track
+    # reads the events' times afresh for its noise estimate, and lets them go when it is done)
+    tick_t, event_t = time_column(rec.ctrl, "time_s"), time_column(rec.crank, "time_s")
     with ExitStack() as stack:
         tracks = {name: stack.enter_context(
-            track_cam(event_t, _reading(rec.crank, name), tick_t, settings, spill_dir=spill_dir))
+            track_cam(column_array(rec.crank, "time_s"), _reading(rec.crank, name), tick_t, settings,
+                      spill_dir=spill_dir))
                   for name in rec.actuators}
         used = {name: {**asdict(t.settings), "mean_nis": t.innovations.mean_nis} for name, t in tracks.items()}
         yield EstimatedChannels(

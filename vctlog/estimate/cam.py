@@ -38,6 +38,7 @@ import polars as pl
 from vctlog.estimate.kalman import STATE_DIM, Model, NodeChunk, NodeSequence, initial_state, run_chunks
 from vctlog.estimate.stops import detect_end_stops
 from vctlog.errors import UsageError
+from vctlog.recording.stored import StoredColumn
 
 PRIOR_DERIVATIVE_STD = (500.0, 1.0e4)
 """Prior std of velocity (deg/s) and acceleration (deg/s²) at the first reading: wider than
@@ -229,7 +230,7 @@ class CamEstimate:
         ).with_columns(pl.col(pl.Float64).fill_nan(None))
 
 
-def _check_inputs(event_t: np.ndarray, event_deg: np.ndarray, tick_t: np.ndarray) -> None:
+def _check_inputs(event_t: np.ndarray, event_deg: np.ndarray, tick_t: np.ndarray | StoredColumn) -> None:
     if event_t.ndim != 1 or event_t.shape != event_deg.shape:
         raise ValueError(f"event_t and event_deg must be 1-D and alike, got {event_t.shape}, {event_deg.shape}")
     if tick_t.ndim != 1:
@@ -367,7 +368,7 @@ class CamTrack:
     innovations: InnovationStats = field(repr=False)
     ticks: int
     inside: tuple[int, int]
-    _tick_t: np.ndarray = field(repr=False)
+    _tick_t: np.ndarray | StoredColumn = field(repr=False)
     _store: BinaryIO = field(repr=False)
 
     def estimate(self, start: int, stop: int) -> CamEstimate:
@@ -424,7 +425,8 @@ def track_cam(
         raise ValueError(f"chunk_ticks must be ≥ 1, got {chunk_ticks}")
     event_t = np.asarray(event_t, dtype=np.float64)
     event_deg = np.asarray(event_deg, dtype=np.float64)
-    tick_t = np.ascontiguousarray(tick_t, dtype=np.float64)
+    if not isinstance(tick_t, StoredColumn):
+        tick_t = np.ascontiguousarray(tick_t, dtype=np.float64)
     _check_inputs(event_t, event_deg, tick_t)
     read = np.isfinite(event_deg)
     count = int(np.count_nonzero(read))
@@ -467,10 +469,10 @@ def track_cam(
     # the ticks between the first and the last reading, cut in chunks; each chunk takes the
     # readings up to its last tick (the last one the rest), so that the chunks in turn are the
     # time order one sort of all nodes gives, a reading before a tick at the same instant
-    i0 = int(np.searchsorted(tick_t, ev_t[0], side="left"))
-    i1 = int(np.searchsorted(tick_t, ev_t[-1], side="right"))
+    i0 = int(tick_t.searchsorted(ev_t[0], side="left"))
+    i1 = int(tick_t.searchsorted(ev_t[-1], side="right"))
     tick_bounds = np.append(np.arange(i0, i1, chunk_ticks), i1) if i1 > i0 else np.array([i0, i0])
-    reading_bounds = np.searchsorted(ev_t, tick_t[tick_bounds[1:-1] - 1], side="right")
+    reading_bounds = np.searchsorted(ev_t, np.array([tick_t[k - 1] for k in tick_bounds[1:-1]]), side="right")
     reading_bounds = np.concatenate([[0], reading_bounds, [ev_t.size]])
 
     def chunk(k: int) -> NodeChunk:

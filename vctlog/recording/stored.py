@@ -58,6 +58,13 @@ class StoredFrame:
         kind = _DTYPES[self._dtype(name)]
         return np.fromfile(self.folder / f"{name}.bin", dtype=kind)
 
+    def sorted_column(self, name: str) -> StoredColumn:
+        """The float column ``name``, sorted (a raster's times), left in its file and read a
+        stretch at a time (:class:`StoredColumn`)."""
+        if self._dtype(name) != pl.Float64:
+            raise TypeError(f"{name} is not a float column")
+        return StoredColumn(self.folder / f"{name}.bin", self.height)
+
     def slice(self, offset: int, length: int | None = None) -> pl.DataFrame:
         """Rows ``offset`` to ``offset + length - 1`` (to the end when ``length`` is None), in
         memory; rows beyond the frame are left out, and a negative offset or length counts as 0
@@ -82,6 +89,77 @@ class StoredFrame:
         with open(self.folder / f"{name}.bin", "rb") as f:
             values = np.fromfile(f, dtype=kind, count=length, offset=offset * kind.itemsize)
         return pl.Series(name, values, dtype=dtype, nan_to_null=dtype == pl.Float64)
+
+
+class StoredColumn:
+    """A sorted float column (s) left in its file ``path`` of ``size`` values, read a stretch
+    at a time: as much of an array's interface as the passes over a long recording's times
+    ask for (``size``, ``t[i]``, ``t[a:b]``, :meth:`searchsorted`), so that they take either.
+    With ``decimals``, every value reads rounded to that many decimals (as polars rounds).
+    """
+
+    INDEX_EVERY = 1 << 12
+    """Values per entry of the in-memory index that :meth:`searchsorted` narrows by."""
+    _READ_BLOCK = 1 << 20
+
+    def __init__(self, path: Path, size: int, decimals: int | None = None):
+        self.path, self.size, self.decimals = Path(path), size, decimals
+        self._index: np.ndarray | None = None
+
+    ndim = 1
+
+    @property
+    def shape(self) -> tuple[int]:
+        return (self.size,)
+
+    def __len__(self) -> int:
+        return self.size
+
+    def rounded(self, decimals: int) -> StoredColumn:
+        """The same column, each value read rounded to ``decimals``."""
+        return StoredColumn(self.path, self.size, decimals)
+
+    def __getitem__(self, key: int | slice) -> float | np.ndarray:
+        if isinstance(key, slice):
+            start, stop, step = key.indices(self.size)
+            if step != 1:
+                raise ValueError("a stored column is read in stretches of consecutive values")
+            return self._read(start, max(stop - start, 0))
+        i = key + self.size if key < 0 else key
+        if not 0 <= i < self.size:
+            raise IndexError(f"index {key} is out of a column of {self.size}")
+        return float(self._read(i, 1)[0])
+
+    def searchsorted(self, values: float | np.ndarray, side: str = "left") -> int | np.ndarray:
+        """Where ``values`` go among the column's values, as :func:`numpy.searchsorted`: the
+        index narrows each to a stretch of :attr:`INDEX_EVERY` values, read from the file."""
+        index = self._sparse_index()
+        every = self.INDEX_EVERY
+        found = []
+        for v in np.atleast_1d(values):
+            # index[j-1] (the value at (j-1)·every) lies before v and index[j] not, so v goes
+            # after (j-1)·every and at or before j·every
+            j = int(index.searchsorted(v, side=side))
+            lo, hi = max(j - 1, 0) * every, min(j * every, self.size)
+            found.append(lo + int(self._read(lo, hi - lo).searchsorted(v, side=side)))
+        return found[0] if np.ndim(values) == 0 else np.array(found, dtype=np.intp)
+
+    def _sparse_index(self) -> np.ndarray:
+        if self._index is None:
+            every = self.INDEX_EVERY
+            step = every * max(self._READ_BLOCK // every, 1)
+            self._index = np.concatenate(
+                [self._read(a, min(step, self.size - a))[::every] for a in range(0, self.size, step)]
+                or [np.empty(0)])
+        return self._index
+
+    def _read(self, offset: int, count: int) -> np.ndarray:
+        kind = _DTYPES[pl.Float64]
+        with open(self.path, "rb") as f:
+            values = np.fromfile(f, dtype=kind, count=count, offset=offset * kind.itemsize)
+        if self.decimals is not None:
+            values = pl.Series(values).round(self.decimals).to_numpy()
+        return values
 
 
 class FrameStore:
@@ -117,6 +195,12 @@ def column_array(frame: pl.DataFrame | StoredFrame, name: str) -> np.ndarray:
     """The column ``name`` of either kind of frame as an array (a float column's nulls NaN), a
     stored one's read without the copy a Series would make."""
     return frame.array(name) if isinstance(frame, StoredFrame) else frame[name].to_numpy()
+
+
+def time_column(frame: pl.DataFrame | StoredFrame, name: str) -> np.ndarray | StoredColumn:
+    """A sorted float column of either kind of frame (its times): an array, or a stored
+    frame's column left in its file (:meth:`StoredFrame.sorted_column`)."""
+    return frame.sorted_column(name) if isinstance(frame, StoredFrame) else frame[name].to_numpy()
 
 
 class FrameColumns:

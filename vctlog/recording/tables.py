@@ -102,16 +102,20 @@ def read_table(
         cells = _csv_cells(path, data, channel_map.csv, names, list(chosen.values()))
         table = _parsed_csv(cells.select([pl.col(c).alias(n) for n, c in chosen.items()]), path,
                             channel_map.csv.decimal)
-        dtypes, column = table.schema, table.get_column
-    else:
-        # A column at a time, each made an array before the next is read: polars keeps a
-        # parse's buffers for its reader threads once they are freed, so a whole table and its
-        # arrays held at once cost twice the table (a 24 h ctrl file, 460 MB as a table: 950 MB
-        # read whole, 550 MB a column at a time).
-        dtypes = {name: schema[c] for name, c in chosen.items()}
+        dtypes = table.schema
 
-        def column(name: str) -> pl.Series:
-            return _parquet_table(path, data, [chosen[name]]).to_series()
+        def column(name: str) -> np.ndarray:
+            return table.get_column(name).cast(pl.Float64).to_numpy()
+    else:
+        # A column at a time, and each a stretch of rows at a time into its array: polars keeps
+        # a parse's buffers for its reader threads once they are freed, so a whole table and its
+        # arrays held at once cost twice the table (a 24 h ctrl file, 460 MB as a table: 950 MB
+        # read whole, 550 MB a column at a time, 450 MB in stretches).
+        dtypes = {name: schema[c] for name, c in chosen.items()}
+        height = _read_parquet(path, lambda source: pl.scan_parquet(source).select(pl.len()).collect().item(), data)
+
+        def column(name: str) -> np.ndarray:
+            return _parquet_column(path, data, chosen[name], height)
 
     for name, dtype in dtypes.items():
         stated = channel_map.stated_unit(name, units.get(chosen[name], ""))
@@ -123,7 +127,7 @@ def read_table(
     for name, label in chosen.items():
         values = contract_values(
             name,
-            column(name).cast(pl.Float64).to_numpy(),
+            column(name),
             channel_map.stated_unit(name, units.get(label, "")),
             path,
             notes,
@@ -139,9 +143,22 @@ def _parquet_schema(path: Path, data: bytes | Path) -> pl.Schema:
     return _read_parquet(path, pl.read_parquet_schema, data)
 
 
-def _parquet_table(path: Path, data: bytes | Path, columns: list[str]) -> pl.DataFrame:
-    """The Parquet file's ``columns``."""
-    return _read_parquet(path, pl.read_parquet, data, columns=columns)
+_PARQUET_ROWS = 1 << 20
+"""Rows of a Parquet column read at a time."""
+
+
+def _parquet_column(path: Path, data: bytes | Path, label: str, height: int) -> np.ndarray:
+    """The Parquet file's column ``label`` (of ``height`` rows) as float64, null as NaN."""
+    values = np.empty(height)
+    for start in range(0, height, _PARQUET_ROWS):
+        def read(source, start=start):
+            return pl.scan_parquet(source).select(label).slice(start, _PARQUET_ROWS).collect()
+
+        part = _read_parquet(path, read, data).to_series().cast(pl.Float64).to_numpy()
+        if part.size != min(_PARQUET_ROWS, height - start):
+            raise BadRecording(path, f"unreadable Parquet ({label} has fewer rows than the file)")
+        values[start : start + part.size] = part
+    return values
 
 
 def _read_parquet(path: Path, read: Callable, data: bytes | Path, **options):

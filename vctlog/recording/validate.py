@@ -171,9 +171,13 @@ def validated(
                                                    notes)
         else:
             ctrl_raster.onto[name] = _onto_raster(name, other, ctrl_t, "ctrl ticks", settings, raw.ctrl_file, notes)
+    # (a long recording's times are tens of MB: the ticks', checked, are read again after the
+    # crank raster's checks, and the events' go before the ctrl raster's)
+    del ctrl_t
     crank = _validated_crank(crank_raster, crank_t, crank_names, settings, notes, FrameColumns(None if store is None else store / "crank"))
-    del crank_t, crank_raster  # (a long recording's: the ctrl raster's checks need the room)
-    ctrl = _validated_ctrl(ctrl_raster, ctrl_t, ctrl_names, settings, notes, FrameColumns(None if store is None else store / "ctrl"))
+    del crank_t, crank_raster
+    ctrl = _validated_ctrl(ctrl_raster, ctrl_raster.column("time_s"), ctrl_names, settings, notes,
+                           FrameColumns(None if store is None else store / "ctrl"))
     return Recording(crank=crank, ctrl=ctrl, meta=meta, notes=tuple(notes))
 
 
@@ -462,10 +466,27 @@ def _validated_ctrl(
     out: FrameColumns,
 ) -> pl.DataFrame | StoredFrame:
     file = raw.file
+    _checked_ticks(t, settings, file, notes)
+    bridged = np.zeros(t.size, dtype=bool)
+    out.add("time_s", t)
+    for name in names:
+        x = raw.column(name)
+        bad, drops = _checked_values(name, x, t, settings, file)
+        if bad.any():
+            bridged |= bad
+            x = _held(x, ~bad)
+            notes.append(_dropout_note(name, drops, t, "values held from the last good row"))
+        out.add(name, x)
+    out.add("bridged", bridged)
+    return out.frame()
+
+
+def _checked_ticks(t: np.ndarray, settings: ValidationSettings, file: Path, notes: list[str]) -> None:
+    """Refuses a gap between the ctrl raster's ticks ``t`` (s) too long to bridge, and notes
+    the shorter ones. (Its own function: the steps are arrays of the ticks, a day's 69 MB.)"""
     dt = np.diff(t)
     tick = float(np.median(dt))
-    skipped = dt - tick
-    long = np.flatnonzero(skipped >= settings.max_dropout_s - _EPS_S)
+    long = np.flatnonzero(dt - tick >= settings.max_dropout_s - _EPS_S)
     if long.size:
         i = long[0]
         raise BadRecording(
@@ -481,23 +502,21 @@ def _validated_ctrl(
             f"(longest {dt[gaps].max():.3f} s, first after t={t[gaps[0]]:.2f} s)"
         )
 
-    bridged = np.zeros(t.size, dtype=bool)
-    out.add("time_s", t)
-    for name in names:
-        x = raw.column(name)
-        bad, drops = _checked_values(name, x, t, settings, file)
-        if bad.any():
-            bridged |= bad
-            x = _held(x, ~bad)
-            notes.append(_dropout_note(name, drops, t, "values held from the last good row"))
-        out.add(name, x)
-    out.add("bridged", bridged)
-    return out.frame()
+
+_HOLD_BLOCK = 1 << 16
+"""Rows :func:`_held` fills at a time."""
 
 
 def _held(x: np.ndarray, good: np.ndarray) -> np.ndarray:
-    """``x`` with each bad value replaced by the last good one before it (first good one if none)."""
-    source = np.where(good, np.arange(x.size), -1)
-    np.maximum.accumulate(source, out=source)
-    source[source < 0] = np.argmax(good)
-    return x[source]
+    """``x`` with each bad value replaced by the last good one before it (first good one if
+    none), a block of rows at a time (whole, the indices took twice a day's column)."""
+    out = np.empty_like(x)
+    last = int(np.argmax(good))  # the last good row before the block: the first good one, before any
+    for a in range(0, x.size, _HOLD_BLOCK):
+        here = good[a : a + _HOLD_BLOCK]
+        source = np.where(here, np.arange(a, a + here.size), -1)
+        np.maximum.accumulate(source, out=source)
+        source[source < 0] = last
+        out[a : a + here.size] = x[source]
+        last = int(source[-1])
+    return out
