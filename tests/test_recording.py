@@ -726,6 +726,32 @@ def test_a_pair_changed_while_it_is_read_is_refused(tmp_path, monkeypatch):
     assert err.value.reason == "the file changed while it was being read (still being copied?)"
 
 
+def test_an_mf4_changed_while_it_is_read_is_refused(tmp_path, monkeypatch):
+    # with a store, an .mf4 is digested from its file and then read from it a channel at a
+    # time, no longer from one copy of its bytes: a file replaced in between is refused
+    (path,) = write_recording(synthetic(), tmp_path / "r", "mf4")
+    from vctlog.recording import mdf
+
+    read_mdf = mdf.read_mdf
+
+    def read_then_touch(*args, **kwargs):
+        raw = read_mdf(*args, **kwargs)
+        path.write_bytes(path.read_bytes())
+        return raw
+
+    monkeypatch.setattr(mdf, "read_mdf", read_then_touch)
+    with pytest.raises(BadRecording) as err:
+        reading.read_recording(path, store=tmp_path / "store")
+    assert err.value.path == path
+    assert err.value.reason == "the file changed while it was being read (still being copied?)"
+    # (read from its file: the same recording as read from its bytes)
+    monkeypatch.setattr(mdf, "read_mdf", read_mdf)
+    stored_rec, whole = reading.read_recording(path, store=tmp_path / "again"), reading.read_recording(path)
+    assert_frame_equal(stored_rec.ctrl.to_frame(), whole.ctrl)
+    assert_frame_equal(stored_rec.crank.to_frame(), whole.crank)
+    assert stored_rec.meta == whole.meta
+
+
 def test_a_stored_frame_answers_as_the_frame_it_holds(tmp_path):
     rng = np.random.default_rng(5)
     x = rng.normal(size=50)

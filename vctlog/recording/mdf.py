@@ -24,6 +24,7 @@ from __future__ import annotations
 import io
 import re
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta, timezone
 from pathlib import Path
@@ -47,6 +48,7 @@ from vctlog.recording.channel_map import (
 from vctlog.recording.channels import CRANK_CHANNELS, CTRL_CHANNELS, DUTY_CHANNELS, UNITS
 from vctlog.recording.names import FileChannel, name_regex
 from vctlog.recording.raw import Header, OtherRaster, RawRecording, exception_summary
+from vctlog.recording.stored import FrameColumns, StoredFrame
 from vctlog.recording.units import UnitError, conversion
 from vctlog.recording.types import Recording
 
@@ -66,22 +68,25 @@ _REAL_DATA_TYPES = {v4c.DATA_TYPE_REAL_INTEL, v4c.DATA_TYPE_REAL_MOTOROLA}
 _MASTER_TYPES = {v4c.CHANNEL_TYPE_MASTER, v4c.CHANNEL_TYPE_VIRTUAL_MASTER}
 
 
-def read_mdf(path: Path, data: bytes, channel_map: ChannelMap = NO_MAP) -> RawRecording:
-    """The rasters and header of the MDF4 file ``path`` whose bytes are ``data``, its channels
-    named as ``channel_map`` says.
+def read_mdf(path: Path, data: bytes | Path, channel_map: ChannelMap = NO_MAP, store: Path | None = None
+             ) -> RawRecording:
+    """The rasters and header of the MDF4 file ``path`` whose bytes are ``data`` (or which is
+    read from its path ``data``, a channel at a time), its channels named as ``channel_map``
+    says. With ``store`` (a folder), the rasters are
+    :class:`~vctlog.recording.stored.StoredFrame` in its ``raw_crank`` and ``raw_ctrl``.
 
     Raises BadRecording for an unreadable file or a layout other than the one above, and
     ChannelMapError where the map's names do not fit the file.
     """
     try:
-        mdf = MDF(io.BytesIO(data))
+        mdf = MDF(io.BytesIO(data) if isinstance(data, bytes) else data)
     except Exception as exc:  # asammdf fails on damaged files with whatever error it meets
         _release_half_built(exc)
         raise BadRecording(path, f"unreadable MDF4 ({exception_summary(exc, path.name)})") from None
     with mdf:
         try:
-            return _read_open_mdf(mdf, path, channel_map)
-        except BadRecording:
+            return _read_open_mdf(mdf, path, channel_map, store)
+        except (BadRecording, OSError):  # (an OSError is the store's: a full disk is not the file's fault)
             raise
         except Exception as exc:
             raise BadRecording(path, f"unreadable MDF4 ({exception_summary(exc, path.name)})") from None
@@ -134,7 +139,7 @@ class _Located:
     """Its name in the file."""
 
 
-def _read_open_mdf(mdf: MDF, path: Path, channel_map: ChannelMap) -> RawRecording:
+def _read_open_mdf(mdf: MDF, path: Path, channel_map: ChannelMap, store: Path | None) -> RawRecording:
     if not str(mdf.version).startswith("4"):
         raise BadRecording(path, f"not MDF4 (MDF version {mdf.version})")
     found = _file_channels(mdf)
@@ -144,15 +149,28 @@ def _read_open_mdf(mdf: MDF, path: Path, channel_map: ChannelMap) -> RawRecordin
     by_group: dict[int, dict[str, _Located]] = {}
     for name, where in located.items():
         by_group.setdefault(where.group, {})[name] = where
-    frames = {crank_group: pl.DataFrame({"time_s": []}), ctrl_group: pl.DataFrame({"time_s": []})}
+    frames: dict[int | None, pl.DataFrame | StoredFrame] = {
+        crank_group: pl.DataFrame({"time_s": []}), ctrl_group: pl.DataFrame({"time_s": []})}
     elsewhere: dict[str, OtherRaster] = {}
     for group, channels in sorted(by_group.items()):
-        time_s, columns = _group_columns(mdf, group, channels, path, channel_map, notes)
-        if group in (crank_group, ctrl_group):
-            own = CRANK_CHANNELS if group == crank_group else CTRL_CHANNELS
-            frames[group] = pl.DataFrame({"time_s": time_s, **{n: v for n, v in columns.items() if n in own}})
-            columns = {n: v for n, v in columns.items() if n not in own}
-        for name, values in columns.items():
+        raster = "crank" if group == crank_group else "ctrl" if group == ctrl_group else None
+        own = CRANK_CHANNELS if raster == "crank" else CTRL_CHANNELS if raster == "ctrl" else ()
+        columns = FrameColumns(None if store is None or raster is None else store / f"raw_{raster}")
+        # (the group's times are kept only for channels brought onto another raster: a day's
+        # ticks are 69 MB)
+        others = any(name not in own for name in channels)
+        time_s, other_values = None, {}
+        for name, values in _group_channels(mdf, group, channels, path, channel_map, notes):
+            if name == "time_s" and others:
+                time_s = values
+            if name in own or (name == "time_s" and raster is not None):
+                columns.add(name, values)
+            elif name != "time_s":
+                other_values[name] = values
+            del values
+        if raster is not None:
+            frames[group] = columns.frame()
+        for name, values in other_values.items():
             elsewhere[name] = OtherRaster(time_s, values, _group_label(mdf, group))
     return RawRecording(
         crank=frames[crank_group],
@@ -256,24 +274,22 @@ def _listed(groups: list[int]) -> str:
     return ", ".join(str(g) for g in groups[:-1]) + f" and {groups[-1]}"
 
 
-def _group_columns(
+def _group_channels(
     mdf: MDF,
     group: int,
     channels: dict[str, _Located],
     path: Path,
     channel_map: ChannelMap,
     notes: list[str],
-) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Time (s) and the values of ``channels`` (in vctlog's units) in channel group ``group``."""
+) -> Iterator[tuple[str, np.ndarray]]:
+    """``("time_s", time (s))`` and then each of ``channels`` with its values (in vctlog's
+    units) in channel group ``group``, read one at a time (the group's layout checked first)."""
     where = _group_label(mdf, group)
     master, master_unit = _time_master(mdf, group, where, path)
     _check_record_count(mdf, group, where, path)
     for name, located in channels.items():
         _check_layout(mdf, group, located.index, located.label, path)
     _check_layout(mdf, group, master, "time master", path)
-
-    wanted = list(channels.items())
-    signals = mdf.select([(located.label, group, located.index) for _, located in wanted], copy_master=False)
     master_unit = channel_map.stated_unit("time_s", master_unit)
     try:
         to_seconds = conversion(master_unit or "s", "s")
@@ -281,13 +297,22 @@ def _group_columns(
         raise BadRecording(
             path, f"the time master of {where} has unit {master_unit!r}; expected a time (s, ms, µs)"
         ) from None
-    time_s = to_seconds.apply(signals[0].timestamps)
-    columns = {}
-    for (name, located), signal in zip(wanted, signals):
-        values = _values(signal, located.label, time_s.size, path)
-        unit = channel_map.stated_unit(name, (signal.unit or "").strip())
-        columns[name] = contract_values(name, values, unit, path, notes, label=located.label)
-    return time_s, columns
+    time_s = to_seconds.apply(mdf.get_master(group))
+    n = time_s.size
+    yield "time_s", time_s
+    del time_s
+    for name, located in channels.items():
+        samples, invalid = mdf.get(located.label, group, located.index, samples_only=True)
+        values = _values(samples, invalid, located.label, n, path)
+        del samples, invalid
+        unit = channel_map.stated_unit(name, _unit(mdf.groups[group].channels[located.index]))
+        yield name, contract_values(name, values, unit, path, notes, label=located.label)
+
+
+def _unit(channel) -> str:
+    """The channel's unit as asammdf's Signal states it: its conversion's, else its own."""
+    conv = channel.conversion
+    return ((conv and conv.unit) or channel.unit or "").strip()
 
 
 def _time_master(mdf: MDF, group: int, where: str, path: Path) -> tuple[int, str]:
@@ -342,8 +367,8 @@ def _check_layout(mdf: MDF, group: int, index: int, name: str, path: Path) -> No
         raise BadRecording(path, f"unreadable MDF4 ({name} lies outside its group's records)")
 
 
-def _values(signal: Signal, name: str, n: int, path: Path) -> np.ndarray:
-    samples = np.asarray(signal.samples)
+def _values(samples, invalidation_bits, name: str, n: int, path: Path) -> np.ndarray:
+    samples = np.asarray(samples)
     if samples.dtype.kind not in "biuf" or samples.ndim != 1:
         raise BadRecording(path, f"{name} is not a numeric channel ({samples.dtype})")
     if samples.size != n:
@@ -351,8 +376,8 @@ def _values(signal: Signal, name: str, n: int, path: Path) -> np.ndarray:
             path, f"unreadable MDF4 ({name} has {samples.size} samples, its time master {n})"
         )
     values = samples.astype(np.float64)  # always a copy: asammdf may hand out shared buffers
-    if signal.invalidation_bits is not None:
-        values[np.asarray(signal.invalidation_bits, dtype=bool)] = np.nan
+    if invalidation_bits is not None:
+        values[np.asarray(invalidation_bits, dtype=bool)] = np.nan
     return values
 
 

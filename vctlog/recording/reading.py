@@ -34,9 +34,9 @@ def read_recording(
     ``meta.sha256`` is the digest of exactly what was read. With ``store`` (a folder, which the
     caller removes), the rasters are kept in a new folder inside it
     (:class:`~vctlog.recording.stored.StoredFrame`) rather than in memory, each column written
-    as it is checked. A Parquet pair is then read twice, a block at a time to digest it and a
-    column at a time to parse it, and refused when a file changed in between (its size,
-    modification or change time, or inode). Raises
+    as it is checked. A Parquet pair or an ``.mf4`` is then read twice, a block at a time to
+    digest it and a column at a time to parse it, and refused when a file changed in between
+    (its size, modification or change time, or inode). Raises
     BadRecording (the file and one reason) when the recording cannot be used, and
     ChannelMapError (the map file and the problem) where the map does not fit it.
     """
@@ -56,7 +56,8 @@ def read_recording(
 
 def _read(files: RecordingFiles, settings: ValidationSettings, channel_map: ChannelMap,
           store: Path | None) -> Recording:
-    streamed = store is not None and files.form == "parquet"
+    # (CSV is parsed from its bytes, however it is read)
+    streamed = store is not None and files.form in ("parquet", "mf4")
     if streamed:
         before = tuple(_stat(p) for p in files.data_files)
         sha256 = combined_digest(tuple(_readable(p, file_sha256) for p in files.data_files))
@@ -68,7 +69,7 @@ def _read(files: RecordingFiles, settings: ValidationSettings, channel_map: Chan
         # asammdf (and the pandas it imports) costs ~1 s and ~150 MB: only MDF4 input pays it.
         from vctlog.recording.mdf import read_mdf
 
-        raw = read_mdf(files.source, contents[0], channel_map)
+        raw = read_mdf(files.source, contents[0], channel_map, store=store)
     else:
         raw = read_pair(files, *contents, channel_map, store=store)
     del contents  # as large as the file: validation and what follows need not hold it
