@@ -710,43 +710,31 @@ def test_crank_event_timing_must_match_engine_speed(tmp_path, event_block):
     assert err.reason.startswith("crank_deg steps by 270° at t=6.000 s (index 300)")
 
 
-def test_a_pair_changed_while_it_is_read_is_refused(tmp_path, monkeypatch):
-    crank, ctrl, _ = write_recording(synthetic(), tmp_path / "r", "parquet")
-    read_pair = reading.read_pair
-
-    def read_then_touch(*args, **kwargs):
-        raw = read_pair(*args, **kwargs)
-        ctrl.write_bytes(ctrl.read_bytes())  # a copy still landing: same bytes, a later time
-        return raw
-
-    monkeypatch.setattr(reading, "read_pair", read_then_touch)
-    with pytest.raises(BadRecording) as err:
-        reading.read_recording(crank, store=tmp_path / "store")
-    assert err.value.path == ctrl
-    assert err.value.reason == "the file changed while it was being read (still being copied?)"
-
-
-def test_an_mf4_changed_while_it_is_read_is_refused(tmp_path, monkeypatch):
-    # with a store, an .mf4 is digested from its file and then read from it a channel at a
-    # time, no longer from one copy of its bytes: a file replaced in between is refused
-    (path,) = write_recording(synthetic(), tmp_path / "r", "mf4")
+@pytest.mark.parametrize("fmt", ["parquet", "mf4"])
+def test_a_recording_changed_while_it_is_read_is_refused(tmp_path, monkeypatch, fmt):
+    # with a store, a pair or an .mf4 is digested from its files and then read from them (a
+    # column or a channel at a time), not from one copy of their bytes: a file replaced in
+    # between is refused
     from vctlog.recording import mdf
 
-    read_mdf = mdf.read_mdf
+    files = write_recording(synthetic(), tmp_path / "r", fmt)
+    touched = files[1] if fmt == "parquet" else files[0]  # (a pair's ctrl file)
+    module, name = (reading, "read_pair") if fmt == "parquet" else (mdf, "read_mdf")
+    read = getattr(module, name)
 
     def read_then_touch(*args, **kwargs):
-        raw = read_mdf(*args, **kwargs)
-        path.write_bytes(path.read_bytes())
+        raw = read(*args, **kwargs)
+        touched.write_bytes(touched.read_bytes())  # a copy still landing: same bytes, a later time
         return raw
 
-    monkeypatch.setattr(mdf, "read_mdf", read_then_touch)
+    monkeypatch.setattr(module, name, read_then_touch)
     with pytest.raises(BadRecording) as err:
-        reading.read_recording(path, store=tmp_path / "store")
-    assert err.value.path == path
+        reading.read_recording(files[0], store=tmp_path / "store")
+    assert err.value.path == touched
     assert err.value.reason == "the file changed while it was being read (still being copied?)"
-    # (read from its file: the same recording as read from its bytes)
-    monkeypatch.setattr(mdf, "read_mdf", read_mdf)
-    stored_rec, whole = reading.read_recording(path, store=tmp_path / "again"), reading.read_recording(path)
+    # (read from its files: the same recording as read from its bytes)
+    monkeypatch.setattr(module, name, read)
+    stored_rec, whole = reading.read_recording(files[0], store=tmp_path / "again"), reading.read_recording(files[0])
     assert_frame_equal(stored_rec.ctrl.to_frame(), whole.ctrl)
     assert_frame_equal(stored_rec.crank.to_frame(), whole.crank)
     assert stored_rec.meta == whole.meta

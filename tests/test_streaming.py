@@ -270,6 +270,22 @@ def test_a_track_worked_in_small_blocks_is_the_same_track(recording, monkeypatch
         np.testing.assert_array_equal(getattr(small, name), getattr(whole, name), err_msg=name)
 
 
+@pytest.mark.parametrize("where", [16, 17, 18])
+def test_a_track_checks_its_times_across_the_blocks_seams(monkeypatch, where):
+    # (the checks go 17 values at a time here: a step back or a NaN on either side of a seam is
+    # still seen, in the ticks and in the events)
+    monkeypatch.setattr(cam, "_CHECK_BLOCK", 17)
+    t = np.arange(60) * 0.01
+    for broken, message in ((t.copy(), "strictly increasing"), (t.copy(), "finite")):
+        broken[where] = broken[where - 1] if message == "strictly increasing" else np.nan
+        with pytest.raises(ValueError, match=message):
+            with track_cam(t, np.sin(t), broken):
+                pass
+        with pytest.raises(ValueError, match=message):
+            with track_cam(broken, np.sin(t), t):
+                pass
+
+
 def _engine_started_late(rec: Recording) -> Recording:
     """``rec`` with no crank events in its first 100 s (the ctrl raster logging from 0 s), and
     an event moved to 0.2 ns before 111 s (a seam of 37 s pieces), whose time the channels

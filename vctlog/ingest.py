@@ -83,8 +83,8 @@ order, so the file's bytes)."""
 class EstimatedChannels:
     """A recording's channels as ingest makes them, a stretch at a time: the Kalman estimates
     wait in temporary files (:func:`vctlog.estimate.cam.track_cam`) and each piece's frames are
-    laid out when it is asked for, so that memory holds the recording (of a stored one, its
-    times) and one piece.
+    laid out when it is asked for, so that memory holds the recording (of a stored one,
+    nothing: its times too are read from their files) and one piece.
 
     ``actuators``, ``metadata`` and ``start_ns`` as in :class:`Channels`;
     :meth:`pieces` cuts as :meth:`Channels.pieces` does; :meth:`whole` lays out everything.
@@ -187,9 +187,9 @@ def estimated_channels(rec: Recording, settings: KalmanSettings | None = None,
     """The Kalman estimate of every actuator of ``rec`` on its 10 ms ticks, held in temporary
     files in ``spill_dir`` (None: the system's temporary folder; deleted when the block ends),
     and the channels laid out from it piece by piece. ``rec`` may be in memory or on disk (read
-    with a ``store``): of its rasters, only the times stay in memory."""
-    # (a stored recording's times stay in their files, read a stretch at a time; each track
-    # reads the events' times afresh for its noise estimate, and lets them go when it is done)
+    with a ``store``): a stored one's rasters, times included, stay in their files, read a
+    stretch at a time; each track reads the events' times whole for its noise estimate, and
+    lets them go when it is done."""
     tick_t, event_t = time_column(rec.ctrl, "time_s"), time_column(rec.crank, "time_s")
     with ExitStack() as stack:
         tracks = {name: stack.enter_context(

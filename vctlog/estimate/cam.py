@@ -403,7 +403,7 @@ class CamTrack:
 def track_cam(
     event_t: np.ndarray,
     event_deg: np.ndarray,
-    tick_t: np.ndarray,
+    tick_t: np.ndarray | StoredColumn,
     settings: KalmanSettings | None = None,
     chunk_ticks: int | None = None,
     spill_dir: str | Path | None = None,
@@ -414,10 +414,12 @@ def track_cam(
 
     The noise settings come from the readings as a whole (as in :func:`estimate_cam`); then the
     filter runs over readings and ticks chunk by chunk and the smoother back (each chunk's nodes
-    built afresh on each way), and the ticks' estimates go to a temporary file, deleted when the
-    block ends; both temporary files are in ``spill_dir`` (None: the system's temporary
-    folder). The numbers are :func:`estimate_cam`'s, bit for bit, wherever the chunks are cut
-    (the innovations' log-likelihood, summed a chunk at a time, within rounding).
+    built afresh on each way), and the ticks' estimates and the readings' NIS go to temporary
+    files, deleted when the block ends (the NIS mapped from its file while it is read); the
+    temporary files are in ``spill_dir`` (None: the system's temporary folder). ``tick_t`` may be
+    a column left in its file (:class:`~vctlog.recording.stored.StoredColumn`). The numbers are
+    :func:`estimate_cam`'s, bit for bit, wherever the chunks are cut (the innovations'
+    log-likelihood and mean NIS, summed a chunk at a time, within rounding).
     """
     settings = KalmanSettings() if settings is None else settings
     chunk_ticks = CHUNK_TICKS if chunk_ticks is None else chunk_ticks

@@ -544,7 +544,10 @@ class NodeSequence:
         ``scale·factors[k]``: ``factors`` as given (no array ``q·factors`` of every node, tens of
         MB for a day's readings), a constant's a view that holds no memory."""
         if factors is not None:
-            return float(q), np.ascontiguousarray(factors, dtype=np.float64)
+            factors = np.ascontiguousarray(factors, dtype=np.float64)
+            if factors.shape != self.t.shape:  # (the compiled kernels do not check their bounds)
+                raise ValueError(f"factors must have one value per node {self.t.shape}, got {factors.shape}")
+            return float(q), factors
         if np.ndim(q) == 0:
             return float(q), np.broadcast_to(1.0, self.t.shape)
         return 1.0, np.ascontiguousarray(np.broadcast_to(np.asarray(q, dtype=np.float64), self.t.shape))
@@ -560,12 +563,13 @@ class NodeSequence:
         """
         return self._run(q, factors, smooth, chunk_nodes, states=True)
 
-    def step_energies(self, q: float | np.ndarray, factors: np.ndarray | None = None, chunk_nodes: int | None = None,
-                      spill_dir: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def step_energies(self, q: float | np.ndarray, chunk_nodes: int | None = None,
+                      spill_dir: str | Path | None = None, *, factors: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
         """``step_energy`` and ``step_mean_energy`` of the smoothed run (see
         :class:`NodeEstimates`) without the states: a long sequence's noise estimate holds two
         numbers a node, not ``d + d²``. The filtered states wait in ``spill_dir`` (as in
-        :func:`run_chunks`)."""
+        :func:`run_chunks`); ``factors`` as in :meth:`run`."""
         nodes = self._run(q, factors, True, chunk_nodes, states=False, spill_dir=spill_dir)
         return nodes.step_energy, nodes.step_mean_energy
 

@@ -250,7 +250,7 @@ def adaptive_process_noise(readings: NodeSequence, spill_dir: str | Path | None 
     factors = np.ones(readings.t.size)
     q = process_noise_ml(readings)
     for _ in range(VB_ROUNDS):
-        determined, mean_energy = readings.step_energies(q, factors, spill_dir=spill_dir)
+        determined, mean_energy = readings.step_energies(q, spill_dir=spill_dir, factors=factors)
         _step_shares(determined, mean_energy, q, factors, d)
         factors = _pooled(mean_energy, neighbour_weight, out=factors)
         factors += STUDENT_DOF

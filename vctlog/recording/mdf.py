@@ -79,14 +79,17 @@ def read_mdf(path: Path, data: bytes | Path, channel_map: ChannelMap = NO_MAP, s
     ChannelMapError where the map's names do not fit the file.
     """
     try:
-        mdf = MDF(io.BytesIO(data) if isinstance(data, bytes) else data)
+        # (an unfinished file is copied to be finished: into the store, not a system temporary
+        # folder, which may be memory)
+        mdf = MDF(io.BytesIO(data) if isinstance(data, bytes) else data,
+                  **({} if store is None else {"temporary_folder": str(store)}))
     except Exception as exc:  # asammdf fails on damaged files with whatever error it meets
         _release_half_built(exc)
         raise BadRecording(path, f"unreadable MDF4 ({exception_summary(exc, path.name)})") from None
     with mdf:
         try:
             return _read_open_mdf(mdf, path, channel_map, store)
-        except (BadRecording, OSError):  # (an OSError is the store's: a full disk is not the file's fault)
+        except (BadRecording, OSError):  # (a full disk under the store, a failing drive: not a damaged file)
             raise
         except Exception as exc:
             raise BadRecording(path, f"unreadable MDF4 ({exception_summary(exc, path.name)})") from None

@@ -115,7 +115,7 @@ def read_table(
         height = _read_parquet(path, lambda source: pl.scan_parquet(source).select(pl.len()).collect().item(), data)
 
         def column(name: str) -> np.ndarray:
-            return _parquet_column(path, data, chosen[name], height)
+            return _parquet_column(path, data, names.index(chosen[name]), chosen[name], height)
 
     for name, dtype in dtypes.items():
         stated = channel_map.stated_unit(name, units.get(chosen[name], ""))
@@ -147,12 +147,13 @@ _PARQUET_ROWS = 1 << 20
 """Rows of a Parquet column read at a time."""
 
 
-def _parquet_column(path: Path, data: bytes | Path, label: str, height: int) -> np.ndarray:
-    """The Parquet file's column ``label`` (of ``height`` rows) as float64, null as NaN."""
+def _parquet_column(path: Path, data: bytes | Path, index: int, label: str, height: int) -> np.ndarray:
+    """The Parquet file's column number ``index``, named ``label`` (of ``height`` rows), as
+    float64, null as NaN. (Taken by its place: polars reads a name like ``^…$`` as a pattern.)"""
     values = np.empty(height)
     for start in range(0, height, _PARQUET_ROWS):
         def read(source, start=start):
-            return pl.scan_parquet(source).select(label).slice(start, _PARQUET_ROWS).collect()
+            return pl.scan_parquet(source).select(pl.nth(index)).slice(start, _PARQUET_ROWS).collect()
 
         part = _read_parquet(path, read, data).to_series().cast(pl.Float64).to_numpy()
         if part.size != min(_PARQUET_ROWS, height - start):
