@@ -170,7 +170,7 @@ def _read_open_mdf(mdf: MDF, path: Path, channel_map: ChannelMap, store: Path | 
                 columns.add(name, values)
             elif name != "time_s":
                 other_values[name] = values
-            del values
+            del values  # (before the next column is read)
         if raster is not None:
             frames[group] = columns.frame()
         for name, values in other_values.items():
