@@ -164,11 +164,13 @@ def _read_open_mdf(mdf: MDF, path: Path, channel_map: ChannelMap, store: Path | 
         others = any(name not in own for name in channels)
         time_s, other_values = None, {}
         for name, values in _group_channels(mdf, group, channels, path, channel_map, notes):
-            if name == "time_s" and others:
-                time_s = values
-            if name in own or (name == "time_s" and raster is not None):
+            if name == "time_s":
+                time_s = values if others else None
+                if raster is not None:
+                    columns.add(name, values)
+            elif name in own:
                 columns.add(name, values)
-            elif name != "time_s":
+            else:
                 other_values[name] = values
             del values  # (before the next column is read)
         if raster is not None:

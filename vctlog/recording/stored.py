@@ -85,10 +85,14 @@ class StoredFrame:
 
     def _column(self, name: str, offset: int, length: int) -> pl.Series:
         dtype = self._dtype(name)
-        kind = _DTYPES[dtype]
-        with open(self.folder / f"{name}.bin", "rb") as f:
-            values = np.fromfile(f, dtype=kind, count=length, offset=offset * kind.itemsize)
+        values = _stretch(self.folder / f"{name}.bin", _DTYPES[dtype], offset, length)
         return pl.Series(name, values, dtype=dtype, nan_to_null=dtype == pl.Float64)
+
+
+def _stretch(path: Path, kind: np.dtype, offset: int, count: int) -> np.ndarray:
+    """Values ``offset`` to ``offset + count - 1`` of a column's file (fewer at its end)."""
+    with open(path, "rb") as f:
+        return np.fromfile(f, dtype=kind, count=count, offset=offset * kind.itemsize)
 
 
 class StoredColumn:
@@ -154,9 +158,7 @@ class StoredColumn:
         return self._index
 
     def _read(self, offset: int, count: int) -> np.ndarray:
-        kind = _DTYPES[pl.Float64]
-        with open(self.path, "rb") as f:
-            values = np.fromfile(f, dtype=kind, count=count, offset=offset * kind.itemsize)
+        values = _stretch(self.path, _DTYPES[pl.Float64], offset, count)
         if self.decimals is not None:
             values = pl.Series(values).round(self.decimals).to_numpy()
         return values
